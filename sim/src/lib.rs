@@ -1,0 +1,1 @@
+//! WayFASTER simulator: worlds, true robot dynamics, sensors and RGB-D rendering.
