@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
@@ -16,10 +17,13 @@ struct Cli {
 enum Cmd {
     /// Run the navigation stack on the simulator and serve the operator console.
     Run(run::Args),
+    /// Speed benchmarks; each prints a JSON summary as its last line.
+    Bench(bench::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Run(args) => run::main(&args),
+        Cmd::Bench(args) => bench::main(&args),
     }
 }

@@ -1,0 +1,39 @@
+//! `wayfaster bench …`: speed benchmarks of the hot paths, one file per benchmark.
+//!
+//! Each benchmark prints what it measured and, as its last line, one JSON object that starts
+//! with `"bench"`, so scripts can read the figures.
+
+mod clearance;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    which: Which,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Which {
+    /// The clearance kernel on a 100×100 two-channel map.
+    Clearance(clearance::Args),
+}
+
+pub fn main(args: &Args) -> anyhow::Result<()> {
+    match &args.which {
+        Which::Clearance(a) => clearance::main(a),
+    }
+}
+
+/// Median and 99th percentile of a set of samples, in the samples' unit.
+pub fn median_p99(samples: &mut [f64]) -> (f64, f64) {
+    if samples.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    samples.sort_by(f64::total_cmp);
+    let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.99))
+}
+
+/// Prints the benchmark's JSON summary as the last line of output.
+pub fn print_summary(value: &serde_json::Value) {
+    println!("{value}");
+}
