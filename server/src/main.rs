@@ -2,10 +2,8 @@
 //! (recording, labelling, planning, benchmarks). It is the only crate that knows the wire and
 //! the disk.
 
-mod cli;
-
 fn main() -> std::process::ExitCode {
-    match cli::main() {
+    match server::cli::main() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

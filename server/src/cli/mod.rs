@@ -2,8 +2,8 @@
 
 use clap::{Parser, Subcommand};
 
-mod bench;
-mod run;
+pub mod bench;
+pub mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]

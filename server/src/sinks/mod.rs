@@ -1,0 +1,288 @@
+//! Sinks: where every encoded message of the pipeline goes (WebSocket clients, the MCAP
+//! recorder, later Rerun), all behind the one [`Sink`] trait.
+//!
+//! The pipeline encodes each message exactly once ([`Message`]) on a channel of the
+//! [`Registry`]; every sink receives the same bytes and the same schemas, so a recording and a
+//! replay carry exactly what the WebSocket streamed. A sink must never block the pipeline:
+//! [`Sink::push`] hands the message to the sink's own bounded queue ([`DropQueue`] or a
+//! per-channel latest-value slot) and returns.
+
+pub mod ws;
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Condvar, Mutex};
+
+use bytes::Bytes;
+
+/// How a sink should treat a channel when its link or disk is slow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Priority {
+    /// Small state and command feedback: sent first, never adapted.
+    State = 0,
+    /// Maps and plans: medium size, sent after state.
+    Map = 1,
+    /// Camera images for viewers: sent last, with rate and quality adapted per client.
+    Image = 2,
+    /// Raw sensor data and ground truth, for recording and re-labelling (large, lowest priority
+    /// on a link).
+    Raw = 3,
+}
+
+/// One channel: a topic with its schema, fixed for the whole session.
+#[derive(Debug, Clone)]
+pub struct ChannelSpec {
+    /// Index of the channel in the [`Registry`]; also its advertised channel id on the wire.
+    pub id: u32,
+    /// Topic name, e.g. `/bev/grid`.
+    pub topic: String,
+    /// Schema name, e.g. `foxglove.Grid` or `wayfaster.RheEstimate`.
+    pub schema_name: String,
+    /// Schema encoding: `protobuf` (a binary `FileDescriptorSet`) or `jsonschema`.
+    pub schema_encoding: String,
+    /// The schema itself (descriptor set bytes or JSON Schema text).
+    pub schema: Bytes,
+    /// Message encoding: `protobuf` or `json`.
+    pub message_encoding: String,
+    /// Link priority.
+    pub priority: Priority,
+}
+
+/// The fixed set of channels of a session, indexed by channel id.
+#[derive(Debug, Clone, Default)]
+pub struct Registry {
+    channels: Vec<Arc<ChannelSpec>>,
+}
+
+impl Registry {
+    /// Adds a channel and returns its id.
+    pub fn add(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema_encoding: &str,
+        schema: Bytes,
+        message_encoding: &str,
+        priority: Priority,
+    ) -> u32 {
+        let id = self.channels.len() as u32;
+        self.channels.push(Arc::new(ChannelSpec {
+            id,
+            topic: topic.to_owned(),
+            schema_name: schema_name.to_owned(),
+            schema_encoding: schema_encoding.to_owned(),
+            schema,
+            message_encoding: message_encoding.to_owned(),
+            priority,
+        }));
+        id
+    }
+
+    /// All channels in id order.
+    pub fn channels(&self) -> &[Arc<ChannelSpec>] {
+        &self.channels
+    }
+
+    /// The channel with this id.
+    pub fn get(&self, id: u32) -> Option<&Arc<ChannelSpec>> {
+        self.channels.get(id as usize)
+    }
+
+    /// The channel with this topic.
+    pub fn by_topic(&self, topic: &str) -> Option<&Arc<ChannelSpec>> {
+        self.channels.iter().find(|c| c.topic == topic)
+    }
+}
+
+/// Re-encodes an image message at another JPEG quality, for per-client adaptation. The result
+/// is a complete message payload of the same schema as [`Message::data`].
+pub trait Reencode: Send + Sync + std::fmt::Debug {
+    /// The payload at `quality` (10–95).
+    fn at_quality(&self, quality: u8) -> Bytes;
+}
+
+/// One encoded message, shared by every sink.
+#[derive(Debug, Clone)]
+pub struct Message {
+    /// Channel id in the [`Registry`].
+    pub channel: u32,
+    /// Sim (or robot) clock time of the data, in nanoseconds.
+    pub log_time_ns: u64,
+    /// The encoded payload (protobuf or JSON, per the channel), at the session's default
+    /// quality; this is what the recorder writes.
+    pub data: Bytes,
+    /// For camera images: other qualities on demand (WebSocket adaptation only).
+    pub variants: Option<Arc<dyn Reencode>>,
+}
+
+/// Session events that are not channel messages: the recorder writes them as MCAP metadata
+/// or attachments, the WebSocket sink may ignore them.
+#[derive(Debug, Clone)]
+pub enum Note {
+    /// The session started: what runs.
+    Session {
+        /// `live` or `replay`.
+        mode: String,
+        /// Scenario name.
+        scenario: String,
+        /// Robot profile.
+        robot: String,
+        /// Seed of the world and the noise.
+        seed: u64,
+        /// Perception mode at start.
+        perception: String,
+    },
+    /// A parameter took a new value.
+    Parameter {
+        /// Sim time of the change.
+        t_ns: u64,
+        /// Parameter name.
+        name: String,
+        /// The accepted value.
+        value: serde_json::Value,
+    },
+    /// A new mission plan (the waypoints as a GeoJSON FeatureCollection).
+    MissionPlan {
+        /// Sim time of the change.
+        t_ns: u64,
+        /// GeoJSON FeatureCollection text.
+        geojson: String,
+    },
+}
+
+/// A consumer of the pipeline's messages. Every method must return quickly: a slow sink
+/// drops its own stale data, it never slows the pipeline.
+pub trait Sink: Send {
+    /// A short name for diagnostics.
+    fn name(&self) -> &str;
+    /// Called once, before any message, with the session's channels.
+    fn open(&mut self, registry: &Registry) -> anyhow::Result<()>;
+    /// Takes one message. Must not block.
+    fn push(&mut self, msg: &Message);
+    /// Takes one session note. Must not block.
+    fn note(&mut self, note: &Note);
+    /// Messages this sink has dropped so far because it was too slow.
+    fn dropped(&self) -> u64;
+    /// Flushes and closes at the end of the session.
+    fn close(&mut self) -> anyhow::Result<()>;
+}
+
+/// A bounded FIFO shared between a producer (the pipeline) and one consumer thread: when it is
+/// full, pushing drops the oldest item and counts it, so the producer never waits.
+#[derive(Debug)]
+pub struct DropQueue<T> {
+    inner: Mutex<QueueState<T>>,
+    ready: Condvar,
+    capacity: usize,
+}
+
+#[derive(Debug)]
+struct QueueState<T> {
+    items: VecDeque<T>,
+    dropped: u64,
+    closed: bool,
+}
+
+impl<T> DropQueue<T> {
+    /// A queue that holds at most `capacity` items (at least one).
+    pub fn new(capacity: usize) -> Arc<Self> {
+        Arc::new(Self {
+            inner: Mutex::new(QueueState {
+                items: VecDeque::new(),
+                dropped: 0,
+                closed: false,
+            }),
+            ready: Condvar::new(),
+            capacity: capacity.max(1),
+        })
+    }
+
+    /// Appends an item, dropping the oldest when full. Never blocks for long.
+    pub fn push(&self, item: T) {
+        let Ok(mut s) = self.inner.lock() else {
+            return;
+        };
+        if s.items.len() >= self.capacity {
+            s.items.pop_front();
+            s.dropped += 1;
+        }
+        s.items.push_back(item);
+        drop(s);
+        self.ready.notify_one();
+    }
+
+    /// Waits for items and takes them all; `None` once closed and empty.
+    pub fn pop_all(&self, timeout: std::time::Duration) -> Option<Vec<T>> {
+        let mut s = self.inner.lock().ok()?;
+        if s.items.is_empty() && !s.closed {
+            s = self.ready.wait_timeout(s, timeout).ok()?.0;
+        }
+        if s.items.is_empty() && s.closed {
+            return None;
+        }
+        Some(s.items.drain(..).collect())
+    }
+
+    /// Items dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.inner.lock().map(|s| s.dropped).unwrap_or(0)
+    }
+
+    /// Marks the queue closed; the consumer drains what is left and then sees `None`.
+    pub fn close(&self) {
+        if let Ok(mut s) = self.inner.lock() {
+            s.closed = true;
+        }
+        self.ready.notify_all();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(capacity: usize, pushes: u32, want_left: &[u32], want_dropped: u64) {
+        let q = DropQueue::new(capacity);
+        for i in 0..pushes {
+            q.push(i);
+        }
+        q.close();
+        let left = q
+            .pop_all(std::time::Duration::from_millis(1))
+            .unwrap_or_default();
+        assert_eq!(left, want_left);
+        assert_eq!(q.dropped(), want_dropped);
+        assert!(q.pop_all(std::time::Duration::from_millis(1)).is_none());
+    }
+
+    #[test]
+    fn drop_queue_keeps_the_newest() {
+        check(3, 5, &[2, 3, 4], 2);
+        check(8, 2, &[0, 1], 0);
+        check(0, 2, &[1], 1);
+    }
+
+    #[test]
+    fn registry_finds_by_topic() {
+        let mut r = Registry::default();
+        let a = r.add(
+            "/a",
+            "A",
+            "jsonschema",
+            Bytes::new(),
+            "json",
+            Priority::State,
+        );
+        let b = r.add(
+            "/b",
+            "B",
+            "jsonschema",
+            Bytes::new(),
+            "json",
+            Priority::Image,
+        );
+        assert_eq!((a, b), (0, 1));
+        assert_eq!(r.by_topic("/b").map(|c| c.id), Some(1));
+        assert!(r.by_topic("/c").is_none());
+        assert_eq!(r.get(0).map(|c| c.topic.as_str()), Some("/a"));
+    }
+}
