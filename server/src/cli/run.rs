@@ -1,8 +1,20 @@
-//! `wayfaster run`: the main job, the console on the simulator.
+//! `wayfaster run`: the main job, the pipeline on the simulator with the console served over
+//! HTTP and WebSocket.
 
 use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
-#[derive(Debug, clap::Args)]
+use anyhow::Context as _;
+use serde_json::json;
+
+use crate::api::{self, AppState};
+use crate::pipeline::{Config, Handle, PerceptionMode, Pipeline};
+use crate::sinks::Sink;
+use crate::sinks::ws::{Hub, WsSink};
+use crate::sources::sim::SimSource;
+
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// Address and port to serve the console on.
     #[arg(long, default_value = "0.0.0.0:8080")]
@@ -10,16 +22,179 @@ pub struct Args {
     /// Scenario to simulate.
     #[arg(long, default_value = "belltower")]
     pub scenario: String,
-    /// Robot profile.
+    /// Robot profile (terrasentia or go1).
     #[arg(long, default_value = "terrasentia")]
     pub robot: String,
+    /// Access token; else the environment's WAYFASTER_TOKEN; else a fresh random one.
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Map source: geometric, oracle or learned.
+    #[arg(long, default_value = "geometric")]
+    pub perception: String,
+    /// Sim seconds per wall second (0 = as fast as possible).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Seed of the world and the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Controller silence (seconds) that stops a running mission.
+    #[arg(long, default_value_t = 1.0)]
+    pub deadman_s: f64,
+    /// Stop after this many sim seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+}
+
+/// A running live session: the pipeline thread and the server's address and token.
+#[derive(Debug)]
+pub struct Session {
+    /// Where the server listens.
+    pub addr: SocketAddr,
+    /// The access token.
+    pub token: String,
+    /// The pipeline.
+    pub handle: Handle,
+    /// The WebSocket hub.
+    pub hub: Arc<Hub>,
+    /// The pipeline thread.
+    pub pipeline: std::thread::JoinHandle<anyhow::Result<()>>,
+}
+
+/// The token to use: the flag, else `WAYFASTER_TOKEN`, else 128 random bits in hex.
+pub fn choose_token(flag: Option<&str>) -> String {
+    flag.map(str::to_owned)
+        .or_else(|| std::env::var("WAYFASTER_TOKEN").ok())
+        .filter(|t| !t.is_empty())
+        .unwrap_or_else(|| format!("{:032x}", rand::random::<u128>()))
+}
+
+/// Parses `--perception`; `learned` falls back to `geometric`, saying why, while no model is
+/// shipped.
+pub fn perception_mode(s: &str) -> anyhow::Result<PerceptionMode> {
+    let m = PerceptionMode::parse(s)
+        .with_context(|| format!("--perception {s:?}: expected geometric, oracle or learned"))?;
+    if m == PerceptionMode::Learned {
+        eprintln!(
+            "warning: --perception learned: no ONNX model is available yet (models/ ships none \
+             and nav::perceive has not landed); falling back to geometric"
+        );
+        return Ok(PerceptionMode::Geometric);
+    }
+    Ok(m)
+}
+
+/// Starts the pipeline thread and the HTTP/WebSocket server on the current tokio runtime.
+/// `extra_sinks` join the WebSocket sink (e.g. the recorder); `extra_routes` join the API.
+pub async fn start(
+    args: &Args,
+    extra_sinks: Vec<Box<dyn Sink>>,
+    extra_routes: axum::Router<AppState>,
+) -> anyhow::Result<Session> {
+    let perception = perception_mode(&args.perception)?;
+    if !(args.speed >= 0.0 && args.speed.is_finite()) {
+        anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
+    }
+    let source = SimSource::new(&args.scenario, &args.robot, args.seed)
+        .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    let cfg = Config {
+        speed: args.speed,
+        perception,
+        deadman: Duration::from_secs_f64(args.deadman_s.clamp(0.1, 60.0)),
+        seed: args.seed,
+        duration_ns: args.duration_s.map(|s| (s * 1e9) as u64),
+    };
+    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg);
+    let token = choose_token(args.token.as_deref());
+    let metadata = json!({"mode": "live", "scenario": args.scenario, "robot": args.robot,
+        "perception": perception.as_str(), "speed": args.speed.to_string(),
+        "seed": args.seed.to_string()});
+    let hub = Hub::new(registry.clone(), handle.clone(), token.clone(), metadata);
+    pipeline.add_sink(Box::new(WsSink::new(hub.clone())));
+    for s in extra_sinks {
+        pipeline.add_sink(s);
+    }
+    let listener = tokio::net::TcpListener::bind(args.bind)
+        .await
+        .with_context(|| format!("binding {}", args.bind))?;
+    let addr = listener.local_addr()?;
+    let state = AppState {
+        hub: hub.clone(),
+        web_dir: api::web_dir(),
+        mode: "live".into(),
+        started: Instant::now(),
+    };
+    let router = api::router(state, extra_routes);
+    let stop = handle.clone();
+    tokio::spawn(async move {
+        let shutdown = async move {
+            while !stop.stopping() {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        };
+        if let Err(e) = api::serve(listener, router, shutdown).await {
+            eprintln!("error: HTTP server: {e:#}");
+        }
+    });
+    let pipeline = std::thread::Builder::new()
+        .name("pipeline".into())
+        .spawn(move || pipeline.run(&registry))
+        .context("starting the pipeline thread")?;
+    Ok(Session {
+        addr,
+        token,
+        handle,
+        hub,
+        pipeline,
+    })
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
-    println!("wayfaster {}", env!("CARGO_PKG_VERSION"));
-    println!(
-        "will serve the console at http://{} (WebSocket /ws) on scenario {} with robot {}",
-        args.bind, args.scenario, args.robot
-    );
-    Ok(())
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(async {
+        let session = start(args, Vec::new(), axum::Router::new()).await?;
+        let host = if session.addr.ip().is_unspecified() {
+            "localhost".to_owned()
+        } else {
+            session.addr.ip().to_string()
+        };
+        println!(
+            "wayfaster {}: scenario {}, robot {}, perception {}, speed {}",
+            env!("CARGO_PKG_VERSION"),
+            args.scenario,
+            args.robot,
+            args.perception,
+            args.speed
+        );
+        println!("listening on {}", session.addr);
+        println!(
+            "console:   http://{host}:{}/?token={}",
+            session.addr.port(),
+            session.token
+        );
+        println!(
+            "websocket: ws://{host}:{}/ws?token={}",
+            session.addr.port(),
+            session.token
+        );
+        let stop = session.handle.clone();
+        tokio::spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                eprintln!("stopping");
+                stop.stop();
+            }
+        });
+        let pipeline = session.pipeline;
+        let result = tokio::task::spawn_blocking(move || pipeline.join())
+            .await
+            .context("waiting for the pipeline")?;
+        session.handle.stop();
+        match result {
+            Ok(r) => r,
+            Err(_) => anyhow::bail!("the pipeline thread panicked"),
+        }
+    })
 }

@@ -4,6 +4,7 @@
 //! The topic table here is the one in docs/protocol.md; every sink (WebSocket, MCAP) sees the
 //! same [`Registry`] and the same bytes.
 
+pub mod images;
 pub mod json;
 
 use bytes::Bytes;

@@ -1,1 +1,279 @@
-//! The Foxglove WebSocket sink: one task per client, latest-value slots, the control lease.
+//! The Foxglove WebSocket sink: the pipeline pushes each message into every subscribed
+//! client's latest-value slot for that channel (never a queue), and one writer task per client
+//! sends the slots in priority order (state, then maps, then images) at whatever pace that
+//! client's link allows. A slow client only loses its own stale values.
+
+pub mod client;
+pub mod protocol;
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use serde_json::Value;
+
+use super::{Message, Note, Priority, Registry, Sink};
+use crate::pipeline::Handle;
+
+/// One client's slots and subscriptions, shared by the pipeline side and its writer task.
+#[derive(Debug)]
+pub struct ClientShared {
+    /// Client id (also the pipeline's `ClientId`).
+    pub id: u64,
+    /// Channel id → subscription id.
+    subs: Mutex<HashMap<u32, u32>>,
+    /// Latest value per (priority, channel).
+    slots: Mutex<BTreeMap<(Priority, u32), Message>>,
+    /// Values overwritten before they were sent, per channel.
+    dropped: Mutex<HashMap<u32, u64>>,
+    /// Wakes the writer.
+    notify: tokio::sync::Notify,
+    closed: AtomicBool,
+    /// Text/control frames for this client (status, replies), sent ahead of data.
+    ctrl: tokio::sync::mpsc::Sender<axum::extract::ws::Message>,
+    /// Parameter names this client wants updates of.
+    param_subs: Mutex<std::collections::HashSet<String>>,
+}
+
+impl ClientShared {
+    fn new(id: u64, ctrl: tokio::sync::mpsc::Sender<axum::extract::ws::Message>) -> Self {
+        Self {
+            id,
+            ctrl,
+            param_subs: Mutex::new(std::collections::HashSet::new()),
+            subs: Mutex::new(HashMap::new()),
+            slots: Mutex::new(BTreeMap::new()),
+            dropped: Mutex::new(HashMap::new()),
+            notify: tokio::sync::Notify::new(),
+            closed: AtomicBool::new(false),
+        }
+    }
+
+    fn offer(&self, priority: Priority, msg: &Message) {
+        let subscribed = self.subs.lock().is_ok_and(|s| s.contains_key(&msg.channel));
+        if !subscribed {
+            return;
+        }
+        let replaced = self
+            .slots
+            .lock()
+            .map(|mut s| s.insert((priority, msg.channel), msg.clone()).is_some())
+            .unwrap_or(false);
+        if replaced && let Ok(mut d) = self.dropped.lock() {
+            *d.entry(msg.channel).or_default() += 1;
+        }
+        self.notify.notify_one();
+    }
+
+    /// Takes the most urgent pending message with its subscription id.
+    fn take_next(&self) -> Option<(u32, Message)> {
+        loop {
+            let (key, msg) = {
+                let mut slots = self.slots.lock().ok()?;
+                let key = *slots.keys().next()?;
+                let msg = slots.remove(&key)?;
+                (key, msg)
+            };
+            let sub = self.subs.lock().ok()?.get(&key.1).copied();
+            if let Some(sub) = sub {
+                return Some((sub, msg));
+            }
+            // Unsubscribed meanwhile: skip it.
+        }
+    }
+
+    /// Subscribes `sub` to `channel`.
+    fn subscribe(&self, sub: u32, channel: u32) {
+        if let Ok(mut s) = self.subs.lock() {
+            s.insert(channel, sub);
+        }
+    }
+
+    /// Removes a subscription id; returns whether it existed.
+    fn unsubscribe(&self, sub: u32) -> bool {
+        let Ok(mut s) = self.subs.lock() else {
+            return false;
+        };
+        let before = s.len();
+        s.retain(|_, v| *v != sub);
+        before != s.len()
+    }
+
+    fn dropped_by_channel(&self) -> HashMap<u32, u64> {
+        self.dropped.lock().map(|d| d.clone()).unwrap_or_default()
+    }
+}
+
+/// The shared state of the WebSocket side: the registry, the clients, the pipeline handle.
+#[derive(Debug)]
+pub struct Hub {
+    /// The session's channels.
+    pub registry: Registry,
+    /// The pipeline.
+    pub handle: Handle,
+    /// The access token.
+    pub token: String,
+    /// `serverInfo` metadata.
+    pub metadata: Value,
+    /// Session id.
+    pub session_id: String,
+    /// Channels of the `/link` per-client stats.
+    pub link_channel: u32,
+    /// Default camera quality ceiling for new clients.
+    pub camera_quality: u8,
+    clients: Mutex<Vec<Arc<ClientShared>>>,
+    next_id: AtomicU64,
+    latest_time_ns: AtomicU64,
+    dropped_total: AtomicU64,
+}
+
+impl Hub {
+    /// A hub over a registry.
+    pub fn new(registry: Registry, handle: Handle, token: String, metadata: Value) -> Arc<Self> {
+        let link_channel = registry.by_topic("/link").map_or(u32::MAX, |c| c.id);
+        let session_id = format!("{:016x}", rand::random::<u64>());
+        Arc::new(Self {
+            registry,
+            handle,
+            token,
+            metadata,
+            session_id,
+            link_channel,
+            camera_quality: 70,
+            clients: Mutex::new(Vec::new()),
+            next_id: AtomicU64::new(1),
+            latest_time_ns: AtomicU64::new(0),
+            dropped_total: AtomicU64::new(0),
+        })
+    }
+
+    fn join(
+        &self,
+    ) -> (
+        Arc<ClientShared>,
+        tokio::sync::mpsc::Receiver<axum::extract::ws::Message>,
+    ) {
+        let id = self.next_id.fetch_add(1, Ordering::SeqCst);
+        let (tx, rx) = tokio::sync::mpsc::channel(256);
+        let c = Arc::new(ClientShared::new(id, tx));
+        if let Ok(mut cs) = self.clients.lock() {
+            cs.push(c.clone());
+        }
+        (c, rx)
+    }
+
+    /// Sends `parameterValues` to every client subscribed to one of these parameters.
+    fn broadcast_parameters(&self, values: &[(String, Value)]) {
+        let clients = self.clients.lock().map(|c| c.clone()).unwrap_or_default();
+        for c in clients {
+            let mine: Vec<(String, Value)> = c
+                .param_subs
+                .lock()
+                .map(|s| {
+                    values
+                        .iter()
+                        .filter(|(n, _)| s.contains(n))
+                        .cloned()
+                        .collect()
+                })
+                .unwrap_or_default();
+            if !mine.is_empty() {
+                let _ = c.ctrl.try_send(axum::extract::ws::Message::text(
+                    protocol::parameter_values(&mine, None),
+                ));
+            }
+        }
+    }
+
+    fn leave(&self, id: u64) {
+        if let Ok(mut cs) = self.clients.lock() {
+            if let Some(c) = cs.iter().find(|c| c.id == id) {
+                let d: u64 = c.dropped_by_channel().values().sum();
+                self.dropped_total.fetch_add(d, Ordering::Relaxed);
+                c.closed.store(true, Ordering::SeqCst);
+                c.notify.notify_one();
+            }
+            cs.retain(|c| c.id != id);
+        }
+    }
+
+    /// Number of connected clients.
+    pub fn client_count(&self) -> usize {
+        self.clients.lock().map(|c| c.len()).unwrap_or(0)
+    }
+
+    /// Whether `token` is the session's token (constant-time comparison).
+    pub fn token_ok(&self, token: &str) -> bool {
+        let (a, b) = (self.token.as_bytes(), token.as_bytes());
+        a.len() == b.len() && a.iter().zip(b).fold(0_u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    }
+
+    fn fanout(&self, msg: &Message) {
+        self.latest_time_ns
+            .fetch_max(msg.log_time_ns, Ordering::Relaxed);
+        let Some(spec) = self.registry.get(msg.channel) else {
+            return;
+        };
+        let clients = self.clients.lock().map(|c| c.clone()).unwrap_or_default();
+        for c in clients {
+            c.offer(spec.priority, msg);
+        }
+    }
+}
+
+/// The [`Sink`] face of the hub, owned by the pipeline.
+#[derive(Debug)]
+pub struct WsSink {
+    hub: Arc<Hub>,
+}
+
+impl WsSink {
+    /// A sink feeding the hub's clients.
+    pub fn new(hub: Arc<Hub>) -> Self {
+        Self { hub }
+    }
+}
+
+impl Sink for WsSink {
+    fn name(&self) -> &str {
+        "websocket"
+    }
+
+    fn open(&mut self, _registry: &Registry) -> anyhow::Result<()> {
+        Ok(())
+    }
+
+    fn push(&mut self, msg: &Message) {
+        self.hub.fanout(msg);
+    }
+
+    fn note(&mut self, _note: &Note) {}
+
+    fn dropped(&self) -> u64 {
+        let live: u64 = self
+            .hub
+            .clients
+            .lock()
+            .map(|cs| {
+                cs.iter()
+                    .map(|c| c.dropped_by_channel().values().sum::<u64>())
+                    .sum()
+            })
+            .unwrap_or(0);
+        live + self.hub.dropped_total.load(Ordering::Relaxed)
+    }
+
+    fn close(&mut self) -> anyhow::Result<()> {
+        let clients = self
+            .hub
+            .clients
+            .lock()
+            .map(|c| c.clone())
+            .unwrap_or_default();
+        for c in clients {
+            c.closed.store(true, Ordering::SeqCst);
+            c.notify.notify_one();
+        }
+        Ok(())
+    }
+}

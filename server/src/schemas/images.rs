@@ -1,0 +1,170 @@
+//! Image payloads: JPEG colour frames (with per-quality variants for client adaptation) and
+//! colour-mapped PNGs of depth and of the BEV map.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use bytes::Bytes;
+
+use super::{encode_proto, fg, stamp};
+use crate::sinks::Reencode;
+
+/// JPEG-encodes RGB8 at `quality` (clamped to 10–95); empty on an encoder error.
+pub fn jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Vec<u8> {
+    let mut out = Vec::new();
+    let enc = jpeg_encoder::Encoder::new(&mut out, quality.clamp(10, 95));
+    let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
+        return Vec::new();
+    };
+    if enc.encode(rgb, w, h, jpeg_encoder::ColorType::Rgb).is_err() {
+        return Vec::new();
+    }
+    out
+}
+
+/// PNG-encodes RGB8 (fast compression); empty on an encoder error.
+pub fn png_rgb(rgb: &[u8], width: u32, height: u32) -> Vec<u8> {
+    png_raw(
+        rgb,
+        width,
+        height,
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+    )
+}
+
+/// PNG-encodes 16-bit grey (big-endian samples, as PNG stores them); empty on an error.
+pub fn png_gray16(mm: &[u16], width: u32, height: u32) -> Vec<u8> {
+    let be: Vec<u8> = mm.iter().flat_map(|v| v.to_be_bytes()).collect();
+    png_raw(
+        &be,
+        width,
+        height,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+    )
+}
+
+fn png_raw(data: &[u8], width: u32, height: u32, ct: png::ColorType, bd: png::BitDepth) -> Vec<u8> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, width, height);
+        enc.set_color(ct);
+        enc.set_depth(bd);
+        enc.set_compression(png::Compression::Fast);
+        let Ok(mut w) = enc.write_header() else {
+            return Vec::new();
+        };
+        if w.write_image_data(data).is_err() {
+            return Vec::new();
+        }
+    }
+    out
+}
+
+/// A perceptual-ish colour ramp (dark blue → green → yellow) for t ∈ [0, 1].
+pub fn ramp(t: f32) -> [u8; 3] {
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let r = (255.0 * (1.5 * t - 0.5).clamp(0.0, 1.0)) as u8;
+    let g = (255.0 * (1.6 * t).clamp(0.0, 1.0) * (0.4 + 0.6 * t)) as u8;
+    let b = (255.0 * (0.6 - 0.8 * t).clamp(0.0, 1.0) + 40.0 * (1.0 - t)) as u8;
+    [r, g, b]
+}
+
+/// Colour-maps depth (near bright, far dark, invalid black) into RGB8.
+pub fn depth_colours(depth_m: &[f32], max_m: f32) -> Vec<u8> {
+    depth_m
+        .iter()
+        .flat_map(|&d| {
+            if d > 0.0 && d.is_finite() {
+                ramp(1.0 - d / max_m)
+            } else {
+                [0, 0, 0]
+            }
+        })
+        .collect()
+}
+
+/// A `foxglove.CompressedImage` payload.
+pub fn compressed(t_ns: u64, frame_id: &str, format: &str, data: Vec<u8>) -> Bytes {
+    encode_proto(&fg::CompressedImage {
+        timestamp: Some(stamp(t_ns)),
+        frame_id: frame_id.to_owned(),
+        data: Bytes::from(data),
+        format: format.to_owned(),
+    })
+}
+
+/// A colour frame kept raw so that each client can get it at its own JPEG quality; encodings
+/// are cached per quality step, so ten clients at one quality cost one encode.
+#[derive(Debug)]
+pub struct JpegVariants {
+    t_ns: u64,
+    frame_id: String,
+    rgb: Arc<Vec<u8>>,
+    width: u32,
+    height: u32,
+    cache: Mutex<HashMap<u8, Bytes>>,
+}
+
+impl JpegVariants {
+    /// Wraps a frame.
+    pub fn new(t_ns: u64, frame_id: &str, rgb: Arc<Vec<u8>>, width: u32, height: u32) -> Self {
+        Self {
+            t_ns,
+            frame_id: frame_id.to_owned(),
+            rgb,
+            width,
+            height,
+            cache: Mutex::new(HashMap::new()),
+        }
+    }
+}
+
+impl Reencode for JpegVariants {
+    fn at_quality(&self, quality: u8) -> Bytes {
+        // Quantize to steps of 5 so that the cache is shared.
+        let q = (quality.clamp(10, 95) / 5) * 5;
+        if let Ok(c) = self.cache.lock()
+            && let Some(b) = c.get(&q)
+        {
+            return b.clone();
+        }
+        let b = compressed(
+            self.t_ns,
+            &self.frame_id,
+            "jpeg",
+            jpeg(&self.rgb, self.width, self.height, q),
+        );
+        if let Ok(mut c) = self.cache.lock() {
+            c.insert(q, b.clone());
+        }
+        b
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(quality: u8) -> usize {
+        let (w, h) = (64_u32, 32_u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
+        let v = JpegVariants::new(5, "camera", Arc::new(rgb), w, h);
+        let a = v.at_quality(quality);
+        let b = v.at_quality(quality);
+        assert_eq!(a, b, "cached");
+        a.len()
+    }
+
+    #[test]
+    fn lower_quality_is_smaller() {
+        assert!(check(20) < check(90));
+        assert!(!png_gray16(&[0, 1000, 20000, 65535], 2, 2).is_empty());
+        assert_eq!(depth_colours(&[0.0, f32::NAN], 20.0), vec![0; 6]);
+    }
+}

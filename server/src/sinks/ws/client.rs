@@ -1,0 +1,508 @@
+//! One WebSocket connection: a reader that parses the client's ops (bad input gets a `status`
+//! error and changes nothing) and a writer that drains the client's latest-value slots in
+//! priority order, adapting camera quality to what the link carries.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::time::{Duration, Instant};
+
+use axum::extract::ws::{CloseFrame, Message as WsMsg, WebSocket};
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio::sync::mpsc;
+
+use super::protocol::{self, ClientBinary};
+use super::{ClientShared, Hub};
+use crate::pipeline::{Op, Reply};
+use crate::sinks::{Message, Priority};
+
+/// Largest client frame we accept.
+pub const MAX_CLIENT_FRAME: usize = 1 << 20;
+
+/// Serves one upgraded connection until it closes.
+pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
+    let (shared, ctrl_rx) = hub.join();
+    let id = shared.id;
+    let name = name
+        .filter(|n| !n.is_empty() && n.len() <= 64)
+        .unwrap_or_else(|| format!("client-{id}"));
+    hub.handle.tell(id, Op::Connected(name.clone()));
+    let quality = Arc::new(AtomicU8::new(hub.camera_quality));
+    let (tx, mut rx) = socket.split();
+    let ctrl = shared.ctrl.clone();
+    let _ = ctrl.try_send(WsMsg::text(protocol::server_info(
+        &hub.metadata,
+        &hub.session_id,
+    )));
+    let _ = ctrl.try_send(WsMsg::text(protocol::advertise(&hub.registry)));
+    let _ = ctrl.try_send(WsMsg::text(protocol::advertise_services()));
+    let writer = tokio::spawn(write_loop(
+        hub.clone(),
+        shared.clone(),
+        tx,
+        ctrl_rx,
+        quality.clone(),
+        name.clone(),
+    ));
+    let mut reader = Reader {
+        hub: hub.clone(),
+        shared: shared.clone(),
+        quality,
+        client_channels: std::collections::HashSet::new(),
+        last_activity: Instant::now() - Duration::from_secs(1),
+    };
+    while let Some(frame) = rx.next().await {
+        reader.activity();
+        match frame {
+            Ok(WsMsg::Text(t)) => reader.on_text(t.as_str()).await,
+            Ok(WsMsg::Binary(b)) => reader.on_binary(&b).await,
+            Ok(WsMsg::Close(_)) => break,
+            Ok(_) => {}
+            Err(e) => {
+                let text = e.to_string();
+                let too_big = text.contains("Space limit") || text.contains("too long");
+                if too_big {
+                    let _ = ctrl
+                        .send(WsMsg::Close(Some(CloseFrame {
+                            code: 1009,
+                            reason: "client frame over 1 MiB".into(),
+                        })))
+                        .await;
+                }
+                break;
+            }
+        }
+    }
+    hub.leave(id);
+    hub.handle.tell(id, Op::Disconnected);
+    // Give the writer a moment to flush a close frame, then stop it.
+    let _ = tokio::time::timeout(Duration::from_millis(500), writer).await;
+}
+
+struct Reader {
+    hub: Arc<Hub>,
+    shared: Arc<ClientShared>,
+    quality: Arc<AtomicU8>,
+    client_channels: std::collections::HashSet<u64>,
+    last_activity: Instant,
+}
+
+impl Reader {
+    fn activity(&mut self) {
+        if self.last_activity.elapsed() > Duration::from_millis(100) {
+            self.last_activity = Instant::now();
+            self.hub.handle.tell(self.shared.id, Op::Activity);
+        }
+    }
+
+    fn send(&self, text: String) {
+        let _ = self.shared.ctrl.try_send(WsMsg::text(text));
+    }
+
+    fn error(&self, message: &str) {
+        self.send(protocol::status(2, message));
+    }
+
+    async fn on_text(&mut self, text: &str) {
+        let v: Value = match serde_json::from_str(text) {
+            Ok(v) => v,
+            Err(e) => return self.error(&format!("malformed JSON: {e}")),
+        };
+        let Some(op) = v.get("op").and_then(Value::as_str) else {
+            return self.error("a text frame must be a JSON object with a string `op`");
+        };
+        match op {
+            "subscribe" => self.subscribe(&v),
+            "unsubscribe" => {
+                let ids = v.get("subscriptionIds").and_then(Value::as_array);
+                let Some(ids) = ids else {
+                    return self.error("unsubscribe: expected `subscriptionIds`: [ids]");
+                };
+                for id in ids {
+                    let ok = id
+                        .as_u64()
+                        .and_then(|i| u32::try_from(i).ok())
+                        .is_some_and(|i| self.shared.unsubscribe(i));
+                    if !ok {
+                        self.send(protocol::status(
+                            1,
+                            &format!("unsubscribe: no subscription {id}"),
+                        ));
+                    }
+                }
+            }
+            "getParameters" => {
+                let names = string_list(v.get("parameterNames"));
+                let reply = self
+                    .hub
+                    .handle
+                    .ask(self.shared.id, Op::GetParameters(names))
+                    .await;
+                match reply {
+                    Reply::Parameters(mut ps) => {
+                        for (n, val) in &mut ps {
+                            if n == "camera_quality" {
+                                *val = json!(self.quality.load(Ordering::Relaxed));
+                            }
+                        }
+                        self.send(protocol::parameter_values(&ps, v.get("id")));
+                    }
+                    other => self.error(&reply_error(&other)),
+                }
+            }
+            "setParameters" => self.set_parameters(&v).await,
+            "subscribeParameterUpdates" | "unsubscribeParameterUpdates" => {
+                let mut names = string_list(v.get("parameterNames"));
+                if names.is_empty() {
+                    names = crate::pipeline::Params::NAMES
+                        .iter()
+                        .map(|s| (*s).to_owned())
+                        .collect();
+                }
+                if let Ok(mut s) = self.shared.param_subs.lock() {
+                    for n in names {
+                        if op == "subscribeParameterUpdates" {
+                            s.insert(n);
+                        } else {
+                            s.remove(&n);
+                        }
+                    }
+                }
+            }
+            "clientAdvertise" => {
+                let chans = v.get("channels").and_then(Value::as_array);
+                let Some(chans) = chans else {
+                    return self.error("clientAdvertise: expected `channels`: [...]");
+                };
+                for c in chans {
+                    match c.get("id").and_then(Value::as_u64) {
+                        Some(id) => {
+                            self.client_channels.insert(id);
+                        }
+                        None => self.error("clientAdvertise: a channel needs a numeric `id`"),
+                    }
+                }
+            }
+            "clientUnadvertise" => {
+                for id in v
+                    .get("channelIds")
+                    .and_then(Value::as_array)
+                    .into_iter()
+                    .flatten()
+                {
+                    if let Some(id) = id.as_u64() {
+                        self.client_channels.remove(&id);
+                    }
+                }
+            }
+            "ping" => self.send(json!({"op": "pong", "t": v.get("t")}).to_string()),
+            "playbackControl" => {
+                self.error("playbackControl: this session is live, not a replay");
+            }
+            other => self.error(&format!("unknown op {other:?}")),
+        }
+    }
+
+    fn subscribe(&self, v: &Value) {
+        let subs = v.get("subscriptions").and_then(Value::as_array);
+        let Some(subs) = subs else {
+            return self.error("subscribe: expected `subscriptions`: [{id, channelId}]");
+        };
+        for s in subs {
+            let id = s
+                .get("id")
+                .and_then(Value::as_u64)
+                .and_then(|i| u32::try_from(i).ok());
+            let ch = s
+                .get("channelId")
+                .and_then(Value::as_u64)
+                .and_then(|i| u32::try_from(i).ok());
+            match (id, ch) {
+                (Some(id), Some(ch)) if self.hub.registry.get(ch).is_some() => {
+                    self.shared.subscribe(id, ch);
+                }
+                (Some(_), Some(ch)) => {
+                    self.error(&format!("subscribe: unknown channel {ch}"));
+                }
+                _ => self.error(&format!(
+                    "subscribe: each subscription needs numeric `id` and `channelId`, got {s}"
+                )),
+            }
+        }
+    }
+
+    async fn set_parameters(&self, v: &Value) {
+        let Some(list) = v.get("parameters").and_then(Value::as_array) else {
+            return self.error("setParameters: expected `parameters`: [{name, value}]");
+        };
+        let mut shared_params = Vec::new();
+        let mut quality = None;
+        for p in list {
+            let Some(name) = p.get("name").and_then(Value::as_str) else {
+                return self.error("setParameters: each parameter needs a string `name`");
+            };
+            let value = p.get("value").cloned().unwrap_or(Value::Null);
+            if name == "camera_quality" {
+                match value.as_u64().filter(|q| (10..=95).contains(q)) {
+                    Some(q) => quality = Some(q as u8),
+                    None => {
+                        return self.error(&format!(
+                            "parameter camera_quality: expected an integer in 10–95, got {value}"
+                        ));
+                    }
+                }
+            } else {
+                shared_params.push((name.to_owned(), value));
+            }
+        }
+        let mut accepted = Vec::new();
+        if !shared_params.is_empty() {
+            match self
+                .hub
+                .handle
+                .ask(self.shared.id, Op::SetParameters(shared_params))
+                .await
+            {
+                Reply::Parameters(ps) => accepted = ps,
+                other => return self.error(&reply_error(&other)),
+            }
+        }
+        if let Some(q) = quality {
+            self.quality.store(q, Ordering::Relaxed);
+            accepted.push(("camera_quality".into(), json!(q)));
+        }
+        self.send(protocol::parameter_values(&accepted, v.get("id")));
+        let others: Vec<(String, Value)> = accepted
+            .into_iter()
+            .filter(|(n, _)| n != "camera_quality")
+            .collect();
+        if !others.is_empty() {
+            self.hub.broadcast_parameters(&others);
+        }
+    }
+
+    async fn on_binary(&mut self, b: &[u8]) {
+        match protocol::parse_client_binary(b) {
+            Err(e) => self.error(&e),
+            Ok(ClientBinary::Message(ch, _)) => {
+                if !self.client_channels.contains(&u64::from(ch)) {
+                    self.error(&format!(
+                        "ClientMessageData on channel {ch}, which this client has not advertised"
+                    ));
+                }
+            }
+            Ok(ClientBinary::ServiceCall(sid, cid, enc, payload)) => {
+                let fail = |m: &str| {
+                    let _ = self
+                        .shared
+                        .ctrl
+                        .try_send(WsMsg::text(protocol::service_failure(sid, cid, m)));
+                };
+                let Some(name) = protocol::service_name(sid) else {
+                    return fail(&format!("unknown service id {sid}"));
+                };
+                if enc != "json" {
+                    return fail(&format!(
+                        "{name}: request encoding must be json, got {enc:?}"
+                    ));
+                }
+                let req: Value = if payload.iter().all(u8::is_ascii_whitespace) {
+                    json!({})
+                } else {
+                    match serde_json::from_slice(payload) {
+                        Ok(v) => v,
+                        Err(e) => return fail(&format!("{name}: malformed JSON request: {e}")),
+                    }
+                };
+                let reply = self
+                    .hub
+                    .handle
+                    .ask(self.shared.id, Op::Service(name.to_owned(), req))
+                    .await;
+                match reply {
+                    Reply::Service(Ok(resp)) => {
+                        let _ = self
+                            .shared
+                            .ctrl
+                            .try_send(WsMsg::Binary(protocol::service_response(sid, cid, &resp)));
+                    }
+                    Reply::Service(Err(m)) => fail(&m),
+                    other => fail(&reply_error(&other)),
+                }
+            }
+        }
+    }
+}
+
+fn string_list(v: Option<&Value>) -> Vec<String> {
+    v.and_then(Value::as_array)
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| s.as_str().map(str::to_owned))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn reply_error(r: &Reply) -> String {
+    match r {
+        Reply::Error(e) => e.clone(),
+        Reply::Service(Err(e)) => e.clone(),
+        other => format!("unexpected reply {other:?}"),
+    }
+}
+
+/// Per-client link statistics and camera adaptation state.
+struct LinkStats {
+    window_start: Instant,
+    bytes: u64,
+    images: u32,
+    image_drops_seen: u64,
+    quality: u8,
+    sent_bytes_per_s: f64,
+    camera_fps: f64,
+}
+
+async fn write_loop(
+    hub: Arc<Hub>,
+    shared: Arc<ClientShared>,
+    mut tx: futures_util::stream::SplitSink<WebSocket, WsMsg>,
+    mut ctrl: mpsc::Receiver<WsMsg>,
+    ceiling: Arc<AtomicU8>,
+    name: String,
+) {
+    let mut stats = LinkStats {
+        window_start: Instant::now(),
+        bytes: 0,
+        images: 0,
+        image_drops_seen: 0,
+        quality: ceiling.load(Ordering::Relaxed),
+        sent_bytes_per_s: 0.0,
+        camera_fps: 0.0,
+    };
+    let mut last_time_sent = 0_u64;
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        // Control frames (replies, status) always go first.
+        while let Ok(m) = ctrl.try_recv() {
+            let is_close = matches!(m, WsMsg::Close(_));
+            if tx.send(m).await.is_err() || is_close {
+                return;
+            }
+        }
+        if shared.closed.load(Ordering::SeqCst) {
+            let _ = tx.close().await;
+            return;
+        }
+        if let Some((sub, msg)) = shared.take_next() {
+            if msg.log_time_ns >= last_time_sent + 100_000_000 {
+                last_time_sent = msg.log_time_ns;
+                if tx
+                    .send(WsMsg::Binary(protocol::time(msg.log_time_ns)))
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+            }
+            let frame = encode_for_client(&hub, &msg, sub, &mut stats, &ceiling);
+            stats.bytes += frame.len() as u64;
+            if tx.send(WsMsg::Binary(frame)).await.is_err() {
+                return;
+            }
+            if stats.window_start.elapsed() >= Duration::from_secs(1) {
+                adapt(&hub, &shared, &mut stats, &ceiling);
+            }
+            continue;
+        }
+        tokio::select! {
+            () = shared.notify.notified() => {}
+            m = ctrl.recv() => match m {
+                None => return,
+                Some(m) => {
+                    let is_close = matches!(m, WsMsg::Close(_));
+                    if tx.send(m).await.is_err() || is_close {
+                        return;
+                    }
+                }
+            },
+            _ = tick.tick() => {
+                adapt(&hub, &shared, &mut stats, &ceiling);
+                let subscribed = shared.subs.lock().ok()
+                    .and_then(|s| s.get(&hub.link_channel).copied());
+                if let Some(sub) = subscribed {
+                    let v = link_json(&hub, &shared, &stats, &name);
+                    let t = hub.latest_time_ns.load(Ordering::Relaxed);
+                    let data = protocol::message_data(sub, t, v.to_string().as_bytes());
+                    if tx.send(WsMsg::Binary(data)).await.is_err() {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn encode_for_client(
+    hub: &Hub,
+    msg: &Message,
+    sub: u32,
+    stats: &mut LinkStats,
+    ceiling: &AtomicU8,
+) -> bytes::Bytes {
+    let is_image = hub
+        .registry
+        .get(msg.channel)
+        .is_some_and(|c| c.priority == Priority::Image);
+    if is_image {
+        stats.images += 1;
+    }
+    match &msg.variants {
+        Some(v) => {
+            let q = stats.quality.min(ceiling.load(Ordering::Relaxed));
+            protocol::message_data(sub, msg.log_time_ns, &v.at_quality(q))
+        }
+        None => protocol::message_data(sub, msg.log_time_ns, &msg.data),
+    }
+}
+
+/// Once a second: measure the link and adapt the camera quality. Images overwritten before
+/// they could be sent mean the link is full: lower the quality (the frame rate already drops
+/// with the overwritten slots); a clean second lets it climb back to the ceiling.
+fn adapt(hub: &Hub, shared: &ClientShared, stats: &mut LinkStats, ceiling: &AtomicU8) {
+    let secs = stats.window_start.elapsed().as_secs_f64().max(1e-3);
+    stats.sent_bytes_per_s = stats.bytes as f64 / secs;
+    stats.camera_fps = f64::from(stats.images) / secs;
+    let image_drops: u64 = shared
+        .dropped_by_channel()
+        .iter()
+        .filter(|(ch, _)| {
+            hub.registry
+                .get(**ch)
+                .is_some_and(|c| c.priority == Priority::Image)
+        })
+        .map(|(_, n)| n)
+        .sum();
+    let new_drops = image_drops.saturating_sub(stats.image_drops_seen);
+    stats.image_drops_seen = image_drops;
+    let top = ceiling.load(Ordering::Relaxed);
+    stats.quality = if new_drops > 0 {
+        stats.quality.saturating_sub(15).max(10)
+    } else {
+        stats.quality.saturating_add(5).min(top)
+    };
+    stats.window_start = Instant::now();
+    stats.bytes = 0;
+    stats.images = 0;
+}
+
+fn link_json(hub: &Hub, shared: &ClientShared, stats: &LinkStats, name: &str) -> Value {
+    let dropped: serde_json::Map<String, Value> = shared
+        .dropped_by_channel()
+        .into_iter()
+        .filter_map(|(ch, n)| hub.registry.get(ch).map(|c| (c.topic.clone(), json!(n))))
+        .collect();
+    json!({"you": name, "client_id": shared.id, "sent_bytes_per_s": stats.sent_bytes_per_s,
+           "dropped": dropped, "camera_quality": stats.quality, "camera_fps": stats.camera_fps})
+}

@@ -1,0 +1,103 @@
+//! Sources: where sensor data comes from (the simulator now; replay and a live robot later),
+//! behind one [`Source`] trait that the pipeline steps on the source's own clock.
+
+pub mod sim;
+
+use nav::geo::{Datum, LatLonAlt};
+use nav::map::BevMap;
+use nav::model::{Command, Pose2};
+
+/// One RGB-D frame with its calibration.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Sim time of the exposure.
+    pub t_ns: u64,
+    /// Width and height in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// RGB8, row-major.
+    pub rgb: Vec<u8>,
+    /// z-depth in metres, 0 where invalid.
+    pub depth_m: Vec<f32>,
+    /// Intrinsics `[fx, fy, cx, cy]` in pixels.
+    pub intrinsics: [f64; 4],
+    /// Camera (optical) pose in the body frame: translation (m) and rotation quaternion
+    /// `[x, y, z, w]`.
+    pub base_from_camera: ([f64; 3], [f64; 4]),
+}
+
+/// What the sim knows and the robot does not.
+#[derive(Debug, Clone)]
+pub struct Truth {
+    /// Sim time.
+    pub t_ns: u64,
+    /// True pose in the world frame (ENU about the datum).
+    pub pose: Pose2,
+    /// True traction under the robot.
+    pub mu: f64,
+    /// True angular traction under the robot.
+    pub nu: f64,
+    /// Collisions so far.
+    pub collisions: u32,
+    /// The compass offset the IMU carries.
+    pub dtheta_rad: f64,
+    /// True speed over ground.
+    pub speed_mps: f64,
+}
+
+/// One piece of sensor data, in sim time.
+#[derive(Debug, Clone)]
+pub enum Sensor {
+    /// A GNSS fix with its ENU covariance (3×3 row-major, m²).
+    Gnss {
+        /// Sim time.
+        t_ns: u64,
+        /// The fix.
+        fix: LatLonAlt,
+        /// ENU covariance.
+        covariance_m2: [f64; 9],
+    },
+    /// IMU attitude; the yaw carries the compass offset.
+    Imu {
+        /// Sim time.
+        t_ns: u64,
+        /// Roll.
+        roll_rad: f64,
+        /// Pitch.
+        pitch_rad: f64,
+        /// Yaw (ENU, from east, counter-clockwise).
+        yaw_rad: f64,
+    },
+    /// The command actually applied to the wheels.
+    Applied {
+        /// Sim time.
+        t_ns: u64,
+        /// The command.
+        command: Command,
+    },
+    /// An RGB-D frame.
+    Camera(Box<Frame>),
+    /// Ground truth (sim only).
+    Truth(Truth),
+}
+
+/// A stepped source of sensor data.
+pub trait Source: Send {
+    /// Scenario name.
+    fn scenario(&self) -> &str;
+    /// Robot profile.
+    fn robot(&self) -> &str;
+    /// The GNSS datum of the world frame.
+    fn datum(&self) -> Datum;
+    /// The scenario's waypoints, if it ships some.
+    fn default_waypoints(&self) -> Vec<LatLonAlt>;
+    /// Current source time.
+    fn now_ns(&self) -> u64;
+    /// Advances by `dt_ns` with `command` applied and returns the data produced meanwhile.
+    fn step(&mut self, command: Command, dt_ns: u64) -> Vec<Sensor>;
+    /// The true μ/ν map around `pose`, on `ego`'s grid with heading `pose.yaw_rad` (sim only).
+    fn truth_map(&self, pose: Pose2, ego: &nav::map::BevGrid) -> Option<BevMap>;
+    /// A short description of what produces the data (shown in diagnostics).
+    fn describe(&self) -> String;
+}
