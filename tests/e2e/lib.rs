@@ -1,1 +1,345 @@
-//! Helpers for the end-to-end tests.
+//! Helpers for the end-to-end tests: start the real `wayfaster` binary on a random loopback
+//! port, and talk to it as a Foxglove WebSocket client.
+
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+/// The `wayfaster` binary: `WAYFASTER_BIN`, else `target/<profile>/wayfaster` next to this
+/// test's own executable, built first with cargo if it is missing.
+pub fn binary() -> anyhow::Result<PathBuf> {
+    if let Some(p) = std::env::var_os("WAYFASTER_BIN") {
+        return Ok(PathBuf::from(p));
+    }
+    let exe = std::env::current_exe()?;
+    let profile_dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .context("locating the target folder")?;
+    let bin = profile_dir.join("wayfaster");
+    let status = Command::new(env!("CARGO"))
+        .args(["build", "-p", "server", "--bin", "wayfaster"])
+        .env(
+            "CARGO_TARGET_DIR",
+            profile_dir.parent().unwrap_or(profile_dir),
+        )
+        .status()
+        .context("running cargo build for the wayfaster binary")?;
+    if !status.success() {
+        bail!("cargo build -p server failed");
+    }
+    Ok(bin)
+}
+
+/// A running server; killed on drop.
+#[derive(Debug)]
+pub struct Server {
+    child: Child,
+    /// `127.0.0.1:PORT`.
+    pub addr: String,
+    /// The access token.
+    pub token: String,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Server {
+    /// Starts `wayfaster run` on port 0 with these extra arguments and waits for its address.
+    pub fn start(extra: &[&str]) -> anyhow::Result<Self> {
+        let token = format!("e2e-{}", std::process::id());
+        let mut child = Command::new(binary()?)
+            .args(["run", "--bind", "127.0.0.1:0", "--token", &token])
+            .args(extra)
+            .env("WAYFASTER_WEB_DIR", "/nonexistent")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .context("starting wayfaster run")?;
+        let stdout = child.stdout.take().context("no stdout")?;
+        let mut lines = BufReader::new(stdout).lines();
+        let mut addr = None;
+        for line in lines.by_ref() {
+            let line = line?;
+            if let Some(a) = line.strip_prefix("listening on ") {
+                addr = Some(a.trim().to_owned());
+                break;
+            }
+        }
+        // Keep draining stdout so the server never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines {});
+        let addr = addr.context("the server never said where it listens")?;
+        Ok(Self { child, addr, token })
+    }
+}
+
+/// A Foxglove WebSocket client.
+#[allow(missing_debug_implementations)] // The stream type has no Debug.
+pub struct Client {
+    ws: tokio_tungstenite::WebSocketStream<
+        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+    >,
+    /// Channel id → topic.
+    pub topics: HashMap<u64, String>,
+    /// Subscription id → topic.
+    pub subs: HashMap<u32, String>,
+    /// The latest JSON message per topic.
+    pub latest: HashMap<String, Value>,
+    /// Messages received per topic.
+    pub counts: HashMap<String, u64>,
+    /// Service name → id.
+    pub services: HashMap<String, u32>,
+    /// Status messages received.
+    pub statuses: Vec<Value>,
+    /// Latest Time (sim ns).
+    pub time_ns: u64,
+    /// The subprotocol the server chose.
+    pub protocol: Option<String>,
+    next_call: u32,
+}
+
+/// What one received frame was.
+#[derive(Debug)]
+pub enum Got {
+    /// A JSON text op.
+    Text(Value),
+    /// A message on a topic.
+    Data(String),
+    /// A service response (call id, JSON).
+    Response(u32, Value),
+    /// Time or other binary.
+    Other,
+    /// The connection closed (code, reason).
+    Closed(Option<(u16, String)>),
+}
+
+impl Client {
+    /// Connects with the Foxglove subprotocol; `token` goes in the query.
+    pub async fn connect(addr: &str, token: Option<&str>, name: &str) -> anyhow::Result<Self> {
+        let url = match token {
+            Some(t) => format!("ws://{addr}/ws?token={t}&name={name}"),
+            None => format!("ws://{addr}/ws?name={name}"),
+        };
+        let mut req = url.into_client_request()?;
+        req.headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.websocket.v1".parse()?);
+        let (ws, resp) = tokio_tungstenite::connect_async(req).await?;
+        let protocol = resp
+            .headers()
+            .get("sec-websocket-protocol")
+            .and_then(|h| h.to_str().ok())
+            .map(str::to_owned);
+        let mut c = Self {
+            ws,
+            topics: HashMap::new(),
+            subs: HashMap::new(),
+            latest: HashMap::new(),
+            counts: HashMap::new(),
+            services: HashMap::new(),
+            statuses: Vec::new(),
+            time_ns: 0,
+            protocol,
+            next_call: 1,
+        };
+        // serverInfo, advertise, advertiseServices.
+        while c.topics.is_empty() || c.services.is_empty() {
+            c.recv().await?;
+        }
+        Ok(c)
+    }
+
+    /// Receives and digests one frame.
+    pub async fn recv(&mut self) -> anyhow::Result<Got> {
+        let m = tokio::time::timeout(Duration::from_secs(20), self.ws.next())
+            .await
+            .context("no frame from the server for 20 s")?;
+        let m = match m {
+            None => return Ok(Got::Closed(None)),
+            Some(Err(e)) => return Err(e.into()),
+            Some(Ok(m)) => m,
+        };
+        Ok(match m {
+            Message::Text(t) => {
+                let v: Value = serde_json::from_str(t.as_str())?;
+                match v["op"].as_str() {
+                    Some("advertise") => {
+                        for ch in v["channels"].as_array().into_iter().flatten() {
+                            let id = ch["id"].as_u64().unwrap_or(u64::MAX);
+                            self.topics
+                                .insert(id, ch["topic"].as_str().unwrap_or("").to_owned());
+                        }
+                    }
+                    Some("advertiseServices") => {
+                        for s in v["services"].as_array().into_iter().flatten() {
+                            self.services.insert(
+                                s["name"].as_str().unwrap_or("").to_owned(),
+                                s["id"].as_u64().unwrap_or(0) as u32,
+                            );
+                        }
+                    }
+                    Some("status") => self.statuses.push(v.clone()),
+                    _ => {}
+                }
+                Got::Text(v)
+            }
+            Message::Binary(b) => match b.first() {
+                Some(1) if b.len() >= 13 => {
+                    let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]);
+                    let topic = self.subs.get(&sub).cloned().unwrap_or_default();
+                    *self.counts.entry(topic.clone()).or_default() += 1;
+                    if let Ok(v) = serde_json::from_slice::<Value>(&b[13..]) {
+                        self.latest.insert(topic.clone(), v);
+                    }
+                    Got::Data(topic)
+                }
+                Some(2) if b.len() >= 9 => {
+                    let mut t = [0_u8; 8];
+                    t.copy_from_slice(&b[1..9]);
+                    self.time_ns = u64::from_le_bytes(t);
+                    Got::Other
+                }
+                Some(3) if b.len() >= 13 => {
+                    let call = u32::from_le_bytes([b[5], b[6], b[7], b[8]]);
+                    let n = u32::from_le_bytes([b[9], b[10], b[11], b[12]]) as usize;
+                    let v = serde_json::from_slice(&b[13 + n..]).unwrap_or(Value::Null);
+                    Got::Response(call, v)
+                }
+                _ => Got::Other,
+            },
+            Message::Close(f) => Got::Closed(f.map(|f| (u16::from(f.code), f.reason.to_string()))),
+            _ => Got::Other,
+        })
+    }
+
+    /// Sends a JSON op.
+    pub async fn send_json(&mut self, v: &Value) -> anyhow::Result<()> {
+        self.ws.send(Message::text(v.to_string())).await?;
+        Ok(())
+    }
+
+    /// Sends raw text.
+    pub async fn send_text(&mut self, t: &str) -> anyhow::Result<()> {
+        self.ws.send(Message::text(t.to_owned())).await?;
+        Ok(())
+    }
+
+    /// Sends a binary frame.
+    pub async fn send_binary(&mut self, b: Vec<u8>) -> anyhow::Result<()> {
+        self.ws.send(Message::binary(b)).await?;
+        Ok(())
+    }
+
+    /// Subscribes to every advertised channel.
+    pub async fn subscribe_all(&mut self) -> anyhow::Result<()> {
+        let mut subs = Vec::new();
+        let mut ids: Vec<_> = self.topics.iter().map(|(k, v)| (*k, v.clone())).collect();
+        ids.sort();
+        for (i, (ch, topic)) in ids.into_iter().enumerate() {
+            let sub = i as u32 + 100;
+            self.subs.insert(sub, topic);
+            subs.push(json!({"id": sub, "channelId": ch}));
+        }
+        self.send_json(&json!({"op": "subscribe", "subscriptions": subs}))
+            .await
+    }
+
+    /// Subscribes to the named topics only.
+    pub async fn subscribe(&mut self, topics: &[&str]) -> anyhow::Result<()> {
+        let mut subs = Vec::new();
+        for (ch, topic) in self.topics.clone() {
+            if topics.contains(&topic.as_str()) {
+                let sub = ch as u32 + 1000;
+                self.subs.insert(sub, topic);
+                subs.push(json!({"id": sub, "channelId": ch}));
+            }
+        }
+        self.send_json(&json!({"op": "subscribe", "subscriptions": subs}))
+            .await
+    }
+
+    /// Calls a service and waits for its response: `Ok(json)` or `Err(failure message)`.
+    pub async fn call(
+        &mut self,
+        service: &str,
+        req: &Value,
+    ) -> anyhow::Result<Result<Value, String>> {
+        let sid = *self
+            .services
+            .get(service)
+            .with_context(|| format!("service {service} not advertised"))?;
+        let call = self.next_call;
+        self.next_call += 1;
+        let mut f = vec![2_u8];
+        f.extend(sid.to_le_bytes());
+        f.extend(call.to_le_bytes());
+        f.extend(4_u32.to_le_bytes());
+        f.extend(b"json");
+        f.extend(req.to_string().as_bytes());
+        self.send_binary(f).await?;
+        loop {
+            match self.recv().await? {
+                Got::Response(c, v) if c == call => return Ok(Ok(v)),
+                Got::Text(v)
+                    if v["op"] == "serviceCallFailure"
+                        && v["callId"].as_u64() == Some(call.into()) =>
+                {
+                    return Ok(Err(v["message"].as_str().unwrap_or("").to_owned()));
+                }
+                Got::Closed(c) => bail!("closed while waiting for {service}: {c:?}"),
+                _ => {}
+            }
+        }
+    }
+
+    /// Waits for the next `status` op (skipping data), up to `frames` frames.
+    pub async fn next_status(&mut self, frames: usize) -> anyhow::Result<Value> {
+        let seen = self.statuses.len();
+        for _ in 0..frames {
+            self.recv().await?;
+            if self.statuses.len() > seen {
+                return Ok(self.statuses[seen].clone());
+            }
+        }
+        bail!("no status within {frames} frames")
+    }
+
+    /// Sends a ping and waits for the pong: the connection is still usable.
+    pub async fn ping(&mut self) -> anyhow::Result<()> {
+        self.send_json(&json!({"op": "ping", "t": 42})).await?;
+        for _ in 0..10_000 {
+            if let Got::Text(v) = self.recv().await?
+                && v["op"] == "pong"
+            {
+                return Ok(());
+            }
+        }
+        bail!("no pong")
+    }
+
+    /// Closes the connection.
+    pub async fn close(mut self) {
+        let _ = self.ws.close(None).await;
+    }
+}
+
+/// Latitude/longitude of a point `east_m`, `north_m` from a datum (local flat-earth, fine for
+/// tens of metres).
+pub fn offset(lat_deg: f64, lon_deg: f64, east_m: f64, north_m: f64) -> (f64, f64) {
+    let m_per_deg = 111_320.0;
+    (
+        lat_deg + north_m / m_per_deg,
+        lon_deg + east_m / (m_per_deg * lat_deg.to_radians().cos()),
+    )
+}
