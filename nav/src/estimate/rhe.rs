@@ -1,0 +1,758 @@
+//! The streaming receding-horizon estimator: buffers GNSS, IMU heading and commands, and on
+//! each `update` solves eq. (2) over the last N steps, warm-started from the previous solution.
+
+use std::collections::VecDeque;
+use std::f64::consts::PI;
+
+use super::EstimateError;
+use super::problem::{DTH, GnssTerm, Horizon, MU, NU, NZ, PX, PY, TH, YawTerm};
+use super::solver::{Bounds, SolveStatus, SolverSettings, Workspace, solve, spd_inverse};
+use crate::geo::{Datum, Enu, LatLonAlt};
+use crate::model::{Command, Pose2, Traction, step, wrap_angle};
+
+/// Settings of the estimator. The defaults are the paper's horizon (N = 20 at 0.1 s) and
+/// weights that suit a GNSS receiver of a few centimetres and a consumer IMU.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct RheConfig {
+    /// Horizon length N in steps.
+    pub horizon_steps: usize,
+    /// Step Δt in seconds.
+    pub dt_s: f64,
+    /// Fixes whose reported accuracy is worse than this are ignored.
+    pub max_gnss_accuracy_m: f64,
+    /// Added in quadrature to every fix's standard deviation, so no fix gets infinite weight.
+    pub min_gnss_std_m: f64,
+    /// Standard deviation of an IMU heading reading.
+    pub yaw_std_rad: f64,
+    /// Arrival cost P_x: standard deviations of the shifted previous start state.
+    pub arrival_position_std_m: f64,
+    pub arrival_yaw_std_rad: f64,
+    /// Parameter prior P_m: how far μ, ν and Δθ may move from the previous estimate per update.
+    pub prior_mu_std: f64,
+    pub prior_nu_std: f64,
+    pub prior_compass_std_rad: f64,
+    /// The starting parameters, and the looser arrival and compass prior of the first solves.
+    pub initial_traction: Traction,
+    pub initial_compass_offset_rad: f64,
+    pub initial_position_std_m: f64,
+    pub initial_yaw_std_rad: f64,
+    pub initial_compass_std_rad: f64,
+    /// The GNSS antenna in the body frame (x forward, y left), metres.
+    pub lever_arm_m: [f64; 2],
+    /// μ and Δθ are estimated only when the commanded path over the horizon is at least this
+    /// long (and enough fixes are in it); otherwise they keep their prior, so a robot at a
+    /// standstill does not drift its labels.
+    pub min_distance_m: f64,
+    /// ν is estimated only when the commanded turn over the horizon is at least this.
+    pub min_turn_rad: f64,
+    /// The fewest GNSS fixes in a horizon for μ and Δθ to be estimated.
+    pub min_fixes: usize,
+    pub max_iterations: usize,
+    pub gradient_tolerance: f64,
+    /// After this long without a good solve the estimator starts over from the next fix.
+    pub max_dead_reckoning_s: f64,
+}
+
+impl Default for RheConfig {
+    fn default() -> Self {
+        Self {
+            horizon_steps: 20,
+            dt_s: 0.1,
+            max_gnss_accuracy_m: 10.0,
+            min_gnss_std_m: 0.005,
+            yaw_std_rad: 0.02,
+            arrival_position_std_m: 0.05,
+            arrival_yaw_std_rad: 0.02,
+            prior_mu_std: 0.02,
+            prior_nu_std: 0.02,
+            prior_compass_std_rad: 0.005,
+            initial_traction: Traction::FULL,
+            initial_compass_offset_rad: 0.0,
+            initial_position_std_m: 5.0,
+            initial_yaw_std_rad: PI,
+            initial_compass_std_rad: PI,
+            lever_arm_m: [0.0, 0.0],
+            min_distance_m: 0.5,
+            min_turn_rad: 0.05,
+            min_fixes: 10,
+            max_iterations: 60,
+            gradient_tolerance: 1e-6,
+            max_dead_reckoning_s: 10.0,
+        }
+    }
+}
+
+impl RheConfig {
+    /// Checks that every setting is finite and in range.
+    pub fn validate(&self) -> Result<(), EstimateError> {
+        let bad = |what: &str| {
+            Err(EstimateError::BadConfig {
+                what: what.to_string(),
+            })
+        };
+        if self.horizon_steps == 0 || self.horizon_steps > 1000 {
+            return bad(&format!(
+                "horizon_steps {} is outside 1..=1000",
+                self.horizon_steps
+            ));
+        }
+        if !(self.dt_s > 0.0 && self.dt_s <= 10.0) {
+            return bad(&format!("dt_s {} is outside (0, 10]", self.dt_s));
+        }
+        let positive = [
+            ("max_gnss_accuracy_m", self.max_gnss_accuracy_m),
+            ("yaw_std_rad", self.yaw_std_rad),
+            ("arrival_position_std_m", self.arrival_position_std_m),
+            ("arrival_yaw_std_rad", self.arrival_yaw_std_rad),
+            ("prior_mu_std", self.prior_mu_std),
+            ("prior_nu_std", self.prior_nu_std),
+            ("prior_compass_std_rad", self.prior_compass_std_rad),
+            ("initial_position_std_m", self.initial_position_std_m),
+            ("initial_yaw_std_rad", self.initial_yaw_std_rad),
+            ("initial_compass_std_rad", self.initial_compass_std_rad),
+            ("max_dead_reckoning_s", self.max_dead_reckoning_s),
+        ];
+        for (what, v) in positive {
+            if !(v > 0.0 && v.is_finite()) {
+                return bad(&format!("{what} {v} must be positive and finite"));
+            }
+        }
+        let non_negative = [
+            ("min_gnss_std_m", self.min_gnss_std_m),
+            ("min_distance_m", self.min_distance_m),
+            ("min_turn_rad", self.min_turn_rad),
+            ("gradient_tolerance", self.gradient_tolerance),
+        ];
+        for (what, v) in non_negative {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(&format!("{what} {v} must be non-negative and finite"));
+            }
+        }
+        if !self.lever_arm_m.iter().all(|v| v.is_finite()) {
+            return bad("lever_arm_m must be finite");
+        }
+        let Traction { mu, nu } = self.initial_traction;
+        if !((0.0..=1.0).contains(&mu) && (0.0..=1.0).contains(&nu)) {
+            return bad(&format!(
+                "initial traction μ={mu}, ν={nu} is outside [0, 1]"
+            ));
+        }
+        if !self.initial_compass_offset_rad.is_finite() {
+            return bad("initial_compass_offset_rad must be finite");
+        }
+        if self.max_iterations == 0 {
+            return bad("max_iterations must be at least 1");
+        }
+        Ok(())
+    }
+
+    fn dt_ns(&self) -> i64 {
+        (self.dt_s * 1e9).round() as i64
+    }
+}
+
+/// How much to trust one estimate: standard deviations from the Gauss–Newton covariance
+/// `(JᵀJ)⁻¹` at the solution, the measurements used, and which parameters were observable.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct RheQuality {
+    pub std_east_m: f64,
+    pub std_north_m: f64,
+    pub std_yaw_rad: f64,
+    pub std_mu: f64,
+    pub std_nu: f64,
+    pub std_compass_offset_rad: f64,
+    /// GNSS fixes and heading readings in this horizon.
+    pub gnss_used: usize,
+    pub yaw_used: usize,
+    /// Whether μ, ν and Δθ were estimated this update (false: held at their prior).
+    pub mu_observable: bool,
+    pub nu_observable: bool,
+    pub compass_observable: bool,
+}
+
+/// One estimate, for the end of the horizon (the update time).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RheEstimate {
+    pub t_ns: u64,
+    /// `world_from_body` in ENU about the datum, heading wrapped to [−π, π).
+    pub pose: Pose2,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub traction: Traction,
+    /// Δθ, true heading minus IMU heading, wrapped to [−π, π).
+    pub compass_offset_rad: f64,
+    pub quality: RheQuality,
+    pub iterations: usize,
+    /// The cost of eq. (2) at the solution.
+    pub cost: f64,
+    pub projected_gradient_norm: f64,
+    pub status: Option<SolveStatus>,
+    /// False when there was no solve to trust: not yet initialised, or the solve failed and
+    /// this is the last good estimate dead-reckoned to now.
+    pub ok: bool,
+    pub reason: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Fix {
+    t_ns: i64,
+    enu_m: [f64; 2],
+    whiten: [[f64; 2]; 2],
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Solution {
+    t0_ns: i64,
+    x0: Pose2,
+    m: [f64; 3],
+    /// The first solve after (re)initialisation uses the looser initial arrival cost.
+    fresh: bool,
+}
+
+/// The streaming estimator. Push measurements as they come (each stream in time order), and
+/// call [`Rhe::update`] at the horizon rate (10 Hz by default).
+#[derive(Debug)]
+pub struct Rhe {
+    config: RheConfig,
+    datum: Datum,
+    fixes: VecDeque<Fix>,
+    yaws: VecDeque<(i64, f64)>,
+    commands: VecDeque<(i64, Command)>,
+    last_fix_ns: Option<i64>,
+    last_yaw_ns: Option<i64>,
+    last_command_ns: Option<i64>,
+    last_update_ns: Option<i64>,
+    solution: Option<Solution>,
+    last_good_ns: i64,
+    compass_observed: bool,
+    horizon: Horizon,
+    workspace: Workspace<NZ>,
+}
+
+fn to_i64(t_ns: u64) -> Result<i64, EstimateError> {
+    i64::try_from(t_ns).map_err(|_| EstimateError::TimeTooLarge { t_ns })
+}
+
+fn finite(what: &'static str, t_ns: u64, value: f64) -> Result<(), EstimateError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(EstimateError::NonFinite { what, t_ns, value })
+    }
+}
+
+fn check_order(
+    what: &'static str,
+    t_ns: u64,
+    t: i64,
+    prev: Option<i64>,
+) -> Result<(), EstimateError> {
+    match prev {
+        Some(p) if t < p => Err(EstimateError::TimeBackwards {
+            what,
+            t_ns,
+            prev_ns: p as u64,
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// The time average of the zero-order-held command signal over `[a, b)`; before the first
+/// command the robot is taken to be stopped.
+fn average_command(commands: &VecDeque<(i64, Command)>, a: i64, b: i64) -> Command {
+    let i = commands.partition_point(|c| c.0 <= a);
+    let mut current = if i == 0 {
+        Command::STOP
+    } else {
+        commands[i - 1].1
+    };
+    if b <= a {
+        return current;
+    }
+    let (mut t, mut v, mut w) = (a, 0.0, 0.0);
+    for &(tc, c) in commands.range(i..) {
+        if tc >= b {
+            break;
+        }
+        let span = (tc - t) as f64;
+        v += current.v_mps * span;
+        w += current.omega_radps * span;
+        current = c;
+        t = tc;
+    }
+    let span = (b - t) as f64;
+    v += current.v_mps * span;
+    w += current.omega_radps * span;
+    let total = (b - a) as f64;
+    Command {
+        v_mps: v / total,
+        omega_radps: w / total,
+    }
+}
+
+impl Rhe {
+    /// A new estimator about `datum` (the ENU origin of the world frame).
+    pub fn new(config: RheConfig, datum: Datum) -> Result<Self, EstimateError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            datum,
+            fixes: VecDeque::new(),
+            yaws: VecDeque::new(),
+            commands: VecDeque::new(),
+            last_fix_ns: None,
+            last_yaw_ns: None,
+            last_command_ns: None,
+            last_update_ns: None,
+            solution: None,
+            last_good_ns: 0,
+            compass_observed: false,
+            horizon: Horizon::default(),
+            workspace: Workspace::default(),
+        })
+    }
+
+    pub fn config(&self) -> &RheConfig {
+        &self.config
+    }
+
+    pub fn datum(&self) -> &Datum {
+        &self.datum
+    }
+
+    /// Adds a GNSS fix. `accuracy_m` is the receiver's horizontal standard deviation; the
+    /// optional `covariance_m2` is the ENU (east, north) covariance, which then sets the weight.
+    /// Returns whether the fix was kept (false: its accuracy is worse than the threshold).
+    pub fn push_gnss(
+        &mut self,
+        t_ns: u64,
+        lat_deg: f64,
+        lon_deg: f64,
+        accuracy_m: f64,
+        covariance_m2: Option<[[f64; 2]; 2]>,
+    ) -> Result<bool, EstimateError> {
+        let t = to_i64(t_ns)?;
+        finite("GNSS latitude", t_ns, lat_deg)?;
+        finite("GNSS longitude", t_ns, lon_deg)?;
+        finite("GNSS accuracy", t_ns, accuracy_m)?;
+        if accuracy_m <= 0.0 {
+            return Err(EstimateError::BadAccuracy { t_ns, accuracy_m });
+        }
+        check_order("GNSS fix", t_ns, t, self.last_fix_ns)?;
+        let min2 = self.config.min_gnss_std_m.powi(2);
+        let cov = match covariance_m2 {
+            Some(c) => {
+                for row in c {
+                    for v in row {
+                        finite("GNSS covariance", t_ns, v)?;
+                    }
+                }
+                let off = 0.5 * (c[0][1] + c[1][0]);
+                if !(c[0][0] > 0.0 && c[1][1] > 0.0 && c[0][0] * c[1][1] - off * off > 0.0) {
+                    return Err(EstimateError::BadCovariance {
+                        t_ns,
+                        c00: c[0][0],
+                        c01: c[0][1],
+                        c10: c[1][0],
+                        c11: c[1][1],
+                    });
+                }
+                [[c[0][0] + min2, off], [off, c[1][1] + min2]]
+            }
+            None => {
+                let v = accuracy_m * accuracy_m + min2;
+                [[v, 0.0], [0.0, v]]
+            }
+        };
+        let p = LatLonAlt::new(lat_deg, lon_deg, self.datum.origin().alt_m)
+            .map_err(|source| EstimateError::Geo { t_ns, source })?;
+        let enu = self
+            .datum
+            .to_enu(p)
+            .map_err(|source| EstimateError::Geo { t_ns, source })?;
+        self.last_fix_ns = Some(t);
+        if accuracy_m > self.config.max_gnss_accuracy_m {
+            return Ok(false);
+        }
+        // Σ = L·Lᵀ with L lower triangular; the whitening matrix is L⁻¹.
+        let l00 = cov[0][0].sqrt();
+        let l10 = cov[0][1] / l00;
+        let l11 = (cov[1][1] - l10 * l10).sqrt();
+        let whiten = [[1.0 / l00, 0.0], [-l10 / (l00 * l11), 1.0 / l11]];
+        self.fixes.push_back(Fix {
+            t_ns: t,
+            enu_m: [enu.east_m, enu.north_m],
+            whiten,
+        });
+        Ok(true)
+    }
+
+    /// Adds an IMU heading reading (counter-clockwise from east, radians, any wrap).
+    pub fn push_yaw(&mut self, t_ns: u64, yaw_rad: f64) -> Result<(), EstimateError> {
+        let t = to_i64(t_ns)?;
+        finite("IMU yaw", t_ns, yaw_rad)?;
+        check_order("IMU yaw", t_ns, t, self.last_yaw_ns)?;
+        self.last_yaw_ns = Some(t);
+        self.yaws.push_back((t, yaw_rad));
+        Ok(())
+    }
+
+    /// Adds the command applied from `t_ns` on (held until the next one).
+    pub fn push_command(&mut self, t_ns: u64, cmd: Command) -> Result<(), EstimateError> {
+        let t = to_i64(t_ns)?;
+        finite("command speed", t_ns, cmd.v_mps)?;
+        finite("command yaw rate", t_ns, cmd.omega_radps)?;
+        check_order("command", t_ns, t, self.last_command_ns)?;
+        self.last_command_ns = Some(t);
+        self.commands.push_back((t, cmd));
+        Ok(())
+    }
+
+    /// Drops what no horizon starting at or after `keep_from` can use.
+    fn prune(&mut self, keep_from: i64) {
+        while self.fixes.front().is_some_and(|f| f.t_ns < keep_from) {
+            self.fixes.pop_front();
+        }
+        while self.yaws.front().is_some_and(|y| y.0 < keep_from) {
+            self.yaws.pop_front();
+        }
+        // Keep the command in effect at `keep_from`.
+        while self.commands.len() >= 2 && self.commands[1].0 <= keep_from {
+            self.commands.pop_front();
+        }
+    }
+
+    /// Dead-reckons a pose from `from_ns` to `to_ns` with the buffered commands.
+    fn propagate(&self, mut pose: Pose2, from_ns: i64, to_ns: i64, m: &[f64; 3]) -> Pose2 {
+        let dt_ns = self.config.dt_ns();
+        let traction = Traction { mu: m[0], nu: m[1] };
+        let mut t = from_ns;
+        while t < to_ns {
+            let next = (t + dt_ns).min(to_ns);
+            let u = average_command(&self.commands, t, next);
+            pose = step(pose, u, traction, (next - t) as f64 * 1e-9);
+            t = next;
+        }
+        pose
+    }
+
+    /// Solves the horizon ending at `t_ns` and returns the estimate for that time.
+    pub fn update(&mut self, t_ns: u64) -> Result<RheEstimate, EstimateError> {
+        let t = to_i64(t_ns)?;
+        check_order("update", t_ns, t, self.last_update_ns)?;
+        self.last_update_ns = Some(t);
+        let n = self.config.horizon_steps;
+        let dt_ns = self.config.dt_ns();
+        let t0 = t - n as i64 * dt_ns;
+
+        if let Some(sol) = self.solution
+            && t - self.last_good_ns > (self.config.max_dead_reckoning_s * 1e9) as i64
+            && !sol.fresh
+        {
+            self.solution = None;
+        }
+        let keep_from = self.solution.map_or(t0, |s| s.t0_ns.min(t0));
+        self.prune(keep_from);
+
+        let sol = match self.solution {
+            Some(s) => s,
+            None => match self.initial_solution(t0) {
+                Some(s) => s,
+                None => return Ok(self.waiting(t_ns)),
+            },
+        };
+        // Warm start: the previous solution shifted to the new horizon start.
+        let arrival = self.propagate(sol.x0, sol.t0_ns, t0, &sol.m);
+        self.fill_horizon(t0, t, arrival, &sol);
+        let cfg = &self.config;
+        let h = &self.horizon;
+        let distance_m: f64 = h.commands.iter().map(|u| u.v_mps.abs() * h.dt_s).sum();
+        let turn_rad: f64 = h
+            .commands
+            .iter()
+            .map(|u| u.omega_radps.abs() * h.dt_s)
+            .sum();
+        let fixes = h.gnss.len();
+        let yaws = h.yaw.len();
+        let mu_free = fixes >= cfg.min_fixes && distance_m >= cfg.min_distance_m;
+        let compass_free = mu_free && sol.m[0] * distance_m >= cfg.min_distance_m && yaws >= 1;
+        let nu_free = turn_rad >= cfg.min_turn_rad && (yaws >= 2 || compass_free);
+
+        let mut bounds = Bounds::<NZ>::free();
+        bounds.lower[MU] = 0.0;
+        bounds.upper[MU] = 1.0;
+        bounds.lower[NU] = 0.0;
+        bounds.upper[NU] = 1.0;
+        bounds.frozen[MU] = !mu_free;
+        bounds.frozen[NU] = !nu_free;
+        bounds.frozen[DTH] = !compass_free;
+        let settings = SolverSettings {
+            max_iterations: cfg.max_iterations,
+            gradient_tolerance: cfg.gradient_tolerance,
+            ..SolverSettings::default()
+        };
+        let z0 = [
+            arrival.x_m,
+            arrival.y_m,
+            arrival.yaw_rad,
+            sol.m[0],
+            sol.m[1],
+            sol.m[2],
+        ];
+        let (mut z, report) = solve(
+            &mut self.horizon,
+            z0,
+            &bounds,
+            &settings,
+            &mut self.workspace,
+        );
+        let finite_z = z.iter().all(|v| v.is_finite());
+        let mut quality = RheQuality {
+            gnss_used: fixes,
+            yaw_used: yaws,
+            mu_observable: mu_free,
+            nu_observable: nu_free,
+            compass_observable: compass_free,
+            ..RheQuality::default()
+        };
+        let (ok, reason) = if report.ok() && finite_z {
+            z[TH] = wrap_angle(z[TH]);
+            z[DTH] = wrap_angle(z[DTH]);
+            self.solution = Some(Solution {
+                t0_ns: t0,
+                x0: Pose2::new(z[PX], z[PY], z[TH]),
+                m: [z[MU], z[NU], z[DTH]],
+                fresh: false,
+            });
+            self.last_good_ns = t;
+            self.compass_observed |= compass_free;
+            (true, None)
+        } else {
+            // Keep the last good estimate, dead-reckoned to now, and say why.
+            z = z0;
+            let why = format!(
+                "solve failed ({:?} after {} iterations, cost {:.3e}); \
+                 dead reckoning from the last good estimate",
+                report.status, report.iterations, report.cost
+            );
+            (false, Some(why))
+        };
+        let (end, g) = self.horizon.end_pose(&z);
+        // Covariance of z is (JᵀJ)⁻¹ = 2·H⁻¹ with H = 2·JᵀJ; that of the end pose is G·Σ·Gᵀ.
+        if let Some(inv) = spd_inverse(&report.hessian).filter(|_| ok) {
+            let cov = |a: &[f64; NZ], b: &[f64; NZ]| -> f64 {
+                let mut s = 0.0;
+                for i in 0..NZ {
+                    for j in 0..NZ {
+                        s += a[i] * 2.0 * inv[i][j] * b[j];
+                    }
+                }
+                s.max(0.0).sqrt()
+            };
+            quality.std_east_m = cov(&g[0], &g[0]);
+            quality.std_north_m = cov(&g[1], &g[1]);
+            quality.std_yaw_rad = cov(&g[2], &g[2]);
+            quality.std_mu = (2.0 * inv[MU][MU]).max(0.0).sqrt();
+            quality.std_nu = (2.0 * inv[NU][NU]).max(0.0).sqrt();
+            quality.std_compass_offset_rad = (2.0 * inv[DTH][DTH]).max(0.0).sqrt();
+        } else {
+            quality.std_east_m = cfg.initial_position_std_m;
+            quality.std_north_m = cfg.initial_position_std_m;
+            quality.std_yaw_rad = cfg.initial_yaw_std_rad;
+            quality.std_mu = cfg.prior_mu_std;
+            quality.std_nu = cfg.prior_nu_std;
+            quality.std_compass_offset_rad = cfg.initial_compass_std_rad;
+        }
+        let pose = Pose2::new(end.x_m, end.y_m, wrap_angle(end.yaw_rad));
+        let mut estimate = RheEstimate {
+            t_ns,
+            pose,
+            lat_deg: self.datum.origin().lat_deg,
+            lon_deg: self.datum.origin().lon_deg,
+            traction: Traction {
+                mu: z[MU],
+                nu: z[NU],
+            },
+            compass_offset_rad: wrap_angle(z[DTH]),
+            quality,
+            iterations: report.iterations,
+            cost: if report.cost.is_finite() {
+                report.cost
+            } else {
+                0.0
+            },
+            projected_gradient_norm: if report.projected_gradient_norm.is_finite() {
+                report.projected_gradient_norm
+            } else {
+                0.0
+            },
+            status: Some(report.status),
+            ok,
+            reason,
+        };
+        let geo = self.datum.to_geodetic(Enu {
+            east_m: pose.x_m,
+            north_m: pose.y_m,
+            up_m: 0.0,
+        });
+        match geo {
+            Ok(g) if pose.is_finite() => {
+                estimate.lat_deg = g.lat_deg;
+                estimate.lon_deg = g.lon_deg;
+            }
+            _ => {
+                estimate.ok = false;
+                estimate.reason = Some("the pose could not be converted to lat/lon".into());
+            }
+        }
+        Ok(estimate)
+    }
+
+    /// The start of the estimate: the newest fix, heading from the newest IMU reading.
+    fn initial_solution(&mut self, t0: i64) -> Option<Solution> {
+        let fix = *self.fixes.back()?;
+        let yaw = self.yaws.back().map_or(0.0, |y| y.1);
+        let cfg = &self.config;
+        let heading = wrap_angle(yaw + cfg.initial_compass_offset_rad);
+        let (s, c) = heading.sin_cos();
+        let [lx, ly] = cfg.lever_arm_m;
+        let sol = Solution {
+            t0_ns: t0,
+            x0: Pose2::new(
+                fix.enu_m[0] - (c * lx - s * ly),
+                fix.enu_m[1] - (s * lx + c * ly),
+                heading,
+            ),
+            m: [
+                cfg.initial_traction.mu,
+                cfg.initial_traction.nu,
+                wrap_angle(cfg.initial_compass_offset_rad),
+            ],
+            fresh: true,
+        };
+        self.solution = Some(sol);
+        self.last_good_ns = fix.t_ns;
+        self.compass_observed = false;
+        Some(sol)
+    }
+
+    /// The estimate before the first fix.
+    fn waiting(&self, t_ns: u64) -> RheEstimate {
+        let cfg = &self.config;
+        RheEstimate {
+            t_ns,
+            pose: Pose2::default(),
+            lat_deg: self.datum.origin().lat_deg,
+            lon_deg: self.datum.origin().lon_deg,
+            traction: cfg.initial_traction,
+            compass_offset_rad: wrap_angle(cfg.initial_compass_offset_rad),
+            quality: RheQuality {
+                std_east_m: cfg.initial_position_std_m,
+                std_north_m: cfg.initial_position_std_m,
+                std_yaw_rad: cfg.initial_yaw_std_rad,
+                std_mu: cfg.prior_mu_std,
+                std_nu: cfg.prior_nu_std,
+                std_compass_offset_rad: cfg.initial_compass_std_rad,
+                ..RheQuality::default()
+            },
+            iterations: 0,
+            cost: 0.0,
+            projected_gradient_norm: 0.0,
+            status: None,
+            ok: false,
+            reason: Some("waiting for the first usable GNSS fix".into()),
+        }
+    }
+
+    /// Builds the horizon `[t0, t]`: step commands, one fix and one heading per knot at most
+    /// (the sample nearest the knot), arrival cost and parameter prior.
+    fn fill_horizon(&mut self, t0: i64, t: i64, arrival: Pose2, sol: &Solution) {
+        let cfg = &self.config;
+        let n = cfg.horizon_steps;
+        let dt_ns = cfg.dt_ns();
+        let h = &mut self.horizon;
+        h.dt_s = dt_ns as f64 * 1e-9;
+        h.commands.clear();
+        for j in 0..n {
+            let a = t0 + j as i64 * dt_ns;
+            h.commands
+                .push(average_command(&self.commands, a, a + dt_ns));
+        }
+        // Nearest sample per knot: slot = round((τ − t0)/Δt).
+        let place = |tau: i64| -> Option<(usize, i64, usize, f64)> {
+            if tau < t0 || tau > t {
+                return None;
+            }
+            let rel = tau - t0;
+            let slot = ((rel + dt_ns / 2) / dt_ns) as usize;
+            let dist = (rel - slot as i64 * dt_ns).abs();
+            let knot = ((rel / dt_ns) as usize).min(n - 1);
+            let delta_s = (rel - knot as i64 * dt_ns) as f64 * 1e-9;
+            Some((slot.min(n), dist, knot, delta_s))
+        };
+        h.gnss.clear();
+        let mut best: Vec<Option<(i64, GnssTerm)>> = vec![None; n + 1];
+        for f in &self.fixes {
+            if let Some((slot, dist, knot, delta_s)) = place(f.t_ns)
+                && best[slot].is_none_or(|(d, _)| dist < d)
+            {
+                best[slot] = Some((
+                    dist,
+                    GnssTerm {
+                        knot,
+                        delta_s,
+                        enu_m: f.enu_m,
+                        whiten: f.whiten,
+                    },
+                ));
+            }
+        }
+        h.gnss.extend(best.iter().flatten().map(|(_, g)| *g));
+        h.yaw.clear();
+        let mut best: Vec<Option<(i64, YawTerm)>> = vec![None; n + 1];
+        let inv_std = 1.0 / cfg.yaw_std_rad;
+        for &(ty, yaw_rad) in &self.yaws {
+            if let Some((slot, dist, knot, delta_s)) = place(ty)
+                && best[slot].is_none_or(|(d, _)| dist < d)
+            {
+                best[slot] = Some((
+                    dist,
+                    YawTerm {
+                        knot,
+                        delta_s,
+                        yaw_rad,
+                        inv_std,
+                    },
+                ));
+            }
+        }
+        h.yaw.extend(best.iter().flatten().map(|(_, y)| *y));
+        h.arrival = arrival;
+        h.arrival_inv_std = if sol.fresh {
+            [
+                1.0 / cfg.initial_position_std_m,
+                1.0 / cfg.initial_position_std_m,
+                1.0 / cfg.initial_yaw_std_rad,
+            ]
+        } else {
+            [
+                1.0 / cfg.arrival_position_std_m,
+                1.0 / cfg.arrival_position_std_m,
+                1.0 / cfg.arrival_yaw_std_rad,
+            ]
+        };
+        h.prior = sol.m;
+        let compass_std = if self.compass_observed {
+            cfg.prior_compass_std_rad
+        } else {
+            cfg.initial_compass_std_rad
+        };
+        h.prior_inv_std = [
+            1.0 / cfg.prior_mu_std,
+            1.0 / cfg.prior_nu_std,
+            1.0 / compass_std,
+        ];
+        h.lever_arm_m = cfg.lever_arm_m;
+    }
+}

@@ -1,0 +1,673 @@
+//! Scenario tests of the estimator on synthetic logs with known μ, ν and Δθ.
+
+// Reason: the reference solver indexes matrices as in the formulas.
+#![allow(clippy::needless_range_loop)]
+// Reason: exact equality is the point here (bounds held exactly, labels frozen bit for bit).
+#![allow(clippy::float_cmp)]
+
+use super::problem::{DTH, GnssTerm, Horizon, MU, NU, NZ, YawTerm};
+use super::solver::{Bounds, LeastSquares, SolverSettings, Workspace, solve};
+use super::synth::{SynthSpec, synth_datum, synthesize, weave};
+use super::*;
+use crate::geo::LatLonAlt;
+use crate::model::{Command, Pose2, Traction, wrap_angle};
+
+/// One label compared with the truth at its time.
+#[derive(Debug)]
+struct Compared {
+    t_s: f64,
+    est: RheEstimate,
+    /// Mean |ω| commanded over the horizon that ended here.
+    mean_turn_radps: f64,
+    pos_err_m: f64,
+}
+
+/// Synthesizes a log, labels it and pairs each label with the truth.
+fn check(
+    spec: &SynthSpec,
+    config: &RheConfig,
+    command: impl Fn(f64) -> Command + Copy,
+    traction: impl Fn(f64) -> Traction,
+) -> Vec<Compared> {
+    let log = synthesize(spec, command, traction).unwrap();
+    let out = label_log(&log.rows, config).unwrap();
+    let datum = synth_datum().unwrap();
+    out.labels
+        .into_iter()
+        .map(|est| {
+            let t_s = est.t_ns as f64 * 1e-9;
+            let k = (t_s / spec.dt_s).round() as usize;
+            let truth_pose = log.truth[k].0;
+            let enu = datum
+                .to_enu(LatLonAlt::new(est.lat_deg, est.lon_deg, 0.0).unwrap())
+                .unwrap();
+            let pos_err_m = (enu.east_m - truth_pose.x_m).hypot(enu.north_m - truth_pose.y_m);
+            let n = config.horizon_steps;
+            let mean_turn_radps = (k.saturating_sub(n)..k)
+                .map(|i| command(i as f64 * spec.dt_s).omega_radps.abs())
+                .sum::<f64>()
+                / n as f64;
+            assert!(
+                est.pose.is_finite() && est.traction.mu.is_finite(),
+                "{est:?}"
+            );
+            assert!((0.0..=1.0).contains(&est.traction.mu), "{est:?}");
+            assert!((0.0..=1.0).contains(&est.traction.nu), "{est:?}");
+            assert!(
+                (-std::f64::consts::PI..std::f64::consts::PI).contains(&est.compass_offset_rad)
+            );
+            Compared {
+                t_s,
+                est,
+                mean_turn_radps,
+                pos_err_m,
+            }
+        })
+        .collect()
+}
+
+fn stats(errs: impl Iterator<Item = f64>) -> (f64, f64, f64) {
+    let v: Vec<f64> = errs.collect();
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let rms = (v.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let max = v.iter().fold(0.0_f64, |a, e| a.max(e.abs()));
+    (mean, rms, max)
+}
+
+/// The first time after `from_s` from which the estimate stays within `tol` of `want`.
+fn settle_time(got: &[Compared], from_s: f64, want: f64, tol: f64) -> Option<f64> {
+    let mut since = None;
+    for c in got.iter().filter(|c| c.t_s >= from_s) {
+        if (c.est.traction.mu - want).abs() < tol {
+            since.get_or_insert(c.t_s);
+        } else {
+            since = None;
+        }
+    }
+    since.map(|t| t - from_s)
+}
+
+fn spec(duration_s: f64, seed: u64) -> SynthSpec {
+    SynthSpec {
+        duration_s,
+        compass_offset_rad: 12f64.to_radians(),
+        seed,
+        ..SynthSpec::default()
+    }
+}
+
+#[test]
+fn constant_parameters_are_recovered_with_5_cm_gnss() {
+    // Slow weaving (a 16 s period) so that most horizons hold a sustained turn.
+    let spec = spec(90.0, 7);
+    let truth = Traction { mu: 0.7, nu: 0.6 };
+    let got = check(&spec, &RheConfig::default(), weave(1.5, 0.6, 16.0), |_| {
+        truth
+    });
+    let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= 10.0).collect();
+    assert!(steady.iter().all(|c| c.est.ok), "every solve converged");
+    let (mu_mean, mu_rms, mu_max) = stats(steady.iter().map(|c| c.est.traction.mu - truth.mu));
+    // "While turning": horizons with a commanded turn of at least 0.25 rad/s on average.
+    let turning: Vec<&&Compared> = steady.iter().filter(|c| c.mean_turn_radps > 0.25).collect();
+    assert!(turning.len() > 200, "{} turning horizons", turning.len());
+    let (nu_mean, nu_rms, nu_max) = stats(turning.iter().map(|c| c.est.traction.nu - truth.nu));
+    let (dt_mean, dt_rms, dt_max) = stats(
+        steady
+            .iter()
+            .map(|c| wrap_angle(c.est.compass_offset_rad - spec.compass_offset_rad)),
+    );
+    let (_, pos_rms, pos_max) = stats(steady.iter().map(|c| c.pos_err_m));
+    println!(
+        "over {} updates: μ err mean {mu_mean:+.4} rms {mu_rms:.4} max {mu_max:.4}; ν err mean \
+         {nu_mean:+.4} rms {nu_rms:.4} max {nu_max:.4}; Δθ err mean {:+.3}° rms {:.3}° max \
+         {:.3}°; position rms {pos_rms:.3} m max {pos_max:.3} m",
+        steady.len(),
+        dt_mean.to_degrees(),
+        dt_rms.to_degrees(),
+        dt_max.to_degrees()
+    );
+    // The labels are unbiased and their typical (RMS) error is within the targets.
+    assert!(
+        mu_mean.abs() < 0.005 && mu_rms < 0.02,
+        "μ mean {mu_mean} rms {mu_rms}"
+    );
+    assert!(
+        nu_mean.abs() < 0.005 && nu_rms < 0.03,
+        "ν mean {nu_mean} rms {nu_rms}"
+    );
+    assert!(dt_rms < 1f64.to_radians(), "Δθ rms {dt_rms} rad");
+    // Single updates: ν meets its target on every turning horizon. A 2 s horizon at 1 m/s with
+    // 5 cm noise has σ(μ) ≈ 0.01 by itself, so the worst μ and Δθ of 800 updates sit near 3σ.
+    assert!(nu_max < 0.03, "ν error up to {nu_max}");
+    assert!(mu_max < 0.035 && dt_max < 1.5f64.to_radians());
+    assert!(pos_max < 0.1, "position error up to {pos_max} m");
+}
+
+#[test]
+fn a_step_into_mud_is_tracked_within_2_s() {
+    let step_s = 20.0;
+    let got = check(
+        &spec(40.0, 3),
+        &RheConfig::default(),
+        weave(1.0, 0.4, 8.0),
+        |t| Traction {
+            mu: if t < step_s { 1.0 } else { 0.3 },
+            nu: 0.8,
+        },
+    );
+    let before = got.iter().filter(|c| c.t_s >= 10.0 && c.t_s < step_s);
+    let (_, _, before_max) = stats(before.map(|c| c.est.traction.mu - 1.0));
+    let settle = settle_time(&got, step_s, 0.3, 0.05);
+    println!(
+        "μ before the step within {before_max:.4} of 1; settles to 0.3 ± 0.05 in {settle:?} s"
+    );
+    assert!(before_max < 0.05);
+    assert!(
+        settle.is_some_and(|s| s <= 2.0 + 1e-9),
+        "settled after {settle:?} s"
+    );
+}
+
+#[test]
+fn bounds_hold_when_the_data_pull_beyond_them() {
+    // Faster than commanded: μ* = 1.3 and ν* = 1.25 pull above 1.
+    let got = check(
+        &spec(30.0, 11),
+        &RheConfig::default(),
+        weave(1.0, 0.6, 16.0),
+        |_| Traction { mu: 1.3, nu: 1.25 },
+    );
+    let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= 5.0).collect();
+    // `check` asserts μ, ν ∈ [0, 1] on every label; here the bound is also exactly active.
+    assert!(steady.iter().all(|c| c.est.traction.mu == 1.0 && c.est.ok));
+    assert!(
+        steady
+            .iter()
+            .filter(|c| c.mean_turn_radps > 0.25)
+            .all(|c| c.est.traction.nu == 1.0)
+    );
+    assert!(steady.iter().all(|c| c.est.projected_gradient_norm < 1e-3));
+    // Pushed backwards while commanded forward: μ* = −0.2 pulls below 0.
+    let got = check(
+        &spec(20.0, 12),
+        &RheConfig::default(),
+        weave(1.0, 0.0, 16.0),
+        |_| Traction { mu: -0.2, nu: 1.0 },
+    );
+    let stuck: Vec<&Compared> = got.iter().filter(|c| c.t_s >= 5.0).collect();
+    assert!(
+        stuck.iter().all(|c| c.est.traction.mu == 0.0),
+        "μ held at 0"
+    );
+}
+
+#[test]
+fn a_5_s_gnss_dropout_is_dead_reckoned_then_recovered() {
+    let spec = SynthSpec {
+        dropouts_s: vec![(20.0, 25.0)],
+        ..spec(40.0, 5)
+    };
+    let truth = Traction { mu: 0.8, nu: 0.7 };
+    let got = check(&spec, &RheConfig::default(), weave(1.0, 0.5, 8.0), |_| {
+        truth
+    });
+    let during: Vec<&Compared> = got
+        .iter()
+        .filter(|c| c.t_s >= 20.0 && c.t_s < 25.0)
+        .collect();
+    assert!(during.iter().all(|c| c.est.ok));
+    let (_, _, dr_max) = stats(during.iter().map(|c| c.pos_err_m));
+    // Once the horizon holds no fix, μ and Δθ are held at their last estimate.
+    let blind: Vec<&&Compared> = during.iter().filter(|c| c.t_s >= 22.05).collect();
+    assert!(
+        blind
+            .iter()
+            .all(|c| !c.est.quality.mu_observable && c.est.quality.gnss_used == 0)
+    );
+    assert!(
+        blind
+            .windows(2)
+            .all(|w| w[0].est.traction.mu == w[1].est.traction.mu)
+    );
+    // The position uncertainty grows while dead reckoning.
+    assert!(blind.last().unwrap().est.quality.std_east_m > blind[0].est.quality.std_east_m);
+    let after: Vec<&Compared> = got.iter().filter(|c| c.t_s >= 27.0).collect();
+    let (_, _, pos_after) = stats(after.iter().map(|c| c.pos_err_m));
+    let (_, _, mu_after) = stats(after.iter().map(|c| c.est.traction.mu - truth.mu));
+    println!(
+        "dead reckoning error up to {dr_max:.3} m; after recovery position error up to \
+         {pos_after:.3} m, μ error up to {mu_after:.4}"
+    );
+    assert!(dr_max < 0.5, "dead reckoning drifted {dr_max} m");
+    assert!(pos_after < 0.1 && mu_after < 0.05);
+    assert!(after.iter().all(|c| c.est.ok));
+}
+
+#[test]
+fn a_standstill_does_not_move_the_labels() {
+    let drive = weave(1.0, 0.5, 8.0);
+    let command = move |t: f64| {
+        if (15.0..30.0).contains(&t) {
+            Command::STOP
+        } else {
+            drive(t)
+        }
+    };
+    let got = check(&spec(40.0, 9), &RheConfig::default(), command, |_| {
+        Traction { mu: 0.6, nu: 0.9 }
+    });
+    // From 17 s on the horizon holds no motion at all.
+    let still: Vec<&Compared> = got
+        .iter()
+        .filter(|c| c.t_s >= 17.05 && c.t_s < 30.0)
+        .collect();
+    assert!(still.len() > 100);
+    for w in still.windows(2) {
+        assert_eq!(w[0].est.traction, w[1].est.traction);
+        assert_eq!(w[0].est.compass_offset_rad, w[1].est.compass_offset_rad);
+        assert!(!w[1].est.quality.mu_observable && !w[1].est.quality.compass_observable);
+    }
+    let (_, _, pos_max) = stats(still.iter().map(|c| c.pos_err_m));
+    assert!(pos_max < 0.1, "standstill position error {pos_max} m");
+    assert!((still[0].est.traction.mu - 0.6).abs() < 0.05);
+}
+
+#[test]
+fn the_lever_arm_is_taken_into_account() {
+    let lever_arm_m = [0.4, 0.15];
+    let spec = SynthSpec {
+        lever_arm_m,
+        ..spec(40.0, 21)
+    };
+    let config = RheConfig {
+        lever_arm_m,
+        ..RheConfig::default()
+    };
+    let got = check(&spec, &config, weave(1.2, 0.6, 16.0), |_| Traction {
+        mu: 0.9,
+        nu: 0.5,
+    });
+    let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= 10.0).collect();
+    let (_, mu_rms, _) = stats(steady.iter().map(|c| c.est.traction.mu - 0.9));
+    let (_, _, pos_max) = stats(steady.iter().map(|c| c.pos_err_m));
+    let (_, dt_rms, _) = stats(
+        steady
+            .iter()
+            .map(|c| wrap_angle(c.est.compass_offset_rad - spec.compass_offset_rad)),
+    );
+    assert!(mu_rms < 0.02 && pos_max < 0.1 && dt_rms < 1f64.to_radians());
+}
+
+#[test]
+fn inaccurate_fixes_are_ignored() {
+    let spec = spec(40.0, 4);
+    let truth = Traction { mu: 0.8, nu: 0.7 };
+    let mut log = synthesize(&spec, weave(1.0, 0.5, 8.0), |_| truth).unwrap();
+    // Fixes 100 m off with a reported accuracy of 20 m, between 20 s and 25 s.
+    for r in log
+        .rows
+        .iter_mut()
+        .filter(|r| (20.0..25.0).contains(&r.t_s))
+    {
+        if let Some(g) = r.gnss.as_mut() {
+            g.lat_deg += 0.001;
+            g.accuracy_m = 20.0;
+        }
+    }
+    let out = label_log(&log.rows, &RheConfig::default()).unwrap();
+    let datum = synth_datum().unwrap();
+    for est in &out.labels {
+        let k = (est.t_ns as f64 * 1e-8).round() as usize;
+        let enu = datum
+            .to_enu(LatLonAlt::new(est.lat_deg, est.lon_deg, 0.0).unwrap())
+            .unwrap();
+        let err = (enu.east_m - log.truth[k].0.x_m).hypot(enu.north_m - log.truth[k].0.y_m);
+        assert!(err < 0.5, "t = {} s: error {err} m", est.t_ns as f64 * 1e-9);
+    }
+}
+
+#[test]
+fn a_failed_solve_keeps_the_last_good_estimate_and_says_so() {
+    // One iteration is too few to converge from a cold start, so some solves fail.
+    let config = RheConfig {
+        max_iterations: 1,
+        ..RheConfig::default()
+    };
+    let log = synthesize(&spec(10.0, 2), weave(1.0, 0.5, 8.0), |_| Traction::FULL).unwrap();
+    let out = label_log(&log.rows, &config).unwrap();
+    let failed: Vec<&RheEstimate> = out.labels.iter().filter(|e| !e.ok).collect();
+    assert!(!failed.is_empty());
+    for e in &out.labels {
+        assert!(
+            e.pose.is_finite() && e.lat_deg.is_finite() && e.cost.is_finite(),
+            "{e:?}"
+        );
+        assert!(
+            e.traction.mu.is_finite() && e.quality.std_mu.is_finite(),
+            "{e:?}"
+        );
+    }
+    for e in failed {
+        let reason = e.reason.as_deref().unwrap_or("");
+        assert!(reason.contains("dead reckoning"), "{reason}");
+    }
+}
+
+/// A horizon built directly from a synthetic drive, for the solver-level tests.
+fn horizon(seed: u64, mu: f64, nu: f64, lever_arm_m: [f64; 2]) -> (Horizon, [f64; NZ]) {
+    let spec = SynthSpec {
+        lever_arm_m,
+        ..spec(2.0, seed)
+    };
+    let truth = Traction { mu, nu };
+    let log = synthesize(&spec, weave(1.2, 0.7, 6.0), |_| truth).unwrap();
+    let datum = synth_datum().unwrap();
+    let mut h = Horizon {
+        dt_s: 0.1,
+        lever_arm_m,
+        ..Horizon::default()
+    };
+    for (k, r) in log.rows.iter().enumerate() {
+        if k < 20 {
+            h.commands.push(r.command);
+        }
+        let g = r.gnss.unwrap();
+        let enu = datum
+            .to_enu(LatLonAlt::new(g.lat_deg, g.lon_deg, 0.0).unwrap())
+            .unwrap();
+        // Odd rows are placed mid-step to exercise the partial steps.
+        let (knot, delta_s) = if k % 2 == 1 && k < 20 {
+            (k, 0.05)
+        } else {
+            (k.min(19), if k == 20 { 0.1 } else { 0.0 })
+        };
+        h.gnss.push(GnssTerm {
+            knot,
+            delta_s,
+            enu_m: [enu.east_m, enu.north_m],
+            whiten: [[20.0, 0.0], [-3.0, 18.0]],
+        });
+        h.yaw.push(YawTerm {
+            knot,
+            delta_s,
+            yaw_rad: r.yaw_rad.unwrap(),
+            inv_std: 50.0,
+        });
+    }
+    let x0 = log.truth[0].0;
+    h.arrival = Pose2::new(x0.x_m + 0.03, x0.y_m - 0.02, x0.yaw_rad + 0.01);
+    h.arrival_inv_std = [20.0, 20.0, 50.0];
+    h.prior = [0.9, 0.5, 0.15];
+    h.prior_inv_std = [20.0, 20.0, 200.0];
+    let z0 = [
+        h.arrival.x_m,
+        h.arrival.y_m,
+        h.arrival.yaw_rad,
+        0.9,
+        0.5,
+        0.15,
+    ];
+    (h, z0)
+}
+
+fn box_bounds() -> Bounds<NZ> {
+    let mut b = Bounds::free();
+    b.lower[MU] = 0.0;
+    b.upper[MU] = 1.0;
+    b.lower[NU] = 0.0;
+    b.upper[NU] = 1.0;
+    b
+}
+
+#[test]
+fn the_analytic_jacobian_matches_finite_differences() {
+    let (mut h, z0) = horizon(1, 0.8, 0.6, [0.3, -0.2]);
+    let z = [z0[0] + 0.1, z0[1] - 0.05, z0[2] + 0.2, 0.7, 0.4, 0.3];
+    let (mut r, mut jac) = (Vec::new(), Vec::new());
+    h.residuals(&z, &mut r, Some(&mut jac));
+    for k in 0..NZ {
+        let step_k = 1e-6;
+        let (mut zp, mut zm) = (z, z);
+        zp[k] += step_k;
+        zm[k] -= step_k;
+        let (mut rp, mut rm) = (Vec::new(), Vec::new());
+        h.residuals(&zp, &mut rp, None);
+        h.residuals(&zm, &mut rm, None);
+        for i in 0..r.len() {
+            let fd = (rp[i] - rm[i]) / (2.0 * step_k);
+            assert!(
+                (fd - jac[i][k]).abs() < 1e-5 * (1.0 + fd.abs()),
+                "residual {i}, unknown {k}: analytic {} vs finite difference {fd}",
+                jac[i][k]
+            );
+        }
+    }
+}
+
+/// A slow reference: damped Newton on the scalar cost with finite-difference gradient and
+/// Hessian (no analytic Jacobian), run on every face of the box (μ and ν each free, at 0 or
+/// at 1), keeping the best feasible point. For a problem that is convex near its minimum this
+/// is the exact bounded minimum, found by a different route.
+fn reference_minimum(h: &mut Horizon, z0: [f64; NZ]) -> ([f64; NZ], f64) {
+    let mut best = (z0, f64::INFINITY);
+    for mu_face in [None, Some(0.0), Some(1.0)] {
+        for nu_face in [None, Some(0.0), Some(1.0)] {
+            let mut z = z0;
+            z[MU] = mu_face.unwrap_or(z0[MU]);
+            z[NU] = nu_face.unwrap_or(z0[NU]);
+            let free: Vec<usize> = (0..NZ)
+                .filter(|&i| !(i == MU && mu_face.is_some() || i == NU && nu_face.is_some()))
+                .collect();
+            for _ in 0..200 {
+                let f0 = h.cost(&z);
+                let n = free.len();
+                let e = 1e-5;
+                let mut g = vec![0.0; n];
+                let mut hess = vec![vec![0.0; n]; n];
+                for (a, &i) in free.iter().enumerate() {
+                    let mut zp = z;
+                    let mut zm = z;
+                    zp[i] += e;
+                    zm[i] -= e;
+                    g[a] = (h.cost(&zp) - h.cost(&zm)) / (2.0 * e);
+                    for (b, &j) in free.iter().enumerate() {
+                        let mut c = [z; 4];
+                        c[0][i] += e;
+                        c[0][j] += e;
+                        c[1][i] += e;
+                        c[1][j] -= e;
+                        c[2][i] -= e;
+                        c[2][j] += e;
+                        c[3][i] -= e;
+                        c[3][j] -= e;
+                        hess[a][b] = (h.cost(&c[0]) - h.cost(&c[1]) - h.cost(&c[2])
+                            + h.cost(&c[3]))
+                            / (4.0 * e * e);
+                    }
+                }
+                // Solve hess·d = −g by Gaussian elimination with partial pivoting.
+                let mut m: Vec<Vec<f64>> = (0..n)
+                    .map(|a| {
+                        let mut row = hess[a].clone();
+                        row.push(-g[a]);
+                        row
+                    })
+                    .collect();
+                for col in 0..n {
+                    let piv = (col..n)
+                        .max_by(|&p, &q| m[p][col].abs().total_cmp(&m[q][col].abs()))
+                        .unwrap();
+                    m.swap(col, piv);
+                    for row in col + 1..n {
+                        let f = m[row][col] / m[col][col];
+                        for k in col..=n {
+                            m[row][k] -= f * m[col][k];
+                        }
+                    }
+                }
+                let mut d = vec![0.0; n];
+                for row in (0..n).rev() {
+                    let s: f64 = (row + 1..n).map(|k| m[row][k] * d[k]).sum();
+                    d[row] = (m[row][n] - s) / m[row][row];
+                }
+                let mut t = 1.0;
+                let mut moved = false;
+                while t > 1e-12 {
+                    let mut trial = z;
+                    for (a, &i) in free.iter().enumerate() {
+                        trial[i] += t * d[a];
+                    }
+                    if h.cost(&trial) < f0 {
+                        z = trial;
+                        moved = true;
+                        break;
+                    }
+                    t *= 0.5;
+                }
+                if !moved {
+                    break;
+                }
+            }
+            let feasible = (0.0..=1.0).contains(&z[MU]) && (0.0..=1.0).contains(&z[NU]);
+            let c = h.cost(&z);
+            if feasible && c < best.1 {
+                best = (z, c);
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn the_solution_is_the_bounded_minimum() {
+    // Interior, μ pulled above its bound, and ν pulled below 0, each with a lever arm.
+    for (seed, mu, nu) in [(1, 0.7, 0.6), (2, 1.2, 0.6), (3, 0.5, -0.3), (4, 1.1, 1.3)] {
+        let (mut h, z0) = horizon(seed, mu, nu, [0.3, 0.1]);
+        let mut ws = Workspace::default();
+        let bounds = box_bounds();
+        let (z, rep) = solve(&mut h, z0, &bounds, &SolverSettings::default(), &mut ws);
+        assert!(rep.ok(), "{rep:?}");
+        let (z_ref, cost_ref) = reference_minimum(&mut h, z0);
+        let rel = (rep.cost - cost_ref).abs() / cost_ref;
+        println!(
+            "μ*={mu} ν*={nu}: cost {:.12} reference {cost_ref:.12} (rel {rel:.1e}), {} \
+             iterations, projected gradient {:.1e}; μ {:.6}/{:.6} ν {:.6}/{:.6}",
+            rep.cost,
+            rep.iterations,
+            rep.projected_gradient_norm,
+            z[MU],
+            z_ref[MU],
+            z[NU],
+            z_ref[NU]
+        );
+        assert!(rel < 1e-6, "cost {} vs reference {cost_ref}", rep.cost);
+        assert!((h.cost(&z) - rep.cost).abs() <= 1e-12 * rep.cost);
+        assert!(rep.projected_gradient_norm <= 1e-6 * (1.0 + rep.cost));
+        // The projected gradient by finite differences agrees that this is a minimum.
+        let mut g = [0.0; NZ];
+        for (k, gk) in g.iter_mut().enumerate() {
+            let e = 1e-6;
+            let (mut zp, mut zm) = (z, z);
+            zp[k] += e;
+            zm[k] -= e;
+            *gk = (h.cost(&zp) - h.cost(&zm)) / (2.0 * e);
+        }
+        let pg = bounds.projected_gradient_norm(&z, &g);
+        assert!(pg < 1e-3, "finite-difference projected gradient {pg}");
+        for i in [MU, NU] {
+            assert!((0.0..=1.0).contains(&z[i]));
+        }
+        assert!((z[DTH] - z_ref[DTH]).abs() < 1e-4);
+    }
+}
+
+#[test]
+fn bad_input_gets_a_clear_error() {
+    let cfg = RheConfig::default();
+    assert_eq!(label_log(&[], &cfg).unwrap_err(), LabelError::Empty);
+    let log = synthesize(&spec(2.0, 1), weave(1.0, 0.0, 8.0), |_| Traction::FULL).unwrap();
+    let mut rows = log.rows.clone();
+    rows[5].t_s = 0.1;
+    let e = label_log(&rows, &cfg).unwrap_err();
+    assert!(matches!(e, LabelError::TimeBackwards { row: 5, .. }), "{e}");
+    assert!(
+        e.to_string().contains("row 5") && e.to_string().contains("backwards"),
+        "{e}"
+    );
+    let mut rows = log.rows.clone();
+    rows[7].yaw_rad = Some(f64::NAN);
+    let e = label_log(&rows, &cfg).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            LabelError::NonFinite {
+                row: 7,
+                field: "yaw_rad",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let mut rows = log.rows.clone();
+    rows[3].command.v_mps = f64::INFINITY;
+    assert_eq!(label_log(&rows, &cfg).unwrap_err().row(), Some(3));
+    let mut rows = log.rows.clone();
+    for r in &mut rows {
+        if let Some(g) = r.gnss.as_mut() {
+            g.accuracy_m = 25.0;
+        }
+    }
+    assert!(matches!(
+        label_log(&rows, &cfg).unwrap_err(),
+        LabelError::NoFix { .. }
+    ));
+    let bad_cfg = RheConfig {
+        dt_s: f64::NAN,
+        ..RheConfig::default()
+    };
+    assert!(matches!(
+        label_log(&log.rows, &bad_cfg).unwrap_err(),
+        LabelError::Config(_)
+    ));
+
+    let mut rhe = Rhe::new(cfg, synth_datum().unwrap()).unwrap();
+    let e = rhe.push_gnss(5, f64::NAN, 0.0, 1.0, None).unwrap_err();
+    assert!(e.to_string().contains("t = 5 ns"), "{e}");
+    assert!(rhe.push_gnss(5, 40.1106, -88.2073, 0.0, None).is_err());
+    let not_pd = Some([[1.0, 2.0], [2.0, 1.0]]);
+    assert!(matches!(
+        rhe.push_gnss(5, 40.1106, -88.2073, 1.0, not_pd),
+        Err(EstimateError::BadCovariance { .. })
+    ));
+    assert!(!rhe.push_gnss(6, 40.1106, -88.2073, 11.0, None).unwrap());
+    assert!(
+        rhe.push_gnss(7, 40.1106, -88.2073, 0.1, Some([[0.01, 0.0], [0.0, 0.04]]))
+            .unwrap()
+    );
+    rhe.update(1_000_000_000).unwrap();
+    assert!(matches!(
+        rhe.update(900_000_000),
+        Err(EstimateError::TimeBackwards { .. })
+    ));
+    assert!(rhe.push_yaw(3, 0.0).is_ok() && rhe.push_yaw(2, 0.0).is_err());
+    assert!(
+        rhe.push_command(
+            1,
+            Command {
+                v_mps: f64::NAN,
+                omega_radps: 0.0
+            }
+        )
+        .is_err()
+    );
+}
+
+#[test]
+fn before_the_first_fix_the_estimate_waits() {
+    let mut rhe = Rhe::new(RheConfig::default(), synth_datum().unwrap()).unwrap();
+    rhe.push_yaw(0, 0.5).unwrap();
+    let e = rhe.update(100_000_000).unwrap();
+    assert!(!e.ok && e.reason.is_some() && e.status.is_none());
+    assert!(e.pose.is_finite() && e.lat_deg.is_finite());
+}
