@@ -1,0 +1,1 @@
+//! Closed-loop tests of the controller with the model as the plant.
