@@ -1,0 +1,1 @@
+"""WayFASTER traversability network: configs, model, ONNX export."""

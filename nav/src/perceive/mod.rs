@@ -1,0 +1,45 @@
+//! Perception: from RGB-D frames to the BEV μ/ν map, in three modes.
+//!
+//! - [`geometric`]: the paper's LiDAR-style baseline from depth (pure Rust);
+//! - `learned` (feature `onnx`): the WayFASTER network through ONNX Runtime;
+//! - oracle: the simulator's truth, which lives with the simulator.
+//!
+//! [`camera`] holds the geometry every mode shares (one back-projection) and [`voxels`] the
+//! network's voxel grid and occupancy voxels.
+
+pub mod camera;
+pub mod geometric;
+pub mod voxels;
+
+pub use camera::{DepthImage, Intrinsics, Rigid3};
+pub use geometric::{Geometric, GeometricConfig};
+pub use voxels::VoxelGrid;
+
+use crate::map::MapError;
+
+/// Why perception refused its input or could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PerceiveError {
+    #[error(
+        "intrinsics fx {fx}, fy {fy}, cx {cx}, cy {cy} must be finite with positive focal lengths"
+    )]
+    BadIntrinsics { fx: f64, fy: f64, cx: f64, cy: f64 },
+    #[error("transform refused: {reason}")]
+    BadTransform { reason: String },
+    #[error("{what} image has {got} values, want {width}×{height}×{channels}")]
+    ImageSize {
+        what: &'static str,
+        got: usize,
+        width: usize,
+        height: usize,
+        channels: usize,
+    },
+    #[error("frame {stamp_ns:?} ns has a non-finite pose: {what}")]
+    NonFinitePose { stamp_ns: Option<u64>, what: String },
+    #[error("frame at {stamp_ns} ns is not newer than the last frame at {last_ns} ns; refused")]
+    OutOfOrder { stamp_ns: u64, last_ns: u64 },
+    #[error("perception config refused: {reason}")]
+    BadConfig { reason: String },
+    #[error(transparent)]
+    Map(MapError),
+}
