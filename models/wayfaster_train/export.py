@@ -1,0 +1,157 @@
+"""ONNX export of the network in three files that share one set of weights.
+
+- ``<name>.frame.onnx``: one frame → its BEV features (cached per frame) and depth logits;
+- ``<name>.fusion.onnx``: T frames' features and poses → the μ/ν map;
+- ``<name>.onnx``: the whole network over a sequence (the reference; same maths).
+
+Every file carries the config as JSON in its metadata (key ``wayfaster_config``) and the
+weights' origin (key ``wayfaster_weights``). See ``models/CONTRACT.md``.
+
+Usage: ``python -m wayfaster_train.export --config paper --out models/`` (random weights unless
+``--weights checkpoint.pt``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import torch
+
+from .config import NetConfig, preset
+from .model import WayFaster, build
+
+OPSET = 18
+
+
+def example_inputs(cfg: NetConfig, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Plausible inputs for one sequence (B = 1): a forward camera 0.5 m up, a robot driving
+    forward 0.25 m per frame while turning, random images and sparse occupancy."""
+    g = torch.Generator().manual_seed(seed)
+    t = cfg.frames
+    w, h = cfg.image_width_px, cfg.image_height_px
+    images = torch.rand(1, t, 3, h, w, generator=g)
+    occupancy = (torch.rand(1, t, cfg.nz, cfg.ny, cfg.nx, generator=g) > 0.97).float()
+    f = w / 2.0
+    intrinsics = torch.tensor([f, f, (w - 1) / 2.0, (h - 1) / 2.0]).repeat(1, t, 1)
+    cam = torch.tensor([[0.0, 0.0, 1.0, 0.17], [-1.0, 0.0, 0.0, 0.06], [0.0, -1.0, 0.0, 0.5], [0.0, 0.0, 0.0, 1.0]])
+    ego_from_camera = cam.repeat(1, t, 1, 1)
+    k = torch.arange(t, dtype=torch.float32) - (t - 1)  # … −2, −1, 0
+    ego_from_frame = torch.stack([0.25 * k, 0.02 * k, 0.05 * k], dim=-1).unsqueeze(0)
+    return dict(
+        images=images,
+        occupancy=occupancy,
+        intrinsics=intrinsics,
+        ego_from_camera=ego_from_camera,
+        ego_from_frame=ego_from_frame,
+    )
+
+
+class _Frame(torch.nn.Module):
+    def __init__(self, net: WayFaster):
+        super().__init__()
+        self.net = net.frame
+
+    def forward(self, image, occupancy, intrinsics, ego_from_camera):
+        return self.net(image, occupancy, intrinsics, ego_from_camera)
+
+
+def _export(module: torch.nn.Module, args: tuple, path: Path, inputs: list[str], outputs: list[str], meta: dict) -> None:
+    import onnx
+
+    module.eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prog = torch.onnx.export(
+            module,
+            args,
+            dynamo=True,
+            opset_version=OPSET,
+            input_names=inputs,
+            output_names=outputs,
+            external_data=False,
+            verbose=False,
+        )
+    prog.optimize()
+    model = prog.model_proto
+    for k, v in meta.items():
+        p = model.metadata_props.add()
+        p.key, p.value = k, v
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save_model(model, str(path))
+
+
+def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = None) -> dict[str, Path]:
+    """Writes the three files for ``net`` into ``out_dir`` and returns their paths."""
+    cfg = net.cfg
+    name = name or cfg.name
+    net.eval()
+    ex = example_inputs(cfg)
+    meta = {"wayfaster_config": cfg.to_json(), "wayfaster_weights": weights, "wayfaster_contract": "1"}
+    paths = {
+        "full": out_dir / f"{name}.onnx",
+        "frame": out_dir / f"{name}.frame.onnx",
+        "fusion": out_dir / f"{name}.fusion.onnx",
+    }
+    with torch.no_grad():
+        frame_args = (ex["images"][:, 0], ex["occupancy"][:, 0], ex["intrinsics"][:, 0], ex["ego_from_camera"][:, 0])
+        _export(
+            _Frame(net),
+            frame_args,
+            paths["frame"],
+            ["image", "occupancy", "intrinsics", "ego_from_camera"],
+            ["frame_features", "depth_logits"],
+            {**meta, "wayfaster_part": "frame"},
+        )
+        feats = torch.cat([net.frame(*(ex[k][:, i] for k in ("images", "occupancy", "intrinsics", "ego_from_camera")))[0].unsqueeze(1) for i in range(cfg.frames)], dim=1)
+        _export(
+            net.fusion,
+            (feats, ex["ego_from_frame"]),
+            paths["fusion"],
+            ["frame_features", "ego_from_frame"],
+            ["mu_nu"],
+            {**meta, "wayfaster_part": "fusion"},
+        )
+        full_args = tuple(ex[k] for k in ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame"))
+        _export(
+            net,
+            full_args,
+            paths["full"],
+            ["images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame"],
+            ["mu_nu", "depth_logits"],
+            {**meta, "wayfaster_part": "full"},
+        )
+    return paths
+
+
+def load_net(cfg: NetConfig, weights: str | None, seed: int) -> tuple[WayFaster, str]:
+    net = build(cfg, seed=seed)
+    if weights:
+        state = torch.load(weights, map_location="cpu")
+        net.load_state_dict(state.get("model", state))
+        return net.eval(), f"checkpoint {weights}"
+    print(
+        f"[export] {cfg.name}: random initialization (seed {seed}); ImageNet weights are not available offline",
+        file=sys.stderr,
+    )
+    return net.eval(), f"random init, seed {seed}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="paper", help="preset name or a YAML file")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1]), help="output folder")
+    ap.add_argument("--weights", default=None, help="checkpoint (state dict); random init if absent")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    cfg = NetConfig.from_yaml(Path(a.config)) if a.config.endswith((".yaml", ".yml")) else preset(a.config)
+    net, origin = load_net(cfg, a.weights, a.seed)
+    paths = export_all(net, Path(a.out), origin)
+    print(json.dumps({k: str(v) for k, v in paths.items()}))
+
+
+if __name__ == "__main__":
+    main()
