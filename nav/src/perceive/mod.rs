@@ -8,10 +8,14 @@
 //! network's voxel grid and occupancy voxels.
 
 pub mod camera;
+pub mod frames;
 pub mod geometric;
+#[cfg(feature = "onnx")]
+pub mod learned;
 pub mod voxels;
 
 pub use camera::{DepthImage, Intrinsics, Rigid3};
+pub use frames::BodyPose;
 pub use geometric::{Geometric, GeometricConfig};
 pub use voxels::VoxelGrid;
 
@@ -40,6 +44,14 @@ pub enum PerceiveError {
     OutOfOrder { stamp_ns: u64, last_ns: u64 },
     #[error("perception config refused: {reason}")]
     BadConfig { reason: String },
+    #[error("no frames yet: push a frame before asking for a map")]
+    NoFrames,
+    #[error("ONNX Runtime unavailable: {reason}")]
+    Runtime { reason: String },
+    #[error("model refused (see models/CONTRACT.md): {reason}")]
+    Contract { reason: String },
+    #[error("ONNX Runtime: {reason}")]
+    Onnx { reason: String },
     #[error(transparent)]
     Map(MapError),
 }
