@@ -3,6 +3,7 @@
 //! the disk.
 
 mod cli;
+mod recording;
 
 fn main() -> std::process::ExitCode {
     match cli::main() {

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod recover;
 mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
@@ -19,11 +20,14 @@ enum Cmd {
     Run(run::Args),
     /// Speed benchmarks; each prints a JSON summary as its last line.
     Bench(bench::Args),
+    /// Repair a recording left unfinished by a crash, keeping every complete chunk.
+    Recover(recover::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
+        Cmd::Recover(args) => recover::main(&args),
     }
 }
