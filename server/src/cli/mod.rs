@@ -2,9 +2,9 @@
 
 use clap::{Parser, Subcommand};
 
-mod bench;
-mod recover;
-mod run;
+pub mod bench;
+pub mod recover;
+pub mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]

@@ -11,14 +11,16 @@
 
 pub mod reader;
 pub mod recover;
+pub mod sink;
 pub mod writer;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
-pub use reader::{Recording, RecordingInfo, list_recordings};
+pub use reader::{ExtraChannel, Recording, RecordingInfo, copy_adding_channels, list_recordings};
 pub use recover::{RecoverReport, recover_file, recover_unfinished};
+pub use sink::RecorderSink;
 pub use writer::{Recorder, RecorderConfig, RecorderStats};
 
 /// Metadata record naming the session: scenario, robot, seed, start time, mode.

@@ -201,8 +201,14 @@ impl Recording {
         let mut have_summary = false;
         for (name, m) in metadata {
             if name == META_SESSION {
-                info.scenario = m.get("scenario").cloned().unwrap_or_default();
-                info.start_utc = m.get("start_utc").cloned().unwrap_or_default();
+                // A later session record (the pipeline's) completes the recorder's first one.
+                let field = |k: &str| m.get(k).filter(|v| !v.is_empty()).cloned();
+                if let Some(v) = field("scenario") {
+                    info.scenario = v;
+                }
+                if info.start_utc.is_empty() {
+                    info.start_utc = field("start_utc").unwrap_or_default();
+                }
             } else if name == META_SUMMARY {
                 let num = |k: &str| m.get(k).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
                 info.duration_s = num("duration_s");
@@ -515,19 +521,26 @@ impl Copier {
     }
 }
 
+/// A channel to add in a copy, with its messages as (log time ns, payload).
+#[derive(Debug, Clone)]
+pub struct ExtraChannel {
+    pub spec: ChannelSpec,
+    pub messages: Vec<(u64, Vec<u8>)>,
+}
+
 /// Copies `input` to `output` and adds channels with their messages (for example the
 /// labeller's `/labels/traction`). The copy keeps every channel, metadata record and
 /// attachment; the added messages may come in any time order.
 pub fn copy_adding_channels(
     input: &Recording,
     output: &Path,
-    extra: &[(ChannelSpec, Vec<(u64, Vec<u8>)>)],
+    extra: &[ExtraChannel],
 ) -> Result<RecorderStats, RecordingError> {
     let tmp = temp_path(output);
     let result = (|| {
         let mut copier = Copier::create(&tmp)?;
         copier.copy_from(input.bytes())?;
-        for (spec, messages) in extra {
+        for ExtraChannel { spec, messages } in extra {
             let id = copier.add_channel(spec)?;
             for (seq, (t, data)) in messages.iter().enumerate() {
                 copier.write(id, seq as u32, *t, data)?;
@@ -552,4 +565,60 @@ pub(crate) fn temp_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(".tmp");
     path.with_file_name(name)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::{Duration, Instant};
+
+    use super::*;
+    use crate::recording::{Recorder, RecorderConfig, SessionInfo};
+
+    /// Writes GNSS and IMU messages out of time order, copies the file adding a labels channel,
+    /// and checks the time-ordered iteration and the copy.
+    fn check(times_ms: &[u64]) -> (Vec<u64>, Recording) {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let src = dir.path().join("in.mcap");
+        let mut rec = Recorder::create(&src, &SessionInfo::default(), RecorderConfig::default())
+            .expect("create");
+        let gnss = rec
+            .add_channel(&ChannelSpec::json("/raw/gnss", "wayfaster.RawGnss", "{}"))
+            .expect("gnss");
+        let imu = rec
+            .add_channel(&ChannelSpec::json("/raw/imu", "wayfaster.RawImu", "{}"))
+            .expect("imu");
+        let t0 = Instant::now();
+        for (i, t) in times_ms.iter().enumerate() {
+            let ch = if i % 2 == 0 { gnss } else { imu };
+            rec.write(ch, t * 1_000_000, b"{}", t0 + Duration::from_millis(*t))
+                .expect("write");
+        }
+        rec.mission_plan(0, "{}").expect("plan");
+        rec.finish().expect("finish");
+        let input = Recording::open(&src).expect("open");
+        let order: Vec<u64> = input
+            .messages_in_time_order(&["/raw/gnss", "/raw/imu"])
+            .iter()
+            .map(|m| m.log_time / 1_000_000)
+            .collect();
+        let out = dir.path().join("out.mcap");
+        let labels = ExtraChannel {
+            spec: ChannelSpec::json("/labels/traction", "wayfaster.TractionLabel", "{}"),
+            messages: vec![(1_000_000, br#"{"mu":0.9}"#.to_vec())],
+        };
+        copy_adding_channels(&input, &out, &[labels]).expect("copy");
+        (order, Recording::open(&out).expect("open copy"))
+    }
+
+    #[test]
+    fn time_order_and_copy_with_labels() {
+        let (order, copy) = check(&[30, 10, 20, 0, 40]);
+        assert_eq!(order, vec![0, 10, 20, 30, 40]);
+        assert!(copy.is_complete());
+        assert_eq!(copy.messages().count(), 6);
+        let topics: Vec<String> = copy.channels().into_keys().collect();
+        assert_eq!(topics, ["/labels/traction", "/raw/gnss", "/raw/imu"]);
+        assert_eq!(copy.attachments().len(), 1);
+        assert_eq!(copy.messages_in_time_order(&["/labels/traction"]).len(), 1);
+    }
 }
