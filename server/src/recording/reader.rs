@@ -197,44 +197,13 @@ impl Recording {
             start_utc: String::new(),
             complete,
         };
-        let metadata = self.indexed_metadata().unwrap_or_else(|| self.metadata());
-        let mut have_summary = false;
-        for (name, m) in metadata {
-            if name == META_SESSION {
-                // A later session record (the pipeline's) completes the recorder's first one.
-                let field = |k: &str| m.get(k).filter(|v| !v.is_empty()).cloned();
-                if let Some(v) = field("scenario") {
-                    info.scenario = v;
-                }
-                if info.start_utc.is_empty() {
-                    info.start_utc = field("start_utc").unwrap_or_default();
-                }
-            } else if name == META_SUMMARY {
-                let num = |k: &str| m.get(k).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-                info.duration_s = num("duration_s");
-                info.distance_m = num("distance_m");
-                have_summary = true;
-            }
-        }
+        let have_summary = apply_metadata(&mut info, self.metadata());
         if !have_summary {
             let (stats, distance_m) = self.scan();
             info.duration_s = stats.duration_s();
             info.distance_m = distance_m;
         }
         info
-    }
-
-    /// The metadata records through the summary's index, when the file has a summary.
-    fn indexed_metadata(&self) -> Option<Vec<(String, BTreeMap<String, String>)>> {
-        let summary = mcap::Summary::read(&self.bytes).ok()??;
-        let indexes = mcap_metadata_indexes(&self.bytes)?;
-        drop(summary);
-        let mut out = Vec::new();
-        for idx in indexes {
-            let m = mcap::read::metadata(&self.bytes, &idx).ok()?;
-            out.push((m.name, m.metadata));
-        }
-        Some(out)
     }
 
     /// Message count, time bounds and distance from reading every message.
@@ -252,26 +221,98 @@ impl Recording {
     }
 }
 
-/// The metadata index records of the summary section.
-fn mcap_metadata_indexes(bytes: &[u8]) -> Option<Vec<mcap::records::MetadataIndex>> {
-    let footer = mcap::read::footer(bytes).ok()?;
-    if footer.summary_start == 0 {
-        return None;
+/// The listing line of the file at `path`, reading only its summary section when it has one
+/// (so listing large recordings is cheap) and the whole file otherwise.
+pub fn read_info(path: &Path) -> Result<RecordingInfo, RecordingError> {
+    if let Some(info) = info_from_summary(path).map_err(|e| RecordingError::io(path, e))? {
+        return Ok(info);
     }
-    let start = usize::try_from(footer.summary_start).ok()?;
-    let end = bytes
-        .len()
-        .checked_sub(mcap::MAGIC.len() + 8 + 8 + 4 + 1 + 8)?;
-    let section = bytes.get(start..end)?;
-    let mut out = Vec::new();
-    for r in mcap::read::LinearReader::sans_magic(section) {
-        match r.ok()? {
-            mcap::records::Record::MetadataIndex(i) => out.push(i),
-            mcap::records::Record::Footer(_) => break,
-            _ => {}
+    Ok(Recording::open(path)?.info())
+}
+
+/// The listing line from the footer and the indexed metadata, or `None` when the file has no
+/// usable summary (unfinished, or written without one).
+fn info_from_summary(path: &Path) -> std::io::Result<Option<RecordingInfo>> {
+    use std::io::{Read, Seek, SeekFrom};
+    const TAIL: u64 = 1 + 8 + 8 + 8 + 4 + 8; // footer record and the closing magic
+    let mut f = File::open(path)?;
+    let len = f.metadata()?.len();
+    if len < mcap::MAGIC.len() as u64 + TAIL {
+        return Ok(None);
+    }
+    let mut read_at = |offset: u64, n: u64| -> std::io::Result<Vec<u8>> {
+        let mut buf = vec![0; usize::try_from(n).map_err(std::io::Error::other)?];
+        f.seek(SeekFrom::Start(offset))?;
+        f.read_exact(&mut buf)?;
+        Ok(buf)
+    };
+    let mut framed = read_at(0, mcap::MAGIC.len() as u64)?;
+    framed.extend(read_at(len - TAIL, TAIL)?);
+    let Ok(footer) = mcap::read::footer(&framed) else {
+        return Ok(None);
+    };
+    if footer.summary_start == 0 || footer.summary_start > len - TAIL {
+        return Ok(None);
+    }
+    let summary = read_at(footer.summary_start, len - TAIL - footer.summary_start)?;
+    let mut metadata = Vec::new();
+    for r in mcap::read::LinearReader::sans_magic(&summary) {
+        let Ok(r) = r else { return Ok(None) };
+        if let mcap::records::Record::MetadataIndex(idx) = r {
+            if idx
+                .offset
+                .checked_add(idx.length)
+                .is_none_or(|end| end > len)
+            {
+                return Ok(None);
+            }
+            let body = read_at(idx.offset, idx.length)?;
+            match mcap::read::LinearReader::sans_magic(&body).next() {
+                Some(Ok(mcap::records::Record::Metadata(m))) => metadata.push((m.name, m.metadata)),
+                _ => return Ok(None),
+            }
         }
     }
-    Some(out)
+    let mut info = RecordingInfo {
+        name: path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        size_bytes: len,
+        duration_s: 0.0,
+        distance_m: 0.0,
+        scenario: String::new(),
+        start_utc: String::new(),
+        complete: true,
+    };
+    Ok(apply_metadata(&mut info, metadata).then_some(info))
+}
+
+/// Fills the listing fields from the session and summary records; true when a summary was
+/// among them.
+fn apply_metadata(
+    info: &mut RecordingInfo,
+    metadata: Vec<(String, BTreeMap<String, String>)>,
+) -> bool {
+    let mut have_summary = false;
+    for (name, m) in metadata {
+        if name == META_SESSION {
+            // A later session record (the pipeline's) completes the recorder's first one.
+            let field = |k: &str| m.get(k).filter(|v| !v.is_empty()).cloned();
+            if let Some(v) = field("scenario") {
+                info.scenario = v;
+            }
+            if info.start_utc.is_empty() {
+                info.start_utc = field("start_utc").unwrap_or_default();
+            }
+        } else if name == META_SUMMARY {
+            let num = |k: &str| m.get(k).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+            info.duration_s = num("duration_s");
+            info.distance_m = num("distance_m");
+            have_summary = true;
+        }
+    }
+    have_summary
 }
 
 /// Lists the recordings of `dir` (valid names only), newest name first. Unreadable files are
@@ -289,8 +330,8 @@ pub fn list_recordings(dir: &Path) -> Result<Vec<RecordingInfo>, RecordingError>
             continue;
         }
         let path = entry.path();
-        match Recording::open(&path) {
-            Ok(r) => out.push(r.info()),
+        match read_info(&path) {
+            Ok(info) => out.push(info),
             Err(_) => out.push(RecordingInfo {
                 name,
                 size_bytes: entry.metadata().map(|m| m.len()).unwrap_or(0),

@@ -323,6 +323,10 @@ mod tests {
         assert!(r.is_complete());
         assert_eq!(r.channels().len(), 2);
         let info = r.info();
+        assert_eq!(
+            crate::recording::reader::read_info(&path).expect("cheap info"),
+            info
+        );
         assert_eq!(info.scenario, "belltower");
         assert!((info.distance_m - 19.9).abs() < 1e-6, "{info:?}");
         assert!((info.duration_s - 9.95).abs() < 1e-6, "{info:?}");
