@@ -1,9 +1,19 @@
 //! WayFASTER navigation core: pure computation from sensor data to commands.
 //!
 //! No async, no sockets, no wall clock: time is passed in as `u64` nanoseconds.
-//! Modules in pipeline order: [`geo`] (WGS84 ↔ ENU), [`model`] (the kinodynamic model),
-//! [`map`] (BEV grids, bilinear sampling, clearance).
+//! The modules, in pipeline order:
+//! - [`geo`]: WGS84 geodetic ↔ local ENU;
+//! - [`model`]: the kinodynamic model (eq. 1);
+//! - [`estimate`]: the receding-horizon estimator (eq. 2) and the labeller;
+//! - [`perceive`]: RGB-D frames to BEV maps;
+//! - [`map`]: BEV grids, bilinear sampling, clearance;
+//! - [`control`]: MPPI and its critics;
+//! - [`mission`]: GNSS waypoints and progress.
 
+pub mod control;
+pub mod estimate;
 pub mod geo;
 pub mod map;
+pub mod mission;
 pub mod model;
+pub mod perceive;

@@ -1,0 +1,343 @@
+//! The recorder as a pipeline [`Sink`]: messages go through a queue bounded in bytes to a
+//! writer thread that owns the [`Recorder`], so compression and disk never slow the pipeline.
+//! When the queue is over its budget, new messages are dropped and counted; notes (session,
+//! parameters, mission plans) are never dropped.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::Context as _;
+
+use super::writer::{Recorder, RecorderConfig, RecorderStats};
+use super::{ChannelSpec, META_SESSION, SessionInfo, recording_file_name};
+use crate::sinks::{Message, Note, Registry, Sink};
+
+/// Bytes of message payload the queue holds at most before it drops new messages.
+pub const QUEUE_BUDGET_BYTES: u64 = 64 * 1024 * 1024;
+
+enum Item {
+    Open(Vec<ChannelSpec>),
+    Message(Message),
+    Note(Note),
+}
+
+/// The recorder sink. Create it with [`RecorderSink::create`] (or [`RecorderSink::in_dir`]),
+/// register it with the pipeline, and [`Sink::close`] it at the end.
+#[derive(Debug)]
+pub struct RecorderSink {
+    path: PathBuf,
+    tx: Option<Sender<Item>>,
+    queued_bytes: Arc<AtomicU64>,
+    dropped: Arc<AtomicU64>,
+    failed: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<RecorderStats, String>>>,
+    stats: Arc<Mutex<Option<RecorderStats>>>,
+}
+
+impl RecorderSink {
+    /// Starts recording to `path` (which must not exist).
+    pub fn create(
+        path: &Path,
+        session: &SessionInfo,
+        config: RecorderConfig,
+    ) -> anyhow::Result<Self> {
+        let recorder = Recorder::create(path, session, config)
+            .with_context(|| format!("starting the recording {}", path.display()))?;
+        let (tx, rx) = channel();
+        let queued_bytes = Arc::new(AtomicU64::new(0));
+        let failed = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let queued_bytes = Arc::clone(&queued_bytes);
+            let failed = Arc::clone(&failed);
+            std::thread::Builder::new()
+                .name("recorder".into())
+                .spawn(move || writer_loop(recorder, &rx, &queued_bytes, &failed))
+                .context("spawning the recorder thread")?
+        };
+        Ok(Self {
+            path: path.to_path_buf(),
+            tx: Some(tx),
+            queued_bytes,
+            dropped: Arc::new(AtomicU64::new(0)),
+            failed,
+            thread: Some(thread),
+            stats: Arc::new(Mutex::new(None)),
+        })
+    }
+
+    /// Starts a new recording `<dir>/<UTC time>-<scenario>.mcap` with the default config.
+    pub fn in_dir(dir: &Path, session: &SessionInfo) -> anyhow::Result<Self> {
+        let path = dir.join(recording_file_name(SystemTime::now(), &session.scenario));
+        Self::create(&path, session, RecorderConfig::default())
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The final figures, once closed.
+    pub fn stats(&self) -> Option<RecorderStats> {
+        self.stats.lock().ok().and_then(|s| s.clone())
+    }
+
+    fn send(&self, item: Item) {
+        if let Some(tx) = &self.tx {
+            // A send fails only when the writer thread has stopped (after an error, which it
+            // reported); the item is then counted as dropped.
+            if tx.send(item).is_err() {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+fn spec_of(c: &crate::sinks::ChannelSpec) -> ChannelSpec {
+    ChannelSpec {
+        topic: c.topic.clone(),
+        message_encoding: c.message_encoding.clone(),
+        schema_name: c.schema_name.clone(),
+        schema_encoding: c.schema_encoding.clone(),
+        schema: c.schema.to_vec(),
+    }
+}
+
+impl Sink for RecorderSink {
+    fn name(&self) -> &str {
+        "mcap"
+    }
+
+    fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
+        let specs = registry.channels().iter().map(|c| spec_of(c)).collect();
+        self.send(Item::Open(specs));
+        Ok(())
+    }
+
+    fn push(&mut self, msg: &Message) {
+        let len = msg.data.len() as u64;
+        if self.failed.load(Ordering::Relaxed)
+            || self.queued_bytes.load(Ordering::Relaxed) + len > QUEUE_BUDGET_BYTES
+        {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        self.queued_bytes.fetch_add(len, Ordering::Relaxed);
+        self.send(Item::Message(Message {
+            variants: None,
+            ..msg.clone()
+        }));
+    }
+
+    fn note(&mut self, note: &Note) {
+        self.send(Item::Note(note.clone()));
+    }
+
+    fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    fn close(&mut self) -> anyhow::Result<()> {
+        self.tx = None;
+        let Some(thread) = self.thread.take() else {
+            return Ok(());
+        };
+        let stats = thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))?
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("recording {}", self.path.display()))?;
+        if let Ok(mut s) = self.stats.lock() {
+            *s = Some(stats);
+        }
+        Ok(())
+    }
+}
+
+impl Drop for RecorderSink {
+    fn drop(&mut self) {
+        // Closing finishes the file; an error was already reported by the writer thread.
+        let _ = self.close();
+    }
+}
+
+/// How often the writer thread wakes to close an idle chunk.
+const TICK: Duration = Duration::from_millis(100);
+
+fn writer_loop(
+    mut rec: Recorder,
+    rx: &Receiver<Item>,
+    queued_bytes: &AtomicU64,
+    failed: &AtomicBool,
+) -> Result<RecorderStats, String> {
+    let mut ids: Vec<Option<u16>> = Vec::new();
+    let result = loop {
+        let item = match rx.recv_timeout(TICK) {
+            Ok(item) => item,
+            Err(RecvTimeoutError::Timeout) => {
+                if let Err(e) = rec.tick(Instant::now()) {
+                    break Err(e);
+                }
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => break Ok(()),
+        };
+        let step = match item {
+            Item::Open(specs) => open_channels(&mut rec, &specs, &mut ids),
+            Item::Message(m) => {
+                queued_bytes.fetch_sub(m.data.len() as u64, Ordering::Relaxed);
+                match ids.get(m.channel as usize).copied().flatten() {
+                    Some(id) => rec.write(id, m.log_time_ns, &m.data, Instant::now()),
+                    None => Ok(()),
+                }
+            }
+            Item::Note(n) => write_note(&mut rec, &n),
+        };
+        if let Err(e) = step {
+            break Err(e);
+        }
+    };
+    let path = rec.path().to_path_buf();
+    let out = match result {
+        Ok(()) => rec.finish().map_err(|e| e.to_string()),
+        Err(e) => Err(e.to_string()),
+    };
+    if let Err(e) = &out {
+        failed.store(true, Ordering::Relaxed);
+        eprintln!("recorder: {} stopped: {e}", path.display());
+    }
+    out
+}
+
+fn open_channels(
+    rec: &mut Recorder,
+    specs: &[ChannelSpec],
+    ids: &mut Vec<Option<u16>>,
+) -> Result<(), super::RecordingError> {
+    ids.clear();
+    for spec in specs {
+        ids.push(Some(rec.add_channel(spec)?));
+    }
+    Ok(())
+}
+
+fn write_note(rec: &mut Recorder, note: &Note) -> Result<(), super::RecordingError> {
+    match note {
+        Note::Session {
+            mode,
+            scenario,
+            robot,
+            seed,
+            perception,
+        } => {
+            let mut m = SessionInfo {
+                scenario: scenario.clone(),
+                robot: robot.clone(),
+                seed: Some(*seed),
+                mode: mode.clone(),
+            }
+            .to_metadata(SystemTime::now());
+            m.insert("perception".into(), perception.clone());
+            rec.metadata(META_SESSION, m)
+        }
+        Note::Parameter { t_ns, name, value } => {
+            rec.parameters(*t_ns, [(name.clone(), value.to_string())])
+        }
+        Note::MissionPlan { t_ns, geojson } => rec.mission_plan(*t_ns, geojson),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use bytes::Bytes;
+
+    use super::*;
+    use crate::recording::Recording;
+    use crate::sinks::Priority;
+
+    fn check(n: u64) -> (PathBuf, tempfile::TempDir) {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let session = SessionInfo {
+            scenario: "belltower".into(),
+            robot: "terrasentia".into(),
+            seed: Some(1),
+            mode: "live".into(),
+        };
+        let mut sink = RecorderSink::in_dir(dir.path(), &session).expect("sink");
+        let mut reg = Registry::default();
+        let state = reg.add(
+            "/robot/state",
+            "wayfaster.RobotState",
+            "jsonschema",
+            Bytes::from_static(b"{}"),
+            "json",
+            Priority::State,
+        );
+        let img = reg.add(
+            "/camera/color",
+            "foxglove.CompressedImage",
+            "protobuf",
+            Bytes::from_static(b"\x0a\x00"),
+            "protobuf",
+            Priority::Image,
+        );
+        sink.open(&reg).expect("open");
+        sink.note(&Note::Parameter {
+            t_ns: 5,
+            name: "clearance_k".into(),
+            value: serde_json::json!(5),
+        });
+        sink.note(&Note::MissionPlan {
+            t_ns: 6,
+            geojson: r#"{"type":"FeatureCollection","features":[]}"#.into(),
+        });
+        for i in 0..n {
+            let t = i * 50_000_000;
+            let body = serde_json::json!({"pose": {"x_m": i as f64 * 0.1, "y_m": 0.0}});
+            sink.push(&Message {
+                channel: state,
+                log_time_ns: t,
+                data: Bytes::from(body.to_string()),
+                variants: None,
+            });
+            sink.push(&Message {
+                channel: img,
+                log_time_ns: t,
+                data: Bytes::from(vec![1u8; 1000]),
+                variants: None,
+            });
+        }
+        sink.close().expect("close");
+        assert_eq!(sink.dropped(), 0);
+        let stats = sink.stats().expect("stats");
+        assert_eq!(stats.messages, 2 * n);
+        (sink.path().to_path_buf(), dir)
+    }
+
+    #[test]
+    fn the_sink_records_channels_notes_and_summary() {
+        let (path, _dir) = check(200);
+        let r = Recording::open(&path).expect("open");
+        assert!(r.is_complete());
+        assert_eq!(r.channels().len(), 2);
+        let info = r.info();
+        assert_eq!(
+            crate::recording::reader::read_info(&path).expect("cheap info"),
+            info
+        );
+        assert_eq!(info.scenario, "belltower");
+        assert!((info.distance_m - 19.9).abs() < 1e-6, "{info:?}");
+        assert!((info.duration_s - 9.95).abs() < 1e-6, "{info:?}");
+        let meta = r.metadata();
+        assert!(
+            meta.iter()
+                .any(|(n, m)| n == crate::recording::META_PARAMETERS
+                    && m.get("clearance_k").map(String::as_str) == Some("5"))
+        );
+        let att = r.attachments();
+        assert_eq!(att.len(), 1);
+        assert_eq!(att[0].name, crate::recording::ATTACHMENT_MISSION_PLAN);
+    }
+}
