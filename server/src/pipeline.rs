@@ -1,12 +1,11 @@
 //! The pipeline: one synchronous loop over a closed [`Event`] enum (sensor data, ticks,
-//! commands) that steps the source on its own clock, runs estimate → map → control → mission,
-//! applies the command, and hands every encoded message to the sinks.
+//! commands) that steps the source on its own clock, runs estimate (RHE) → map (perception and
+//! clearance) → control (MPPI) → mission, applies the command, and hands every encoded message
+//! to the sinks.
 //!
 //! It runs on its own thread; the network reaches it only through [`Handle`] (commands in,
 //! replies out), so a slow client can never slow it. The control lease, the deadman and the
 //! e-stop live here, in one place, so that every command path obeys them.
-
-mod standin;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -15,16 +14,18 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use bytes::Bytes;
+use nav::control::{ControlInput, ControlOutput, Mppi, MppiConfig, MppiParams};
+use nav::estimate::{Rhe, RheConfig, RheEstimate};
 use nav::geo::{Datum, Enu, LatLonAlt};
 use nav::map::{BevGrid, BevMap, Clearance, PlacedMap};
+use nav::mission::{Mission, MissionConfig, MissionStatus};
 use nav::model::{Command, Pose2};
+use nav::perceive::{DepthImage, Geometric, GeometricConfig, Intrinsics, Rigid3};
 use serde_json::{Value, json};
 
 use crate::schemas::{self, Channels, fg, images};
 use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::{Frame, Sensor, Source};
-
-pub use standin::Weights;
 
 /// Where the map comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -122,6 +123,7 @@ pub struct Request {
 pub struct Handle {
     tx: mpsc::Sender<Request>,
     stop: Arc<AtomicBool>,
+    epoch: Arc<std::sync::OnceLock<std::time::SystemTime>>,
 }
 
 impl Handle {
@@ -155,6 +157,12 @@ impl Handle {
     /// Asks the loop to stop at its next iteration.
     pub fn stop(&self) {
         self.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// The wall-clock time of sim time 0, once the loop runs (at `speed` 1, data stamped `t`
+    /// exists from `epoch + t` on).
+    pub fn epoch(&self) -> Option<std::time::SystemTime> {
+        self.epoch.get().copied()
     }
 
     /// Whether a stop was asked for.
@@ -193,16 +201,16 @@ const TICKS: [(Tick, u64); 7] = [
     (Tick::Mission, 500_000_000),
     (Tick::Diagnostics, 1_000_000_000),
 ];
-/// Waypoint reach radius.
-const REACH_M: f64 = 1.0;
+
+/// MPPI samples per call: fewer than nav's default so that 20 Hz control fits a 2-core
+/// machine next to the sim (measured in the report).
+const MPPI_SAMPLES: usize = 1024;
 
 /// The tunable parameters (docs/protocol.md § Parameters).
 #[derive(Debug, Clone)]
 pub struct Params {
-    /// Clearance kernel size (odd, 1–9).
-    pub clearance_k: usize,
-    /// Controller weights and speed limit.
-    pub weights: Weights,
+    /// Controller parameters, the clearance kernel among them.
+    pub mppi: MppiParams,
     /// JPEG quality ceiling (default for clients that set none).
     pub camera_quality: u8,
     /// Map source.
@@ -213,9 +221,9 @@ pub struct Params {
 
 impl Params {
     fn get(&self, name: &str) -> Option<Value> {
-        let w = &self.weights;
+        let w = &self.mppi;
         Some(match name {
-            "clearance_k" => json!(self.clearance_k),
+            "clearance_k" => json!(w.clearance_k),
             "w_mu" => json!(w.w_mu),
             "w_nu" => json!(w.w_nu),
             "q_pos" => json!(w.q_pos),
@@ -256,14 +264,7 @@ impl Params {
                 .filter(|x| x.is_finite())
                 .ok_or_else(|| format!("parameter {name}: expected a finite number, got {v}"))
         };
-        let nonneg = |x: f64| {
-            if x >= 0.0 {
-                Ok(x)
-            } else {
-                Err(format!("parameter {name}: must be ≥ 0, got {x}"))
-            }
-        };
-        let w = &mut self.weights;
+        let mut w = self.mppi;
         match name {
             "clearance_k" => {
                 let k = v.as_u64().ok_or_else(|| {
@@ -275,31 +276,17 @@ impl Params {
                     ));
                 }
                 Clearance::validate(k as usize, &BevGrid::PAPER).map_err(|e| e.to_string())?;
-                self.clearance_k = k as usize;
+                w.clearance_k = k as usize;
             }
-            "w_mu" => w.w_mu = nonneg(num()?)?,
-            "w_nu" => w.w_nu = nonneg(num()?)?,
-            "q_pos" => w.q_pos = nonneg(num()?)?,
-            "q_yaw" => w.q_yaw = nonneg(num()?)?,
-            "r_v" => w.r_v = nonneg(num()?)?,
-            "r_omega" => w.r_omega = nonneg(num()?)?,
-            "qn_pos" => w.qn_pos = nonneg(num()?)?,
-            "lambda" => {
-                let x = num()?;
-                if x <= 0.0 {
-                    return Err(format!("parameter lambda: must be > 0, got {x}"));
-                }
-                w.lambda = x;
-            }
-            "max_speed_mps" => {
-                let x = num()?;
-                if x <= 0.0 || x > 2.0 {
-                    return Err(format!(
-                        "parameter max_speed_mps: must be in (0, 2], got {x}"
-                    ));
-                }
-                w.max_speed_mps = x;
-            }
+            "w_mu" => w.w_mu = num()?,
+            "w_nu" => w.w_nu = num()?,
+            "q_pos" => w.q_pos = num()?,
+            "q_yaw" => w.q_yaw = num()?,
+            "r_v" => w.r_v = num()?,
+            "r_omega" => w.r_omega = num()?,
+            "qn_pos" => w.qn_pos = num()?,
+            "lambda" => w.lambda = num()?,
+            "max_speed_mps" => w.max_speed_mps = num()?,
             "camera_quality" => {
                 let q = v
                     .as_u64()
@@ -308,6 +295,7 @@ impl Params {
                         format!("parameter camera_quality: expected an integer in 10–95, got {v}")
                     })?;
                 self.camera_quality = q as u8;
+                return Ok(());
             }
             "perception_mode" => {
                 let m = v.as_str().and_then(PerceptionMode::parse).ok_or_else(|| {
@@ -318,11 +306,13 @@ impl Params {
                 if m == PerceptionMode::Learned && !learned_available {
                     return Err(
                         "parameter perception_mode: the learned model is not available \
-                                (models/ ships no ONNX model yet); keeping the current mode"
+                                (no ONNX model is wired into the server yet); keeping the \
+                                current mode"
                             .into(),
                     );
                 }
                 self.perception = m;
+                return Ok(());
             }
             "bev_channel" => {
                 let c = v
@@ -332,48 +322,26 @@ impl Params {
                         format!("parameter bev_channel: expected \"mu\" or \"nu\", got {v}")
                     })?;
                 self.bev_channel = c.to_owned();
+                return Ok(());
             }
             other => return Err(format!("unknown parameter {other:?}")),
         }
+        w.validate(MppiConfig::default().speed_ceiling_mps)
+            .map_err(|e| format!("parameter {name}: {e}"))?;
+        self.mppi = w;
         Ok(())
     }
 }
 
-/// Mission states of docs/protocol.md.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum MissionState {
-    /// Nothing running.
-    Idle,
-    /// Driving to the active waypoint.
-    Running,
-    /// Stopped; resume continues.
-    Paused,
-    /// Every waypoint reached.
-    Reached,
-    /// Gave up.
-    Failed,
-    /// Stopped by the operator.
-    Aborted,
-}
-
-impl MissionState {
-    fn as_str(self) -> &'static str {
-        match self {
-            Self::Idle => "idle",
-            Self::Running => "running",
-            Self::Paused => "paused",
-            Self::Reached => "reached",
-            Self::Failed => "failed",
-            Self::Aborted => "aborted",
-        }
+fn status_str(s: MissionStatus) -> &'static str {
+    match s {
+        MissionStatus::Idle => "idle",
+        MissionStatus::Running => "running",
+        MissionStatus::Paused => "paused",
+        MissionStatus::Reached => "reached",
+        MissionStatus::Failed => "failed",
+        MissionStatus::Aborted => "aborted",
     }
-}
-
-#[derive(Debug, Clone)]
-struct Waypoint {
-    lla: LatLonAlt,
-    enu: [f64; 2],
-    reached: bool,
 }
 
 #[derive(Debug)]
@@ -394,19 +362,26 @@ pub struct Pipeline {
     rx: mpsc::Receiver<Request>,
     handle: Handle,
     params: Params,
-    estimator: standin::Estimator,
-    estimate: Result<standin::Estimate, String>,
+    rhe: Rhe,
+    estimate: Result<RheEstimate, String>,
+    solve_ms: f64,
+    attitude: (f64, f64),
     truth_pose: Option<Pose2>,
     last_frame: Option<Box<Frame>>,
+    geometric: Geometric,
+    /// The latest map before clearance (what MPPI takes) and after (what is shown).
     map: Option<(u64, PlacedMap)>,
     clearance: Clearance,
-    plan: Option<standin::Plan>,
+    mppi: Mppi,
+    plan: Option<ControlOutput>,
+    control_ms: f64,
     command: Command,
+    last_pushed_command: Option<(u64, Command)>,
     stop_reason: Option<String>,
-    waypoints: Vec<Waypoint>,
-    state: MissionState,
-    mission_reason: Option<String>,
-    active: usize,
+    mission: Option<Mission>,
+    mission_cfg: MissionConfig,
+    /// Our own reason for the latest stop (deadman, e-stop, disconnect), shown with the state.
+    pause_reason: Option<String>,
     track: Vec<[f64; 2]>,
     controller: Option<Controller>,
     clients: BTreeMap<ClientId, String>,
@@ -421,23 +396,40 @@ pub struct Pipeline {
 impl Pipeline {
     /// Builds a pipeline over a source; returns it with the channel registry (for the sinks)
     /// and the handle (for the network).
-    pub fn new(source: Box<dyn Source>, cfg: Config) -> (Self, Registry, Handle) {
+    pub fn new(source: Box<dyn Source>, cfg: Config) -> anyhow::Result<(Self, Registry, Handle)> {
         let mut registry = Registry::default();
         let ch = Channels::register(&mut registry);
         let (tx, rx) = mpsc::channel();
         let handle = Handle {
             tx,
             stop: Arc::new(AtomicBool::new(false)),
+            epoch: Arc::new(std::sync::OnceLock::new()),
         };
         let datum = source.datum();
+        let mission_cfg = if source.robot() == "go1" {
+            MissionConfig::QUADRUPED
+        } else {
+            MissionConfig::WHEELED
+        };
+        let mppi_cfg = MppiConfig {
+            samples: MPPI_SAMPLES,
+            seed: cfg.seed,
+            params: MppiParams {
+                max_speed_mps: 0.7,
+                ..MppiParams::default()
+            },
+            ..MppiConfig::default()
+        };
         let params = Params {
-            clearance_k: 3,
-            weights: Weights::default(),
+            mppi: mppi_cfg.params,
             camera_quality: 70,
             perception: cfg.perception,
             bev_channel: "mu".into(),
         };
         let p = Self {
+            rhe: Rhe::new(RheConfig::default(), datum)?,
+            mppi: Mppi::new(mppi_cfg)?,
+            geometric: Geometric::new(GeometricConfig::PAPER)?,
             source,
             sinks: Vec::new(),
             ch,
@@ -445,19 +437,21 @@ impl Pipeline {
             rx,
             handle: handle.clone(),
             params,
-            estimator: standin::Estimator::default(),
             estimate: Err("starting".into()),
+            solve_ms: 0.0,
+            attitude: (0.0, 0.0),
             truth_pose: None,
             last_frame: None,
             map: None,
             clearance: Clearance::default(),
             plan: None,
+            control_ms: 0.0,
             command: Command::STOP,
+            last_pushed_command: None,
             stop_reason: None,
-            waypoints: Vec::new(),
-            state: MissionState::Idle,
-            mission_reason: None,
-            active: 0,
+            mission: None,
+            mission_cfg,
+            pause_reason: None,
             track: Vec::new(),
             controller: None,
             clients: BTreeMap::new(),
@@ -469,7 +463,7 @@ impl Pipeline {
             mission_dirty: true,
             cfg,
         };
-        (p, registry, handle)
+        Ok((p, registry, handle))
     }
 
     /// Adds a sink (before [`Pipeline::run`]).
@@ -478,9 +472,22 @@ impl Pipeline {
     }
 
     /// Sets the mission to the scenario's own waypoints (headless runs).
-    pub fn use_default_waypoints(&mut self) {
+    pub fn use_default_waypoints(&mut self) -> Result<usize, String> {
         let wps = self.source.default_waypoints();
-        let _ = self.set_waypoints_lla(&wps);
+        self.set_waypoints_lla(&wps)
+    }
+
+    /// Starts the mission without a controlling client (headless runs: no deadman).
+    pub fn start_headless(&mut self) -> Result<(), String> {
+        let m = self.mission.as_mut().ok_or("no waypoints")?;
+        m.start().map_err(|e| e.to_string())?;
+        self.cfg.deadman = Duration::MAX;
+        self.controller = Some(Controller {
+            id: 0,
+            name: "headless".into(),
+            last_seen: Instant::now(),
+        });
+        Ok(())
     }
 
     /// Runs until stopped (or the configured duration); closes the sinks.
@@ -497,6 +504,7 @@ impl Pipeline {
         };
         self.note(&note);
         self.started = Instant::now();
+        let _ = self.handle.epoch.set(std::time::SystemTime::now());
         let mut events = Vec::new();
         while !self.handle.stopping() {
             let now_ns = self.source.now_ns();
@@ -532,6 +540,12 @@ impl Pipeline {
         Ok(())
     }
 
+    fn status(&self) -> MissionStatus {
+        self.mission
+            .as_ref()
+            .map_or(MissionStatus::Idle, |m| m.state().status)
+    }
+
     fn pace(&self, sim_ns: u64) {
         if self.cfg.speed <= 0.0 {
             return;
@@ -544,7 +558,7 @@ impl Pipeline {
     }
 
     fn applied_command(&self) -> Command {
-        if self.estop || self.state != MissionState::Running {
+        if self.estop || self.status() != MissionStatus::Running {
             Command::STOP
         } else {
             self.command
@@ -592,8 +606,16 @@ impl Pipeline {
                 fix,
                 covariance_m2,
             } => {
-                if let Ok(e) = self.datum.to_enu(fix) {
-                    self.estimator.gnss(t_ns, e.east_m, e.north_m);
+                let accuracy_m = covariance_m2[0].max(covariance_m2[4]).max(1e-6).sqrt();
+                let cov = [
+                    [covariance_m2[0], covariance_m2[1]],
+                    [covariance_m2[3], covariance_m2[4]],
+                ];
+                if let Err(e) =
+                    self.rhe
+                        .push_gnss(t_ns, fix.lat_deg, fix.lon_deg, accuracy_m, Some(cov))
+                {
+                    self.stop_reason = Some(format!("GNSS fix refused: {e}"));
                 }
                 let msg = fg::LocationFix {
                     timestamp: Some(schemas::stamp(t_ns)),
@@ -617,12 +639,26 @@ impl Pipeline {
                 pitch_rad,
                 yaw_rad,
             } => {
-                self.estimator.imu(t_ns, yaw_rad);
+                self.attitude = (roll_rad, pitch_rad);
+                if let Err(e) = self.rhe.push_yaw(t_ns, yaw_rad) {
+                    self.stop_reason = Some(format!("IMU yaw refused: {e}"));
+                }
                 let raw = json!({"t_ns": t_ns, "roll_rad": roll_rad, "pitch_rad": pitch_rad,
                     "yaw_rad": yaw_rad});
                 self.emit(self.ch.raw_imu, t_ns, schemas::encode_json(&raw));
             }
             Sensor::Applied { t_ns, command } => {
+                // The RHE takes the command signal zero-order held: push it when it changes
+                // (and at 10 Hz, so its buffer always spans the horizon).
+                let changed = self
+                    .last_pushed_command
+                    .is_none_or(|(t, c)| c != command || t_ns.saturating_sub(t) >= 100_000_000);
+                if changed {
+                    self.last_pushed_command = Some((t_ns, command));
+                    if let Err(e) = self.rhe.push_command(t_ns, command) {
+                        self.stop_reason = Some(format!("command refused by the RHE: {e}"));
+                    }
+                }
                 // Recorded at the control rate's resolution is enough for labelling; the
                 // applied command changes only when the controller runs.
                 if t_ns % 50_000_000 < STEP_NS {
@@ -744,49 +780,74 @@ impl Pipeline {
     }
 
     fn tick_estimate(&mut self, now: u64) {
-        self.estimate = self.estimator.estimate(now);
+        let t0 = Instant::now();
+        self.estimate = self.rhe.update(now).map_err(|e| e.to_string());
+        self.solve_ms = t0.elapsed().as_secs_f64() * 1e3;
         let v = match &self.estimate {
             Ok(e) => {
-                let lla = self.lla(e.pose.x_m, e.pose.y_m);
-                json!({"t_ns": now, "pose": pose_json(e.pose), "lat_deg": lla.map(|l| l.lat_deg),
-                    "lon_deg": lla.map(|l| l.lon_deg), "mu": e.traction.mu, "nu": e.traction.nu,
-                    "dtheta_rad": e.dtheta_rad, "input_t_ns": e.t_ns, "quality": 1.0, "solve_ms": 0.0, "iterations": 0,
-                    "ok": true,
-                    "reason": "stand-in estimate (GNSS position + IMU yaw, μ = ν = 1) until \
-                               nav::estimate lands"})
+                let q = &e.quality;
+                let quality = 1.0 / (1.0 + q.std_east_m.hypot(q.std_north_m));
+                json!({"t_ns": now, "pose": pose_json(e.pose), "lat_deg": e.lat_deg,
+                    "lon_deg": e.lon_deg, "mu": e.traction.mu, "nu": e.traction.nu,
+                    "dtheta_rad": e.compass_offset_rad, "quality": quality, "std": q,
+                    "solve_ms": self.solve_ms, "iterations": e.iterations, "cost": e.cost,
+                    "ok": e.ok, "reason": e.reason})
             }
             Err(r) => json!({"t_ns": now, "pose": null, "mu": null, "nu": null,
-                "dtheta_rad": null, "ok": false, "reason": r}),
+                "dtheta_rad": null, "ok": false, "reason": r, "solve_ms": self.solve_ms}),
         };
         self.emit(self.ch.rhe_estimate, now, schemas::encode_json(&v));
     }
 
-    fn tick_map(&mut self, now: u64) {
-        let Ok(est) = &self.estimate else {
-            return;
-        };
-        let pose = est.pose;
-        let grid = BevGrid::PAPER;
-        // Perception: until nav::perceive lands, both modes come from the sim's truth map;
-        // `geometric` keeps only occupancy (μ = ν = 0 where blocked, 1 elsewhere), as the
-        // paper's geometric baseline does.
-        let Some(mut raw) = self.source.truth_map(pose, &grid) else {
-            return;
-        };
-        if self.params.perception == PerceptionMode::Geometric {
-            let (mu, nu): (Vec<f32>, Vec<f32>) = raw
-                .mu()
-                .iter()
-                .map(|&m| if m < 0.05 { (0.0, 0.0) } else { (1.0, 1.0) })
-                .unzip();
-            if let Ok(m) = BevMap::from_channels(grid, mu, nu) {
-                raw = m;
+    /// The pose to act on: the RHE's when it has one, else none.
+    fn pose(&self) -> Option<Pose2> {
+        self.estimate
+            .as_ref()
+            .ok()
+            .map(|e| e.pose)
+            .filter(Pose2::is_finite)
+    }
+
+    fn perceive(&mut self, pose: Pose2, grid: &BevGrid) -> Result<BevMap, String> {
+        match self.params.perception {
+            PerceptionMode::Oracle | PerceptionMode::Learned => self
+                .source
+                .truth_map(pose, grid)
+                .ok_or_else(|| "this source has no ground-truth map".to_owned()),
+            PerceptionMode::Geometric => {
+                let f = self
+                    .last_frame
+                    .as_ref()
+                    .ok_or_else(|| "no camera frame yet".to_owned())?;
+                let depth = DepthImage::new(f.width as usize, f.height as usize, f.depth_m.clone())
+                    .map_err(|e| e.to_string())?;
+                let [fx, fy, cx, cy] = f.intrinsics;
+                let k = Intrinsics { fx, fy, cx, cy };
+                let base_from_camera = rigid_from(f.base_from_camera);
+                let (roll, pitch) = self.attitude;
+                self.geometric
+                    .map(&depth, &k, &base_from_camera, roll, pitch)
+                    .map_err(|e| e.to_string())
             }
         }
+    }
+
+    fn tick_map(&mut self, now: u64) {
+        let Some(pose) = self.pose() else {
+            return;
+        };
+        let grid = BevGrid::PAPER;
+        let raw = match self.perceive(pose, &grid) {
+            Ok(m) => m,
+            Err(e) => {
+                self.stop_reason = Some(format!("perception: {e}"));
+                return;
+            }
+        };
         let mut cleared = BevMap::filled(grid, 0.0, 0.0);
         if let Err(e) = self
             .clearance
-            .apply(&raw, self.params.clearance_k, &mut cleared)
+            .apply(&raw, self.params.mppi.clearance_k, &mut cleared)
         {
             self.stop_reason = Some(format!("clearance failed: {e}"));
             return;
@@ -835,10 +896,11 @@ impl Pipeline {
             );
             self.emit(self.ch.truth_bev, now, schemas::encode_proto(&g));
         }
+        // MPPI applies the clearance kernel itself, so it takes the map before clearance.
         self.map = Some((
             now,
             PlacedMap {
-                map: cleared,
+                map: raw,
                 world_from_ego: pose,
             },
         ));
@@ -847,92 +909,84 @@ impl Pipeline {
     fn tick_control(&mut self, now: u64) {
         let started = Instant::now();
         let reason = self.control_step(now);
-        self.stop_reason = reason.clone();
+        self.control_ms = started.elapsed().as_secs_f64() * 1e3;
         if reason.is_some() {
             self.command = Command::STOP;
         }
-        let timing_ms = started.elapsed().as_secs_f64() * 1e3;
+        self.stop_reason = reason.clone();
         let applied = self.applied_command();
         let stop = reason.or_else(|| {
             if self.estop {
                 Some("e-stop engaged".into())
-            } else if self.state != MissionState::Running {
-                Some(format!("mission {}", self.state.as_str()))
+            } else if self.status() != MissionStatus::Running {
+                Some(format!("mission {}", status_str(self.status())))
             } else {
                 None
             }
         });
         if let Some(p) = self.plan.take() {
+            let best: Vec<[f64; 2]> = p.best_path_world.iter().map(|q| [q.x_m, q.y_m]).collect();
             let v = json!({"t_ns": now,
                 "command": {"v_mps": applied.v_mps, "omega_radps": applied.omega_radps},
-                "best": p.best, "timing_ms": timing_ms, "stop_reason": stop,
-                "rollouts": p.rollouts.iter().map(|r| json!({"w": r.weight, "xy": r.xy}))
-                    .collect::<Vec<_>>()});
+                "best": best, "timing_ms": self.control_ms, "stop_reason": stop,
+                "effective_samples": p.effective_samples,
+                "rollouts": p.rollouts_world.iter().take(20)
+                    .map(|r| json!({"w": r.weight, "xy": r.path_world})).collect::<Vec<_>>()});
             self.emit(self.ch.mppi_plan, now, schemas::encode_json(&v));
-            let total: f64 = p.critics.iter().map(|c| c.2).sum();
-            let v = json!({"t_ns": now, "total": total, "critics": p.critics.iter()
-                .map(|(n, w, c)| json!({"name": n, "enabled": true, "weight": w, "cost": c}))
-                .collect::<Vec<_>>()});
+            let v = json!({"t_ns": now, "total": p.total_cost, "critics": p.critics});
             self.emit(self.ch.mppi_critics, now, schemas::encode_json(&v));
-            let scene = rollouts_scene(now, &p);
+            let scene = rollouts_scene(now, &p, &best);
             self.emit(self.ch.mppi_rollouts, now, schemas::encode_proto(&scene));
             self.plan = Some(p);
         }
     }
 
-    /// Runs the controller when a mission runs; returns why the command must be zero.
+    /// Runs mission progress and MPPI when a mission runs; returns why the command must be
+    /// zero.
     fn control_step(&mut self, now: u64) -> Option<String> {
-        if self.state != MissionState::Running {
+        if self.status() != MissionStatus::Running {
             return None;
         }
         let est = match &self.estimate {
-            Ok(e) => *e,
+            Ok(e) => e.clone(),
             Err(r) => return Some(format!("no estimate: {r}")),
         };
         let Some((map_t, map)) = &self.map else {
             return Some("no map yet".into());
         };
-        if now.saturating_sub(*map_t) > 1_000_000_000 {
-            return Some(format!(
-                "stale map: {:.1} s old",
-                now.saturating_sub(*map_t) as f64 * 1e-9
-            ));
-        }
-        // Mission progress: advance past reached waypoints.
-        while let Some(wp) = self.waypoints.get(self.active) {
-            let d = (wp.enu[0] - est.pose.x_m).hypot(wp.enu[1] - est.pose.y_m);
-            if d > REACH_M {
-                break;
-            }
-            if let Some(w) = self.waypoints.get_mut(self.active) {
-                w.reached = true;
-            }
-            self.active += 1;
+        let cruise = self.params.mppi.max_speed_mps;
+        let mppi_cfg = self.mppi.config().clone();
+        let mission = self.mission.as_mut()?;
+        let before = mission.state().clone();
+        let state = mission.update(est.pose, now).clone();
+        if state != before {
             self.mission_dirty = true;
         }
-        let Some(target) = self.waypoints.get(self.active).map(|w| w.enu) else {
-            self.state = MissionState::Reached;
-            self.mission_reason = Some("every waypoint reached".into());
-            self.mission_dirty = true;
+        if state.status != MissionStatus::Running {
             self.command = Command::STOP;
             return None;
-        };
-        match standin::control(est.pose, target, map, &self.params.weights) {
-            Ok(plan) => {
-                self.command = plan.command;
-                let reason = plan.stop_reason.clone();
-                self.plan = Some(plan);
-                reason
-            }
-            Err(e) => Some(format!("controller: {e}")),
         }
+        let reference = mission.reference(est.pose, mppi_cfg.steps, mppi_cfg.dt_s, cruise);
+        let input = ControlInput {
+            now_ns: now,
+            pose_in_world: est.pose,
+            estimate_ok: est.ok,
+            map,
+            map_t_ns: *map_t,
+            reference: &reference,
+            current_command: self.command,
+        };
+        let out = self.mppi.optimize(&input);
+        self.command = out.command;
+        let reason = out.stop_reason.as_ref().map(|r| format!("controller: {r}"));
+        self.plan = Some(out);
+        reason
     }
 
     fn tick_pose(&mut self, now: u64) {
-        let Ok(est) = &self.estimate else {
+        let Some(p) = self.pose() else {
             return;
         };
-        let p = est.pose;
         let pif = fg::PoseInFrame {
             timestamp: Some(schemas::stamp(now)),
             frame_id: "world".into(),
@@ -961,7 +1015,7 @@ impl Pipeline {
     }
 
     fn tick_state(&mut self, now: u64) {
-        let pose = self.estimate.as_ref().ok().map(|e| e.pose);
+        let pose = self.pose();
         let lla = pose.and_then(|p| self.lla(p.x_m, p.y_m));
         let c = self.applied_command();
         let o = self.datum.origin();
@@ -978,17 +1032,27 @@ impl Pipeline {
 
     fn publish_mission(&mut self, now: u64) {
         self.mission_dirty = false;
-        let pose = self.estimate.as_ref().ok().map(|e| e.pose);
-        let dist = pose.and_then(|p| {
-            self.waypoints
-                .get(self.active)
-                .map(|w| (w.enu[0] - p.x_m).hypot(w.enu[1] - p.y_m))
-        });
-        let v = json!({"state": self.state.as_str(), "reason": self.mission_reason,
-            "waypoints": self.waypoints.iter().map(|w| json!({"lat_deg": w.lla.lat_deg,
-                "lon_deg": w.lla.lon_deg, "x_m": w.enu[0], "y_m": w.enu[1],
-                "reached": w.reached})).collect::<Vec<_>>(),
-            "active_index": self.active, "distance_to_next_m": dist,
+        let state = self.mission.as_ref().map(|m| m.state().clone());
+        let waypoints: Vec<Value> = state
+            .as_ref()
+            .map(|s| {
+                s.waypoints
+                    .iter()
+                    .map(|w| {
+                        json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg, "x_m": w.x_m,
+                            "y_m": w.y_m, "reached": w.reached})
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let reason = self
+            .pause_reason
+            .clone()
+            .or_else(|| state.as_ref().and_then(|s| s.reason.clone()));
+        let v = json!({"state": status_str(self.status()), "reason": reason,
+            "waypoints": waypoints,
+            "active_index": state.as_ref().map_or(0, |s| s.active_index),
+            "distance_to_next_m": state.as_ref().and_then(|s| s.distance_to_next_m),
             "controller": self.controller.as_ref().map(|c| c.name.clone()),
             "estop": self.estop, "t_ns": now});
         self.emit(self.ch.mission_state, now, schemas::encode_json(&v));
@@ -1000,12 +1064,13 @@ impl Pipeline {
 
     fn geojson(&self) -> Value {
         let mut features: Vec<Value> = self
-            .waypoints
+            .mission
             .iter()
+            .flat_map(|m| m.state().waypoints.iter())
             .enumerate()
             .map(|(i, w)| {
                 json!({"type": "Feature", "geometry": {"type": "Point",
-                    "coordinates": [w.lla.lon_deg, w.lla.lat_deg]},
+                    "coordinates": [w.lon_deg, w.lat_deg]},
                     "properties": {"index": i, "reached": w.reached}})
             })
             .collect();
@@ -1027,26 +1092,30 @@ impl Pipeline {
             .map
             .as_ref()
             .map(|(t, _)| now.saturating_sub(*t) as f64 * 1e-6);
-        let dropped: Vec<Value> = self
-            .sinks
-            .iter()
-            .map(|s| {
-                json!({"name": format!("sink {}", s.name()), "level": 0,
-                "message": format!("{} dropped", s.dropped())})
-            })
-            .collect();
         let mut items = vec![
             json!({"name": "source", "level": 0, "message": self.source.describe()}),
-            json!({"name": "perception", "level": 1, "message": format!(
-                "{} map from the sim's truth (stand-in until nav::perceive lands)",
-                self.params.perception.as_str())}),
+            json!({"name": "perception", "level": 0, "message": match self.params.perception {
+                PerceptionMode::Geometric => "geometric: occupancy from depth (nav::perceive)",
+                PerceptionMode::Oracle => "oracle: the sim's ground-truth μ/ν map",
+                PerceptionMode::Learned => "learned: not wired yet, ground truth shown",
+            }}),
+            json!({"name": "timing", "level": 0, "message": format!(
+                "RHE {:.1} ms, MPPI {:.1} ms ({} samples)", self.solve_ms, self.control_ms,
+                MPPI_SAMPLES)}),
         ];
-        items.extend(dropped);
-        if let Err(r) = &self.estimate {
-            items.push(json!({"name": "estimate", "level": 2, "message": r}));
+        for s in &self.sinks {
+            items.push(json!({"name": format!("sink {}", s.name()), "level": 0,
+                "message": format!("{} dropped", s.dropped())}));
+        }
+        match &self.estimate {
+            Err(r) => items.push(json!({"name": "estimate", "level": 2, "message": r})),
+            Ok(e) if !e.ok => items.push(json!({"name": "estimate", "level": 1,
+                "message": e.reason.clone().unwrap_or_default()})),
+            Ok(_) => {}
         }
         let v = json!({"t_ns": now, "items": items, "stop_reason": self.stop_reason,
-            "map_age_ms": map_age_ms, "estimate_ok": self.estimate.is_ok(),
+            "map_age_ms": map_age_ms,
+            "estimate_ok": self.estimate.as_ref().is_ok_and(|e| e.ok),
             "wall_s": self.started.elapsed().as_secs_f64()});
         self.emit(self.ch.diagnostics, now, schemas::encode_json(&v));
     }
@@ -1062,14 +1131,15 @@ impl Pipeline {
     }
 
     fn check_deadman(&mut self) {
-        if self.state != MissionState::Running {
+        if self.status() != MissionStatus::Running {
             return;
         }
         let silent = self.controller.as_ref().map(|c| c.last_seen.elapsed());
         let why = match silent {
             None => Some("no controller holds the lease".to_owned()),
             Some(s) if s > self.cfg.deadman => Some(format!(
-                "deadman: the controller's link was silent for {:.1} s (limit {:.1} s)",
+                "deadman: the controller's link was silent for {:.1} s (limit {:.1} s): robot \
+                 stopped, mission paused",
                 s.as_secs_f64(),
                 self.cfg.deadman.as_secs_f64()
             )),
@@ -1080,12 +1150,15 @@ impl Pipeline {
         }
     }
 
+    /// Stops the robot and pauses a running mission, saying why.
     fn pause(&mut self, why: &str) {
         self.command = Command::STOP;
-        if self.state == MissionState::Running {
-            self.state = MissionState::Paused;
+        if let Some(m) = self.mission.as_mut()
+            && m.state().status == MissionStatus::Running
+        {
+            let _ = m.pause();
         }
-        self.mission_reason = Some(why.to_owned());
+        self.pause_reason = Some(why.to_owned());
         self.stop_reason = Some(why.to_owned());
         self.mission_dirty = true;
         let now = self.source.now_ns();
@@ -1107,7 +1180,7 @@ impl Pipeline {
                 self.clients.remove(&client);
                 if self.controller.as_ref().is_some_and(|c| c.id == client) {
                     let name = self.controller.take().map(|c| c.name).unwrap_or_default();
-                    if self.state == MissionState::Running {
+                    if self.status() == MissionStatus::Running {
                         self.pause(&format!(
                             "the controller ({name}) disconnected: robot stopped, mission paused"
                         ));
@@ -1148,6 +1221,9 @@ impl Pipeline {
                 return Reply::Error(e);
             }
         }
+        if let Err(e) = self.mppi.set_params(next.mppi) {
+            return Reply::Error(format!("controller refused the parameters: {e}"));
+        }
         self.params = next;
         let now = self.source.now_ns();
         let mut out = Vec::new();
@@ -1175,6 +1251,12 @@ impl Pipeline {
                 Err("not the controller: nobody holds control; call /control/acquire first".into())
             }
         }
+    }
+
+    fn mission_mut(&mut self, service: &str) -> Result<&mut Mission, String> {
+        self.mission
+            .as_mut()
+            .ok_or_else(|| format!("{service}: no waypoints; call /mission/set_waypoints"))
     }
 
     fn service(&mut self, client: ClientId, name: &str, req: &Value) -> Result<Value, String> {
@@ -1208,7 +1290,7 @@ impl Pipeline {
             "/control/release" => {
                 self.need_lease(client)?;
                 self.controller = None;
-                if self.state == MissionState::Running {
+                if self.status() == MissionStatus::Running {
                     self.pause("control released: robot stopped, mission paused");
                 }
                 self.mission_dirty = true;
@@ -1231,16 +1313,18 @@ impl Pipeline {
                 }
                 json!({"ok": true, "estop": self.estop})
             }
-            "/mission/set_waypoints" => {
+            "/mission/set_waypoints" | "/mission/use_scenario_waypoints" => {
                 self.need_lease(client)?;
-                if self.state == MissionState::Running {
-                    return Err(
-                        "/mission/set_waypoints: the mission is running; pause or abort \
-                                it first"
-                            .into(),
-                    );
+                if self.status() == MissionStatus::Running {
+                    return Err(format!(
+                        "{name}: the mission is running; pause or abort it first"
+                    ));
                 }
-                let wps = parse_waypoints(req)?;
+                let wps = if name == "/mission/set_waypoints" {
+                    parse_waypoints(req)?
+                } else {
+                    self.source.default_waypoints()
+                };
                 let n = self.set_waypoints_lla(&wps)?;
                 json!({"ok": true, "count": n})
             }
@@ -1249,67 +1333,41 @@ impl Pipeline {
                 if self.estop {
                     return Err("/mission/start: the e-stop is engaged; release it first".into());
                 }
-                if self.waypoints.is_empty() {
-                    return Err("/mission/start: no waypoints; call /mission/set_waypoints".into());
-                }
-                if self.state == MissionState::Running {
-                    return Err("/mission/start: already running".into());
-                }
-                for w in &mut self.waypoints {
-                    w.reached = false;
-                }
-                self.active = 0;
+                self.mission_mut(name)?
+                    .start()
+                    .map_err(|e| format!("{name}: {e}"))?;
                 self.track.clear();
-                self.state = MissionState::Running;
-                self.mission_reason = None;
+                self.pause_reason = None;
                 self.mission_dirty = true;
                 json!({"ok": true, "state": "running"})
             }
             "/mission/pause" => {
                 self.need_lease(client)?;
-                if self.state != MissionState::Running {
-                    return Err(format!(
-                        "/mission/pause: mission is {}",
-                        self.state.as_str()
-                    ));
+                if self.status() != MissionStatus::Running {
+                    return Err(format!("{name}: mission is {}", status_str(self.status())));
                 }
                 self.pause("paused by the operator");
                 json!({"ok": true, "state": "paused"})
             }
             "/mission/resume" => {
                 self.need_lease(client)?;
-                if self.state != MissionState::Paused {
-                    return Err(format!(
-                        "/mission/resume: mission is {}, not paused",
-                        self.state.as_str()
-                    ));
-                }
                 if self.estop {
                     return Err("/mission/resume: the e-stop is engaged; release it first".into());
                 }
-                self.state = MissionState::Running;
-                self.mission_reason = None;
+                self.mission_mut(name)?
+                    .resume()
+                    .map_err(|e| format!("{name}: {e}"))?;
+                self.pause_reason = None;
                 self.mission_dirty = true;
                 json!({"ok": true, "state": "running"})
             }
-            "/mission/use_scenario_waypoints" => {
-                self.need_lease(client)?;
-                if self.state == MissionState::Running {
-                    return Err(
-                        "/mission/use_scenario_waypoints: the mission is running; pause \
-                                or abort it first"
-                            .into(),
-                    );
-                }
-                let wps = self.source.default_waypoints();
-                let n = self.set_waypoints_lla(&wps)?;
-                json!({"ok": true, "count": n})
-            }
             "/mission/abort" => {
                 self.need_lease(client)?;
-                self.state = MissionState::Aborted;
+                self.mission_mut(name)?
+                    .abort("aborted by the operator")
+                    .map_err(|e| format!("{name}: {e}"))?;
                 self.command = Command::STOP;
-                self.mission_reason = Some("aborted by the operator".into());
+                self.pause_reason = None;
                 self.mission_dirty = true;
                 json!({"ok": true, "state": "aborted"})
             }
@@ -1322,35 +1380,40 @@ impl Pipeline {
     }
 
     fn set_waypoints_lla(&mut self, wps: &[LatLonAlt]) -> Result<usize, String> {
-        let mut out = Vec::with_capacity(wps.len());
-        for (i, w) in wps.iter().enumerate() {
-            let e = self
-                .datum
-                .to_enu(*w)
-                .map_err(|e| format!("waypoint {i}: {e}"))?;
-            let d = e.east_m.hypot(e.north_m);
-            if !d.is_finite() || d > 5_000.0 {
-                return Err(format!(
-                    "waypoint {i}: {:.1} km from the datum (limit 5 km)",
-                    d / 1000.0
-                ));
-            }
-            out.push(Waypoint {
-                lla: *w,
-                enu: [e.east_m, e.north_m],
-                reached: false,
-            });
-        }
-        let n = out.len();
-        self.waypoints = out;
-        self.active = 0;
-        self.state = MissionState::Idle;
-        self.mission_reason = None;
+        let m = Mission::new(wps, self.datum, self.mission_cfg)
+            .map_err(|e| format!("/mission/set_waypoints: {e}"))?;
+        let n = m.state().waypoints.len();
+        self.mission = Some(m);
+        self.pause_reason = None;
         self.mission_dirty = true;
         let now = self.source.now_ns();
         let geojson = self.geojson().to_string();
         self.note(&Note::MissionPlan { t_ns: now, geojson });
         Ok(n)
+    }
+}
+
+fn rigid_from((t, q): ([f64; 3], [f64; 4])) -> Rigid3 {
+    let [x, y, z, w] = q;
+    Rigid3 {
+        rotation: [
+            [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - z * w),
+                2.0 * (x * z + y * w),
+            ],
+            [
+                2.0 * (x * y + z * w),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - x * w),
+            ],
+            [
+                2.0 * (x * z - y * w),
+                2.0 * (y * z + x * w),
+                1.0 - 2.0 * (x * x + y * y),
+            ],
+        ],
+        translation_m: t,
     }
 }
 
@@ -1431,7 +1494,7 @@ fn collect_coords(v: &Value, out: &mut Vec<Value>) -> Result<(), String> {
     Ok(())
 }
 
-fn rollouts_scene(t_ns: u64, p: &standin::Plan) -> fg::SceneUpdate {
+fn rollouts_scene(t_ns: u64, p: &ControlOutput, best: &[[f64; 2]]) -> fg::SceneUpdate {
     let line = |xy: &[[f64; 2]], rgba: [f64; 4], thickness: f64| fg::LinePrimitive {
         r#type: fg::line_primitive::Type::LineStrip as i32,
         pose: Some(schemas::pose(0.0, 0.0, 0.0)),
@@ -1454,20 +1517,16 @@ fn rollouts_scene(t_ns: u64, p: &standin::Plan) -> fg::SceneUpdate {
         colors: Vec::new(),
         indices: Vec::new(),
     };
-    let wmax = p
-        .rollouts
-        .iter()
-        .map(|r| r.weight)
-        .fold(1e-12_f64, f64::max);
-    let mut lines: Vec<fg::LinePrimitive> = p
-        .rollouts
+    let top = &p.rollouts_world[..p.rollouts_world.len().min(20)];
+    let wmax = top.iter().map(|r| r.weight).fold(1e-12_f64, f64::max);
+    let mut lines: Vec<fg::LinePrimitive> = top
         .iter()
         .map(|r| {
             let s = r.weight / wmax;
-            line(&r.xy, [1.0 - s, s, 0.2, 0.3 + 0.5 * s], 0.02)
+            line(&r.path_world, [1.0 - s, s, 0.2, 0.3 + 0.5 * s], 0.02)
         })
         .collect();
-    lines.push(line(&p.best, [0.1, 0.4, 1.0, 1.0], 0.06));
+    lines.push(line(best, [0.1, 0.4, 1.0, 1.0], 0.06));
     fg::SceneUpdate {
         deletions: Vec::new(),
         entities: vec![fg::SceneEntity {
@@ -1510,8 +1569,7 @@ mod tests {
     #[test]
     fn bad_parameters_change_nothing() {
         let mut p = Params {
-            clearance_k: 3,
-            weights: Weights::default(),
+            mppi: MppiParams::default(),
             camera_quality: 70,
             perception: PerceptionMode::Oracle,
             bev_channel: "mu".into(),
@@ -1528,7 +1586,7 @@ mod tests {
         ] {
             assert!(p.set(n, &v, false).is_err(), "{n} = {v}");
         }
-        assert_eq!(p.clearance_k, 3);
+        assert_eq!(p.mppi.clearance_k, 3);
         assert!(p.set("clearance_k", &json!(5), false).is_ok());
         assert_eq!(p.get("clearance_k"), Some(json!(5)));
     }

@@ -103,7 +103,7 @@ pub async fn start(
         seed: args.seed,
         duration_ns: args.duration_s.map(|s| (s * 1e9) as u64),
     };
-    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg);
+    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
     let token = choose_token(args.token.as_deref());
     let metadata = json!({"mode": "live", "scenario": args.scenario, "robot": args.robot,
         "perception": perception.as_str(), "speed": args.speed.to_string(),

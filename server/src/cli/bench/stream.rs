@@ -1,0 +1,225 @@
+//! `wayfaster bench stream`: the live session streamed to N loopback WebSocket clients.
+//!
+//! Each client subscribes to every console channel (all but `/raw/…` and `/truth/…`) at the
+//! default camera quality. Latency is the wall time of receipt minus the wall time of the
+//! message's sim timestamp (the sim runs at real time, so sim time `t` is wall `epoch + t`).
+//! The run has two halves: all clients read at full speed, then client 0 reads at 1 Mbit/s;
+//! `throttled_p99_change` is the relative change of the other clients' p99 between the halves.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::Context as _;
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+use super::{median_p99, print_summary};
+use crate::cli::run;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Number of clients.
+    #[arg(long, default_value_t = 10)]
+    clients: usize,
+    /// Seconds per half (full speed, then one client throttled).
+    #[arg(long, default_value_t = 10.0)]
+    half_s: f64,
+    /// Bandwidth of the throttled client, in Mbit/s.
+    #[arg(long, default_value_t = 1.0)]
+    throttle_mbps: f64,
+    /// Scenario.
+    #[arg(long, default_value = "belltower")]
+    scenario: String,
+}
+
+/// What one client measured in one half.
+#[derive(Debug, Default, Clone)]
+struct Half {
+    latencies_ms: Vec<f64>,
+    bytes: u64,
+}
+
+pub fn main(args: &Args) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(bench(args))
+}
+
+async fn bench(args: &Args) -> anyhow::Result<()> {
+    let run_args = run::Args {
+        bind: "127.0.0.1:0".parse()?,
+        scenario: args.scenario.clone(),
+        robot: "terrasentia".into(),
+        token: Some("bench".into()),
+        perception: "geometric".into(),
+        speed: 1.0,
+        seed: 1,
+        deadman_s: 1.0,
+        duration_s: None,
+    };
+    let session = run::start(&run_args, Vec::new(), axum::Router::new()).await?;
+    let addr = session.addr;
+    let throttled = Arc::new(AtomicBool::new(false));
+    let half = Duration::from_secs_f64(args.half_s);
+    let warmup = Duration::from_secs(2);
+    let t0 = Instant::now();
+    let mut tasks = Vec::new();
+    for i in 0..args.clients {
+        let throttled = throttled.clone();
+        let handle = session.handle.clone();
+        let bps = args.throttle_mbps * 1e6 / 8.0;
+        tasks.push(tokio::spawn(async move {
+            client(i, addr, handle, throttled, bps, t0, warmup, half).await
+        }));
+    }
+    tokio::time::sleep(warmup + half).await;
+    throttled.store(true, Ordering::SeqCst);
+    eprintln!("client 0 now reads at {} Mbit/s", args.throttle_mbps);
+    let mut results = Vec::new();
+    for t in tasks {
+        results.push(t.await.context("client task")??);
+    }
+    session.handle.stop();
+    let (mut first, mut second, mut bytes) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, (a, b)) in results.iter().enumerate() {
+        bytes.push(a.bytes as f64 / args.half_s);
+        if i > 0 || args.clients == 1 {
+            first.extend_from_slice(&a.latencies_ms);
+            second.extend_from_slice(&b.latencies_ms);
+        }
+    }
+    let mut all_first: Vec<f64> = results
+        .iter()
+        .flat_map(|(a, _)| a.latencies_ms.iter().copied())
+        .collect();
+    let (p50, p99) = median_p99(&mut all_first);
+    let (_, p99_others_before) = median_p99(&mut first);
+    let (_, p99_others_after) = median_p99(&mut second);
+    let throttled_after = results.first().map(|r| r.1.clone()).unwrap_or_default();
+    let mut tl = throttled_after.latencies_ms.clone();
+    let (tp50, tp99) = median_p99(&mut tl);
+    let bytes_per_s = bytes.iter().sum::<f64>() / bytes.len().max(1) as f64;
+    let change = (p99_others_after - p99_others_before) / p99_others_before;
+    eprintln!(
+        "first half, all {} clients: {} messages, p50 {p50:.2} ms, p99 {p99:.2} ms, \
+         {:.0} B/s ({:.2} Mbit/s) per client",
+        args.clients,
+        all_first.len(),
+        bytes_per_s,
+        bytes_per_s * 8e-6
+    );
+    eprintln!(
+        "others' p99: {p99_others_before:.2} ms before, {p99_others_after:.2} ms with client 0 \
+         throttled ({:+.1}%); throttled client: {} messages, {:.0} B/s, p50 {tp50:.1} ms, \
+         p99 {tp99:.1} ms",
+        change * 100.0,
+        throttled_after.latencies_ms.len(),
+        throttled_after.bytes as f64 / args.half_s
+    );
+    print_summary(&json!({
+        "bench": "stream",
+        "clients": args.clients,
+        "p50_ms": p50,
+        "p99_ms": p99,
+        "bytes_per_s_per_client": bytes_per_s,
+        "throttled_p99_change": change,
+    }));
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)] // One call site; a struct would only rename them.
+async fn client(
+    i: usize,
+    addr: std::net::SocketAddr,
+    handle: crate::pipeline::Handle,
+    throttled: Arc<AtomicBool>,
+    throttle_bytes_per_s: f64,
+    t0: Instant,
+    warmup: Duration,
+    half: Duration,
+) -> anyhow::Result<(Half, Half)> {
+    let mut req = format!("ws://{addr}/ws?token=bench&name=bench-{i}").into_client_request()?;
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse()?);
+    let (mut ws, _) = tokio_tungstenite::connect_async(req).await?;
+    let mut subscribed = false;
+    let mut link_sub = None;
+    let (mut a, mut b) = (Half::default(), Half::default());
+    let end = warmup + half + half;
+    while t0.elapsed() < end {
+        let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(1), ws.next()).await else {
+            continue;
+        };
+        let m = m?;
+        let now = SystemTime::now();
+        match m {
+            Message::Text(t) if !subscribed => {
+                let v: Value = serde_json::from_str(t.as_str())?;
+                if v["op"] == "advertise" {
+                    link_sub = v["channels"]
+                        .as_array()
+                        .into_iter()
+                        .flatten()
+                        .find(|c| c["topic"] == "/link")
+                        .and_then(|c| c["id"].as_u64());
+                    let subs: Vec<Value> = v["channels"]
+                        .as_array()
+                        .into_iter()
+                        .flatten()
+                        .filter(|c| {
+                            let t = c["topic"].as_str().unwrap_or("");
+                            !t.starts_with("/raw/") && !t.starts_with("/truth/")
+                        })
+                        .map(|c| json!({"id": c["id"], "channelId": c["id"]}))
+                        .collect();
+                    ws.send(Message::text(
+                        json!({"op": "subscribe", "subscriptions": subs}).to_string(),
+                    ))
+                    .await?;
+                    subscribed = true;
+                }
+            }
+            Message::Binary(data) if data.first() == Some(&1) && data.len() >= 13 => {
+                let mut t = [0_u8; 8];
+                t.copy_from_slice(&data[5..13]);
+                let log_ns = u64::from_le_bytes(t);
+                let elapsed = t0.elapsed();
+                let in_first = elapsed > warmup && elapsed < warmup + half;
+                let in_second = elapsed > warmup + half + Duration::from_secs(1);
+                if let Some(epoch) = handle.epoch() {
+                    let sent = epoch + Duration::from_nanos(log_ns);
+                    let lat_ms = now
+                        .duration_since(sent)
+                        .map_or(0.0, |d| d.as_secs_f64() * 1e3);
+                    // The per-client /link channel carries the latest time, not a fresh one.
+                    let sub = u32::from_le_bytes([data[1], data[2], data[3], data[4]]);
+                    let is_link = link_sub == Some(u64::from(sub));
+                    if !is_link {
+                        if in_first {
+                            a.latencies_ms.push(lat_ms);
+                        } else if in_second {
+                            b.latencies_ms.push(lat_ms);
+                        }
+                    }
+                }
+                if in_first {
+                    a.bytes += data.len() as u64;
+                } else if in_second {
+                    b.bytes += data.len() as u64;
+                }
+                if i == 0 && throttled.load(Ordering::SeqCst) {
+                    let secs = data.len() as f64 / throttle_bytes_per_s;
+                    tokio::time::sleep(Duration::from_secs_f64(secs)).await;
+                }
+            }
+            _ => {}
+        }
+    }
+    let _ = ws.close(None).await;
+    Ok((a, b))
+}
