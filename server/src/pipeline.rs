@@ -372,6 +372,7 @@ pub struct Pipeline {
     /// The latest map before clearance (what MPPI takes) and after (what is shown).
     map: Option<(u64, PlacedMap)>,
     clearance: Clearance,
+    map_count: u64,
     mppi: Mppi,
     plan: Option<ControlOutput>,
     control_ms: f64,
@@ -444,6 +445,7 @@ impl Pipeline {
             last_frame: None,
             map: None,
             clearance: Clearance::default(),
+            map_count: 0,
             plan: None,
             control_ms: 0.0,
             command: Command::STOP,
@@ -852,15 +854,20 @@ impl Pipeline {
             self.stop_reason = Some(format!("clearance failed: {e}"));
             return;
         }
-        let corner = pose.compose(&Pose2::new(grid.x.min_m, grid.y.min_m, 0.0));
-        let g = schemas::float_grid(
-            now,
-            "world",
-            schemas::pose(corner.x_m, corner.y_m, corner.yaw_rad),
-            &grid,
-            &[("mu", cleared.mu()), ("nu", cleared.nu())],
-        );
-        self.emit(self.ch.bev_grid, now, schemas::encode_proto(&g));
+        // The float32 grid is 80 kB a message: it goes out at every other map update (2.5 Hz),
+        // which keeps a console under 3 Mbit/s; the PNG view below goes at the map rate.
+        self.map_count += 1;
+        if self.map_count % 2 == 1 {
+            let corner = pose.compose(&Pose2::new(grid.x.min_m, grid.y.min_m, 0.0));
+            let g = schemas::float_grid(
+                now,
+                "world",
+                schemas::pose(corner.x_m, corner.y_m, corner.yaw_rad),
+                &grid,
+                &[("mu", cleared.mu()), ("nu", cleared.nu())],
+            );
+            self.emit(self.ch.bev_grid, now, schemas::encode_proto(&g));
+        }
         let chan = if self.params.bev_channel == "nu" {
             cleared.nu()
         } else {

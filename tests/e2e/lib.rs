@@ -26,7 +26,17 @@ pub fn binary() -> anyhow::Result<PathBuf> {
         .context("locating the target folder")?;
     let bin = profile_dir.join("wayfaster");
     let status = Command::new(env!("CARGO"))
-        .args(["build", "-p", "server", "--bin", "wayfaster"])
+        // The test profile (opt-level 1 for our crates) keeps MPPI and the ray-cast camera
+        // near real time; its binary lands in target/debug like the dev one.
+        .args([
+            "build",
+            "--profile",
+            "test",
+            "-p",
+            "server",
+            "--bin",
+            "wayfaster",
+        ])
         .env(
             "CARGO_TARGET_DIR",
             profile_dir.parent().unwrap_or(profile_dir),

@@ -38,7 +38,16 @@ fn mission_state(c: &Client) -> &str {
 #[tokio::test]
 async fn a_mission_reaches_three_waypoints_and_only_the_controller_commands() -> anyhow::Result<()>
 {
-    let server = Server::start(&["--scenario", "open-field", "--speed", "4"])?;
+    // A long deadman: this test checks the lease, not the link (a loaded CI machine may pause
+    // between frames); the link test is the next one.
+    let server = Server::start(&[
+        "--scenario",
+        "open-field",
+        "--speed",
+        "4",
+        "--deadman-s",
+        "10",
+    ])?;
 
     // Without the token the upgrade is refused.
     let refused = Client::connect(&server.addr, None, "nobody").await;
@@ -293,6 +302,21 @@ async fn bad_input_gets_a_status_and_the_connection_stays_usable() -> anyhow::Re
         }
     };
     assert_eq!(values["parameters"][0]["value"], json!(5), "{values}");
+    // Any authenticated client may engage the e-stop; releasing it needs the lease.
+    let mut other = Client::connect(&server.addr, Some(&server.token), "bystander").await?;
+    let r = other.call("/estop", &json!({"engaged": true})).await?;
+    assert_eq!(r.ok().map(|v| v["estop"].clone()), Some(json!(true)));
+    let r = other.call("/estop", &json!({"engaged": false})).await?;
+    assert!(
+        r.as_ref()
+            .is_err_and(|m| m.starts_with("not the controller:")),
+        "{r:?}"
+    );
+    let r = c.call("/mission/start", &json!({})).await?;
+    assert!(r.as_ref().is_err_and(|m| m.contains("e-stop")), "{r:?}");
+    let r = c.call("/estop", &json!({"engaged": false})).await?;
+    assert_eq!(r.ok().map(|v| v["estop"].clone()), Some(json!(false)));
+    other.close().await;
     // A frame over 1 MiB closes the connection with a reason.
     c.send_binary(vec![1_u8; (1 << 20) + 16]).await?;
     let closed = loop {

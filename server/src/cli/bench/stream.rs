@@ -3,8 +3,9 @@
 //! Each client subscribes to every console channel (all but `/raw/…` and `/truth/…`) at the
 //! default camera quality. Latency is the wall time of receipt minus the wall time of the
 //! message's sim timestamp (the sim runs at real time, so sim time `t` is wall `epoch + t`).
-//! The run has two halves: all clients read at full speed, then client 0 reads at 1 Mbit/s;
-//! `throttled_p99_change` is the relative change of the other clients' p99 between the halves.
+//! The run alternates phases of `phase_s`: all clients at full speed (A), then client 0 reading
+//! at 1 Mbit/s (B), A, B. `throttled_p99_change` is the relative change of the other clients'
+//! p99 from the A phases to the B phases (alternating cancels slow drifts of machine load).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -19,14 +20,17 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use super::{median_p99, print_summary};
 use crate::cli::run;
 
+/// A B A B.
+const PHASES: u32 = 4;
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Number of clients.
     #[arg(long, default_value_t = 10)]
     clients: usize,
-    /// Seconds per half (full speed, then one client throttled).
-    #[arg(long, default_value_t = 10.0)]
-    half_s: f64,
+    /// Seconds per phase (A: full speed, B: one client throttled; run A B A B).
+    #[arg(long, default_value_t = 5.0)]
+    phase_s: f64,
     /// Bandwidth of the throttled client, in Mbit/s.
     #[arg(long, default_value_t = 1.0)]
     throttle_mbps: f64,
@@ -65,7 +69,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
     let session = run::start(&run_args, Vec::new(), axum::Router::new()).await?;
     let addr = session.addr;
     let throttled = Arc::new(AtomicBool::new(false));
-    let half = Duration::from_secs_f64(args.half_s);
+    let half = Duration::from_secs_f64(args.phase_s);
     let warmup = Duration::from_secs(2);
     let t0 = Instant::now();
     let mut tasks = Vec::new();
@@ -77,9 +81,11 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
             client(i, addr, handle, throttled, bps, t0, warmup, half).await
         }));
     }
-    tokio::time::sleep(warmup + half).await;
-    throttled.store(true, Ordering::SeqCst);
-    eprintln!("client 0 now reads at {} Mbit/s", args.throttle_mbps);
+    tokio::time::sleep(warmup).await;
+    for phase in 0..PHASES {
+        throttled.store(phase % 2 == 1, Ordering::SeqCst);
+        tokio::time::sleep(half).await;
+    }
     let mut results = Vec::new();
     for t in tasks {
         results.push(t.await.context("client task")??);
@@ -87,7 +93,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
     session.handle.stop();
     let (mut first, mut second, mut bytes) = (Vec::new(), Vec::new(), Vec::new());
     for (i, (a, b)) in results.iter().enumerate() {
-        bytes.push(a.bytes as f64 / args.half_s);
+        bytes.push(a.bytes as f64 / (args.phase_s * f64::from(PHASES / 2)));
         if i > 0 || args.clients == 1 {
             first.extend_from_slice(&a.latencies_ms);
             second.extend_from_slice(&b.latencies_ms);
@@ -106,7 +112,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
     let bytes_per_s = bytes.iter().sum::<f64>() / bytes.len().max(1) as f64;
     let change = (p99_others_after - p99_others_before) / p99_others_before;
     eprintln!(
-        "first half, all {} clients: {} messages, p50 {p50:.2} ms, p99 {p99:.2} ms, \
+        "A phases, all {} clients: {} messages, p50 {p50:.2} ms, p99 {p99:.2} ms, \
          {:.0} B/s ({:.2} Mbit/s) per client",
         args.clients,
         all_first.len(),
@@ -119,7 +125,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
          p99 {tp99:.1} ms",
         change * 100.0,
         throttled_after.latencies_ms.len(),
-        throttled_after.bytes as f64 / args.half_s
+        throttled_after.bytes as f64 / (args.phase_s * f64::from(PHASES / 2))
     );
     print_summary(&json!({
         "bench": "stream",
@@ -150,7 +156,7 @@ async fn client(
     let mut subscribed = false;
     let mut link_sub = None;
     let (mut a, mut b) = (Half::default(), Half::default());
-    let end = warmup + half + half;
+    let end = warmup + half * PHASES;
     while t0.elapsed() < end {
         let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(1), ws.next()).await else {
             continue;
@@ -188,9 +194,12 @@ async fn client(
                 let mut t = [0_u8; 8];
                 t.copy_from_slice(&data[5..13]);
                 let log_ns = u64::from_le_bytes(t);
-                let elapsed = t0.elapsed();
-                let in_first = elapsed > warmup && elapsed < warmup + half;
-                let in_second = elapsed > warmup + half + Duration::from_secs(1);
+                // Phase of the receipt; the first 0.5 s after a switch belongs to neither.
+                let since = t0.elapsed().saturating_sub(warmup);
+                let phase = (since.as_secs_f64() / half.as_secs_f64()) as u32;
+                let settled = since.as_secs_f64() % half.as_secs_f64() > 0.5;
+                let in_first = t0.elapsed() > warmup && settled && phase.is_multiple_of(2);
+                let in_second = t0.elapsed() > warmup && settled && phase % 2 == 1;
                 if let Some(epoch) = handle.epoch() {
                     let sent = epoch + Duration::from_nanos(log_ns);
                     let lat_ms = now

@@ -406,7 +406,7 @@ async fn write_loop(
                     return;
                 }
             }
-            let frame = encode_for_client(&hub, &msg, sub, &mut stats, &ceiling);
+            let frame = encode_for_client(&hub, &msg, sub, &mut stats, &ceiling).await;
             stats.bytes += frame.len() as u64;
             if tx.send(WsMsg::Binary(frame)).await.is_err() {
                 return;
@@ -444,7 +444,7 @@ async fn write_loop(
     }
 }
 
-fn encode_for_client(
+async fn encode_for_client(
     hub: &Hub,
     msg: &Message,
     sub: u32,
@@ -460,8 +460,14 @@ fn encode_for_client(
     }
     match &msg.variants {
         Some(v) => {
+            // A JPEG encode takes milliseconds: keep it off the async workers, so that one
+            // client's quality step never delays another client's frames.
             let q = stats.quality.min(ceiling.load(Ordering::Relaxed));
-            protocol::message_data(sub, msg.log_time_ns, &v.at_quality(q))
+            let v = v.clone();
+            let payload = tokio::task::spawn_blocking(move || v.at_quality(q))
+                .await
+                .unwrap_or_else(|_| msg.data.clone());
+            protocol::message_data(sub, msg.log_time_ns, &payload)
         }
         None => protocol::message_data(sub, msg.log_time_ns, &msg.data),
     }
