@@ -48,12 +48,8 @@ if [[ -f "$req" ]] && ! stamp_ok venv "$(cat "$req")" "$(python3 --version)"; th
   "$WAYFASTER_VENV/bin/python" -m pip uninstall -q -y triton >/dev/null 2>&1 || true
   stamp_set venv "$(cat "$req")" "$(python3 --version)"
 fi
-if [[ -f "$root/models/pyproject.toml" ]] && [[ -x "$WAYFASTER_VENV/bin/python" ]]; then
-  # The training package is installed editable from this clone (cheap, no dependencies).
-  if ! "$WAYFASTER_VENV/bin/python" -c "import wayfaster_train, sys; sys.exit(0 if wayfaster_train.__file__.startswith('$root/') else 1)" 2>/dev/null; then
-    "$WAYFASTER_VENV/bin/python" -m pip install -q --no-deps -e "$root/models" >/dev/null
-  fi
-fi
+# The training package is imported from this clone (no install, so clones never fight).
+export PYTHONPATH="$root/models${PYTHONPATH:+:$PYTHONPATH}"
 
 # 3. ONNX Runtime's shared library, from the onnxruntime wheel in the venv.
 if [[ -z "${ORT_DYLIB_PATH:-}" ]]; then
