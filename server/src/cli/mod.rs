@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod rhe;
 mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
@@ -19,11 +20,14 @@ enum Cmd {
     Run(run::Args),
     /// Speed benchmarks; each prints a JSON summary as its last line.
     Bench(bench::Args),
+    /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
+    Rhe(rhe::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
+        Cmd::Rhe(args) => rhe::main(&args),
     }
 }

@@ -4,6 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod rhe;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -15,11 +16,14 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// One receding-horizon estimator update on a synthetic drive.
+    Rhe(rhe::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Rhe(a) => rhe::main(a),
     }
 }
 
