@@ -18,15 +18,19 @@ use bytes::Bytes;
 
 use super::{is_valid_name, list_recordings, resolve_name};
 
-/// Decides whether a request comes from the client that holds the control lease.
-pub type IsController = Arc<dyn Fn(&HeaderMap, &Uri) -> bool + Send + Sync>;
+/// A check on a request's headers and URI (token, control lease).
+pub type RequestCheck = Arc<dyn Fn(&HeaderMap, &Uri) -> bool + Send + Sync>;
 
 /// What the recordings routes need.
 #[derive(Clone)]
 pub struct RecordingsApi {
     /// The recordings folder.
     pub dir: PathBuf,
-    pub is_controller: IsController,
+    /// Whether the request carries the session's token (else 401).
+    pub is_authorized: RequestCheck,
+    /// Whether the request comes from the client that holds the control lease (else 403 on
+    /// delete).
+    pub is_controller: RequestCheck,
 }
 
 impl std::fmt::Debug for RecordingsApi {
@@ -37,12 +41,32 @@ impl std::fmt::Debug for RecordingsApi {
     }
 }
 
-/// `GET /api/recordings`, `GET /api/recordings/{name}`, `DELETE /api/recordings/{name}`.
-pub fn router(api: RecordingsApi) -> Router {
+/// `GET /api/recordings`, `GET /api/recordings/{name}`, `DELETE /api/recordings/{name}`, for
+/// merging into a router of any state.
+pub fn router<S: Clone + Send + Sync + 'static>(api: RecordingsApi) -> Router<S> {
     Router::new()
         .route("/api/recordings", get(list))
         .route("/api/recordings/{name}", get(download).delete(remove))
+        .route_layer(axum::middleware::from_fn_with_state(
+            api.clone(),
+            require_token,
+        ))
         .with_state(api)
+}
+
+async fn require_token(
+    State(api): State<RecordingsApi>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    if (api.is_authorized)(req.headers(), req.uri()) {
+        next.run(req).await
+    } else {
+        error(
+            StatusCode::UNAUTHORIZED,
+            "token required: add ?token=TOKEN or an Authorization: Bearer header",
+        )
+    }
 }
 
 fn error(status: StatusCode, message: impl Into<String>) -> Response {
@@ -171,7 +195,7 @@ mod tests {
             .expect("bind");
         let addr = listener.local_addr().expect("addr");
         let server = tokio::spawn(async move {
-            let _ = axum::serve(listener, router(api)).await;
+            let _ = axum::serve(listener, router::<()>(api)).await;
         });
         let req =
             format!("{method} {target} HTTP/1.1\r\nHost: x\r\n{header}Connection: close\r\n\r\n");
@@ -202,6 +226,7 @@ mod tests {
     fn api(dir: &std::path::Path) -> RecordingsApi {
         RecordingsApi {
             dir: dir.to_path_buf(),
+            is_authorized: Arc::new(|_: &HeaderMap, u: &Uri| u.query() != Some("token=bad")),
             is_controller: Arc::new(|h: &HeaderMap, _: &Uri| h.contains_key("x-controller")),
         }
     }
@@ -223,6 +248,8 @@ mod tests {
         let size = std::fs::metadata(&path).expect("meta").len() as usize;
         let a = api(&rec_dir);
 
+        let (code, _) = check(a.clone(), "GET", "/api/recordings?token=bad", "").await;
+        assert_eq!(code, 401);
         let (code, body) = check(a.clone(), "GET", "/api/recordings", "").await;
         assert_eq!(code, 200);
         let v: serde_json::Value = serde_json::from_slice(&body).expect("json");

@@ -341,3 +341,79 @@ mod tests {
         assert_eq!(att[0].name, crate::recording::ATTACHMENT_MISSION_PLAN);
     }
 }
+
+#[cfg(test)]
+mod python_check {
+    use bytes::Bytes;
+
+    use super::*;
+    use crate::recording::Recording;
+    use crate::schemas::Channels;
+
+    /// The Python of the project's venv (`$WAYFASTER_VENV/bin/python`), else `python3`.
+    fn python() -> PathBuf {
+        std::env::var_os("WAYFASTER_VENV").map_or_else(
+            || PathBuf::from("python3"),
+            |v| PathBuf::from(v).join("bin/python"),
+        )
+    }
+
+    /// Records one message on every channel of a session and opens the file with the official
+    /// Python reader, decoding every message with its schema. Skips (saying so) where Python has
+    /// no `mcap` package; the end-to-end test requires it.
+    #[test]
+    fn every_channel_opens_in_the_python_reader() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("all.mcap");
+        let mut sink =
+            RecorderSink::create(&path, &SessionInfo::default(), RecorderConfig::default())
+                .expect("sink");
+        let mut reg = Registry::default();
+        Channels::register(&mut reg);
+        sink.open(&reg).expect("open");
+        for c in reg.channels() {
+            let data = if c.message_encoding == "json" {
+                Bytes::from_static(b"{}")
+            } else {
+                Bytes::new()
+            };
+            sink.push(&Message {
+                channel: c.id,
+                log_time_ns: u64::from(c.id) * 1000,
+                data,
+                variants: None,
+            });
+        }
+        sink.close().expect("close");
+        let topics = Recording::open(&path).expect("open").channels();
+        assert_eq!(topics.len(), reg.channels().len());
+
+        let py = python();
+        let has_mcap = std::process::Command::new(&py)
+            .args(["-c", "import mcap, mcap_protobuf"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if !has_mcap {
+            eprintln!(
+                "skipped: {} has no mcap/mcap-protobuf-support",
+                py.display()
+            );
+            return;
+        }
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/check_recording.py");
+        let mut cmd = std::process::Command::new(&py);
+        cmd.arg(&script).arg(&path).arg("--require");
+        for c in reg.channels() {
+            cmd.arg(&c.topic);
+        }
+        let out = cmd.output().expect("run the check");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("json line");
+        assert_eq!(v["messages"], reg.channels().len());
+    }
+}

@@ -1,0 +1,76 @@
+#!/usr/bin/env python3
+"""Checks a WayFASTER recording with the official `mcap` reader (and mcap-protobuf-support).
+
+It opens the file, reads the summary, decodes every message of every channel (protobuf through
+its FileDescriptorSet, JSON through json.loads), and prints one JSON line:
+{"file", "channels": {topic: count}, "messages", "duration_s", "metadata", "attachments"}.
+It exits non-zero when the file does not open, a message does not decode, or a topic named
+with --require has no message.
+
+Usage: check_recording.py FILE [--require TOPIC ...]
+"""
+
+import argparse
+import json
+import sys
+
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("file")
+    ap.add_argument("--require", nargs="*", default=[], help="topics that must have messages")
+    args = ap.parse_args()
+
+    factory = DecoderFactory()
+    decoders = {}
+    counts = {}
+    errors = []
+    first = last = None
+    with open(args.file, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None:
+            errors.append("no summary section")
+        for schema, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            first = message.log_time if first is None else min(first, message.log_time)
+            last = message.log_time if last is None else max(last, message.log_time)
+            try:
+                if channel.message_encoding == "json":
+                    json.loads(message.data)
+                else:
+                    key = channel.id
+                    if key not in decoders:
+                        decoders[key] = factory.decoder_for(channel.message_encoding, schema)
+                    if decoders[key] is None:
+                        raise ValueError(f"no decoder for {channel.message_encoding}")
+                    decoders[key](message.data)
+            except Exception as e:  # noqa: BLE001 - every failure is reported, none hidden
+                if len(errors) < 20:
+                    errors.append(f"{channel.topic} @ {message.log_time}: {e}")
+        metadata = sorted({m.name for m in reader.iter_metadata()})
+        attachments = sorted({a.name for a in reader.iter_attachments()})
+        if summary is not None:
+            listed = {c.topic for c in summary.channels.values()}
+            for topic in listed - set(counts):
+                counts[topic] = 0
+    missing = [t for t in args.require if counts.get(t, 0) == 0]
+    out = {
+        "file": args.file,
+        "channels": dict(sorted(counts.items())),
+        "messages": sum(counts.values()),
+        "duration_s": (last - first) / 1e9 if first is not None else 0.0,
+        "metadata": metadata,
+        "attachments": attachments,
+        "missing": missing,
+        "errors": errors,
+    }
+    print(json.dumps(out))
+    return 1 if errors or missing else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
