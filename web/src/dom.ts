@@ -1,0 +1,84 @@
+//! Small DOM helpers shared by the panels.
+
+type Attrs = Record<string, string | number | boolean | ((ev: Event) => void) | undefined>;
+
+/** Creates an element: `h("button", {class: "x", onclick: f}, "Text")`. */
+export function h<K extends keyof HTMLElementTagNameMap>(tag: K, attrs: Attrs = {}, ...children: (Node | string | null | undefined)[]): HTMLElementTagNameMap[K] {
+  const el = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (v === undefined || v === false) continue;
+    if (typeof v === "function") el.addEventListener(k.replace(/^on/, ""), v as EventListener);
+    else if (k === "class") el.className = String(v);
+    else if (v === true) el.setAttribute(k, "");
+    else el.setAttribute(k, String(v));
+  }
+  for (const c of children) if (c !== null && c !== undefined) el.append(c);
+  return el;
+}
+
+/** A panel: a titled section with a body and an optional toolbar. */
+export function panel(id: string, title: string, ...tools: Node[]): { root: HTMLElement; body: HTMLElement; badge: HTMLElement } {
+  const badge = h("span", { class: "badge" });
+  const body = h("div", { class: "body" });
+  const root = h("section", { id, class: "panel" }, h("header", {}, h("h2", {}, title), badge, h("div", { class: "tools" }, ...tools)), body);
+  return { root, body, badge };
+}
+
+export function setBadge(el: HTMLElement, text: string, kind: "" | "ok" | "warn" | "bad" | "stale" = ""): void {
+  if (el.textContent !== text) el.textContent = text;
+  const cls = `badge ${kind}`.trim();
+  if (el.className !== cls) el.className = cls;
+}
+
+export function setText(el: HTMLElement, text: string): void {
+  if (el.textContent !== text) el.textContent = text;
+}
+
+export function fmt(v: number | null | undefined, digits = 2, unit = ""): string {
+  return v === null || v === undefined || !Number.isFinite(v) ? "—" : `${v.toFixed(digits)}${unit}`;
+}
+
+/** Sizes a canvas's backing store to its CSS box times the device pixel ratio; true if changed. */
+export function fitCanvas(c: HTMLCanvasElement): boolean {
+  const dpr = window.devicePixelRatio || 1;
+  const w = Math.max(1, Math.round(c.clientWidth * dpr));
+  const hh = Math.max(1, Math.round(c.clientHeight * dpr));
+  if (c.width !== w || c.height !== hh) {
+    c.width = w;
+    c.height = hh;
+    return true;
+  }
+  return false;
+}
+
+export function download(name: string, mime: string, text: string): void {
+  const url = URL.createObjectURL(new Blob([text], { type: mime }));
+  const a = h("a", { href: url, download: name });
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
+/** Viridis-like colour ramp for values in [0, 1]. */
+const STOPS: [number, number, number][] = [
+  [68, 1, 84],
+  [59, 82, 139],
+  [33, 145, 140],
+  [94, 201, 98],
+  [253, 231, 37],
+];
+
+export function ramp(v: number): [number, number, number] {
+  if (!Number.isFinite(v)) return [40, 40, 40];
+  const t = Math.min(1, Math.max(0, v)) * (STOPS.length - 1);
+  const i = Math.min(STOPS.length - 2, Math.floor(t));
+  const f = t - i;
+  const a = STOPS[i],
+    b = STOPS[i + 1];
+  return [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f];
+}
+
+export function rampCss(): string {
+  return `linear-gradient(to right, ${STOPS.map((s, i) => `rgb(${s.join(",")}) ${(i / (STOPS.length - 1)) * 100}%`).join(", ")})`;
+}

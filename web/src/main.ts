@@ -1,0 +1,177 @@
+//! The console's entry point: reads the token, connects, routes each stream into the store, lays
+//! out the panels and draws them on animation frames.
+
+import "./style.css";
+import { Client } from "./client";
+import { h, setText } from "./dom";
+import { mountBev } from "./panels/bev";
+import { mountCamera } from "./panels/camera";
+import { mountEstimator } from "./panels/estimator";
+import { mountLink } from "./panels/link";
+import { mountMap } from "./panels/map";
+import { missionControls, mountMission, waypointSync } from "./panels/mission";
+import { mountParams } from "./panels/params";
+import { mountRecordings } from "./panels/recordings";
+import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotState } from "./proto/foxglove";
+import { Store } from "./store";
+
+const TRACK_MAX = 5000;
+
+function token(): string | null {
+  const u = new URL(location.href);
+  const t = u.searchParams.get("token");
+  if (t) {
+    sessionStorage.setItem("wayfaster-token", t);
+    return t;
+  }
+  return sessionStorage.getItem("wayfaster-token");
+}
+
+function askToken(app: HTMLElement, why: string): void {
+  const input = h("input", { type: "password", placeholder: "access token", autocomplete: "current-password" });
+  const form = h(
+    "form",
+    { class: "login" },
+    h("h1", {}, "WayFASTER console"),
+    h("p", {}, why),
+    input,
+    h("button", { type: "submit" }, "Connect"),
+  );
+  form.addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    const u = new URL(location.href);
+    u.searchParams.set("token", input.value.trim());
+    location.href = u.toString();
+  });
+  app.replaceChildren(form);
+}
+
+function start(): void {
+  const app = document.getElementById("app")!;
+  const tok = token();
+  if (!tok) {
+    askToken(app, "The server printed a URL with a token when it started; open that URL, or paste the token here.");
+    return;
+  }
+  const wsUrl = new URL(location.href).searchParams.get("ws") ?? "/ws";
+  const client = new Client(wsUrl, tok, `console-${Math.random().toString(36).slice(2, 6)}`);
+  const store = new Store(client);
+
+  // Streams into the store; drawing reads the latest values.
+  const bump = () => store.seq++;
+  client.on("/robot/state", (m) => {
+    store.robot = m as RobotState;
+    if (store.robot.datum) store.datum = store.robot.datum;
+    bump();
+  });
+  client.on("/bev/grid", (m) => {
+    try {
+      store.grid = gridView(m as Record<string, unknown>);
+      store.gridSeq++;
+      bump();
+    } catch (e) {
+      const st = client.stats.get("/bev/grid");
+      if (st) {
+        st.errors++;
+        st.lastError = (e as Error).message;
+      }
+    }
+  });
+  client.on("/mppi/plan", (m) => {
+    store.plan = m as Plan;
+    bump();
+  });
+  client.on("/rhe/estimate", (m) => {
+    store.estimate = m as Estimate;
+    bump();
+  });
+  client.on("/gnss/fix", (m) => {
+    const f = fixView(m as Record<string, unknown>);
+    if (!Number.isFinite(f.lat_deg) || !Number.isFinite(f.lon_deg) || (f.lat_deg === 0 && f.lon_deg === 0)) return;
+    store.track.push([f.lat_deg, f.lon_deg]);
+    if (store.track.length > TRACK_MAX) store.track.splice(0, store.track.length - TRACK_MAX);
+    bump();
+  });
+  client.on("/diagnostics", (m) => {
+    store.diagnostics = m as Diagnostics;
+    bump();
+  });
+  // The mission listener that keeps the store goes first, so the waypoint sync sees the new state.
+  let acquiredFor = "";
+  client.on("/mission/state", (m) => {
+    store.mission = m as MissionState;
+    bump();
+    // Take the lease when nobody holds it, once per connection.
+    const session = `${client.info?.sessionId}-${connections}`;
+    if (store.mission.controller === null && acquiredFor !== session && client.hasService("/control/acquire") && client.info?.mode !== "replay") {
+      acquiredFor = session;
+      client.call("/control/acquire", { name: client.clientName }).catch((e: Error) => store.toast(1, `control: ${e.message}`));
+    }
+  });
+  client.on("/link", (m) => {
+    store.link = m as LinkStats;
+    bump();
+  });
+  let connections = 0;
+
+  const sync = waypointSync(store);
+  const controls = missionControls(store, sync);
+  const conn = h("span", { class: "conn", "data-testid": "conn" }, "connecting");
+  const mode = h("span", { class: "mode", "data-testid": "mode" }, "");
+  const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn), controls.root);
+  const map = mountMap(store);
+  const bev = mountBev(store);
+  const camera = mountCamera(store);
+  const mission = mountMission(store);
+  const estimator = mountEstimator(store);
+  const params = mountParams(store);
+  const link = mountLink(store);
+  const recordings = mountRecordings(store);
+  const toasts = h("div", { class: "toasts", "data-testid": "toasts", "aria-live": "polite" });
+  const grid = h("main", { class: "grid" }, map.root, bev.root, camera.root, mission.root, params.root, estimator.root, link.root, recordings.root);
+  app.replaceChildren(header, grid, toasts);
+
+  store.onToast((t) => {
+    const el = h("div", { class: `toast l${t.level}` }, t.message);
+    toasts.append(el);
+    while (toasts.children.length > 5) toasts.firstElementChild?.remove();
+    setTimeout(() => el.remove(), t.level >= 2 ? 9000 : 5000);
+  });
+  client.onStatus((level, message) => {
+    if (level >= 1) store.toast(level, message);
+  });
+  client.onChange(() => {
+    if (client.state === "open" && conn.dataset.state !== "open") connections++;
+    conn.dataset.state = client.state;
+    if (client.state === "unauthorized") {
+      client.close();
+      sessionStorage.removeItem("wayfaster-token");
+      askToken(app, "The server refused that token. Paste the token the server printed.");
+      return;
+    }
+    store.seq++;
+  });
+
+  const panels = [controls, map, bev, camera, mission, estimator, params, link, recordings];
+  const frame = () => {
+    const info = client.info;
+    setText(conn, client.state === "open" ? "● connected" : client.state === "connecting" ? "○ connecting…" : "✕ disconnected");
+    conn.className = `conn ${client.state}`;
+    setText(mode, info ? `${info.mode === "replay" ? "REPLAY" : "LIVE"}${info.scenario ? ` · ${info.scenario}` : ""}${info.robot ? ` · ${info.robot}` : ""}` : "");
+    mode.className = `mode ${info?.mode ?? ""}`;
+    for (const p of panels) {
+      try {
+        p.render();
+      } catch (e) {
+        console.error(e);
+      }
+    }
+    requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
+  client.connect();
+  // Exposed for debugging in the browser's console.
+  (window as unknown as { wayfaster: unknown }).wayfaster = { client, store };
+}
+
+start();

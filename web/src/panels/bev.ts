@@ -1,0 +1,217 @@
+//! BEV panel: the μ or ν map in the ego frame (forward up) with a legend, the MPPI rollouts
+//! coloured by weight, the chosen path and the robot's footprint; hovering shows a cell's μ, ν
+//! and world coordinates.
+
+import { fitCanvas, fmt, h, panel, ramp, rampCss, setBadge, setText } from "../dom";
+import { fromEnu } from "../geo";
+import type { Store } from "../store";
+
+/** TerraSentia's footprint, metres (length along x, width along y). */
+const FOOTPRINT_M = { length: 0.54, width: 0.36 };
+
+export function mountBev(store: Store): { root: HTMLElement; render: () => void } {
+  const channel = h("select", { title: "Channel shown" }, h("option", { value: "mu" }, "μ"), h("option", { value: "nu" }, "ν"));
+  const showRoll = h("input", { type: "checkbox", checked: true });
+  const { root, body, badge } = panel("bev", "BEV traversability", channel, h("label", { class: "chk" }, showRoll, "Rollouts"));
+  const canvas = h("canvas", { "data-testid": "bev-canvas", "data-frames": "0" });
+  const legend = h(
+    "div",
+    { class: "legend" },
+    h("span", {}, "0 blocked"),
+    h("span", { class: "ramp", style: `background: ${rampCss()}` }),
+    h("span", {}, "1 free"),
+  );
+  const hover = h("div", { class: "readout", "data-testid": "bev-hover" }, "Hover over the map for μ, ν and world coordinates");
+  body.append(h("div", { class: "canvas-wrap bev-wrap" }, canvas), legend, hover);
+
+  const off = document.createElement("canvas");
+  let offSeq = -1;
+  let offChannel = "";
+  let frames = 0;
+  let lastSeq = -1;
+  let lastStale = 0;
+  let mouse: [number, number] | null = null;
+
+  channel.addEventListener("change", () => {
+    offSeq = -1;
+    // /bev/image follows this too; it is a per-client view setting, so a refusal does not matter.
+    store.client.setParam("bev_channel", channel.value).catch(() => undefined);
+  });
+
+  // Screen ← ego: forward (x) is up, left (y) is left. Returns the scale and centre.
+  function layout(): { s: number; cx: number; cy: number } | null {
+    const g = store.grid;
+    if (!g) return null;
+    const w = canvas.clientWidth,
+      hh = canvas.clientHeight;
+    const xMin = g.originX_m,
+      xMax = g.originX_m + g.columns * g.cellX_m;
+    const yMin = g.originY_m,
+      yMax = g.originY_m + g.rows * g.cellY_m;
+    const s = Math.min(hh / (xMax - xMin), w / (yMax - yMin));
+    // Centre of the grid on the centre of the canvas.
+    const cx = w / 2 + ((yMin + yMax) / 2) * s;
+    const cy = hh / 2 + ((xMin + xMax) / 2) * s;
+    return { s, cx, cy };
+  }
+
+  canvas.addEventListener("pointermove", (ev) => {
+    const r = canvas.getBoundingClientRect();
+    mouse = [ev.clientX - r.left, ev.clientY - r.top];
+    showHover();
+  });
+  canvas.addEventListener("pointerleave", () => {
+    mouse = null;
+  });
+
+  function showHover(): void {
+    const g = store.grid,
+      L = layout();
+    if (!mouse || !g || !L) return;
+    const x = (L.cy - mouse[1]) / L.s;
+    const y = (L.cx - mouse[0]) / L.s;
+    const i = Math.floor((x - g.originX_m) / g.cellX_m);
+    const j = Math.floor((y - g.originY_m) / g.cellY_m);
+    if (i < 0 || j < 0 || i >= g.columns || j >= g.rows) {
+      setText(hover, "outside the map");
+      return;
+    }
+    const k = j * g.columns + i;
+    const mu = g.fields.get("mu")?.[k],
+      nu = g.fields.get("nu")?.[k];
+    let world = "";
+    const rb = store.robot;
+    if (rb) {
+      const c = Math.cos(rb.pose.yaw_rad),
+        sn = Math.sin(rb.pose.yaw_rad);
+      const e = rb.pose.x_m + c * x - sn * y,
+        n = rb.pose.y_m + sn * x + c * y;
+      world = ` · world E ${e.toFixed(2)} m, N ${n.toFixed(2)} m`;
+      if (store.datum) {
+        const [lat, lon] = fromEnu(store.datum, e, n);
+        world += ` (${lat.toFixed(7)}, ${lon.toFixed(7)})`;
+      }
+    }
+    setText(hover, `μ ${fmt(mu, 3)} · ν ${fmt(nu, 3)} · ego x ${x.toFixed(2)} m, y ${y.toFixed(2)} m${world}`);
+  }
+
+  function render(): void {
+    const now = performance.now();
+    if (lastSeq === store.seq && now - lastStale < 500) return;
+    lastSeq = store.seq;
+    lastStale = now;
+    fitCanvas(canvas);
+    const ctx = canvas.getContext("2d")!;
+    const dpr = window.devicePixelRatio || 1;
+    const w = canvas.clientWidth,
+      hh = canvas.clientHeight;
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.fillStyle = "#15191e";
+    ctx.fillRect(0, 0, w, hh);
+    const g = store.grid;
+    const L = layout();
+    if (!g || !L) {
+      setBadge(badge, "waiting for /bev/grid", "stale");
+      ctx.fillStyle = "#7d8794";
+      ctx.fillText("no map yet", 12, 20);
+      return;
+    }
+    const field = g.fields.get(channel.value) ?? g.fields.values().next().value;
+    if (field && (offSeq !== store.gridSeq || offChannel !== channel.value)) {
+      offSeq = store.gridSeq;
+      offChannel = channel.value;
+      off.width = g.columns;
+      off.height = g.rows;
+      const octx = off.getContext("2d")!;
+      const img = octx.createImageData(g.columns, g.rows);
+      for (let k = 0; k < field.length; k++) {
+        const [r, gg, b] = ramp(field[k]);
+        img.data[4 * k] = r;
+        img.data[4 * k + 1] = gg;
+        img.data[4 * k + 2] = b;
+        img.data[4 * k + 3] = 255;
+      }
+      octx.putImageData(img, 0, 0);
+      frames++;
+      canvas.dataset.frames = String(frames);
+    }
+    // Image pixel (u along x, v along y) → screen.
+    ctx.save();
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.transform(0, -g.cellX_m * L.s, -g.cellY_m * L.s, 0, L.cx - g.originY_m * L.s, L.cy - g.originX_m * L.s);
+    ctx.imageSmoothingEnabled = false;
+    ctx.drawImage(off, 0, 0);
+    ctx.restore();
+
+    const toS = (x: number, y: number): [number, number] => [L.cx - y * L.s, L.cy - x * L.s];
+    // Rollouts and the chosen path come in the world frame; bring them into the ego frame.
+    const rb = store.robot,
+      plan = store.plan;
+    if (rb && plan) {
+      const c = Math.cos(rb.pose.yaw_rad),
+        sn = Math.sin(rb.pose.yaw_rad);
+      const ego = (e: number, n: number): [number, number] => {
+        const de = e - rb.pose.x_m,
+          dn = n - rb.pose.y_m;
+        return toS(c * de + sn * dn, -sn * de + c * dn);
+      };
+      const line = (xy: [number, number][]) => {
+        ctx.beginPath();
+        xy.forEach(([e, n], i) => (i === 0 ? ctx.moveTo(...ego(e, n)) : ctx.lineTo(...ego(e, n))));
+        ctx.stroke();
+      };
+      if (showRoll.checked && plan.rollouts?.length) {
+        const wMax = Math.max(1e-12, ...plan.rollouts.map((r) => r.w));
+        const sorted = [...plan.rollouts].sort((a, b) => a.w - b.w);
+        ctx.lineWidth = 1;
+        for (const r of sorted) {
+          const t = Math.sqrt(r.w / wMax);
+          ctx.strokeStyle = `rgba(${Math.round(120 + 135 * t)}, ${Math.round(120 - 40 * t)}, ${Math.round(255 - 200 * t)}, ${0.25 + 0.6 * t})`;
+          line(r.xy);
+        }
+      }
+      if (plan.best?.length > 1) {
+        ctx.strokeStyle = "#ffffff";
+        ctx.lineWidth = 3;
+        line(plan.best);
+        ctx.strokeStyle = "#ef476f";
+        ctx.lineWidth = 1.5;
+        line(plan.best);
+      }
+    }
+    // Footprint at the ego origin.
+    const [fx, fy] = toS(FOOTPRINT_M.length / 2, FOOTPRINT_M.width / 2);
+    ctx.strokeStyle = "#fff";
+    ctx.lineWidth = 2;
+    ctx.strokeRect(fx, fy, FOOTPRINT_M.width * L.s, FOOTPRINT_M.length * L.s);
+    ctx.beginPath();
+    const [ax, ay] = toS(FOOTPRINT_M.length / 2 + 0.25, 0);
+    const [bx, by] = toS(FOOTPRINT_M.length / 2, 0);
+    ctx.moveTo(bx, by);
+    ctx.lineTo(ax, ay);
+    ctx.stroke();
+    // Metre ticks on the forward axis.
+    ctx.fillStyle = "rgba(255,255,255,0.75)";
+    ctx.font = "11px system-ui, sans-serif";
+    for (let x = Math.ceil(g.originX_m); x <= g.originX_m + g.columns * g.cellX_m; x += 2) {
+      const [sx, sy] = toS(x, g.originY_m + g.rows * g.cellY_m);
+      ctx.fillText(`${x} m`, sx + 2, sy + 4);
+    }
+
+    const stale = store.stale("/bev/grid");
+    if (stale) {
+      ctx.fillStyle = "rgba(20,20,20,0.55)";
+      ctx.fillRect(0, 0, w, hh);
+      ctx.fillStyle = "#ffb703";
+      ctx.font = "bold 16px system-ui, sans-serif";
+      ctx.fillText("STALE", 12, 24);
+      setBadge(badge, `STALE ${((store.client.ageMs("/bev/grid") ?? 0) / 1000).toFixed(1)} s`, "stale");
+    } else {
+      const mode = store.robot?.perception_mode;
+      setBadge(badge, `${channel.value === "mu" ? "μ" : "ν"}${mode ? ` · ${mode}` : ""} · ${fmt(store.client.stats.get("/bev/grid")?.fps, 1, " Hz")}`, "ok");
+    }
+    showHover();
+  }
+
+  return { root, render };
+}

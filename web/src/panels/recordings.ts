@@ -1,0 +1,162 @@
+//! Recordings panel: the list (duration, distance, scenario), opening one for replay, and the
+//! replay timeline with play, pause, seek and speed.
+
+import { fmt, h, panel, setBadge, setText } from "../dom";
+import type { Store } from "../store";
+
+export interface RecordingInfo {
+  name: string;
+  size_bytes: number;
+  duration_s: number;
+  distance_m: number;
+  scenario: string;
+  start_utc: string;
+}
+
+function clock(s: number): string {
+  if (!Number.isFinite(s)) return "—";
+  const m = Math.floor(s / 60);
+  return `${m}:${(s - m * 60).toFixed(1).padStart(4, "0")}`;
+}
+
+export function mountRecordings(store: Store): { root: HTMLElement; render: () => void } {
+  const refresh = h("button", { "data-testid": "recordings-refresh" }, "Refresh");
+  const live = h("button", { "data-testid": "back-live" }, "Back to live");
+  const { root, body, badge } = panel("recordings", "Recordings", refresh, live);
+  const msg = h("div", { class: "note" });
+  const tbody = h("tbody");
+  const table = h(
+    "table",
+    { class: "recs", "data-testid": "recordings-table" },
+    h("thead", {}, h("tr", {}, h("th", {}, "recording"), h("th", {}, "duration"), h("th", {}, "distance"), h("th", {}, "scenario"), h("th"))),
+    tbody,
+  );
+  const play = h("button", { "data-testid": "replay-play" }, "▶");
+  const speed = h("select", { "data-testid": "replay-speed" }, ...[0.25, 0.5, 1, 2, 4, 8].map((s) => h("option", { value: String(s), selected: s === 1 }, `${s}×`)));
+  const seek = h("input", { type: "range", min: 0, max: 1000, value: 0, step: 1, "data-testid": "replay-seek" });
+  const time = h("span", { class: "pval", "data-testid": "replay-time" }, "—");
+  const timeline = h("div", { class: "timeline", hidden: true, "data-testid": "replay-timeline" }, play, seek, time, speed);
+  body.append(timeline, msg, h("div", { class: "scroll" }, table));
+
+  let list: RecordingInfo[] = [];
+  let opened: RecordingInfo | null = null;
+  let firstSeenNs: number | null = null;
+  let seeking = false;
+
+  const api = async (path: string, init: RequestInit = {}) => {
+    const r = await fetch(store.client.httpUrl(path), { ...init, headers: { ...store.client.authHeaders(), "Content-Type": "application/json", ...(init.headers ?? {}) } });
+    if (!r.ok) throw new Error(`${init.method ?? "GET"} ${path}: HTTP ${r.status} ${(await r.text()).slice(0, 200)}`);
+    return r;
+  };
+
+  async function load(): Promise<void> {
+    try {
+      list = (await (await api("/api/recordings")).json()) as RecordingInfo[];
+      list.sort((a, b) => (b.start_utc ?? b.name).localeCompare(a.start_utc ?? a.name));
+      setText(msg, list.length ? "" : "No recordings yet.");
+    } catch (e) {
+      setText(msg, `could not list recordings: ${(e as Error).message}`);
+      return;
+    }
+    tbody.replaceChildren(
+      ...list.map((r) =>
+        h(
+          "tr",
+          { "data-name": r.name },
+          h("td", { class: "name", title: r.start_utc ?? "" }, r.name),
+          h("td", {}, clock(r.duration_s)),
+          h("td", {}, fmt(r.distance_m, 1, " m")),
+          h("td", {}, r.scenario ?? ""),
+          h("td", {}, h("button", { class: "small", onclick: () => open(r) }, "Open")),
+        ),
+      ),
+    );
+  }
+
+  async function open(r: RecordingInfo): Promise<void> {
+    try {
+      setText(msg, `opening ${r.name}…`);
+      await api("/api/replay", { method: "POST", body: JSON.stringify({ name: r.name }) });
+      opened = r;
+      firstSeenNs = null;
+      // The server may switch this connection in place or drop it; reconnect if it does neither.
+      const before = store.client.info?.sessionId;
+      setTimeout(() => {
+        if (store.client.info?.mode !== "replay" && store.client.info?.sessionId === before) store.client.reconnect();
+      }, 1500);
+      setText(msg, `replaying ${r.name}`);
+    } catch (e) {
+      setText(msg, `could not open ${r.name}: ${(e as Error).message}`);
+    }
+  }
+
+  refresh.addEventListener("click", load);
+  live.addEventListener("click", async () => {
+    try {
+      await api("/api/live", { method: "POST", body: "{}" });
+      opened = null;
+      setText(msg, "back to live");
+      setTimeout(() => {
+        if (store.client.info?.mode === "replay") store.client.reconnect();
+      }, 1500);
+    } catch (e) {
+      setText(msg, `could not go back to live: ${(e as Error).message}`);
+    }
+  });
+
+  const bounds = (): [number, number] | null => {
+    const pb = store.client.playback;
+    const info = store.client.info;
+    const start = info?.startNs ?? pb?.startNs ?? firstSeenNs;
+    let end = info?.endNs ?? pb?.endNs ?? null;
+    if (start !== null && end === null && opened) end = start + opened.duration_s * 1e9;
+    return start !== null && end !== null && end > start ? [start, end] : null;
+  };
+
+  const currentSpeed = () => Number(speed.value) || 1;
+  play.addEventListener("click", () => {
+    const playing = store.client.playback?.status === "playing";
+    store.client.playbackControl(!playing, currentSpeed());
+  });
+  speed.addEventListener("change", () => store.client.playbackControl(store.client.playback?.status === "playing", currentSpeed()));
+  seek.addEventListener("input", () => {
+    seeking = true;
+    const b = bounds();
+    if (b) setText(time, `${clock(((Number(seek.value) / 1000) * (b[1] - b[0])) / 1e9)} / ${clock((b[1] - b[0]) / 1e9)}`);
+  });
+  seek.addEventListener("change", () => {
+    seeking = false;
+    const b = bounds();
+    if (!b) return;
+    const t = b[0] + (Number(seek.value) / 1000) * (b[1] - b[0]);
+    store.client.playbackControl(store.client.playback?.status === "playing", currentSpeed(), t);
+  });
+
+  let loadedOnce = false;
+  function render(): void {
+    if (!loadedOnce && store.client.state === "open") {
+      loadedOnce = true;
+      load();
+    }
+    const replay = store.client.info?.mode === "replay";
+    timeline.hidden = !replay;
+    live.disabled = !replay;
+    const pb = store.client.playback;
+    if (replay && pb && firstSeenNs === null) firstSeenNs = pb.currentTimeNs;
+    if (!replay) {
+      setBadge(badge, `${list.length} recorded`, "");
+      return;
+    }
+    setBadge(badge, `REPLAY · ${pb?.status ?? "waiting"}${pb ? ` · ${pb.speed}×` : ""}`, "warn");
+    setText(play, pb?.status === "playing" ? "❚❚" : "▶");
+    play.dataset.status = pb?.status ?? "";
+    const b = bounds();
+    if (pb && b && !seeking) {
+      const frac = Math.max(0, Math.min(1, (pb.currentTimeNs - b[0]) / (b[1] - b[0])));
+      seek.value = String(Math.round(frac * 1000));
+      setText(time, `${clock((pb.currentTimeNs - b[0]) / 1e9)} / ${clock((b[1] - b[0]) / 1e9)}`);
+      time.dataset.ns = String(pb.currentTimeNs - b[0]);
+    }
+  }
+  return { root, render };
+}
