@@ -353,7 +353,7 @@ export function mountMap(store: Store): { root: HTMLElement; render: () => void 
     const robotStale = store.stale("/robot/state");
     if (r) {
       const [x, y] = toScreen(r.pose.x_m, r.pose.y_m);
-      const s = Math.max(9, Math.min(24, 0.6 * scale));
+      const s = Math.max(13, Math.min(28, 0.6 * scale));
       ctx.save();
       ctx.translate(x, y);
       ctx.rotate(-r.pose.yaw_rad);

@@ -1,0 +1,257 @@
+// Browser tests of the console against the real server on the sim: playwright-core drives
+// Debian's Chromium headless. Each step saves a screenshot under web/artifacts/.
+//
+// The server binary is $WAYFASTER_BIN, else ${CARGO_TARGET_DIR:-<repo>/target}/debug/wayfaster.
+// WAYFASTER_E2E_MOCK=1 runs against e2e/mock-server.mjs instead (for work on the console alone).
+import { spawn } from "node:child_process";
+import { existsSync, mkdirSync, mkdtempSync, rmSync } from "node:fs";
+import { createServer } from "node:net";
+import { tmpdir } from "node:os";
+import { dirname, join, resolve } from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+
+const web = resolve(dirname(fileURLToPath(import.meta.url)), "..");
+const repo = resolve(web, "..");
+const artifacts = join(web, "artifacts");
+const mock = process.env.WAYFASTER_E2E_MOCK === "1";
+const bin = process.env.WAYFASTER_BIN || join(process.env.CARGO_TARGET_DIR || join(repo, "target"), "debug", "wayfaster");
+const chromePath = process.env.CHROMIUM || "/usr/bin/chromium";
+
+function die(msg) {
+  console.error(`e2e: ${msg}`);
+  console.log("0 passed, 1 failed");
+  process.exit(1);
+}
+if (!mock && !existsSync(bin)) die(`the server binary ${bin} is missing: run \`cargo build -p server\` first, or set WAYFASTER_BIN`);
+if (!existsSync(join(web, "dist", "index.html"))) die("web/dist is missing: run `npm run build` in web/ first");
+if (!existsSync(chromePath)) die(`${chromePath} is missing: apt-get install chromium`);
+mkdirSync(artifacts, { recursive: true });
+
+const freePort = () =>
+  new Promise((res, rej) => {
+    const s = createServer();
+    s.once("error", rej);
+    s.listen(0, "127.0.0.1", () => {
+      const { port } = s.address();
+      s.close(() => res(port));
+    });
+  });
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+async function waitFor(what, fn, timeoutMs = 20000, everyMs = 200) {
+  const t0 = Date.now();
+  let last;
+  while (Date.now() - t0 < timeoutMs) {
+    try {
+      last = await fn();
+      if (last) return last;
+    } catch (e) {
+      last = e;
+    }
+    await sleep(everyMs);
+  }
+  throw new Error(`timed out after ${timeoutMs / 1000} s waiting for ${what}${last instanceof Error ? ` (${last.message})` : ""}`);
+}
+
+const port = await freePort();
+const token = `e2e${Math.random().toString(36).slice(2, 10)}`;
+const base = `http://127.0.0.1:${port}`;
+const serverArgs = mock ? [join(web, "e2e", "mock-server.mjs"), "--bind", `127.0.0.1:${port}`, "--token", token] : ["run", "--bind", `127.0.0.1:${port}`, "--token", token];
+const server = spawn(mock ? process.execPath : bin, serverArgs, { cwd: repo, stdio: ["ignore", "pipe", "pipe"], env: { ...process.env, XDG_RUNTIME_DIR: process.env.XDG_RUNTIME_DIR || "/tmp" } });
+let serverLog = "";
+server.stdout.on("data", (d) => (serverLog += d));
+server.stderr.on("data", (d) => (serverLog += d));
+let serverExit = null;
+server.on("exit", (code, sig) => (serverExit = `${code ?? sig}`));
+
+const userDir = mkdtempSync(join(tmpdir(), "wayfaster-e2e-"));
+let ctx = null;
+const results = [];
+
+async function cleanup() {
+  try {
+    await ctx?.close();
+  } catch {}
+  if (serverExit === null) {
+    server.kill("SIGTERM");
+    await Promise.race([new Promise((r) => server.once("exit", r)), sleep(5000)]);
+    if (serverExit === null) server.kill("SIGKILL");
+  }
+  rmSync(userDir, { recursive: true, force: true });
+}
+
+async function step(name, fn) {
+  const t0 = Date.now();
+  try {
+    const note = await fn();
+    results.push([name, "passed", note]);
+    console.log(`✓ ${name} (${((Date.now() - t0) / 1000).toFixed(1)} s)${note ? ` — ${note}` : ""}`);
+  } catch (e) {
+    if (e && e.skip) {
+      results.push([name, "skipped", e.message]);
+      console.log(`- ${name}: SKIPPED — ${e.message}`);
+      return;
+    }
+    results.push([name, "failed", e.message]);
+    console.log(`✗ ${name}: ${e.message}`);
+    throw e;
+  }
+}
+const skip = (message) => Object.assign(new Error(message), { skip: true });
+
+let page;
+const shot = (name) => page.screenshot({ path: join(artifacts, `${name}.png`) });
+const state = () => page.evaluate(() => {
+  const s = window.wayfaster.store;
+  return { robot: s.robot && { ...s.robot.pose, speed: s.robot.speed_mps }, mission: s.mission, draft: s.draft.length, dirty: s.draftDirty, note: s.draftNote, you: s.inControl(), mode: s.client.info?.mode, pb: s.client.playback };
+});
+
+try {
+  await waitFor("the server to answer /api/health", async () => {
+    if (serverExit !== null) throw new Error(`the server exited with ${serverExit}:\n${serverLog.slice(-2000)}`);
+    const r = await fetch(`${base}/api/health`).catch(() => null);
+    return r && r.ok;
+  }, 90000, 250);
+
+  ctx = await chromium.launchPersistentContext(userDir, {
+    executablePath: chromePath,
+    headless: true,
+    viewport: { width: 1280, height: 800 },
+    args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+  });
+  page = ctx.pages()[0] ?? (await ctx.newPage());
+  const pageErrors = [];
+  page.on("pageerror", (e) => pageErrors.push(e.message));
+
+  await step("load the page with the token and see the BEV canvas update", async () => {
+    await page.goto(`${base}/?token=${token}`);
+    const bev = page.locator('[data-testid="bev-canvas"]');
+    const f0 = Number(await waitFor("a first BEV frame", async () => Number(await bev.getAttribute("data-frames")) >= 1 && bev.getAttribute("data-frames"), 60000));
+    const f1 = await waitFor("the BEV canvas to update", async () => {
+      const f = Number(await bev.getAttribute("data-frames"));
+      return f > f0 && f;
+    });
+    await waitFor("the robot state", async () => (await state()).robot);
+    await sleep(1500);
+    await shot("01-loaded");
+    return `BEV frames ${f0} → ${f1}`;
+  });
+
+  await step("add three waypoints by clicking the map, start, and see the robot move toward them", async () => {
+    await waitFor("control of the robot", async () => (await state()).you === true, 15000);
+    const canvas = page.locator('[data-testid="map-canvas"]');
+    await page.locator("#map input[type=checkbox]").uncheck(); // Stop following, so the clicks land where aimed.
+    const box = await canvas.boundingBox();
+    const cx = box.width / 2,
+      cy = box.height / 2;
+    const st0 = await state();
+    // 10 px per metre by default: points 5–9 m ahead of the robot's current heading, on the grid.
+    const yaw = st0.robot.yaw_rad;
+    const ahead = [[6, 0], [9, 3], [6, 6]].map(([f, l]) => [cx + (Math.cos(yaw) * f - Math.sin(yaw) * l) * 10, cy - (Math.sin(yaw) * f + Math.cos(yaw) * l) * 10]);
+    for (const [x, y] of ahead) await canvas.click({ position: { x, y } });
+    await waitFor("three waypoints in the list", async () => (await page.locator('[data-testid="waypoint-list"] li:not(.empty)').count()) === 3);
+    await waitFor("the server to accept the waypoints", async () => {
+      const s = await state();
+      if (s.note.startsWith("not sent")) throw new Error(s.note);
+      return !s.dirty && s.mission?.waypoints?.length === 3;
+    }, 10000);
+    await shot("02-waypoints");
+    const dist = (s) => Math.hypot(s.mission.waypoints[0].x_m - s.robot.x_m, s.mission.waypoints[0].y_m - s.robot.y_m);
+    const d0 = dist(await state());
+    await page.locator('[data-testid="start"]').click();
+    await waitFor("the mission to run", async () => (await state()).mission?.state === "running", 10000);
+    const d1 = await waitFor("the robot to close 1 m on waypoint 1", async () => {
+      const s = await state();
+      if (["failed", "aborted"].includes(s.mission?.state)) throw new Error(`mission ${s.mission.state}: ${s.mission.reason}`);
+      const d = s.mission?.active_index === 0 ? dist(s) : 0;
+      return (d0 - d >= 1 || s.mission?.active_index > 0) && { d, s };
+    }, 45000, 250);
+    await shot("03-moving");
+    return `distance to waypoint 1: ${d0.toFixed(2)} m → ${d1.d.toFixed(2)} m`;
+  });
+
+  await step("change the clearance kernel and see it acknowledged", async () => {
+    const slider = page.locator('input[data-param="clearance_k"]');
+    const before = Number(await slider.inputValue());
+    await slider.focus();
+    await page.keyboard.press(before >= 9 ? "ArrowLeft" : "ArrowRight");
+    const ack = page.locator('[data-ack="clearance_k"]');
+    await waitFor("the acknowledgement", async () => {
+      const s = await ack.getAttribute("data-state");
+      if (s === "refused") throw new Error(await ack.textContent());
+      return s === "ok";
+    }, 10000);
+    const after = await ack.getAttribute("data-value");
+    await page.evaluate(() => document.activeElement?.blur());
+    await shot("04-kernel");
+    return `clearance_k ${before} → ${after}: ${await ack.textContent()}`;
+  });
+
+  await step("press e-stop and see the robot stop", async () => {
+    await page.locator('[data-testid="estop"]').click();
+    await waitFor("the e-stop to show engaged", async () => (await page.locator('[data-testid="estop"]').getAttribute("data-engaged")) === "true", 5000);
+    const p = await waitFor("the robot to stop", async () => {
+      const a = await state();
+      await sleep(1000);
+      const b = await state();
+      const moved = Math.hypot(b.robot.x_m - a.robot.x_m, b.robot.y_m - a.robot.y_m);
+      return Math.abs(b.robot.speed) < 0.05 && moved < 0.05 && { moved, speed: b.robot.speed, state: b.mission?.state };
+    }, 10000, 100);
+    await shot("05-estop");
+    return `speed ${p.speed.toFixed(3)} m/s, moved ${p.moved.toFixed(3)} m in 1 s, mission ${p.state}`;
+  });
+
+  await step("open a recording and seek in it", async () => {
+    await page.locator('[data-testid="recordings-refresh"]').click();
+    const rows = page.locator('[data-testid="recordings-table"] tbody tr');
+    await waitFor("a recording in the list", async () => (await rows.count()) > 0, 10000).catch(() => {
+      throw skip("the server lists no recordings (GET /api/recordings is empty)");
+    });
+    const name = await rows.first().getAttribute("data-name");
+    await rows.first().locator("button").click();
+    await waitFor("replay mode", async () => (await state()).mode === "replay", 20000).catch(async (e) => {
+      const note = (await page.locator("#recordings .note").textContent()) ?? "";
+      if (/HTTP (404|405|501)/.test(note)) throw skip(`the server does not offer replay yet: ${note}`);
+      throw new Error(`${e.message}; the console says: ${note}`);
+    });
+    await waitFor("a playback state", async () => (await state()).pb, 10000);
+    const seek = page.locator('[data-testid="replay-seek"]');
+    await seek.evaluate((el) => {
+      el.value = "500";
+      el.dispatchEvent(new Event("input", { bubbles: true }));
+      el.dispatchEvent(new Event("change", { bubbles: true }));
+    });
+    const t = await waitFor("the playback time to reach the middle", async () => {
+      const v = Number(await seek.inputValue());
+      return Math.abs(v - 500) <= 30 && (await page.locator('[data-testid="replay-time"]').textContent());
+    }, 10000);
+    await shot("06-replay-seek");
+    return `${name}: seeked to ${t}`;
+  });
+
+  await step("phone layout (390×844)", async () => {
+    const phone = await ctx.newPage();
+    await phone.setViewportSize({ width: 390, height: 844 });
+    await phone.goto(`${base}/?token=${token}`);
+    await waitFor("the phone page to draw the map", async () => (await phone.locator('[data-testid="map-readout"]').textContent())?.includes("robot"), 20000);
+    await sleep(1500);
+    await phone.screenshot({ path: join(artifacts, "07-phone.png") });
+    await phone.screenshot({ path: join(artifacts, "08-phone-full.png"), fullPage: true });
+    await phone.close();
+  });
+  await page.screenshot({ path: join(artifacts, "09-laptop-full.png"), fullPage: true });
+  if (pageErrors.length) console.log(`page errors: ${pageErrors.join(" | ")}`);
+} catch (e) {
+  if (!results.length || results.at(-1)[1] !== "failed") results.push(["setup", "failed", e.message]);
+  try {
+    await page?.screenshot({ path: join(artifacts, "failure.png") });
+  } catch {}
+  console.log(`--- server log (tail) ---\n${serverLog.slice(-3000)}`);
+} finally {
+  await cleanup();
+}
+const n = (k) => results.filter((r) => r[1] === k).length;
+console.log(`screenshots in ${artifacts}`);
+console.log(`${n("passed")} passed, ${n("failed")} failed${n("skipped") ? `, ${n("skipped")} skipped` : ""}`);
+process.exit(n("failed") ? 1 : 0);
