@@ -118,7 +118,6 @@ function start(): void {
   const controls = missionControls(store, sync);
   const conn = h("span", { class: "conn", "data-testid": "conn" }, "connecting");
   const mode = h("span", { class: "mode", "data-testid": "mode" }, "");
-  const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn), controls.root);
   const map = mountMap(store);
   const bev = mountBev(store);
   const camera = mountCamera(store);
@@ -127,6 +126,7 @@ function start(): void {
   const params = mountParams(store);
   const link = mountLink(store);
   const recordings = mountRecordings(store);
+  const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn), controls.root, controls.estop, recordings.timeline);
   const toasts = h("div", { class: "toasts", "data-testid": "toasts", "aria-live": "polite" });
   const grid = h("main", { class: "grid" }, map.root, bev.root, camera.root, mission.root, params.root, estimator.root, link.root, recordings.root);
   app.replaceChildren(header, grid, toasts);

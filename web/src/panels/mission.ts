@@ -77,7 +77,7 @@ async function command(store: Store, name: string, req: unknown = {}): Promise<R
 }
 
 /** The header bar's controls: mission buttons and the e-stop. */
-export function missionControls(store: Store, sync: { flush: () => Promise<boolean> }): { root: HTMLElement; render: () => void } {
+export function missionControls(store: Store, sync: { flush: () => Promise<boolean> }): { root: HTMLElement; estop: HTMLElement; render: () => void } {
   const start = h("button", { class: "go", "data-testid": "start" }, "▶ Start");
   const pause = h("button", { "data-testid": "pause" }, "❚❚ Pause");
   const resume = h("button", { "data-testid": "resume" }, "▶ Resume");
@@ -103,7 +103,8 @@ export function missionControls(store: Store, sync: { flush: () => Promise<boole
   });
   release.addEventListener("click", () => command(store, "/estop", { engaged: false }));
 
-  const root = h("div", { class: "controls" }, state, start, pause, resume, abort, h("span", { class: "estop-box" }, estop, release));
+  const root = h("div", { class: "controls" }, state, start, pause, resume, abort);
+  const estopBox = h("div", { class: "estop-box" }, estop, release);
 
   function render(): void {
     const ms = store.mission;
@@ -124,7 +125,7 @@ export function missionControls(store: Store, sync: { flush: () => Promise<boole
     estop.dataset.engaged = String(on);
     release.hidden = !on;
   }
-  return { root, render };
+  return { root, estop: estopBox, render };
 }
 
 export function mountMission(store: Store): { root: HTMLElement; render: () => void } {

@@ -19,7 +19,7 @@ function clock(s: number): string {
   return `${m}:${(s - m * 60).toFixed(1).padStart(4, "0")}`;
 }
 
-export function mountRecordings(store: Store): { root: HTMLElement; render: () => void } {
+export function mountRecordings(store: Store): { root: HTMLElement; timeline: HTMLElement; render: () => void } {
   const refresh = h("button", { "data-testid": "recordings-refresh" }, "Refresh");
   const live = h("button", { "data-testid": "back-live" }, "Back to live");
   const { root, body, badge } = panel("recordings", "Recordings", refresh, live);
@@ -35,8 +35,11 @@ export function mountRecordings(store: Store): { root: HTMLElement; render: () =
   const speed = h("select", { "data-testid": "replay-speed" }, ...[0.25, 0.5, 1, 2, 4, 8].map((s) => h("option", { value: String(s), selected: s === 1 }, `${s}×`)));
   const seek = h("input", { type: "range", min: 0, max: 1000, value: 0, step: 1, "data-testid": "replay-seek" });
   const time = h("span", { class: "pval", "data-testid": "replay-time" }, "—");
-  const timeline = h("div", { class: "timeline", hidden: true, "data-testid": "replay-timeline" }, play, seek, time, speed);
-  body.append(timeline, msg, h("div", { class: "scroll" }, table));
+  const live2 = h("button", { class: "small", title: "Leave the replay" }, "Live");
+  live2.addEventListener("click", () => live.click());
+  // The timeline sits in the header bar while replaying, so it is always in reach.
+  const timeline = h("div", { class: "timeline", hidden: true, "data-testid": "replay-timeline" }, h("strong", { class: "rtag" }, "REPLAY"), play, seek, time, speed, live2);
+  body.append(msg, h("div", { class: "scroll" }, table));
 
   let list: RecordingInfo[] = [];
   let opened: RecordingInfo | null = null;
@@ -158,5 +161,5 @@ export function mountRecordings(store: Store): { root: HTMLElement; render: () =
       time.dataset.ns = String(pb.currentTimeNs - b[0]);
     }
   }
-  return { root, render };
+  return { root, timeline, render };
 }
