@@ -134,6 +134,9 @@ try {
     });
     await waitFor("the robot state", async () => (await state()).robot);
     await sleep(1500);
+    const bb = await bev.boundingBox();
+    await page.mouse.move(bb.x + bb.width / 2, bb.y + bb.height * 0.3);
+    await waitFor("the hover readout", async () => (await page.locator('[data-testid="bev-hover"]').textContent()).startsWith("μ"), 5000);
     await shot("01-loaded");
     return `BEV frames ${f0} → ${f1}`;
   });
@@ -202,6 +205,22 @@ try {
     return `speed ${p.speed.toFixed(3)} m/s, moved ${p.moved.toFixed(3)} m in 1 s, mission ${p.state}`;
   });
 
+  await step("a bad waypoint file gets a clear message and the waypoints stay; export round-trips", async () => {
+    const before = await state();
+    await page.locator('[data-testid="import-file"]').setInputFiles({ name: "broken.gpx", mimeType: "application/gpx+xml", buffer: Buffer.from('<gpx><rte><rtept lat="40.1" lon="-88.2"></rte></gpx>') });
+    const note = page.locator('[data-testid="waypoint-note"]');
+    await waitFor("the import error", async () => (await note.textContent()).includes("import failed"), 5000);
+    const after = await state();
+    if (after.draft !== before.draft || after.draft !== 3) throw new Error(`waypoints changed from ${before.draft} to ${after.draft}`);
+    await shot("06-bad-import");
+    await page.locator('[data-testid="export-format"]').selectOption("kml");
+    const [dl] = await Promise.all([page.waitForEvent("download"), page.locator('[data-testid="export"]').click()]);
+    const kml = await (await import("node:fs/promises")).readFile(await dl.path(), "utf8");
+    const marks = (kml.match(/<Placemark>/g) ?? []).length;
+    if (marks !== 3) throw new Error(`the exported KML has ${marks} placemarks`);
+    return `${await note.textContent()} · exported ${dl.suggestedFilename()} with ${marks} placemarks`;
+  });
+
   await step("open a recording and seek in it", async () => {
     await page.locator('[data-testid="recordings-refresh"]').click();
     const rows = page.locator('[data-testid="recordings-table"] tbody tr');
@@ -226,7 +245,7 @@ try {
       const v = Number(await seek.inputValue());
       return Math.abs(v - 500) <= 30 && (await page.locator('[data-testid="replay-time"]').textContent());
     }, 10000);
-    await shot("06-replay-seek");
+    await shot("07-replay-seek");
     return `${name}: seeked to ${t}`;
   });
 
@@ -236,11 +255,11 @@ try {
     await phone.goto(`${base}/?token=${token}`);
     await waitFor("the phone page to draw the map", async () => (await phone.locator('[data-testid="map-readout"]').textContent())?.includes("robot"), 20000);
     await sleep(1500);
-    await phone.screenshot({ path: join(artifacts, "07-phone.png") });
-    await phone.screenshot({ path: join(artifacts, "08-phone-full.png"), fullPage: true });
+    await phone.screenshot({ path: join(artifacts, "08-phone.png") });
+    await phone.screenshot({ path: join(artifacts, "09-phone-full.png"), fullPage: true });
     await phone.close();
   });
-  await page.screenshot({ path: join(artifacts, "09-laptop-full.png"), fullPage: true });
+  await page.screenshot({ path: join(artifacts, "10-laptop-full.png"), fullPage: true });
   if (pageErrors.length) console.log(`page errors: ${pageErrors.join(" | ")}`);
 } catch (e) {
   if (!results.length || results.at(-1)[1] !== "failed") results.push(["setup", "failed", e.message]);

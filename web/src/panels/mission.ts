@@ -138,8 +138,14 @@ export function mountMission(store: Store): { root: HTMLElement; render: () => v
   const status = h("div", { class: "readout", "data-testid": "mission-status" });
   const why = h("div", { class: "why", "data-testid": "stop-reason" });
   const note = h("div", { class: "note", "data-testid": "waypoint-note" });
+  const revert = h("button", { class: "small", title: "Drop the unsent edits and show the server's waypoints" }, "Revert to the server's list");
   const list = h("ol", { class: "wps", "data-testid": "waypoint-list" });
-  body.append(status, why, note, list);
+  body.append(status, why, h("div", { class: "noterow" }, note, revert), list);
+  revert.addEventListener("click", () => {
+    store.draftDirty = false;
+    store.draftNote = "";
+    store.setDraft((store.mission?.waypoints ?? []).map((w) => ({ lat_deg: w.lat_deg, lon_deg: w.lon_deg })), true);
+  });
 
   importBtn.addEventListener("click", () => fileIn.click());
   fileIn.addEventListener("change", async () => {
@@ -215,6 +221,7 @@ export function mountMission(store: Store): { root: HTMLElement; render: () => v
     setText(why, reason ? `why: ${reason}` : "");
     setText(note, store.draftNote);
     note.className = `note ${store.draftNoteKind}`;
+    revert.hidden = !(store.draftDirty && store.draftNoteKind === "bad");
   }
   return { root, render };
 }
