@@ -1,0 +1,156 @@
+// The connection logic against a scripted WebSocket: subscriptions, services, parameters, ping.
+import { afterEach, beforeEach, describe, expect, it, vi } from "vitest";
+import { Client } from "../src/client";
+
+class FakeSocket {
+  static OPEN = 1;
+  static last: FakeSocket;
+  readyState = 0;
+  binaryType = "";
+  sent: (string | Uint8Array)[] = [];
+  onopen: (() => void) | null = null;
+  onmessage: ((ev: { data: unknown }) => void) | null = null;
+  onclose: (() => void) | null = null;
+  constructor(
+    readonly url: string,
+    readonly protocols: string[],
+  ) {
+    FakeSocket.last = this;
+  }
+  send(d: string | Uint8Array) {
+    this.sent.push(d);
+  }
+  close() {
+    this.onclose?.();
+  }
+  open() {
+    this.readyState = 1;
+    this.onopen?.();
+  }
+  text(v: unknown) {
+    this.onmessage?.({ data: JSON.stringify(v) });
+  }
+  binary(b: Uint8Array) {
+    this.onmessage?.({ data: b.buffer.slice(b.byteOffset, b.byteOffset + b.byteLength) });
+  }
+  json(): Record<string, unknown>[] {
+    return this.sent.filter((s): s is string => typeof s === "string").map((s) => JSON.parse(s));
+  }
+}
+
+function serviceResponse(serviceId: number, callId: number, body: unknown): Uint8Array {
+  const enc = new TextEncoder();
+  const p = enc.encode(JSON.stringify(body));
+  const b = new Uint8Array(17 + p.length);
+  const v = new DataView(b.buffer);
+  b[0] = 3;
+  v.setUint32(1, serviceId, true);
+  v.setUint32(5, callId, true);
+  v.setUint32(9, 4, true);
+  b.set(enc.encode("json"), 13);
+  b.set(p, 17);
+  return b;
+}
+
+function connected(): { c: Client; ws: FakeSocket } {
+  const c = new Client("/ws", "tok", "tester");
+  c.connect();
+  const ws = FakeSocket.last;
+  ws.open();
+  ws.text({
+    op: "serverInfo",
+    name: "wayfaster",
+    capabilities: ["clientPublish", "parameters", "parametersSubscribe", "services", "time"],
+    metadata: { mode: "live", scenario: "belltower", robot: "terrasentia", session_id: "s1" },
+  });
+  ws.text({ op: "advertiseServices", services: [{ id: 7, name: "/estop" }] });
+  return { c, ws };
+}
+
+beforeEach(() => {
+  vi.useFakeTimers();
+  vi.stubGlobal("WebSocket", FakeSocket);
+  vi.stubGlobal("location", { href: "http://127.0.0.1:8080/?token=tok" });
+});
+afterEach(() => {
+  vi.useRealTimers();
+  vi.unstubAllGlobals();
+});
+
+describe("client", () => {
+  it("connects with the token and both subprotocols, then advertises its heartbeat and asks for parameters", () => {
+    const { c, ws } = connected();
+    expect(ws.url).toBe("ws://127.0.0.1:8080/ws?token=tok");
+    expect(ws.protocols).toEqual(["foxglove.sdk.v1", "foxglove.websocket.v1"]);
+    expect(c.info?.scenario).toBe("belltower");
+    const ops = ws.json().map((m) => m.op);
+    expect(ops).toEqual(["clientAdvertise", "getParameters", "subscribeParameterUpdates"]);
+    vi.advanceTimersByTime(1000);
+    const beats = ws.sent.filter((s) => typeof s !== "string" && s[0] === 1);
+    expect(beats.length).toBe(5);
+    expect(ws.json().some((m) => m.op === "ping")).toBe(true);
+  });
+
+  it("subscribes to the topics it draws and hands decoded messages to listeners", () => {
+    const { c, ws } = connected();
+    ws.text({
+      op: "advertise",
+      channels: [
+        { id: 10, topic: "/mission/state", encoding: "json", schemaName: "wayfaster.MissionState", schema: "{}" },
+        { id: 11, topic: "/raw/imu", encoding: "json", schemaName: "wayfaster.RawImu", schema: "{}" },
+      ],
+    });
+    const sub = ws.json().find((m) => m.op === "subscribe") as { subscriptions: { id: number; channelId: number }[] };
+    expect(sub.subscriptions).toEqual([{ id: 1, channelId: 10 }]);
+    const got: unknown[] = [];
+    c.on("/mission/state", (m) => got.push(m));
+    const payload = new TextEncoder().encode('{"state":"running","estop":false}');
+    const frame = new Uint8Array(13 + payload.length);
+    frame[0] = 1;
+    new DataView(frame.buffer).setUint32(1, 1, true);
+    frame.set(payload, 13);
+    ws.binary(frame);
+    expect(got).toEqual([{ state: "running", estop: false }]);
+    expect(c.stats.get("/mission/state")?.count).toBe(1);
+  });
+
+  it("resolves a service call from its response and rejects on serviceCallFailure", async () => {
+    const { c, ws } = connected();
+    const ok = c.call("/estop", { engaged: true });
+    const req = ws.sent.at(-1) as Uint8Array;
+    expect(req[0]).toBe(2);
+    ws.binary(serviceResponse(7, 1, { ok: true, estop: true }));
+    await expect(ok).resolves.toEqual({ ok: true, estop: true });
+    const bad = c.call("/estop", { engaged: false });
+    ws.text({ op: "serviceCallFailure", serviceId: 7, callId: 2, message: "not the controller: releasing needs the lease" });
+    await expect(bad).rejects.toThrow(/not the controller/);
+    await expect(c.call("/nope", {})).rejects.toThrow(/not offered/);
+  });
+
+  it("matches parameter answers and refusals to the request", async () => {
+    const { c, ws } = connected();
+    const ok = c.setParam("clearance_k", 5);
+    const req = ws.json().at(-1) as { id: string; parameters: unknown };
+    expect(req.parameters).toEqual([{ name: "clearance_k", value: 5 }]);
+    ws.text({ op: "parameterValues", parameters: [{ name: "clearance_k", value: 5 }], id: req.id });
+    await expect(ok).resolves.toBe(5);
+    expect(c.params.get("clearance_k")).toBe(5);
+    const refused = c.setParam("clearance_k", 4);
+    const id = (ws.json().at(-1) as { id: string }).id;
+    ws.text({ op: "status", level: 2, message: "clearance_k must be odd, got 4", id });
+    await expect(refused).rejects.toThrow(/must be odd/);
+    // A refusal without an id still finds the change by the parameter it names.
+    const refused2 = c.setParam("max_speed_mps", 9);
+    ws.text({ op: "status", level: 2, message: "max_speed_mps must be in (0, 2], got 9" });
+    await expect(refused2).rejects.toThrow(/max_speed_mps/);
+  });
+
+  it("measures the round trip from pong", () => {
+    const { c, ws } = connected();
+    vi.advanceTimersByTime(1000);
+    const ping = ws.json().find((m) => m.op === "ping") as { t: number };
+    ws.text({ op: "pong", t: ping.t });
+    expect(c.rttMs).not.toBeNull();
+    expect(c.rttMs!).toBeGreaterThanOrEqual(0);
+  });
+});
