@@ -65,7 +65,7 @@ const S = { t: 0, x: 0, y: 0, yaw: 0.3, v: 0, w: 0, state: "idle", reason: null,
 const CHANNELS = [
   ["/bev/grid", "protobuf", "foxglove.Grid"], ["/mppi/plan", "json", "wayfaster.Plan"], ["/rhe/estimate", "json", "wayfaster.RheEstimate"], ["/gnss/fix", "protobuf", "foxglove.LocationFix"],
   ["/camera/color", "protobuf", "foxglove.CompressedImage"], ["/camera/depth", "protobuf", "foxglove.CompressedImage"], ["/mission/state", "json", "wayfaster.MissionState"],
-  ["/robot/state", "json", "wayfaster.RobotState"], ["/diagnostics", "json", "wayfaster.Diagnostics"], ["/link", "json", "wayfaster.Link"],
+  ["/robot/state", "json", "wayfaster.RobotState"], ["/diagnostics", "json", "wayfaster.Diagnostics"], ["/link", "json", "wayfaster.Link"], ["/mppi/critics", "json", "wayfaster.CriticCosts"],
 ].map(([topic, encoding, schemaName], i) => ({ id: i + 1, topic, encoding, schemaName, schema: encoding === "protobuf" ? SCHEMA : "{}", schemaEncoding: encoding === "protobuf" ? "protobuf" : "jsonschema" }));
 const SERVICES = ["/mission/set_waypoints", "/mission/start", "/mission/pause", "/mission/resume", "/mission/abort", "/estop", "/control/acquire", "/control/release"].map((name, i) => ({ id: i + 1, name, type: name }));
 const RECORDINGS = [{ name: "20261213T060000Z-belltower.mcap", size_bytes: 12345678, duration_s: 95.5, distance_m: 41.2, scenario: "belltower", start_utc: "2026-12-13T06:00:00Z" }];
@@ -193,6 +193,8 @@ setInterval(() => {
       data(c, "/mppi/plan", json({ t_ns: S.t * 1e9, command: { v_mps: S.v, omega_radps: S.w }, best: rollouts[6].xy, rollouts, timing_ms: 4.2, stop_reason: S.estop ? "e-stop" : null }));
       data(c, "/rhe/estimate", json({ t_ns: S.t * 1e9, pose, lat_deg: lat, lon_deg: lon, mu: mu + 0.02 * Math.sin(S.t), nu: nu + 0.02 * Math.cos(S.t), dtheta_rad: 0.05 * Math.sin(S.t / 5), quality: 0.9, solve_ms: 2 + Math.random(), iterations: 6, ok: true }));
       data(c, "/mission/state", json(mission()));
+      const crit = [["goal", S.params.q_pos, 1.2], ["traversability_mu", S.params.w_mu, 0.4], ["traversability_nu", S.params.w_nu, 0.3], ["control", S.params.r_v, 0.05]].map(([name, weight, cost]) => ({ name, enabled: true, weight, cost: cost * weight }));
+      data(c, "/mppi/critics", json({ t_ns: S.t * 1e9, critics: crit, total: crit.reduce((a, k) => a + k.cost, 0) }));
     }
     if (tick % 4 === 0) {
       data(c, "/gnss/fix", new W().d(1, lat + 2e-6 * Math.sin(S.t)).d(2, lon).d(3, DATUM.alt_m).done());

@@ -35,7 +35,12 @@ export function mountParams(store: Store): { root: HTMLElement; render: () => vo
   const { root, body, badge } = panel("params", "Parameters");
   const rows = new Map<string, { input: HTMLInputElement | HTMLSelectElement; value: HTMLElement; ack: HTMLElement; busy: boolean; touched: number }>();
   const table = h("div", { class: "params" });
-  body.append(table);
+  const critics = h("tbody");
+  const criticTable = h("table", { class: "critics", hidden: true }, h("thead", {}, h("tr", {}, h("th", {}, "critic"), h("th", {}, "weight"), h("th", {}, "cost"))), critics);
+  body.append(table, criticTable);
+  let criticMsg: { critics: { name: string; enabled?: boolean; weight?: number; cost: number }[]; total: number } | null = null;
+  let criticShown = 0;
+  store.client.on("/mppi/critics", (m) => (criticMsg = m as typeof criticMsg));
 
   for (const s of SPECS) {
     const input: HTMLInputElement | HTMLSelectElement =
@@ -97,6 +102,18 @@ export function mountParams(store: Store): { root: HTMLElement; render: () => vo
   }
 
   function render(): void {
+    const now = performance.now();
+    if (criticMsg && now - criticShown > 500) {
+      criticShown = now;
+      criticTable.hidden = false;
+      const c = criticMsg;
+      critics.replaceChildren(
+        ...c.critics.map((k) =>
+          h("tr", { class: k.enabled === false ? "off" : "" }, h("td", {}, k.name), h("td", {}, k.weight === undefined ? "" : k.weight.toFixed(2)), h("td", {}, k.cost.toFixed(3))),
+        ),
+        h("tr", { class: "total" }, h("td", {}, "total"), h("td"), h("td", {}, c.total.toFixed(3))),
+      );
+    }
     const p = store.client.params;
     const ctl = store.inControl();
     setBadge(badge, p.size === 0 ? "no parameters yet" : ctl === false ? "view only" : `${p.size} parameters`, p.size === 0 ? "stale" : ctl === false ? "warn" : "ok");
