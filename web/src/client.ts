@@ -276,10 +276,8 @@ export class Client {
         this.simTimeNs = b.timestampNs;
         return;
       case "serviceCallResponse": {
-        const p = this.pending.get(b.callId);
+        const p = this.settle(b.callId);
         if (!p) return;
-        this.pending.delete(b.callId);
-        clearTimeout(p.timer);
         try {
           p.resolve(responseJson(b));
         } catch (e) {
@@ -298,6 +296,15 @@ export class Client {
         this.emitChange();
         return;
     }
+  }
+
+  /** Takes a pending service call out of the table and stops its timeout. */
+  private settle(callId: number): Pending | undefined {
+    const p = this.pending.get(callId);
+    if (!p) return undefined;
+    this.pending.delete(callId);
+    clearTimeout(p.timer);
+    return p;
   }
 
   private onText(m: ReturnType<typeof parseText>): void {
@@ -410,11 +417,7 @@ export class Client {
         return;
       }
       case "serviceCallFailure": {
-        const p = this.pending.get(m.callId);
-        if (!p) return;
-        this.pending.delete(m.callId);
-        clearTimeout(p.timer);
-        p.reject(new Error(m.message));
+        this.settle(m.callId)?.reject(new Error(m.message));
         return;
       }
       case "pong":

@@ -20,19 +20,26 @@ function ecef(lat_deg: number, lon_deg: number, alt_m: number): [number, number,
   return [(n + alt_m) * c * Math.cos(lon), (n + alt_m) * c * Math.sin(lon), (n * (1 - E2) + alt_m) * s];
 }
 
+/** The datum's ECEF origin and the sines and cosines of its latitude and longitude. */
+function basis(d: Datum): { o: [number, number, number]; sl: number; cl: number; so: number; co: number } {
+  const lat = d.lat_deg * RAD,
+    lon = d.lon_deg * RAD;
+  return { o: ecef(d.lat_deg, d.lon_deg, d.alt_m), sl: Math.sin(lat), cl: Math.cos(lat), so: Math.sin(lon), co: Math.cos(lon) };
+}
+
 /** East, north (and up) metres of a point about the datum. */
 export function toEnu(d: Datum, lat_deg: number, lon_deg: number, alt_m = d.alt_m): [number, number, number] {
-  const [x0, y0, z0] = ecef(d.lat_deg, d.lon_deg, d.alt_m);
+  const {
+    o: [x0, y0, z0],
+    sl,
+    cl,
+    so,
+    co,
+  } = basis(d);
   const [x, y, z] = ecef(lat_deg, lon_deg, alt_m);
   const dx = x - x0,
     dy = y - y0,
     dz = z - z0;
-  const lat = d.lat_deg * RAD,
-    lon = d.lon_deg * RAD;
-  const sl = Math.sin(lat),
-    cl = Math.cos(lat),
-    so = Math.sin(lon),
-    co = Math.cos(lon);
   const e = -so * dx + co * dy;
   const n = -sl * co * dx - sl * so * dy + cl * dz;
   const u = cl * co * dx + cl * so * dy + sl * dz;
@@ -41,13 +48,13 @@ export function toEnu(d: Datum, lat_deg: number, lon_deg: number, alt_m = d.alt_
 
 /** The geodetic point that lies on the tangent plane at ENU (e, n, u). */
 function fromEnuExact(d: Datum, e: number, n: number, u: number): [number, number] {
-  const [x0, y0, z0] = ecef(d.lat_deg, d.lon_deg, d.alt_m);
-  const lat0 = d.lat_deg * RAD,
-    lon0 = d.lon_deg * RAD;
-  const sl = Math.sin(lat0),
-    cl = Math.cos(lat0),
-    so = Math.sin(lon0),
-    co = Math.cos(lon0);
+  const {
+    o: [x0, y0, z0],
+    sl,
+    cl,
+    so,
+    co,
+  } = basis(d);
   const x = x0 - so * e - sl * co * n + cl * co * u;
   const y = y0 + co * e - sl * so * n + cl * so * u;
   const z = z0 + cl * n + sl * u;
