@@ -55,13 +55,19 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     return { s, cx, cy };
   }
 
+  // A tap on a phone shows the same readout as hovering with a mouse.
+  canvas.addEventListener("pointerdown", (ev) => {
+    const r = canvas.getBoundingClientRect();
+    mouse = [ev.clientX - r.left, ev.clientY - r.top];
+    showHover();
+  });
   canvas.addEventListener("pointermove", (ev) => {
     const r = canvas.getBoundingClientRect();
     mouse = [ev.clientX - r.left, ev.clientY - r.top];
     showHover();
   });
-  canvas.addEventListener("pointerleave", () => {
-    mouse = null;
+  canvas.addEventListener("pointerleave", (ev) => {
+    if (ev.pointerType === "mouse") mouse = null;
   });
 
   function showHover(): void {
