@@ -99,7 +99,7 @@ function mission() { return { state: S.state, reason: S.reason, waypoints: S.wps
 function service(c, sid, cid, req) {
   const name = SERVICES.find((s) => s.id === sid)?.name;
   const lease = S.controller === c;
-  if (name === "/control/acquire") { if (S.controller && S.controller !== c && !req.force) return fail(c, sid, cid, `not the controller: ${S.controller.name} holds control`); S.controller = c; c.name = req.name ?? c.id; return respond(c, sid, cid, { ok: true, controller: c.name }); }
+  if (name === "/control/acquire") { if (S.controller && S.controller !== c && !req.force) return fail(c, sid, cid, `not the controller: ${S.controller.name} holds control`); S.controller = c; c.name = req.name ?? c.name; return respond(c, sid, cid, { ok: true, controller: c.name }); }
   if (name === "/estop") { if (req.engaged) { S.estop = true; S.v = 0; S.w = 0; if (S.state === "running") { S.state = "paused"; S.reason = "e-stop"; } return respond(c, sid, cid, { ok: true, estop: true }); } if (!lease) return fail(c, sid, cid, "not the controller: releasing the e-stop needs control"); S.estop = false; return respond(c, sid, cid, { ok: true, estop: false }); }
   if (!lease) return fail(c, sid, cid, `not the controller: ${S.controller?.name ?? "nobody"} holds control`);
   if (name === "/control/release") { S.controller = null; return respond(c, sid, cid, { ok: true }); }
@@ -144,7 +144,8 @@ server.on("upgrade", (req, sock, head) => {
   const u = new URL(req.url, "http://x");
   if (u.searchParams.get("token") !== TOKEN) { sock.write("HTTP/1.1 401 Unauthorized\r\n\r\n"); return sock.destroy(); }
   wss.handleUpgrade(req, sock, head, (ws) => {
-    const c = { ws, id: `client-${nextClient++}`, subs: new Map(), paramSubs: false, lastHeard: Date.now() };
+    const c = { ws, id: `client-${nextClient++}`, name: u.searchParams.get("name") || undefined, subs: new Map(), paramSubs: false, lastHeard: Date.now() };
+    c.name ??= c.id;
     clients.add(c);
     info(c);
     ws.on("message", (raw, isBinary) => {
@@ -212,7 +213,7 @@ setInterval(() => {
     }
     if (tick % 20 === 0) {
       data(c, "/diagnostics", json({ t_ns: S.t * 1e9, items: [{ name: "sim", level: 0, message: "ok" }], stop_reason: S.estop ? "e-stop engaged" : null, map_age_ms: 80, estimate_ok: true }));
-      data(c, "/link", json({ you: c.id, controller: S.controller?.id ?? null, sent_bytes_per_s: 180000, dropped: { "/camera/color": 0 }, camera_quality: S.params.camera_quality, camera_fps: 5 }));
+      data(c, "/link", json({ you: c.name, client_id: c.id, sent_bytes_per_s: 180000, dropped: { "/camera/color": 0 }, camera_quality: S.params.camera_quality, camera_fps: 5 }));
     }
     if (tick % 2 === 0) { const b = Buffer.alloc(9); b[0] = 2; b.writeBigUInt64LE(BigInt(Math.round(S.t * 1e9)), 1); c.ws.send(b); }
   }

@@ -160,6 +160,7 @@ export class Client {
     const u = new URL(this.url, location.href);
     u.protocol = u.protocol === "https:" ? "wss:" : u.protocol === "http:" ? "ws:" : u.protocol;
     u.searchParams.set("token", this.token);
+    u.searchParams.set("name", this.clientName);
     this.state = "connecting";
     this.emitChange();
     const ws = new WebSocket(u.toString(), ["foxglove.sdk.v1", "foxglove.websocket.v1"]);

@@ -79,9 +79,15 @@ export class Store {
     return age === null || age > (STALE_MS[topic] ?? 2000);
   }
 
-  /** Am I the controlling client? Unknown (null) until /link or mission state says. */
+  /**
+   * Am I the controlling client? The mission state names the controller and /link names this
+   * client (the server names a client by the `name` it gave at the upgrade or in
+   * /control/acquire); null until they have come.
+   */
   inControl(): boolean | null {
-    if (this.link) return this.link.controller !== null && this.link.controller === this.link.you;
-    return null;
+    const you = this.link?.you ?? this.client.clientName;
+    const controller = this.mission ? this.mission.controller : this.link?.controller;
+    if (controller === undefined) return null;
+    return controller !== null && controller === you;
   }
 }

@@ -80,7 +80,7 @@ afterEach(() => {
 describe("client", () => {
   it("connects with the token and both subprotocols, then advertises its heartbeat and asks for parameters", () => {
     const { c, ws } = connected();
-    expect(ws.url).toBe("ws://127.0.0.1:8080/ws?token=tok");
+    expect(ws.url).toBe("ws://127.0.0.1:8080/ws?token=tok&name=tester");
     expect(ws.protocols).toEqual(["foxglove.sdk.v1", "foxglove.websocket.v1"]);
     expect(c.info?.scenario).toBe("belltower");
     const ops = ws.json().map((m) => m.op);

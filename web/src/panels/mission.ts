@@ -134,7 +134,16 @@ export function mountMission(store: Store): { root: HTMLElement; render: () => v
   const fmtSel = h("select", { "data-testid": "export-format" }, ...FORMATS.map((f) => h("option", { value: f.id }, f.label)));
   const exportBtn = h("button", { "data-testid": "export" }, "Export");
   const clear = h("button", {}, "Clear");
-  const { root, body, badge } = panel("mission", "Mission", importBtn, fmtSel, exportBtn, clear, fileIn);
+  const scenario = h("button", { title: "Load the scenario's own waypoints on the server", hidden: true }, "Scenario route");
+  const { root, body, badge } = panel("mission", "Mission", scenario, importBtn, fmtSel, exportBtn, clear, fileIn);
+  scenario.addEventListener("click", async () => {
+    if (await command(store, "/mission/use_scenario_waypoints")) {
+      // Take the server's new list when the next mission state brings it.
+      store.draftDirty = false;
+      store.draftNote = "scenario waypoints loaded";
+      store.draftNoteKind = "ok";
+    }
+  });
   const status = h("div", { class: "readout", "data-testid": "mission-status" });
   const why = h("div", { class: "why", "data-testid": "stop-reason" });
   const note = h("div", { class: "note", "data-testid": "waypoint-note" });
@@ -207,6 +216,7 @@ export function mountMission(store: Store): { root: HTMLElement; render: () => v
 
   function render(): void {
     rebuild();
+    scenario.hidden = !store.client.hasService("/mission/use_scenario_waypoints");
     const ms = store.mission;
     if (!ms) {
       setBadge(badge, "waiting for /mission/state", "stale");
