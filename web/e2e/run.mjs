@@ -224,8 +224,10 @@ try {
   await step("open a recording and seek in it", async () => {
     await page.locator('[data-testid="recordings-refresh"]').click();
     const rows = page.locator('[data-testid="recordings-table"] tbody tr');
-    await waitFor("a recording in the list", async () => (await rows.count()) > 0, 10000).catch(() => {
-      throw skip("the server lists no recordings (GET /api/recordings is empty)");
+    await waitFor("a recording in the list", async () => (await rows.count()) > 0, 10000).catch(async () => {
+      const note = (await page.locator("#recordings .note").textContent()) || "GET /api/recordings is an empty list";
+      if (/no recordings API/.test(note)) throw skip(note);
+      throw new Error(`no recording to open: ${note}`);
     });
     const name = await rows.first().getAttribute("data-name");
     await rows.first().locator("button").click();

@@ -38,7 +38,8 @@ export function mountEstimator(store: Store): { root: HTMLElement; render: () =>
     changed = true;
   });
 
-  const mk = (title: string, series: { label: string; stroke: string }[], range?: [number, number]) => {
+  type Range = [number, number] | ((u: uPlot, lo: number, hi: number) => [number, number]);
+  const mk = (title: string, series: { label: string; stroke: string }[], range: Range) => {
     const el = h("div", { class: "plot" });
     plots.append(el);
     const opts: uPlot.Options = {
@@ -47,7 +48,7 @@ export function mountEstimator(store: Store): { root: HTMLElement; render: () =>
       height: 120,
       legend: { show: true, live: false },
       cursor: { show: false },
-      scales: { x: { time: false }, y: range ? { range } : { auto: true } },
+      scales: { x: { time: false }, y: { range } },
       axes: [
         { stroke: "#9aa4b1", grid: { stroke: "#252b33" }, size: 28, values: (_u, vals) => vals.map((v) => `${v.toFixed(0)}s`) },
         { stroke: "#9aa4b1", grid: { stroke: "#252b33" }, size: 44 },
@@ -60,8 +61,9 @@ export function mountEstimator(store: Store): { root: HTMLElement; render: () =>
     { label: "μ", stroke: "#06d6a0" },
     { label: "ν", stroke: "#ffd166" },
   ], [0, 1.2]);
-  const pDth = mk("compass offset Δθ (°)", [{ label: "Δθ", stroke: "#118ab2" }]);
-  const pSolve = mk("RHE solve time (ms)", [{ label: "solve", stroke: "#ef476f" }]);
+  // Small values keep a readable span instead of uPlot's 0–100 for a flat line.
+  const pDth = mk("compass offset Δθ (°)", [{ label: "Δθ", stroke: "#118ab2" }], (_u, lo, hi) => [Math.min(-2, lo - 0.5), Math.max(2, hi + 0.5)]);
+  const pSolve = mk("RHE solve time (ms)", [{ label: "solve", stroke: "#ef476f" }], (_u, _lo, hi) => [0, Math.max(5, hi * 1.2)]);
   const all = [pMuNu, pDth, pSolve];
 
   let last = 0;

@@ -112,6 +112,7 @@ export function missionControls(store: Store, sync: { flush: () => Promise<boole
     const stale = store.stale("/mission/state");
     const reason = ms?.reason ? ` · ${ms.reason}` : "";
     setText(state, `${s}${reason}${stale ? " (stale)" : ""}`);
+    state.title = state.textContent ?? "";
     state.className = `mstate ${s}${stale ? " stale" : ""}`;
     state.dataset.state = s;
     const replay = store.client.info?.mode === "replay";

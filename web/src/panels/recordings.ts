@@ -54,7 +54,11 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
 
   async function load(): Promise<void> {
     try {
-      list = (await (await api("/api/recordings")).json()) as RecordingInfo[];
+      const r = await api("/api/recordings");
+      if (!(r.headers.get("content-type") ?? "").includes("json")) {
+        throw new Error(`the server has no recordings API yet (GET /api/recordings answered ${r.headers.get("content-type") || "no content type"}, not JSON)`);
+      }
+      list = (await r.json()) as RecordingInfo[];
       list.sort((a, b) => (b.start_utc ?? b.name).localeCompare(a.start_utc ?? a.name));
       setText(msg, list.length ? "" : "No recordings yet.");
     } catch (e) {
