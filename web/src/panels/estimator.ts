@@ -50,7 +50,7 @@ export function mountEstimator(store: Store): { root: HTMLElement; render: () =>
       cursor: { show: false },
       scales: { x: { time: false }, y: { range } },
       axes: [
-        { stroke: "#9aa4b1", grid: { stroke: "#252b33" }, size: 28, values: (_u, vals) => vals.map((v) => `${v.toFixed(0)}s`) },
+        { stroke: "#9aa4b1", grid: { stroke: "#252b33" }, size: 28, values: (_u, vals) => vals.map((v) => `${v.toFixed(vals.length > 1 && Math.abs(vals[1] - vals[0]) < 1 ? 1 : 0)}s`) },
         { stroke: "#9aa4b1", grid: { stroke: "#252b33" }, size: 44 },
       ],
       series: [{}, ...series.map((s) => ({ ...s, width: 1.5 }))],
