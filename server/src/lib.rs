@@ -4,6 +4,7 @@
 pub mod api;
 pub mod cli;
 pub mod pipeline;
+pub mod recording;
 pub mod schemas;
 pub mod sinks;
 pub mod sources;
