@@ -127,6 +127,7 @@ const server = createServer((req, res) => {
   const authed = u.searchParams.get("token") === TOKEN || req.headers.authorization === `Bearer ${TOKEN}`;
   if (u.pathname === "/api/health") return res.end(JSON.stringify({ ok: true, version: "mock", mode: S.mode, uptime_s: S.t }));
   if (u.pathname.startsWith("/api/")) {
+    res.setHeader("Content-Type", "application/json");
     if (!authed) { res.statusCode = 401; return res.end("token required"); }
     if (u.pathname === "/api/recordings") return res.end(JSON.stringify(RECORDINGS));
     if (u.pathname === "/api/replay" && req.method === "POST") { S.mode = "replay"; S.pb = { status: 1, t: 1000e9, speed: 1 }; for (const c of clients) info(c); return res.end('{"ok":true}'); }

@@ -262,6 +262,20 @@ try {
     await phone.close();
   });
   await page.screenshot({ path: join(artifacts, "10-laptop-full.png"), fullPage: true });
+
+  await step("stop the server and see the console mark its data stale", async () => {
+    server.kill("SIGTERM");
+    await Promise.race([new Promise((r) => server.once("exit", r)), sleep(5000)]);
+    if (serverExit === null) server.kill("SIGKILL");
+    const badge = page.locator("#map .badge");
+    await waitFor("the map to say STALE", async () => (await badge.textContent()).startsWith("STALE"), 10000);
+    await waitFor("the header to say disconnected", async () => (await page.locator('[data-testid="conn"]').textContent()).includes("disconnected"), 10000);
+    await waitFor("the BEV to say STALE", async () => (await page.locator("#bev .badge").textContent()).startsWith("STALE"), 10000);
+    await page.evaluate(() => window.scrollTo(0, 0));
+    await sleep(600);
+    await shot("11-stale");
+    return `map badge: ${await badge.textContent()}`;
+  });
   if (pageErrors.length) console.log(`page errors: ${pageErrors.join(" | ")}`);
 } catch (e) {
   if (!results.length || results.at(-1)[1] !== "failed") results.push(["setup", "failed", e.message]);

@@ -75,6 +75,7 @@ export class Store {
   }
 
   stale(topic: string): boolean {
+    if (this.client.state !== "open") return true;
     const age = this.client.ageMs(topic);
     return age === null || age > (STALE_MS[topic] ?? 2000);
   }

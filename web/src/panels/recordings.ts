@@ -55,8 +55,8 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
   async function load(): Promise<void> {
     try {
       const r = await api("/api/recordings");
-      if (!(r.headers.get("content-type") ?? "").includes("json")) {
-        throw new Error(`the server has no recordings API yet (GET /api/recordings answered ${r.headers.get("content-type") || "no content type"}, not JSON)`);
+      if ((r.headers.get("content-type") ?? "").includes("html")) {
+        throw new Error(`the server has no recordings API yet (GET /api/recordings answered with the console's HTML page)`);
       }
       list = (await r.json()) as RecordingInfo[];
       list.sort((a, b) => (b.start_utc ?? b.name).localeCompare(a.start_utc ?? a.name));
