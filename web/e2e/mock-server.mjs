@@ -4,8 +4,8 @@
 import { createServer } from "node:http";
 import { readFileSync, existsSync, statSync } from "node:fs";
 import { join, extname } from "node:path";
-import { deflateSync } from "node:zlib";
 import { WebSocketServer } from "ws";
+import { png } from "./png.mjs";
 
 const args = Object.fromEntries(process.argv.slice(2).map((a, i, all) => (a.startsWith("--") ? [a.slice(2), all[i + 1]] : null)).filter(Boolean));
 const [host, port] = (args.bind ?? "127.0.0.1:8091").split(":");
@@ -43,17 +43,6 @@ const fox = new W().s(1, "foxglove.proto").s(2, "foxglove")
   .m(4, desc("LocationFix", [["latitude", 1, DBL], ["longitude", 2, DBL], ["altitude", 3, DBL]]))
   .m(4, desc("CompressedImage", [["timestamp", 1, MSG, ".google.protobuf.Timestamp"], ["data", 2, BYTES], ["format", 3, STR], ["frame_id", 4, STR]]));
 const SCHEMA = new W().m(1, ts).m(1, fox).done().toString("base64");
-
-// A tiny PNG encoder for the camera frames.
-const CRC = new Int32Array(256).map((_, n) => { let c = n; for (let k = 0; k < 8; k++) c = c & 1 ? 0xedb88320 ^ (c >>> 1) : c >>> 1; return c; });
-const crc32 = (buf) => { let c = -1; for (const b of buf) c = CRC[(c ^ b) & 0xff] ^ (c >>> 8); return (c ^ -1) >>> 0; };
-function png(w, h, px) {
-  const chunk = (type, data) => { const len = Buffer.alloc(4); len.writeUInt32BE(data.length); const td = Buffer.concat([Buffer.from(type), data]); const c = Buffer.alloc(4); c.writeUInt32BE(crc32(td)); return Buffer.concat([len, td, c]); };
-  const ihdr = Buffer.alloc(13); ihdr.writeUInt32BE(w, 0); ihdr.writeUInt32BE(h, 4); ihdr[8] = 8; ihdr[9] = 2;
-  const raw = Buffer.alloc((w * 3 + 1) * h);
-  for (let y = 0; y < h; y++) for (let x = 0; x < w; x++) { const [r, g, b] = px(x, y); const o = y * (w * 3 + 1) + 1 + x * 3; raw[o] = r; raw[o + 1] = g; raw[o + 2] = b; }
-  return Buffer.concat([Buffer.from([137, 80, 78, 71, 13, 10, 26, 10]), chunk("IHDR", ihdr), chunk("IDAT", deflateSync(raw)), chunk("IEND", Buffer.alloc(0))]);
-}
 
 // The toy world: obstacles are discs; μ is low in a mud patch.
 const obstacles = [[8, 4, 1.5], [-6, 10, 2], [15, -5, 2.5]];

@@ -4,12 +4,13 @@
 // The server binary is $WAYFASTER_BIN, else ${CARGO_TARGET_DIR:-<repo>/target}/debug/wayfaster.
 // WAYFASTER_E2E_MOCK=1 runs against e2e/mock-server.mjs instead (for work on the console alone).
 import { spawn } from "node:child_process";
-import { existsSync, mkdirSync, mkdtempSync, rmSync } from "node:fs";
+import { existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { createServer } from "node:net";
 import { tmpdir } from "node:os";
 import { dirname, join, resolve } from "node:path";
 import { fileURLToPath } from "node:url";
 import { chromium } from "playwright-core";
+import { png } from "./png.mjs";
 
 const web = resolve(dirname(fileURLToPath(import.meta.url)), "..");
 const repo = resolve(web, "..");
@@ -205,6 +206,33 @@ try {
     return `speed ${p.speed.toFixed(3)} m/s, moved ${p.moved.toFixed(3)} m in 1 s, mission ${p.state}`;
   });
 
+  await step("offline map tiles from a tile folder on the device", async () => {
+    // A z/x/y folder of made-up tiles around the robot: fields in two greens with a grid.
+    const { datum, robot } = await page.evaluate(() => ({ datum: window.wayfaster.store.datum, robot: window.wayfaster.store.robot }));
+    if (!datum) throw new Error("no datum yet");
+    const dir = join(userDir, "tiles");
+    let n = 0;
+    for (const z of [19, 20]) {
+      const k = 2 ** z;
+      const x0 = ((robot.lon_deg + 180) / 360) * k;
+      const r = (robot.lat_deg * Math.PI) / 180;
+      const y0 = ((1 - Math.log(Math.tan(r) + 1 / Math.cos(r)) / Math.PI) / 2) * k;
+      for (let tx = Math.floor(x0) - 3; tx <= Math.floor(x0) + 3; tx++) {
+        for (let ty = Math.floor(y0) - 3; ty <= Math.floor(y0) + 3; ty++) {
+          mkdirSync(join(dir, String(z), String(tx)), { recursive: true });
+          const shade = (tx + ty) % 2 ? 0 : 18;
+          writeFileSync(join(dir, String(z), String(tx), `${ty}.png`), png(256, 256, (x, y) => (x < 2 || y < 2 ? [200, 190, 120] : [70 + shade, 110 + shade, 60])));
+          n++;
+        }
+      }
+    }
+    await page.locator("#map input[webkitdirectory]").setInputFiles(dir);
+    await waitFor("the map to name the tile folder", async () => (await page.locator("#map .badge").textContent()).includes("tiles"), 10000);
+    await sleep(1000);
+    await shot("06-tiles");
+    return `${n} tiles; map badge: ${await page.locator("#map .badge").textContent()}`;
+  });
+
   await step("a bad waypoint file gets a clear message and the waypoints stay; export round-trips", async () => {
     const before = await state();
     await page.locator('[data-testid="import-file"]').setInputFiles({ name: "broken.gpx", mimeType: "application/gpx+xml", buffer: Buffer.from('<gpx><rte><rtept lat="40.1" lon="-88.2"></rte></gpx>') });
@@ -212,7 +240,7 @@ try {
     await waitFor("the import error", async () => (await note.textContent()).includes("import failed"), 5000);
     const after = await state();
     if (after.draft !== before.draft || after.draft !== 3) throw new Error(`waypoints changed from ${before.draft} to ${after.draft}`);
-    await shot("06-bad-import");
+    await shot("07-bad-import");
     await page.locator('[data-testid="export-format"]').selectOption("kml");
     const [dl] = await Promise.all([page.waitForEvent("download"), page.locator('[data-testid="export"]').click()]);
     const kml = await (await import("node:fs/promises")).readFile(await dl.path(), "utf8");
@@ -247,7 +275,7 @@ try {
       const v = Number(await seek.inputValue());
       return Math.abs(v - 500) <= 30 && (await page.locator('[data-testid="replay-time"]').textContent());
     }, 10000);
-    await shot("07-replay-seek");
+    await shot("08-replay-seek");
     return `${name}: seeked to ${t}`;
   });
 
@@ -257,11 +285,11 @@ try {
     await phone.goto(`${base}/?token=${token}`);
     await waitFor("the phone page to draw the map", async () => (await phone.locator('[data-testid="map-readout"]').textContent())?.includes("robot"), 20000);
     await sleep(1500);
-    await phone.screenshot({ path: join(artifacts, "08-phone.png") });
-    await phone.screenshot({ path: join(artifacts, "09-phone-full.png"), fullPage: true });
+    await phone.screenshot({ path: join(artifacts, "09-phone.png") });
+    await phone.screenshot({ path: join(artifacts, "10-phone-full.png"), fullPage: true });
     await phone.close();
   });
-  await page.screenshot({ path: join(artifacts, "10-laptop-full.png"), fullPage: true });
+  await page.screenshot({ path: join(artifacts, "11-laptop-full.png"), fullPage: true });
 
   await step("stop the server and see the console mark its data stale", async () => {
     server.kill("SIGTERM");
@@ -273,7 +301,7 @@ try {
     await waitFor("the BEV to say STALE", async () => (await page.locator("#bev .badge").textContent()).startsWith("STALE"), 10000);
     await page.evaluate(() => window.scrollTo(0, 0));
     await sleep(600);
-    await shot("11-stale");
+    await shot("12-stale");
     return `map badge: ${await badge.textContent()}`;
   });
   if (pageErrors.length) console.log(`page errors: ${pageErrors.join(" | ")}`);
