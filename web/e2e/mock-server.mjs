@@ -50,7 +50,7 @@ const traction = (e, n) => { for (const [oe, on, r] of obstacles) if (Math.hypot
 const toEnu = (lat, lon) => [(lon - DATUM.lon_deg) * 111320 * Math.cos((DATUM.lat_deg * Math.PI) / 180), (lat - DATUM.lat_deg) * 110574];
 const fromEnu = (e, n) => [DATUM.lat_deg + n / 110574, DATUM.lon_deg + e / (111320 * Math.cos((DATUM.lat_deg * Math.PI) / 180))];
 
-const S = { t: 0, x: 0, y: 0, yaw: 0.3, v: 0, w: 0, state: "idle", reason: null, wps: [], active: null, estop: false, controller: null, params: { clearance_k: 3, w_mu: 1, w_nu: 1, q_pos: 1, q_yaw: 0.2, r_v: 0.1, r_omega: 0.1, qn_pos: 2, lambda: 0.5, max_speed_mps: 1, camera_quality: 70, perception_mode: "geometric", bev_channel: "mu" }, mode: "live", replay: null, pb: { status: 1, t: 0, speed: 1 } };
+const S = { t: 0, x: 0, y: 0, yaw: 0.3, v: 0, w: 0, state: "idle", reason: null, wps: [], active: null, estop: false, controller: null, params: { clearance_k: 3, w_mu: 1, w_nu: 1, q_pos: 1, q_yaw: 0.2, r_v: 0.1, r_omega: 0.1, qn_pos: 2, lambda: 0.5, max_speed_mps: 1, camera_quality: 70, perception_mode: "geometric", bev_channel: "mu" }, mode: "replay" in args || process.argv.includes("--replay") ? "replay" : "live", replay: null, pb: { status: 0, t: 1000e9, speed: 1 } };
 const CHANNELS = [
   ["/bev/grid", "protobuf", "foxglove.Grid"], ["/mppi/plan", "json", "wayfaster.Plan"], ["/rhe/estimate", "json", "wayfaster.RheEstimate"], ["/gnss/fix", "protobuf", "foxglove.LocationFix"],
   ["/camera/color", "protobuf", "foxglove.CompressedImage"], ["/camera/depth", "protobuf", "foxglove.CompressedImage"], ["/mission/state", "json", "wayfaster.MissionState"],
@@ -119,7 +119,7 @@ const server = createServer((req, res) => {
     res.setHeader("Content-Type", "application/json");
     if (!authed) { res.statusCode = 401; return res.end("token required"); }
     if (u.pathname === "/api/recordings") return res.end(JSON.stringify(RECORDINGS));
-    if (u.pathname === "/api/replay" && req.method === "POST") { S.mode = "replay"; S.pb = { status: 1, t: 1000e9, speed: 1 }; for (const c of clients) info(c); return res.end('{"ok":true}'); }
+    if (u.pathname === "/api/replay" && req.method === "POST" && !process.argv.includes("--no-replay-api")) { S.mode = "replay"; S.pb = { status: 0, t: 1000e9, speed: 1 }; for (const c of clients) info(c); return res.end('{"ok":true}'); }
     if (u.pathname === "/api/live" && req.method === "POST") { S.mode = "live"; for (const c of clients) info(c); return res.end('{"ok":true}'); }
     res.statusCode = 404; return res.end("not found");
   }

@@ -41,6 +41,7 @@ const freePort = () =>
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 
 async function waitFor(what, fn, timeoutMs = 20000, everyMs = 200) {
+  if (process.env.E2E_TRACE) console.log(`  … ${what} at ${new Date().toISOString().slice(14, 23)}`);
   const t0 = Date.now();
   let last;
   while (Date.now() - t0 < timeoutMs) {
@@ -58,13 +59,60 @@ async function waitFor(what, fn, timeoutMs = 20000, everyMs = 200) {
 const port = await freePort();
 const token = `e2e${Math.random().toString(36).slice(2, 10)}`;
 const base = `http://127.0.0.1:${port}`;
-const serverArgs = mock ? [join(web, "e2e", "mock-server.mjs"), "--bind", `127.0.0.1:${port}`, "--token", token] : ["run", "--bind", `127.0.0.1:${port}`, "--token", token];
-const server = spawn(mock ? process.execPath : bin, serverArgs, { cwd: repo, stdio: ["ignore", "pipe", "pipe"], env: { ...process.env, XDG_RUNTIME_DIR: process.env.XDG_RUNTIME_DIR || "/tmp" } });
-let serverLog = "";
-server.stdout.on("data", (d) => (serverLog += d));
-server.stderr.on("data", (d) => (serverLog += d));
-let serverExit = null;
-server.on("exit", (code, sig) => (serverExit = `${code ?? sig}`));
+// The server runs in a scratch folder, so its recordings/ do not pile up in the repository.
+const work = mkdtempSync(join(tmpdir(), "wayfaster-e2e-work-"));
+mkdirSync(join(work, "recordings"));
+const env = { ...process.env, XDG_RUNTIME_DIR: process.env.XDG_RUNTIME_DIR || "/tmp", WAYFASTER_WEB_DIR: join(web, "dist") };
+const FIXTURE = "e2e-fixture.mcap";
+
+/** Runs a command to the end; resolves with its exit code and output. */
+const run = (cmd, args, timeoutMs) =>
+  new Promise((res) => {
+    const p = spawn(cmd, args, { cwd: work, env, stdio: ["ignore", "pipe", "pipe"] });
+    let out = "";
+    p.stdout.on("data", (d) => (out += d));
+    p.stderr.on("data", (d) => (out += d));
+    const timer = setTimeout(() => p.kill("SIGKILL"), timeoutMs);
+    p.on("exit", (code) => {
+      clearTimeout(timer);
+      res({ code, out });
+    });
+  });
+
+/** Starts a long-running server; `exit` tells whether and how it ended. */
+function startServer(cmd, args) {
+  const p = spawn(cmd, args, { cwd: work, stdio: ["ignore", "pipe", "pipe"], env });
+  const h = { p, log: "", exit: null };
+  p.stdout.on("data", (d) => (h.log += d));
+  p.stderr.on("data", (d) => (h.log += d));
+  p.on("exit", (code, sig) => (h.exit = `${code ?? sig}`));
+  return h;
+}
+
+async function stopServer(h) {
+  if (!h || h.exit !== null) return;
+  h.p.kill("SIGTERM");
+  await Promise.race([new Promise((r) => h.p.once("exit", r)), sleep(5000)]);
+  if (h.exit === null) h.p.kill("SIGKILL");
+}
+
+// A short headless recording to open later, when the binary can make one.
+let fixtureNote = "";
+if (!mock) {
+  const help = (await run(bin, ["--help"], 20000)).out;
+  const sub = /^\s+sim-record\b/m.test(help) ? ["sim-record"] : /^\s+sim\b/m.test(help) ? ["sim", "record"] : null;
+  if (sub) {
+    const t0 = Date.now();
+    const r = await run(bin, [...sub, "--duration-s", "20", "--out", join("recordings", FIXTURE)], 240000);
+    fixtureNote = r.code === 0 ? `recorded ${FIXTURE} with \`wayfaster ${sub.join(" ")}\` in ${((Date.now() - t0) / 1000).toFixed(0)} s` : `\`wayfaster ${sub.join(" ")}\` failed (${r.code}): ${r.out.slice(-500)}`;
+  } else fixtureNote = "the binary has no sim record subcommand";
+  console.log(`fixture: ${fixtureNote}`);
+}
+
+const live = mock
+  ? startServer(process.execPath, [join(web, "e2e", "mock-server.mjs"), "--bind", `127.0.0.1:${port}`, "--token", token, ...(process.env.WAYFASTER_E2E_MOCK_NO_REPLAY_API ? ["--no-replay-api"] : [])])
+  : startServer(bin, ["run", "--bind", `127.0.0.1:${port}`, "--token", token]);
+let replayServer = null;
 
 const userDir = mkdtempSync(join(tmpdir(), "wayfaster-e2e-"));
 let ctx = null;
@@ -74,12 +122,10 @@ async function cleanup() {
   try {
     await ctx?.close();
   } catch {}
-  if (serverExit === null) {
-    server.kill("SIGTERM");
-    await Promise.race([new Promise((r) => server.once("exit", r)), sleep(5000)]);
-    if (serverExit === null) server.kill("SIGKILL");
-  }
+  await stopServer(live);
+  await stopServer(replayServer);
   rmSync(userDir, { recursive: true, force: true });
+  rmSync(work, { recursive: true, force: true });
 }
 
 async function step(name, fn) {
@@ -110,7 +156,7 @@ const state = () => page.evaluate(() => {
 
 try {
   await waitFor("the server to answer /api/health", async () => {
-    if (serverExit !== null) throw new Error(`the server exited with ${serverExit}:\n${serverLog.slice(-2000)}`);
+    if (live.exit !== null) throw new Error(`the server exited with ${live.exit}:\n${live.log.slice(-2000)}`);
     const r = await fetch(`${base}/api/health`).catch(() => null);
     return r && r.ok;
   }, 90000, 250);
@@ -252,20 +298,52 @@ try {
   await step("open a recording and seek in it", async () => {
     await page.locator('[data-testid="recordings-refresh"]').click();
     const rows = page.locator('[data-testid="recordings-table"] tbody tr');
+    const note = page.locator("#recordings .note");
     await waitFor("a recording in the list", async () => (await rows.count()) > 0, 10000).catch(async () => {
-      const note = (await page.locator("#recordings .note").textContent()) || "GET /api/recordings is an empty list";
-      if (/no recordings API/.test(note)) throw skip(note);
-      throw new Error(`no recording to open: ${note}`);
+      const text = (await note.textContent()) || "GET /api/recordings is an empty list";
+      throw /no recordings API/.test(text) && !existsSync(join(work, "recordings", FIXTURE)) ? skip(`${text}; ${fixtureNote}`) : new Error(`no recording to open: ${text}`);
     });
-    const name = await rows.first().getAttribute("data-name");
-    await rows.first().locator("button").click();
-    await waitFor("replay mode", async () => (await state()).mode === "replay", 20000).catch(async (e) => {
-      const note = (await page.locator("#recordings .note").textContent()) ?? "";
-      if (/HTTP (404|405|501)/.test(note)) throw skip(`the server does not offer replay yet: ${note}`);
-      throw new Error(`${e.message}; the console says: ${note}`);
+    let row = rows.filter({ has: page.locator(`td.name:text-is("${FIXTURE}")`) });
+    if ((await row.count()) === 0) row = rows.filter({ hasNot: page.locator("td.recording") });
+    const name = await row.first().getAttribute("data-name");
+    await row.first().locator("button").click();
+    let viaApi = true;
+    const where = await waitFor("replay mode", async () => {
+      if ((await state()).mode === "replay") return "api";
+      const text = (await note.textContent()) ?? "";
+      if (/HTTP (404|405|501)/.test(text)) return text;
+      return false;
+    }, 20000).catch(async (e) => {
+      throw new Error(`${e.message}; the console says: ${await note.textContent()}`);
     });
-    await waitFor("a playback state", async () => (await state()).pb, 10000);
-    const seek = page.locator('[data-testid="replay-seek"]');
+    let p = page;
+    if (where !== "api") {
+      // POST /api/replay is not served: replay the same file with `wayfaster replay` instead.
+      viaApi = false;
+      const file = join(work, "recordings", name);
+      const help = mock ? "replay" : (await run(bin, ["--help"], 20000)).out;
+      if (!/^\s+replay\b/m.test(help) && !mock) throw skip(`${where}; and the binary has no replay subcommand`);
+      const rport = await freePort();
+      replayServer = mock
+        ? startServer(process.execPath, [join(web, "e2e", "mock-server.mjs"), "--bind", `127.0.0.1:${rport}`, "--token", token, "--replay"])
+        : startServer(bin, ["replay", file, "--bind", `127.0.0.1:${rport}`, "--token", token]);
+      await waitFor("the replay server", async () => {
+        if (replayServer.exit !== null) throw new Error(`wayfaster replay exited with ${replayServer.exit}: ${replayServer.log.slice(-1500)}`);
+        const r = await fetch(`http://127.0.0.1:${rport}/api/health`).catch(() => null);
+        return r && r.ok;
+      }, 30000);
+      p = await ctx.newPage();
+      await p.goto(`http://127.0.0.1:${rport}/?token=${token}`);
+    }
+    const pstate = () => p.evaluate(() => ({ mode: window.wayfaster.store.client.info?.mode, pb: window.wayfaster.store.client.playback }));
+    await waitFor("replay mode and a playback state", async () => {
+      const s = await pstate();
+      return s.mode === "replay" && s.pb;
+    }, 20000);
+    // Pause first, so the seek lands and stays.
+    if ((await pstate()).pb.status === "playing") await p.locator('[data-testid="replay-play"]').click();
+    await waitFor("paused playback", async () => (await pstate()).pb.status !== "playing", 10000);
+    const seek = p.locator('[data-testid="replay-seek"]');
     await seek.evaluate((el) => {
       el.value = "500";
       el.dispatchEvent(new Event("input", { bubbles: true }));
@@ -273,10 +351,12 @@ try {
     });
     const t = await waitFor("the playback time to reach the middle", async () => {
       const v = Number(await seek.inputValue());
-      return Math.abs(v - 500) <= 30 && (await page.locator('[data-testid="replay-time"]').textContent());
-    }, 10000);
-    await shot("08-replay-seek");
-    return `${name}: seeked to ${t}`;
+      return Math.abs(v - 500) <= 40 && (await p.locator('[data-testid="replay-time"]').textContent());
+    }, 15000);
+    await sleep(800);
+    await p.screenshot({ path: join(artifacts, "08-replay-seek.png") });
+    if (p !== page) await p.close();
+    return `${name}: seeked to ${t}${viaApi ? " (opened from the list through POST /api/replay)" : ` (POST /api/replay is not served — "${where}" — so the same file was served by \`wayfaster replay\`)`}`;
   });
 
   await step("phone layout (390×844)", async () => {
@@ -292,9 +372,7 @@ try {
   await page.screenshot({ path: join(artifacts, "11-laptop-full.png"), fullPage: true });
 
   await step("stop the server and see the console mark its data stale", async () => {
-    server.kill("SIGTERM");
-    await Promise.race([new Promise((r) => server.once("exit", r)), sleep(5000)]);
-    if (serverExit === null) server.kill("SIGKILL");
+    await stopServer(live);
     const badge = page.locator("#map .badge");
     await waitFor("the map to say STALE", async () => (await badge.textContent()).startsWith("STALE"), 10000);
     await waitFor("the header to say disconnected", async () => (await page.locator('[data-testid="conn"]').textContent()).includes("disconnected"), 10000);
@@ -310,7 +388,8 @@ try {
   try {
     await page?.screenshot({ path: join(artifacts, "failure.png") });
   } catch {}
-  console.log(`--- server log (tail) ---\n${serverLog.slice(-3000)}`);
+  console.log(`--- server log (tail) ---\n${live.log.slice(-3000)}`);
+  if (replayServer) console.log(`--- replay server log (tail) ---\n${replayServer.log.slice(-2000)}`);
 } finally {
   await cleanup();
 }

@@ -11,6 +11,8 @@ export interface RecordingInfo {
   distance_m: number;
   scenario: string;
   start_utc: string;
+  /** False while the file is being written (or was left unfinished). */
+  complete?: boolean;
 }
 
 function clock(s: number): string {
@@ -74,7 +76,9 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
           h("td", {}, clock(r.duration_s)),
           h("td", {}, fmt(r.distance_m, 1, " m")),
           h("td", {}, r.scenario ?? ""),
-          h("td", {}, h("button", { class: "small", onclick: () => open(r) }, "Open")),
+          r.complete === false
+            ? h("td", { class: "recording", title: "This file is still being written" }, "recording…")
+            : h("td", {}, h("button", { class: "small", onclick: () => open(r) }, "Open")),
         ),
       ),
     );
