@@ -373,8 +373,9 @@ export function mountMap(store: Store): { root: HTMLElement; render: () => void 
     // Scale bar and north arrow.
     const steps = [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000];
     const bar = steps.find((s) => s * scale >= 80) ?? 10000;
-    const bx = 12,
-      by = hh - 22;
+    // Bottom right, clear of the grid's labels along the bottom and left edges.
+    const bx = w - bar * scale - 60,
+      by = hh - 26;
     ctx.fillStyle = "rgba(0,0,0,0.55)";
     ctx.fillRect(bx - 6, by - 16, bar * scale + 50, 28);
     ctx.strokeStyle = "#fff";
@@ -393,7 +394,7 @@ export function mountMap(store: Store): { root: HTMLElement; render: () => void 
     ctx.fillText("N ↑", w - 34, 18);
     if (!tiles) {
       ctx.fillStyle = "#7d8794";
-      ctx.fillText("ENU grid (m)", w - 90, hh - 8);
+      ctx.fillText("ENU grid (m)", w - 90, 34);
     }
 
     if (!r) setBadge(badge, "no robot state", "stale");
