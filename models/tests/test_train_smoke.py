@@ -1,0 +1,69 @@
+"""Smoke test of the whole training path on a tiny fixture: a few steps reduce the loss, and the
+result exports to ONNX, agrees with ONNX Runtime, and evaluates with the JSON summary line."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from _fixture import make_fixture
+from wayfaster_train.config import TINY
+from wayfaster_train.dataset import SampleSpec, TraversabilityDataset, load_recordings
+from wayfaster_train.losses import Grid2, total_loss
+from wayfaster_train.model import build
+from wayfaster_train.train import INPUTS, build_parser, run
+
+
+def fixed_loss(net, batch) -> float:
+    net.eval()
+    with torch.no_grad():
+        mu_nu, depth = net(*(batch[k] for k in INPUTS))
+        return total_loss(mu_nu, depth, batch, Grid2.of(SampleSpec.from_net_config(TINY)), None)[0].item()
+
+
+def test_a_few_steps_reduce_the_loss_and_export(tmp_path, capsys):
+    data, out = tmp_path / "data", tmp_path / "out"
+    make_fixture(data, recordings=2, seconds=4.0)
+    argv = ["--config", "tiny", "--data", str(data), "--out", str(out), "--epochs", "50", "--max-steps", "10",
+            "--batch-size", "4", "--lr", "3e-3", "--val-fraction", "0.5", "--quiet", "--threads", "2"]  # fmt: skip
+    summary = run(build_parser().parse_args(argv))
+    assert summary["steps"] == 10
+    recs = load_recordings(data).recordings
+    ds = TraversabilityDataset(recs, SampleSpec.from_net_config(TINY))
+    batch = torch.utils.data.default_collate([ds[i] for i in range(0, len(ds), max(1, len(ds) // 6))])
+    before = fixed_loss(build(TINY, seed=0), batch)
+    trained = build(TINY, seed=0)
+    trained.load_state_dict(torch.load(out / "runs" / "tiny" / "last.pt", weights_only=False)["model"])
+    after = fixed_loss(trained, batch)
+    assert after < 0.9 * before, (before, after)
+    # Reporting and export: the curve, the checkpoints, three ONNX files that agree with PyTorch.
+    assert (out / "tiny.curve.png").stat().st_size > 1000
+    assert (out / "runs" / "tiny" / "best.pt").is_file()
+    assert summary["parity_max_abs"] < 1e-4
+    assert all((out / f"tiny{s}.onnx").is_file() for s in ("", ".frame", ".fusion"))
+    assert json.loads((out / "tiny.train.json").read_text())["trunk"].startswith("random initialization")
+    # Evaluation prints the ablation table and ends with the JSON summary.
+    from wayfaster_train.evaluate import main as eval_main
+
+    capsys.readouterr()
+    eval_main(["--model", str(out / "tiny.onnx"), "--data", str(data), "--quiet", "--max-samples", "4"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert any(line.startswith("| voxel + temporal |") for line in lines)
+    last = json.loads(lines[-1])
+    assert last["eval"] == "traversability" and last["samples"] == 4
+    assert 0.0 <= last["mae"] <= 1.0 and last["mae_vs_truth"] is None
+
+
+def test_cli_refuses_a_dataset_without_labels(tmp_path, capsys):
+    data = tmp_path / "data"
+    make_fixture(data, recordings=0, bad=True)
+    (data / "corrupt").rename(data / "gone")  # leave only the unlabelled recording
+    with pytest.raises(SystemExit) as e:
+        from wayfaster_train.__main__ import main
+
+        main(["train", "--config", "tiny", "--data", str(data), "--out", str(tmp_path / "o"), "--quiet"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "recording unlabelled: no traversability labels" in err and "no usable recording" in err

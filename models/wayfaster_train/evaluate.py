@@ -1,0 +1,184 @@
+"""Evaluation of an exported model on held-out recordings, with ONNX Runtime.
+
+- The paper's metric: the mean absolute error of the predicted against the experienced (RHE)
+  traversability along the driven path, per channel, over in-map path points.
+- In the sim, also against the ground-truth μ/ν over the map cells the newest camera sees.
+- The ablation table (markdown): vision-only (no occupancy voxels, no history), voxel fusion
+  (occupancy, no history) and voxel + temporal (the full input). With one model these are
+  inference-time ablations: history is removed by repeating the newest frame at zero motion,
+  voxels by zeroing the occupancy (the network is trained with that branch dropped 30 % of the
+  time). ``--ablation-models`` evaluates separately trained models instead.
+
+Usage: ``python -m wayfaster_train eval --model models/lite.onnx --data DIR``. The last line
+printed is ``{"eval":"traversability","model":…,"mae_mu":…,"mae_nu":…,"mae":…,
+"mae_vs_truth":…,"samples":…}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .config import NetConfig
+from .dataset import DatasetError, SampleSpec, TraversabilityDataset, describe, load_recordings, split_by_recording
+from .losses import Grid2, sample_map
+
+INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
+VARIANTS = ("vision-only", "voxel fusion", "voxel + temporal")
+PAPER = {"vision-only": 0.125, "voxel fusion": 0.115, "voxel + temporal": 0.095}
+
+
+def model_config(path: Path) -> NetConfig:
+    import onnx
+
+    m = onnx.load(str(path), load_external_data=False)
+    meta = {p.key: p.value for p in m.metadata_props}
+    if "wayfaster_config" not in meta:
+        raise DatasetError(f"{path}: no wayfaster_config in the ONNX metadata; not a WayFASTER export")
+    return NetConfig.from_dict(json.loads(meta["wayfaster_config"]))
+
+
+def ablate(feeds: dict[str, np.ndarray], variant: str) -> dict[str, np.ndarray]:
+    """The inputs of one ablation variant (batch 1; frames oldest first)."""
+    if variant == "voxel + temporal":
+        return feeds
+    t = feeds["images"].shape[1]
+    out = {k: np.repeat(v[:, -1:], t, axis=1) for k, v in feeds.items()}
+    out["ego_from_frame"] = np.zeros_like(feeds["ego_from_frame"])
+    if variant == "vision-only":
+        out["occupancy"] = np.zeros_like(out["occupancy"])
+    return out
+
+
+class Meter:
+    def __init__(self):
+        self.path_err = np.zeros(2)
+        self.path_n = 0
+        self.truth_err = 0.0
+        self.truth_n = 0
+
+    def add(self, mu_nu: np.ndarray, s: dict, grid: Grid2) -> None:
+        pred, inside = sample_map(torch.from_numpy(mu_nu), s["path_xy"][None], grid)
+        m = (s["path_mask"][None] & inside).numpy()
+        d = np.abs(pred.numpy() - s["path_trav"][None].numpy())
+        self.path_err += (d * m[..., None]).sum(axis=(0, 1))
+        self.path_n += int(m.sum())
+        tm = s["truth_mask"].numpy()
+        if tm.any():
+            self.truth_err += float((np.abs(mu_nu[0] - s["truth"].numpy()) * tm[None]).sum())
+            self.truth_n += int(tm.sum()) * 2
+
+    def result(self) -> dict:
+        n = max(self.path_n, 1)
+        mae = self.path_err / n if self.path_n else np.full(2, math.nan)
+        return {
+            "mae_mu": float(mae[0]),
+            "mae_nu": float(mae[1]),
+            "mae": float(mae.mean()),
+            "mae_vs_truth": self.truth_err / self.truth_n if self.truth_n else None,
+            "points": self.path_n,
+        }
+
+
+def fmt(v) -> str:
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f}"
+
+
+def table(results: dict[str, dict], samples: int, note: str) -> str:
+    lines = [
+        f"| variant | MAE μ | MAE ν | MAE (μ, ν) | MAE vs truth | paper MAE |",
+        "|---|---|---|---|---|---|",
+    ]
+    for v, r in results.items():
+        lines.append(f"| {v} | {fmt(r['mae_mu'])} | {fmt(r['mae_nu'])} | {fmt(r['mae'])} | {fmt(r['mae_vs_truth'])} | {PAPER.get(v, '—')} |")
+    lines.append("")
+    lines.append(f"{samples} samples, {results[next(iter(results))]['points']} path points; {note}")
+    return "\n".join(lines)
+
+
+def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_fraction: float = 0.2, seed: int = 0,
+             max_samples: int | None = None, threads: int = 2, quiet: bool = False) -> tuple[dict[str, dict], int]:  # fmt: skip
+    """{variant: metrics} over the samples of ``data``; ``models`` maps each variant to a file."""
+    import onnxruntime as ort
+    from tqdm import tqdm
+
+    cfgs = {v: model_config(p) for v, p in models.items()}
+    cfg = next(iter(cfgs.values()))
+    spec = SampleSpec.from_net_config(cfg)
+    report = load_recordings(data)
+    recs = report.recordings
+    if split == "val":
+        recs = split_by_recording(recs, val_fraction, seed)[1]
+    if not recs:
+        raise DatasetError(f"no usable recording to evaluate under {' '.join(map(str, data))}")
+    ds = TraversabilityDataset(recs, spec, augment=False)
+    if len(ds) == 0:
+        raise DatasetError(f"no sample in {describe(recs)}")
+    idx = np.arange(len(ds))
+    if max_samples and len(ds) > max_samples:
+        idx = np.linspace(0, len(ds) - 1, max_samples).round().astype(int)
+    print(f"[eval] {describe(recs)} → {len(idx)} samples", file=sys.stderr)
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    sessions = {}
+    for v, p in models.items():
+        sessions.setdefault(str(p), ort.InferenceSession(str(p), so, providers=["CPUExecutionProvider"]))
+    grid = Grid2.of(spec)
+    meters = {v: Meter() for v in models}
+    for i in tqdm(idx, desc="eval", disable=quiet, file=sys.stderr):
+        s = ds[int(i)]
+        feeds = {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
+        for v, p in models.items():
+            mu_nu = sessions[str(p)].run(["mu_nu"], ablate(feeds, v))[0]
+            meters[v].add(mu_nu, s, grid)
+    return {v: m.result() for v, m in meters.items()}, len(idx)
+
+
+def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    ap = ap or argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", required=True, help="the full-network ONNX file (e.g. models/lite.onnx)")
+    ap.add_argument("--data", nargs="+", required=True, help="folders of held-out recordings")
+    ap.add_argument("--split", choices=("all", "val"), default="all", help="all recordings, or the held-out split of training")
+    ap.add_argument("--val-fraction", type=float, default=0.2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-samples", type=int, default=None, help="evaluate an evenly spaced subset")
+    ap.add_argument("--no-ablation", action="store_true")
+    ap.add_argument("--ablation-models", nargs=2, metavar=("VISION_ONLY", "VOXEL"), default=None, help="separately trained models for the first two rows")
+    ap.add_argument("--table", default=None, help="also write the markdown table to this file")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> None:
+    a = build_parser().parse_args(argv)
+    model = Path(a.model)
+    if a.no_ablation:
+        models = {"voxel + temporal": model}
+    elif a.ablation_models:
+        models = {"vision-only": Path(a.ablation_models[0]), "voxel fusion": Path(a.ablation_models[1]), "voxel + temporal": model}
+    else:
+        models = {v: model for v in VARIANTS}
+    try:
+        results, n = evaluate(models, [Path(d) for d in a.data], a.split, a.val_fraction, a.seed, a.max_samples, a.threads, a.quiet)
+    except DatasetError as e:
+        print(f"[eval] error: {e}", file=sys.stderr)
+        sys.exit(2)
+    note = "separately trained models" if a.ablation_models else "inference-time ablation of one model" if len(models) > 1 else "full input"
+    md = table(results, n, note)
+    print(md)
+    if a.table:
+        Path(a.table).write_text(md + "\n")
+    full = results["voxel + temporal"]
+    print(json.dumps({"eval": "traversability", "model": str(model), "mae_mu": full["mae_mu"], "mae_nu": full["mae_nu"],
+                      "mae": full["mae"], "mae_vs_truth": full["mae_vs_truth"], "samples": n}))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,331 @@
+"""Training: labelled recordings → the WayFASTER network → checkpoints, a curve and ONNX files.
+
+AdamW (lr 1e-4, weight decay 1e-4) with a cosine schedule, gradient clipping at 10, AMP on a
+GPU; the loss of ``losses.py``; the flip and colour-jitter augmentations of ``dataset.py``; the
+depth-branch dropout of the network. Runs on the CPU, on one CUDA GPU, or on several through
+``torchrun`` (DDP: one process per GPU, ``WORLD_SIZE``/``LOCAL_RANK`` from the environment).
+
+Usage: ``python -m wayfaster_train train --config lite --data recordings/ --out models/``.
+Outputs in ``--out``: ``<name>.onnx`` (+ ``.frame.onnx``, ``.fusion.onnx``), ``<name>.curve.png``,
+``<name>.train.json``; checkpoints in ``--runs`` (default ``<out>/runs/<name>``). The last line
+printed is a JSON summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .config import NetConfig, preset
+from .dataset import DatasetError, SampleSpec, TraversabilityDataset, describe, load_recordings, split_by_recording
+from .losses import Grid2, LdsWeights, check_depth_dropout, sample_map, total_loss
+
+INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
+
+
+def log(msg: str) -> None:
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(f"[train] {msg}", file=sys.stderr, flush=True)
+
+
+def load_config(name: str) -> NetConfig:
+    return NetConfig.from_yaml(Path(name)) if name.endswith((".yaml", ".yml")) else preset(name)
+
+
+def find_pretrained(explicit: str | None) -> Path | None:
+    """torchvision's ResNet-34 ImageNet weights when present locally (never downloaded)."""
+    cands = [Path(explicit)] if explicit else []
+    env = os.environ.get("WAYFASTER_PRETRAINED")
+    if env:
+        cands.append(Path(env))
+    hub = Path(os.environ.get("TORCH_HOME", Path.home() / ".cache" / "torch")) / "hub" / "checkpoints"
+    if hub.is_dir():
+        cands += sorted(hub.glob("resnet34-*.pth"))
+    return next((p for p in cands if p.is_file()), None)
+
+
+def init_trunk(net, explicit: str | None) -> str:
+    """Loads ImageNet weights into the image trunk where the shapes fit; returns what was done."""
+    path = find_pretrained(explicit)
+    if path is None:
+        return "random initialization (no ImageNet weights found locally)"
+    state = torch.load(path, map_location="cpu")
+    own = net.frame.image.state_dict()
+    take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    if not take:
+        return f"random initialization (the weights in {path} do not fit the {net.cfg.name} trunk)"
+    net.frame.image.load_state_dict(take, strict=False)
+    return f"ImageNet-pretrained trunk from {path} ({len(take)}/{len(own)} tensors)"
+
+
+def to_device(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def validate(net, loader, grid: Grid2, device, max_batches: int | None = None) -> dict:
+    """MAE of the predicted against the experienced traversability along the path, per channel."""
+    net.eval()
+    err = torch.zeros(2, dtype=torch.float64)
+    n = 0
+    for bi, batch in enumerate(loader):
+        if max_batches is not None and bi >= max_batches:
+            break
+        batch = to_device(batch, device)
+        mu_nu, _ = net(*(batch[k] for k in INPUTS))
+        pred, inside = sample_map(mu_nu.float(), batch["path_xy"], grid)
+        m = batch["path_mask"] & inside
+        err += ((pred - batch["path_trav"]).abs() * m.unsqueeze(-1)).sum(dim=(0, 1)).double().cpu()
+        n += int(m.sum())
+    net.train()
+    if n == 0:
+        return {"mae_mu": math.nan, "mae_nu": math.nan, "mae": math.nan, "points": 0}
+    mae = err / n
+    return {"mae_mu": float(mae[0]), "mae_nu": float(mae[1]), "mae": float(mae.mean()), "points": n}
+
+
+def plot_curve(history: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    steps = np.array(history["step"])
+    loss = np.array(history["loss"])
+    if len(loss):
+        ax[0].plot(steps, loss, lw=0.6, alpha=0.4, label="loss (step)")
+        k = max(1, len(loss) // 20)
+        smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
+        ax[0].plot(steps[k - 1 :], smooth, lw=1.5, label=f"loss (mean of {k})")
+    ax[0].set_xlabel("step")
+    ax[0].set_ylabel("loss")
+    ax[0].legend()
+    ax[0].grid(alpha=0.3)
+    if history["val_step"]:
+        ax[1].plot(history["val_step"], history["val_mae"], "o-", label="held-out MAE (μ, ν)")
+    ax[1].set_xlabel("step")
+    ax[1].set_ylabel("MAE along the path")
+    ax[1].legend()
+    ax[1].grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def parity_check(net, paths: dict, sample: dict) -> float:
+    """The largest |ONNX Runtime − PyTorch| over the full model's outputs on one real sample."""
+    import onnxruntime as ort
+
+    net.eval()
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 2
+    sess = ort.InferenceSession(str(paths["full"]), so, providers=["CPUExecutionProvider"])
+    feeds = {k: sample[k].unsqueeze(0).float().cpu() for k in INPUTS}
+    with torch.no_grad():
+        ref = net.cpu()(*(feeds[k] for k in INPUTS))
+    got = sess.run(None, {k: v.numpy() for k, v in feeds.items()})
+    return max(float(np.abs(g - r.numpy()).max()) for g, r in zip(got, ref))
+
+
+def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    ap = ap or argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="lite", help="preset (paper, lite, tiny) or a YAML file")
+    ap.add_argument("--data", nargs="+", required=True, help="folders of recordings (*.mcap, rosbags.csv)")
+    ap.add_argument("--out", default="models", help="folder for the ONNX files, curve and summary")
+    ap.add_argument("--runs", default=None, help="checkpoint folder (default <out>/runs/<name>)")
+    ap.add_argument("--name", default=None, help="output name (default: the config's name)")
+    ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--batch-size", type=int, default=4, help="per process")
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--weight-decay", type=float, default=1e-4)
+    ap.add_argument("--grad-clip", type=float, default=10.0)
+    ap.add_argument("--val-fraction", type=float, default=0.2, help="share of recordings held out")
+    ap.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
+    ap.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time; the cosine schedule is fitted to it")
+    ap.add_argument("--val-batches", type=int, default=None, help="limit validation to this many batches")
+    ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--pretrained", default=None, help="ResNet-34 ImageNet state dict (else looked for locally)")
+    ap.add_argument("--resume", default=None, help="checkpoint to resume from")
+    ap.add_argument("--no-export", action="store_true")
+    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    return ap
+
+
+def run(a: argparse.Namespace) -> dict:
+    from torch.utils.data import DataLoader, DistributedSampler
+
+    from .export import export_all
+    from .model import build, parameter_count
+
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    ddp = world > 1
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        device = torch.device("cuda", local)
+    else:
+        device = torch.device("cpu")
+    if ddp:
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    torch.manual_seed(a.seed + rank)
+
+    cfg = load_config(a.config)
+    name = a.name or cfg.name
+    out = Path(a.out)
+    runs = Path(a.runs) if a.runs else out / "runs" / name
+    spec = SampleSpec.from_net_config(cfg)
+    report = load_recordings([Path(d) for d in a.data])
+    if not report.recordings:
+        raise DatasetError(f"no usable recording under {' '.join(a.data)} ({len(report.problems)} problems, listed above)")
+    train_recs, val_recs = split_by_recording(report.recordings, a.val_fraction, a.seed)
+    train_ds = TraversabilityDataset(train_recs, spec, augment=not a.no_augment, seed=a.seed + rank)
+    val_ds = TraversabilityDataset(val_recs or train_recs, spec, augment=False)
+    if len(train_ds) == 0:
+        raise DatasetError(f"no training sample: the recordings give no run of {cfg.frames} frames {spec.frame_dt_s} s apart")
+    log(f"data: train {describe(train_recs)} → {len(train_ds)} samples; held out {describe(val_recs)} → {len(val_ds) if val_recs else 0} samples")
+    lds = LdsWeights(train_ds.labels())
+    log(f"label distribution smoothing weights μ {np.round(lds.table[0], 3).tolist()} ν {np.round(lds.table[1], 3).tolist()}")
+
+    net = build(cfg, seed=a.seed)
+    trunk = init_trunk(net, a.pretrained)
+    log(f"{cfg.name}: {parameter_count(net) / 1e6:.2f} M parameters; trunk: {trunk}; depth-branch dropout p = {check_depth_dropout(cfg)}")
+    net.to(device).train()
+    model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None) if ddp else net
+
+    sampler = DistributedSampler(train_ds, shuffle=True, seed=a.seed) if ddp else None
+    g = torch.Generator().manual_seed(a.seed)
+    loader = DataLoader(train_ds, batch_size=a.batch_size, shuffle=sampler is None, sampler=sampler, drop_last=len(train_ds) > a.batch_size, num_workers=a.workers, generator=g)
+    val_loader = DataLoader(val_ds, batch_size=a.batch_size, shuffle=False, num_workers=a.workers)
+    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=a.weight_decay)
+    total = a.epochs * len(loader)
+    if a.max_steps:
+        total = min(total, a.max_steps)
+    sched_total = [max(1, total)]
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1.0 + math.cos(math.pi * min(1.0, s / sched_total[0]))))
+    use_amp = device.type == "cuda"
+    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+    grid = Grid2.of(spec)
+    history = {"step": [], "loss": [], "trav": [], "depth": [], "val_step": [], "val_mae": []}
+    step, epoch0, best = 0, 0, math.inf
+    if a.resume:
+        ck = torch.load(a.resume, map_location="cpu", weights_only=False)
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        step, epoch0, best, history = ck["step"], ck["epoch"] + 1, ck["best"], ck["history"]
+        log(f"resumed from {a.resume} at step {step}")
+    log(f"device {device}{' ×' + str(world) + ' (DDP)' if ddp else ''}, AMP {'on (' + str(amp_dtype).split('.')[-1] + ')' if use_amp else 'off'}, {total} steps planned")
+
+    def save(path: Path, epoch: int) -> None:
+        if rank != 0:
+            return
+        runs.mkdir(parents=True, exist_ok=True)
+        torch.save(
+            {"model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "epoch": epoch,
+             "best": best, "history": history, "config": cfg.to_dict(), "lds": lds.to_list()},
+            path,
+        )  # fmt: skip
+
+    from tqdm import tqdm
+
+    t0 = time.monotonic()
+    stop = False
+    first_loss = None
+    epoch = epoch0
+    for epoch in range(epoch0, a.epochs):
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{a.epochs}", disable=a.quiet or rank != 0, file=sys.stderr, leave=False)
+        for batch in bar:
+            batch = to_device(batch, device)
+            with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
+                mu_nu, depth_logits = model(*(batch[k] for k in INPUTS))
+            loss, st = total_loss(mu_nu.float(), depth_logits.float(), batch, grid, lds)
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.unscale_(opt)
+            torch.nn.utils.clip_grad_norm_(net.parameters(), a.grad_clip)
+            scaler.step(opt)
+            scaler.update()
+            sched.step()
+            step += 1
+            first_loss = st["loss"] if first_loss is None else first_loss
+            for k in ("loss", "trav", "depth"):
+                history[k].append(st[k])
+            history["step"].append(step)
+            bar.set_postfix(loss=f"{st['loss']:.4f}", mae=f"{st['mae']:.3f}", lr=f"{sched.get_last_lr()[0]:.2e}")
+            elapsed = time.monotonic() - t0
+            if a.max_minutes and step == 5:
+                # Fit the cosine schedule to the time budget from the measured step time.
+                fit = int(a.max_minutes * 60.0 / (elapsed / step))
+                if fit < sched_total[0]:
+                    sched_total[0] = max(step + 1, fit)
+                    log(f"{elapsed / step:.2f} s/step: the schedule is fitted to {sched_total[0]} steps in {a.max_minutes} min")
+            if (a.max_steps and step >= a.max_steps) or (a.max_minutes and elapsed >= a.max_minutes * 60.0):
+                stop = True
+                break
+        bar.close()
+        v = validate(net, val_loader, grid, device, a.val_batches)
+        history["val_step"].append(step)
+        history["val_mae"].append(v["mae"])
+        log(f"epoch {epoch + 1}: step {step}, loss {np.mean(history['loss'][-len(loader):]):.4f}, held-out MAE μ {v['mae_mu']:.4f} ν {v['mae_nu']:.4f} ({v['points']} points)")
+        if math.isfinite(v["mae"]) and v["mae"] < best:
+            best = v["mae"]
+            save(runs / "best.pt", epoch)
+        save(runs / "last.pt", epoch)
+        if stop:
+            break
+    minutes = (time.monotonic() - t0) / 60.0
+    summary = {"train": name, "config": cfg.name, "steps": step, "epochs": epoch + 1, "minutes": round(minutes, 2),
+               "first_loss": first_loss, "last_loss": float(np.mean(history["loss"][-10:])) if history["loss"] else None,
+               "val_mae": best if math.isfinite(best) else None, "trunk": trunk, "device": str(device),
+               "train_samples": len(train_ds), "val_samples": len(val_ds) if val_recs else 0,
+               "train_recordings": [r.name for r in train_recs], "val_recordings": [r.name for r in val_recs]}  # fmt: skip
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        plot_curve(history, out / f"{name}.curve.png", f"{name}: {step} steps, {minutes:.1f} min on {device}")
+        if (runs / "best.pt").is_file():
+            net.load_state_dict(torch.load(runs / "best.pt", map_location="cpu", weights_only=False)["model"])
+        net.cpu().eval()
+        if not a.no_export:
+            origin = f"trained: {name}, {step} steps, held-out MAE {summary['val_mae']}, data {' '.join(a.data)}"
+            paths = export_all(net, out, origin, name=name)
+            summary["onnx"] = {k: str(p) for k, p in paths.items()}
+            summary["onnx_mb"] = round(sum(p.stat().st_size for p in paths.values()) / 1e6, 2)
+            summary["parity_max_abs"] = parity_check(net, paths, val_ds[0])
+        (out / f"{name}.train.json").write_text(json.dumps({**summary, "history": history}, indent=1))
+    if ddp:
+        torch.distributed.destroy_process_group()
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    a = build_parser().parse_args(argv)
+    try:
+        s = run(a)
+    except DatasetError as e:
+        print(f"[train] error: {e}", file=sys.stderr)
+        sys.exit(2)
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(json.dumps(s))
+
+
+if __name__ == "__main__":
+    main()
