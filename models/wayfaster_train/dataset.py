@@ -206,11 +206,16 @@ def depth_bin_targets(depth_m: np.ndarray, spec: SampleSpec) -> np.ndarray:
 
 
 def resize_rgb(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
-    from PIL import Image
-
-    if rgb.shape[1] == width and rgb.shape[0] == height:
-        return rgb
-    return np.asarray(Image.fromarray(rgb).resize((width, height), Image.BILINEAR))
+    """RGB uint8 (H, W, 3) → float32 in [0, 1] at (height, width), as nav::perceive::learned
+    resizes: a box filter for integer factors, nearest (at pixel centres) otherwise."""
+    h, w = rgb.shape[:2]
+    if w % width == 0 and h % height == 0:
+        fx, fy = w // width, h // height
+        a = rgb.astype(np.float32).reshape(height, fy, width, fx, 3).sum(axis=(1, 3))
+        return a * (1.0 / (255.0 * fx * fy))
+    rows = np.minimum(((np.arange(height) + 0.5) * h / height).astype(np.int64), h - 1)
+    cols = np.minimum(((np.arange(width) + 0.5) * w / width).astype(np.int64), w - 1)
+    return rgb[rows[:, None], cols[None, :]].astype(np.float32) / 255.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -807,7 +812,7 @@ def build_sample(rec: Recording, frame_idx: list[int], spec: SampleSpec, flip: b
             ego_cam = mirror_ego @ ego_cam @ mirror_cam
             rel = rel * np.array([1.0, -1.0])
             dyaw = -dyaw
-        images.append(np.ascontiguousarray(rgb).transpose(2, 0, 1).astype(np.float32) / 255.0)
+        images.append(np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32))
         occ.append(occupancy_from_depth(np.ascontiguousarray(depth), kd, ego_cam, spec))
         intr.append([k[0, 0], k[1, 1], k[0, 2], k[1, 2]])
         e_cam.append(ego_cam)
