@@ -459,8 +459,28 @@ def _frame_transform_matrix(msg) -> tuple[np.ndarray, str, str]:
 
 
 def _json_pose(v: dict) -> tuple[float, float, float]:
-    p = v.get("pose", v)
-    return float(p["x_m"]), float(p["y_m"]), float(p["yaw_rad"])
+    """(x, y, yaw) from a JSON message: ``pose: {x_m, y_m, yaw_rad}`` (or ``east_m``/``north_m``),
+    nested or flat."""
+    p = v["pose"] if isinstance(v.get("pose"), dict) else v
+    x = p["x_m"] if "x_m" in p else p["east_m"]
+    y = p["y_m"] if "y_m" in p else p["north_m"]
+    return float(x), float(y), float(p["yaw_rad"])
+
+
+def _json_label(v: dict, log_time_ns: int) -> tuple[float, float, float, float, float, float]:
+    """(t_s, x, y, yaw, μ, ν) of one labels message; μ, ν are NaN where the step is not ok."""
+    if "t_ns" in v:
+        t = float(v["t_ns"]) * 1e-9
+    elif "t_s" in v:
+        t = float(v["t_s"])
+    else:
+        t = log_time_ns * 1e-9
+    x, y, yaw = _json_pose(v)
+    tr = v["traction"] if isinstance(v.get("traction"), dict) else v
+    ok = v.get("ok", True) is not False
+    mu = float(tr["mu"]) if ok and tr.get("mu") is not None else math.nan
+    nu = float(tr["nu"]) if ok and tr.get("nu") is not None else math.nan
+    return t, x, y, yaw, mu, nu
 
 
 def _grid_sampler(msg) -> tuple[str, np.ndarray, np.ndarray]:
@@ -571,14 +591,8 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5) -> Record
                     elif topic == TOPIC_IMU:
                         v = decode(schema, channel, message)
                         imu.append((ts, float(v["roll_rad"]), float(v["pitch_rad"])))
-                    elif topic in LABEL_TOPICS or ("label" in topic and topic not in labels and not labels):
-                        v = decode(schema, channel, message)
-                        x, y, yaw = _json_pose(v)
-                        t_lab = v.get("t_ns", message.log_time) * 1e-9
-                        ok = v.get("ok", True) is not False
-                        mu = float(v["mu"]) if ok and v.get("mu") is not None else math.nan
-                        nu = float(v["nu"]) if ok and v.get("nu") is not None else math.nan
-                        labels.setdefault(topic, []).append((t_lab, x, y, yaw, mu, nu))
+                    elif topic in LABEL_TOPICS or ("label" in topic and (not labels or topic in labels)):
+                        labels.setdefault(topic, []).append(_json_label(decode(schema, channel, message), message.log_time))
                     elif topic == TOPIC_TRUTH_STATE:
                         v = decode(schema, channel, message)
                         truth_poses.append((ts, *_json_pose(v)))
