@@ -18,7 +18,8 @@ sinusoidal turn; states at 10 Hz carry the ground truth μ/ν under the robot (p
 channels of ``wayfaster sim record`` + ``wayfaster label``: ``/raw/camera/color`` and
 ``/raw/camera/depth`` as foxglove.RawImage (rgb8, 16UC1 mm), ``/raw/camera/calibration``,
 ``/raw/camera/extrinsic``, ``/raw/imu``, ``/labels`` (JSON: t_ns, pose, mu, nu, dtheta_rad) and
-the sim truth ``/truth/state`` and ``/truth/bev`` (foxglove.Grid in the ego frame)); with
+the sim truth ``/truth/state`` and ``/truth/bev`` (foxglove.Grid of the ego grid placed in the
+world frame)); with
 ``--bad``, one recording without labels and one cut short.
 
 Usage: python models/scripts/make_fixture.py OUT_DIR [--recordings 3] [--seconds 12] [--bad] [--mcap]
@@ -254,8 +255,10 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
             m = mu_field(x + c * gx - s * gy, y + s * gx + c * gy).astype(np.float32)
             cells = np.stack([m, 0.8 * m + 0.1], -1).astype("<f4")
             fields = [cls["PackedElementField"](name="mu", offset=0, type=7), cls["PackedElementField"](name="nu", offset=4, type=7)]
-            origin = cls["Pose"](position=cls["Vector3"](x=x_min, y=y_min, z=0.0), orientation=cls["Quaternion"](w=1.0))
-            put("bev", cls["Grid"](frame_id="ego", pose=origin, column_count=len(xs), cell_size=cls["Vector2"](x=cell, y=cell),
+            # As the server does: the truth map on the ego grid, placed in the world frame.
+            corner = cls["Vector3"](x=x + c * x_min - s * y_min, y=y + s * x_min + c * y_min, z=0.0)
+            origin = cls["Pose"](position=corner, orientation=cls["Quaternion"](w=math.cos(yaw / 2), z=math.sin(yaw / 2)))
+            put("bev", cls["Grid"](frame_id="world", pose=origin, column_count=len(xs), cell_size=cls["Vector2"](x=cell, y=cell),
                                    row_stride=8 * len(xs), cell_stride=8, fields=fields, data=cells.tobytes()))  # fmt: skip
         x += mu * v * math.cos(yaw) * dt
         y += mu * v * math.sin(yaw) * dt

@@ -11,6 +11,7 @@ from _fixture import make_fixture, make_mcap_fixture, mu_field
 from wayfaster_train.dataset import (
     SampleSpec,
     TraversabilityDataset,
+    bev_centres,
     build_sample,
     depth_bin_targets,
     load_recordings,
@@ -67,6 +68,14 @@ def test_mcap_loads_and_names_bad_input(mcaps):
     assert 0 < len(trunc.frames) < 21
 
 
+def test_mcap_truth_labels_are_an_option(mcaps):
+    rep = load_recordings(mcaps, label_source="truth")
+    # The sim truth labels every recording, the unlabelled one included; exact μ ∈ {0.3, 0.9}.
+    assert len(rep.recordings) == 4
+    mu = np.concatenate([r.mu for r in rep.recordings])
+    assert np.all(np.isclose(mu, 0.3) | np.isclose(mu, 0.9))
+
+
 @pytest.mark.parametrize("which", ["layout", "mcaps"])
 def test_sample_geometry(which, request):
     recs = load_recordings(request.getfixturevalue(which)).recordings
@@ -97,6 +106,14 @@ def test_sample_geometry(which, request):
         assert s["truth_mask"].sum() > 20
         vals = s["truth"][0][s["truth_mask"]]
         assert np.all(np.isclose(vals, 0.3, atol=1e-5) | np.isclose(vals, 0.9, atol=1e-5))
+        # …at the right place: the world's μ at each visible ego cell centre.
+        ri, idx = ds.index.items[len(ds) // 2]
+        x, y, yaw = rec.pose_at(rec.frames[idx[-1]].t_s)[:3]
+        c = bev_centres(SPEC)
+        wx = x + np.cos(yaw) * c[:, 0] - np.sin(yaw) * c[:, 1]
+        wy = y + np.sin(yaw) * c[:, 0] + np.cos(yaw) * c[:, 1]
+        want = mu_field(wx, wy).reshape(SPEC.ny, SPEC.nx)
+        assert np.mean(np.isclose(s["truth"][0], want, atol=1e-3)[s["truth_mask"]]) > 0.97
 
 
 def test_flip_mirrors_everything(layout):

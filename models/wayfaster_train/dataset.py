@@ -526,9 +526,13 @@ def _sample_grid(values: np.ndarray, origin: np.ndarray, pts: np.ndarray) -> np.
     return np.where(inside[None], v, np.nan)
 
 
-def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5) -> Recording | None:
+def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_source: str = "rhe") -> Recording | None:
     """A labelled MCAP recording; frames are kept about every ``keep_dt_s`` (the 2 Hz rate of
-    the paper's dataset) and held in memory. None (with a message) when unusable."""
+    the paper's dataset) and held in memory. None (with a message) when unusable.
+
+    ``label_source="truth"`` takes the labels from the sim's ``/truth/state`` (true pose, μ, ν)
+    instead of the labeller's channel: an oracle for checking the pipeline, not self-supervision.
+    """
     from mcap.reader import NonSeekingReader
     from mcap_protobuf.decoder import DecoderFactory
 
@@ -580,7 +584,8 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5) -> Record
                         store[slot] = (ts, _raw_image(m))
                     elif topic == TOPIC_CALIBRATION:
                         m = decode(schema, channel, message)
-                        calib.append((message.log_time, np.array(m.K, dtype=np.float64).reshape(3, 3), int(m.width), int(m.height)))
+                        kk = m.K if hasattr(m, "K") else m.k  # the Foxglove schema names it K
+                        calib.append((message.log_time, np.array(kk, dtype=np.float64).reshape(3, 3), int(m.width), int(m.height)))
                     elif topic == TOPIC_EXTRINSIC:
                         m = decode(schema, channel, message)
                         mat, parent, child = _frame_transform_matrix(m)
@@ -591,11 +596,13 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5) -> Record
                     elif topic == TOPIC_IMU:
                         v = decode(schema, channel, message)
                         imu.append((ts, float(v["roll_rad"]), float(v["pitch_rad"])))
-                    elif topic in LABEL_TOPICS or ("label" in topic and (not labels or topic in labels)):
+                    elif label_source == "rhe" and (topic in LABEL_TOPICS or ("label" in topic and (not labels or topic in labels))):
                         labels.setdefault(topic, []).append(_json_label(decode(schema, channel, message), message.log_time))
                     elif topic == TOPIC_TRUTH_STATE:
                         v = decode(schema, channel, message)
                         truth_poses.append((ts, *_json_pose(v)))
+                        if label_source == "truth":
+                            labels.setdefault(topic, []).append(_json_label(v, message.log_time))
                     elif topic == TOPIC_TRUTH_BEV:
                         slot = round(ts / keep_dt_s)
                         if truth_grids and round(truth_grids[-1][0] / keep_dt_s) == slot:
@@ -611,7 +618,8 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5) -> Record
     if bad_frames > 3:
         _warn(problems, f"recording {name}: {bad_frames} corrupt messages in all")
     if not labels:
-        _warn(problems, f"recording {name}: no labels channel (run `wayfaster label {name} --out …` first); recording skipped")
+        why = f"no {TOPIC_TRUTH_STATE} channel (not a sim recording)" if label_source == "truth" else f"no labels channel (run `wayfaster label {name} --out …` first)"
+        _warn(problems, f"recording {name}: {why}; recording skipped")
         return None
     lab = np.array(sorted(next(iter(labels.values()))), dtype=np.float64)
     if len(lab) < 2 or not np.isfinite(lab[:, 4]).any():
@@ -677,9 +685,12 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5) -> Record
     return Recording(name, t, lab[:, 1:3], lab[:, 3], roll, pitch, lab[:, 4], lab[:, 5], frames, truth)
 
 
-def load_recordings(roots: Iterable[Path] | Path) -> DatasetReport:
+def load_recordings(roots: Iterable[Path] | Path, label_source: str = "rhe") -> DatasetReport:
     """Every recording under the given roots: ``*.mcap`` files (recursively) and original-layout
-    datasets (a folder with ``rosbags.csv``, or a single folder with states.csv + images.csv)."""
+    datasets (a folder with ``rosbags.csv``, or a single folder with states.csv + images.csv).
+    ``label_source`` ("rhe" or "truth") applies to MCAP recordings (see :func:`read_mcap`)."""
+    if label_source not in ("rhe", "truth"):
+        raise DatasetError(f"label source {label_source!r}: use rhe or truth")
     if isinstance(roots, (str, Path)):
         roots = [roots]
     problems: list[str] = []
@@ -695,7 +706,7 @@ def load_recordings(roots: Iterable[Path] | Path) -> DatasetReport:
             layouts = sorted({p.parent for p in root.rglob("rosbags.csv")})
             singles = [root] if (root / "states.csv").is_file() and not layouts else []
         for p in mcaps:
-            r = read_mcap(p, problems)
+            r = read_mcap(p, problems, label_source=label_source)
             if r is not None:
                 recs.append(r)
         for p in layouts:

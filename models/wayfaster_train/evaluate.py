@@ -103,7 +103,7 @@ def table(results: dict[str, dict], samples: int, note: str) -> str:
 
 
 def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_fraction: float = 0.2, seed: int = 0,
-             max_samples: int | None = None, threads: int = 2, quiet: bool = False) -> tuple[dict[str, dict], int]:  # fmt: skip
+             max_samples: int | None = None, threads: int = 2, quiet: bool = False, label_source: str = "rhe") -> tuple[dict[str, dict], int]:  # fmt: skip
     """{variant: metrics} over the samples of ``data``; ``models`` maps each variant to a file."""
     import onnxruntime as ort
     from tqdm import tqdm
@@ -111,7 +111,7 @@ def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_
     cfgs = {v: model_config(p) for v, p in models.items()}
     cfg = next(iter(cfgs.values()))
     spec = SampleSpec.from_net_config(cfg)
-    report = load_recordings(data)
+    report = load_recordings(data, label_source=label_source)
     recs = report.recordings
     if split == "val":
         recs = split_by_recording(recs, val_fraction, seed)[1]
@@ -152,6 +152,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--ablation-models", nargs=2, metavar=("VISION_ONLY", "VOXEL"), default=None, help="separately trained models for the first two rows")
     ap.add_argument("--table", default=None, help="also write the markdown table to this file")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--labels", choices=("rhe", "truth"), default="rhe", help="MCAP labels: the labeller's channel, or the sim's truth")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     else:
         models = {v: model for v in VARIANTS}
     try:
-        results, n = evaluate(models, [Path(d) for d in a.data], a.split, a.val_fraction, a.seed, a.max_samples, a.threads, a.quiet)
+        results, n = evaluate(models, [Path(d) for d in a.data], a.split, a.val_fraction, a.seed, a.max_samples, a.threads, a.quiet, a.labels)
     except DatasetError as e:
         print(f"[eval] error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -150,6 +150,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--weight-decay", type=float, default=1e-4)
     ap.add_argument("--grad-clip", type=float, default=10.0)
     ap.add_argument("--val-fraction", type=float, default=0.2, help="share of recordings held out")
+    ap.add_argument("--labels", choices=("rhe", "truth"), default="rhe", help="MCAP labels: the labeller's channel, or the sim's truth (an oracle check)")
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time; the cosine schedule is fitted to it")
     ap.add_argument("--val-batches", type=int, default=None, help="limit validation to this many batches")
@@ -190,7 +191,9 @@ def run(a: argparse.Namespace) -> dict:
     out = Path(a.out)
     runs = Path(a.runs) if a.runs else out / "runs" / name
     spec = SampleSpec.from_net_config(cfg)
-    report = load_recordings([Path(d) for d in a.data])
+    report = load_recordings([Path(d) for d in a.data], label_source=a.labels)
+    if a.labels == "truth":
+        log("labels: the sim's /truth/state (oracle), not the RHE")
     if not report.recordings:
         raise DatasetError(f"no usable recording under {' '.join(a.data)} ({len(report.problems)} problems, listed above)")
     train_recs, val_recs = split_by_recording(report.recordings, a.val_fraction, a.seed)
