@@ -807,44 +807,76 @@ def _path_labels(rec: Recording, t_k: float, pose_k, spec: SampleSpec):
     return _ego_xy(pose_k, xy), trav, mask
 
 
+# Per-frame inputs are the same in every sample that uses the frame, so they are cached (per
+# recording, frame and flip) up to this many bytes in all; WAYFASTER_CACHE_MB overrides.
+_CACHE_BYTES = int(float(__import__("os").environ.get("WAYFASTER_CACHE_MB", "1500")) * 1e6)
+_cache_used = [0]
+
+
+def frame_inputs(rec: Recording, fi: int, spec: SampleSpec, flip: bool) -> dict:
+    """One frame's model inputs, in its own ego frame: image, occupancy, intrinsics (model
+    pixels), ego_from_camera, depth targets, and the depth camera (for visibility)."""
+    cache = rec.__dict__.setdefault("_frame_cache", {})
+    key = (fi, flip, spec)
+    hit = cache.get(key)
+    if hit is not None:
+        return hit
+    fr = rec.frames[fi]
+    w, h = spec.image_width_px, spec.image_height_px
+    rgb, depth = fr.load()
+    _, _, _, roll, pitch = rec.pose_at(fr.t_s)
+    h0, w0 = depth.shape
+    k = scale_intrinsics(fr.k, w / rgb.shape[1], h / rgb.shape[0])
+    kd = fr.k if (w0, h0) == (rgb.shape[1], rgb.shape[0]) else scale_intrinsics(fr.k, w0 / rgb.shape[1], h0 / rgb.shape[0])
+    ego_cam = homogeneous(level_from_body(roll, pitch), np.zeros(3)) @ fr.base_from_camera
+    rgb = resize_rgb(rgb, w, h)
+    if flip:
+        # Mirror left/right: image columns, the principal point, and y in the camera and ego
+        # frames (which negates the roll); the per-sample poses are mirrored by the caller.
+        rgb, depth = rgb[:, ::-1], depth[:, ::-1]
+        k, kd = k.copy(), kd.copy()
+        k[0, 2] = w - 1 - k[0, 2]
+        kd[0, 2] = w0 - 1 - kd[0, 2]
+        ego_cam = np.diag([1.0, -1.0, 1.0, 1.0]) @ ego_cam @ np.diag([-1.0, 1.0, 1.0, 1.0])
+    depth = np.ascontiguousarray(depth)
+    out = dict(
+        image=np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32),
+        occupancy=occupancy_from_depth(depth, kd, ego_cam, spec).astype(np.uint8),
+        intrinsics=np.array([k[0, 0], k[1, 1], k[0, 2], k[1, 2]]),
+        ego_from_camera=ego_cam,
+        depth_target=depth_bin_targets(depth, spec).astype(np.int16),
+        camera=(kd, ego_cam, w0, h0),
+    )
+    size = out["image"].nbytes + out["occupancy"].nbytes + out["depth_target"].nbytes
+    if _cache_used[0] + size <= _CACHE_BYTES:
+        cache[key] = out
+        _cache_used[0] += size
+    return out
+
+
 def build_sample(rec: Recording, frame_idx: list[int], spec: SampleSpec, flip: bool = False, with_truth: bool = True) -> dict:
     """The numpy sample for frames ``frame_idx`` of ``rec`` (oldest first; the last is step k)."""
     newest = rec.frames[frame_idx[-1]]
     pose_k = rec.pose_at(newest.t_s)
-    w, h = spec.image_width_px, spec.image_height_px
     images, occ, intr, e_cam, e_frame, t_full, dtargets = [], [], [], [], [], [], []
-    mirror_ego = np.diag([1.0, -1.0, 1.0, 1.0])
-    mirror_cam = np.diag([-1.0, 1.0, 1.0, 1.0])
     cam_newest = None
     for fi in frame_idx:
-        fr = rec.frames[fi]
-        rgb, depth = fr.load()
-        x, y, yaw, roll, pitch = rec.pose_at(fr.t_s)
-        h0, w0 = depth.shape
-        k = scale_intrinsics(fr.k, w / rgb.shape[1], h / rgb.shape[0])
-        kd = fr.k if (w0, h0) == (rgb.shape[1], rgb.shape[0]) else scale_intrinsics(fr.k, w0 / rgb.shape[1], h0 / rgb.shape[0])
-        ego_cam = homogeneous(level_from_body(roll, pitch), np.zeros(3)) @ fr.base_from_camera
+        f = frame_inputs(rec, fi, spec, flip)
+        x, y, yaw = rec.pose_at(rec.frames[fi].t_s)[:3]
         rel = _ego_xy(pose_k, np.array([[x, y]]))[0]
         dyaw = float(wrap_angle(yaw - pose_k[2]))
-        rgb = resize_rgb(rgb, w, h)
         if flip:
-            # Mirror left/right: image columns, y of every frame, yaw, roll (through ego_cam).
-            rgb, depth = rgb[:, ::-1], depth[:, ::-1]
-            k = k.copy()
-            k[0, 2] = w - 1 - k[0, 2]
-            kd = kd.copy()
-            kd[0, 2] = w0 - 1 - kd[0, 2]
-            ego_cam = mirror_ego @ ego_cam @ mirror_cam
             rel = rel * np.array([1.0, -1.0])
             dyaw = -dyaw
-        images.append(np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32))
-        occ.append(occupancy_from_depth(np.ascontiguousarray(depth), kd, ego_cam, spec))
-        intr.append([k[0, 0], k[1, 1], k[0, 2], k[1, 2]])
+        ego_cam = f["ego_from_camera"]
+        images.append(f["image"])
+        occ.append(f["occupancy"].astype(np.float32))
+        intr.append(f["intrinsics"])
         e_cam.append(ego_cam)
         e_frame.append([rel[0], rel[1], dyaw])
         t_full.append(homogeneous(rot_z(dyaw), [rel[0], rel[1], 0.0]) @ ego_cam)
-        dtargets.append(depth_bin_targets(np.ascontiguousarray(depth), spec))
-        cam_newest = (kd, ego_cam, w0, h0)
+        dtargets.append(f["depth_target"].astype(np.int64))
+        cam_newest = f["camera"]
     path_xy, trav, mask = _path_labels(rec, newest.t_s, pose_k, spec)
     if flip:
         path_xy = path_xy * np.array([1.0, -1.0])
