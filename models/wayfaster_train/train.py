@@ -137,6 +137,16 @@ def parity_check(net, paths: dict, sample: dict) -> float:
     return max(float(np.abs(g - r.numpy()).max()) for g, r in zip(got, ref))
 
 
+def agree_max(value: float, ddp: bool, device) -> float:
+    """The largest value over all DDP processes (so that every process takes the same decisions
+    on time: the fitted schedule and when to stop)."""
+    if not ddp:
+        return value
+    t = torch.tensor([value], dtype=torch.float64, device=device)
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+    return float(t.item())
+
+
 def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     ap = ap or argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="lite", help="preset (paper, lite, tiny) or a YAML file")
@@ -274,7 +284,7 @@ def run(a: argparse.Namespace) -> dict:
                 history[k].append(st[k])
             history["step"].append(step)
             bar.set_postfix(loss=f"{st['loss']:.4f}", mae=f"{st['mae']:.3f}", lr=f"{sched.get_last_lr()[0]:.2e}")
-            elapsed = time.monotonic() - t0
+            elapsed = agree_max(time.monotonic() - t0, ddp, device)
             if a.max_minutes and step == 5:
                 # Fit the cosine schedule to the time budget from the measured step time.
                 fit = int(a.max_minutes * 60.0 / (elapsed / step))
