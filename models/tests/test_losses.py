@@ -115,3 +115,4 @@ def test_depth_dropout_is_the_papers():
     from wayfaster_train.config import LITE, PAPER
 
     assert check_depth_dropout(PAPER) == 0.3 and check_depth_dropout(LITE) == 0.3
+

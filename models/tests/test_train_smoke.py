@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -67,3 +68,30 @@ def test_cli_refuses_a_dataset_without_labels(tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "recording unlabelled: no traversability labels" in err and "no usable recording" in err
+
+def test_eval_on_sim_recordings_reports_truth_and_the_ablation(tmp_path, capsys):
+    """Evaluation of the committed tiny model on MCAP recordings with sim truth."""
+    import json
+    from pathlib import Path
+
+    from _fixture import make_mcap_fixture
+    from wayfaster_train.evaluate import ablate, main
+
+    model = Path(__file__).resolve().parents[1] / "fixtures" / "tiny" / "tiny.onnx"
+    if not model.is_file():
+        pytest.skip("the tiny parity fixture is not here")
+    make_mcap_fixture(tmp_path, recordings=1, seconds=4.0)
+    table = tmp_path / "table.md"
+    main(["--model", str(model), "--data", str(tmp_path), "--quiet", "--max-samples", "3", "--table", str(table)])
+    out = capsys.readouterr().out.strip().splitlines()
+    last = json.loads(out[-1])
+    assert last["samples"] == 3 and 0.0 < last["mae_vs_truth"] < 1.0
+    md = table.read_text()
+    assert all(f"| {v} |" in md for v in ("vision-only", "voxel fusion", "voxel + temporal"))
+    # The ablations: no history = the newest frame repeated at zero motion; vision-only also
+    # has no occupancy.
+    feeds = {"images": np.arange(3.0).reshape(1, 3, 1), "occupancy": np.ones((1, 3, 2)), "ego_from_frame": np.ones((1, 3, 3))}
+    v = ablate(feeds, "vision-only")
+    assert v["images"].ravel().tolist() == [2.0, 2.0, 2.0] and not v["occupancy"].any() and not v["ego_from_frame"].any()
+    assert ablate(feeds, "voxel fusion")["occupancy"].all()
+    assert ablate(feeds, "voxel + temporal") is feeds
