@@ -95,3 +95,24 @@ def test_eval_on_sim_recordings_reports_truth_and_the_ablation(tmp_path, capsys)
     assert v["images"].ravel().tolist() == [2.0, 2.0, 2.0] and not v["occupancy"].any() and not v["ego_from_frame"].any()
     assert ablate(feeds, "voxel fusion")["occupancy"].all()
     assert ablate(feeds, "voxel + temporal") is feeds
+
+
+def test_trunk_takes_imagenet_weights_when_present(tmp_path, monkeypatch):
+    """A local ResNet-34 state dict loads into the paper trunk; lite's trunk does not fit it."""
+    import torchvision
+
+    from wayfaster_train.config import LITE, PAPER
+    from wayfaster_train.train import init_trunk
+
+    monkeypatch.delenv("WAYFASTER_PRETRAINED", raising=False)
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "none"))
+    assert init_trunk(build(TINY), None).startswith("random initialization (no ImageNet weights")
+    weights = tmp_path / "resnet34.pth"
+    torch.save(torchvision.models.resnet34().state_dict(), weights)
+    net = build(PAPER)
+    msg = init_trunk(net, str(weights))
+    # Everything of the trunk but the decoder and the depth/context head (not in a ResNet).
+    assert msg.startswith("ImageNet-pretrained trunk") and "(174/190 tensors)" in msg, msg
+    ref = torch.load(weights)
+    assert torch.equal(net.frame.image.layer3[5].conv2.weight, ref["layer3.5.conv2.weight"])
+    assert init_trunk(build(LITE), str(weights)).startswith("random initialization (the weights")
