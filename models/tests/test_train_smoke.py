@@ -112,7 +112,7 @@ def test_trunk_takes_imagenet_weights_when_present(tmp_path, monkeypatch):
     net = build(PAPER)
     msg = init_trunk(net, str(weights))
     # Everything of the trunk but the decoder and the depth/context head (not in a ResNet).
-    assert msg.startswith("ImageNet-pretrained trunk") and "(174/190 tensors)" in msg, msg
+    assert msg.startswith("ImageNet-pretrained trunk") and "(145/190 tensors)" in msg, msg
     ref = torch.load(weights)
     assert torch.equal(net.frame.image.layer3[5].conv2.weight, ref["layer3.5.conv2.weight"])
     assert init_trunk(build(LITE), str(weights)).startswith("random initialization (the weights")

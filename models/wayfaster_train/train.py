@@ -59,8 +59,8 @@ def init_trunk(net, explicit: str | None) -> str:
         return "random initialization (no ImageNet weights found locally)"
     state = torch.load(path, map_location="cpu")
     own = net.frame.image.state_dict()
-    take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
-    if not take:
+    take = {k: v for k, v in state.items() if k in own and v.ndim > 0 and own[k].shape == v.shape}
+    if "conv1.weight" not in take:
         return f"random initialization (the weights in {path} do not fit the {net.cfg.name} trunk)"
     net.frame.image.load_state_dict(take, strict=False)
     return f"ImageNet-pretrained trunk from {path} ({len(take)}/{len(own)} tensors)"
