@@ -20,7 +20,7 @@ channels of ``wayfaster sim record`` + ``wayfaster label``: ``/raw/camera/color`
 ``/raw/camera/extrinsic``, ``/raw/imu``, ``/labels`` (JSON: t_ns, pose, mu, nu, dtheta_rad) and
 the sim truth ``/truth/state`` and ``/truth/bev`` (foxglove.Grid of the ego grid placed in the
 world frame)); with
-``--bad``, one recording without labels and one cut short.
+``--bad``, one recording without labels, one cut short and one with a corrupt frame.
 
 Usage: python models/scripts/make_fixture.py OUT_DIR [--recordings 3] [--seconds 12] [--bad] [--mcap]
 """
@@ -192,7 +192,7 @@ def _foxglove_classes():
 
 
 def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, labelled: bool = True, truncate: bool = False,
-                        grid=(-2.0, 6.0, -4.0, 4.0, 0.4)) -> None:  # fmt: skip
+                        grid=(-2.0, 6.0, -4.0, 4.0, 0.4), corrupt_frame: int | None = None) -> None:  # fmt: skip
     """One drive as an MCAP file in our layout (10 Hz states and labels, 2 Hz camera)."""
     import json
 
@@ -249,7 +249,10 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
                 tr = cls["Vector3"](x=b_from_c[0, 3], y=b_from_c[1, 3], z=b_from_c[2, 3])
                 put("extr", cls["FrameTransform"](parent_frame_id="base_link", child_frame_id="camera", translation=tr, rotation=quat))
             rgb, dep = render((x, y, yaw), k, b_from_c, w, h, rng)
-            put("color", cls["RawImage"](frame_id="camera", width=w, height=h, encoding="rgb8", step=w * 3, data=rgb.tobytes()))
+            data = rgb.tobytes()
+            if corrupt_frame is not None and i // 5 == corrupt_frame:
+                data = data[: len(data) // 2]  # a frame cut short
+            put("color", cls["RawImage"](frame_id="camera", width=w, height=h, encoding="rgb8", step=w * 3, data=data))
             put("depth", cls["RawImage"](frame_id="camera", width=w, height=h, encoding="16UC1", step=w * 2, data=dep.astype("<u2").tobytes()))
             c, s = math.cos(yaw), math.sin(yaw)
             m = mu_field(x + c * gx - s * gy, y + s * gx + c * gy).astype(np.float32)
@@ -282,9 +285,10 @@ def make_mcap_fixture(root: Path, recordings: int = 3, seconds: float = 12.0, wi
         names.append(f"drive{i:02d}.mcap")
         make_mcap_recording(root / names[-1], seed + i, seconds, width, height)
     if bad:
-        names += ["unlabelled.mcap", "truncated.mcap"]
-        make_mcap_recording(root / names[-2], seed + 100, 4.0, width, height, labelled=False)
-        make_mcap_recording(root / names[-1], seed + 101, 10.0, width, height, truncate=True)
+        names += ["unlabelled.mcap", "truncated.mcap", "corrupt.mcap"]
+        make_mcap_recording(root / names[-3], seed + 100, 4.0, width, height, labelled=False)
+        make_mcap_recording(root / names[-2], seed + 101, 10.0, width, height, truncate=True)
+        make_mcap_recording(root / names[-1], seed + 102, 4.0, width, height, corrupt_frame=2)
     return names
 
 

@@ -62,8 +62,15 @@ def test_original_layout_loads_and_names_bad_input(layout):
 
 def test_mcap_loads_and_names_bad_input(mcaps):
     rep = load_recordings(mcaps)
-    assert sorted(r.name for r in rep.recordings) == ["drive00.mcap", "drive01.mcap", "truncated.mcap"]
-    check(rep.problems, "recording unlabelled.mcap: no labels channel", "recording truncated.mcap: reading stopped early")
+    assert sorted(r.name for r in rep.recordings) == ["corrupt.mcap", "drive00.mcap", "drive01.mcap", "truncated.mcap"]
+    check(
+        rep.problems,
+        "recording unlabelled.mcap: no labels channel",
+        "recording truncated.mcap: reading stopped early",
+        "recording corrupt.mcap: corrupt message on /raw/camera/color at 1001.000 s (64×36 rgb8 image with step 192 needs 6912 bytes, has 3456)",
+    )
+    corrupt = next(r for r in rep.recordings if r.name == "corrupt.mcap")
+    assert len(corrupt.frames) == 9 - 1
     trunc = next(r for r in rep.recordings if r.name == "truncated.mcap")
     assert 0 < len(trunc.frames) < 21
 
@@ -71,7 +78,7 @@ def test_mcap_loads_and_names_bad_input(mcaps):
 def test_mcap_truth_labels_are_an_option(mcaps):
     rep = load_recordings(mcaps, label_source="truth")
     # The sim truth labels every recording, the unlabelled one included; exact μ ∈ {0.3, 0.9}.
-    assert len(rep.recordings) == 4
+    assert len(rep.recordings) == 5
     mu = np.concatenate([r.mu for r in rep.recordings])
     assert np.all(np.isclose(mu, 0.3) | np.isclose(mu, 0.9))
 
