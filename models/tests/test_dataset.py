@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from _fixture import make_fixture, make_mcap_fixture, mu_field
+from wayfaster_train.config import PAPER, TINY
 from wayfaster_train.dataset import (
     SampleSpec,
     TraversabilityDataset,
@@ -20,12 +22,9 @@ from wayfaster_train.dataset import (
     split_by_recording,
 )
 
-# The "tiny" network's grid: z layers [-1, -0.4), [-0.4, 0.2), ... so flat ground (z = 0) is layer 1.
-SPEC = SampleSpec(
-    frames=3, image_width_px=64, image_height_px=36, feature_width_px=8, feature_height_px=5,
-    x_min_m=-2.0, x_max_m=6.0, y_min_m=-4.0, y_max_m=4.0, xy_cell_m=0.4, z_min_m=-1.0, z_max_m=2.0,
-    z_cell_m=0.6, depth_bins=20, depth_cell_m=0.4, path_half_steps=40,
-)  # fmt: skip
+# The "tiny" network: 64 × 36 images, 3 frames, z layers [-1, -0.4), [-0.4, 0.2), … so flat
+# ground (z = 0) is layer 1.
+SPEC = SampleSpec(TINY, path_half_steps=40)
 
 
 @pytest.fixture(scope="module")
@@ -151,5 +150,6 @@ def test_parsers_and_helpers():
     k2 = scale_intrinsics(k, 0.5, 0.5)
     assert k2[0, 2] == pytest.approx(79.5) and k2[1, 2] == pytest.approx(44.5) and k2[0, 0] == 50.0
     d = np.array([[0.0, 0.3, 0.41], [0.5, 8.1, math.nan]])
-    spec = SampleSpec(feature_width_px=3, feature_height_px=2, depth_bins=38)
+    spec = SampleSpec(replace(PAPER, image_width_px=24, image_height_px=16))  # features 3 × 2
+    assert (spec.feature_width_px, spec.feature_height_px, spec.depth_bins) == (3, 2, 38)
     assert depth_bin_targets(d, spec).tolist() == [[-1, 0, 1], [1, -1, -1]]

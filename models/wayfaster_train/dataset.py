@@ -31,11 +31,13 @@ import json
 import math
 import re
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
+
+from .config import NetConfig
 
 # ---------------------------------------------------------------------------------------------
 # The sample specification
@@ -44,25 +46,12 @@ import numpy as np
 
 @dataclass(frozen=True)
 class SampleSpec:
-    """What one training sample looks like; the grid fields mirror the network's NetConfig."""
+    """What one training sample looks like: the network's config (image size, frames, the voxel
+    grid, depth bins; its fields read through as attributes) plus the sampling of the sequence
+    and of the path."""
 
-    frames: int = 6
+    net: NetConfig
     frame_dt_s: float = 0.5
-    image_width_px: int = 320
-    image_height_px: int = 180
-    feature_width_px: int = 40
-    feature_height_px: int = 23
-    x_min_m: float = -2.0
-    x_max_m: float = 8.0
-    y_min_m: float = -5.0
-    y_max_m: float = 5.0
-    xy_cell_m: float = 0.1
-    z_min_m: float = -1.0
-    z_max_m: float = 2.0
-    z_cell_m: float = 0.2
-    depth_min_m: float = 0.3
-    depth_cell_m: float = 0.2
-    depth_bins: int = 38
     # The path: 2M states at path_dt_s, from step k − M + 1 to step k + M.
     path_dt_s: float = 0.1
     path_half_steps: int = 150
@@ -71,31 +60,20 @@ class SampleSpec:
     # States further apart than this are a gap: path points inside a gap are masked.
     state_gap_s: float = 0.6
 
-    @property
-    def nx(self) -> int:
-        return round((self.x_max_m - self.x_min_m) / self.xy_cell_m)
-
-    @property
-    def ny(self) -> int:
-        return round((self.y_max_m - self.y_min_m) / self.xy_cell_m)
-
-    @property
-    def nz(self) -> int:
-        return round((self.z_max_m - self.z_min_m) / self.z_cell_m)
+    def __getattr__(self, name: str):
+        # Only called for names the spec itself lacks: the network's sizes and grid.
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.net, name)
 
     @property
     def path_points(self) -> int:
         return 2 * self.path_half_steps
 
     @classmethod
-    def from_net_config(cls, cfg, **overrides) -> "SampleSpec":
-        """The spec matching a network config (``config.NetConfig`` or anything with its fields)."""
-        names = [
-            "frames", "image_width_px", "image_height_px", "feature_width_px", "feature_height_px",
-            "x_min_m", "x_max_m", "y_min_m", "y_max_m", "xy_cell_m", "z_min_m", "z_max_m",
-            "z_cell_m", "depth_min_m", "depth_cell_m", "depth_bins",
-        ]  # fmt: skip
-        return replace(cls(), **{n: getattr(cfg, n) for n in names}, **overrides)
+    def from_net_config(cls, cfg: NetConfig, **overrides) -> "SampleSpec":
+        """The spec for a network config."""
+        return cls(cfg, **overrides)
 
 
 class DatasetError(Exception):
@@ -972,10 +950,6 @@ def describe(recs: list[Recording]) -> str:
     return f"{len(recs)} recordings, {n_frames} frames, {dur / 60:.1f} min of labelled states"
 
 
-def to_jsonable(spec: SampleSpec) -> dict:
-    from dataclasses import asdict
-
-    return asdict(spec)
 
 
 __all__ = [
