@@ -11,4 +11,4 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 py="${WAYFASTER_VENV:-$HOME/.cache/wayfaster/venv}/bin/python"
 cd "$root/models"
 nice "$py" -m wayfaster_train train --config "$config" --data "$data" --out . --max-minutes "$minutes" --val-fraction 0.2 --seed 0
-nice "$py" -m wayfaster_train eval --model "$config.onnx" --data "$data" --split val --val-fraction 0.2 --seed 0 --table "$config.eval.md"
+nice "$py" -m wayfaster_train eval --model "$config.onnx" --data "$data" --split val --val-fraction 0.2 --seed 0 --max-samples "${EVAL_SAMPLES:-300}" --table "$config.eval.md"
