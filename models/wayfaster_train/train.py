@@ -137,6 +137,14 @@ def parity_check(net, paths: dict, sample: dict) -> float:
     return max(float(np.abs(g - r.numpy()).max()) for g, r in zip(got, ref))
 
 
+def reseed_worker(_: int) -> None:
+    """Each loader worker draws its own augmentations (the dataset's generator is copied)."""
+    from torch.utils.data import get_worker_info
+
+    info = get_worker_info()
+    info.dataset.rng = np.random.default_rng(torch.initial_seed() % 2**32)
+
+
 def agree_max(value: float, ddp: bool, device) -> float:
     """The largest value over all DDP processes (so that every process takes the same decisions
     on time: the fitted schedule and when to stop)."""
@@ -223,7 +231,8 @@ def run(a: argparse.Namespace) -> dict:
 
     sampler = DistributedSampler(train_ds, shuffle=True, seed=a.seed) if ddp else None
     g = torch.Generator().manual_seed(a.seed)
-    loader = DataLoader(train_ds, batch_size=a.batch_size, shuffle=sampler is None, sampler=sampler, drop_last=len(train_ds) > a.batch_size, num_workers=a.workers, generator=g)
+    loader = DataLoader(train_ds, batch_size=a.batch_size, shuffle=sampler is None, sampler=sampler, drop_last=len(train_ds) > a.batch_size,
+                        num_workers=a.workers, generator=g, worker_init_fn=reseed_worker, pin_memory=device.type == "cuda")  # fmt: skip
     val_loader = DataLoader(val_ds, batch_size=a.batch_size, shuffle=False, num_workers=a.workers)
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=a.weight_decay)
     total = a.epochs * len(loader)
