@@ -634,7 +634,9 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_sou
         if dep.shape != rgb.shape[:2]:
             _warn(problems, f"recording {name}: frame at {tc:.3f} s has depth {dep.shape} and colour {rgb.shape[:2]}; frame skipped")
             continue
-        frames.append(Frame(tc, k, latest(extr, t_ns)[1], (lambda a=rgb, b=dep: (a, b)), f"{name}@{tc:.2f}s"))
+        # Depth is held as 16-bit millimetres (what the recording has), half the memory of f32.
+        mm = np.round(np.nan_to_num(dep, nan=0.0, posinf=0.0) * 1000.0).clip(0, 65535).astype(np.uint16)
+        frames.append(Frame(tc, k, latest(extr, t_ns)[1], (lambda a=rgb, b=mm: (a, b.astype(np.float32) * 1e-3)), f"{name}@{tc:.2f}s"))
     if not frames:
         _warn(problems, f"recording {name}: no frame with both colour and depth; recording skipped")
         return None
