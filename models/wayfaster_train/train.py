@@ -294,10 +294,11 @@ def run(a: argparse.Namespace) -> dict:
             history["step"].append(step)
             bar.set_postfix(loss=f"{st['loss']:.4f}", mae=f"{st['mae']:.3f}", lr=f"{sched.get_last_lr()[0]:.2e}")
             elapsed = agree_max(time.monotonic() - t0, ddp, device)
-            if a.max_minutes and step == 5:
-                # Fit the cosine schedule to the time budget from the measured step time.
-                fit = int(a.max_minutes * 60.0 / (elapsed / step))
-                if fit < sched_total[0]:
+            if a.max_minutes and (step == 5 or step % 25 == 0):
+                # Fit the cosine schedule to the time budget from the measured step time (again
+                # every 25 steps, since the machine's load changes).
+                fit = min(total, int(a.max_minutes * 60.0 / (elapsed / step)))
+                if fit != sched_total[0]:
                     sched_total[0] = max(step + 1, fit)
                     log(f"{elapsed / step:.2f} s/step: the schedule is fitted to {sched_total[0]} steps in {a.max_minutes} min")
             if (a.max_steps and step >= a.max_steps) or (a.max_minutes and elapsed >= a.max_minutes * 60.0):
