@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod bench;
 pub mod recover;
+mod rhe;
 pub mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
@@ -22,6 +23,8 @@ enum Cmd {
     Bench(bench::Args),
     /// Repair a recording left unfinished by a crash, keeping every complete chunk.
     Recover(recover::Args),
+    /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
+    Rhe(rhe::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
@@ -29,5 +32,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
         Cmd::Recover(args) => recover::main(&args),
+        Cmd::Rhe(args) => rhe::main(&args),
     }
 }

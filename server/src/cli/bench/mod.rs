@@ -4,6 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod rhe;
 mod stream;
 
 #[derive(Debug, clap::Args)]
@@ -16,6 +17,8 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// One receding-horizon estimator update on a synthetic drive.
+    Rhe(rhe::Args),
     /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
     Stream(stream::Args),
 }
@@ -23,6 +26,7 @@ enum Which {
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Rhe(a) => rhe::main(a),
         Which::Stream(a) => stream::main(a),
     }
 }
