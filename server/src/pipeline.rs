@@ -858,15 +858,7 @@ impl Pipeline {
         // which keeps a console under 3 Mbit/s; the PNG view below goes at the map rate.
         self.map_count += 1;
         if self.map_count % 2 == 1 {
-            let corner = pose.compose(&Pose2::new(grid.x.min_m, grid.y.min_m, 0.0));
-            let g = schemas::float_grid(
-                now,
-                "world",
-                schemas::pose(corner.x_m, corner.y_m, corner.yaw_rad),
-                &grid,
-                &[("mu", cleared.mu()), ("nu", cleared.nu())],
-            );
-            self.emit(self.ch.bev_grid, now, schemas::encode_proto(&g));
+            self.emit(self.ch.bev_grid, now, placed_grid(now, pose, &cleared));
         }
         let chan = if self.params.bev_channel == "nu" {
             cleared.nu()
@@ -893,15 +885,7 @@ impl Pipeline {
         if let Some(truth) = self.truth_pose
             && let Some(tm) = self.source.truth_map(truth, &grid)
         {
-            let corner = truth.compose(&Pose2::new(grid.x.min_m, grid.y.min_m, 0.0));
-            let g = schemas::float_grid(
-                now,
-                "world",
-                schemas::pose(corner.x_m, corner.y_m, corner.yaw_rad),
-                &grid,
-                &[("mu", tm.mu()), ("nu", tm.nu())],
-            );
-            self.emit(self.ch.truth_bev, now, schemas::encode_proto(&g));
+            self.emit(self.ch.truth_bev, now, placed_grid(now, truth, &tm));
         }
         // MPPI applies the clearance kernel itself, so it takes the map before clearance.
         self.map = Some((
@@ -1398,6 +1382,21 @@ impl Pipeline {
         self.note(&Note::MissionPlan { t_ns: now, geojson });
         Ok(n)
     }
+}
+
+/// A `foxglove.Grid` payload of a map in the ego frame at `world_from_ego`, placed in `world`
+/// by its lower corner.
+fn placed_grid(t_ns: u64, world_from_ego: Pose2, map: &BevMap) -> Bytes {
+    let grid = *map.grid();
+    let corner = world_from_ego.compose(&Pose2::new(grid.x.min_m, grid.y.min_m, 0.0));
+    let g = schemas::float_grid(
+        t_ns,
+        "world",
+        schemas::pose(corner.x_m, corner.y_m, corner.yaw_rad),
+        &grid,
+        &[("mu", map.mu()), ("nu", map.nu())],
+    );
+    schemas::encode_proto(&g)
 }
 
 fn rigid_from((t, q): ([f64; 3], [f64; 4])) -> Rigid3 {
