@@ -153,6 +153,9 @@ async fn a_mission_reaches_three_waypoints_and_only_the_controller_commands() ->
         .map(|w| w["reached"] == json!(true))
         .collect();
     assert_eq!(reached, vec![true, true, true], "{m}");
+    if let Some(d) = ctl.latest.get("/diagnostics") {
+        println!("diagnostics at the goal: {d}");
+    }
     // Let every channel speak at least once (1 Hz ones included).
     let t1 = Instant::now();
     while t1.elapsed() < Duration::from_secs(2) {
