@@ -28,6 +28,22 @@ fn datum(c: &Client) -> Option<(f64, f64)> {
     Some((d["lat_deg"].as_f64()?, d["lon_deg"].as_f64()?))
 }
 
+/// The robot's speed in its latest state, 0 before the first.
+fn speed(c: &Client) -> f64 {
+    c.latest
+        .get("/robot/state")
+        .and_then(|s| s["speed_mps"].as_f64())
+        .unwrap_or(0.0)
+}
+
+/// The sim time of the robot's latest state.
+fn t_ns(c: &Client) -> u64 {
+    c.latest
+        .get("/robot/state")
+        .and_then(|s| s["t_ns"].as_u64())
+        .unwrap_or(0)
+}
+
 fn mission_state(c: &Client) -> &str {
     c.latest
         .get("/mission/state")
@@ -171,9 +187,9 @@ async fn a_mission_reaches_three_waypoints_and_only_the_controller_commands() ->
     Ok(())
 }
 
-#[tokio::test]
-async fn closing_the_controller_mid_mission_stops_the_robot() -> anyhow::Result<()> {
-    let server = Server::start(&["--scenario", "open-field", "--speed", "1"])?;
+/// Connects a controller and a watcher, sends the robot on a 20 m mission south and waits
+/// (keeping the controller's link alive with pings) until it moves.
+async fn moving(server: &Server) -> anyhow::Result<(Client, Client)> {
     let mut ctl = Client::connect(&server.addr, Some(&server.token), "operator").await?;
     let mut watch = Client::connect(&server.addr, Some(&server.token), "watcher").await?;
     watch.subscribe(&["/robot/state", "/mission/state"]).await?;
@@ -197,19 +213,6 @@ async fn closing_the_controller_mid_mission_stops_the_robot() -> anyhow::Result<
     ctl.call("/mission/start", &json!({}))
         .await?
         .map_err(anyhow::Error::msg)?;
-    let speed = |c: &Client| {
-        c.latest
-            .get("/robot/state")
-            .and_then(|s| s["speed_mps"].as_f64())
-            .unwrap_or(0.0)
-    };
-    let t_ns = |c: &Client| {
-        c.latest
-            .get("/robot/state")
-            .and_then(|s| s["t_ns"].as_u64())
-            .unwrap_or(0)
-    };
-    // Keep the link alive with pings while the robot gets going.
     let t0 = Instant::now();
     while speed(&watch) < 0.2 {
         assert!(
@@ -221,6 +224,13 @@ async fn closing_the_controller_mid_mission_stops_the_robot() -> anyhow::Result<
             watch.recv().await?;
         }
     }
+    Ok((ctl, watch))
+}
+
+#[tokio::test]
+async fn closing_the_controller_mid_mission_stops_the_robot() -> anyhow::Result<()> {
+    let server = Server::start(&["--scenario", "open-field", "--speed", "1"])?;
+    let (ctl, mut watch) = moving(&server).await?;
     let closed_at_ns = t_ns(&watch);
     ctl.close().await;
     until(
@@ -243,6 +253,47 @@ async fn closing_the_controller_mid_mission_stops_the_robot() -> anyhow::Result<
     .await?;
     let reason = watch.latest["/mission/state"]["reason"].to_string();
     assert!(reason.contains("disconnected"), "{reason}");
+    Ok(())
+}
+
+#[tokio::test]
+async fn a_silent_controller_link_stops_the_robot() -> anyhow::Result<()> {
+    // The controller stays connected but stops sending: the 1 s deadman must stop the robot.
+    let server = Server::start(&[
+        "--scenario",
+        "open-field",
+        "--speed",
+        "1",
+        "--deadman-s",
+        "1",
+    ])?;
+    let (mut ctl, mut watch) = moving(&server).await?;
+    // The last frame the controller sends; from here on its link is silent but open.
+    ctl.ping().await?;
+    let silent_from_ns = t_ns(&watch);
+    until(
+        &mut watch,
+        Duration::from_secs(10),
+        "the robot to stop",
+        |c| speed(c) < 0.01,
+    )
+    .await?;
+    let stopped_after_s = t_ns(&watch).saturating_sub(silent_from_ns) as f64 * 1e-9;
+    println!("stopped {stopped_after_s:.2} s (sim) after the controller fell silent");
+    assert!(stopped_after_s <= 1.5, "stopped after {stopped_after_s} s");
+    until(
+        &mut watch,
+        Duration::from_secs(5),
+        "a paused mission",
+        |c| mission_state(c) == "paused",
+    )
+    .await?;
+    let reason = watch.latest["/mission/state"]["reason"].to_string();
+    assert!(reason.contains("deadman"), "{reason}");
+    // The link itself is still up, and the controller still holds the lease: it may resume.
+    ctl.ping().await?;
+    let r = ctl.call("/mission/resume", &json!({})).await?;
+    assert!(r.is_ok(), "resume after the deadman: {r:?}");
     Ok(())
 }
 
