@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod run;
+mod sim;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]
@@ -19,11 +20,14 @@ enum Cmd {
     Run(run::Args),
     /// Speed benchmarks; each prints a JSON summary as its last line.
     Bench(bench::Args),
+    /// Simulator tools: `sim snapshot` renders the world to a PNG.
+    Sim(sim::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
+        Cmd::Sim(args) => sim::main(&args),
     }
 }

@@ -1,0 +1,1016 @@
+//! Offscreen, headless RGB-D rendering with wgpu: one render pass writes lit colour and metric
+//! z-depth for the terrain, trunks, walls and tall grass, and both images come back in one
+//! submit. Runs on any adapter, Mesa's lavapipe (llvmpipe) included.
+
+use crate::camera::{CameraRig, rigid_inverse};
+use crate::world::World;
+use std::sync::{Arc, Mutex};
+use wgpu::util::DeviceExt;
+
+/// The command that installs the software Vulkan driver the renderer can always use.
+pub const ADAPTER_FIX: &str = "apt-get install mesa-vulkan-drivers libvulkan1";
+
+/// Why rendering failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RenderError {
+    #[error(
+        "no wgpu adapter found ({found} adapters seen{filter}); install Mesa's software Vulkan driver: {ADAPTER_FIX}"
+    )]
+    NoAdapter { found: usize, filter: String },
+    #[error("wgpu device request on {adapter} failed: {message}")]
+    Device { adapter: String, message: String },
+    #[error("wgpu error on {adapter}: {message}")]
+    Gpu { adapter: String, message: String },
+    #[error("the renderer has no world loaded; call load_world first")]
+    NoWorld,
+    #[error("image {width}×{height} is not supported (1 to 4096 pixels a side)")]
+    BadSize { width: u32, height: u32 },
+}
+
+/// A rendered frame without sensor noise: RGB8 and exact z-depth (0 where nothing was hit).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawFrame {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+    pub depth_m: Vec<f32>,
+}
+
+/// The environment variable that picks an adapter by a substring of its name.
+pub const ADAPTER_ENV: &str = "WAYFASTER_ADAPTER";
+
+const NEAR_M: f64 = 0.05;
+const FAR_M: f64 = 400.0;
+const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
+const ZBUF_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+const SKY: wgpu::Color = wgpu::Color {
+    r: 0.62,
+    g: 0.75,
+    b: 0.92,
+    a: 1.0,
+};
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Uniforms {
+    clip_from_world: [f32; 16],
+    view_z: [f32; 4],
+    sun: [f32; 4],
+    grid: [f32; 4],
+    eye: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Vertex {
+    pos: [f32; 3],
+    normal: [f32; 3],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Instance {
+    place: [f32; 4],
+    scale: [f32; 4],
+}
+
+#[derive(Debug)]
+struct Scene {
+    bind_group: wgpu::BindGroup,
+    terrain_vb: wgpu::Buffer,
+    terrain_ib: wgpu::Buffer,
+    terrain_indices: u32,
+    trees: wgpu::Buffer,
+    tree_count: u32,
+    walls: wgpu::Buffer,
+    wall_count: u32,
+    grass: wgpu::Buffer,
+    grass_count: u32,
+}
+
+/// An offscreen renderer for one camera rig. Building it is expensive (device, pipelines);
+/// build it once, load a world, then render as many frames as needed.
+#[derive(Debug)]
+pub struct Renderer {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    adapter_name: String,
+    adapter_backend: String,
+    rig: CameraRig,
+    color: wgpu::Texture,
+    depth: wgpu::Texture,
+    color_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
+    zbuf_view: wgpu::TextureView,
+    padded_row: u32,
+    readback: wgpu::Buffer,
+    uniforms: wgpu::Buffer,
+    layout: wgpu::BindGroupLayout,
+    terrain: wgpu::RenderPipeline,
+    mesh: wgpu::RenderPipeline,
+    grass: wgpu::RenderPipeline,
+    cylinder_vb: wgpu::Buffer,
+    cylinder_verts: u32,
+    box_vb: wgpu::Buffer,
+    box_verts: u32,
+    errors: Arc<Mutex<Vec<String>>>,
+    grid: [f32; 4],
+    scene: Option<Scene>,
+}
+
+/// The adapters wgpu can see, as `(name, backend, device type)`.
+pub fn list_adapters() -> Vec<(String, String, String)> {
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        .iter()
+        .map(|a| {
+            let i = a.get_info();
+            (
+                i.name,
+                format!("{:?}", i.backend),
+                format!("{:?}", i.device_type),
+            )
+        })
+        .collect()
+}
+
+fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
+    let ty = match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    };
+    let backend = match info.backend {
+        wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 0,
+        _ => 1,
+    };
+    (ty, backend)
+}
+
+fn pick_adapter() -> Result<wgpu::Adapter, RenderError> {
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    let found = adapters.len();
+    let filter = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
+    let mut candidates: Vec<wgpu::Adapter> = adapters
+        .into_iter()
+        .filter(|a| {
+            filter
+                .as_ref()
+                .is_none_or(|f| a.get_info().name.to_lowercase().contains(&f.to_lowercase()))
+        })
+        .collect();
+    candidates.sort_by_key(|a| rank(&a.get_info()));
+    candidates
+        .into_iter()
+        .next()
+        .ok_or_else(|| RenderError::NoAdapter {
+            found,
+            filter: filter.map_or(String::new(), |f| {
+                format!(", none matching {ADAPTER_ENV}={f}")
+            }),
+        })
+}
+
+fn cylinder_mesh(sides: usize) -> Vec<Vertex> {
+    // A unit cylinder: radius 1, z from 0 to 1, smooth side normals, a flat top.
+    let mut v = Vec::new();
+    let at = |k: usize| {
+        let a = k as f32 / sides as f32 * std::f32::consts::TAU;
+        (a.cos(), a.sin())
+    };
+    for k in 0..sides {
+        let (c0, s0) = at(k);
+        let (c1, s1) = at(k + 1);
+        let p = |c: f32, s: f32, z: f32| Vertex {
+            pos: [c, s, z],
+            normal: [c, s, 0.0],
+        };
+        v.extend([p(c0, s0, 0.0), p(c1, s1, 0.0), p(c1, s1, 1.0)]);
+        v.extend([p(c0, s0, 0.0), p(c1, s1, 1.0), p(c0, s0, 1.0)]);
+        let top = |c: f32, s: f32| Vertex {
+            pos: [c, s, 1.0],
+            normal: [0.0, 0.0, 1.0],
+        };
+        v.extend([top(0.0, 0.0), top(c0, s0), top(c1, s1)]);
+    }
+    v
+}
+
+fn box_mesh() -> Vec<Vertex> {
+    // A box over x, y ∈ [−1, 1] and z ∈ [0, 1]: four sides and a top, outward normals.
+    let mut v = Vec::new();
+    let mut quad = |a: [f32; 3], b: [f32; 3], c: [f32; 3], d: [f32; 3], n: [f32; 3]| {
+        for pos in [a, b, c, a, c, d] {
+            v.push(Vertex { pos, normal: n });
+        }
+    };
+    quad(
+        [-1., -1., 0.],
+        [1., -1., 0.],
+        [1., -1., 1.],
+        [-1., -1., 1.],
+        [0., -1., 0.],
+    );
+    quad(
+        [1., -1., 0.],
+        [1., 1., 0.],
+        [1., 1., 1.],
+        [1., -1., 1.],
+        [1., 0., 0.],
+    );
+    quad(
+        [1., 1., 0.],
+        [-1., 1., 0.],
+        [-1., 1., 1.],
+        [1., 1., 1.],
+        [0., 1., 0.],
+    );
+    quad(
+        [-1., 1., 0.],
+        [-1., -1., 0.],
+        [-1., -1., 1.],
+        [-1., 1., 1.],
+        [-1., 0., 0.],
+    );
+    quad(
+        [-1., -1., 1.],
+        [1., -1., 1.],
+        [1., 1., 1.],
+        [-1., 1., 1.],
+        [0., 0., 1.],
+    );
+    v
+}
+
+fn buffer_or_dummy(
+    device: &wgpu::Device,
+    label: &str,
+    bytes: &[u8],
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    let dummy = [0u8; 32];
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: if bytes.is_empty() { &dummy } else { bytes },
+        usage,
+    })
+}
+
+impl Renderer {
+    /// Picks an adapter (a real GPU first, then a software one; `WAYFASTER_ADAPTER` narrows the
+    /// choice by name), opens a device and builds the pipelines for `rig`'s image size.
+    pub fn new(rig: &CameraRig) -> Result<Self, RenderError> {
+        let (width, height) = (rig.width, rig.height);
+        if !(1..=4096).contains(&width) || !(1..=4096).contains(&height) {
+            return Err(RenderError::BadSize { width, height });
+        }
+        let adapter = pick_adapter()?;
+        let info = adapter.get_info();
+        let adapter_name = info.name.clone();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("sim-renderer"),
+            required_features: wgpu::Features::empty(),
+            required_limits: adapter.limits(),
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::Device {
+            adapter: adapter_name.clone(),
+            message: e.to_string(),
+        })?;
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let sink = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(e.to_string());
+            }
+        }));
+
+        let target = |format, usage, label| {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
+                size: wgpu::Extent3d {
+                    width,
+                    height,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
+        };
+        let copy_src = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
+        let color = target(COLOR_FORMAT, copy_src, "colour");
+        let depth = target(DEPTH_FORMAT, copy_src, "z-depth");
+        let zbuf = target(
+            ZBUF_FORMAT,
+            wgpu::TextureUsages::RENDER_ATTACHMENT,
+            "z-buffer",
+        );
+        let color_view = color.create_view(&Default::default());
+        let depth_view = depth.create_view(&Default::default());
+        let zbuf_view = zbuf.create_view(&Default::default());
+        let padded_row = (width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
+            * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+        let readback = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: u64::from(padded_row) * u64::from(height) * 2,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let uniforms = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("uniforms"),
+            size: size_of::<Uniforms>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("render.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("render.wgsl").into()),
+        });
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("scene"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Uint,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("scene"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let vertex_attrs = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
+        let instance_attrs = wgpu::vertex_attr_array![2 => Float32x4, 3 => Float32x4];
+        let grass_attrs = wgpu::vertex_attr_array![0 => Float32x4, 1 => Float32x4];
+        let vertex_layout = wgpu::VertexBufferLayout {
+            array_stride: size_of::<Vertex>() as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &vertex_attrs,
+        };
+        let instance_layout = wgpu::VertexBufferLayout {
+            array_stride: size_of::<Instance>() as u64,
+            step_mode: wgpu::VertexStepMode::Instance,
+            attributes: &instance_attrs,
+        };
+        let grass_layout = wgpu::VertexBufferLayout {
+            array_stride: size_of::<Instance>() as u64,
+            step_mode: wgpu::VertexStepMode::Instance,
+            attributes: &grass_attrs,
+        };
+        let targets = [
+            Some(wgpu::ColorTargetState {
+                format: COLOR_FORMAT,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            }),
+            Some(wgpu::ColorTargetState {
+                format: DEPTH_FORMAT,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            }),
+        ];
+        let pipeline = |vs: &str,
+                        fs: &str,
+                        buffers: &[Option<wgpu::VertexBufferLayout<'_>>],
+                        cull: Option<wgpu::Face>| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(vs),
+                layout: Some(&pipeline_layout),
+                vertex: wgpu::VertexState {
+                    module: &shader,
+                    entry_point: Some(vs),
+                    compilation_options: Default::default(),
+                    buffers,
+                },
+                primitive: wgpu::PrimitiveState {
+                    topology: wgpu::PrimitiveTopology::TriangleList,
+                    cull_mode: cull,
+                    ..Default::default()
+                },
+                depth_stencil: Some(wgpu::DepthStencilState {
+                    format: ZBUF_FORMAT,
+                    depth_write_enabled: Some(true),
+                    depth_compare: Some(wgpu::CompareFunction::Less),
+                    stencil: Default::default(),
+                    bias: Default::default(),
+                }),
+                multisample: Default::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &shader,
+                    entry_point: Some(fs),
+                    compilation_options: Default::default(),
+                    targets: &targets,
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let terrain = pipeline(
+            "vs_terrain",
+            "fs_terrain",
+            &[Some(vertex_layout.clone())],
+            None,
+        );
+        let mesh = pipeline(
+            "vs_mesh",
+            "fs_mesh",
+            &[Some(vertex_layout), Some(instance_layout)],
+            None,
+        );
+        let grass = pipeline("vs_grass", "fs_grass", &[Some(grass_layout)], None);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Gpu {
+                adapter: adapter_name,
+                message: e.to_string(),
+            });
+        }
+        let cyl = cylinder_mesh(12);
+        let bx = box_mesh();
+        let cylinder_vb = buffer_or_dummy(
+            &device,
+            "cylinder",
+            bytemuck::cast_slice(&cyl),
+            wgpu::BufferUsages::VERTEX,
+        );
+        let box_vb = buffer_or_dummy(
+            &device,
+            "box",
+            bytemuck::cast_slice(&bx),
+            wgpu::BufferUsages::VERTEX,
+        );
+        Ok(Self {
+            device,
+            queue,
+            adapter_name,
+            adapter_backend: format!("{:?}", info.backend),
+            rig: *rig,
+            color,
+            depth,
+            color_view,
+            depth_view,
+            zbuf_view,
+            padded_row,
+            readback,
+            uniforms,
+            layout,
+            terrain,
+            mesh,
+            grass,
+            cylinder_vb,
+            cylinder_verts: cyl.len() as u32,
+            box_vb,
+            box_verts: bx.len() as u32,
+            errors,
+            grid: [0.0; 4],
+            scene: None,
+        })
+    }
+
+    /// The adapter's name (e.g. `llvmpipe (LLVM 19.1.7, 256 bits)`).
+    pub fn adapter_name(&self) -> &str {
+        &self.adapter_name
+    }
+
+    /// The adapter's backend (e.g. `Vulkan`).
+    pub fn adapter_backend(&self) -> &str {
+        &self.adapter_backend
+    }
+
+    pub fn rig(&self) -> &CameraRig {
+        &self.rig
+    }
+
+    /// Uploads a world's geometry: the terrain mesh, the class raster, trunks, walls, grass.
+    pub fn load_world(&mut self, world: &World) -> Result<(), RenderError> {
+        let device = &self.device;
+        let (min_m, _) = world.bounds();
+        let (hnx, hny, hcell, heights) = world.height_grid();
+        let mut verts = Vec::with_capacity(hnx * hny);
+        let h = |i: usize, j: usize| heights[j.min(hny - 1) * hnx + i.min(hnx - 1)];
+        for j in 0..hny {
+            for i in 0..hnx {
+                let dx = (h(i + 1, j) - h(i.saturating_sub(1), j)) / (2.0 * hcell);
+                let dy = (h(i, j + 1) - h(i, j.saturating_sub(1))) / (2.0 * hcell);
+                let n = [-dx, -dy, 1.0];
+                let len = (n[0] * n[0] + n[1] * n[1] + 1.0).sqrt();
+                verts.push(Vertex {
+                    pos: [
+                        (min_m[0] + i as f64 * hcell) as f32,
+                        (min_m[1] + j as f64 * hcell) as f32,
+                        h(i, j) as f32,
+                    ],
+                    normal: [(n[0] / len) as f32, (n[1] / len) as f32, (1.0 / len) as f32],
+                });
+            }
+        }
+        let mut indices: Vec<u32> = Vec::with_capacity((hnx - 1) * (hny - 1) * 6);
+        for j in 0..hny - 1 {
+            for i in 0..hnx - 1 {
+                let a = (j * hnx + i) as u32;
+                let b = a + 1;
+                let c = a + hnx as u32;
+                let d = c + 1;
+                indices.extend([a, b, d, a, d, c]);
+            }
+        }
+        let trees: Vec<Instance> = world
+            .trees()
+            .iter()
+            .map(|t| Instance {
+                place: [
+                    t.x_m as f32,
+                    t.y_m as f32,
+                    (world.height_at(t.x_m, t.y_m) - 0.2) as f32,
+                    0.0,
+                ],
+                scale: [
+                    t.radius_m as f32,
+                    t.radius_m as f32,
+                    (t.height_m + 0.2) as f32,
+                    5.0,
+                ],
+            })
+            .collect();
+        let walls: Vec<Instance> = world
+            .walls()
+            .iter()
+            .map(|w| {
+                let (dx, dy) = (w.b_m[0] - w.a_m[0], w.b_m[1] - w.a_m[1]);
+                let cx = (w.a_m[0] + w.b_m[0]) / 2.0;
+                let cy = (w.a_m[1] + w.b_m[1]) / 2.0;
+                let len = (dx * dx + dy * dy).sqrt();
+                Instance {
+                    place: [
+                        cx as f32,
+                        cy as f32,
+                        (world.height_at(cx, cy) - 0.3) as f32,
+                        dy.atan2(dx) as f32,
+                    ],
+                    scale: [
+                        (len / 2.0) as f32,
+                        (w.thickness_m / 2.0) as f32,
+                        (w.height_m + 0.3) as f32,
+                        6.0,
+                    ],
+                }
+            })
+            .collect();
+        let grass: Vec<Instance> = world
+            .grass()
+            .iter()
+            .map(|g| Instance {
+                place: [g.x_m as f32, g.y_m as f32, g.z_m as f32, g.yaw_rad as f32],
+                scale: [g.height_m as f32, g.shade, 0.0, 0.0],
+            })
+            .collect();
+
+        let (nx, ny, cell_m, classes) = world.class_raster();
+        let limit = device.limits().max_texture_dimension_2d as usize;
+        if nx > limit || ny > limit {
+            return Err(RenderError::Gpu {
+                adapter: self.adapter_name.clone(),
+                message: format!(
+                    "class raster {nx}×{ny} exceeds the adapter's texture limit {limit}"
+                ),
+            });
+        }
+        let size = wgpu::Extent3d {
+            width: nx as u32,
+            height: ny as u32,
+            depth_or_array_layers: 1,
+        };
+        let class_tex = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("classes"),
+            size,
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::R8Uint,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        self.queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture: &class_tex,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            classes,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(nx as u32),
+                rows_per_image: Some(ny as u32),
+            },
+            size,
+        );
+        let class_view = class_tex.create_view(&Default::default());
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("scene"),
+            layout: &self.layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: self.uniforms.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::TextureView(&class_view),
+                },
+            ],
+        });
+        let vb = wgpu::BufferUsages::VERTEX;
+        self.scene = Some(Scene {
+            bind_group,
+            terrain_vb: buffer_or_dummy(device, "terrain", bytemuck::cast_slice(&verts), vb),
+            terrain_ib: buffer_or_dummy(
+                device,
+                "terrain-index",
+                bytemuck::cast_slice(&indices),
+                wgpu::BufferUsages::INDEX,
+            ),
+            terrain_indices: indices.len() as u32,
+            trees: buffer_or_dummy(device, "trees", bytemuck::cast_slice(&trees), vb),
+            tree_count: trees.len() as u32,
+            walls: buffer_or_dummy(device, "walls", bytemuck::cast_slice(&walls), vb),
+            wall_count: walls.len() as u32,
+            grass: buffer_or_dummy(device, "grass", bytemuck::cast_slice(&grass), vb),
+            grass_count: grass.len() as u32,
+        });
+        self.grid = [min_m[0] as f32, min_m[1] as f32, cell_m as f32, 0.0];
+        Ok(())
+    }
+
+    /// Renders one frame from `world_from_camera` (the optical frame: z forward, x right, y
+    /// down) and reads back colour and z-depth in one submit.
+    pub fn render(&mut self, world_from_camera: &[[f64; 4]; 4]) -> Result<RawFrame, RenderError> {
+        let Some(scene) = self.scene.as_ref() else {
+            return Err(RenderError::NoWorld);
+        };
+        let (w, h) = (self.rig.width, self.rig.height);
+        let k = self.rig.intrinsics;
+        let (wf, hf) = (f64::from(w), f64::from(h));
+        let cam_from_world = rigid_inverse(world_from_camera);
+        let (n, f) = (NEAR_M, FAR_M);
+        // The projection of the OpenCV pinhole (pixel centres at integers) into wgpu's clip space.
+        let proj = [
+            [2.0 * k.fx / wf, 0.0, 2.0 * (k.cx + 0.5) / wf - 1.0, 0.0],
+            [0.0, -2.0 * k.fy / hf, 1.0 - 2.0 * (k.cy + 0.5) / hf, 0.0],
+            [0.0, 0.0, f / (f - n), -f * n / (f - n)],
+            [0.0, 0.0, 1.0, 0.0],
+        ];
+        let clip = crate::camera::mat4_mul(&proj, &cam_from_world);
+        let mut clip_cols = [0.0f32; 16];
+        for c in 0..4 {
+            for r in 0..4 {
+                clip_cols[c * 4 + r] = clip[r][c] as f32;
+            }
+        }
+        let sun = {
+            let (az, el) = (2.4f64, 0.85f64);
+            [
+                (el.cos() * az.cos()) as f32,
+                (el.cos() * az.sin()) as f32,
+                el.sin() as f32,
+                0.0,
+            ]
+        };
+        let u = Uniforms {
+            clip_from_world: clip_cols,
+            view_z: [
+                cam_from_world[2][0] as f32,
+                cam_from_world[2][1] as f32,
+                cam_from_world[2][2] as f32,
+                cam_from_world[2][3] as f32,
+            ],
+            sun,
+            grid: self.grid,
+            eye: [
+                world_from_camera[0][3] as f32,
+                world_from_camera[1][3] as f32,
+                world_from_camera[2][3] as f32,
+                0.0,
+            ],
+        };
+        self.queue
+            .write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
+
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("frame"),
+            });
+        {
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("rgbd"),
+                color_attachments: &[
+                    Some(wgpu::RenderPassColorAttachment {
+                        view: &self.color_view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(SKY),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    }),
+                    Some(wgpu::RenderPassColorAttachment {
+                        view: &self.depth_view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    }),
+                ],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &self.zbuf_view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Discard,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_bind_group(0, &scene.bind_group, &[]);
+            pass.set_pipeline(&self.terrain);
+            pass.set_vertex_buffer(0, scene.terrain_vb.slice(..));
+            pass.set_index_buffer(scene.terrain_ib.slice(..), wgpu::IndexFormat::Uint32);
+            pass.draw_indexed(0..scene.terrain_indices, 0, 0..1);
+            pass.set_pipeline(&self.mesh);
+            if scene.tree_count > 0 {
+                pass.set_vertex_buffer(0, self.cylinder_vb.slice(..));
+                pass.set_vertex_buffer(1, scene.trees.slice(..));
+                pass.draw(0..self.cylinder_verts, 0..scene.tree_count);
+            }
+            if scene.wall_count > 0 {
+                pass.set_vertex_buffer(0, self.box_vb.slice(..));
+                pass.set_vertex_buffer(1, scene.walls.slice(..));
+                pass.draw(0..self.box_verts, 0..scene.wall_count);
+            }
+            if scene.grass_count > 0 {
+                pass.set_pipeline(&self.grass);
+                pass.set_vertex_buffer(0, scene.grass.slice(..));
+                pass.draw(0..18, 0..scene.grass_count);
+            }
+        }
+        let plane = u64::from(self.padded_row) * u64::from(h);
+        let extent = wgpu::Extent3d {
+            width: w,
+            height: h,
+            depth_or_array_layers: 1,
+        };
+        for (i, tex) in [&self.color, &self.depth].into_iter().enumerate() {
+            enc.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo {
+                    texture: tex,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &self.readback,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: plane * i as u64,
+                        bytes_per_row: Some(self.padded_row),
+                        rows_per_image: Some(h),
+                    },
+                },
+                extent,
+            );
+        }
+        self.queue.submit([enc.finish()]);
+        let slice = self.readback.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        let gpu_err = |message: String| RenderError::Gpu {
+            adapter: self.adapter_name.clone(),
+            message,
+        };
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| gpu_err(e.to_string()))?;
+        rx.recv()
+            .map_err(|e| gpu_err(e.to_string()))?
+            .map_err(|e| gpu_err(e.to_string()))?;
+        let mut rgb = Vec::with_capacity((w * h * 3) as usize);
+        let mut depth_m = Vec::with_capacity((w * h) as usize);
+        {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| gpu_err(e.to_string()))?;
+            let row = self.padded_row as usize;
+            for y in 0..h as usize {
+                let line = &view[y * row..y * row + w as usize * 4];
+                for px in line.chunks_exact(4) {
+                    rgb.extend_from_slice(&px[..3]);
+                }
+                let off = plane as usize + y * row;
+                let line = &view[off..off + w as usize * 4];
+                for px in line.chunks_exact(4) {
+                    depth_m.push(f32::from_le_bytes([px[0], px[1], px[2], px[3]]).max(0.0));
+                }
+            }
+        }
+        self.readback.unmap();
+        if let Some(e) = self.errors.lock().ok().and_then(|mut v| v.pop()) {
+            return Err(gpu_err(e));
+        }
+        Ok(RawFrame {
+            width: w,
+            height: h,
+            rgb,
+            depth_m,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{mat3_mul, mat4_mul, world_from_base};
+    use crate::surface::SurfaceClass;
+
+    const WALL: &str =
+        "[[walls]]\nfrom_m = [6.0, -5.0]\nto_m = [6.0, 5.0]\nthickness_m = 0.4\nheight_m = 3.0\n";
+
+    /// Renders a test scene from the origin facing east; fails with the adapter fix if none.
+    fn check(extra: &str) -> (RawFrame, CameraRig, [[f64; 4]; 4]) {
+        let s = crate::sim::tests::scene("short_grass", extra);
+        let world = World::generate(&s).unwrap();
+        let rig = CameraRig::zed2_like();
+        let mut r = Renderer::new(&rig).unwrap_or_else(|e| panic!("{e}"));
+        r.load_world(&world).unwrap();
+        let wc = mat4_mul(
+            &world_from_base(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            &rig.base_from_camera,
+        );
+        let a = r.render(&wc).unwrap();
+        let b = r.render(&wc).unwrap();
+        assert_eq!(a, b, "two renders of the same pose differ");
+        (a, rig, wc)
+    }
+
+    /// The z-depth of pixel (u, v) on the plane `n·p = d`, analytically.
+    fn analytic_depth(
+        rig: &CameraRig,
+        wc: &[[f64; 4]; 4],
+        u: f64,
+        v: f64,
+        n: [f64; 3],
+        d: f64,
+    ) -> f64 {
+        let k = rig.intrinsics;
+        let ray = [(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0];
+        let r = [
+            [wc[0][0], wc[0][1], wc[0][2]],
+            [wc[1][0], wc[1][1], wc[1][2]],
+            [wc[2][0], wc[2][1], wc[2][2]],
+        ];
+        let dir: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|j| r[i][j] * ray[j]).sum())
+            .collect();
+        let c = [wc[0][3], wc[1][3], wc[2][3]];
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        // p = c + s·dir with the ray's optical z equal to 1, so s is the z-depth.
+        (d - dot(&n, &c)) / dot(&n, &dir)
+    }
+
+    /// The class whose base colour has the nearest chromaticity to the mean of a 3×3 window.
+    fn looks_like(f: &RawFrame, u: u32, v: u32) -> SurfaceClass {
+        let mut m = [0.0f32; 3];
+        for dv in 0..3 {
+            for du in 0..3 {
+                let i = (((v + dv - 1) * f.width + u + du - 1) * 3) as usize;
+                for (c, acc) in m.iter_mut().enumerate() {
+                    *acc += f32::from(f.rgb[i + c]);
+                }
+            }
+        }
+        let chroma = |c: [f32; 3]| {
+            let s = c[0] + c[1] + c[2];
+            c.map(|x| x / s)
+        };
+        let p = chroma(m);
+        let dist = |c: SurfaceClass| {
+            let q = chroma(c.base_rgb());
+            (0..3).map(|i| (p[i] - q[i]).powi(2)).sum::<f32>()
+        };
+        SurfaceClass::ALL
+            .into_iter()
+            .min_by(|a, b| dist(*a).total_cmp(&dist(*b)))
+            .unwrap()
+    }
+
+    #[test]
+    fn depth_matches_the_analytic_distance_and_pixels_look_like_their_class() {
+        let mud =
+            "[[regions]]\nclass = \"mud\"\nrect = { min_m = [0.5, -3.0], max_m = [5.0, 3.0] }\n";
+        let (f, rig, wc) = check(&format!("{WALL}{mud}"));
+        let depth = |u: u32, v: u32| f64::from(f.depth_m[(v * f.width + u) as usize]);
+        // The wall's face is the plane x = 5.8.
+        for (u, v) in [(160, 60), (100, 55), (250, 62)] {
+            let want = analytic_depth(&rig, &wc, f64::from(u), f64::from(v), [1.0, 0.0, 0.0], 5.8);
+            let got = depth(u, v);
+            assert!(
+                (got - want).abs() < 0.01,
+                "wall pixel ({u}, {v}): {got} m, want {want} m"
+            );
+            assert_eq!(looks_like(&f, u, v), SurfaceClass::Wall, "pixel ({u}, {v})");
+        }
+        // The ground is the plane z = 0; these pixels see the mud.
+        for (u, v) in [(160, 100), (60, 140), (280, 120)] {
+            let want = analytic_depth(&rig, &wc, f64::from(u), f64::from(v), [0.0, 0.0, 1.0], 0.0);
+            let got = depth(u, v);
+            assert!(
+                (got - want).abs() < 0.01,
+                "ground pixel ({u}, {v}): {got} m, want {want} m"
+            );
+            assert_eq!(looks_like(&f, u, v), SurfaceClass::Mud, "pixel ({u}, {v})");
+        }
+        // The sky has no depth.
+        assert!(depth(2, 2) <= 0.0);
+    }
+
+    #[test]
+    fn tall_grass_occludes_in_depth() {
+        let grass = "[[regions]]\nclass = \"tall_grass\"\nrect = { min_m = [2.0, -4.0], max_m = [5.0, 4.0] }\ngrass_height_m = 0.8\n";
+        let (open, rig, wc) = check(WALL);
+        let (hidden, _, _) = check(&format!("{WALL}{grass}"));
+        // Row 66 is about level with the camera (0.3 m up): it meets the wall through the grass.
+        let v = 66u32;
+        let row = |f: &RawFrame| -> Vec<f64> {
+            (120..200)
+                .map(|u| f64::from(f.depth_m[(v * f.width + u) as usize]))
+                .collect()
+        };
+        let median = |mut xs: Vec<f64>| {
+            xs.sort_by(f64::total_cmp);
+            xs[xs.len() / 2]
+        };
+        let wall = analytic_depth(&rig, &wc, 160.0, f64::from(v), [1.0, 0.0, 0.0], 5.8);
+        assert!(
+            (median(row(&open)) - wall).abs() < 0.1,
+            "{} vs {wall}",
+            median(row(&open))
+        );
+        let m = median(row(&hidden));
+        assert!(
+            m > 1.5 && m < 5.2,
+            "depth through the grass is {m} m, the wall is at {wall} m"
+        );
+        assert!(row(&hidden).iter().filter(|d| **d > 5.5).count() < 8);
+        assert_eq!(looks_like(&hidden, 160, 70), SurfaceClass::TallGrass);
+    }
+
+    #[test]
+    fn the_camera_sits_where_the_rig_says() {
+        // Sanity of the extrinsic: the optical axis points forward and 10° down.
+        let rig = CameraRig::zed2_like();
+        let m = rig.base_from_camera;
+        let axis = [m[0][2], m[1][2], m[2][2]];
+        assert!((axis[0] - crate::camera::CAMERA_PITCH_DOWN_RAD.cos()).abs() < 1e-12);
+        assert!((axis[2] + crate::camera::CAMERA_PITCH_DOWN_RAD.sin()).abs() < 1e-12);
+        let t = [m[0][3], m[1][3], m[2][3]];
+        assert!(
+            (t[0] - 0.17).abs() < 1e-12
+                && (t[1] - 0.06).abs() < 1e-12
+                && (t[2] - 0.3).abs() < 1e-12
+        );
+        let _ = mat3_mul(&crate::camera::rot_x(0.0), &crate::camera::rot_y(0.0));
+    }
+}
