@@ -349,6 +349,8 @@ struct Controller {
     id: ClientId,
     name: String,
     last_seen: Instant,
+    /// Source time of the last frame heard from it.
+    last_seen_ns: u64,
 }
 
 /// The pipeline's whole state; see the module comment.
@@ -488,6 +490,7 @@ impl Pipeline {
             id: 0,
             name: "headless".into(),
             last_seen: Instant::now(),
+            last_seen_ns: self.source.now_ns(),
         });
         Ok(())
     }
@@ -1125,7 +1128,20 @@ impl Pipeline {
         if self.status() != MissionStatus::Running {
             return;
         }
-        let silent = self.controller.as_ref().map(|c| c.last_seen.elapsed());
+        // Silence on both clocks, whichever is longer: wall time for a stalled link, and sim
+        // time over `--speed`, so that a sim catching up on the wall clock after a slow step
+        // (a camera render, a loaded machine) still stops the robot in time.
+        let now_ns = self.source.now_ns();
+        let speed = self.cfg.speed;
+        let silent = self.controller.as_ref().map(|c| {
+            let wall = c.last_seen.elapsed();
+            if speed > 0.0 {
+                let sim_s = now_ns.saturating_sub(c.last_seen_ns) as f64 * 1e-9;
+                wall.max(Duration::from_secs_f64(sim_s / speed))
+            } else {
+                wall
+            }
+        });
         let why = match silent {
             None => Some("no controller holds the lease".to_owned()),
             Some(s) if s > self.cfg.deadman => Some(format!(
@@ -1161,6 +1177,7 @@ impl Pipeline {
             && c.id == client
         {
             c.last_seen = Instant::now();
+            c.last_seen_ns = self.source.now_ns();
         }
         match op {
             Op::Connected(name) => {
@@ -1274,6 +1291,7 @@ impl Pipeline {
                     id: client,
                     name: who.clone(),
                     last_seen: Instant::now(),
+                    last_seen_ns: self.source.now_ns(),
                 });
                 self.mission_dirty = true;
                 json!({"ok": true, "controller": who})

@@ -26,7 +26,7 @@ pub fn binary() -> anyhow::Result<PathBuf> {
         .context("locating the target folder")?;
     let bin = profile_dir.join("wayfaster");
     let status = Command::new(env!("CARGO"))
-        // The test profile (opt-level 1 for our crates) keeps MPPI and the ray-cast camera
+        // The test profile (opt-level 1 for our crates) keeps MPPI and the perception
         // near real time; its binary lands in target/debug like the dev one.
         .args([
             "build",
@@ -74,6 +74,11 @@ impl Server {
             .args(["run", "--bind", "127.0.0.1:0", "--token", &token])
             .args(extra)
             .env("WAYFASTER_WEB_DIR", "/nonexistent")
+            // wgpu (the sim's camera) wants a runtime folder.
+            .env(
+                "XDG_RUNTIME_DIR",
+                std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
+            )
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()

@@ -280,7 +280,10 @@ async fn a_silent_controller_link_stops_the_robot() -> anyhow::Result<()> {
     .await?;
     let stopped_after_s = t_ns(&watch).saturating_sub(silent_from_ns) as f64 * 1e-9;
     println!("stopped {stopped_after_s:.2} s (sim) after the controller fell silent");
-    assert!(stopped_after_s <= 1.5, "stopped after {stopped_after_s} s");
+    // The deadman fires after 1 s of silence; the sim's robot then brakes within its
+    // acceleration limit (about 0.5 s from cruise, see the disconnect test), and the watcher
+    // sees /robot/state a little late: 2 s bounds all three.
+    assert!(stopped_after_s <= 2.0, "stopped after {stopped_after_s} s");
     until(
         &mut watch,
         Duration::from_secs(5),

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod recover;
 mod rhe;
 pub mod run;
+mod sim;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]
@@ -25,6 +26,8 @@ enum Cmd {
     Recover(recover::Args),
     /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
     Rhe(rhe::Args),
+    /// Simulator tools: `sim snapshot` renders the world to a PNG.
+    Sim(sim::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
@@ -33,5 +36,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Bench(args) => bench::main(&args),
         Cmd::Recover(args) => recover::main(&args),
         Cmd::Rhe(args) => rhe::main(&args),
+        Cmd::Sim(args) => sim::main(&args),
     }
 }

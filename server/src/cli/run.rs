@@ -94,7 +94,7 @@ pub async fn start(
     if !(args.speed >= 0.0 && args.speed.is_finite()) {
         anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
     }
-    let source = SimSource::new(&args.scenario, &args.robot, args.seed)
+    let source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
         .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let cfg = Config {
         speed: args.speed,

@@ -1,349 +1,155 @@
-//! The simulator source: steps a world on the sim clock and produces GNSS, IMU, applied
-//! commands, RGB-D frames and ground truth.
-//!
-//! Until the `sim` crate lands this is a stand-in world of our own, kept small and honest: flat
-//! ground made of surface regions (short grass, tall grass, mud), tree trunks (cylinders) and
-//! walls (boxes), eq. (1) dynamics with the true μ/ν under the robot, and a ray-cast RGB-D
-//! camera. It sits behind [`Source`], so swapping in the `sim` crate changes nothing else.
+//! The simulator source: the `sim` crate's world, robot and sensors behind [`Source`], its
+//! events mapped onto the pipeline's [`Sensor`]s (GNSS, IMU, applied commands, RGB-D frames
+//! rendered with the sim's wgpu renderer on its camera schedule, and ground truth).
 
-use nav::geo::{Datum, Enu, LatLonAlt};
+use ::sim::{RobotProfile, Scenario, SensorEvent, Sim, SimOptions};
+use nav::geo::{Datum, LatLonAlt};
 use nav::map::{BevGrid, BevMap};
-use nav::model::{Command, Pose2, Traction};
-use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal};
+use nav::model::{Command, Pose2};
 
 use super::{Frame, Sensor, Source, Truth};
 
-/// A surface class with its true traction and its colour.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Surface {
-    mu: f64,
-    nu: f64,
-    rgb: [u8; 3],
-}
-
-const SHORT_GRASS: Surface = Surface {
-    mu: 0.95,
-    nu: 0.95,
-    rgb: [86, 140, 60],
-};
-const TALL_GRASS: Surface = Surface {
-    mu: 0.75,
-    nu: 0.8,
-    rgb: [150, 160, 70],
-};
-const MUD: Surface = Surface {
-    mu: 0.3,
-    nu: 0.4,
-    rgb: [110, 85, 60],
-};
-
-#[derive(Debug, Clone)]
-struct World {
-    name: String,
-    datum: Datum,
-    start: Pose2,
-    /// Axis-aligned regions `[x0, y0, x1, y1]` with their surface; later ones win.
-    regions: Vec<([f64; 4], Surface)>,
-    /// Tree trunks: centre and radius.
-    trees: Vec<([f64; 2], f64)>,
-    /// Walls: axis-aligned boxes `[x0, y0, x1, y1]`, 2.5 m tall.
-    walls: Vec<[f64; 4]>,
-    /// Waypoints in ENU.
-    waypoints: Vec<[f64; 2]>,
-    half_size_m: f64,
-}
-
-impl World {
-    fn named(name: &str, seed: u64) -> anyhow::Result<Self> {
-        let datum = Datum::new(LatLonAlt::new(40.1020, -88.2272, 220.0)?)?;
-        let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
-        let mut w = Self {
-            name: name.to_owned(),
-            datum,
-            start: Pose2::new(0.0, 0.0, 0.0),
-            regions: Vec::new(),
-            trees: Vec::new(),
-            walls: Vec::new(),
-            waypoints: Vec::new(),
-            half_size_m: 100.0,
-        };
-        match name {
-            "open-field" => {
-                w.regions.push(([8.0, -12.0, 14.0, -6.0], MUD));
-                w.regions.push(([-10.0, 8.0, 0.0, 14.0], TALL_GRASS));
-                w.trees.push(([6.0, 3.5], 0.25));
-                w.waypoints = vec![[6.0, 0.0], [8.0, 5.0], [3.0, 7.0]];
-            }
-            "belltower" => {
-                // The direct route crosses tall grass; a building sits between the second and
-                // the third waypoint with a doorway in its south wall.
-                w.regions.push(([10.0, -4.0, 22.0, 4.0], TALL_GRASS));
-                w.regions.push(([30.0, 10.0, 38.0, 16.0], MUD));
-                w.walls.push([40.0, -10.0, 41.0, 10.0]);
-                w.walls.push([40.0, 10.0, 55.0, 11.0]);
-                w.walls.push([54.0, -10.0, 55.0, 10.0]);
-                w.walls.push([40.0, -11.0, 45.5, -10.0]);
-                w.walls.push([48.5, -11.0, 55.0, -10.0]);
-                for _ in 0..25 {
-                    let x: f64 = rng.random_range(-40.0..80.0);
-                    let y: f64 = rng.random_range(-40.0..40.0);
-                    if y.abs() > 6.0 && !(38.0..57.0).contains(&x) {
-                        w.trees.push(([x, y], rng.random_range(0.15..0.4)));
-                    }
-                }
-                w.waypoints = vec![[25.0, 0.0], [35.0, -16.0], [47.0, -16.0], [47.0, 0.0]];
-            }
-            "forest-loop" => {
-                for _ in 0..300 {
-                    let x: f64 = rng.random_range(-95.0..95.0);
-                    let y: f64 = rng.random_range(-95.0..95.0);
-                    let on_track = (x.abs() < 3.0 || (x - 90.0).abs() < 3.0)
-                        && (-3.0..93.0).contains(&y)
-                        || (y.abs() < 3.0 || (y - 90.0).abs() < 3.0) && (-3.0..93.0).contains(&x);
-                    if !on_track && (x * x + y * y) > 9.0 {
-                        w.trees.push(([x, y], rng.random_range(0.15..0.45)));
-                    }
-                }
-                w.waypoints = vec![[45.0, 0.0], [45.0, 45.0], [0.0, 45.0], [0.0, 0.0]];
-            }
-            other => anyhow::bail!(
-                "unknown scenario {other:?} (the stand-in world knows open-field, belltower, \
-                 forest-loop)"
-            ),
-        }
-        Ok(w)
-    }
-
-    fn surface(&self, x: f64, y: f64) -> Surface {
-        self.regions
-            .iter()
-            .rev()
-            .find(|(r, _)| x >= r[0] && x <= r[2] && y >= r[1] && y <= r[3])
-            .map_or(SHORT_GRASS, |(_, s)| *s)
-    }
-
-    fn blocked(&self, x: f64, y: f64, margin_m: f64) -> bool {
-        self.trees.iter().any(|(c, r)| {
-            let (dx, dy) = (x - c[0], y - c[1]);
-            dx * dx + dy * dy < (r + margin_m) * (r + margin_m)
-        }) || self.walls.iter().any(|b| {
-            x > b[0] - margin_m && x < b[2] + margin_m && y > b[1] - margin_m && y < b[3] + margin_m
-        }) || x.abs() > self.half_size_m
-            || y.abs() > self.half_size_m
-    }
-
-    /// True traction at a point: 0 inside obstacles.
-    fn traction(&self, x: f64, y: f64) -> Traction {
-        if self.blocked(x, y, 0.0) {
-            Traction::NONE
-        } else {
-            let s = self.surface(x, y);
-            Traction { mu: s.mu, nu: s.nu }
-        }
-    }
-
-    /// Casts a ray from `o` along `d` (world frame, 3-D) and returns the hit distance along
-    /// the ray and the colour, or `None` for sky.
-    fn cast(&self, o: [f64; 3], d: [f64; 3], max_m: f64) -> Option<(f64, [u8; 3])> {
-        let mut best: Option<(f64, [u8; 3])> = None;
-        let mut take = |t: f64, rgb: [u8; 3]| {
-            if t > 1e-6 && t < max_m && best.is_none_or(|(bt, _)| t < bt) {
-                best = Some((t, rgb));
-            }
-        };
-        if d[2] < -1e-9 {
-            let t = -o[2] / d[2];
-            let (x, y) = (o[0] + t * d[0], o[1] + t * d[1]);
-            let s = self.surface(x, y);
-            // A little checker shading so that motion is visible in the image.
-            let shade = if ((x.floor() + y.floor()) as i64).rem_euclid(2) == 0 {
-                1.0
-            } else {
-                0.9
-            };
-            take(t, s.rgb.map(|c| (f64::from(c) * shade) as u8));
-        }
-        let dxy2 = d[0] * d[0] + d[1] * d[1];
-        if dxy2 > 1e-12 {
-            for (c, r) in &self.trees {
-                let (fx, fy) = (o[0] - c[0], o[1] - c[1]);
-                let b = fx * d[0] + fy * d[1];
-                let cc = fx * fx + fy * fy - r * r;
-                let disc = b * b - dxy2 * cc;
-                if disc >= 0.0 {
-                    let t = (-b - disc.sqrt()) / dxy2;
-                    let z = o[2] + t * d[2];
-                    if (0.0..6.0).contains(&z) {
-                        take(t, [90, 60, 40]);
-                    }
-                }
-            }
-            for b in &self.walls {
-                // Slab test in x and y; walls are 2.5 m tall.
-                let (mut t0, mut t1) = (0.0_f64, max_m);
-                for (k, (lo, hi)) in [(0, (b[0], b[2])), (1, (b[1], b[3]))] {
-                    if d[k].abs() < 1e-12 {
-                        if o[k] < lo || o[k] > hi {
-                            t0 = f64::INFINITY;
-                        }
-                    } else {
-                        let (a, bb) = ((lo - o[k]) / d[k], (hi - o[k]) / d[k]);
-                        t0 = t0.max(a.min(bb));
-                        t1 = t1.min(a.max(bb));
-                    }
-                }
-                if t0 <= t1 && (0.0..2.5).contains(&(o[2] + t0 * d[2])) {
-                    take(t0, [170, 165, 160]);
-                }
-            }
-        }
-        best
-    }
-}
-
-/// Camera set-up: 320×180, about 90° horizontal field of view, 0.17 m forward and 0.3 m up,
-/// pitched 10° down.
-const CAM_W: u32 = 320;
-const CAM_H: u32 = 180;
-const CAM_FX: f64 = 160.0;
-const CAM_FWD_M: f64 = 0.17;
-const CAM_UP_M: f64 = 0.3;
-const CAM_PITCH_RAD: f64 = 0.1745;
-const DEPTH_MAX_M: f64 = 20.0;
-
-/// Rates on the sim clock.
-const GNSS_PERIOD_NS: u64 = 100_000_000;
-const IMU_PERIOD_NS: u64 = 20_000_000;
-const CAMERA_PERIOD_NS: u64 = 200_000_000;
-const TRUTH_PERIOD_NS: u64 = 100_000_000;
-
-/// The stand-in simulator.
+/// The simulator, stepped by the pipeline.
 #[derive(Debug)]
 pub struct SimSource {
-    world: World,
+    sim: Sim,
+    scenario: Scenario,
     robot: String,
-    pose: Pose2,
-    t_ns: u64,
-    rng: rand_pcg::Pcg64,
-    collisions: u32,
-    in_contact: bool,
-    dtheta_rad: f64,
+    adapter: Option<String>,
+    last_truth: Option<(u64, Pose2)>,
     speed_mps: f64,
-    nu_gain: f64,
-    next_gnss: u64,
-    next_imu: u64,
-    next_camera: u64,
-    next_truth: u64,
-    camera_enabled: bool,
+    /// The first step error, reported once (the sim keeps stepping without the failed sample).
+    step_error_reported: bool,
 }
 
 impl SimSource {
-    /// A world by scenario name, robot profile (`terrasentia` or `go1`) and seed.
-    pub fn new(scenario: &str, robot: &str, seed: u64) -> anyhow::Result<Self> {
-        let world = World::named(scenario, seed)?;
-        let nu_gain = match robot {
-            "terrasentia" => 1.0,
-            "go1" => 2.5,
-            other => anyhow::bail!("unknown robot {other:?} (terrasentia or go1)"),
+    /// A built-in scenario (`belltower`, `forest-loop`, `open-field`) or a scenario file, a
+    /// robot profile (`terrasentia`, `go1`) and a noise seed. With `camera` the sim renders
+    /// RGB-D frames (it needs a wgpu adapter); without it no camera frames come.
+    pub fn new(scenario: &str, robot: &str, seed: u64, camera: bool) -> anyhow::Result<Self> {
+        let scn = Scenario::by_name_or_path(scenario)?;
+        let profile = RobotProfile::from_name(robot)?;
+        let options = SimOptions {
+            render: camera,
+            ..SimOptions::default()
         };
+        let sim = Sim::new(&scn, profile, seed, options)?;
+        let adapter = sim
+            .renderer()
+            .map(|r| format!("{} ({})", r.adapter_name(), r.adapter_backend()));
         Ok(Self {
-            pose: world.start,
-            world,
-            robot: robot.to_owned(),
-            t_ns: 0,
-            rng: rand_pcg::Pcg64::seed_from_u64(seed ^ 0x5eed),
-            collisions: 0,
-            in_contact: false,
-            dtheta_rad: 0.05,
+            sim,
+            scenario: scn,
+            robot: profile.name.to_owned(),
+            adapter,
+            last_truth: None,
             speed_mps: 0.0,
-            nu_gain,
-            next_gnss: 0,
-            next_imu: 0,
-            next_camera: 0,
-            next_truth: 0,
-            camera_enabled: true,
+            step_error_reported: false,
         })
     }
 
-    /// Turns camera rendering off (for headless runs that do not need images).
-    pub fn set_camera(&mut self, enabled: bool) {
-        self.camera_enabled = enabled;
-    }
-
-    fn gauss(&mut self, sigma: f64) -> f64 {
-        Normal::new(0.0, sigma).map_or(0.0, |n| n.sample(&mut self.rng))
-    }
-
-    fn render(&self) -> Frame {
-        let (w, h) = (CAM_W as usize, CAM_H as usize);
-        let (cx, cy) = (f64::from(CAM_W) / 2.0, f64::from(CAM_H) / 2.0);
-        let (sy, cyaw) = self.pose.yaw_rad.sin_cos();
-        let (sp, cp) = CAM_PITCH_RAD.sin_cos();
-        let o = [
-            self.pose.x_m + CAM_FWD_M * cyaw,
-            self.pose.y_m + CAM_FWD_M * sy,
-            CAM_UP_M,
-        ];
-        let mut rgb = vec![0_u8; w * h * 3];
-        let mut depth_m = vec![0_f32; w * h];
-        for v in 0..h {
-            for u in 0..w {
-                // Optical ray (x right, y down, z forward) → body (x fwd, y left, z up),
-                // pitched down, then yawed into the world.
-                let (ox, oy) = (
-                    (u as f64 + 0.5 - cx) / CAM_FX,
-                    (v as f64 + 0.5 - cy) / CAM_FX,
-                );
-                let (bx, by, bz) = (1.0, -ox, -oy);
-                let (px, pz) = (bx * cp + bz * sp, -bx * sp + bz * cp);
-                let d = [px * cyaw - by * sy, px * sy + by * cyaw, pz];
-                let i = v * w + u;
-                match self.world.cast(o, d, DEPTH_MAX_M * 3.0) {
-                    Some((t, c)) => {
-                        // The ray has unit z in the optical frame, so `t` is the z-depth.
-                        if t <= DEPTH_MAX_M {
-                            depth_m[i] = t as f32;
-                        }
-                        rgb[3 * i..3 * i + 3].copy_from_slice(&c);
-                    }
-                    None => {
-                        let g = (200.0 - 60.0 * v as f64 / h as f64) as u8;
-                        rgb[3 * i..3 * i + 3].copy_from_slice(&[g / 2 + 60, g / 2 + 90, 230]);
-                    }
-                }
+    fn convert(&mut self, ev: SensorEvent) -> Option<Sensor> {
+        Some(match ev {
+            SensorEvent::Gnss(g) => Sensor::Gnss {
+                t_ns: g.t_ns,
+                fix: LatLonAlt::new(g.lat_deg, g.lon_deg, g.alt_m).ok()?,
+                covariance_m2: g.covariance_enu_m2,
+            },
+            SensorEvent::Imu(i) => Sensor::Imu {
+                t_ns: i.t_ns,
+                roll_rad: i.roll_rad,
+                pitch_rad: i.pitch_rad,
+                yaw_rad: i.yaw_rad,
+            },
+            SensorEvent::Command(c) => Sensor::Applied {
+                t_ns: c.t_ns,
+                command: c.cmd,
+            },
+            SensorEvent::Camera(f) => {
+                let m = f.base_from_camera;
+                let k = f.intrinsics;
+                Sensor::Camera(Box::new(Frame {
+                    t_ns: f.t_ns,
+                    width: f.width,
+                    height: f.height,
+                    rgb: f.rgb,
+                    depth_m: f.depth_m,
+                    intrinsics: [k.fx, k.fy, k.cx, k.cy],
+                    base_from_camera: ([m[0][3], m[1][3], m[2][3]], quaternion_from_rotation(&m)),
+                }))
             }
-        }
-        // Optical frame in the body: rotate body→optical (z fwd, x right, y down) and pitch.
-        let half = CAM_PITCH_RAD / 2.0;
-        let pitch_q = [0.0, half.sin(), 0.0, half.cos()];
-        let optical_q = [-0.5, 0.5, -0.5, 0.5];
-        Frame {
-            t_ns: self.t_ns,
-            width: CAM_W,
-            height: CAM_H,
-            rgb,
-            depth_m,
-            intrinsics: [CAM_FX, CAM_FX, cx, cy],
-            base_from_camera: ([CAM_FWD_M, 0.0, CAM_UP_M], quat_mul(pitch_q, optical_q)),
-        }
+            SensorEvent::Truth(t) => {
+                // Speed over ground from consecutive true poses (0 while in contact).
+                if let Some((t0, p0)) = self.last_truth
+                    && t.t_ns > t0
+                {
+                    let dt_s = (t.t_ns - t0) as f64 * 1e-9;
+                    self.speed_mps = (t.pose.x_m - p0.x_m).hypot(t.pose.y_m - p0.y_m) / dt_s;
+                }
+                self.last_truth = Some((t.t_ns, t.pose));
+                Sensor::Truth(Truth {
+                    t_ns: t.t_ns,
+                    pose: t.pose,
+                    mu: t.traction.mu,
+                    nu: t.traction.nu,
+                    collisions: t.collisions,
+                    dtheta_rad: self.sim.options().imu.compass_offset_rad,
+                    speed_mps: self.speed_mps,
+                })
+            }
+        })
     }
 }
 
-fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    let [ax, ay, az, aw] = a;
-    let [bx, by, bz, bw] = b;
-    [
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ]
+/// The unit quaternion `[x, y, z, w]` of the rotation block of a row-major rigid 4×4 matrix
+/// (the largest of the four candidate divisors keeps it well conditioned).
+fn quaternion_from_rotation(m: &[[f64; 4]; 4]) -> [f64; 4] {
+    let (r00, r11, r22) = (m[0][0], m[1][1], m[2][2]);
+    let trace = r00 + r11 + r22;
+    let q = if trace > 0.0 {
+        let s = 2.0 * (1.0 + trace).sqrt();
+        [
+            (m[2][1] - m[1][2]) / s,
+            (m[0][2] - m[2][0]) / s,
+            (m[1][0] - m[0][1]) / s,
+            s / 4.0,
+        ]
+    } else if r00 > r11 && r00 > r22 {
+        let s = 2.0 * (1.0 + r00 - r11 - r22).sqrt();
+        [
+            s / 4.0,
+            (m[0][1] + m[1][0]) / s,
+            (m[0][2] + m[2][0]) / s,
+            (m[2][1] - m[1][2]) / s,
+        ]
+    } else if r11 > r22 {
+        let s = 2.0 * (1.0 + r11 - r00 - r22).sqrt();
+        [
+            (m[0][1] + m[1][0]) / s,
+            s / 4.0,
+            (m[1][2] + m[2][1]) / s,
+            (m[0][2] - m[2][0]) / s,
+        ]
+    } else {
+        let s = 2.0 * (1.0 + r22 - r00 - r11).sqrt();
+        [
+            (m[0][2] + m[2][0]) / s,
+            (m[1][2] + m[2][1]) / s,
+            s / 4.0,
+            (m[1][0] - m[0][1]) / s,
+        ]
+    };
+    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+    if n > 0.0 && n.is_finite() {
+        q.map(|c| c / n)
+    } else {
+        [0.0, 0.0, 0.0, 1.0]
+    }
 }
 
 impl Source for SimSource {
     fn scenario(&self) -> &str {
-        &self.world.name
+        self.scenario.name()
     }
 
     fn robot(&self) -> &str {
@@ -351,130 +157,51 @@ impl Source for SimSource {
     }
 
     fn datum(&self) -> Datum {
-        self.world.datum
+        self.scenario.datum()
     }
 
     fn default_waypoints(&self) -> Vec<LatLonAlt> {
-        self.world
-            .waypoints
-            .iter()
-            .filter_map(|p| {
-                self.world
-                    .datum
-                    .to_geodetic(Enu {
-                        east_m: p[0],
-                        north_m: p[1],
-                        up_m: 0.0,
-                    })
-                    .ok()
-            })
-            .collect()
+        self.scenario.waypoints().to_vec()
     }
 
     fn now_ns(&self) -> u64 {
-        self.t_ns
+        self.sim.time_ns()
     }
 
     fn step(&mut self, command: Command, dt_ns: u64) -> Vec<Sensor> {
-        let dt_s = dt_ns as f64 * 1e-9;
-        let mut tr = self.world.traction(self.pose.x_m, self.pose.y_m);
-        tr.nu = (tr.nu * self.nu_gain).min(2.5);
-        let slip = 1.0 + self.gauss(0.02);
-        let cmd = if command.v_mps.is_finite() && command.omega_radps.is_finite() {
-            command
-        } else {
-            Command::STOP
-        };
-        let next = nav::model::step(
-            self.pose,
-            cmd,
-            Traction {
-                mu: tr.mu * slip,
-                nu: tr.nu,
-            },
-            dt_s,
-        );
-        if self.world.blocked(next.x_m, next.y_m, 0.3) {
-            if !self.in_contact {
-                self.collisions += 1;
-            }
-            self.in_contact = true;
-            self.speed_mps = 0.0;
-            self.pose.yaw_rad = next.yaw_rad;
-        } else {
-            self.in_contact = false;
-            self.speed_mps = ((next.x_m - self.pose.x_m).hypot(next.y_m - self.pose.y_m)) / dt_s;
-            self.pose = next;
-        }
-        self.pose.yaw_rad = nav::model::wrap_angle(self.pose.yaw_rad);
-        self.t_ns += dt_ns;
-        let t_ns = self.t_ns;
-        let mut out = vec![Sensor::Applied { t_ns, command: cmd }];
-        if t_ns >= self.next_imu {
-            self.next_imu = t_ns + IMU_PERIOD_NS;
-            let yaw =
-                nav::model::wrap_angle(self.pose.yaw_rad + self.dtheta_rad + self.gauss(0.01));
-            out.push(Sensor::Imu {
-                t_ns,
-                roll_rad: self.gauss(0.005),
-                pitch_rad: self.gauss(0.005),
-                yaw_rad: yaw,
-            });
-        }
-        if t_ns >= self.next_gnss {
-            self.next_gnss = t_ns + GNSS_PERIOD_NS;
-            let sigma = 0.02;
-            let enu = Enu {
-                east_m: self.pose.x_m + self.gauss(sigma),
-                north_m: self.pose.y_m + self.gauss(sigma),
-                up_m: self.gauss(sigma * 2.0),
-            };
-            if let Ok(fix) = self.world.datum.to_geodetic(enu) {
-                let v = sigma * sigma;
-                out.push(Sensor::Gnss {
-                    t_ns,
-                    fix,
-                    covariance_m2: [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, 4.0 * v],
-                });
+        self.sim.set_command(command);
+        match self.sim.step(dt_ns) {
+            Ok(events) => events.into_iter().filter_map(|e| self.convert(e)).collect(),
+            Err(e) => {
+                // The pipeline sees the missing samples as stale data and stops safely.
+                if !self.step_error_reported {
+                    self.step_error_reported = true;
+                    eprintln!(
+                        "simulator step failed at t = {} ns: {e}",
+                        self.sim.time_ns()
+                    );
+                }
+                Vec::new()
             }
         }
-        if self.camera_enabled && t_ns >= self.next_camera {
-            self.next_camera = t_ns + CAMERA_PERIOD_NS;
-            out.push(Sensor::Camera(Box::new(self.render())));
-        }
-        if t_ns >= self.next_truth {
-            self.next_truth = t_ns + TRUTH_PERIOD_NS;
-            out.push(Sensor::Truth(Truth {
-                t_ns,
-                pose: self.pose,
-                mu: tr.mu,
-                nu: tr.nu,
-                collisions: self.collisions,
-                dtheta_rad: self.dtheta_rad,
-                speed_mps: self.speed_mps,
-            }));
-        }
-        out
     }
 
     fn truth_map(&self, pose: Pose2, ego: &BevGrid) -> Option<BevMap> {
-        let mut m = BevMap::filled(*ego, 0.0, 0.0);
-        for iy in 0..ego.ny() {
-            for ix in 0..ego.nx() {
-                let c = ego.centre_m(ix, iy);
-                let p = pose.transform_point(c);
-                let t = self.world.traction(p[0], p[1]);
-                m.set(ix, iy, t.mu as f32, t.nu as f32);
-            }
-        }
-        Some(m)
+        Some(::sim::truth_map_at(
+            self.sim.world(),
+            self.sim.profile(),
+            pose,
+            ego,
+        ))
     }
 
     fn describe(&self) -> String {
         format!(
-            "stand-in simulator (server/src/sources/sim.rs) until the sim crate lands: \
-             scenario {}, robot {}",
-            self.world.name, self.robot
+            "sim crate: scenario {} ({}), robot {}, camera {}",
+            self.scenario.name(),
+            self.scenario.source(),
+            self.robot,
+            self.adapter.as_deref().unwrap_or("off")
         )
     }
 }
@@ -483,10 +210,10 @@ impl Source for SimSource {
 mod tests {
     use super::*;
 
-    fn check(scenario: &str, cmd: Command, secs: u64) -> (SimSource, Vec<Sensor>) {
-        let mut s = SimSource::new(scenario, "terrasentia", 7).ok();
-        assert!(s.is_some(), "{scenario} builds");
-        let mut s = s.take().unwrap_or_else(|| unreachable!());
+    /// Builds the source without the camera, drives it for `secs` and returns what came out.
+    fn check(scenario: &str, robot: &str, cmd: Command, secs: u64) -> (SimSource, Vec<Sensor>) {
+        let s = SimSource::new(scenario, robot, 7, false);
+        let mut s = s.unwrap_or_else(|e| panic!("{scenario}/{robot}: {e}"));
         let mut all = Vec::new();
         for _ in 0..secs * 100 {
             all.extend(s.step(cmd, 10_000_000));
@@ -495,55 +222,83 @@ mod tests {
     }
 
     #[test]
-    fn drives_and_senses() {
+    fn every_scenario_and_robot_drives_and_senses() {
         let cmd = Command {
             v_mps: 0.5,
             omega_radps: 0.0,
         };
-        let (s, out) = check("open-field", cmd, 2);
-        let x = s.pose.x_m;
-        assert!((0.8..1.2).contains(&x), "drove {x} m");
-        let cams = out
-            .iter()
-            .filter(|o| matches!(o, Sensor::Camera(_)))
-            .count();
-        let gnss = out
-            .iter()
-            .filter(|o| matches!(o, Sensor::Gnss { .. }))
-            .count();
-        assert_eq!((cams, gnss), (10, 20));
-        let frame = out.iter().find_map(|o| match o {
-            Sensor::Camera(f) => Some(f.clone()),
+        for scenario in ["belltower", "forest-loop", "open-field"] {
+            for robot in ["terrasentia", "go1"] {
+                let (s, out) = check(scenario, robot, cmd, 2);
+                assert_eq!(s.scenario(), scenario);
+                assert_eq!(s.now_ns(), 2_000_000_000);
+                let gnss = out
+                    .iter()
+                    .filter(|o| matches!(o, Sensor::Gnss { .. }))
+                    .count();
+                let imu = out
+                    .iter()
+                    .filter(|o| matches!(o, Sensor::Imu { .. }))
+                    .count();
+                assert!(gnss >= 15 && imu >= 150, "{scenario}/{robot}: {gnss} {imu}");
+                assert!(!s.default_waypoints().is_empty(), "{scenario}");
+            }
+        }
+        let (s, out) = check("open-field", "terrasentia", cmd, 2);
+        let last = out.iter().rev().find_map(|o| match o {
+            Sensor::Truth(t) => Some(t.clone()),
             _ => None,
         });
-        // The bottom centre pixel sees the ground a little ahead of the robot.
-        let d = frame.map(|f| f.depth_m[((f.height - 1) * f.width + f.width / 2) as usize]);
-        assert!(d.is_some_and(|d| d > 0.3 && d < 3.0), "depth {d:?}");
+        let last = last.unwrap_or_else(|| panic!("no truth"));
+        assert!(last.pose.x_m > 0.5, "drove {} m", last.pose.x_m);
+        assert!(last.speed_mps > 0.3, "speed {}", last.speed_mps);
+        let m = s.truth_map(last.pose, &BevGrid::PAPER);
+        assert!(m.is_some_and(|m| m.grid().nx() == 100));
     }
 
     #[test]
-    fn a_tree_stops_the_robot() {
-        let mut s =
-            SimSource::new("open-field", "terrasentia", 1).unwrap_or_else(|e| unreachable!("{e}"));
-        s.pose = Pose2::new(4.0, 3.5, 0.0);
-        for _ in 0..500 {
-            s.step(
-                Command {
-                    v_mps: 0.7,
-                    omega_radps: 0.0,
-                },
-                10_000_000,
-            );
+    fn the_camera_rotation_round_trips() {
+        // A 90° yaw, then a quarter turn about x: compare against the matrix it came from.
+        let m = [
+            [0.0, 0.0, 1.0, 0.1],
+            [-1.0, 0.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0, 0.5],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        let [x, y, z, w] = quaternion_from_rotation(&m);
+        let r = [
+            [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - z * w),
+                2.0 * (x * z + y * w),
+            ],
+            [
+                2.0 * (x * y + z * w),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - x * w),
+            ],
+            [
+                2.0 * (x * z - y * w),
+                2.0 * (y * z + x * w),
+                1.0 - 2.0 * (x * x + y * y),
+            ],
+        ];
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((r[i][j] - m[i][j]).abs() < 1e-12, "{i}{j}: {r:?}");
+            }
         }
-        assert!(s.pose.x_m < 6.0 - 0.25, "stopped at {}", s.pose.x_m);
-        assert_eq!(s.collisions, 1);
     }
 
     #[test]
-    fn unknown_scenario_is_an_error() {
-        let e = SimSource::new("moon", "terrasentia", 1)
+    fn unknown_names_are_errors() {
+        let e = SimSource::new("moon", "terrasentia", 1, false)
             .err()
             .map(|e| e.to_string());
         assert!(e.is_some_and(|m| m.contains("moon")));
+        let e = SimSource::new("open-field", "tractor", 1, false)
+            .err()
+            .map(|e| e.to_string());
+        assert!(e.is_some_and(|m| m.contains("tractor")));
     }
 }
