@@ -664,6 +664,21 @@ fn bad_input_gets_a_clear_error() {
 }
 
 #[test]
+fn the_labeller_refuses_impossible_times() {
+    let mut l = Labeller::new(RheConfig::default(), synth_datum().unwrap()).unwrap();
+    l.push(10, Measurement::Yaw(0.0)).unwrap();
+    let e = l.push(1 << 63, Measurement::Yaw(0.0)).unwrap_err();
+    assert!(matches!(e, EstimateError::TimeTooLarge { .. }), "{e}");
+    let e = l
+        .push(label::MAX_GAP_NS + 11, Measurement::Yaw(0.0))
+        .unwrap_err();
+    assert!(matches!(e, EstimateError::TimeGap { .. }), "{e}");
+    let e = l.push(5, Measurement::Yaw(0.0)).unwrap_err();
+    assert!(matches!(e, EstimateError::TimeBackwards { .. }), "{e}");
+    assert!(l.finish().unwrap().is_empty(), "no fix, no labels");
+}
+
+#[test]
 fn before_the_first_fix_the_estimate_waits() {
     let mut rhe = Rhe::new(RheConfig::default(), synth_datum().unwrap()).unwrap();
     rhe.push_yaw(0, 0.5).unwrap();
