@@ -40,9 +40,15 @@ def test_onnx_matches_pytorch(cfg, tmp_path):
             f, d = net.frame(*args)
             check(sess["frame"], dict(zip(("image", "occupancy", "intrinsics", "ego_from_camera"), args)), [f, d])
             feats.append(f)
+            d, c = net.frame.lift(args[0])
+            check(sess["image"], {"image": args[0]}, [d, c])
+            v = net.frame.splat(d, c, args[2], args[3])
+            check(sess["compress"], {"voxels": v, "occupancy": args[1]}, [f])
         feats = torch.stack(feats, dim=1)
         # The two parts compose to the whole network.
         assert float((net.fusion(feats, ex["ego_from_frame"]) - mu_nu).abs().max()) <= 1e-5
         check(sess["fusion"], {"frame_features": feats, "ego_from_frame": ex["ego_from_frame"]}, [mu_nu])
-    assert mu_nu.shape == (1, 2, cfg.ny, cfg.nx)
+    assert mu_nu.shape == (1, 2, cfg.map_ny, cfg.map_nx)
+    if cfg is LITE:
+        assert mu_nu.shape[-2:] == (100, 100)  # the same map as paper, from coarser voxels
     assert 0.0 <= float(mu_nu.min()) and float(mu_nu.max()) <= 1.0

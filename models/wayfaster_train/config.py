@@ -30,6 +30,9 @@ class NetConfig:
     z_min_m: float = -1.0
     z_max_m: float = 2.0
     z_cell_m: float = 0.2
+    # The output map's cell (same x/y extent); when coarser voxels are used (lite), the head's
+    # logits are upsampled bilinearly to this cell before the sigmoid.
+    map_cell_m: float = 0.1
     # Depth bins: bin i is centred at depth_min_m + i·depth_cell_m.
     depth_min_m: float = 0.3
     depth_cell_m: float = 0.2
@@ -59,6 +62,14 @@ class NetConfig:
     @property
     def ny(self) -> int:
         return round((self.y_max_m - self.y_min_m) / self.xy_cell_m)
+
+    @property
+    def map_nx(self) -> int:
+        return round((self.x_max_m - self.x_min_m) / self.map_cell_m)
+
+    @property
+    def map_ny(self) -> int:
+        return round((self.y_max_m - self.y_min_m) / self.map_cell_m)
 
     @property
     def nz(self) -> int:
@@ -115,6 +126,8 @@ LITE = NetConfig(
     name="lite",
     image_width_px=160,
     image_height_px=90,
+    xy_cell_m=0.2,
+    z_cell_m=0.6,
     trunk_stem_channels=32,
     trunk_blocks=(1, 1, 1),
     trunk_channels=(32, 64, 128),
@@ -139,6 +152,7 @@ TINY = NetConfig(
     y_min_m=-4.0,
     y_max_m=4.0,
     xy_cell_m=0.4,
+    map_cell_m=0.2,
     z_min_m=-1.0,
     z_max_m=2.0,
     z_cell_m=0.6,

@@ -2,7 +2,9 @@
 
 - ``<name>.frame.onnx``: one frame → its BEV features (cached per frame) and depth logits;
 - ``<name>.fusion.onnx``: T frames' features and poses → the μ/ν map;
-- ``<name>.onnx``: the whole network over a sequence (the reference; same maths).
+- ``<name>.onnx``: the whole network over a sequence (the reference; same maths);
+- ``<name>.image.onnx`` and ``<name>.compress.onnx``: the frame model without its splat (image →
+  depth logits and context; voxels ⊕ occupancy → features), for runtimes that splat themselves.
 
 Every file carries the config as JSON in its metadata (key ``wayfaster_config``) and the
 weights' origin (key ``wayfaster_weights``). See ``models/CONTRACT.md``.
@@ -59,6 +61,24 @@ class _Frame(torch.nn.Module):
         return self.net(image, occupancy, intrinsics, ego_from_camera)
 
 
+class _Image(torch.nn.Module):
+    def __init__(self, net: WayFaster):
+        super().__init__()
+        self.net = net.frame
+
+    def forward(self, image):
+        return self.net.lift(image)
+
+
+class _Compress(torch.nn.Module):
+    def __init__(self, net: WayFaster):
+        super().__init__()
+        self.net = net.frame
+
+    def forward(self, voxels, occupancy):
+        return self.net.compress_voxels(voxels, occupancy)
+
+
 def _export(module: torch.nn.Module, args: tuple, path: Path, inputs: list[str], outputs: list[str], meta: dict) -> None:
     import onnx
 
@@ -95,6 +115,8 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
         "full": out_dir / f"{name}.onnx",
         "frame": out_dir / f"{name}.frame.onnx",
         "fusion": out_dir / f"{name}.fusion.onnx",
+        "image": out_dir / f"{name}.image.onnx",
+        "compress": out_dir / f"{name}.compress.onnx",
     }
     with torch.no_grad():
         frame_args = (ex["images"][:, 0], ex["occupancy"][:, 0], ex["intrinsics"][:, 0], ex["ego_from_camera"][:, 0])
@@ -105,6 +127,24 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
             ["image", "occupancy", "intrinsics", "ego_from_camera"],
             ["frame_features", "depth_logits"],
             {**meta, "wayfaster_part": "frame"},
+        )
+        depth0, context0 = net.frame.lift(frame_args[0])
+        _export(
+            _Image(net),
+            (frame_args[0],),
+            paths["image"],
+            ["image"],
+            ["depth_logits", "context"],
+            {**meta, "wayfaster_part": "image"},
+        )
+        vox0 = net.frame.splat(depth0, context0, frame_args[2], frame_args[3])
+        _export(
+            _Compress(net),
+            (vox0, frame_args[1]),
+            paths["compress"],
+            ["voxels", "occupancy"],
+            ["frame_features"],
+            {**meta, "wayfaster_part": "compress"},
         )
         feats = torch.cat([net.frame(*(ex[k][:, i] for k in ("images", "occupancy", "intrinsics", "ego_from_camera")))[0].unsqueeze(1) for i in range(cfg.frames)], dim=1)
         _export(

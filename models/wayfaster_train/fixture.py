@@ -28,8 +28,23 @@ def write(out: Path = FIXTURE_DIR, seed: int = 3) -> dict:
     ex = example_inputs(TINY, seed=seed + 1)
     with torch.no_grad():
         mu_nu, depth = net(*(ex[k] for k in KEYS))
-        feats = torch.stack([net.frame(*(ex[k][:, i] for k in KEYS[:4]))[0] for i in range(TINY.frames)], dim=1)
-    tensors = {**{k: ex[k] for k in KEYS}, "frame_features": feats, "mu_nu": mu_nu, "depth_logits": depth}
+        feats, contexts, voxels = [], [], []
+        for i in range(TINY.frames):
+            image, occ, intr, e = (ex[k][:, i] for k in KEYS[:4])
+            d, c = net.frame.lift(image)
+            v = net.frame.splat(d, c, intr, e)
+            feats.append(net.frame.compress_voxels(v, occ))
+            contexts.append(c)
+            voxels.append(v)
+        feats, contexts, voxels = (torch.stack(x, dim=1) for x in (feats, contexts, voxels))
+    tensors = {
+        **{k: ex[k] for k in KEYS},
+        "frame_features": feats,
+        "context": contexts,
+        "voxels": voxels,
+        "mu_nu": mu_nu,
+        "depth_logits": depth,
+    }
     manifest = {"config": TINY.to_dict(), "seed": seed, "tensors": {}}
     for name, t in tensors.items():
         a = t.detach().numpy().astype("<f4")

@@ -147,6 +147,29 @@ class FrameEncoder(nn.Module):
         self.register_buffer("centres", voxel_centres(cfg), persistent=False)
         self.occupancy_dropout_p = cfg.occupancy_dropout_p
 
+    def lift(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """image (B,3,H,W) in [0,1] → depth logits (B,D,Hf,Wf), context (B,C,Hf,Wf)."""
+        return self.image(image)
+
+    def splat(
+        self, depth_logits: torch.Tensor, context: torch.Tensor, intrinsics: torch.Tensor, ego_from_camera: torch.Tensor
+    ) -> torch.Tensor:
+        """The outer product softmax(depth) ⊗ context, sampled trilinearly at every voxel centre
+        projected into the camera → (B, C·Z, Y, X), channel index c·Z + z."""
+        cfg = self.cfg
+        frustum = depth_logits.softmax(dim=1).unsqueeze(1) * context.unsqueeze(2)
+        grid = splat_grid(cfg, self.centres, intrinsics, ego_from_camera)
+        vox = F.grid_sample(frustum, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        return vox.reshape(depth_logits.shape[0], cfg.context_channels * cfg.nz, cfg.ny, cfg.nx)
+
+    def compress_voxels(self, voxels: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
+        """(B, C·Z, Y, X) context voxels ⊕ (B, Z, Y, X) occupancy → (B, C_bev, Y, X)."""
+        if self.training and self.occupancy_dropout_p > 0:
+            b = occupancy.shape[0]
+            keep = torch.rand(b, 1, 1, 1, device=occupancy.device) >= self.occupancy_dropout_p
+            occupancy = occupancy * keep.to(occupancy.dtype)
+        return self.compress(torch.cat([voxels, occupancy], dim=1))
+
     def forward(
         self,
         image: torch.Tensor,
@@ -156,19 +179,9 @@ class FrameEncoder(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """image (B,3,H,W) in [0,1]; occupancy (B,Z,Y,X) ∈ {0,1}; intrinsics (B,4);
         ego_from_camera (B,4,4) → features (B,C_bev,Y,X), depth logits (B,D,Hf,Wf)."""
-        cfg = self.cfg
-        depth_logits, context = self.image(image)
-        # Lift: the outer product of the depth distribution and the context, (B, C, D, Hf, Wf).
-        frustum = depth_logits.softmax(dim=1).unsqueeze(1) * context.unsqueeze(2)
-        grid = splat_grid(cfg, self.centres, intrinsics, ego_from_camera)
-        vox = F.grid_sample(frustum, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        b = image.shape[0]
-        vox = vox.reshape(b, cfg.context_channels * cfg.nz, cfg.ny, cfg.nx)
-        if self.training and self.occupancy_dropout_p > 0:
-            keep = (torch.rand(b, 1, 1, 1, device=occupancy.device) >= self.occupancy_dropout_p)
-            occupancy = occupancy * keep.to(occupancy.dtype)
-        x = torch.cat([vox, occupancy], dim=1)
-        return self.compress(x), depth_logits
+        depth_logits, context = self.lift(image)
+        vox = self.splat(depth_logits, context, intrinsics, ego_from_camera)
+        return self.compress_voxels(vox, occupancy), depth_logits
 
 
 def warp_grid(cfg: NetConfig, ego_from_frame: torch.Tensor) -> torch.Tensor:
@@ -257,7 +270,7 @@ class Fusion(nn.Module):
         self.head = nn.Sequential(conv_bn_relu(c1, cfg.head_channels), nn.Conv2d(cfg.head_channels, 2, 1))
 
     def forward(self, frame_features: torch.Tensor, ego_from_frame: torch.Tensor) -> torch.Tensor:
-        """frame_features (B,T,C,Y,X), oldest first; ego_from_frame (B,T,3) → μ/ν (B,2,Y,X)."""
+        """frame_features (B,T,C,Y,X), oldest first; ego_from_frame (B,T,3) → μ/ν (B,2,Ym,Xm)."""
         cfg = self.cfg
         b, t, c, ny, nx = frame_features.shape
         grid = warp_grid(cfg, ego_from_frame.reshape(b * t, 3))
@@ -266,7 +279,10 @@ class Fusion(nn.Module):
         )
         x = warped.reshape(b, t, c, ny, nx).permute(0, 2, 1, 3, 4)
         x = self.temporal(x)[:, :, -1]
-        return torch.sigmoid(self.head(self.bev(x)))
+        logits = self.head(self.bev(x))
+        if (cfg.map_ny, cfg.map_nx) != (ny, nx):
+            logits = F.interpolate(logits, size=(cfg.map_ny, cfg.map_nx), mode="bilinear", align_corners=False)
+        return torch.sigmoid(logits)
 
 
 class WayFaster(nn.Module):

@@ -14,6 +14,7 @@ use ort::value::{TensorRef, ValueType};
 use super::PerceiveError;
 use super::camera::{DepthImage, Intrinsics, Rigid3};
 use super::frames::{BodyPose, FrameHistory, ego_from_frames};
+use super::splat::{FrustumSpec, SplatScratch, splat};
 use super::voxels::{VoxelGrid, occupancy_voxels};
 use crate::map::{BevGrid, BevMap, GridSpec};
 
@@ -38,7 +39,9 @@ pub struct NetConfig {
     pub depth_min_m: f64,
     pub depth_cell_m: f64,
     pub depth_bins: usize,
+    pub context_channels: usize,
     pub bev_channels: usize,
+    pub map_cell_m: f64,
 }
 
 impl NetConfig {
@@ -54,6 +57,33 @@ impl NetConfig {
             y: axis(self.y_min_m, self.y_max_m, self.xy_cell_m)?,
             z: axis(self.z_min_m, self.z_max_m, self.z_cell_m)?,
         })
+    }
+
+    /// The output map's grid: the voxel grid's x/y extent at `map_cell_m`.
+    pub fn map_grid(&self) -> Result<BevGrid, PerceiveError> {
+        let axis = |min, max| {
+            GridSpec::new(min, max, self.map_cell_m).map_err(|e| PerceiveError::Contract {
+                reason: format!("config {} map grid: {e}", self.name),
+            })
+        };
+        Ok(BevGrid {
+            x: axis(self.x_min_m, self.x_max_m)?,
+            y: axis(self.y_min_m, self.y_max_m)?,
+        })
+    }
+
+    /// The frustum the image part produces.
+    pub fn frustum(&self) -> FrustumSpec {
+        let (wf, hf) = self.feature_size_px();
+        FrustumSpec {
+            image_width_px: self.image_width_px,
+            image_height_px: self.image_height_px,
+            feature_width_px: wf,
+            feature_height_px: hf,
+            depth_min_m: self.depth_min_m,
+            depth_cell_m: self.depth_cell_m,
+            depth_bins: self.depth_bins,
+        }
     }
 
     /// Feature-map size at stride 8 (what the ResNet trunk gives): `ceil(ceil(ceil(n/2)/2)/2)`.
@@ -98,12 +128,15 @@ impl OrtRuntime {
             .with_name("wayfaster")
             .build()
             .map_err(ort_err("environment"))?;
-        let info = ort::info();
-        let version = info
-            .split(|c: char| c == ',' || c.is_whitespace())
-            .find_map(|w| w.strip_prefix("git-branch=rel-"))
-            .unwrap_or(info)
-            .to_string();
+        // The wheel's library is named libonnxruntime.so.<version>; the build string may not say.
+        let file = dylib
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let version = file
+            .strip_prefix("libonnxruntime.so.")
+            .filter(|v| v.starts_with(|c: char| c.is_ascii_digit()))
+            .map_or_else(|| ort::info().to_string(), str::to_string);
         Ok(Self { env, version })
     }
 
@@ -141,14 +174,23 @@ fn spec(name: &'static str, shape: &[usize]) -> TensorSpec {
 /// Which model file a session holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Part {
+    /// image → depth logits and context.
+    Image,
+    /// context voxels ⊕ occupancy → frame features.
+    Compress,
+    /// image, occupancy, camera → frame features (image + splat + compress in one graph).
     Frame,
+    /// T frames' features and poses → μ/ν.
     Fusion,
+    /// The whole network over a sequence.
     Full,
 }
 
 impl Part {
     pub fn name(self) -> &'static str {
         match self {
+            Part::Image => "image",
+            Part::Compress => "compress",
             Part::Frame => "frame",
             Part::Fusion => "fusion",
             Part::Full => "full",
@@ -165,7 +207,23 @@ impl Part {
         let (w, h) = (c.image_width_px, c.image_height_px);
         let (wf, hf) = c.feature_size_px();
         let (t, cb, d) = (c.frames, c.bev_channels, c.depth_bins);
+        let m = c.map_grid()?;
+        let (mx, my) = (m.nx(), m.ny());
         Ok(match self {
+            Part::Image => (
+                vec![spec("image", &[1, 3, h, w])],
+                vec![
+                    spec("depth_logits", &[1, d, hf, wf]),
+                    spec("context", &[1, c.context_channels, hf, wf]),
+                ],
+            ),
+            Part::Compress => (
+                vec![
+                    spec("voxels", &[1, c.context_channels * nz, ny, nx]),
+                    spec("occupancy", &[1, nz, ny, nx]),
+                ],
+                vec![spec("frame_features", &[1, cb, ny, nx])],
+            ),
             Part::Frame => (
                 vec![
                     spec("image", &[1, 3, h, w]),
@@ -183,7 +241,7 @@ impl Part {
                     spec("frame_features", &[1, t, cb, ny, nx]),
                     spec("ego_from_frame", &[1, t, 3]),
                 ],
-                vec![spec("mu_nu", &[1, 2, ny, nx])],
+                vec![spec("mu_nu", &[1, 2, my, mx])],
             ),
             Part::Full => (
                 vec![
@@ -194,7 +252,7 @@ impl Part {
                     spec("ego_from_frame", &[1, t, 3]),
                 ],
                 vec![
-                    spec("mu_nu", &[1, 2, ny, nx]),
+                    spec("mu_nu", &[1, 2, my, mx]),
                     spec("depth_logits", &[1, t, d, hf, wf]),
                 ],
             ),
@@ -491,60 +549,88 @@ fn resize_rgb_planar(rgb: &[u8], w: usize, h: usize, dw: usize, dh: usize, out: 
     }
 }
 
-/// The learned mode: per-frame and fusion models, the frame cache, and scratch buffers.
+/// The model files of the learned mode, as bytes (the server reads them from disk).
+#[derive(Debug, Clone, Copy)]
+pub struct LearnedModels<'a> {
+    /// `<config>.image.onnx`
+    pub image: &'a [u8],
+    /// `<config>.compress.onnx`
+    pub compress: &'a [u8],
+    /// `<config>.fusion.onnx`
+    pub fusion: &'a [u8],
+}
+
+/// The learned mode: the image and compression models with the splat in Rust between them
+/// (once per frame, cached), the fusion model per update, and scratch buffers.
 #[derive(Debug)]
 pub struct Learned {
-    frame: OnnxModel,
+    image: OnnxModel,
+    compress: OnnxModel,
     fusion: OnnxModel,
     grid: VoxelGrid,
+    map_grid: BevGrid,
     history: FrameHistory<CachedFrame>,
     inputs: FrameInputs,
+    depth_logits: Vec<f32>,
+    context: Vec<f32>,
+    voxels: Vec<f32>,
+    splat_scratch: SplatScratch,
     stacked: Vec<f32>,
 }
 
 impl Learned {
-    /// Loads both parts (the bytes of `<config>.frame.onnx` and `<config>.fusion.onnx`) and
-    /// refuses them unless they follow the contract and share one config.
+    /// Loads the three parts and refuses them unless they follow the contract and share one
+    /// config.
     pub fn new(
         rt: &OrtRuntime,
-        frame_onnx: &[u8],
-        fusion_onnx: &[u8],
+        models: LearnedModels<'_>,
         threads: usize,
     ) -> Result<Self, PerceiveError> {
-        let frame = OnnxModel::load(rt, frame_onnx, Part::Frame, threads)?;
-        let fusion = OnnxModel::load(rt, fusion_onnx, Part::Fusion, threads)?;
-        if frame.config() != fusion.config() {
-            return Err(PerceiveError::Contract {
-                reason: format!(
-                    "the frame model is config {:?} and the fusion model {:?}; export them together",
-                    frame.config().name,
-                    fusion.config().name
-                ),
-            });
+        let image = OnnxModel::load(rt, models.image, Part::Image, threads)?;
+        let compress = OnnxModel::load(rt, models.compress, Part::Compress, threads)?;
+        let fusion = OnnxModel::load(rt, models.fusion, Part::Fusion, threads)?;
+        for other in [&compress, &fusion] {
+            if image.config() != other.config() {
+                return Err(PerceiveError::Contract {
+                    reason: format!(
+                        "the image model is config {:?} and the {} model {:?}; export them together",
+                        image.config().name,
+                        other.part().name(),
+                        other.config().name
+                    ),
+                });
+            }
         }
-        let grid = frame.config().voxel_grid()?;
-        let t = frame.config().frames;
+        let grid = image.config().voxel_grid()?;
+        let map_grid = image.config().map_grid()?;
+        let t = image.config().frames;
         Ok(Self {
-            frame,
+            image,
+            compress,
             fusion,
             grid,
+            map_grid,
             history: FrameHistory::new(t),
             inputs: FrameInputs::default(),
+            depth_logits: Vec::new(),
+            context: Vec::new(),
+            voxels: Vec::new(),
+            splat_scratch: SplatScratch::default(),
             stacked: Vec::new(),
         })
     }
 
     pub fn config(&self) -> &NetConfig {
-        self.frame.config()
+        self.image.config()
     }
 
     pub fn weights(&self) -> &str {
-        self.frame.weights()
+        self.image.weights()
     }
 
     /// The map's grid.
     pub fn bev_grid(&self) -> BevGrid {
-        self.grid.bev()
+        self.map_grid
     }
 
     /// Forgets every cached frame (after a teleport or a reset).
@@ -561,23 +647,31 @@ impl Learned {
     /// non-finite pose is refused and nothing changes.
     pub fn push(&mut self, frame: &RgbdFrame, pose: &BodyPose) -> Result<(), PerceiveError> {
         self.history.admit(frame.stamp_ns, pose)?;
-        let cfg = self.frame.config().clone();
+        let cfg = self.image.config().clone();
         FrameInputs::build(&cfg, &self.grid, frame, pose, &mut self.inputs)?;
-        let inp = &self.inputs;
+        let (depth, context) = (&mut self.depth_logits, &mut self.context);
+        self.image.run_into(&[&self.inputs.image], |i, data| {
+            let dst = if i == 0 { &mut *depth } else { &mut *context };
+            dst.clear();
+            dst.extend_from_slice(data);
+        })?;
+        let [fx, fy, cx, cy] = self.inputs.intrinsics.map(f64::from);
+        let e = pose.ego_from_camera(&frame.base_from_camera);
+        splat(
+            &cfg.frustum(),
+            &self.grid,
+            &self.depth_logits,
+            &self.context,
+            &Intrinsics { fx, fy, cx, cy },
+            &e,
+            &mut self.splat_scratch,
+            &mut self.voxels,
+        );
         let mut features = Vec::new();
-        self.frame.run_into(
-            &[
-                &inp.image,
-                &inp.occupancy,
-                &inp.intrinsics,
-                &inp.ego_from_camera,
-            ],
-            |i, data| {
-                if i == 0 {
-                    features = data.to_vec();
-                }
-            },
-        )?;
+        self.compress
+            .run_into(&[&self.voxels, &self.inputs.occupancy], |_, data| {
+                features = data.to_vec();
+            })?;
         self.history
             .push(frame.stamp_ns, *pose, CachedFrame { features })
     }
@@ -606,7 +700,7 @@ impl Learned {
             self.stacked.extend_from_slice(&frames[i].features);
             ego_from_frame.extend([rel[i].x_m as f32, rel[i].y_m as f32, rel[i].yaw_rad as f32]);
         }
-        let cells = self.grid.nx() * self.grid.ny();
+        let cells = self.map_grid.cells();
         let (mut mu, mut nu) = (Vec::new(), Vec::new());
         self.fusion
             .run_into(&[&self.stacked, &ego_from_frame], |_, data| {
@@ -618,7 +712,7 @@ impl Learned {
                 reason: format!("the network returned a non-finite value ({bad})"),
             });
         }
-        BevMap::from_channels(self.grid.bev(), mu, nu).map_err(PerceiveError::Map)
+        BevMap::from_channels(self.map_grid, mu, nu).map_err(PerceiveError::Map)
     }
 
     /// One map update: [`Self::push`] then [`Self::map`].
@@ -636,6 +730,13 @@ mod tests {
     use std::sync::OnceLock;
 
     const FRAME: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.frame.onnx");
+    const IMAGE: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.image.onnx");
+    const COMPRESS: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.compress.onnx");
+    const MODELS: LearnedModels<'static> = LearnedModels {
+        image: IMAGE,
+        compress: COMPRESS,
+        fusion: FUSION,
+    };
     const FUSION: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.fusion.onnx");
     const FULL: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.onnx");
     const TOL: f32 = 1e-4;
@@ -704,6 +805,61 @@ mod tests {
             feats.extend(frame.run(&per).unwrap().swap_remove(0));
         }
         check("frame_features", &feats, &fixture("frame_features"));
+
+        // The image part, the Rust splat and the compression part, frame by frame.
+        let mut image = OnnxModel::load(rt, IMAGE, Part::Image, 1).unwrap();
+        let mut compress = OnnxModel::load(rt, COMPRESS, Part::Compress, 1).unwrap();
+        let cfg = image.config().clone();
+        let grid = cfg.voxel_grid().unwrap();
+        let (want_ctx, want_vox) = (fixture("context"), fixture("voxels"));
+        let mut scratch = SplatScratch::default();
+        let (mut ctx_all, mut vox_all, mut feats2) = (vec![], vec![], vec![]);
+        for i in 0..t {
+            let slice = |x: &Vec<f32>| {
+                let n = x.len() / t;
+                x[i * n..(i + 1) * n].to_vec()
+            };
+            let (img, occ, k, e) = (
+                slice(&inputs[0]),
+                slice(&inputs[1]),
+                slice(&inputs[2]),
+                slice(&inputs[3]),
+            );
+            let out = image.run(&[&img]).unwrap();
+            let k = Intrinsics {
+                fx: k[0].into(),
+                fy: k[1].into(),
+                cx: k[2].into(),
+                cy: k[3].into(),
+            };
+            let mut m = [[0.0; 4]; 4];
+            for (j, v) in e.iter().enumerate() {
+                m[j / 4][j % 4] = f64::from(*v);
+            }
+            let e = Rigid3::from_matrix4(&m).unwrap();
+            let mut vox = vec![];
+            splat(
+                &cfg.frustum(),
+                &grid,
+                &out[0],
+                &out[1],
+                &k,
+                &e,
+                &mut scratch,
+                &mut vox,
+            );
+            feats2.extend(compress.run(&[&vox, &occ]).unwrap().swap_remove(0));
+            ctx_all.extend_from_slice(&out[1]);
+            vox_all.extend(vox);
+        }
+        check("context", &ctx_all, &want_ctx);
+        assert!(want_vox.iter().filter(|v| v.abs() > 1e-3).count() > want_vox.len() / 20);
+        check("rust splat voxels", &vox_all, &want_vox);
+        check(
+            "frame_features via the rust splat",
+            &feats2,
+            &fixture("frame_features"),
+        );
         let out = fusion.run(&[&feats, &inputs[4]]).unwrap();
         check("fusion mu_nu", &out[0], &fixture("mu_nu"));
     }
@@ -713,7 +869,12 @@ mod tests {
         let rt = runtime();
         let e = OnnxModel::load(rt, FRAME, Part::Fusion, 1).unwrap_err();
         assert!(e.to_string().contains("expected the fusion model"), "{e}");
-        let e = Learned::new(rt, FUSION, FRAME, 1).unwrap_err();
+        let swapped = LearnedModels {
+            image: COMPRESS,
+            compress: IMAGE,
+            fusion: FUSION,
+        };
+        let e = Learned::new(rt, swapped, 1).unwrap_err();
         assert!(matches!(e, PerceiveError::Contract { .. }), "{e}");
         let e = OnnxModel::load(rt, b"not a model", Part::Frame, 1).unwrap_err();
         assert!(matches!(e, PerceiveError::Onnx { .. }), "{e}");
@@ -742,7 +903,7 @@ mod tests {
 
     #[test]
     fn learned_updates_cache_frames_and_refuse_bad_ones() {
-        let mut l = Learned::new(runtime(), FRAME, FUSION, 1).unwrap();
+        let mut l = Learned::new(runtime(), MODELS, 1).unwrap();
         assert_eq!(l.map().unwrap_err(), PerceiveError::NoFrames);
         let t = l.config().frames;
         for k in 0..t + 2 {

@@ -12,6 +12,7 @@ pub mod frames;
 pub mod geometric;
 #[cfg(feature = "onnx")]
 pub mod learned;
+pub mod splat;
 pub mod voxels;
 
 pub use camera::{DepthImage, Intrinsics, Rigid3};

@@ -4,6 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod perceive;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -15,11 +16,14 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// One learned map update (ONNX Runtime) against PyTorch eager inference.
+    Perceive(perceive::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Perceive(a) => perceive::main(a),
     }
 }
 
