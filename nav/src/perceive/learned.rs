@@ -287,7 +287,11 @@ impl OnnxModel {
             .with_intra_threads(threads.max(1))
             .map_err(ort_err("intra threads"))?
             .with_inter_threads(1)
-            .map_err(ort_err("inter threads"))?;
+            .map_err(ort_err("inter threads"))?
+            // Spinning workers starve each other on a busy 2-core machine (measured: 2 threads
+            // were 3.8× slower than 1 at load 10 with spinning on).
+            .with_intra_op_spinning(false)
+            .map_err(ort_err("intra-op spinning"))?;
         let session = builder
             .commit_from_memory(bytes)
             .map_err(ort_err("loading the model"))?;
