@@ -6,6 +6,7 @@
 mod clearance;
 mod rhe;
 mod stream;
+mod perceive;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -21,6 +22,8 @@ enum Which {
     Rhe(rhe::Args),
     /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
     Stream(stream::Args),
+    /// One learned map update (ONNX Runtime) against PyTorch eager inference.
+    Perceive(perceive::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
@@ -28,6 +31,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         Which::Clearance(a) => clearance::main(a),
         Which::Rhe(a) => rhe::main(a),
         Which::Stream(a) => stream::main(a),
+        Which::Perceive(a) => perceive::main(a),
     }
 }
 
