@@ -14,7 +14,7 @@ describe("tiles", () => {
 });
 
 /** A minimal PMTiles v3 archive with uncompressed directories: one PNG-typed tile per entry. */
-function pmtilesArchive(tiles: { z: number; x: number; y: number; data: Uint8Array }[]): Uint8Array {
+function pmtilesArchive(tiles: { z: number; x: number; y: number; data: Uint8Array }[]): Uint8Array<ArrayBuffer> {
   const varint = (out: number[], v: number) => {
     while (v >= 0x80) {
       out.push((v & 0x7f) | 0x80);
