@@ -47,6 +47,8 @@ export interface ServerInfoView {
   sessionId: string;
   startNs: number | null;
   endNs: number | null;
+  /** serverInfo.metadata as sent. */
+  metadata: Record<string, string>;
 }
 
 export type ConnState = "connecting" | "open" | "closed" | "unauthorized";
@@ -321,6 +323,7 @@ export class Client {
           sessionId: md.session_id ?? m.sessionId ?? "",
           startNs: timeNs(m.dataStartTime),
           endNs: timeNs(m.dataEndTime),
+          metadata: md,
         };
         if (this.info.mode !== "replay") this.playback = null;
         if (this.has("clientPublish")) {

@@ -46,6 +46,7 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
   let list: RecordingInfo[] = [];
   let opened: RecordingInfo | null = null;
   let firstSeenNs: number | null = null;
+  let endedNs: number | null = null;
   let seeking = false;
 
   const api = async (path: string, init: RequestInit = {}) => {
@@ -90,6 +91,7 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
       await api("/api/replay", { method: "POST", body: JSON.stringify({ name: r.name }) });
       opened = r;
       firstSeenNs = null;
+      endedNs = null;
       // The server may switch this connection in place or drop it; reconnect if it does neither.
       const before = store.client.info?.sessionId;
       setTimeout(() => {
@@ -119,7 +121,7 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
     const pb = store.client.playback;
     const info = store.client.info;
     const start = info?.startNs ?? pb?.startNs ?? firstSeenNs;
-    let end = info?.endNs ?? pb?.endNs ?? null;
+    let end = info?.endNs ?? pb?.endNs ?? endedNs;
     if (start !== null && end === null && opened) end = start + opened.duration_s * 1e9;
     return start !== null && end !== null && end > start ? [start, end] : null;
   };
@@ -143,6 +145,19 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
     store.client.playbackControl(store.client.playback?.status === "playing", currentSpeed(), t);
   });
 
+  // A page opened on a replay server did not pick the file itself: find it in the list by the
+  // name serverInfo gives, to learn the duration when the server does not send its time range.
+  let lookedUp = "";
+  const findOpened = () => {
+    const md = store.client.info?.metadata ?? {};
+    const want = (md.recording ?? md.file ?? md.name ?? "").split("/").pop() ?? "";
+    if (!want || lookedUp === want) return;
+    lookedUp = want;
+    const hit = list.find((r) => r.name === want);
+    if (hit) opened = hit;
+    else load().then(() => (opened = list.find((r) => r.name === want) ?? opened));
+  };
+
   let loadedOnce = false;
   function render(): void {
     if (!loadedOnce && store.client.state === "open") {
@@ -153,7 +168,10 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
     timeline.hidden = !replay;
     live.disabled = !replay;
     const pb = store.client.playback;
-    if (replay && pb && firstSeenNs === null) firstSeenNs = pb.currentTimeNs;
+    // Without the server's time range, the earliest time seen is the start and `ended` marks the end.
+    if (replay && pb && (firstSeenNs === null || pb.currentTimeNs < firstSeenNs)) firstSeenNs = pb.currentTimeNs;
+    if (replay && pb?.status === "ended") endedNs = pb.currentTimeNs;
+    if (replay && !opened && !(store.client.info?.startNs && store.client.info?.endNs)) findOpened();
     if (!replay) {
       setBadge(badge, `${list.length} recorded`, "");
       return;
