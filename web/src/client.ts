@@ -74,6 +74,12 @@ export const TOPICS = [
   "/mppi/critics",
 ];
 
+/** A nanosecond time sent as a decimal string (or number) in serverInfo metadata. */
+function nsOf(v: unknown): number | null {
+  const n = typeof v === "string" && v.trim() !== "" ? Number(v) : typeof v === "number" ? v : NaN;
+  return Number.isFinite(n) ? n : null;
+}
+
 const HEARTBEAT_MS = 200;
 const PING_MS = 1000;
 const CALL_TIMEOUT_MS = 5000;
@@ -321,8 +327,9 @@ export class Client {
           scenario: md.scenario ?? "",
           robot: md.robot ?? "",
           sessionId: md.session_id ?? m.sessionId ?? "",
-          startNs: timeNs(m.dataStartTime),
-          endNs: timeNs(m.dataEndTime),
+          // Foxglove's dataStartTime/dataEndTime, else our metadata's start_ns/end_ns strings.
+          startNs: timeNs(m.dataStartTime) ?? nsOf(md.start_ns),
+          endNs: timeNs(m.dataEndTime) ?? nsOf(md.end_ns),
           metadata: md,
         };
         if (this.info.mode !== "replay") this.playback = null;

@@ -145,6 +145,14 @@ describe("client", () => {
     await expect(refused2).rejects.toThrow(/max_speed_mps/);
   });
 
+  it("reads a replay's time range from dataStartTime/dataEndTime or from metadata", () => {
+    const { c, ws } = connected();
+    ws.text({ op: "serverInfo", name: "wayfaster", capabilities: ["playbackControl"], metadata: { mode: "replay", recording: "a.mcap", start_ns: "1000000000", end_ns: "21000000000" } });
+    expect([c.info?.mode, c.info?.startNs, c.info?.endNs, c.info?.metadata.recording]).toEqual(["replay", 1e9, 21e9, "a.mcap"]);
+    ws.text({ op: "serverInfo", name: "wayfaster", capabilities: ["playbackControl"], metadata: { mode: "replay" }, dataStartTime: { sec: 2, nsec: 0 }, dataEndTime: { sec: 3, nsec: 5 } });
+    expect([c.info?.startNs, c.info?.endNs]).toEqual([2e9, 3e9 + 5]);
+  });
+
   it("measures the round trip from pong", () => {
     const { c, ws } = connected();
     vi.advanceTimersByTime(1000);
