@@ -172,6 +172,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time; the cosine schedule is fitted to it")
     ap.add_argument("--val-batches", type=int, default=None, help="limit validation to this many batches")
+    ap.add_argument("--val-every", type=int, default=None, help="also validate and checkpoint every this many steps")
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pretrained", default=None, help="ResNet-34 ImageNet state dict (else looked for locally)")
@@ -265,6 +266,18 @@ def run(a: argparse.Namespace) -> dict:
             path,
         )  # fmt: skip
 
+    def check_point(epoch: int, when: str) -> None:
+        nonlocal best
+        v = validate(net, val_loader, grid, device, a.val_batches)
+        history["val_step"].append(step)
+        history["val_mae"].append(v["mae"])
+        recent = history["loss"][-max(1, a.val_every or len(loader)):]
+        log(f"{when}: loss {np.mean(recent):.4f}, held-out MAE μ {v['mae_mu']:.4f} ν {v['mae_nu']:.4f} ({v['points']} points)")
+        if math.isfinite(v["mae"]) and v["mae"] < best:
+            best = v["mae"]
+            save(runs / "best.pt", epoch)
+        save(runs / "last.pt", epoch)
+
     from tqdm import tqdm
 
     t0 = time.monotonic()
@@ -304,15 +317,10 @@ def run(a: argparse.Namespace) -> dict:
             if (a.max_steps and step >= a.max_steps) or (a.max_minutes and elapsed >= a.max_minutes * 60.0):
                 stop = True
                 break
+            if a.val_every and step % a.val_every == 0:
+                check_point(epoch, f"step {step}")
         bar.close()
-        v = validate(net, val_loader, grid, device, a.val_batches)
-        history["val_step"].append(step)
-        history["val_mae"].append(v["mae"])
-        log(f"epoch {epoch + 1}: step {step}, loss {np.mean(history['loss'][-len(loader):]):.4f}, held-out MAE μ {v['mae_mu']:.4f} ν {v['mae_nu']:.4f} ({v['points']} points)")
-        if math.isfinite(v["mae"]) and v["mae"] < best:
-            best = v["mae"]
-            save(runs / "best.pt", epoch)
-        save(runs / "last.pt", epoch)
+        check_point(epoch, f"epoch {epoch + 1} (step {step})")
         if stop:
             break
     minutes = (time.monotonic() - t0) / 60.0
