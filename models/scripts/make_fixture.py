@@ -192,7 +192,7 @@ def _foxglove_classes():
 
 
 def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, labelled: bool = True, truncate: bool = False,
-                        grid=(-2.0, 6.0, -4.0, 4.0, 0.4), corrupt_frame: int | None = None) -> None:  # fmt: skip
+                        grid=(-2.0, 6.0, -4.0, 4.0, 0.4), corrupt_frame: int | None = None, camera_phase: int = 0) -> None:  # fmt: skip
     """One drive as an MCAP file in our layout (10 Hz states and labels, 2 Hz camera)."""
     import json
 
@@ -240,8 +240,8 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
             lab = {"t_ns": t_ns, "pose": pose, "mu": float(np.clip(mu + rng.normal(0, 0.03), 0, 1)),
                    "nu": float(np.clip(nu + rng.normal(0, 0.03), 0, 1)), "dtheta_rad": 0.0}  # fmt: skip
             put("labels", json.dumps(lab).encode())
-        if i % 5 == 0:
-            if i == 0:
+        if (i - camera_phase) % 5 == 0:
+            if i == camera_phase:
                 put("calib", cls["CameraCalibration"](frame_id="camera", width=w, height=h, distortion_model="plumb_bob", D=[0.0] * 5, K=k.ravel().tolist()))
                 r = b_from_c[:3, :3]
                 qw = math.sqrt(max(1e-12, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2

@@ -74,6 +74,16 @@ def test_mcap_loads_and_names_bad_input(mcaps):
     assert 0 < len(trunc.frames) < 21
 
 
+def test_mcap_frames_off_the_half_second_grid_are_kept(tmp_path):
+    from _fixture import make_fixture_module
+
+    make_fixture_module.make_mcap_recording(tmp_path / "phase.mcap", 7, 5.0, 64, 36, camera_phase=3)
+    rep = load_recordings(tmp_path)
+    (rec,) = rep.recordings
+    ts = np.array([f.t_s for f in rec.frames])
+    assert len(ts) == 10 and np.allclose(np.diff(ts), 0.5) and np.isclose(ts[0] % 1.0, 0.3)
+
+
 def test_mcap_truth_labels_are_an_option(mcaps):
     rep = load_recordings(mcaps, label_source="truth")
     # The sim truth labels every recording, the unlabelled one included; exact μ ∈ {0.3, 0.9}.

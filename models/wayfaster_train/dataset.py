@@ -526,7 +526,6 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_sou
     labels: dict[str, list[tuple]] = {}
     truth_grids: list[tuple[float, str, np.ndarray, np.ndarray]] = []
     truth_poses: list[tuple[float, float, float, float]] = []
-    next_keep = {"color": -1.0, "depth": -1.0}
     bad_frames = 0
 
     def decode(schema, channel, message):
@@ -554,9 +553,10 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_sou
                     if topic in (TOPIC_COLOR, TOPIC_DEPTH):
                         key = "color" if topic == TOPIC_COLOR else "depth"
                         store = colors if key == "color" else depths
-                        # Keep only messages near the 2 Hz grid (paired by log time later).
+                        # Keep the first message of each keep_dt_s slot (2 Hz); colour and depth
+                        # of one frame share a log time, so they land in the same slot.
                         slot = round(ts / keep_dt_s)
-                        if slot in store or abs(ts - slot * keep_dt_s) > keep_dt_s / 4:
+                        if slot in store:
                             continue
                         m = decode(schema, channel, message)
                         store[slot] = (ts, _raw_image(m))
@@ -627,6 +627,8 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_sou
     for slot in sorted(set(colors) & set(depths)):
         tc, rgb = colors[slot]
         td, dep = depths[slot]
+        if abs(tc - td) > 1e-3:
+            continue  # a message of this slot was lost: its colour and depth are not one frame
         t_ns = int(tc * 1e9)
         _, k, cw, ch = latest(calib, t_ns)
         if cw and (cw != rgb.shape[1] or ch != rgb.shape[0]):
