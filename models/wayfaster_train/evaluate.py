@@ -56,6 +56,52 @@ def ablate(feeds: dict[str, np.ndarray], variant: str) -> dict[str, np.ndarray]:
     return out
 
 
+class Runner:
+    """Runs one exported model on a sample. With the ``.frame.onnx`` and ``.fusion.onnx`` parts
+    next to it, each frame's features are computed once and reused by every sample (and every
+    ablation row) that holds the frame, as nav::perceive::learned does; else the full model."""
+
+    def __init__(self, path: Path, so, cache_frames: int = 256):
+        import onnxruntime as ort
+
+        stem = path.name[: -len(".onnx")] if path.name.endswith(".onnx") else path.stem
+        parts = [path.with_name(f"{stem}.frame.onnx"), path.with_name(f"{stem}.fusion.onnx")]
+        opts = dict(sess_options=so, providers=["CPUExecutionProvider"])
+        if all(p.is_file() for p in parts):
+            self.full = None
+            self.frame = ort.InferenceSession(str(parts[0]), **opts)
+            self.fusion = ort.InferenceSession(str(parts[1]), **opts)
+        else:
+            self.full = ort.InferenceSession(str(path), **opts)
+        self.cache: dict = {}
+        self.cache_frames = cache_frames
+
+    def _features(self, feeds: dict, j: int, key, occupancy: bool) -> np.ndarray:
+        ck = (key, occupancy)
+        f = self.cache.get(ck)
+        if f is None:
+            occ = feeds["occupancy"][:, j] if occupancy else np.zeros_like(feeds["occupancy"][:, j])
+            inp = {"image": feeds["images"][:, j], "occupancy": occ, "intrinsics": feeds["intrinsics"][:, j], "ego_from_camera": feeds["ego_from_camera"][:, j]}
+            f = self.frame.run(["frame_features"], inp)[0]
+            if len(self.cache) >= self.cache_frames:
+                self.cache.pop(next(iter(self.cache)))
+            self.cache[ck] = f
+        return f
+
+    def run(self, feeds: dict, keys: list, variant: str) -> np.ndarray:
+        """μ/ν (1, 2, Y, X) for one ablation variant of a sample whose frames have ``keys``."""
+        if self.full is not None:
+            return self.full.run(["mu_nu"], ablate(feeds, variant))[0]
+        t = len(keys)
+        if variant == "voxel + temporal":
+            order, motion = list(range(t)), feeds["ego_from_frame"]
+        else:
+            order, motion = [t - 1] * t, np.zeros_like(feeds["ego_from_frame"])
+        occ = variant != "vision-only"
+        feats = np.stack([self._features(feeds, j, keys[j], occ) for j in order], axis=1)
+        return self.fusion.run(["mu_nu"], {"frame_features": feats, "ego_from_frame": motion})[0]
+
+
 class Meter:
     def __init__(self):
         self.path_err = np.zeros(2)
@@ -126,17 +172,18 @@ def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_
     print(f"[eval] {describe(recs)} → {len(idx)} samples", file=sys.stderr)
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
-    sessions = {}
+    runners: dict[str, Runner] = {}
     for v, p in models.items():
-        sessions.setdefault(str(p), ort.InferenceSession(str(p), so, providers=["CPUExecutionProvider"]))
+        runners.setdefault(str(p), Runner(Path(p), so))
     grid = Grid2.of(spec)
     meters = {v: Meter() for v in models}
     for i in tqdm(idx, desc="eval", disable=quiet, file=sys.stderr):
         s = ds[int(i)]
+        ri, frames = ds.index.items[int(i)]
+        keys = [(ri, fi) for fi in frames]
         feeds = {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
         for v, p in models.items():
-            mu_nu = sessions[str(p)].run(["mu_nu"], ablate(feeds, v))[0]
-            meters[v].add(mu_nu, s, grid)
+            meters[v].add(runners[str(p)].run(feeds, keys, v), s, grid)
     return {v: m.result() for v, m in meters.items()}, len(idx)
 
 
