@@ -70,6 +70,17 @@ class SampleSpec:
     def path_points(self) -> int:
         return 2 * self.path_half_steps
 
+    # The output map's grid: the network's map_cell_m where it has one (the map may be finer
+    # than the voxels), else the voxel grid's cell.
+    @property
+    def map_cell(self) -> float:
+        return float(getattr(self.net, "map_cell_m", self.net.xy_cell_m))
+
+    @property
+    def map_shape(self) -> tuple[int, int]:
+        c = self.map_cell
+        return round((self.y_max_m - self.y_min_m) / c), round((self.x_max_m - self.x_min_m) / c)
+
     @classmethod
     def from_net_config(cls, cfg: NetConfig, **overrides) -> "SampleSpec":
         """The spec for a network config."""
@@ -725,15 +736,16 @@ def _ego_xy(pose_k, xy: np.ndarray) -> np.ndarray:
 
 
 def bev_centres(spec: SampleSpec) -> np.ndarray:
-    """(Y·X, 2) cell centres of the BEV grid, x fastest."""
-    xs = spec.x_min_m + (np.arange(spec.nx) + 0.5) * spec.xy_cell_m
-    ys = spec.y_min_m + (np.arange(spec.ny) + 0.5) * spec.xy_cell_m
+    """(Y·X, 2) cell centres of the output map's grid, x fastest."""
+    ny, nx = spec.map_shape
+    xs = spec.x_min_m + (np.arange(nx) + 0.5) * spec.map_cell
+    ys = spec.y_min_m + (np.arange(ny) + 0.5) * spec.map_cell
     gy, gx = np.meshgrid(ys, xs, indexing="ij")
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
 def visible_mask(k: np.ndarray, ego_from_camera: np.ndarray, w: int, h: int, spec: SampleSpec, max_range_m: float = 8.0) -> np.ndarray:
-    """(Y, X) cells whose ground point (z = 0 in the ego frame) the newest camera sees."""
+    """(Y, X) map cells whose ground point (z = 0 in the ego frame) the newest camera sees."""
     c = bev_centres(spec)
     p = np.concatenate([c, np.zeros((len(c), 1))], axis=1)
     cam_from_ego = np.linalg.inv(ego_from_camera)
@@ -743,7 +755,7 @@ def visible_mask(k: np.ndarray, ego_from_camera: np.ndarray, w: int, h: int, spe
         u = k[0, 0] * pc[:, 0] / z + k[0, 2]
         v = k[1, 1] * pc[:, 1] / z + k[1, 2]
     ok = (z > spec.depth_min_m) & (z < max_range_m) & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
-    return ok.reshape(spec.ny, spec.nx)
+    return ok.reshape(spec.map_shape)
 
 
 class SequenceIndex:
@@ -873,8 +885,8 @@ def build_sample(rec: Recording, frame_idx: list[int], spec: SampleSpec, flip: b
         path_xy=path_xy.astype(np.float32),
         path_trav=trav.astype(np.float32),
         path_mask=mask,
-        truth=np.zeros((2, spec.ny, spec.nx), dtype=np.float32),
-        truth_mask=np.zeros((spec.ny, spec.nx), dtype=bool),
+        truth=np.zeros((2, *spec.map_shape), dtype=np.float32),
+        truth_mask=np.zeros(spec.map_shape, dtype=bool),
     )
     if with_truth and rec.truth is not None:
         pts = bev_centres(spec)
@@ -882,7 +894,7 @@ def build_sample(rec: Recording, frame_idx: list[int], spec: SampleSpec, flip: b
             pts = pts * np.array([1.0, -1.0])
         tv = rec.truth(newest.t_s, pts, spec)
         if tv is not None:
-            tv = tv.reshape(2, spec.ny, spec.nx)
+            tv = tv.reshape(2, *spec.map_shape)
             vis = visible_mask(*cam_newest[:2], cam_newest[2], cam_newest[3], spec) & np.isfinite(tv).all(0)
             sample["truth"] = np.nan_to_num(tv).astype(np.float32)
             sample["truth_mask"] = vis
