@@ -25,7 +25,8 @@ fi
 if [[ -f web/package.json ]]; then
   step "web: vitest"
   (cd web && npm run --silent test)
-  step "web: browser tests (Playwright + Chromium)"
+  step "web: browser tests (Playwright + Chromium) against the real server"
+  cargo build -p server --locked
   (cd web && npm run --silent e2e)
 fi
 printf '\nall tests passed\n' >&2
