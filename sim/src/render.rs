@@ -75,12 +75,31 @@ struct Instance {
     scale: [f32; 4],
 }
 
+/// One terrain tile: its index range, the grass clumps on it, and a bounding sphere.
+#[derive(Debug, Clone, Copy)]
+struct Tile {
+    centre: [f64; 3],
+    radius: f64,
+    first_index: u32,
+    index_count: u32,
+    first_grass: u32,
+    grass_count: u32,
+}
+
+/// Side of a terrain tile, metres.
+const TILE_M: f64 = 16.0;
+/// Terrain tiles farther than this are not drawn: at 0.3 m camera height, ground beyond it is
+/// within a pixel of the horizon.
+const TERRAIN_RANGE_M: f64 = 90.0;
+/// Grass beyond this is a few pixels tall and is not drawn.
+const GRASS_RANGE_M: f64 = 40.0;
+
 #[derive(Debug)]
 struct Scene {
     bind_group: wgpu::BindGroup,
     terrain_vb: wgpu::Buffer,
     terrain_ib: wgpu::Buffer,
-    terrain_indices: u32,
+    tiles: Vec<Tile>,
     trees: wgpu::Buffer,
     tree_count: u32,
     walls: wgpu::Buffer,
@@ -532,16 +551,68 @@ impl Renderer {
                 });
             }
         }
+        // The terrain is cut into square tiles, each a contiguous index range, so that a frame
+        // draws only the tiles near the camera and inside its field of view.
+        let tile_cells = (TILE_M / hcell).round().max(1.0) as usize;
+        let (tnx, tny) = (
+            (hnx - 1).div_ceil(tile_cells),
+            (hny - 1).div_ceil(tile_cells),
+        );
         let mut indices: Vec<u32> = Vec::with_capacity((hnx - 1) * (hny - 1) * 6);
-        for j in 0..hny - 1 {
-            for i in 0..hnx - 1 {
-                let a = (j * hnx + i) as u32;
-                let b = a + 1;
-                let c = a + hnx as u32;
-                let d = c + 1;
-                indices.extend([a, b, d, a, d, c]);
+        let mut tiles = Vec::with_capacity(tnx * tny);
+        for ty in 0..tny {
+            for tx in 0..tnx {
+                let first = indices.len() as u32;
+                let (i0, j0) = (tx * tile_cells, ty * tile_cells);
+                let (i1, j1) = (
+                    (i0 + tile_cells).min(hnx - 1),
+                    (j0 + tile_cells).min(hny - 1),
+                );
+                let (mut zlo, mut zhi) = (f64::INFINITY, f64::NEG_INFINITY);
+                for j in j0..j1 {
+                    for i in i0..i1 {
+                        let a = (j * hnx + i) as u32;
+                        let b = a + 1;
+                        let c = a + hnx as u32;
+                        let d = c + 1;
+                        indices.extend([a, b, d, a, d, c]);
+                        zlo = zlo.min(h(i, j));
+                        zhi = zhi.max(h(i, j));
+                    }
+                }
+                zlo = zlo.min(h(i1, j1));
+                zhi = zhi.max(h(i1, j1));
+                let half = [
+                    (i1 - i0) as f64 * hcell / 2.0,
+                    (j1 - j0) as f64 * hcell / 2.0,
+                ];
+                tiles.push(Tile {
+                    centre: [
+                        min_m[0] + i0 as f64 * hcell + half[0],
+                        min_m[1] + j0 as f64 * hcell + half[1],
+                        (zlo + zhi) / 2.0,
+                    ],
+                    // Grass and its height stick up out of the tile: pad the bound by 1.5 m.
+                    radius: (half[0].powi(2) + half[1].powi(2) + ((zhi - zlo) / 2.0 + 1.5).powi(2))
+                        .sqrt(),
+                    first_index: first,
+                    index_count: indices.len() as u32 - first,
+                    first_grass: 0,
+                    grass_count: 0,
+                });
             }
         }
+        let tile_of = |x: f64, y: f64| {
+            let tx = (((x - min_m[0]) / (tile_cells as f64 * hcell))
+                .floor()
+                .max(0.0) as usize)
+                .min(tnx - 1);
+            let ty = (((y - min_m[1]) / (tile_cells as f64 * hcell))
+                .floor()
+                .max(0.0) as usize)
+                .min(tny - 1);
+            ty * tnx + tx
+        };
         let trees: Vec<Instance> = world
             .trees()
             .iter()
@@ -584,14 +655,29 @@ impl Renderer {
                 }
             })
             .collect();
-        let grass: Vec<Instance> = world
+        // Grass clumps sorted by tile, so that each tile's clumps are one instance range.
+        let mut by_tile: Vec<(usize, Instance)> = world
             .grass()
             .iter()
-            .map(|g| Instance {
-                place: [g.x_m as f32, g.y_m as f32, g.z_m as f32, g.yaw_rad as f32],
-                scale: [g.height_m as f32, g.shade, 0.0, 0.0],
+            .map(|g| {
+                (
+                    tile_of(g.x_m, g.y_m),
+                    Instance {
+                        place: [g.x_m as f32, g.y_m as f32, g.z_m as f32, g.yaw_rad as f32],
+                        scale: [g.height_m as f32, g.shade, 0.0, 0.0],
+                    },
+                )
             })
             .collect();
+        by_tile.sort_by_key(|(t, _)| *t);
+        for (k, (t, _)) in by_tile.iter().enumerate() {
+            let tile = &mut tiles[*t];
+            if tile.grass_count == 0 {
+                tile.first_grass = k as u32;
+            }
+            tile.grass_count += 1;
+        }
+        let grass: Vec<Instance> = by_tile.into_iter().map(|(_, g)| g).collect();
 
         let (nx, ny, cell_m, classes) = world.class_raster();
         let limit = device.limits().max_texture_dimension_2d as usize;
@@ -658,7 +744,7 @@ impl Renderer {
                 bytemuck::cast_slice(&indices),
                 wgpu::BufferUsages::INDEX,
             ),
-            terrain_indices: indices.len() as u32,
+            tiles,
             trees: buffer_or_dummy(device, "trees", bytemuck::cast_slice(&trees), vb),
             tree_count: trees.len() as u32,
             walls: buffer_or_dummy(device, "walls", bytemuck::cast_slice(&walls), vb),
@@ -724,6 +810,7 @@ impl Renderer {
         self.queue
             .write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
 
+        let frustum = Frustum::new(&cam_from_world, &self.rig);
         let mut enc = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -768,7 +855,16 @@ impl Renderer {
             pass.set_pipeline(&self.terrain);
             pass.set_vertex_buffer(0, scene.terrain_vb.slice(..));
             pass.set_index_buffer(scene.terrain_ib.slice(..), wgpu::IndexFormat::Uint32);
-            pass.draw_indexed(0..scene.terrain_indices, 0, 0..1);
+            let visible: Vec<(Tile, f64)> = scene
+                .tiles
+                .iter()
+                .filter_map(|t| frustum.distance(t.centre, t.radius).map(|d| (*t, d)))
+                .collect();
+            for (t, d) in &visible {
+                if t.index_count > 0 && *d < TERRAIN_RANGE_M {
+                    pass.draw_indexed(t.first_index..t.first_index + t.index_count, 0, 0..1);
+                }
+            }
             pass.set_pipeline(&self.mesh);
             if scene.tree_count > 0 {
                 pass.set_vertex_buffer(0, self.cylinder_vb.slice(..));
@@ -783,7 +879,11 @@ impl Renderer {
             if scene.grass_count > 0 {
                 pass.set_pipeline(&self.grass);
                 pass.set_vertex_buffer(0, scene.grass.slice(..));
-                pass.draw(0..18, 0..scene.grass_count);
+                for (t, d) in &visible {
+                    if t.grass_count > 0 && *d < GRASS_RANGE_M {
+                        pass.draw(0..18, t.first_grass..t.first_grass + t.grass_count);
+                    }
+                }
             }
         }
         let plane = u64::from(self.padded_row) * u64::from(h);
@@ -856,6 +956,51 @@ impl Renderer {
             rgb,
             depth_m,
         })
+    }
+}
+
+/// The camera's view volume as four side planes through the optical centre.
+#[derive(Debug)]
+struct Frustum {
+    cam_from_world: [[f64; 4]; 4],
+    /// Unit normals (camera frame) of the side planes, pointing out of the volume.
+    planes: [[f64; 3]; 4],
+}
+
+impl Frustum {
+    fn new(cam_from_world: &[[f64; 4]; 4], rig: &CameraRig) -> Self {
+        let k = rig.intrinsics;
+        let left = (k.cx + 0.5) / k.fx;
+        let right = (f64::from(rig.width) - 0.5 - k.cx) / k.fx;
+        let top = (k.cy + 0.5) / k.fy;
+        let bottom = (f64::from(rig.height) - 0.5 - k.cy) / k.fy;
+        let unit = |v: [f64; 3]| {
+            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            v.map(|x| x / n)
+        };
+        Self {
+            cam_from_world: *cam_from_world,
+            planes: [
+                unit([1.0, 0.0, -right]),
+                unit([-1.0, 0.0, -left]),
+                unit([0.0, 1.0, -bottom]),
+                unit([0.0, -1.0, -top]),
+            ],
+        }
+    }
+
+    /// The distance from the camera to a sphere's centre, or `None` when it is out of view.
+    fn distance(&self, centre: [f64; 3], radius: f64) -> Option<f64> {
+        let p = crate::camera::transform(&self.cam_from_world, centre);
+        if p[2] < -radius {
+            return None;
+        }
+        for n in &self.planes {
+            if n[0] * p[0] + n[1] * p[1] + n[2] * p[2] > radius {
+                return None;
+            }
+        }
+        Some(((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - radius).max(0.0))
     }
 }
 

@@ -4,6 +4,8 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod render;
+mod sim;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -15,11 +17,17 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// Simulator camera: colour + depth frames per second at 320×180.
+    Render(render::Args),
+    /// Simulator stepping without rendering: the real-time factor.
+    Sim(sim::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Render(a) => render::main(a),
+        Which::Sim(a) => sim::main(a),
     }
 }
 
