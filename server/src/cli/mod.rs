@@ -7,6 +7,7 @@ pub mod label;
 pub mod recover;
 pub mod rhe;
 pub mod run;
+pub mod sim;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]
@@ -28,6 +29,8 @@ enum Cmd {
     Rhe(rhe::Args),
     /// Label a recording: run the estimator and write a copy with a /labels/traction channel.
     Label(label::Args),
+    /// Simulator tools: `sim snapshot` renders the world to a PNG.
+    Sim(sim::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
@@ -37,5 +40,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Recover(args) => recover::main(&args),
         Cmd::Rhe(args) => rhe::main(&args),
         Cmd::Label(args) => label::main(&args),
+        Cmd::Sim(args) => sim::main(&args),
     }
 }

@@ -5,7 +5,9 @@
 
 mod clearance;
 mod perceive;
+mod render;
 mod rhe;
+mod sim;
 mod stream;
 
 #[derive(Debug, clap::Args)]
@@ -24,6 +26,10 @@ enum Which {
     Stream(stream::Args),
     /// One learned map update (ONNX Runtime) against PyTorch eager inference.
     Perceive(perceive::Args),
+    /// Simulator camera: colour + depth frames per second at 320×180.
+    Render(render::Args),
+    /// Simulator stepping without rendering: the real-time factor.
+    Sim(sim::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
@@ -32,6 +38,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         Which::Rhe(a) => rhe::main(a),
         Which::Stream(a) => stream::main(a),
         Which::Perceive(a) => perceive::main(a),
+        Which::Render(a) => render::main(a),
+        Which::Sim(a) => sim::main(a),
     }
 }
 
