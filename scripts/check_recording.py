@@ -63,6 +63,8 @@ def main() -> int:
         "channels": dict(sorted(counts.items())),
         "messages": sum(counts.values()),
         "duration_s": (last - first) / 1e9 if first is not None else 0.0,
+        "first_log_s": first / 1e9 if first is not None else None,
+        "last_log_s": last / 1e9 if last is not None else None,
         "metadata": metadata,
         "attachments": attachments,
         "missing": missing,

@@ -161,6 +161,13 @@ impl Handle {
     pub fn stopping(&self) -> bool {
         self.stop.load(Ordering::SeqCst)
     }
+
+    /// A handle with no pipeline behind it: the caller answers its requests (replay does).
+    pub fn detached() -> (Self, mpsc::Receiver<Request>) {
+        let (tx, rx) = mpsc::channel();
+        let stop = Arc::new(AtomicBool::new(false));
+        (Self { tx, stop }, rx)
+    }
 }
 
 /// The closed set of things the loop reacts to.

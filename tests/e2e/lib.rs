@@ -64,6 +64,10 @@ impl Server {
             .args(["run", "--bind", "127.0.0.1:0", "--token", &token])
             .args(extra)
             .env("WAYFASTER_WEB_DIR", "/nonexistent")
+            .env(
+                "WAYFASTER_RECORDINGS",
+                std::env::temp_dir().join(format!("wayfaster-e2e-{}", std::process::id())),
+            )
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()

@@ -4,7 +4,9 @@ use clap::{Parser, Subcommand};
 
 pub mod bench;
 pub mod recover;
+pub mod replay;
 pub mod run;
+pub mod sim_record;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]
@@ -22,6 +24,12 @@ enum Cmd {
     Bench(bench::Args),
     /// Repair a recording left unfinished by a crash, keeping every complete chunk.
     Recover(recover::Args),
+    /// Serve a recording through the console protocol, with play, pause, seek and speed.
+    Replay(replay::Args),
+    /// Record the pipeline on the simulator headless, faster than real time (a dataset run).
+    /// This is `wayfaster sim record` until the `sim` command group lands.
+    #[command(name = "sim-record")]
+    SimRecord(sim_record::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
@@ -29,5 +37,7 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
         Cmd::Recover(args) => recover::main(&args),
+        Cmd::Replay(args) => replay::main(&args),
+        Cmd::SimRecord(args) => sim_record::main(&args),
     }
 }

@@ -43,6 +43,13 @@ pub struct Args {
     /// Stop after this many sim seconds (default: run until Ctrl-C).
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// Folder of the recordings (the run's own is written there); default: the environment's
+    /// WAYFASTER_RECORDINGS, else `recordings`.
+    #[arg(long)]
+    pub recordings: Option<std::path::PathBuf>,
+    /// Do not record this run.
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 /// A running live session: the pipeline thread and the server's address and token.
@@ -155,7 +162,15 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async {
-        let session = start(args, Vec::new(), axum::Router::new()).await?;
+        let hooks = crate::recording::run_hooks(
+            &crate::recording::recordings_dir(args.recordings.as_deref()),
+            &args.scenario,
+            &args.robot,
+            args.seed,
+            !args.no_record,
+        )?;
+        let session = start(args, hooks.sinks, hooks.routes).await?;
+        let _ = hooks.hub.set(session.hub.clone());
         let host = if session.addr.ip().is_unspecified() {
             "localhost".to_owned()
         } else {

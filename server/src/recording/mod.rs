@@ -106,6 +106,76 @@ impl ChannelSpec {
     }
 }
 
+/// The recordings folder: `flag`, else the environment's `WAYFASTER_RECORDINGS`, else
+/// `recordings`.
+pub fn recordings_dir(flag: Option<&Path>) -> PathBuf {
+    flag.map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("WAYFASTER_RECORDINGS").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("recordings"))
+}
+
+/// Where `wayfaster run` puts its hub once started, for the recordings routes' token check.
+pub type HubCell = std::sync::Arc<std::sync::OnceLock<std::sync::Arc<crate::sinks::ws::Hub>>>;
+
+/// The recorder sink (when recording), the recordings routes, and the cell for the hub.
+#[allow(missing_debug_implementations)] // Boxed sinks and routers have no useful Debug.
+pub struct RunHooks<S> {
+    pub sinks: Vec<Box<dyn crate::sinks::Sink>>,
+    pub routes: axum::Router<S>,
+    pub hub: HubCell,
+}
+
+/// What `wayfaster run` adds for recording: it repairs the folder's unfinished recordings,
+/// starts this run's recorder (when `record`), and builds the recordings routes, whose token
+/// check uses the hub set into the returned cell once the server has started.
+pub fn run_hooks<S: Clone + Send + Sync + 'static>(
+    dir: &Path,
+    scenario: &str,
+    robot: &str,
+    seed: u64,
+    record: bool,
+) -> anyhow::Result<RunHooks<S>> {
+    use std::sync::{Arc, OnceLock};
+    for r in recover_unfinished(dir) {
+        match r {
+            Ok(report) => eprintln!("recovered: {report}"),
+            Err(e) => eprintln!("warning: could not recover a recording: {e}"),
+        }
+    }
+    let mut sinks: Vec<Box<dyn crate::sinks::Sink>> = Vec::new();
+    if record {
+        let session = SessionInfo {
+            scenario: scenario.to_owned(),
+            robot: robot.to_owned(),
+            seed: Some(seed),
+            mode: "live".into(),
+        };
+        let rec = RecorderSink::in_dir(dir, &session)?;
+        println!("recording: {}", rec.path().display());
+        sinks.push(Box::new(rec));
+    }
+    let cell: HubCell = Arc::new(OnceLock::new());
+    let auth = Arc::clone(&cell);
+    let routes = api::router(api::RecordingsApi {
+        dir: dir.to_path_buf(),
+        is_authorized: Arc::new(move |h, u| {
+            let token = crate::api::request_token(u.query(), h);
+            match (auth.get(), token) {
+                (Some(hub), Some(t)) => hub.token_ok(&t),
+                _ => false,
+            }
+        }),
+        // The lease lives in the pipeline, which HTTP cannot ask yet: deleting is refused
+        // until the WebSocket side exposes who holds it.
+        is_controller: Arc::new(|_, _| false),
+    });
+    Ok(RunHooks {
+        sinks,
+        routes,
+        hub: cell,
+    })
+}
+
 /// Whether `name` is an acceptable recording file name: `[A-Za-z0-9._-]+\.mcap`, not hidden.
 pub fn is_valid_name(name: &str) -> bool {
     let Some(stem) = name.strip_suffix(".mcap") else {

@@ -1,6 +1,7 @@
 //! Sources: where sensor data comes from (the simulator now; replay and a live robot later),
 //! behind one [`Source`] trait that the pipeline steps on the source's own clock.
 
+pub mod replay;
 pub mod sim;
 
 use nav::geo::{Datum, LatLonAlt};

@@ -196,6 +196,12 @@ impl Reader {
                 }
             }
             "ping" => self.send(json!({"op": "pong", "t": v.get("t")}).to_string()),
+            "playbackControl" if self.hub.is_replay() => {
+                let op = Op::Service(crate::sources::replay::PLAYBACK_SERVICE.into(), v);
+                if let Reply::Error(e) = self.hub.handle.ask(self.shared.id, op).await {
+                    self.error(&e);
+                }
+            }
             "playbackControl" => {
                 self.error("playbackControl: this session is live, not a replay");
             }

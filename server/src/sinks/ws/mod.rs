@@ -221,6 +221,28 @@ impl Hub {
     }
 }
 
+impl Hub {
+    /// Whether this session replays a recording (its `serverInfo` metadata says so).
+    pub fn is_replay(&self) -> bool {
+        self.metadata.get("mode").and_then(Value::as_str) == Some("replay")
+    }
+
+    /// Sends a binary frame (replay's PlaybackState) to every client, ahead of data.
+    pub fn broadcast_binary(&self, frame: &bytes::Bytes) {
+        let clients = self.clients.lock().map(|c| c.clone()).unwrap_or_default();
+        for c in clients {
+            let _ = c
+                .ctrl
+                .try_send(axum::extract::ws::Message::Binary(frame.clone()));
+        }
+    }
+
+    /// Sets the session clock (replay moves it backwards on a seek).
+    pub fn set_time_ns(&self, t_ns: u64) {
+        self.latest_time_ns.store(t_ns, Ordering::Relaxed);
+    }
+}
+
 /// The [`Sink`] face of the hub, owned by the pipeline.
 #[derive(Debug)]
 pub struct WsSink {

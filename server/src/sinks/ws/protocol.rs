@@ -42,10 +42,20 @@ pub fn service_name(id: u32) -> Option<&'static str> {
 
 /// `serverInfo`.
 pub fn server_info(metadata: &Value, session_id: &str) -> String {
+    let mut capabilities = vec![
+        "clientPublish",
+        "parameters",
+        "parametersSubscribe",
+        "services",
+        "time",
+    ];
+    if metadata.get("mode").and_then(Value::as_str) == Some("replay") {
+        capabilities.push("playbackControl");
+    }
     json!({
         "op": "serverInfo",
         "name": "wayfaster",
-        "capabilities": ["clientPublish", "parameters", "parametersSubscribe", "services", "time"],
+        "capabilities": capabilities,
         "supportedEncodings": ["json"],
         "metadata": metadata,
         "sessionId": session_id,

@@ -1,0 +1,135 @@
+//! `wayfaster replay FILE`: serves a recording through the same console protocol as a live
+//! run, with playbackControl (play, pause, seek, speed). Parameters and services are refused.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use serde_json::json;
+
+use crate::api::{self, AppState};
+use crate::pipeline::Handle;
+use crate::recording::api::{RecordingsApi, router as recordings_router};
+use crate::sinks::ws::{Hub, WsSink};
+use crate::sources::replay::{Player, answer_requests};
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// The recording to replay.
+    pub file: PathBuf,
+    /// Address and port to serve the console on.
+    #[arg(long, default_value = "0.0.0.0:8080")]
+    pub bind: SocketAddr,
+    /// Access token; else the environment's WAYFASTER_TOKEN; else a fresh random one.
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Playback speed at start (recording seconds per wall second).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+}
+
+pub fn main(args: &Args) -> anyhow::Result<()> {
+    if !(args.speed.is_finite() && args.speed > 0.0 && args.speed <= 100.0) {
+        anyhow::bail!("--speed {}: must be in (0, 100]", args.speed);
+    }
+    let player = Player::open(&args.file)?;
+    let (start_ns, end_ns) = player.span_ns();
+    let token = crate::cli::run::choose_token(args.token.as_deref());
+    let (handle, requests) = Handle::detached();
+    let name = args
+        .file
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let metadata = json!({"mode": "replay", "scenario": player.scenario(), "recording": name,
+        "start_ns": start_ns.to_string(), "end_ns": end_ns.to_string()});
+    let hub = Hub::new(
+        player.registry().clone(),
+        handle.clone(),
+        token.clone(),
+        metadata,
+    );
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let dir = args
+        .file
+        .parent()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("."));
+    let auth_hub = hub.clone();
+    let recordings = recordings_router(RecordingsApi {
+        dir,
+        is_authorized: Arc::new(move |h, u| {
+            api::request_token(u.query(), h).is_some_and(|t| auth_hub.token_ok(&t))
+        }),
+        // A replay session has no controller, so nothing may be deleted from it.
+        is_controller: Arc::new(|_, _| false),
+    });
+    let state = AppState {
+        hub: hub.clone(),
+        web_dir: api::web_dir(),
+        mode: "replay".into(),
+        started: Instant::now(),
+    };
+    let router = api::router(state, recordings);
+    let listener = rt
+        .block_on(tokio::net::TcpListener::bind(args.bind))
+        .with_context(|| format!("binding {}", args.bind))?;
+    let addr = listener.local_addr()?;
+    let stop_serving = handle.clone();
+    rt.spawn(async move {
+        let shutdown = async move {
+            while !stop_serving.stopping() {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        };
+        if let Err(e) = api::serve(listener, router, shutdown).await {
+            eprintln!("error: HTTP server: {e:#}");
+        }
+    });
+    let host = if addr.ip().is_unspecified() {
+        "localhost".to_owned()
+    } else {
+        addr.ip().to_string()
+    };
+    println!(
+        "wayfaster {}: replaying {} ({:.1} s, scenario {})",
+        env!("CARGO_PKG_VERSION"),
+        args.file.display(),
+        end_ns.saturating_sub(start_ns) as f64 * 1e-9,
+        player.scenario()
+    );
+    println!("listening on {addr}");
+    println!("console:   http://{host}:{}/?token={token}", addr.port());
+    println!("websocket: ws://{host}:{}/ws?token={token}", addr.port());
+    let (cmd_tx, cmd_rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("replay-requests".into())
+        .spawn(move || answer_requests(&requests, &cmd_tx))
+        .context("starting the request thread")?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let (stop, handle) = (Arc::clone(&stop), handle.clone());
+        rt.spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                eprintln!("stopping");
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                handle.stop();
+            }
+        });
+    }
+    let mut sink = WsSink::new(hub.clone());
+    let mut on_state = |s: &crate::sources::replay::PlaybackState| {
+        hub.set_time_ns(s.current_time_ns);
+        hub.broadcast_binary(&s.frame());
+    };
+    let result = player.run(&mut sink, &cmd_rx, &mut on_state, &stop, args.speed);
+    handle.stop();
+    result
+}

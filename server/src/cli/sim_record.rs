@@ -1,0 +1,285 @@
+//! `wayfaster sim record`: a headless recording of the pipeline on the simulator, faster than
+//! real time, along the scenario's scripted route (repeated) or a random exploration route.
+//! This is how datasets are built. It prints a progress bar on stderr and a one-line summary.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::Context as _;
+use nav::geo::{Enu, LatLonAlt};
+use rand::{Rng, SeedableRng};
+use serde_json::{Value, json};
+
+use crate::pipeline::{Config, Op, Pipeline};
+use crate::recording::{RecorderConfig, RecorderSink, SessionInfo, recording_file_name};
+use crate::sinks::{Message, Note, Registry, Sink};
+use crate::sources::Source;
+use crate::sources::sim::SimSource;
+
+/// The route the robot follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Route {
+    /// The scenario's own waypoints, lap after lap.
+    Scripted,
+    /// Random waypoints around the start (from `--seed`).
+    Random,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Scenario to simulate.
+    #[arg(long, default_value = "belltower")]
+    pub scenario: String,
+    /// Robot profile (terrasentia or go1).
+    #[arg(long, default_value = "terrasentia")]
+    pub robot: String,
+    /// Sim seconds to record.
+    #[arg(long, default_value_t = 600.0)]
+    pub duration_s: f64,
+    /// Seed of the world, the sensor noise and the random route.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output file (default: recordings/<UTC time>-<scenario>.mcap).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Route: scripted (the scenario's waypoints, repeated) or random exploration.
+    #[arg(long, value_enum, default_value_t = Route::Scripted)]
+    pub route: Route,
+    /// Map source: geometric or oracle.
+    #[arg(long, default_value = "geometric")]
+    pub perception: String,
+    /// Sim seconds per wall second (0 = as fast as possible).
+    #[arg(long, default_value_t = 0.0)]
+    pub speed: f64,
+    /// Print progress as plain lines (`progress t_s=… messages=…`) instead of a bar.
+    #[arg(long)]
+    pub plain_progress: bool,
+}
+
+/// Client id the headless run controls the pipeline under (the WebSocket hub counts from 1).
+const HEADLESS_CLIENT: u64 = u64::MAX - 1;
+
+/// Random waypoints within `radius_m` of `centre` (ENU), as lat/lon.
+fn random_route(
+    source: &SimSource,
+    centre: (f64, f64),
+    radius_m: f64,
+    n: usize,
+    seed: u64,
+) -> Vec<LatLonAlt> {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed ^ 0x0077_a9e0);
+    let datum = source.datum();
+    (0..n)
+        .filter_map(|_| {
+            let r = radius_m * rng.random::<f64>().sqrt();
+            let a = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            datum
+                .to_geodetic(Enu {
+                    east_m: centre.0 + r * a.cos(),
+                    north_m: centre.1 + r * a.sin(),
+                    up_m: 0.0,
+                })
+                .ok()
+        })
+        .collect()
+}
+
+/// The route's waypoints: the scripted ones repeated up to 200, or 200 random ones.
+fn route(args: &Args, source: &SimSource) -> anyhow::Result<Vec<LatLonAlt>> {
+    let scripted = source.default_waypoints();
+    match args.route {
+        Route::Scripted if !scripted.is_empty() => Ok(scripted
+            .iter()
+            .cycle()
+            .take((200 / scripted.len()).max(1) * scripted.len())
+            .copied()
+            .collect()),
+        _ => {
+            let datum = source.datum();
+            let enu: Vec<Enu> = scripted
+                .iter()
+                .filter_map(|w| datum.to_enu(*w).ok())
+                .collect();
+            let (cx, cy, radius) = if enu.is_empty() {
+                (0.0, 0.0, 20.0)
+            } else {
+                let n = enu.len() as f64;
+                let cx = enu.iter().map(|e| e.east_m).sum::<f64>() / n;
+                let cy = enu.iter().map(|e| e.north_m).sum::<f64>() / n;
+                let r = enu
+                    .iter()
+                    .map(|e| (e.east_m - cx).hypot(e.north_m - cy))
+                    .fold(10.0, f64::max);
+                (cx, cy, r)
+            };
+            let wps = random_route(source, (cx, cy), radius, 200, args.seed);
+            anyhow::ensure!(!wps.is_empty(), "could not place a random route");
+            Ok(wps)
+        }
+    }
+}
+
+/// Forwards to the recorder and remembers the latest log time, for the progress bar.
+#[derive(Debug)]
+struct Progress {
+    inner: RecorderSink,
+    t_ns: Arc<AtomicU64>,
+    messages: Arc<AtomicU64>,
+}
+
+impl Sink for Progress {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
+        self.inner.open(registry)
+    }
+    fn push(&mut self, msg: &Message) {
+        self.t_ns.fetch_max(msg.log_time_ns, Ordering::Relaxed);
+        self.messages.fetch_add(1, Ordering::Relaxed);
+        self.inner.push(msg);
+    }
+    fn note(&mut self, note: &Note) {
+        self.inner.note(note);
+    }
+    fn dropped(&self) -> u64 {
+        self.inner.dropped()
+    }
+    fn close(&mut self) -> anyhow::Result<()> {
+        self.inner.close()?;
+        if let Some(s) = self.inner.stats() {
+            let mb = s.file_bytes as f64 / 1e6;
+            let minutes = (s.duration_s() / 60.0).max(1e-9);
+            eprintln!(
+                "recorder: {} chunks, largest {} kB uncompressed, longest flush wait {} ms, \
+                 {:.2} MB/min, {} dropped",
+                s.chunks,
+                s.max_chunk_bytes / 1000,
+                s.max_flush_wait.as_millis(),
+                mb / minutes,
+                self.inner.dropped()
+            );
+        }
+        Ok(())
+    }
+}
+
+fn bar(done: f64, width: usize) -> String {
+    let n = ((done.clamp(0.0, 1.0)) * width as f64).round() as usize;
+    format!("{}{}", "#".repeat(n), "-".repeat(width - n))
+}
+
+pub fn main(args: &Args) -> anyhow::Result<()> {
+    if !(args.duration_s.is_finite() && args.duration_s > 0.0 && args.duration_s <= 86_400.0) {
+        anyhow::bail!("--duration-s {}: must be in (0, 86400]", args.duration_s);
+    }
+    if !(args.speed.is_finite() && args.speed >= 0.0) {
+        anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
+    }
+    let perception = crate::cli::run::perception_mode(&args.perception)?;
+    let source = SimSource::new(&args.scenario, &args.robot, args.seed)
+        .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    let waypoints = route(args, &source)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        Path::new("recordings").join(recording_file_name(SystemTime::now(), &args.scenario))
+    });
+    let session = SessionInfo {
+        scenario: args.scenario.clone(),
+        robot: args.robot.clone(),
+        seed: Some(args.seed),
+        mode: "sim-record".into(),
+    };
+    let recorder = RecorderSink::create(&out, &session, RecorderConfig::default())?;
+    let t_ns = Arc::new(AtomicU64::new(0));
+    let messages = Arc::new(AtomicU64::new(0));
+    let cfg = Config {
+        speed: args.speed,
+        perception,
+        // The headless controller beats every 100 ms; the deadman only guards a stall.
+        deadman: Duration::from_secs(30),
+        seed: args.seed,
+        duration_ns: Some((args.duration_s * 1e9) as u64),
+    };
+    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg);
+    pipeline.add_sink(Box::new(Progress {
+        inner: recorder,
+        t_ns: Arc::clone(&t_ns),
+        messages: Arc::clone(&messages),
+    }));
+    let wps: Vec<Value> = waypoints
+        .iter()
+        .map(|w| json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg}))
+        .collect();
+    let service = |name: &str, req: Value| Op::Service(name.to_owned(), req);
+    handle.tell(HEADLESS_CLIENT, Op::Connected("sim-record".into()));
+    handle.tell(
+        HEADLESS_CLIENT,
+        service("/control/acquire", json!({"name": "sim-record"})),
+    );
+    handle.tell(
+        HEADLESS_CLIENT,
+        service("/mission/set_waypoints", json!({"waypoints": wps})),
+    );
+    handle.tell(HEADLESS_CLIENT, service("/mission/start", json!({})));
+
+    let done = Arc::new(AtomicBool::new(false));
+    let started = Instant::now();
+    let beat = {
+        let (handle, done, t_ns, messages) = (
+            handle.clone(),
+            Arc::clone(&done),
+            Arc::clone(&t_ns),
+            Arc::clone(&messages),
+        );
+        let total_s = args.duration_s;
+        let plain = args.plain_progress;
+        std::thread::spawn(move || {
+            let mut last_print = Instant::now();
+            while !done.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(100));
+                handle.tell(HEADLESS_CLIENT, Op::Activity);
+                if last_print.elapsed() >= Duration::from_millis(500) {
+                    last_print = Instant::now();
+                    let t_s = t_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+                    let wall = started.elapsed().as_secs_f64().max(1e-9);
+                    let n = messages.load(Ordering::Relaxed);
+                    let mut err = std::io::stderr().lock();
+                    let _ = if plain {
+                        writeln!(err, "progress t_s={t_s:.3} messages={n}")
+                    } else {
+                        write!(
+                            err,
+                            "\r[{}] {t_s:6.1}/{total_s:.0} s sim  {:5.1}× real time",
+                            bar(t_s / total_s, 30),
+                            t_s / wall
+                        )
+                    };
+                    let _ = err.flush();
+                }
+            }
+        })
+    };
+    let result = pipeline.run(&registry);
+    done.store(true, Ordering::Relaxed);
+    let _ = beat.join();
+    if !args.plain_progress {
+        eprintln!();
+    }
+    result?;
+    let info = crate::recording::reader::read_info(&out)?;
+    let wall = started.elapsed().as_secs_f64();
+    println!(
+        "recorded {}: {:.1} s sim in {:.1} s ({:.1}× real time), {:.1} m, {} messages, {:.1} MB",
+        out.display(),
+        info.duration_s,
+        wall,
+        info.duration_s / wall.max(1e-9),
+        info.distance_m,
+        messages.load(Ordering::Relaxed),
+        info.size_bytes as f64 / 1e6
+    );
+    Ok(())
+}

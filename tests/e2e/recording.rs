@@ -1,0 +1,139 @@
+//! Crash test of the recorder: `kill -9` the real binary while it records, then
+//! `wayfaster recover` must yield a valid file that loses at most the last 2 s, and the official
+//! Python `mcap` reader must open it and decode every message of every channel.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail, ensure};
+use e2e::binary;
+use serde_json::Value;
+
+/// The Python of the project's venv (`$WAYFASTER_VENV/bin/python`), else `python3`.
+fn python() -> PathBuf {
+    std::env::var_os("WAYFASTER_VENV").map_or_else(
+        || PathBuf::from("python3"),
+        |v| PathBuf::from(v).join("bin/python"),
+    )
+}
+
+/// Runs scripts/check_recording.py on `file` and returns its JSON line.
+fn python_check(file: &Path) -> anyhow::Result<Value> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/check_recording.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .arg(file)
+        .output()
+        .with_context(|| format!("running {} (set WAYFASTER_VENV)", python().display()))?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if stderr.contains("No module named") {
+        bail!(
+            "{} lacks the mcap packages: pip install mcap mcap-protobuf-support, or set \
+             WAYFASTER_VENV ({stderr})",
+            python().display()
+        );
+    }
+    let v: Value = serde_json::from_str(stdout.trim())
+        .with_context(|| format!("check_recording.py said: {stdout}{stderr}"))?;
+    ensure!(out.status.success(), "check_recording.py failed: {v}");
+    Ok(v)
+}
+
+/// Starts a real-time headless recording, kills it with SIGKILL once it has recorded `kill_at_s`
+/// of sim time, repairs the file and returns (sim time at the kill, the check's JSON).
+fn check(dir: &Path, kill_at_s: f64) -> anyhow::Result<(f64, Value)> {
+    let out = dir.join("crash.mcap");
+    let mut child = Command::new(binary()?)
+        .args([
+            "sim-record",
+            "--duration-s",
+            "600",
+            "--speed",
+            "1",
+            "--plain-progress",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("starting wayfaster sim-record")?;
+    let stderr = child.stderr.take().context("no stderr")?;
+    let started = Instant::now();
+    let mut t_kill = None;
+    for line in BufReader::new(stderr).lines() {
+        let line = line?;
+        let t = line
+            .strip_prefix("progress t_s=")
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|t| t.parse::<f64>().ok());
+        if let Some(t) = t
+            && t >= kill_at_s
+        {
+            // Child::kill is SIGKILL on Unix: no destructor, no flush, no finish.
+            child.kill()?;
+            t_kill = Some(t);
+            break;
+        }
+        if started.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            bail!("no progress past {kill_at_s} s within 120 s");
+        }
+    }
+    let _ = child.wait();
+    let t_kill = t_kill.context("the recorder ended before it was killed")?;
+    let before = std::fs::metadata(&out)?.len();
+    let status = Command::new(binary()?)
+        .arg("recover")
+        .arg(&out)
+        .status()
+        .context("running wayfaster recover")?;
+    ensure!(status.success(), "wayfaster recover failed");
+    let after = std::fs::metadata(&out)?.len();
+    eprintln!("killed at {t_kill:.2} s sim; {before} bytes before recovery, {after} after");
+    Ok((t_kill, python_check(&out)?))
+}
+
+#[test]
+fn kill_9_while_recording_then_recover_loses_at_most_2_s() -> anyhow::Result<()> {
+    let dir = std::env::temp_dir().join(format!("wayfaster-crash-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let (t_kill, v) = check(&dir, 6.0)?;
+    eprintln!("{v}");
+    let last = v["last_log_s"].as_f64().context("no messages survived")?;
+    let lost = t_kill - last;
+    eprintln!("recovery lost {lost:.3} s of the last {t_kill:.2} s");
+    ensure!(
+        lost <= 2.0,
+        "lost {lost:.3} s (> 2 s): last message at {last} s, killed at {t_kill} s"
+    );
+    // Every channel of the session is in the file, and the ones the robot publishes by itself
+    // carry messages (the per-client /link exists only with WebSocket clients).
+    let channels = v["channels"].as_object().context("no channels")?;
+    for topic in [
+        "/gnss/fix",
+        "/robot/pose",
+        "/tf",
+        "/robot/state",
+        "/raw/gnss",
+        "/raw/imu",
+        "/raw/command",
+        "/raw/camera/color",
+        "/raw/camera/depth",
+        "/raw/camera/calibration",
+        "/truth/state",
+    ] {
+        let n = channels.get(topic).and_then(Value::as_u64).unwrap_or(0);
+        ensure!(n > 0, "{topic}: {n} messages in {v}");
+    }
+    ensure!(
+        channels.len() >= 20,
+        "only {} channels: {v}",
+        channels.len()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
