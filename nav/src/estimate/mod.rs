@@ -13,7 +13,10 @@ pub mod rhe;
 pub mod solver;
 pub mod synth;
 
-pub use label::{GnssSample, LabelError, LabelledLog, LogRow, label_log, label_log_with_progress};
+pub use label::{
+    GnssSample, LabelError, LabelledLog, Labeller, LogRow, Measurement, label_log,
+    label_log_with_progress,
+};
 pub use rhe::{Rhe, RheConfig, RheEstimate, RheQuality};
 
 /// Why the estimator refused an input.
@@ -33,6 +36,8 @@ pub enum EstimateError {
     },
     #[error("time {t_ns} ns does not fit in a signed 64-bit nanosecond count")]
     TimeTooLarge { t_ns: u64 },
+    #[error("time jumps from {prev_ns} ns to {t_ns} ns, more than a day without a measurement")]
+    TimeGap { t_ns: u64, prev_ns: u64 },
     #[error("GNSS accuracy {accuracy_m} m at t = {t_ns} ns must be positive")]
     BadAccuracy { t_ns: u64, accuracy_m: f64 },
     #[error(

@@ -3,8 +3,10 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod label;
 pub mod recover;
 pub mod replay;
+pub mod rhe;
 pub mod run;
 pub mod sim_record;
 
@@ -30,6 +32,10 @@ enum Cmd {
     /// This is `wayfaster sim record` until the `sim` command group lands.
     #[command(name = "sim-record")]
     SimRecord(sim_record::Args),
+    /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
+    Rhe(rhe::Args),
+    /// Label a recording: run the estimator and write a copy with a /labels/traction channel.
+    Label(label::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
@@ -39,5 +45,7 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Recover(args) => recover::main(&args),
         Cmd::Replay(args) => replay::main(&args),
         Cmd::SimRecord(args) => sim_record::main(&args),
+        Cmd::Rhe(args) => rhe::main(&args),
+        Cmd::Label(args) => label::main(&args),
     }
 }

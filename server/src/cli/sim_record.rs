@@ -203,7 +203,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         seed: args.seed,
         duration_ns: Some((args.duration_s * 1e9) as u64),
     };
-    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg);
+    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
     pipeline.add_sink(Box::new(Progress {
         inner: recorder,
         t_ns: Arc::clone(&t_ns),

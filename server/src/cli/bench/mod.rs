@@ -4,6 +4,9 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod perceive;
+mod rhe;
+mod stream;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -15,11 +18,20 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// One receding-horizon estimator update on a synthetic drive.
+    Rhe(rhe::Args),
+    /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
+    Stream(stream::Args),
+    /// One learned map update (ONNX Runtime) against PyTorch eager inference.
+    Perceive(perceive::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Rhe(a) => rhe::main(a),
+        Which::Stream(a) => stream::main(a),
+        Which::Perceive(a) => perceive::main(a),
     }
 }
 
