@@ -5,9 +5,11 @@ use clap::{Parser, Subcommand};
 pub mod bench;
 pub mod label;
 pub mod recover;
+pub mod replay;
 pub mod rhe;
 pub mod run;
 pub mod sim;
+pub mod sim_record;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]
@@ -25,6 +27,12 @@ enum Cmd {
     Bench(bench::Args),
     /// Repair a recording left unfinished by a crash, keeping every complete chunk.
     Recover(recover::Args),
+    /// Serve a recording through the console protocol, with play, pause, seek and speed.
+    Replay(replay::Args),
+    /// Record the pipeline on the simulator headless, faster than real time (a dataset run).
+    /// This is `wayfaster sim record` until the `sim` command group lands.
+    #[command(name = "sim-record")]
+    SimRecord(sim_record::Args),
     /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
     Rhe(rhe::Args),
     /// Label a recording: run the estimator and write a copy with a /labels/traction channel.
@@ -38,6 +46,8 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
         Cmd::Recover(args) => recover::main(&args),
+        Cmd::Replay(args) => replay::main(&args),
+        Cmd::SimRecord(args) => sim_record::main(&args),
         Cmd::Rhe(args) => rhe::main(&args),
         Cmd::Label(args) => label::main(&args),
         Cmd::Sim(args) => sim::main(&args),
