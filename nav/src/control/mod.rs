@@ -25,9 +25,9 @@ use critics::{
     CriticCost, CriticSlot, LANES, PathHeading, PathPosition, RefView, Speed, Terminal, TractionMu,
     TractionNu, TurnRate,
 };
-use noise::{NoisePool, POOL_LEN};
+use noise::{NoisePool, POOL_ROWS};
 use rayon::prelude::*;
-use rollout::{ChunkBuf, Limits, MapView, Problem, clampf};
+use rollout::{ChunkBuf, Limits, MapView, Problem, Quad, clampf};
 
 /// Why a configuration or parameter set was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -250,7 +250,7 @@ impl MppiConfig {
         if !(8..=65_536).contains(&s) || !s.is_multiple_of(LANES) {
             return bad("samples", s as f64, "a multiple of 8 in 8-65536");
         }
-        if !(1..=1000).contains(&self.steps) || self.steps + 1 >= POOL_LEN {
+        if !(1..=1000).contains(&self.steps) || self.steps + 1 >= POOL_ROWS {
             return bad("steps", self.steps as f64, "in 1-1000");
         }
         if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
@@ -362,8 +362,11 @@ pub struct Mppi {
     clearance: Clearance,
     filtered: BevMap,
     blocks: Vec<Block>,
+    /// One noise-pool row per chunk of eight samples.
     offsets: Vec<u32>,
     scales: Vec<f32>,
+    /// The filtered map's bilinear corners, one load per lookup.
+    quads: Vec<Quad>,
     totals: Vec<f32>,
     weights: Vec<f32>,
     order: Vec<u32>,
@@ -438,7 +441,8 @@ impl Mppi {
             filtered: BevMap::filled(crate::map::BevGrid::PAPER, 0.0, 0.0),
             blocks,
             critics,
-            offsets: vec![0; k],
+            offsets: vec![0; k / LANES],
+            quads: Vec::with_capacity(crate::map::BevGrid::PAPER.cells()),
             scales,
             totals: vec![0.0; k],
             weights: vec![0.0; k],
@@ -583,6 +587,7 @@ impl Mppi {
             .map_err(|e| StopReason::MapInvalid {
                 message: e.to_string(),
             })?;
+        rollout::build_quads(&self.filtered, &mut self.quads);
         let ego_from_world = world_from_ego.inverse();
         self.start_ego = ego_from_world.compose(&input.pose_in_world);
         let cmd = input.current_command;
@@ -666,7 +671,7 @@ impl Mppi {
 
     fn problem(&self) -> Problem<'_> {
         Problem {
-            map: MapView::new(&self.filtered),
+            map: MapView::new(&self.filtered, &self.quads),
             start: [
                 self.start_ego.x_m as f32,
                 self.start_ego.y_m as f32,
@@ -706,7 +711,7 @@ impl Mppi {
             for c in 0..b.chunks {
                 let first = (b.first_chunk + c) * LANES;
                 let (o, s) = lanes_of(offsets, scales, first);
-                rollout::sample_controls(&problem, nominal_v, nominal_w, &o, &s, &mut b.buf);
+                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, &mut b.buf);
                 rollout::propagate(&problem, &mut b.buf);
                 let lanes = b.buf.lanes(steps);
                 let mut total = [0.0f32; LANES];
@@ -767,7 +772,7 @@ impl Mppi {
             for c in 0..b.chunks {
                 let first = (b.first_chunk + c) * LANES;
                 let (o, s) = lanes_of(offsets, scales, first);
-                rollout::sample_controls(&problem, nominal_v, nominal_w, &o, &s, &mut b.buf);
+                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, &mut b.buf);
                 let w = &weights[first..first + LANES];
                 let rows = b
                     .buf
@@ -801,12 +806,11 @@ impl Mppi {
         let steps = self.cfg.steps;
         let mut best = std::mem::take(&mut self.best);
         let problem = self.problem();
-        let zero = [0u32; LANES];
-        rollout::sample_controls(
+        rollout::sample_chunk(
             &problem,
             &self.next_v,
             &self.next_omega,
-            &zero,
+            0,
             &[0.0; LANES],
             &mut best,
         );
@@ -865,13 +869,13 @@ impl Mppi {
         let start = self.start_ego.transform_point([0.0, 0.0]);
         let start_world = world_from_ego.transform_point(start);
         for (g, group) in self.order[..k].chunks(LANES).enumerate() {
-            let (mut o, mut s) = ([0u32; LANES], [0.0f32; LANES]);
+            let (mut o, mut s) = ([0usize; LANES], [0.0f32; LANES]);
             for lane in 0..LANES {
                 let idx = group[lane.min(group.len() - 1)] as usize;
-                o[lane] = self.offsets[idx];
+                o[lane] = self.offsets[idx / LANES] as usize * LANES + idx % LANES;
                 s[lane] = self.scales[idx];
             }
-            rollout::sample_controls(
+            rollout::sample_lanes(
                 &problem,
                 &self.nominal_v,
                 &self.nominal_omega,
@@ -901,13 +905,12 @@ impl Mppi {
     }
 }
 
-/// The offsets and noise scales of the eight samples starting at `first`.
+/// The noise row and the noise scales of the chunk of eight samples starting at `first`.
 #[inline]
-fn lanes_of(offsets: &[u32], scales: &[f32], first: usize) -> ([u32; LANES], [f32; LANES]) {
-    let (mut o, mut s) = ([0u32; LANES], [0.0f32; LANES]);
-    o.copy_from_slice(&offsets[first..first + LANES]);
+fn lanes_of(offsets: &[u32], scales: &[f32], first: usize) -> (u32, [f32; LANES]) {
+    let mut s = [0.0f32; LANES];
     s.copy_from_slice(&scales[first..first + LANES]);
-    (o, s)
+    (offsets[first / LANES], s)
 }
 
 /// An interval shrunk by a margin on both sides, or its midpoint when too small.
@@ -932,11 +935,11 @@ impl Mppi {
         let first = k / LANES * LANES;
         let (o, s) = lanes_of(&self.offsets, &self.scales, first);
         let mut buf = ChunkBuf::new(self.cfg.steps);
-        rollout::sample_controls(
+        rollout::sample_chunk(
             &problem,
             &self.nominal_v,
             &self.nominal_omega,
-            &o,
+            o,
             &s,
             &mut buf,
         );

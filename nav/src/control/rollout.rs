@@ -8,13 +8,34 @@
 use super::critics::{LANES, Lanes};
 use crate::map::{BevMap, OUT_OF_MAP};
 
+/// The bilinear corners of one cell: μ at (i, j), (i+1, j), (i, j+1), (i+1, j+1), then ν.
+pub(crate) type Quad = [f32; 8];
+
+/// Fills `quads` with each cell's four bilinear corners (clamped at the edges), so that one
+/// lookup is one 32-byte load.
+pub(crate) fn build_quads(map: &BevMap, quads: &mut Vec<Quad>) {
+    let g = map.grid();
+    let (nx, ny) = (g.nx(), g.ny());
+    let (mu, nu) = (map.mu(), map.nu());
+    quads.clear();
+    quads.reserve(nx * ny);
+    for iy in 0..ny {
+        let iy1 = (iy + 1).min(ny - 1);
+        for ix in 0..nx {
+            let ix1 = (ix + 1).min(nx - 1);
+            let c = [iy * nx + ix, iy * nx + ix1, iy1 * nx + ix, iy1 * nx + ix1];
+            quads.push([
+                mu[c[0]], mu[c[1]], mu[c[2]], mu[c[3]], nu[c[0]], nu[c[1]], nu[c[2]], nu[c[3]],
+            ]);
+        }
+    }
+}
+
 /// A bilinear view of a BEV map in f32, with the same semantics as [`BevMap::sample`].
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct MapView<'a> {
-    mu: &'a [f32],
-    nu: &'a [f32],
+    quads: &'a [Quad],
     nx: usize,
-    ny: usize,
     x_min: f32,
     x_max: f32,
     y_min: f32,
@@ -26,14 +47,13 @@ pub(crate) struct MapView<'a> {
 }
 
 impl<'a> MapView<'a> {
-    pub(crate) fn new(map: &'a BevMap) -> Self {
+    /// A view of `map` through its quads (made by [`build_quads`] from the same map).
+    pub(crate) fn new(map: &BevMap, quads: &'a [Quad]) -> Self {
         let g = map.grid();
         let (nx, ny) = (g.nx(), g.ny());
         Self {
-            mu: map.mu(),
-            nu: map.nu(),
+            quads,
             nx,
-            ny,
             x_min: g.x.min_m as f32,
             x_max: g.x.max_m as f32,
             y_min: g.y.min_m as f32,
@@ -46,28 +66,28 @@ impl<'a> MapView<'a> {
     }
 
     /// Bilinear (μ, ν) at an ego point; [`OUT_OF_MAP`] outside (and for NaN).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn sample(&self, x: f32, y: f32) -> (f32, f32) {
-        if !(x >= self.x_min && x <= self.x_max && y >= self.y_min && y <= self.y_max) {
-            return (OUT_OF_MAP, OUT_OF_MAP);
-        }
-        let ux = ((x - self.x_min) * self.inv_cell_x - 0.5)
-            .max(0.0)
-            .min(self.ux_max);
-        let uy = ((y - self.y_min) * self.inv_cell_y - 0.5)
-            .max(0.0)
-            .min(self.uy_max);
+        let inside = x >= self.x_min && x <= self.x_max && y >= self.y_min && y <= self.y_max;
+        let ux = clampf((x - self.x_min) * self.inv_cell_x - 0.5, 0.0, self.ux_max);
+        let uy = clampf((y - self.y_min) * self.inv_cell_y - 0.5, 0.0, self.uy_max);
         let (ix0, iy0) = (ux as usize, uy as usize);
         let (fx, fy) = (ux - ix0 as f32, uy - iy0 as f32);
-        let ix1 = (ix0 + 1).min(self.nx - 1);
-        let iy1 = (iy0 + 1).min(self.ny - 1);
-        let (r0, r1) = (iy0 * self.nx, iy1 * self.nx);
-        let at = |c: &[f32]| {
-            let a = c[r0 + ix0] * (1.0 - fx) + c[r0 + ix1] * fx;
-            let b = c[r1 + ix0] * (1.0 - fx) + c[r1 + ix1] * fx;
-            a * (1.0 - fy) + b * fy
-        };
-        (at(self.mu), at(self.nu))
+        let q = self
+            .quads
+            .get(iy0 * self.nx + ix0)
+            .copied()
+            .unwrap_or([0.0; 8]);
+        let a = q[0] + (q[1] - q[0]) * fx;
+        let b = q[2] + (q[3] - q[2]) * fx;
+        let c = q[4] + (q[5] - q[4]) * fx;
+        let d = q[6] + (q[7] - q[6]) * fx;
+        let (mu, nu) = (a + (b - a) * fy, c + (d - c) * fy);
+        if inside {
+            (mu, nu)
+        } else {
+            (OUT_OF_MAP, OUT_OF_MAP)
+        }
     }
 }
 
@@ -83,10 +103,13 @@ pub(crate) struct Limits {
     pub domega_max: f32,
 }
 
-/// `v` clamped to `[lo, hi]`; NaN-safe (never panics), unlike `f32::clamp`.
-#[inline]
+/// `v` clamped to `[lo, hi]` by two selects (which vectorize, unlike `f32::max`'s NaN
+/// handling); never panics, unlike `f32::clamp`. A NaN `v` stays NaN, so it reaches the costs
+/// and stops the robot.
+#[inline(always)]
 pub(crate) fn clampf(v: f32, lo: f32, hi: f32) -> f32 {
-    v.max(lo).min(hi)
+    let v = if v > hi { hi } else { v };
+    if v < lo { lo } else { v }
 }
 
 /// Everything a chunk needs besides its own lanes: the map, start, limits and noise.
@@ -102,7 +125,7 @@ pub(crate) struct Problem<'a> {
     pub limits: Limits,
     pub sigma_v: f32,
     pub sigma_omega: f32,
-    /// Coloured noise pools (unit variance); a rollout reads a window at its offset.
+    /// Coloured noise pools (unit variance), eight interleaved lane sequences (`row · 8 + lane`).
     pub pool_v: &'a [f32],
     pub pool_omega: &'a [f32],
 }
@@ -147,15 +170,17 @@ impl ChunkBuf {
     }
 }
 
-/// Fills the chunk's controls: `nominal + σ·scale·noise[offset + t]`, within the velocity limits
-/// and the per-step change limits (which start from the current command).
-pub(crate) fn sample_controls(
+/// Fills the chunk's controls: `nominal + σ·scale·noise`, within the velocity limits and the
+/// per-step change limits (which start from the current command). `noise(t)` gives the row of
+/// eight noise values (v, ω) at step `t`.
+#[inline(always)]
+fn sample_with(
     p: &Problem<'_>,
     nominal_v: &[f32],
     nominal_omega: &[f32],
-    offsets: &[u32; LANES],
     scales: &[f32; LANES],
     buf: &mut ChunkBuf,
+    noise: impl Fn(usize) -> ([f32; LANES], [f32; LANES]),
 ) {
     let l = p.limits;
     let mut prev_v = [clampf(p.start_cmd[0], l.v_min, l.v_max); LANES];
@@ -169,26 +194,70 @@ pub(crate) fn sample_controls(
         .v
         .chunks_exact_mut(LANES)
         .zip(buf.omega.chunks_exact_mut(LANES));
-    for (t, (vr, wr)) in rows.enumerate().take(p.steps) {
-        let (nv, nw) = (nominal_v[t], nominal_omega[t]);
+    for (t, ((vr, wr), (&nv, &nw))) in rows
+        .zip(nominal_v.iter().zip(nominal_omega))
+        .enumerate()
+        .take(p.steps)
+    {
+        let (ev, ew) = noise(t);
+        // One channel at a time, each a plain loop over the lanes, so each vectorizes.
         for lane in 0..LANES {
-            let o = offsets[lane] as usize + t;
-            let raw_v = nv + sv[lane] * p.pool_v[o];
-            let raw_w = nw + sw[lane] * p.pool_omega[o];
-            let v = clampf(raw_v, prev_v[lane] - l.dv_max, prev_v[lane] + l.dv_max);
-            let w = clampf(
-                raw_w,
-                prev_w[lane] - l.domega_max,
-                prev_w[lane] + l.domega_max,
-            );
-            let v = clampf(v, l.v_min, l.v_max);
-            let w = clampf(w, -l.omega_max, l.omega_max);
-            vr[lane] = v;
-            wr[lane] = w;
-            prev_v[lane] = v;
-            prev_w[lane] = w;
+            let raw = nv + sv[lane] * ev[lane];
+            let p = prev_v[lane];
+            prev_v[lane] = clampf(clampf(raw, p - l.dv_max, p + l.dv_max), l.v_min, l.v_max);
         }
+        for lane in 0..LANES {
+            let raw = nw + sw[lane] * ew[lane];
+            let p = prev_w[lane];
+            let w = clampf(raw, p - l.domega_max, p + l.domega_max);
+            prev_w[lane] = clampf(w, -l.omega_max, l.omega_max);
+        }
+        vr.copy_from_slice(&prev_v);
+        wr.copy_from_slice(&prev_w);
     }
+}
+
+/// The controls of a whole chunk, whose eight lanes read the pool's eight lane sequences from
+/// row `offset` on (contiguous loads).
+pub(crate) fn sample_chunk(
+    p: &Problem<'_>,
+    nominal_v: &[f32],
+    nominal_omega: &[f32],
+    offset: u32,
+    scales: &[f32; LANES],
+    buf: &mut ChunkBuf,
+) {
+    let base = offset as usize * LANES;
+    let (pv, pw) = (p.pool_v, p.pool_omega);
+    sample_with(p, nominal_v, nominal_omega, scales, buf, |t| {
+        let i = base + t * LANES;
+        let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
+        ev.copy_from_slice(&pv[i..i + LANES]);
+        ew.copy_from_slice(&pw[i..i + LANES]);
+        (ev, ew)
+    });
+}
+
+/// The controls of eight arbitrary samples; lane `l` reads the pool from flat index `bases[l]`
+/// (its chunk's row times eight plus its lane) in steps of eight.
+pub(crate) fn sample_lanes(
+    p: &Problem<'_>,
+    nominal_v: &[f32],
+    nominal_omega: &[f32],
+    bases: &[usize; LANES],
+    scales: &[f32; LANES],
+    buf: &mut ChunkBuf,
+) {
+    let (pv, pw) = (p.pool_v, p.pool_omega);
+    sample_with(p, nominal_v, nominal_omega, scales, buf, |t| {
+        let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
+        for lane in 0..LANES {
+            let i = bases[lane] + t * LANES;
+            ev[lane] = pv[i];
+            ew[lane] = pw[i];
+        }
+        (ev, ew)
+    });
 }
 
 /// Turns a unit vector `(c, s)` by a small angle `d` (|d| ≤ 0.5): Taylor terms to d⁷.
@@ -231,13 +300,20 @@ pub(crate) fn propagate(p: &Problem<'_>, buf: &mut ChunkBuf) {
         .zip(control_rows.zip(traction_rows))
         .take(p.steps)
     {
+        let mut d = [0.0f32; LANES];
         for lane in 0..LANES {
             let ds = mu[lane] * rv[lane] * dt;
             x[lane] += ds * c[lane];
             y[lane] += ds * s[lane];
-            let d = nu[lane] * rw[lane] * dt;
-            yaw[lane] += d;
-            (c[lane], s[lane]) = rotate(c[lane], s[lane], d);
+        }
+        for lane in 0..LANES {
+            d[lane] = nu[lane] * rw[lane] * dt;
+            yaw[lane] += d[lane];
+        }
+        for lane in 0..LANES {
+            let (cn, sn) = rotate(c[lane], s[lane], d[lane]);
+            c[lane] = cn;
+            s[lane] = sn;
         }
         for lane in 0..LANES {
             (mu[lane], nu[lane]) = p.map.sample(x[lane], y[lane]);
@@ -258,7 +334,9 @@ mod tests {
     /// Compares the f32 view with `BevMap::sample` at a point.
     fn check(map: &BevMap, x: f64, y: f64) {
         let (m, n) = map.sample(x, y);
-        let (fm, fnu) = MapView::new(map).sample(x as f32, y as f32);
+        let mut quads = Vec::new();
+        build_quads(map, &mut quads);
+        let (fm, fnu) = MapView::new(map, &quads).sample(x as f32, y as f32);
         assert!(
             (m - fm).abs() < 1e-4 && (n - fnu).abs() < 1e-4,
             "({x}, {y}): {m},{n} vs {fm},{fnu}"
@@ -287,7 +365,9 @@ mod tests {
         ] {
             check(&map, x, y);
         }
-        assert_eq!(MapView::new(&map).sample(f32::NAN, 0.0), (0.0, 0.0));
+        let mut quads = Vec::new();
+        build_quads(&map, &mut quads);
+        assert_eq!(MapView::new(&map, &quads).sample(f32::NAN, 0.0), (0.0, 0.0));
     }
 
     #[test]

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod plan;
 mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
@@ -19,11 +20,14 @@ enum Cmd {
     Run(run::Args),
     /// Speed benchmarks; each prints a JSON summary as its last line.
     Bench(bench::Args),
+    /// Plan once with MPPI on a map PNG and draw the rollouts and the chosen path.
+    Plan(plan::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
+        Cmd::Plan(args) => plan::main(&args),
     }
 }

@@ -78,11 +78,16 @@ pub struct CriticCost {
     pub cost: f64,
 }
 
-/// The squared wrapped angle difference, for f32 lanes (vectorizes: `round` is one instruction).
+/// The squared wrapped angle difference, for f32 lanes.
+///
+/// The nearest whole turn comes from a float-to-int truncation of a shifted value (one SSE2
+/// instruction), not `round`, which the baseline x86-64 target turns into a libm call. It is
+/// exact for |d| < 64 turns, far beyond a horizon's heading change.
 #[inline]
 pub(crate) fn wrapped_sq(d: f32) -> f32 {
     use std::f32::consts::TAU;
-    let w = d - TAU * (d / TAU).round();
+    let turns = (d * (1.0 / TAU) + 64.5) as i32 - 64;
+    let w = d - TAU * turns as f32;
     w * w
 }
 

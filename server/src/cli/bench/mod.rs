@@ -4,6 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod mppi;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -15,11 +16,14 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// One MPPI optimize call (2000 samples × 56 steps by default).
+    Mppi(mppi::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Mppi(a) => mppi::main(a),
     }
 }
 
