@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod bench;
 pub mod label;
+pub mod plan;
 pub mod recover;
 pub mod replay;
 pub mod rhe;
@@ -39,6 +40,8 @@ enum Cmd {
     Label(label::Args),
     /// Simulator tools: `sim snapshot` renders the world to a PNG.
     Sim(sim::Args),
+    /// Plan once with MPPI on a map PNG and draw the rollouts and the chosen path.
+    Plan(plan::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
@@ -51,5 +54,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Rhe(args) => rhe::main(&args),
         Cmd::Label(args) => label::main(&args),
         Cmd::Sim(args) => sim::main(&args),
+        Cmd::Plan(args) => plan::main(&args),
     }
 }

@@ -4,6 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod mppi;
 mod perceive;
 mod render;
 mod rhe;
@@ -30,6 +31,8 @@ enum Which {
     Render(render::Args),
     /// Simulator stepping without rendering: the real-time factor.
     Sim(sim::Args),
+    /// One MPPI optimize call (2000 samples × 56 steps by default).
+    Mppi(mppi::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
@@ -40,6 +43,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         Which::Perceive(a) => perceive::main(a),
         Which::Render(a) => render::main(a),
         Which::Sim(a) => sim::main(a),
+        Which::Mppi(a) => mppi::main(a),
     }
 }
 
