@@ -5,6 +5,8 @@
 
 mod clearance;
 mod perceive;
+mod rhe;
+mod stream;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -18,12 +20,18 @@ enum Which {
     Clearance(clearance::Args),
     /// One learned map update (ONNX Runtime) against PyTorch eager inference.
     Perceive(perceive::Args),
+    /// One receding-horizon estimator update on a synthetic drive.
+    Rhe(rhe::Args),
+    /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
+    Stream(stream::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
         Which::Perceive(a) => perceive::main(a),
+        Which::Rhe(a) => rhe::main(a),
+        Which::Stream(a) => stream::main(a),
     }
 }
 
