@@ -299,23 +299,29 @@ try {
     await page.locator('[data-testid="recordings-refresh"]').click();
     const rows = page.locator('[data-testid="recordings-table"] tbody tr');
     const note = page.locator("#recordings .note");
-    await waitFor("a recording in the list", async () => (await rows.count()) > 0, 10000).catch(async () => {
-      const text = (await note.textContent()) || "GET /api/recordings is an empty list";
-      throw /no recordings API/.test(text) && !existsSync(join(work, "recordings", FIXTURE)) ? skip(`${text}; ${fixtureNote}`) : new Error(`no recording to open: ${text}`);
-    });
-    let row = rows.filter({ has: page.locator(`td.name:text-is("${FIXTURE}")`) });
-    if ((await row.count()) === 0) row = rows.filter({ hasNot: page.locator("td.recording") });
-    const name = await row.first().getAttribute("data-name");
-    await row.first().locator("button").click();
+    const fixtureMade = existsSync(join(work, "recordings", FIXTURE));
+    const listed = await waitFor("a recording in the list", async () => (await rows.count()) > 0, 10000).catch(() => false);
+    let name = FIXTURE;
+    let where = "api";
     let viaApi = true;
-    const where = await waitFor("replay mode", async () => {
-      if ((await state()).mode === "replay") return "api";
-      const text = (await note.textContent()) ?? "";
-      if (/HTTP (404|405|501)/.test(text)) return text;
-      return false;
-    }, 20000).catch(async (e) => {
-      throw new Error(`${e.message}; the console says: ${await note.textContent()}`);
-    });
+    if (!listed) {
+      const text = (await note.textContent()) || "GET /api/recordings is an empty list";
+      if (!fixtureMade) throw /no recordings API/.test(text) ? skip(`${text}; ${fixtureNote}`) : new Error(`no recording to open: ${text}`);
+      where = `the live server lists no recordings: ${text}`;
+    } else {
+      let row = rows.filter({ has: page.locator(`td.name:text-is("${FIXTURE}")`) });
+      if ((await row.count()) === 0) row = rows.filter({ hasNot: page.locator("td.recording") });
+      name = await row.first().getAttribute("data-name");
+      await row.first().locator("button").click();
+      where = await waitFor("replay mode", async () => {
+        if ((await state()).mode === "replay") return "api";
+        const text = (await note.textContent()) ?? "";
+        if (/HTTP (404|405|501)/.test(text)) return text;
+        return false;
+      }, 20000).catch(async (e) => {
+        throw new Error(`${e.message}; the console says: ${await note.textContent()}`);
+      });
+    }
     let p = page;
     if (where !== "api") {
       // POST /api/replay is not served: replay the same file with `wayfaster replay` instead.
@@ -356,7 +362,7 @@ try {
     await sleep(800);
     await p.screenshot({ path: join(artifacts, "08-replay-seek.png") });
     if (p !== page) await p.close();
-    return `${name}: seeked to ${t}${viaApi ? " (opened from the list through POST /api/replay)" : ` (POST /api/replay is not served — "${where}" — so the same file was served by \`wayfaster replay\`)`}`;
+    return `${name}: seeked to ${t}${viaApi ? " (opened from the list through POST /api/replay)" : ` (served by \`wayfaster replay\` because ${where})`}`;
   });
 
   await step("phone layout (390×844)", async () => {

@@ -12,7 +12,7 @@ const SEND_DEBOUNCE_MS = 400;
 
 export function waypointSync(store: Store): { flush: () => Promise<boolean> } {
   let timer: ReturnType<typeof setTimeout> | null = null;
-  let lastSent = 0;
+  let lastSent = -Infinity;
   let inflight: Promise<boolean> | null = null;
 
   const send = async (): Promise<boolean> => {
