@@ -3,8 +3,9 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod label;
 pub mod recover;
-mod rhe;
+pub mod rhe;
 pub mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
@@ -25,6 +26,8 @@ enum Cmd {
     Recover(recover::Args),
     /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
     Rhe(rhe::Args),
+    /// Label a recording: run the estimator and write a copy with a /labels/traction channel.
+    Label(label::Args),
 }
 
 pub fn main() -> anyhow::Result<()> {
@@ -33,5 +36,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Bench(args) => bench::main(&args),
         Cmd::Recover(args) => recover::main(&args),
         Cmd::Rhe(args) => rhe::main(&args),
+        Cmd::Label(args) => label::main(&args),
     }
 }
