@@ -4,9 +4,9 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod perceive;
 mod rhe;
 mod stream;
-mod perceive;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
