@@ -17,7 +17,8 @@ sinusoidal turn; states at 10 Hz carry the ground truth μ/ν under the robot (p
 ``--mcap`` writes the same drives as labelled MCAP recordings in our own layout instead (the
 channels of ``wayfaster sim record`` + ``wayfaster label``: ``/raw/camera/color`` and
 ``/raw/camera/depth`` as foxglove.RawImage (rgb8, 16UC1 mm), ``/raw/camera/calibration``,
-``/raw/camera/extrinsic``, ``/raw/imu``, ``/labels`` (JSON: t_ns, pose, mu, nu, dtheta_rad) and
+``/raw/camera/extrinsic``, ``/raw/imu``, ``/labels/traction`` (JSON: t_ns, pose, mu, nu,
+dtheta_rad, ok) and
 the sim truth ``/truth/state`` and ``/truth/bev`` (foxglove.Grid of the ego grid placed in the
 world frame)); with
 ``--bad``, one recording without labels, one cut short and one with a corrupt frame.
@@ -218,7 +219,7 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
         "truth": wr.register_channel("/truth/state", "json", js),
     }
     if labelled:
-        ch["labels"] = wr.register_channel("/labels", "json", js)
+        ch["labels"] = wr.register_channel("/labels/traction", "json", js)
     x_min, x_max, y_min, y_max, cell = grid
     xs = x_min + (np.arange(round((x_max - x_min) / cell)) + 0.5) * cell
     ys = y_min + (np.arange(round((y_max - y_min) / cell)) + 0.5) * cell
@@ -238,7 +239,7 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
         put("truth", json.dumps({"t_ns": t_ns, "pose": pose, "mu": mu, "nu": nu}).encode())
         if labelled:
             lab = {"t_ns": t_ns, "pose": pose, "mu": float(np.clip(mu + rng.normal(0, 0.03), 0, 1)),
-                   "nu": float(np.clip(nu + rng.normal(0, 0.03), 0, 1)), "dtheta_rad": 0.0}  # fmt: skip
+                   "nu": float(np.clip(nu + rng.normal(0, 0.03), 0, 1)), "dtheta_rad": 0.0, "ok": True}  # fmt: skip
             put("labels", json.dumps(lab).encode())
         if (i - camera_phase) % 5 == 0:
             if i == camera_phase:

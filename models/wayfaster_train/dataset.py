@@ -411,7 +411,7 @@ TOPIC_IMU = "/raw/imu"
 TOPIC_TRUTH_STATE = "/truth/state"
 TOPIC_TRUTH_BEV = "/truth/bev"
 # The labeller's channel; the first topic present of these is used.
-LABEL_TOPICS = ("/labels", "/rhe/labels", "/label/rhe", "/labels/rhe")
+LABEL_TOPICS = ("/labels/traction", "/labels", "/rhe/labels")
 
 
 def _raw_image(msg) -> np.ndarray:
