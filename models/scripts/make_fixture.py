@@ -217,7 +217,11 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
         "bev": wr.register_channel("/truth/bev", "protobuf", sch["Grid"]),
         "imu": wr.register_channel("/raw/imu", "json", js),
         "truth": wr.register_channel("/truth/state", "json", js),
+        # What `wayfaster label` reads: GNSS fixes, the IMU heading, the commands.
+        "gnss": wr.register_channel("/raw/gnss", "json", js),
+        "cmd": wr.register_channel("/raw/command", "json", js),
     }
+    lat0, lon0, earth_m = 40.1, -88.2, 6_371_000.0
     if labelled:
         ch["labels"] = wr.register_channel("/labels/traction", "json", js)
     x_min, x_max, y_min, y_max, cell = grid
@@ -236,6 +240,10 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
         nu = 0.8 * mu + 0.1
         pose = {"x_m": x, "y_m": y, "yaw_rad": yaw}
         put("imu", json.dumps({"t_ns": t_ns, "roll_rad": 0.0, "pitch_rad": 0.0, "yaw_rad": yaw}).encode())
+        lat = lat0 + math.degrees((y + rng.normal(0, 0.02)) / earth_m)
+        lon = lon0 + math.degrees((x + rng.normal(0, 0.02)) / (earth_m * math.cos(math.radians(lat0))))
+        put("gnss", json.dumps({"t_ns": t_ns, "lat_deg": lat, "lon_deg": lon, "alt_m": 200.0, "accuracy_m": 0.05}).encode())
+        put("cmd", json.dumps({"t_ns": t_ns, "v_mps": v, "omega_radps": om}).encode())
         put("truth", json.dumps({"t_ns": t_ns, "pose": pose, "mu": mu, "nu": nu}).encode())
         if labelled:
             lab = {"t_ns": t_ns, "pose": pose, "mu": float(np.clip(mu + rng.normal(0, 0.03), 0, 1)),
