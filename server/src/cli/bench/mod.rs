@@ -4,8 +4,11 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod perceive;
 mod render;
+mod rhe;
 mod sim;
+mod stream;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -17,6 +20,12 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// One receding-horizon estimator update on a synthetic drive.
+    Rhe(rhe::Args),
+    /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
+    Stream(stream::Args),
+    /// One learned map update (ONNX Runtime) against PyTorch eager inference.
+    Perceive(perceive::Args),
     /// Simulator camera: colour + depth frames per second at 320×180.
     Render(render::Args),
     /// Simulator stepping without rendering: the real-time factor.
@@ -26,6 +35,9 @@ enum Which {
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Rhe(a) => rhe::main(a),
+        Which::Stream(a) => stream::main(a),
+        Which::Perceive(a) => perceive::main(a),
         Which::Render(a) => render::main(a),
         Which::Sim(a) => sim::main(a),
     }
