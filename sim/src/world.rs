@@ -692,3 +692,105 @@ impl Fnv {
         self.bytes(&v.to_bits().to_le_bytes());
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::BUILTIN_NAMES;
+
+    /// Parses scenario text and generates its world, or returns the error's message.
+    fn check(text: &str) -> Result<World, String> {
+        let s = Scenario::from_toml_str(text, "bad.toml").map_err(|e| e.to_string())?;
+        World::generate(&s).map_err(|e| e.to_string())
+    }
+
+    const HEAD: &str = "name = \"t\"\nseed = 1\n[datum]\nlat_deg = 40.0\nlon_deg = -88.0\n\
+        [world]\nmin_m = [-20.0, -20.0]\nmax_m = [20.0, 20.0]\n\
+        [start]\nx_m = 0.0\ny_m = 0.0\n[[waypoints]]\nlat_deg = 40.0001\nlon_deg = -88.0\n";
+
+    #[test]
+    fn builtins_are_big_deterministic_and_have_their_classes() {
+        for name in BUILTIN_NAMES {
+            let s = Scenario::builtin(name).unwrap();
+            let (lo, hi) = World::generate(&s).unwrap().bounds();
+            assert!(hi[0] - lo[0] >= 200.0 && hi[1] - lo[1] >= 200.0, "{name}");
+            let a = World::generate(&s).unwrap().digest();
+            assert_eq!(a, World::generate(&s).unwrap().digest(), "{name}");
+        }
+        let s = Scenario::builtin("belltower").unwrap();
+        let w = World::generate(&s).unwrap();
+        assert_eq!(s.waypoints().len(), 4);
+        assert_eq!(w.surface_at(20.0, 0.0), Some(SurfaceClass::TallGrass));
+        assert_eq!(w.surface_at(110.0, 18.0), Some(SurfaceClass::Mud));
+        assert_eq!(w.surface_at(58.0, 0.0), Some(SurfaceClass::Wall));
+        assert_eq!(w.surface_at(112.0, 55.0), Some(SurfaceClass::Concrete));
+        assert!(
+            !w.disc_hits_obstacle(112.0, 48.0, 0.3),
+            "the doorway is open"
+        );
+        assert!(!w.grass().is_empty());
+        let forest = World::generate(&Scenario::builtin("forest-loop").unwrap()).unwrap();
+        assert!(forest.trees().len() > 500);
+        // A different seed gives a different world.
+        let text = include_str!("../scenarios/open-field.toml").replace("seed = 1", "seed = 2");
+        let other = Scenario::from_toml_str(&text, "x").unwrap();
+        let base = Scenario::builtin("open-field").unwrap();
+        assert_ne!(
+            World::generate(&other).unwrap().digest(),
+            World::generate(&base).unwrap().digest()
+        );
+    }
+
+    #[test]
+    fn bad_input_names_the_file_and_field() {
+        let e = check("name = \"t\"\nseed = [oops").err().unwrap();
+        assert!(e.contains("bad.toml") && e.contains("line 2"), "{e}");
+        let e = check(&format!(
+            "{HEAD}[[regions]]\nclass = \"mud\"\nrect = {{ min_m = [0.0, 0.0], max_m = [30.0, 5.0] }}\n"
+        ))
+        .err()
+        .unwrap();
+        assert!(
+            e.contains("bad.toml")
+                && e.contains("regions[0].rect.max_m")
+                && e.contains("outside the world"),
+            "{e}"
+        );
+        let e = check(&format!(
+            "{HEAD}[[walls]]\nfrom_m = [-5.0, 0.0]\nto_m = [5.0, 0.0]\n"
+        ))
+        .err()
+        .unwrap();
+        assert!(
+            e.contains("bad.toml") && e.contains("start") && e.contains("walls[0]"),
+            "{e}"
+        );
+        let e = check(&format!("{HEAD}[[regions]]\nclass = \"mud\"\n"))
+            .err()
+            .unwrap();
+        assert!(e.contains("regions[0]") && e.contains("exactly one"), "{e}");
+        let e = check(&format!(
+            "{HEAD}[[hills]]\ncentre_m = [0.0, 0.0]\nradius_m = 2.0\nheight_m = 5.0\n"
+        ))
+        .err()
+        .unwrap();
+        assert!(e.contains("hills[0]") && e.contains("gentle"), "{e}");
+        let e = check(&HEAD.replace("lat_deg = 40.0001", "lat_deg = 41.0"))
+            .err()
+            .unwrap();
+        assert!(
+            e.contains("waypoints[0]") && e.contains("outside the world"),
+            "{e}"
+        );
+        let e = check(&format!("{HEAD}colour = 3\n")).err().unwrap();
+        assert!(e.contains("bad.toml") && e.contains("colour"), "{e}");
+        assert!(Scenario::builtin("nowhere").is_err());
+        assert!(
+            Scenario::from_path(std::path::Path::new("/nonexistent/x.toml"))
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("/nonexistent/x.toml")
+        );
+    }
+}
