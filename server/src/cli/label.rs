@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, anyhow, bail};
-use nav::estimate::{GnssSample, Labeller, Measurement, RheConfig, RheEstimate};
+use nav::estimate::{GnssSample, Labeller, Measurement, RheEstimate};
 use nav::geo::{Datum, LatLonAlt};
 use nav::model::Command;
 
@@ -19,17 +19,8 @@ pub struct Args {
     /// The labelled copy. Written to a temporary file beside it, renamed when complete.
     #[arg(long)]
     out: PathBuf,
-    /// The GNSS antenna in the body frame, x forward and y left, in metres: `--lever-arm-m 0.3,0.1`.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        num_args = 2,
-        allow_negative_numbers = true
-    )]
-    lever_arm_m: Option<Vec<f64>>,
-    /// Fixes with a horizontal accuracy worse than this are ignored.
-    #[arg(long, default_value_t = 10.0)]
-    max_gnss_accuracy_m: f64,
+    #[command(flatten)]
+    estimator: super::rhe::EstimatorArgs,
 }
 
 /// The labels channel.
@@ -123,13 +114,7 @@ pub fn label_json(e: &RheEstimate) -> serde_json::Value {
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     let started = Instant::now();
-    let mut config = RheConfig {
-        max_gnss_accuracy_m: args.max_gnss_accuracy_m,
-        ..RheConfig::default()
-    };
-    if let Some(l) = &args.lever_arm_m {
-        config.lever_arm_m = [l[0], l[1]];
-    }
+    let config = args.estimator.config();
     let input = Recording::open(&args.input)?;
     if input.channels().contains_key(LABEL_TOPIC) {
         bail!(
@@ -275,8 +260,7 @@ mod tests {
         let args = Args {
             input: src,
             out: out.clone(),
-            lever_arm_m: None,
-            max_gnss_accuracy_m: 10.0,
+            estimator: super::super::rhe::EstimatorArgs::default(),
         };
         let res = main(&args).map_err(|e| format!("{e:#}")).map(|()| {
             let copy = Recording::open(&out).unwrap();

@@ -17,6 +17,13 @@ pub struct Args {
     /// The output labels (CSV). Written to a temporary file beside it, renamed when complete.
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    estimator: EstimatorArgs,
+}
+
+/// The estimator settings that `wayfaster rhe` and `wayfaster label` share.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EstimatorArgs {
     /// The GNSS antenna in the body frame, x forward and y left, in metres: `--lever-arm-m 0.3,0.1`.
     #[arg(
         long,
@@ -31,6 +38,31 @@ pub struct Args {
     /// Horizon length N in steps of 0.1 s.
     #[arg(long, default_value_t = 20)]
     horizon: usize,
+}
+
+impl Default for EstimatorArgs {
+    fn default() -> Self {
+        Self {
+            lever_arm_m: None,
+            max_gnss_accuracy_m: 10.0,
+            horizon: 20,
+        }
+    }
+}
+
+impl EstimatorArgs {
+    /// The estimator configuration these arguments select.
+    pub fn config(&self) -> RheConfig {
+        let mut config = RheConfig {
+            max_gnss_accuracy_m: self.max_gnss_accuracy_m,
+            horizon_steps: self.horizon,
+            ..RheConfig::default()
+        };
+        if let Some(l) = &self.lever_arm_m {
+            config.lever_arm_m = [l[0], l[1]];
+        }
+        config
+    }
 }
 
 /// The input columns, in the order the README lists them.
@@ -253,14 +285,7 @@ pub fn progress_bar(total: usize) -> indicatif::ProgressBar {
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
-    let mut config = RheConfig {
-        max_gnss_accuracy_m: args.max_gnss_accuracy_m,
-        horizon_steps: args.horizon,
-        ..RheConfig::default()
-    };
-    if let Some(l) = &args.lever_arm_m {
-        config.lever_arm_m = [l[0], l[1]];
-    }
+    let config = args.estimator.config();
     let started = Instant::now();
     let log = read_csv_log(&args.csv)?;
     let bar = progress_bar(log.rows.len());
@@ -326,9 +351,7 @@ mod tests {
         let args = Args {
             csv: input,
             out: out.clone(),
-            lever_arm_m: None,
-            max_gnss_accuracy_m: 10.0,
-            horizon: 20,
+            estimator: EstimatorArgs::default(),
         };
         (main(&args).map_err(|e| format!("{e:#}")), out, dir)
     }
@@ -411,9 +434,10 @@ mod tests {
         let args = Args {
             csv: input,
             out: out.clone(),
-            lever_arm_m: Some(vec![0.2, -0.1]),
-            max_gnss_accuracy_m: 10.0,
-            horizon: 20,
+            estimator: EstimatorArgs {
+                lever_arm_m: Some(vec![0.2, -0.1]),
+                ..EstimatorArgs::default()
+            },
         };
         assert!(main(&args).is_err());
         assert_eq!(std::fs::read_to_string(&out).unwrap(), "old");
