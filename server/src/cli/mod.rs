@@ -2,9 +2,12 @@
 
 use clap::{Parser, Subcommand};
 
-mod bench;
-mod plan;
-mod run;
+pub mod bench;
+pub mod label;
+pub mod plan;
+pub mod recover;
+pub mod rhe;
+pub mod run;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]
@@ -20,6 +23,12 @@ enum Cmd {
     Run(run::Args),
     /// Speed benchmarks; each prints a JSON summary as its last line.
     Bench(bench::Args),
+    /// Repair a recording left unfinished by a crash, keeping every complete chunk.
+    Recover(recover::Args),
+    /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
+    Rhe(rhe::Args),
+    /// Label a recording: run the estimator and write a copy with a /labels/traction channel.
+    Label(label::Args),
     /// Plan once with MPPI on a map PNG and draw the rollouts and the chosen path.
     Plan(plan::Args),
 }
@@ -28,6 +37,9 @@ pub fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Run(args) => run::main(&args),
         Cmd::Bench(args) => bench::main(&args),
+        Cmd::Recover(args) => recover::main(&args),
+        Cmd::Rhe(args) => rhe::main(&args),
+        Cmd::Label(args) => label::main(&args),
         Cmd::Plan(args) => plan::main(&args),
     }
 }

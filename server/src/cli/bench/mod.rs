@@ -5,6 +5,9 @@
 
 mod clearance;
 mod mppi;
+mod perceive;
+mod rhe;
+mod stream;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -16,6 +19,12 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// One receding-horizon estimator update on a synthetic drive.
+    Rhe(rhe::Args),
+    /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
+    Stream(stream::Args),
+    /// One learned map update (ONNX Runtime) against PyTorch eager inference.
+    Perceive(perceive::Args),
     /// One MPPI optimize call (2000 samples × 56 steps by default).
     Mppi(mppi::Args),
 }
@@ -23,6 +32,9 @@ enum Which {
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Rhe(a) => rhe::main(a),
+        Which::Stream(a) => stream::main(a),
+        Which::Perceive(a) => perceive::main(a),
         Which::Mppi(a) => mppi::main(a),
     }
 }

@@ -1,0 +1,118 @@
+"""Smoke test of the whole training path on a tiny fixture: a few steps reduce the loss, and the
+result exports to ONNX, agrees with ONNX Runtime, and evaluates with the JSON summary line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from _fixture import make_fixture
+from wayfaster_train.config import TINY
+from wayfaster_train.dataset import SampleSpec, TraversabilityDataset, load_recordings
+from wayfaster_train.losses import Grid2, total_loss
+from wayfaster_train.model import build
+from wayfaster_train.train import INPUTS, build_parser, run
+
+
+def fixed_loss(net, batch) -> float:
+    net.eval()
+    with torch.no_grad():
+        mu_nu, depth = net(*(batch[k] for k in INPUTS))
+        return total_loss(mu_nu, depth, batch, Grid2.of(SampleSpec.from_net_config(TINY)), None)[0].item()
+
+
+def test_a_few_steps_reduce_the_loss_and_export(tmp_path, capsys):
+    data, out = tmp_path / "data", tmp_path / "out"
+    make_fixture(data, recordings=2, seconds=4.0)
+    argv = ["--config", "tiny", "--data", str(data), "--out", str(out), "--epochs", "50", "--max-steps", "10",
+            "--batch-size", "4", "--lr", "3e-3", "--val-fraction", "0.5", "--quiet", "--threads", "2"]  # fmt: skip
+    summary = run(build_parser().parse_args(argv))
+    assert summary["steps"] == 10
+    recs = load_recordings(data).recordings
+    ds = TraversabilityDataset(recs, SampleSpec.from_net_config(TINY))
+    batch = torch.utils.data.default_collate([ds[i] for i in range(0, len(ds), max(1, len(ds) // 6))])
+    before = fixed_loss(build(TINY, seed=0), batch)
+    trained = build(TINY, seed=0)
+    trained.load_state_dict(torch.load(out / "runs" / "tiny" / "last.pt", weights_only=False)["model"])
+    after = fixed_loss(trained, batch)
+    assert after < 0.9 * before, (before, after)
+    # Reporting and export: the curve, the checkpoints, three ONNX files that agree with PyTorch.
+    assert (out / "tiny.curve.png").stat().st_size > 1000
+    assert (out / "runs" / "tiny" / "best.pt").is_file()
+    assert summary["parity_max_abs"] < 1e-4
+    assert all((out / f"tiny{s}.onnx").is_file() for s in ("", ".frame", ".fusion"))
+    assert json.loads((out / "tiny.train.json").read_text())["trunk"].startswith("random initialization")
+    # Evaluation prints the ablation table and ends with the JSON summary.
+    from wayfaster_train.evaluate import main as eval_main
+
+    capsys.readouterr()
+    eval_main(["--model", str(out / "tiny.onnx"), "--data", str(data), "--quiet", "--max-samples", "4"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert any(line.startswith("| voxel + temporal |") for line in lines)
+    last = json.loads(lines[-1])
+    assert last["eval"] == "traversability" and last["samples"] == 4
+    assert 0.0 <= last["mae"] <= 1.0 and last["mae_vs_truth"] is None
+
+
+def test_cli_refuses_a_dataset_without_labels(tmp_path, capsys):
+    data = tmp_path / "data"
+    make_fixture(data, recordings=0, bad=True)
+    (data / "corrupt").rename(data / "gone")  # leave only the unlabelled recording
+    with pytest.raises(SystemExit) as e:
+        from wayfaster_train.__main__ import main
+
+        main(["train", "--config", "tiny", "--data", str(data), "--out", str(tmp_path / "o"), "--quiet"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "recording unlabelled: no traversability labels" in err and "no usable recording" in err
+
+def test_eval_on_sim_recordings_reports_truth_and_the_ablation(tmp_path, capsys):
+    """Evaluation of the committed tiny model on MCAP recordings with sim truth."""
+    import json
+    from pathlib import Path
+
+    from _fixture import make_mcap_fixture
+    from wayfaster_train.evaluate import ablate, main
+
+    model = Path(__file__).resolve().parents[1] / "fixtures" / "tiny" / "tiny.onnx"
+    if not model.is_file():
+        pytest.skip("the tiny parity fixture is not here")
+    make_mcap_fixture(tmp_path, recordings=1, seconds=4.0)
+    table = tmp_path / "table.md"
+    main(["--model", str(model), "--data", str(tmp_path), "--quiet", "--max-samples", "3", "--table", str(table)])
+    out = capsys.readouterr().out.strip().splitlines()
+    last = json.loads(out[-1])
+    assert last["samples"] == 3 and 0.0 < last["mae_vs_truth"] < 1.0
+    md = table.read_text()
+    assert all(f"| {v} |" in md for v in ("vision-only", "voxel fusion", "voxel + temporal"))
+    # The ablations: no history = the newest frame repeated at zero motion; vision-only also
+    # has no occupancy.
+    feeds = {"images": np.arange(3.0).reshape(1, 3, 1), "occupancy": np.ones((1, 3, 2)), "ego_from_frame": np.ones((1, 3, 3))}
+    v = ablate(feeds, "vision-only")
+    assert v["images"].ravel().tolist() == [2.0, 2.0, 2.0] and not v["occupancy"].any() and not v["ego_from_frame"].any()
+    assert ablate(feeds, "voxel fusion")["occupancy"].all()
+    assert ablate(feeds, "voxel + temporal") is feeds
+
+
+def test_trunk_takes_imagenet_weights_when_present(tmp_path, monkeypatch):
+    """A local ResNet-34 state dict loads into the paper trunk; lite's trunk does not fit it."""
+    import torchvision
+
+    from wayfaster_train.config import LITE, PAPER
+    from wayfaster_train.train import init_trunk
+
+    monkeypatch.delenv("WAYFASTER_PRETRAINED", raising=False)
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "none"))
+    assert init_trunk(build(TINY), None).startswith("random initialization (no ImageNet weights")
+    weights = tmp_path / "resnet34.pth"
+    torch.save(torchvision.models.resnet34().state_dict(), weights)
+    net = build(PAPER)
+    msg = init_trunk(net, str(weights))
+    # Everything of the trunk but the decoder and the depth/context head (not in a ResNet).
+    assert msg.startswith("ImageNet-pretrained trunk") and "(145/190 tensors)" in msg, msg
+    ref = torch.load(weights)
+    assert torch.equal(net.frame.image.layer3[5].conv2.weight, ref["layer3.5.conv2.weight"])
+    assert init_trunk(build(LITE), str(weights)).startswith("random initialization (the weights")
