@@ -723,9 +723,9 @@ def _ego_xy(pose_k, xy: np.ndarray) -> np.ndarray:
 
 
 def bev_centres(spec: SampleSpec) -> np.ndarray:
-    """(Y·X, 2) cell centres of the BEV grid, x fastest."""
-    xs = spec.x_min_m + (np.arange(spec.nx) + 0.5) * spec.xy_cell_m
-    ys = spec.y_min_m + (np.arange(spec.ny) + 0.5) * spec.xy_cell_m
+    """(Y·X, 2) cell centres of the output map's grid (``map_cell_m``), x fastest."""
+    xs = spec.x_min_m + (np.arange(spec.map_nx) + 0.5) * spec.map_cell_m
+    ys = spec.y_min_m + (np.arange(spec.map_ny) + 0.5) * spec.map_cell_m
     gy, gx = np.meshgrid(ys, xs, indexing="ij")
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
@@ -741,7 +741,7 @@ def visible_mask(k: np.ndarray, ego_from_camera: np.ndarray, w: int, h: int, spe
         u = k[0, 0] * pc[:, 0] / z + k[0, 2]
         v = k[1, 1] * pc[:, 1] / z + k[1, 2]
     ok = (z > spec.depth_min_m) & (z < max_range_m) & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
-    return ok.reshape(spec.ny, spec.nx)
+    return ok.reshape(spec.map_ny, spec.map_nx)
 
 
 class SequenceIndex:
@@ -871,8 +871,8 @@ def build_sample(rec: Recording, frame_idx: list[int], spec: SampleSpec, flip: b
         path_xy=path_xy.astype(np.float32),
         path_trav=trav.astype(np.float32),
         path_mask=mask,
-        truth=np.zeros((2, spec.ny, spec.nx), dtype=np.float32),
-        truth_mask=np.zeros((spec.ny, spec.nx), dtype=bool),
+        truth=np.zeros((2, spec.map_ny, spec.map_nx), dtype=np.float32),
+        truth_mask=np.zeros((spec.map_ny, spec.map_nx), dtype=bool),
     )
     if with_truth and rec.truth is not None:
         pts = bev_centres(spec)
@@ -880,7 +880,7 @@ def build_sample(rec: Recording, frame_idx: list[int], spec: SampleSpec, flip: b
             pts = pts * np.array([1.0, -1.0])
         tv = rec.truth(newest.t_s, pts, spec)
         if tv is not None:
-            tv = tv.reshape(2, spec.ny, spec.nx)
+            tv = tv.reshape(2, spec.map_ny, spec.map_nx)
             vis = visible_mask(*cam_newest[:2], cam_newest[2], cam_newest[3], spec) & np.isfinite(tv).all(0)
             sample["truth"] = np.nan_to_num(tv).astype(np.float32)
             sample["truth_mask"] = vis
