@@ -1,7 +1,12 @@
 # Builds and runs `wayfaster` (the console on the simulator) in a Debian container.
+# The build stage compiles the binary and the browser console; the runtime stage carries
+# lavapipe (the simulator's CPU Vulkan adapter) and the built files.
 FROM rust:1.95-bookworm AS build
+RUN apt-get update && apt-get install -y --no-install-recommends nodejs npm \
+    && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 COPY . .
+RUN cd web && npm ci --no-audit --no-fund && npm run build
 RUN cargo build --release --locked -p server
 
 FROM debian:bookworm-slim
