@@ -17,7 +17,8 @@ sinusoidal turn; states at 10 Hz carry the ground truth μ/ν under the robot (p
 ``--mcap`` writes the same drives as labelled MCAP recordings in our own layout instead (the
 channels of ``wayfaster sim record`` + ``wayfaster label``: ``/raw/camera/color`` and
 ``/raw/camera/depth`` as foxglove.RawImage (rgb8, 16UC1 mm), ``/raw/camera/calibration``,
-``/raw/camera/extrinsic``, ``/raw/imu``, ``/labels`` (JSON: t_ns, pose, mu, nu, dtheta_rad) and
+``/raw/camera/extrinsic``, ``/raw/imu``, ``/labels/traction`` (JSON: t_ns, pose, mu, nu,
+dtheta_rad, ok) and
 the sim truth ``/truth/state`` and ``/truth/bev`` (foxglove.Grid of the ego grid placed in the
 world frame)); with
 ``--bad``, one recording without labels, one cut short and one with a corrupt frame.
@@ -192,7 +193,7 @@ def _foxglove_classes():
 
 
 def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, labelled: bool = True, truncate: bool = False,
-                        grid=(-2.0, 6.0, -4.0, 4.0, 0.4), corrupt_frame: int | None = None) -> None:  # fmt: skip
+                        grid=(-2.0, 6.0, -4.0, 4.0, 0.4), corrupt_frame: int | None = None, camera_phase: int = 0) -> None:  # fmt: skip
     """One drive as an MCAP file in our layout (10 Hz states and labels, 2 Hz camera)."""
     import json
 
@@ -216,9 +217,13 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
         "bev": wr.register_channel("/truth/bev", "protobuf", sch["Grid"]),
         "imu": wr.register_channel("/raw/imu", "json", js),
         "truth": wr.register_channel("/truth/state", "json", js),
+        # What `wayfaster label` reads: GNSS fixes, the IMU heading, the commands.
+        "gnss": wr.register_channel("/raw/gnss", "json", js),
+        "cmd": wr.register_channel("/raw/command", "json", js),
     }
+    lat0, lon0, earth_m = 40.1, -88.2, 6_371_000.0
     if labelled:
-        ch["labels"] = wr.register_channel("/labels", "json", js)
+        ch["labels"] = wr.register_channel("/labels/traction", "json", js)
     x_min, x_max, y_min, y_max, cell = grid
     xs = x_min + (np.arange(round((x_max - x_min) / cell)) + 0.5) * cell
     ys = y_min + (np.arange(round((y_max - y_min) / cell)) + 0.5) * cell
@@ -235,13 +240,17 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
         nu = 0.8 * mu + 0.1
         pose = {"x_m": x, "y_m": y, "yaw_rad": yaw}
         put("imu", json.dumps({"t_ns": t_ns, "roll_rad": 0.0, "pitch_rad": 0.0, "yaw_rad": yaw}).encode())
+        lat = lat0 + math.degrees((y + rng.normal(0, 0.02)) / earth_m)
+        lon = lon0 + math.degrees((x + rng.normal(0, 0.02)) / (earth_m * math.cos(math.radians(lat0))))
+        put("gnss", json.dumps({"t_ns": t_ns, "lat_deg": lat, "lon_deg": lon, "alt_m": 200.0, "accuracy_m": 0.05}).encode())
+        put("cmd", json.dumps({"t_ns": t_ns, "v_mps": v, "omega_radps": om}).encode())
         put("truth", json.dumps({"t_ns": t_ns, "pose": pose, "mu": mu, "nu": nu}).encode())
         if labelled:
             lab = {"t_ns": t_ns, "pose": pose, "mu": float(np.clip(mu + rng.normal(0, 0.03), 0, 1)),
-                   "nu": float(np.clip(nu + rng.normal(0, 0.03), 0, 1)), "dtheta_rad": 0.0}  # fmt: skip
+                   "nu": float(np.clip(nu + rng.normal(0, 0.03), 0, 1)), "dtheta_rad": 0.0, "ok": True}  # fmt: skip
             put("labels", json.dumps(lab).encode())
-        if i % 5 == 0:
-            if i == 0:
+        if (i - camera_phase) % 5 == 0:
+            if i == camera_phase:
                 put("calib", cls["CameraCalibration"](frame_id="camera", width=w, height=h, distortion_model="plumb_bob", D=[0.0] * 5, K=k.ravel().tolist()))
                 r = b_from_c[:3, :3]
                 qw = math.sqrt(max(1e-12, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2

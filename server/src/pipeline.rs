@@ -169,6 +169,14 @@ impl Handle {
     pub fn stopping(&self) -> bool {
         self.stop.load(Ordering::SeqCst)
     }
+
+    /// A handle with no pipeline behind it: the caller answers its requests (replay does).
+    pub fn detached() -> (Self, mpsc::Receiver<Request>) {
+        let (tx, rx) = mpsc::channel();
+        let stop = Arc::new(AtomicBool::new(false));
+        let epoch = Arc::new(std::sync::OnceLock::new());
+        (Self { tx, stop, epoch }, rx)
+    }
 }
 
 /// The closed set of things the loop reacts to.

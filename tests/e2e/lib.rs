@@ -49,6 +49,9 @@ pub fn binary() -> anyhow::Result<PathBuf> {
     Ok(bin)
 }
 
+/// Numbers the servers this test process starts.
+static NEXT_SERVER: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
 /// A running server; killed on drop.
 #[derive(Debug)]
 pub struct Server {
@@ -78,6 +81,16 @@ impl Server {
             .env(
                 "XDG_RUNTIME_DIR",
                 std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
+            )
+            .env(
+                "WAYFASTER_RECORDINGS",
+                // One folder per server: tests start servers in the same second, and the
+                // file names have one-second resolution.
+                std::env::temp_dir().join(format!(
+                    "wayfaster-e2e-{}-{}",
+                    std::process::id(),
+                    NEXT_SERVER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+                )),
             )
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())

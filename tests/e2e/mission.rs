@@ -140,6 +140,7 @@ async fn a_mission_reaches_three_waypoints_and_only_the_controller_commands() ->
         "topic": "/console/heartbeat", "encoding": "json", "schemaName": "Heartbeat"}]}))
         .await?;
     let mut last_beat = Instant::now();
+    let mut seen_running = false;
     let t0 = Instant::now();
     while mission_state(&ctl) != "reached" {
         assert!(
@@ -155,8 +156,11 @@ async fn a_mission_reaches_three_waypoints_and_only_the_controller_commands() ->
         }
         ctl.recv().await?;
         let st = mission_state(&ctl);
+        // The start reply may overtake a mission state published just before it (replies go
+        // ahead of data): an idle state counts only until the first running one.
+        seen_running |= st == "running";
         assert!(
-            st == "running" || st == "reached" || st.is_empty(),
+            st == "running" || st == "reached" || st.is_empty() || (!seen_running && st == "idle"),
             "mission left running: {:?}",
             ctl.latest.get("/mission/state")
         );
@@ -375,7 +379,11 @@ async fn bad_input_gets_a_status_and_the_connection_stays_usable() -> anyhow::Re
     assert_eq!(r.ok().map(|v| v["estop"].clone()), Some(json!(false)));
     other.close().await;
     // A frame over 1 MiB closes the connection with a reason.
-    c.send_binary(vec![1_u8; (1 << 20) + 16]).await?;
+    // The server may close while the frame is still being written (a broken pipe here): the
+    // close frame it sent first is still read below.
+    if let Err(e) = c.send_binary(vec![1_u8; (1 << 20) + 16]).await {
+        println!("sending the big frame: {e}");
+    }
     let closed = loop {
         match c.recv().await {
             Ok(Got::Closed(f)) => break f,

@@ -147,6 +147,115 @@ pub fn label_log(rows: &[LogRow], config: &RheConfig) -> Result<LabelledLog, Lab
     label_log_with_progress(rows, config, |_, _| {})
 }
 
+/// One measurement of a log, for [`Labeller::push`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Measurement {
+    /// The command applied from this time on.
+    Command(Command),
+    /// An IMU heading reading (counter-clockwise from east).
+    Yaw(f64),
+    /// A GNSS fix, with the ENU (east, north) covariance when the receiver gives one.
+    Gnss {
+        fix: GnssSample,
+        covariance_m2: Option<[[f64; 2]; 2]>,
+    },
+}
+
+/// The longest gap between two measurements that a log may have (a day).
+pub const MAX_GAP_NS: u64 = 86_400_000_000_000;
+
+/// Runs the RHE over a log given as a time-ordered stream of measurements, with one update per
+/// Δt from the first measurement on. Used by [`label_log`] and by the MCAP labeller.
+#[derive(Debug)]
+pub struct Labeller {
+    rhe: Rhe,
+    dt_ns: u64,
+    next_update_ns: Option<u64>,
+    last_ns: Option<u64>,
+    labels: Vec<RheEstimate>,
+}
+
+impl Labeller {
+    pub fn new(config: RheConfig, datum: Datum) -> Result<Self, EstimateError> {
+        let dt_ns = ((config.dt_s * 1e9).round() as u64).max(1);
+        Ok(Self {
+            rhe: Rhe::new(config, datum)?,
+            dt_ns,
+            next_update_ns: None,
+            last_ns: None,
+            labels: Vec::new(),
+        })
+    }
+
+    /// Runs every update due strictly before `t_ns`.
+    fn run_until(&mut self, t_ns: u64, inclusive: bool) -> Result<(), EstimateError> {
+        let Some(mut next) = self.next_update_ns else {
+            return Ok(());
+        };
+        while next < t_ns || (inclusive && next == t_ns) {
+            let estimate = self.rhe.update(next)?;
+            // Before the first usable fix there is nothing to label.
+            if estimate.status.is_some() {
+                self.labels.push(estimate);
+            }
+            next += self.dt_ns;
+        }
+        self.next_update_ns = Some(next);
+        Ok(())
+    }
+
+    /// Adds one measurement; measurements must come in time order across all streams.
+    pub fn push(&mut self, t_ns: u64, m: Measurement) -> Result<(), EstimateError> {
+        if i64::try_from(t_ns).is_err() {
+            return Err(EstimateError::TimeTooLarge { t_ns });
+        }
+        if let Some(prev_ns) = self.last_ns
+            && t_ns.saturating_sub(prev_ns) > MAX_GAP_NS
+        {
+            return Err(EstimateError::TimeGap { t_ns, prev_ns });
+        }
+        if let Some(prev_ns) = self.last_ns
+            && t_ns < prev_ns
+        {
+            return Err(EstimateError::TimeBackwards {
+                what: "measurement",
+                t_ns,
+                prev_ns,
+            });
+        }
+        self.last_ns = Some(t_ns);
+        self.next_update_ns.get_or_insert(t_ns);
+        self.run_until(t_ns, false)?;
+        match m {
+            Measurement::Command(c) => self.rhe.push_command(t_ns, c),
+            Measurement::Yaw(y) => self.rhe.push_yaw(t_ns, y),
+            Measurement::Gnss { fix, covariance_m2 } => self
+                .rhe
+                .push_gnss(
+                    t_ns,
+                    fix.lat_deg,
+                    fix.lon_deg,
+                    fix.accuracy_m,
+                    covariance_m2,
+                )
+                .map(|_| ()),
+        }
+    }
+
+    /// Runs the updates up to and including the last measurement's time and returns the labels.
+    pub fn finish(mut self) -> Result<Vec<RheEstimate>, EstimateError> {
+        if let Some(last) = self.last_ns {
+            self.run_until(last, true)?;
+        }
+        Ok(self.labels)
+    }
+
+    /// The labels so far.
+    pub fn labels(&self) -> &[RheEstimate] {
+        &self.labels
+    }
+}
+
 /// Runs the RHE over `rows` at its Δt and returns one estimate per step, from the first
 /// usable fix on. `progress(done_rows, total_rows)` is called now and then.
 pub fn label_log_with_progress(
@@ -163,8 +272,6 @@ pub fn label_log_with_progress(
         .ok_or(LabelError::NoFix {
             max_accuracy_m: max_acc,
         })?;
-    let estimate_err =
-        |row: usize, t_s: f64| move |source| LabelError::Estimate { row, t_s, source };
     let datum = LatLonAlt::new(first_fix.lat_deg, first_fix.lon_deg, 0.0)
         .and_then(Datum::new)
         .map_err(|e| LabelError::Estimate {
@@ -172,41 +279,42 @@ pub fn label_log_with_progress(
             t_s: rows[0].t_s,
             source: EstimateError::Geo { t_ns: 0, source: e },
         })?;
-    let mut rhe = Rhe::new(config.clone(), datum).map_err(LabelError::Config)?;
-    let dt_ns = (config.dt_s * 1e9).round() as u64;
-    let t_first = to_ns(rows[0].t_s);
-    let t_last = to_ns(rows[rows.len() - 1].t_s);
-    let mut labels = Vec::with_capacity(((t_last - t_first) / dt_ns.max(1)) as usize + 1);
-    let mut next = 0;
-    let mut t_update = t_first;
+    let mut labeller = Labeller::new(config.clone(), datum).map_err(LabelError::Config)?;
     let total = rows.len();
-    while t_update <= t_last {
-        while next < rows.len() && to_ns(rows[next].t_s) <= t_update {
-            let r = &rows[next];
-            let t_ns = to_ns(r.t_s);
-            let err = estimate_err(next, r.t_s);
-            rhe.push_command(t_ns, r.command).map_err(err)?;
-            if let Some(y) = r.yaw_rad {
-                rhe.push_yaw(t_ns, y).map_err(err)?;
-            }
-            if let Some(g) = r.gnss {
-                rhe.push_gnss(t_ns, g.lat_deg, g.lon_deg, g.accuracy_m, None)
-                    .map_err(err)?;
-            }
-            next += 1;
-            if next % 1000 == 0 {
-                progress(next, total);
-            }
+    for (row, r) in rows.iter().enumerate() {
+        let t_ns = to_ns(r.t_s);
+        let err = |source| LabelError::Estimate {
+            row,
+            t_s: r.t_s,
+            source,
+        };
+        labeller
+            .push(t_ns, Measurement::Command(r.command))
+            .map_err(err)?;
+        if let Some(y) = r.yaw_rad {
+            labeller.push(t_ns, Measurement::Yaw(y)).map_err(err)?;
         }
-        let row = next.saturating_sub(1);
-        let estimate = rhe
-            .update(t_update)
-            .map_err(estimate_err(row, rows[row].t_s))?;
-        if estimate.status.is_some() {
-            labels.push(estimate);
+        if let Some(fix) = r.gnss {
+            labeller
+                .push(
+                    t_ns,
+                    Measurement::Gnss {
+                        fix,
+                        covariance_m2: None,
+                    },
+                )
+                .map_err(err)?;
         }
-        t_update += dt_ns;
+        if (row + 1) % 1000 == 0 {
+            progress(row + 1, total);
+        }
     }
+    let last = rows.len() - 1;
+    let labels = labeller.finish().map_err(|source| LabelError::Estimate {
+        row: last,
+        t_s: rows[last].t_s,
+        source,
+    })?;
     progress(total, total);
     Ok(LabelledLog { datum, labels })
 }

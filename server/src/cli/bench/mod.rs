@@ -4,7 +4,11 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod mppi;
+mod perceive;
+mod render;
 mod rhe;
+mod sim;
 mod stream;
 
 #[derive(Debug, clap::Args)]
@@ -21,6 +25,14 @@ enum Which {
     Rhe(rhe::Args),
     /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
     Stream(stream::Args),
+    /// One learned map update (ONNX Runtime) against PyTorch eager inference.
+    Perceive(perceive::Args),
+    /// Simulator camera: colour + depth frames per second at 320×180.
+    Render(render::Args),
+    /// Simulator stepping without rendering: the real-time factor.
+    Sim(sim::Args),
+    /// One MPPI optimize call (2000 samples × 56 steps by default).
+    Mppi(mppi::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
@@ -28,6 +40,10 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         Which::Clearance(a) => clearance::main(a),
         Which::Rhe(a) => rhe::main(a),
         Which::Stream(a) => stream::main(a),
+        Which::Perceive(a) => perceive::main(a),
+        Which::Render(a) => render::main(a),
+        Which::Sim(a) => sim::main(a),
+        Which::Mppi(a) => mppi::main(a),
     }
 }
 

@@ -65,6 +65,8 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         seed: 1,
         deadman_s: 1.0,
         duration_s: None,
+        recordings: None,
+        no_record: true,
     };
     let session = run::start(&run_args, Vec::new(), axum::Router::new()).await?;
     let addr = session.addr;
