@@ -1425,7 +1425,7 @@ fn placed_grid(t_ns: u64, world_from_ego: Pose2, map: &BevMap) -> Bytes {
     schemas::encode_proto(&g)
 }
 
-fn rigid_from((t, q): ([f64; 3], [f64; 4])) -> Rigid3 {
+pub(crate) fn rigid_from((t, q): ([f64; 3], [f64; 4])) -> Rigid3 {
     let [x, y, z, w] = q;
     Rigid3 {
         rotation: [

@@ -258,31 +258,14 @@ mod tests {
 
     #[test]
     fn the_camera_rotation_round_trips() {
-        // A 90° yaw, then a quarter turn about x: compare against the matrix it came from.
+        // A body-to-optical rotation: the pipeline's quaternion-to-matrix gives the matrix back.
         let m = [
             [0.0, 0.0, 1.0, 0.1],
             [-1.0, 0.0, 0.0, 0.0],
             [0.0, -1.0, 0.0, 0.5],
             [0.0, 0.0, 0.0, 1.0],
         ];
-        let [x, y, z, w] = quaternion_from_rotation(&m);
-        let r = [
-            [
-                1.0 - 2.0 * (y * y + z * z),
-                2.0 * (x * y - z * w),
-                2.0 * (x * z + y * w),
-            ],
-            [
-                2.0 * (x * y + z * w),
-                1.0 - 2.0 * (x * x + z * z),
-                2.0 * (y * z - x * w),
-            ],
-            [
-                2.0 * (x * z - y * w),
-                2.0 * (y * z + x * w),
-                1.0 - 2.0 * (x * x + y * y),
-            ],
-        ];
+        let r = crate::pipeline::rigid_from(([0.0; 3], quaternion_from_rotation(&m))).rotation;
         for i in 0..3 {
             for j in 0..3 {
                 assert!((r[i][j] - m[i][j]).abs() < 1e-12, "{i}{j}: {r:?}");
