@@ -30,9 +30,8 @@ enum Cmd {
     Recover(recover::Args),
     /// Serve a recording through the console protocol, with play, pause, seek and speed.
     Replay(replay::Args),
-    /// Record the pipeline on the simulator headless, faster than real time (a dataset run).
-    /// This is `wayfaster sim record` until the `sim` command group lands.
-    #[command(name = "sim-record")]
+    /// The older spelling of `wayfaster sim record`, kept so existing scripts keep working.
+    #[command(name = "sim-record", hide = true)]
     SimRecord(sim_record::Args),
     /// Label a plain CSV log with the receding-horizon estimator (columns: see the README).
     Rhe(rhe::Args),

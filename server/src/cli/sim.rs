@@ -1,4 +1,5 @@
-//! `wayfaster sim …`: simulator tools; `sim snapshot` writes colour | depth | top-down as a PNG.
+//! `wayfaster sim …`: simulator tools. `sim snapshot` writes colour | depth | top-down as a PNG;
+//! `sim record` records a headless drive to MCAP (see `sim_record`).
 
 use anyhow::Context;
 use sim::picture::{RgbImage, depth_to_rgb, side_by_side, top_down};
@@ -15,6 +16,8 @@ pub struct Args {
 enum Which {
     /// Render the robot's first camera frame and a top-down view of the world into one PNG.
     Snapshot(SnapshotArgs),
+    /// Record the pipeline on the simulator headless, faster than real time (a dataset run).
+    Record(super::sim_record::Args),
 }
 
 #[derive(Debug, clap::Args)]
@@ -39,6 +42,7 @@ pub struct SnapshotArgs {
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Snapshot(a) => snapshot(a),
+        Which::Record(a) => super::sim_record::main(a),
     }
 }
 

@@ -93,7 +93,9 @@ impl SimSource {
                     mu: t.traction.mu,
                     nu: t.traction.nu,
                     collisions: t.collisions,
-                    dtheta_rad: self.sim.options().imu.compass_offset_rad,
+                    // The sim's IMU reads `yaw + offset`; the estimator's Δθ is what it adds to
+                    // the IMU yaw to get the true heading (the paper's h), so the truth is −offset.
+                    dtheta_rad: -self.sim.options().imu.compass_offset_rad,
                     speed_mps: self.speed_mps,
                 })
             }
