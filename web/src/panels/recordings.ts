@@ -63,7 +63,9 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
       }
       list = (await r.json()) as RecordingInfo[];
       list.sort((a, b) => (b.start_utc ?? b.name).localeCompare(a.start_utc ?? a.name));
-      setText(msg, list.length ? "" : "No recordings yet.");
+      // A refresh must not wipe what an open attempt said; it only clears its own messages.
+      if (!list.length) setText(msg, "No recordings yet.");
+      else if (/^(could not list|No recordings)/.test(msg.textContent ?? "")) setText(msg, "");
     } catch (e) {
       setText(msg, `could not list recordings: ${(e as Error).message}`);
       return;
