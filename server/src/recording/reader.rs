@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use mcap::read::Options;
 
-use super::writer::{RecorderStats, summary_metadata};
+use super::writer::{RecorderStats, register_channel, summary_metadata};
 use super::{ChannelSpec, META_SESSION, META_SUMMARY, RecordingError, is_valid_name};
 
 /// The topic the odometer follows: the robot state carries the pose in the world frame.
@@ -504,22 +504,7 @@ impl Copier {
 
     /// Adds a new channel (its id is allocated past the copied ones).
     pub(crate) fn add_channel(&mut self, spec: &ChannelSpec) -> Result<u16, RecordingError> {
-        let schema_id = if spec.schema_name.is_empty() {
-            0
-        } else {
-            self.writer
-                .add_schema(&spec.schema_name, &spec.schema_encoding, &spec.schema)
-                .map_err(|e| self.err(e))?
-        };
-        let id = self
-            .writer
-            .add_channel(
-                schema_id,
-                &spec.topic,
-                &spec.message_encoding,
-                &BTreeMap::new(),
-            )
-            .map_err(|e| self.err(e))?;
+        let id = register_channel(&mut self.writer, spec).map_err(|e| self.err(e))?;
         self.topics.insert(id, spec.topic.clone());
         Ok(id)
     }

@@ -186,22 +186,7 @@ impl Recorder {
     /// Returns the MCAP channel id to pass to [`Recorder::write`]. Adding the same spec twice
     /// returns the same id.
     pub fn add_channel(&mut self, spec: &ChannelSpec) -> Result<u16, RecordingError> {
-        let schema_id = if spec.schema_name.is_empty() {
-            0
-        } else {
-            self.writer
-                .add_schema(&spec.schema_name, &spec.schema_encoding, &spec.schema)
-                .map_err(|e| self.err(e))?
-        };
-        let id = self
-            .writer
-            .add_channel(
-                schema_id,
-                &spec.topic,
-                &spec.message_encoding,
-                &BTreeMap::new(),
-            )
-            .map_err(|e| self.err(e))?;
+        let id = register_channel(&mut self.writer, spec).map_err(|e| self.err(e))?;
         let idx = usize::from(id);
         if idx >= self.topics.len() {
             self.topics.resize(idx + 1, String::new());
@@ -382,6 +367,24 @@ pub(crate) fn summary_metadata(stats: &RecorderStats, distance_m: f64) -> BTreeM
         m.insert("last_log_ns".into(), t.to_string());
     }
     m
+}
+
+/// Adds a channel (and its schema, when it has one) to an MCAP writer; returns the channel id.
+pub(crate) fn register_channel<W: Write + Seek>(
+    writer: &mut mcap::Writer<W>,
+    spec: &ChannelSpec,
+) -> Result<u16, mcap::McapError> {
+    let schema_id = if spec.schema_name.is_empty() {
+        0
+    } else {
+        writer.add_schema(&spec.schema_name, &spec.schema_encoding, &spec.schema)?
+    };
+    writer.add_channel(
+        schema_id,
+        &spec.topic,
+        &spec.message_encoding,
+        &BTreeMap::new(),
+    )
 }
 
 #[cfg(test)]
