@@ -107,7 +107,7 @@ async fn health(State(state): State<AppState>) -> Response {
     axum::Json(json!({
         "ok": true,
         "version": env!("CARGO_PKG_VERSION"),
-        "mode": state.mode,
+        "mode": state.hub.view().metadata.get("mode").cloned().unwrap_or_else(|| json!(state.mode)),
         "uptime_s": state.started.elapsed().as_secs_f64(),
         "clients": state.hub.client_count(),
     }))

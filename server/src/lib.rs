@@ -8,3 +8,4 @@ pub mod recording;
 pub mod schemas;
 pub mod sinks;
 pub mod sources;
+pub mod switch;

@@ -92,6 +92,11 @@ pub enum Op {
     SetParameters(Vec<(String, Value)>),
     /// A service call by service name, with its JSON request.
     Service(String, Value),
+    /// Freeze the live source and pass playbackControl to this player (`POST /api/replay`);
+    /// refused while a mission runs. Sent again, it replaces the player.
+    Replay(mpsc::Sender<crate::sources::replay::PlaybackCommand>),
+    /// Back to the live source (`POST /api/live`).
+    Live,
 }
 
 /// The pipeline's answer.
@@ -124,6 +129,16 @@ pub struct Handle {
     tx: mpsc::Sender<Request>,
     stop: Arc<AtomicBool>,
     epoch: Arc<std::sync::OnceLock<std::time::SystemTime>>,
+    lease: Arc<std::sync::Mutex<Option<Lease>>>,
+}
+
+/// Who holds the control lease, as the HTTP side sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Lease {
+    /// The controller's display name.
+    pub name: String,
+    /// The secret `/control/acquire` gave that client (`lease_token`).
+    pub token: String,
 }
 
 impl Handle {
@@ -170,13 +185,45 @@ impl Handle {
         self.stop.load(Ordering::SeqCst)
     }
 
+    /// Whether `token` is the lease token of the client that holds control now; the error
+    /// says why not.
+    pub fn check_lease(&self, token: Option<&str>) -> Result<(), String> {
+        let lease = self.lease.lock().map(|l| l.clone()).unwrap_or(None);
+        match (lease, token) {
+            (None, _) => Err("not the controller: nobody holds control".into()),
+            (Some(l), None) => Err(format!(
+                "not the controller: {} holds control; send its lease_token (from \
+                 /control/acquire) as X-Lease-Token or ?lease=",
+                l.name
+            )),
+            (Some(l), Some(t)) if constant_time_eq(&l.token, t) => Ok(()),
+            (Some(l), Some(_)) => Err(format!(
+                "not the controller: {} holds control and the lease token is not theirs",
+                l.name
+            )),
+        }
+    }
+
     /// A handle with no pipeline behind it: the caller answers its requests (replay does).
     pub fn detached() -> (Self, mpsc::Receiver<Request>) {
         let (tx, rx) = mpsc::channel();
-        let stop = Arc::new(AtomicBool::new(false));
-        let epoch = Arc::new(std::sync::OnceLock::new());
-        (Self { tx, stop, epoch }, rx)
+        (Self::over(tx), rx)
     }
+
+    fn over(tx: mpsc::Sender<Request>) -> Self {
+        Self {
+            tx,
+            stop: Arc::new(AtomicBool::new(false)),
+            epoch: Arc::new(std::sync::OnceLock::new()),
+            lease: Arc::new(std::sync::Mutex::new(None)),
+        }
+    }
+}
+
+/// Compares two secrets without an early exit.
+pub fn constant_time_eq(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    a.len() == b.len() && a.iter().zip(b).fold(0_u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
 /// The closed set of things the loop reacts to.
@@ -359,6 +406,8 @@ struct Controller {
     last_seen: Instant,
     /// Source time of the last frame heard from it.
     last_seen_ns: u64,
+    /// The secret that lets its HTTP requests act with the lease (deleting recordings).
+    lease_token: String,
 }
 
 /// The pipeline's whole state; see the module comment.
@@ -402,6 +451,12 @@ pub struct Pipeline {
     next_tick: [u64; 7],
     started: Instant,
     mission_dirty: bool,
+    /// While a recording is replayed (`POST /api/replay`): where playbackControl goes, and
+    /// since when the live source is frozen.
+    replay: Option<(
+        mpsc::Sender<crate::sources::replay::PlaybackCommand>,
+        Instant,
+    )>,
 }
 
 impl Pipeline {
@@ -411,11 +466,7 @@ impl Pipeline {
         let mut registry = Registry::default();
         let ch = Channels::register(&mut registry);
         let (tx, rx) = mpsc::channel();
-        let handle = Handle {
-            tx,
-            stop: Arc::new(AtomicBool::new(false)),
-            epoch: Arc::new(std::sync::OnceLock::new()),
-        };
+        let handle = Handle::over(tx);
         let datum = source.datum();
         let mission_cfg = if source.robot() == "go1" {
             MissionConfig::QUADRUPED
@@ -473,6 +524,7 @@ impl Pipeline {
             next_tick: [0; 7],
             started: Instant::now(),
             mission_dirty: true,
+            replay: None,
             cfg,
         };
         Ok((p, registry, handle))
@@ -499,6 +551,7 @@ impl Pipeline {
             name: "headless".into(),
             last_seen: Instant::now(),
             last_seen_ns: self.source.now_ns(),
+            lease_token: String::new(),
         });
         Ok(())
     }
@@ -520,6 +573,13 @@ impl Pipeline {
         let _ = self.handle.epoch.set(std::time::SystemTime::now());
         let mut events = Vec::new();
         while !self.handle.stopping() {
+            if self.replay.is_some() {
+                // Replaying: the live source stands still and only requests are answered.
+                if let Ok(r) = self.rx.recv_timeout(Duration::from_millis(50)) {
+                    self.handle_event(Event::Command(r));
+                }
+                continue;
+            }
             let now_ns = self.source.now_ns();
             if self.cfg.duration_ns.is_some_and(|d| now_ns >= d) {
                 break;
@@ -572,9 +632,19 @@ impl Pipeline {
 
     fn applied_command(&self) -> Command {
         if self.estop || self.status() != MissionStatus::Running {
-            Command::STOP
-        } else {
-            self.command
+            return Command::STOP;
+        }
+        // A controller link that has been quiet for over half the deadman slows the robot
+        // down, linearly to a stop at the deadman: the robot brakes within its acceleration
+        // limit meanwhile, so it is (nearly) still when the deadman fires instead of starting
+        // to brake only then.
+        let scale = self.controller_silence().map_or(1.0, |s| {
+            let d = self.cfg.deadman.as_secs_f64();
+            (2.0 * (1.0 - s.as_secs_f64() / d)).clamp(0.0, 1.0)
+        });
+        Command {
+            v_mps: self.command.v_mps * scale,
+            omega_radps: self.command.omega_radps * scale,
         }
     }
 
@@ -1132,16 +1202,14 @@ impl Pipeline {
             .ok()
     }
 
-    fn check_deadman(&mut self) {
-        if self.status() != MissionStatus::Running {
-            return;
-        }
-        // Silence on both clocks, whichever is longer: wall time for a stalled link, and sim
-        // time over `--speed`, so that a sim catching up on the wall clock after a slow step
-        // (a camera render, a loaded machine) still stops the robot in time.
+    /// How long the controller has been silent (`None` without a controller). Silence counts
+    /// on both clocks, whichever is longer: wall time for a stalled link, and sim time over
+    /// `--speed`, so that a sim catching up on the wall clock after a slow step (a camera
+    /// render, a loaded machine) still stops the robot in time.
+    fn controller_silence(&self) -> Option<Duration> {
         let now_ns = self.source.now_ns();
         let speed = self.cfg.speed;
-        let silent = self.controller.as_ref().map(|c| {
+        self.controller.as_ref().map(|c| {
             let wall = c.last_seen.elapsed();
             if speed > 0.0 {
                 let sim_s = now_ns.saturating_sub(c.last_seen_ns) as f64 * 1e-9;
@@ -1149,8 +1217,14 @@ impl Pipeline {
             } else {
                 wall
             }
-        });
-        let why = match silent {
+        })
+    }
+
+    fn check_deadman(&mut self) {
+        if self.status() != MissionStatus::Running {
+            return;
+        }
+        let why = match self.controller_silence() {
             None => Some("no controller holds the lease".to_owned()),
             Some(s) if s > self.cfg.deadman => Some(format!(
                 "deadman: the controller's link was silent for {:.1} s (limit {:.1} s): robot \
@@ -1181,13 +1255,74 @@ impl Pipeline {
     }
 
     fn on_request(&mut self, client: ClientId, op: Op) -> Reply {
+        let reply = self.answer(client, op);
+        let lease = self.controller.as_ref().map(|c| Lease {
+            name: c.name.clone(),
+            token: c.lease_token.clone(),
+        });
+        if let Ok(mut l) = self.handle.lease.lock()
+            && *l != lease
+        {
+            *l = lease;
+        }
+        reply
+    }
+
+    /// Whether a request still reaches the live pipeline while a recording is replayed: the
+    /// session's own ops, the lease, and the e-stop (always honoured).
+    fn live_during_replay(op: &Op) -> bool {
+        match op {
+            Op::Service(name, _) => {
+                matches!(
+                    name.as_str(),
+                    "/estop" | "/control/acquire" | "/control/release"
+                )
+            }
+            Op::Connected(_)
+            | Op::Disconnected
+            | Op::Activity
+            | Op::GetParameters(_)
+            | Op::Replay(_)
+            | Op::Live => true,
+            Op::SetParameters(_) => false,
+        }
+    }
+
+    fn answer(&mut self, client: ClientId, op: Op) -> Reply {
         if let Some(c) = self.controller.as_mut()
             && c.id == client
         {
             c.last_seen = Instant::now();
             c.last_seen_ns = self.source.now_ns();
         }
+        if let Some((player, _)) = &self.replay
+            && !Self::live_during_replay(&op)
+        {
+            return crate::sources::replay::answer(op, player);
+        }
         match op {
+            Op::Replay(player) => {
+                if self.status() == MissionStatus::Running {
+                    return Reply::Error(
+                        "a mission is running: stop it first (pause or abort) before opening a \
+                         recording"
+                            .into(),
+                    );
+                }
+                let since = self.replay.take().map_or_else(Instant::now, |(_, t)| t);
+                self.command = Command::STOP;
+                self.replay = Some((player, since));
+                Reply::Done
+            }
+            Op::Live => {
+                if let Some((_, since)) = self.replay.take() {
+                    // The sim stood still meanwhile: shift the pacing anchor so that it does
+                    // not race to catch up with the wall clock.
+                    self.started += since.elapsed();
+                    self.mission_dirty = true;
+                }
+                Reply::Done
+            }
             Op::Connected(name) => {
                 self.clients.insert(client, name);
                 Reply::Done
@@ -1295,14 +1430,16 @@ impl Pipeline {
                     }
                     _ => {}
                 }
+                let lease_token = format!("{:032x}", rand::random::<u128>());
                 self.controller = Some(Controller {
                     id: client,
                     name: who.clone(),
                     last_seen: Instant::now(),
                     last_seen_ns: self.source.now_ns(),
+                    lease_token: lease_token.clone(),
                 });
                 self.mission_dirty = true;
-                json!({"ok": true, "controller": who})
+                json!({"ok": true, "controller": who, "lease_token": lease_token})
             }
             "/control/release" => {
                 self.need_lease(client)?;

@@ -60,6 +60,8 @@ pub struct Server {
     pub addr: String,
     /// The access token.
     pub token: String,
+    /// Its recordings folder.
+    pub recordings: PathBuf,
 }
 
 impl Drop for Server {
@@ -72,6 +74,18 @@ impl Drop for Server {
 impl Server {
     /// Starts `wayfaster run` on port 0 with these extra arguments and waits for its address.
     pub fn start(extra: &[&str]) -> anyhow::Result<Self> {
+        // One folder per server: tests start servers in the same second, and the file names
+        // have one-second resolution.
+        let recordings = std::env::temp_dir().join(format!(
+            "wayfaster-e2e-{}-{}",
+            std::process::id(),
+            NEXT_SERVER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+        ));
+        Self::start_in(&recordings, extra)
+    }
+
+    /// Starts `wayfaster run` with `recordings` as its recordings folder.
+    pub fn start_in(recordings: &std::path::Path, extra: &[&str]) -> anyhow::Result<Self> {
         let token = format!("e2e-{}", std::process::id());
         let mut child = Command::new(binary()?)
             .args(["run", "--bind", "127.0.0.1:0", "--token", &token])
@@ -82,16 +96,7 @@ impl Server {
                 "XDG_RUNTIME_DIR",
                 std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
             )
-            .env(
-                "WAYFASTER_RECORDINGS",
-                // One folder per server: tests start servers in the same second, and the
-                // file names have one-second resolution.
-                std::env::temp_dir().join(format!(
-                    "wayfaster-e2e-{}-{}",
-                    std::process::id(),
-                    NEXT_SERVER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-                )),
-            )
+            .env("WAYFASTER_RECORDINGS", recordings)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -109,7 +114,12 @@ impl Server {
         // Keep draining stdout so the server never blocks on a full pipe.
         std::thread::spawn(move || for _ in lines {});
         let addr = addr.context("the server never said where it listens")?;
-        Ok(Self { child, addr, token })
+        Ok(Self {
+            child,
+            addr,
+            token,
+            recordings: recordings.to_path_buf(),
+        })
     }
 }
 
@@ -135,6 +145,8 @@ pub struct Client {
     pub time_ns: u64,
     /// The subprotocol the server chose.
     pub protocol: Option<String>,
+    /// The latest replay PlaybackState: (status 0 playing … 3 ended, current time ns, didSeek).
+    pub playback: Option<(u8, u64, bool)>,
     next_call: u32,
 }
 
@@ -179,6 +191,7 @@ impl Client {
             statuses: Vec::new(),
             time_ns: 0,
             protocol,
+            playback: None,
             next_call: 1,
         };
         // serverInfo, advertise, advertiseServices.
@@ -209,6 +222,13 @@ impl Client {
                                 .insert(id, ch["topic"].as_str().unwrap_or("").to_owned());
                         }
                     }
+                    Some("unadvertise") => {
+                        for id in v["channelIds"].as_array().into_iter().flatten() {
+                            if let Some(id) = id.as_u64() {
+                                self.topics.remove(&id);
+                            }
+                        }
+                    }
                     Some("advertiseServices") => {
                         for s in v["services"].as_array().into_iter().flatten() {
                             self.services.insert(
@@ -236,6 +256,12 @@ impl Client {
                     let mut t = [0_u8; 8];
                     t.copy_from_slice(&b[1..9]);
                     self.time_ns = u64::from_le_bytes(t);
+                    Got::Other
+                }
+                Some(4) if b.len() >= 15 => {
+                    let mut t = [0_u8; 8];
+                    t.copy_from_slice(&b[2..10]);
+                    self.playback = Some((b[1], u64::from_le_bytes(t), b[14] == 1));
                     Got::Other
                 }
                 Some(3) if b.len() >= 13 => {
@@ -360,6 +386,39 @@ impl Client {
     pub async fn close(mut self) {
         let _ = self.ws.close(None).await;
     }
+}
+
+/// One HTTP/1.1 request to `addr` (blocking, on loopback): returns the status code and the body
+/// as JSON (`Null` when it is not JSON).
+pub fn http(
+    addr: &str,
+    method: &str,
+    target: &str,
+    headers: &[(&str, &str)],
+    body: &str,
+) -> anyhow::Result<(u16, Value)> {
+    use std::io::{Read as _, Write as _};
+    let mut s = std::net::TcpStream::connect(addr)?;
+    s.set_read_timeout(Some(Duration::from_secs(30)))?;
+    let mut req = format!("{method} {target} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    req.push_str(&format!(
+        "Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    ));
+    s.write_all(req.as_bytes())?;
+    let mut resp = Vec::new();
+    s.read_to_end(&mut resp)?;
+    let text = String::from_utf8_lossy(&resp);
+    let status = text
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .with_context(|| format!("not an HTTP answer: {text}"))?;
+    let body = text.split_once("\r\n\r\n").map_or("", |(_, b)| b);
+    Ok((status, serde_json::from_str(body).unwrap_or(Value::Null)))
 }
 
 /// Latitude/longitude of a point `east_m`, `north_m` from a datum (local flat-earth, fine for

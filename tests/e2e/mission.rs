@@ -284,10 +284,10 @@ async fn a_silent_controller_link_stops_the_robot() -> anyhow::Result<()> {
     .await?;
     let stopped_after_s = t_ns(&watch).saturating_sub(silent_from_ns) as f64 * 1e-9;
     println!("stopped {stopped_after_s:.2} s (sim) after the controller fell silent");
-    // The deadman fires after 1 s of silence; the sim's robot then brakes within its
-    // acceleration limit (about 0.5 s from cruise, see the disconnect test), and the watcher
-    // sees /robot/state a little late: 2 s bounds all three.
-    assert!(stopped_after_s <= 2.0, "stopped after {stopped_after_s} s");
+    // From half the deadman on, a quiet link slows the robot down to a stop at the deadman
+    // (1 s), braking within its acceleration limit; the watcher sees /robot/state a little
+    // late. The requirement is 1.5 s.
+    assert!(stopped_after_s <= 1.5, "stopped after {stopped_after_s} s");
     until(
         &mut watch,
         Duration::from_secs(5),

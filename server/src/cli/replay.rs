@@ -8,12 +8,11 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
-use serde_json::json;
 
 use crate::api::{self, AppState};
 use crate::pipeline::Handle;
 use crate::recording::api::{RecordingsApi, router as recordings_router};
-use crate::sinks::ws::{Hub, WsSink};
+use crate::sinks::ws::Hub;
 use crate::sources::replay::{Player, answer_requests};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -44,8 +43,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let metadata = json!({"mode": "replay", "scenario": player.scenario(), "recording": name,
-        "start_ns": start_ns.to_string(), "end_ns": end_ns.to_string()});
+    let metadata = crate::switch::replay_metadata(&player, &name);
     let hub = Hub::new(
         player.registry().clone(),
         handle.clone(),
@@ -69,7 +67,9 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             api::request_token(u.query(), h).is_some_and(|t| auth_hub.token_ok(&t))
         }),
         // A replay session has no controller, so nothing may be deleted from it.
-        is_controller: Arc::new(|_, _| false),
+        is_controller: Arc::new(|_, _| {
+            Err("not the controller: a replay session has no control lease".into())
+        }),
     });
     let state = AppState {
         hub: hub.clone(),
@@ -124,12 +124,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             }
         });
     }
-    let mut sink = WsSink::new(hub.clone());
-    let mut on_state = |s: &crate::sources::replay::PlaybackState| {
-        hub.set_time_ns(s.current_time_ns);
-        hub.broadcast_binary(&s.frame());
-    };
-    let result = player.run(&mut sink, &cmd_rx, &mut on_state, &stop, args.speed);
+    let result = crate::switch::play(&player, &hub, &cmd_rx, &stop, args.speed, true);
     handle.stop();
     result
 }

@@ -130,7 +130,12 @@ pub async fn start(
         mode: "live".into(),
         started: Instant::now(),
     };
-    let router = api::router(state, extra_routes);
+    let switcher = crate::switch::Switcher::new(
+        hub.clone(),
+        handle.clone(),
+        crate::recording::recordings_dir(args.recordings.as_deref()),
+    );
+    let router = api::router(state, extra_routes.merge(crate::switch::router(switcher)));
     let stop = handle.clone();
     tokio::spawn(async move {
         let shutdown = async move {

@@ -18,8 +18,25 @@ use bytes::Bytes;
 
 use super::{is_valid_name, list_recordings, resolve_name};
 
-/// A check on a request's headers and URI (token, control lease).
+/// A check on a request's headers and URI (the token).
 pub type RequestCheck = Arc<dyn Fn(&HeaderMap, &Uri) -> bool + Send + Sync>;
+
+/// A check that says why it refuses (the control lease).
+pub type LeaseCheck = Arc<dyn Fn(&HeaderMap, &Uri) -> Result<(), String> + Send + Sync>;
+
+/// The lease token of a request: the `X-Lease-Token` header, else `?lease=`.
+pub fn lease_token(headers: &HeaderMap, uri: &Uri) -> Option<String> {
+    headers
+        .get("x-lease-token")
+        .and_then(|h| h.to_str().ok())
+        .map(|t| t.trim().to_owned())
+        .or_else(|| {
+            uri.query()?.split('&').find_map(|kv| {
+                let (k, v) = kv.split_once('=')?;
+                (k == "lease").then(|| v.to_owned())
+            })
+        })
+}
 
 /// What the recordings routes need.
 #[derive(Clone)]
@@ -29,8 +46,8 @@ pub struct RecordingsApi {
     /// Whether the request carries the session's token (else 401).
     pub is_authorized: RequestCheck,
     /// Whether the request comes from the client that holds the control lease (else 403 on
-    /// delete).
-    pub is_controller: RequestCheck,
+    /// delete, with the reason).
+    pub is_controller: LeaseCheck,
 }
 
 impl std::fmt::Debug for RecordingsApi {
@@ -147,10 +164,10 @@ async fn remove(
     if !is_valid_name(&name) {
         return bad_name(&name);
     }
-    if !(api.is_controller)(&headers, &uri) {
+    if let Err(why) = (api.is_controller)(&headers, &uri) {
         return error(
             StatusCode::FORBIDDEN,
-            "not the controller: deleting a recording needs the control lease",
+            format!("{why}: deleting a recording needs the control lease"),
         );
     }
     let Ok(path) = resolve_name(&api.dir, &name) else {
@@ -227,7 +244,13 @@ mod tests {
         RecordingsApi {
             dir: dir.to_path_buf(),
             is_authorized: Arc::new(|_: &HeaderMap, u: &Uri| u.query() != Some("token=bad")),
-            is_controller: Arc::new(|h: &HeaderMap, _: &Uri| h.contains_key("x-controller")),
+            is_controller: Arc::new(|h: &HeaderMap, _: &Uri| {
+                if h.contains_key("x-controller") {
+                    Ok(())
+                } else {
+                    Err("not the controller".into())
+                }
+            }),
         }
     }
 

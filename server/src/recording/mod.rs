@@ -156,6 +156,7 @@ pub fn run_hooks<S: Clone + Send + Sync + 'static>(
     }
     let cell: HubCell = Arc::new(OnceLock::new());
     let auth = Arc::clone(&cell);
+    let lease = Arc::clone(&cell);
     let routes = api::router(api::RecordingsApi {
         dir: dir.to_path_buf(),
         is_authorized: Arc::new(move |h, u| {
@@ -165,9 +166,12 @@ pub fn run_hooks<S: Clone + Send + Sync + 'static>(
                 _ => false,
             }
         }),
-        // The lease lives in the pipeline, which HTTP cannot ask yet: deleting is refused
-        // until the WebSocket side exposes who holds it.
-        is_controller: Arc::new(|_, _| false),
+        // The pipeline publishes who holds the lease; the controller's HTTP requests carry the
+        // lease token its WebSocket session got from /control/acquire.
+        is_controller: Arc::new(move |h, u| match lease.get() {
+            Some(hub) => hub.handle.check_lease(api::lease_token(h, u).as_deref()),
+            None => Err("not the controller: the server is starting".into()),
+        }),
     });
     Ok(RunHooks {
         sinks,

@@ -121,33 +121,44 @@ impl PlaybackState {
     }
 }
 
+/// A replay's answer to one client request: playbackControl goes to the player, parameters
+/// and services are refused, since a recording cannot be changed.
+pub fn answer(
+    op: crate::pipeline::Op,
+    player: &std::sync::mpsc::Sender<PlaybackCommand>,
+) -> crate::pipeline::Reply {
+    use crate::pipeline::{Op, Reply};
+    match op {
+        Op::Service(name, v) if name == PLAYBACK_SERVICE => match parse_playback_control(&v) {
+            Ok(cmd) => {
+                let _ = player.send(cmd);
+                Reply::Done
+            }
+            Err(e) => Reply::Error(e),
+        },
+        Op::Service(name, _) => Reply::Service(Err(format!(
+            "{name}: this session replays a recording; services are not available"
+        ))),
+        Op::GetParameters(_) => Reply::Parameters(Vec::new()),
+        Op::SetParameters(_) => {
+            Reply::Error("setParameters: this session replays a recording; it is read-only".into())
+        }
+        Op::Replay(_) | Op::Live => {
+            Reply::Error("this server replays a single recording; it has no live session".into())
+        }
+        Op::Connected(_) | Op::Disconnected | Op::Activity => Reply::Done,
+    }
+}
+
 /// Answers the requests a replay session's clients make (the WebSocket hub sends them to a
-/// [`crate::pipeline::Handle::detached`] handle): playbackControl goes to the player, parameters
-/// and services are refused, since a recording cannot be changed. Returns when every sender is
+/// [`crate::pipeline::Handle::detached`] handle) with [`answer`]. Returns when every sender is
 /// gone.
 pub fn answer_requests(
     requests: &Receiver<crate::pipeline::Request>,
     player: &std::sync::mpsc::Sender<PlaybackCommand>,
 ) {
-    use crate::pipeline::{Op, Reply};
     for r in requests {
-        let reply = match r.op {
-            Op::Service(name, v) if name == PLAYBACK_SERVICE => match parse_playback_control(&v) {
-                Ok(cmd) => {
-                    let _ = player.send(cmd);
-                    Reply::Done
-                }
-                Err(e) => Reply::Error(e),
-            },
-            Op::Service(name, _) => Reply::Service(Err(format!(
-                "{name}: this session replays a recording; services are not available"
-            ))),
-            Op::GetParameters(_) => Reply::Parameters(Vec::new()),
-            Op::SetParameters(_) => Reply::Error(
-                "setParameters: this session replays a recording; it is read-only".into(),
-            ),
-            Op::Connected(_) | Op::Disconnected | Op::Activity => Reply::Done,
-        };
+        let reply = answer(r.op, player);
         if let Some(tx) = r.reply {
             let _ = tx.send(reply);
         }

@@ -30,11 +30,13 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
     let quality = Arc::new(AtomicU8::new(hub.camera_quality));
     let (tx, mut rx) = socket.split();
     let ctrl = shared.ctrl.clone();
+    let view = hub.view();
     let _ = ctrl.try_send(WsMsg::text(protocol::server_info(
-        &hub.metadata,
+        &view.metadata,
         &hub.session_id,
     )));
-    let _ = ctrl.try_send(WsMsg::text(protocol::advertise(&hub.registry)));
+    let _ = ctrl.try_send(WsMsg::text(protocol::advertise(&view.registry)));
+    drop(view);
     let _ = ctrl.try_send(WsMsg::text(protocol::advertise_services()));
     let writer = tokio::spawn(write_loop(
         hub.clone(),
@@ -224,7 +226,7 @@ impl Reader {
                 .and_then(Value::as_u64)
                 .and_then(|i| u32::try_from(i).ok());
             match (id, ch) {
-                (Some(id), Some(ch)) if self.hub.registry.get(ch).is_some() => {
+                (Some(id), Some(ch)) if self.hub.view().registry.get(ch).is_some() => {
                     self.shared.subscribe(id, ch);
                 }
                 (Some(_), Some(ch)) => {
@@ -402,7 +404,9 @@ async fn write_loop(
             return;
         }
         if let Some((sub, msg)) = shared.take_next() {
-            if msg.log_time_ns >= last_time_sent + 100_000_000 {
+            // A Time frame ahead of data every 100 ms of log time, and at once when the clock
+            // went back (a replay's seek, a switch between live and replay).
+            if msg.log_time_ns >= last_time_sent + 100_000_000 || msg.log_time_ns < last_time_sent {
                 last_time_sent = msg.log_time_ns;
                 if tx
                     .send(WsMsg::Binary(protocol::time(msg.log_time_ns)))
@@ -435,8 +439,9 @@ async fn write_loop(
             },
             _ = tick.tick() => {
                 adapt(&hub, &shared, &mut stats, &ceiling);
+                let link_channel = hub.view().link_channel;
                 let subscribed = shared.subs.lock().ok()
-                    .and_then(|s| s.get(&hub.link_channel).copied());
+                    .and_then(|s| s.get(&link_channel).copied());
                 if let Some(sub) = subscribed {
                     let v = link_json(&hub, &shared, &stats, &name);
                     let t = hub.latest_time_ns.load(Ordering::Relaxed);
@@ -458,6 +463,7 @@ async fn encode_for_client(
     ceiling: &AtomicU8,
 ) -> bytes::Bytes {
     let is_image = hub
+        .view()
         .registry
         .get(msg.channel)
         .is_some_and(|c| c.priority == Priority::Image);
@@ -486,11 +492,12 @@ fn adapt(hub: &Hub, shared: &ClientShared, stats: &mut LinkStats, ceiling: &Atom
     let secs = stats.window_start.elapsed().as_secs_f64().max(1e-3);
     stats.sent_bytes_per_s = stats.bytes as f64 / secs;
     stats.camera_fps = f64::from(stats.images) / secs;
+    let view = hub.view();
     let image_drops: u64 = shared
         .dropped_by_channel()
         .iter()
         .filter(|(ch, _)| {
-            hub.registry
+            view.registry
                 .get(**ch)
                 .is_some_and(|c| c.priority == Priority::Image)
         })
@@ -513,7 +520,12 @@ fn link_json(hub: &Hub, shared: &ClientShared, stats: &LinkStats, name: &str) ->
     let dropped: serde_json::Map<String, Value> = shared
         .dropped_by_channel()
         .into_iter()
-        .filter_map(|(ch, n)| hub.registry.get(ch).map(|c| (c.topic.clone(), json!(n))))
+        .filter_map(|(ch, n)| {
+            hub.view()
+                .registry
+                .get(ch)
+                .map(|c| (c.topic.clone(), json!(n)))
+        })
         .collect();
     json!({"you": name, "client_id": shared.id, "sent_bytes_per_s": stats.sent_bytes_per_s,
            "dropped": dropped, "camera_quality": stats.quality, "camera_fps": stats.camera_fps})

@@ -8,7 +8,7 @@ pub mod protocol;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, RwLock};
 
 use serde_json::Value;
 
@@ -99,28 +99,64 @@ impl ClientShared {
         before != s.len()
     }
 
+    /// Forgets every subscription and pending value (the channels changed under the client).
+    fn reset(&self) {
+        if let Ok(mut s) = self.subs.lock() {
+            s.clear();
+        }
+        if let Ok(mut s) = self.slots.lock() {
+            s.clear();
+        }
+        if let Ok(mut d) = self.dropped.lock() {
+            d.clear();
+        }
+    }
+
     fn dropped_by_channel(&self) -> HashMap<u32, u64> {
         self.dropped.lock().map(|d| d.clone()).unwrap_or_default()
     }
 }
 
-/// The shared state of the WebSocket side: the registry, the clients, the pipeline handle.
+/// What the clients are shown: the channels and the `serverInfo` metadata. A live session and a
+/// replay each have one; [`Hub::switch`] moves every connected client from one to the other.
+#[derive(Debug)]
+pub struct View {
+    /// The channels.
+    pub registry: Registry,
+    /// `serverInfo` metadata (`mode` is `live` or `replay`).
+    pub metadata: Value,
+    /// Channel id of the per-client `/link` stats, `u32::MAX` when there is none.
+    pub link_channel: u32,
+}
+
+impl View {
+    fn new(registry: Registry, metadata: Value) -> Arc<Self> {
+        let link_channel = registry.by_topic("/link").map_or(u32::MAX, |c| c.id);
+        Arc::new(Self {
+            registry,
+            metadata,
+            link_channel,
+        })
+    }
+
+    /// Whether this view replays a recording.
+    pub fn is_replay(&self) -> bool {
+        self.metadata.get("mode").and_then(Value::as_str) == Some("replay")
+    }
+}
+
+/// The shared state of the WebSocket side: the current view, the clients, the pipeline handle.
 #[derive(Debug)]
 pub struct Hub {
-    /// The session's channels.
-    pub registry: Registry,
     /// The pipeline.
     pub handle: Handle,
     /// The access token.
     pub token: String,
-    /// `serverInfo` metadata.
-    pub metadata: Value,
     /// Session id.
     pub session_id: String,
-    /// Channels of the `/link` per-client stats.
-    pub link_channel: u32,
     /// Default camera quality ceiling for new clients.
     pub camera_quality: u8,
+    view: RwLock<Arc<View>>,
     clients: Mutex<Vec<Arc<ClientShared>>>,
     next_id: AtomicU64,
     latest_time_ns: AtomicU64,
@@ -130,21 +166,59 @@ pub struct Hub {
 impl Hub {
     /// A hub over a registry.
     pub fn new(registry: Registry, handle: Handle, token: String, metadata: Value) -> Arc<Self> {
-        let link_channel = registry.by_topic("/link").map_or(u32::MAX, |c| c.id);
         let session_id = format!("{:016x}", rand::random::<u64>());
         Arc::new(Self {
-            registry,
             handle,
             token,
-            metadata,
             session_id,
-            link_channel,
             camera_quality: 70,
+            view: RwLock::new(View::new(registry, metadata)),
             clients: Mutex::new(Vec::new()),
             next_id: AtomicU64::new(1),
             latest_time_ns: AtomicU64::new(0),
             dropped_total: AtomicU64::new(0),
         })
+    }
+
+    /// The current channels and metadata.
+    pub fn view(&self) -> Arc<View> {
+        match self.view.read() {
+            Ok(v) => v.clone(),
+            Err(poisoned) => poisoned.into_inner().clone(),
+        }
+    }
+
+    /// Moves every client to new channels and metadata: each gets `unadvertise` for the old
+    /// channels, a new `serverInfo` and `advertise`, and loses its subscriptions and pending
+    /// values (it subscribes again, as after connecting). A client whose control queue is full
+    /// is closed rather than left on the old channels; it reconnects into the new view.
+    /// The caller makes sure nothing pushes old-view messages after this call.
+    pub fn switch(&self, registry: Registry, metadata: Value) {
+        let new = View::new(registry, metadata);
+        let old = match self.view.write() {
+            Ok(mut v) => std::mem::replace(&mut *v, new.clone()),
+            Err(poisoned) => std::mem::replace(&mut *poisoned.into_inner(), new.clone()),
+        };
+        self.latest_time_ns.store(0, Ordering::Relaxed);
+        let gone: Vec<u32> = old.registry.channels().iter().map(|c| c.id).collect();
+        let frames = [
+            protocol::unadvertise(&gone),
+            protocol::server_info(&new.metadata, &self.session_id),
+            protocol::advertise(&new.registry),
+        ];
+        let clients = self.clients.lock().map(|c| c.clone()).unwrap_or_default();
+        for c in clients {
+            c.reset();
+            let sent = frames.iter().all(|f| {
+                c.ctrl
+                    .try_send(axum::extract::ws::Message::text(f.clone()))
+                    .is_ok()
+            });
+            if !sent {
+                c.closed.store(true, Ordering::SeqCst);
+            }
+            c.notify.notify_one();
+        }
     }
 
     fn join(
@@ -204,14 +278,14 @@ impl Hub {
 
     /// Whether `token` is the session's token (constant-time comparison).
     pub fn token_ok(&self, token: &str) -> bool {
-        let (a, b) = (self.token.as_bytes(), token.as_bytes());
-        a.len() == b.len() && a.iter().zip(b).fold(0_u8, |acc, (x, y)| acc | (x ^ y)) == 0
+        crate::pipeline::constant_time_eq(&self.token, token)
     }
 
     fn fanout(&self, msg: &Message) {
         self.latest_time_ns
             .fetch_max(msg.log_time_ns, Ordering::Relaxed);
-        let Some(spec) = self.registry.get(msg.channel) else {
+        let view = self.view();
+        let Some(spec) = view.registry.get(msg.channel) else {
             return;
         };
         let clients = self.clients.lock().map(|c| c.clone()).unwrap_or_default();
@@ -222,9 +296,9 @@ impl Hub {
 }
 
 impl Hub {
-    /// Whether this session replays a recording (its `serverInfo` metadata says so).
+    /// Whether this session replays a recording now (its `serverInfo` metadata says so).
     pub fn is_replay(&self) -> bool {
-        self.metadata.get("mode").and_then(Value::as_str) == Some("replay")
+        self.view().is_replay()
     }
 
     /// Sends a binary frame (replay's PlaybackState) to every client, ahead of data.

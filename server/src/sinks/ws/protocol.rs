@@ -83,6 +83,11 @@ pub fn advertise(registry: &Registry) -> String {
     json!({"op": "advertise", "channels": channels}).to_string()
 }
 
+/// `unadvertise` of these channel ids.
+pub fn unadvertise(channel_ids: &[u32]) -> String {
+    json!({"op": "unadvertise", "channelIds": channel_ids}).to_string()
+}
+
 /// `advertiseServices`.
 pub fn advertise_services() -> String {
     let open = json!({"type": "object"}).to_string();

@@ -1,0 +1,218 @@
+//! End to end: in-process replay (`POST /api/replay`, `POST /api/live`) on a running
+//! `wayfaster run`, with the WebSocket client kept connected through both switches, and the
+//! deletion of a recording by the lease holder only.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, ensure};
+use e2e::{Client, Got, Server, binary, http, offset};
+use serde_json::{Value, json};
+
+/// Reads frames until a `serverInfo` of `mode` arrives, then until the `advertise` after it.
+async fn until_mode(c: &mut Client, mode: &str) -> anyhow::Result<Value> {
+    let t0 = Instant::now();
+    let info = loop {
+        ensure!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no serverInfo {mode}"
+        );
+        if let Got::Text(v) = c.recv().await?
+            && v["op"] == "serverInfo"
+            && v["metadata"]["mode"] == mode
+        {
+            break v;
+        }
+    };
+    loop {
+        ensure!(t0.elapsed() < Duration::from_secs(20), "no advertise");
+        if let Got::Text(v) = c.recv().await?
+            && v["op"] == "advertise"
+        {
+            return Ok(info);
+        }
+    }
+}
+
+/// Reads frames until `pred` holds (at most 20 s).
+async fn until(
+    c: &mut Client,
+    what: &str,
+    mut pred: impl FnMut(&Client) -> bool,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    while !pred(c) {
+        ensure!(
+            t0.elapsed() < Duration::from_secs(20),
+            "timed out waiting for {what}"
+        );
+        c.recv().await?;
+    }
+    Ok(())
+}
+
+fn robot_t_ns(c: &Client) -> Option<u64> {
+    c.latest.get("/robot/state")?["t_ns"].as_u64()
+}
+
+#[tokio::test]
+async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
+    let dir = std::env::temp_dir().join(format!("wayfaster-e2e-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    // A short headless recording to open, and a file that is not a recording at all.
+    let status = Command::new(binary()?)
+        .args([
+            "sim-record",
+            "--scenario",
+            "open-field",
+            "--duration-s",
+            "4",
+        ])
+        .arg("--out")
+        .arg(dir.join("fixture.mcap"))
+        .env(
+            "XDG_RUNTIME_DIR",
+            std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
+        )
+        .status()
+        .context("running wayfaster sim-record")?;
+    ensure!(status.success(), "wayfaster sim-record failed");
+    std::fs::write(dir.join("corrupt.mcap"), b"this is not an MCAP file")?;
+
+    let server = Server::start_in(&dir, &["--scenario", "open-field", "--speed", "1"])?;
+    let addr = server.addr.clone();
+    let auth = format!("Bearer {}", server.token);
+    let auth = [("Authorization", auth.as_str())];
+    let replay = |name: &str| json!({"name": name}).to_string();
+
+    let mut ctl = Client::connect(&addr, Some(&server.token), "operator").await?;
+    ctl.subscribe_all().await?;
+    until(&mut ctl, "the live robot state", |c| {
+        robot_t_ns(c).is_some()
+    })
+    .await?;
+
+    // Errors are JSON with the right status, and change nothing.
+    let (code, _) = http(&addr, "POST", "/api/replay", &[], &replay("fixture.mcap"))?;
+    assert_eq!(code, 401);
+    let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("none.mcap"))?;
+    assert_eq!(code, 404, "{v}");
+    let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("../x.mcap"))?;
+    assert_eq!(code, 400, "{v}");
+    let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("corrupt.mcap"))?;
+    assert_eq!(code, 422, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("corrupt.mcap")),
+        "{v}"
+    );
+
+    // Not while a mission runs.
+    let d = &ctl.latest["/robot/state"]["datum"];
+    let (lat0, lon0) = (
+        d["lat_deg"].as_f64().context("datum")?,
+        d["lon_deg"].as_f64().context("datum")?,
+    );
+    let (lat, lon) = offset(lat0, lon0, 0.0, -20.0);
+    let acquired = ctl
+        .call("/control/acquire", &json!({}))
+        .await?
+        .map_err(anyhow::Error::msg)?;
+    ctl.call(
+        "/mission/set_waypoints",
+        &json!({"waypoints": [{"lat_deg": lat, "lon_deg": lon}]}),
+    )
+    .await?
+    .map_err(anyhow::Error::msg)?;
+    ctl.call("/mission/start", &json!({}))
+        .await?
+        .map_err(anyhow::Error::msg)?;
+    let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("fixture.mcap"))?;
+    assert_eq!(code, 409, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("stop it first")),
+        "{v}"
+    );
+    ctl.call("/mission/pause", &json!({}))
+        .await?
+        .map_err(anyhow::Error::msg)?;
+
+    // Into the replay: the same connection gets the recording's channels and playback.
+    let live_t = robot_t_ns(&ctl).unwrap_or(0);
+    let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("fixture.mcap"))?;
+    assert_eq!(code, 200, "{v}");
+    let end_ns = v["end_ns"].as_u64().context("end_ns")?;
+    let info = until_mode(&mut ctl, "replay").await?;
+    assert!(
+        info["capabilities"]
+            .as_array()
+            .is_some_and(|c| c.contains(&json!("playbackControl"))),
+        "{info}"
+    );
+    assert_eq!(info["metadata"]["recording"], "fixture.mcap");
+    ctl.latest.clear();
+    ctl.subscribe_all().await?;
+    until(&mut ctl, "replayed robot states", |c| {
+        robot_t_ns(c).is_some() && c.playback.is_some()
+    })
+    .await?;
+    let (code, v) = http(&addr, "GET", "/api/health", &[], "")?;
+    assert_eq!((code, v["mode"].as_str()), (200, Some("replay")), "{v}");
+    // A service other than the lease and the e-stop is refused while replaying.
+    let r = ctl.call("/mission/resume", &json!({})).await?;
+    assert!(r.as_ref().is_err_and(|m| m.contains("replays")), "{r:?}");
+    // Pause and seek to the middle.
+    let mid = end_ns / 2;
+    ctl.send_json(&json!({"op": "playbackControl", "playbackCommand": 1,
+        "playbackSpeed": 1.0, "seekTime": mid, "requestId": "seek"}))
+        .await?;
+    until(&mut ctl, "the seek", |c| {
+        c.playback
+            .is_some_and(|(s, t, seek)| s == 1 && seek && t == mid)
+    })
+    .await?;
+
+    // Back to live on the same connection; the sim carries on where it stood.
+    let (code, v) = http(&addr, "POST", "/api/live", &auth, "{}")?;
+    assert_eq!(code, 200, "{v}");
+    until_mode(&mut ctl, "live").await?;
+    ctl.latest.clear();
+    ctl.subscribe_all().await?;
+    until(&mut ctl, "live robot states again", |c| {
+        robot_t_ns(c).is_some_and(|t| t >= live_t)
+    })
+    .await?;
+    let (code, v) = http(&addr, "GET", "/api/health", &[], "")?;
+    assert_eq!((code, v["mode"].as_str()), (200, Some("live")), "{v}");
+
+    // Deleting needs the lease token the controller's session got.
+    let target = "/api/recordings/fixture.mcap";
+    let (code, v) = http(&addr, "DELETE", target, &auth, "")?;
+    assert_eq!(code, 403, "{v}");
+    assert!(
+        v["error"].as_str().is_some_and(|e| e.contains("operator")),
+        "{v}"
+    );
+    let wrong = [auth[0], ("X-Lease-Token", "0123")];
+    let (code, _) = http(&addr, "DELETE", target, &wrong, "")?;
+    assert_eq!(code, 403);
+    assert!(dir.join("fixture.mcap").exists());
+    let token = acquired["lease_token"].as_str().context("lease_token")?;
+    let holder = [auth[0], ("X-Lease-Token", token)];
+    let (code, v) = http(&addr, "DELETE", target, &holder, "")?;
+    assert_eq!(code, 200, "{v}");
+    assert!(!dir.join("fixture.mcap").exists());
+    // Once the controller releases, its token no longer deletes anything.
+    ctl.call("/control/release", &json!({}))
+        .await?
+        .map_err(anyhow::Error::msg)?;
+    let (code, v) = http(&addr, "DELETE", "/api/recordings/corrupt.mcap", &holder, "")?;
+    assert_eq!(code, 403, "{v}");
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
