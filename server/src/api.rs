@@ -184,14 +184,35 @@ async fn static_file(State(state): State<AppState>, uri: Uri) -> Response {
     }
 }
 
+/// Unsent bytes a connection's kernel send queue may hold before a write waits. A client that
+/// reads slowly then holds up its own writer, whose latest-value slots drop stale values,
+/// instead of seconds of old frames piling up in the socket.
+#[cfg(target_os = "linux")]
+const NOTSENT_LOWAT_BYTES: u32 = 16 * 1024;
+
+/// The kernel send buffer of a connection (sent but unacknowledged bytes plus unsent ones):
+/// enough for a console's stream over Wi-Fi (about 2.5 Mbit/s at up to 200 ms round trip),
+/// small enough that a slow link's queue stays well under a second.
+const SNDBUF_BYTES: usize = 128 * 1024;
+
+/// Sets the per-connection socket options: no Nagle delay, a bounded send queue.
+fn tune_socket(tcp: &mut tokio::net::TcpStream) {
+    let _ = tcp.set_nodelay(true);
+    let s = socket2::SockRef::from(&*tcp);
+    let _ = s.set_send_buffer_size(SNDBUF_BYTES);
+    #[cfg(target_os = "linux")]
+    let _ = s.set_tcp_notsent_lowat(NOTSENT_LOWAT_BYTES);
+}
+
 /// Serves `router` on `addr` until `shutdown` resolves.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     router: Router,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
+    use axum::serve::ListenerExt as _;
     axum::serve(
-        listener,
+        listener.tap_io(tune_socket),
         router.into_make_service_with_connect_info::<SocketAddr>(),
     )
     .with_graceful_shutdown(shutdown)

@@ -112,7 +112,6 @@ if (!mock) {
 const live = mock
   ? startServer(process.execPath, [join(web, "e2e", "mock-server.mjs"), "--bind", `127.0.0.1:${port}`, "--token", token, ...(process.env.WAYFASTER_E2E_MOCK_NO_REPLAY_API ? ["--no-replay-api"] : [])])
   : startServer(bin, ["run", "--bind", `127.0.0.1:${port}`, "--token", token]);
-let replayServer = null;
 
 const userDir = mkdtempSync(join(tmpdir(), "wayfaster-e2e-"));
 let ctx = null;
@@ -123,7 +122,6 @@ async function cleanup() {
     await ctx?.close();
   } catch {}
   await stopServer(live);
-  await stopServer(replayServer);
   rmSync(userDir, { recursive: true, force: true });
   rmSync(work, { recursive: true, force: true });
 }
@@ -296,73 +294,63 @@ try {
   });
 
   await step("open a recording and seek in it", async () => {
+    // The live server opens the recording in place (POST /api/replay): this page keeps its
+    // connection and gets the recording's channels and the playback controls.
     await page.locator('[data-testid="recordings-refresh"]').click();
     const rows = page.locator('[data-testid="recordings-table"] tbody tr');
     const note = page.locator("#recordings .note");
-    const fixtureMade = existsSync(join(work, "recordings", FIXTURE));
     const listed = await waitFor("a recording in the list", async () => (await rows.count()) > 0, 10000).catch(() => false);
-    let name = FIXTURE;
-    let where = "api";
-    let viaApi = true;
     if (!listed) {
       const text = (await note.textContent()) || "GET /api/recordings is an empty list";
-      if (!fixtureMade) throw /no recordings API/.test(text) ? skip(`${text}; ${fixtureNote}`) : new Error(`no recording to open: ${text}`);
-      where = `the live server lists no recordings: ${text}`;
-    } else {
-      let row = rows.filter({ has: page.locator(`td.name:text-is("${FIXTURE}")`) });
-      if ((await row.count()) === 0) row = rows.filter({ hasNot: page.locator("td.recording") });
-      name = await row.first().getAttribute("data-name");
-      await row.first().locator("button").click();
-      where = await waitFor("replay mode", async () => {
-        if ((await state()).mode === "replay") return "api";
-        const text = (await note.textContent()) ?? "";
-        if (/HTTP (404|405|501)/.test(text)) return text;
-        return false;
-      }, 20000).catch(async (e) => {
-        throw new Error(`${e.message}; the console says: ${await note.textContent()}`);
-      });
+      throw new Error(`no recording to open: ${text}; ${fixtureNote}`);
     }
-    let p = page;
-    if (where !== "api") {
-      // POST /api/replay is not served: replay the same file with `wayfaster replay` instead.
-      viaApi = false;
-      const file = join(work, "recordings", name);
-      const help = mock ? "replay" : (await run(bin, ["--help"], 20000)).out;
-      if (!/^\s+replay\b/m.test(help) && !mock) throw skip(`${where}; and the binary has no replay subcommand`);
-      const rport = await freePort();
-      replayServer = mock
-        ? startServer(process.execPath, [join(web, "e2e", "mock-server.mjs"), "--bind", `127.0.0.1:${rport}`, "--token", token, "--replay"])
-        : startServer(bin, ["replay", file, "--bind", `127.0.0.1:${rport}`, "--token", token]);
-      await waitFor("the replay server", async () => {
-        if (replayServer.exit !== null) throw new Error(`wayfaster replay exited with ${replayServer.exit}: ${replayServer.log.slice(-1500)}`);
-        const r = await fetch(`http://127.0.0.1:${rport}/api/health`).catch(() => null);
-        return r && r.ok;
-      }, 30000);
-      p = await ctx.newPage();
-      await p.goto(`http://127.0.0.1:${rport}/?token=${token}`);
-    }
-    const pstate = () => p.evaluate(() => ({ mode: window.wayfaster.store.client.info?.mode, pb: window.wayfaster.store.client.playback }));
+    let row = rows.filter({ has: page.locator(`td.name:text-is("${FIXTURE}")`) });
+    if ((await row.count()) === 0) row = rows.filter({ hasNot: page.locator("td.recording") });
+    const name = await row.first().getAttribute("data-name");
+    // Count new sockets from here on: the switch must not open one.
+    await page.evaluate(() => {
+      const W = window.WebSocket;
+      window.__newSockets = 0;
+      window.WebSocket = class extends W {
+        constructor(...a) {
+          super(...a);
+          window.__newSockets++;
+        }
+      };
+    });
+    await row.first().locator("button").click();
+    const pstate = () => page.evaluate(() => ({ mode: window.wayfaster.store.client.info?.mode, pb: window.wayfaster.store.client.playback, state: window.wayfaster.store.client.state }));
     await waitFor("replay mode and a playback state", async () => {
       const s = await pstate();
+      const text = (await note.textContent()) ?? "";
+      if (/could not open/.test(text)) throw new Error(text);
       return s.mode === "replay" && s.pb;
     }, 20000);
     // Pause first, so the seek lands and stays.
-    if ((await pstate()).pb.status === "playing") await p.locator('[data-testid="replay-play"]').click();
+    if ((await pstate()).pb.status === "playing") await page.locator('[data-testid="replay-play"]').click();
     await waitFor("paused playback", async () => (await pstate()).pb.status !== "playing", 10000);
-    const seek = p.locator('[data-testid="replay-seek"]');
+    const seek = page.locator('[data-testid="replay-seek"]');
     await seek.evaluate((el) => {
       el.value = "500";
       el.dispatchEvent(new Event("input", { bubbles: true }));
       el.dispatchEvent(new Event("change", { bubbles: true }));
     });
     const t = await waitFor("the playback time to reach the middle", async () => {
-      const v = Number(await seek.inputValue());
-      return Math.abs(v - 500) <= 40 && (await p.locator('[data-testid="replay-time"]').textContent());
+      const { pb, info } = await page.evaluate(() => ({ pb: window.wayfaster.store.client.playback, info: window.wayfaster.store.client.info }));
+      const [t0, t1] = [info?.startNs, info?.endNs];
+      if (!pb || !t0 || !t1) return false;
+      const frac = (pb.currentTimeNs - t0) / (t1 - t0);
+      return Math.abs(frac - 0.5) <= 0.04 && Math.abs(Number(await seek.inputValue()) - 500) <= 40 && (await page.locator('[data-testid="replay-time"]').textContent());
     }, 15000);
     await sleep(800);
-    await p.screenshot({ path: join(artifacts, "08-replay-seek.png") });
-    if (p !== page) await p.close();
-    return `${name}: seeked to ${t}${viaApi ? " (opened from the list through POST /api/replay)" : ` (served by \`wayfaster replay\` because ${where})`}`;
+    await page.screenshot({ path: join(artifacts, "08-replay-seek.png") });
+    // And back to the live sim on the same connection.
+    await page.locator('[data-testid="back-live"]').click();
+    await waitFor("live mode again", async () => (await pstate()).mode === "live", 15000);
+    await waitFor("live robot states", async () => (await state()).robot, 15000);
+    const reopened = await page.evaluate(() => window.__newSockets);
+    if (reopened) throw new Error(`the console opened ${reopened} new WebSocket(s) during the switches`);
+    return `${name}: seeked to ${t} (opened from the list through POST /api/replay), back to live through POST /api/live, on the same WebSocket`;
   });
 
   await step("phone layout (390×844)", async () => {
@@ -395,7 +383,6 @@ try {
     await page?.screenshot({ path: join(artifacts, "failure.png") });
   } catch {}
   console.log(`--- server log (tail) ---\n${live.log.slice(-3000)}`);
-  if (replayServer) console.log(`--- replay server log (tail) ---\n${replayServer.log.slice(-2000)}`);
 } finally {
   await cleanup();
 }

@@ -94,11 +94,7 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
       opened = r;
       firstSeenNs = null;
       endedNs = null;
-      // The server may switch this connection in place or drop it; reconnect if it does neither.
-      const before = store.client.info?.sessionId;
-      setTimeout(() => {
-        if (store.client.info?.mode !== "replay" && store.client.info?.sessionId === before) store.client.reconnect();
-      }, 1500);
+      // The server switches this connection in place: a new serverInfo and advertise follow.
       setText(msg, `replaying ${r.name}`);
     } catch (e) {
       setText(msg, `could not open ${r.name}: ${(e as Error).message}`);
@@ -111,9 +107,6 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
       await api("/api/live", { method: "POST", body: "{}" });
       opened = null;
       setText(msg, "back to live");
-      setTimeout(() => {
-        if (store.client.info?.mode === "replay") store.client.reconnect();
-      }, 1500);
     } catch (e) {
       setText(msg, `could not go back to live: ${(e as Error).message}`);
     }
