@@ -190,16 +190,32 @@ async fn static_file(State(state): State<AppState>, uri: Uri) -> Response {
 #[cfg(target_os = "linux")]
 const NOTSENT_LOWAT_BYTES: u32 = 16 * 1024;
 
-/// The kernel send buffer of a connection (sent but unacknowledged bytes plus unsent ones):
-/// enough for a console's stream over Wi-Fi (about 2.5 Mbit/s at up to 200 ms round trip),
-/// small enough that a slow link's queue stays well under a second.
-const SNDBUF_BYTES: usize = 128 * 1024;
+/// The kernel send buffer of a connection (sent but unacknowledged bytes plus unsent ones;
+/// Linux doubles the value for its bookkeeping): enough for a console's stream over Wi-Fi
+/// (about 2.5 Mbit/s at up to 100 ms round trip), small enough that a 1 Mbit/s link's queue
+/// stays under a second. `WAYFASTER_SNDBUF_KIB` overrides it (a site with long round trips
+/// and large downloads may want more); 0 leaves the kernel's own sizing and queue.
+const SNDBUF_BYTES: usize = 64 * 1024;
+
+fn sndbuf_bytes() -> usize {
+    static BYTES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *BYTES.get_or_init(|| {
+        std::env::var("WAYFASTER_SNDBUF_KIB")
+            .ok()
+            .and_then(|v| v.trim().parse::<usize>().ok())
+            .map_or(SNDBUF_BYTES, |k| k * 1024)
+    })
+}
 
 /// Sets the per-connection socket options: no Nagle delay, a bounded send queue.
 fn tune_socket(tcp: &mut tokio::net::TcpStream) {
     let _ = tcp.set_nodelay(true);
+    let bytes = sndbuf_bytes();
+    if bytes == 0 {
+        return;
+    }
     let s = socket2::SockRef::from(&*tcp);
-    let _ = s.set_send_buffer_size(SNDBUF_BYTES);
+    let _ = s.set_send_buffer_size(bytes);
     #[cfg(target_os = "linux")]
     let _ = s.set_tcp_notsent_lowat(NOTSENT_LOWAT_BYTES);
 }

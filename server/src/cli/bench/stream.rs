@@ -34,6 +34,12 @@ pub struct Args {
     /// Bandwidth of the throttled client, in Mbit/s.
     #[arg(long, default_value_t = 1.0)]
     throttle_mbps: f64,
+    /// Receive buffer (SO_RCVBUF, KiB) of the throttled client's socket; 0 keeps the system's.
+    /// The throttled client reads slowly from its socket, so by default its backlog sits in its
+    /// own kernel receive buffer, which the server cannot see; a small one models a slow link
+    /// with little buffering, where the backlog waits in the server's send queue instead.
+    #[arg(long, default_value_t = 0)]
+    throttle_rcvbuf_kib: usize,
     /// Scenario.
     #[arg(long, default_value = "belltower")]
     scenario: String,
@@ -79,8 +85,13 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         let throttled = throttled.clone();
         let handle = session.handle.clone();
         let bps = args.throttle_mbps * 1e6 / 8.0;
+        let rcvbuf = if i == 0 {
+            args.throttle_rcvbuf_kib * 1024
+        } else {
+            0
+        };
         tasks.push(tokio::spawn(async move {
-            client(i, addr, handle, throttled, bps, t0, warmup, half).await
+            client(i, addr, handle, throttled, bps, rcvbuf, t0, warmup, half).await
         }));
     }
     tokio::time::sleep(warmup).await;
@@ -136,6 +147,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         "p99_ms": p99,
         "bytes_per_s_per_client": bytes_per_s,
         "throttled_p99_change": change,
+        "throttled_client_p99_ms": tp99,
     }));
     Ok(())
 }
@@ -147,6 +159,7 @@ async fn client(
     handle: crate::pipeline::Handle,
     throttled: Arc<AtomicBool>,
     throttle_bytes_per_s: f64,
+    rcvbuf_bytes: usize,
     t0: Instant,
     warmup: Duration,
     half: Duration,
@@ -154,7 +167,12 @@ async fn client(
     let mut req = format!("ws://{addr}/ws?token=bench&name=bench-{i}").into_client_request()?;
     req.headers_mut()
         .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse()?);
-    let (mut ws, _) = tokio_tungstenite::connect_async(req).await?;
+    let socket = tokio::net::TcpSocket::new_v4()?;
+    if rcvbuf_bytes > 0 {
+        socket.set_recv_buffer_size(rcvbuf_bytes as u32)?;
+    }
+    let stream = socket.connect(addr).await?;
+    let (mut ws, _) = tokio_tungstenite::client_async(req, stream).await?;
     let mut subscribed = false;
     let mut link_sub = None;
     let (mut a, mut b) = (Half::default(), Half::default());
