@@ -369,6 +369,25 @@ impl Client {
         bail!("no status within {frames} frames")
     }
 
+    /// Takes control, sets one waypoint at (`lat_deg`, `lon_deg`) and starts the mission;
+    /// returns the `/control/acquire` answer (with the `lease_token`).
+    pub async fn start_mission_to(&mut self, lat_deg: f64, lon_deg: f64) -> anyhow::Result<Value> {
+        let acquired = self
+            .call("/control/acquire", &json!({}))
+            .await?
+            .map_err(anyhow::Error::msg)?;
+        self.call(
+            "/mission/set_waypoints",
+            &json!({"waypoints": [{"lat_deg": lat_deg, "lon_deg": lon_deg}]}),
+        )
+        .await?
+        .map_err(anyhow::Error::msg)?;
+        self.call("/mission/start", &json!({}))
+            .await?
+            .map_err(anyhow::Error::msg)?;
+        Ok(acquired)
+    }
+
     /// Sends a ping and waits for the pong: the connection is still usable.
     pub async fn ping(&mut self) -> anyhow::Result<()> {
         self.send_json(&json!({"op": "ping", "t": 42})).await?;

@@ -205,18 +205,7 @@ async fn moving(server: &Server) -> anyhow::Result<(Client, Client)> {
         anyhow::bail!("no datum");
     };
     let (lat, lon) = offset(lat0, lon0, 0.0, -20.0);
-    ctl.call("/control/acquire", &json!({}))
-        .await?
-        .map_err(anyhow::Error::msg)?;
-    ctl.call(
-        "/mission/set_waypoints",
-        &json!({"waypoints": [{"lat_deg": lat, "lon_deg": lon}]}),
-    )
-    .await?
-    .map_err(anyhow::Error::msg)?;
-    ctl.call("/mission/start", &json!({}))
-        .await?
-        .map_err(anyhow::Error::msg)?;
+    ctl.start_mission_to(lat, lon).await?;
     let t0 = Instant::now();
     while speed(&watch) < 0.2 {
         assert!(

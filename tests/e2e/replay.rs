@@ -116,19 +116,7 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
         d["lon_deg"].as_f64().context("datum")?,
     );
     let (lat, lon) = offset(lat0, lon0, 0.0, -20.0);
-    let acquired = ctl
-        .call("/control/acquire", &json!({}))
-        .await?
-        .map_err(anyhow::Error::msg)?;
-    ctl.call(
-        "/mission/set_waypoints",
-        &json!({"waypoints": [{"lat_deg": lat, "lon_deg": lon}]}),
-    )
-    .await?
-    .map_err(anyhow::Error::msg)?;
-    ctl.call("/mission/start", &json!({}))
-        .await?
-        .map_err(anyhow::Error::msg)?;
+    let acquired = ctl.start_mission_to(lat, lon).await?;
     let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("fixture.mcap"))?;
     assert_eq!(code, 409, "{v}");
     assert!(
