@@ -336,10 +336,11 @@ try {
       el.dispatchEvent(new Event("change", { bubbles: true }));
     });
     const t = await waitFor("the playback time to reach the middle", async () => {
-      const { pb, info } = await page.evaluate(() => ({ pb: window.wayfaster.store.client.playback, info: window.wayfaster.store.client.info }));
-      const [t0, t1] = [info?.startNs, info?.endNs];
-      if (!pb || !t0 || !t1) return false;
-      const frac = (pb.currentTimeNs - t0) / (t1 - t0);
+      const frac = await page.evaluate(() => {
+        const c = window.wayfaster.store.client;
+        const [t, t0, t1] = [c.playback?.currentTimeNs, c.info?.startNs, c.info?.endNs].map((x) => (x === null || x === undefined ? NaN : Number(x)));
+        return (t - t0) / (t1 - t0);
+      });
       return Math.abs(frac - 0.5) <= 0.04 && Math.abs(Number(await seek.inputValue()) - 500) <= 40 && (await page.locator('[data-testid="replay-time"]').textContent());
     }, 15000);
     await sleep(800);
