@@ -928,15 +928,20 @@ class TraversabilityDataset:
         ri, idx = self.index.items[i]
         return build_sample(self.recs[ri], idx, self.spec, flip=flip, with_truth=self.with_truth)
 
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, i) -> dict:
+        """Sample ``i``; or, from :class:`WindowBatchSampler`, ``(i, flip)``: then the flip is the
+        window's and the colour jitter is left to the caller (one draw for the window's frames)."""
         import torch
 
+        forced = None
+        if isinstance(i, tuple):
+            i, forced = int(i[0]), bool(i[1])
         n = len(self)
         for attempt in range(n):
             j = (i + attempt) % n
             if j in self.failed:
                 continue
-            flip = bool(self.augment and self.rng.random() < 0.5)
+            flip = forced if forced is not None else bool(self.augment and self.rng.random() < 0.5)
             try:
                 s = self.raw(j, flip=flip)
                 break
@@ -947,7 +952,11 @@ class TraversabilityDataset:
         else:
             raise DatasetError("no sample of this dataset loads")
         out = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in s.items()}
-        if self.augment:
+        ri, idx = self.index.items[j]
+        # Which frames the sample holds (recording, frame index, flip), so that a batch of
+        # overlapping samples can encode each frame once.
+        out["frame_keys"] = torch.tensor([(ri << 32) | (fi << 1) | int(flip) for fi in idx], dtype=torch.int64)
+        if self.augment and forced is None:
             out["images"] = self._colour_jitter(out["images"])
         return out
 
@@ -960,6 +969,41 @@ class TraversabilityDataset:
         return self._jitter(images)
 
 
+class WindowBatchSampler:
+    """Batches made of windows of consecutive samples of one recording, each window with one
+    flip draw. Consecutive samples share all but one frame, so a batch of ``windows`` windows
+    of ``window`` samples holds about windows·(frames + window − 1) distinct frames instead of
+    batch·frames: the trunk, which dominates the cost of a step, runs on each frame once."""
+
+    def __init__(self, ds: "TraversabilityDataset", batch_size: int, window: int, seed: int = 0, augment: bool = True):
+        self.ds, self.window, self.augment = ds, max(1, window), augment
+        self.windows = max(1, batch_size // self.window)
+        self.rng = np.random.default_rng(seed)
+        # Runs of consecutive items of one recording, cut into windows.
+        items = ds.index.items
+        self.starts: list[int] = []
+        i = 0
+        while i < len(items):
+            j = i
+            while j + 1 < len(items) and items[j + 1][0] == items[i][0] and j + 1 - i < self.window:
+                j += 1
+            self.starts.append(i)
+            i = j + 1
+        self.ends = self.starts[1:] + [len(items)]
+
+    def __len__(self) -> int:
+        return max(1, len(self.starts) // self.windows)
+
+    def __iter__(self):
+        order = self.rng.permutation(len(self.starts))
+        for b in range(len(self)):
+            batch = []
+            for w in order[b * self.windows : (b + 1) * self.windows]:
+                flip = bool(self.augment and self.rng.random() < 0.5)
+                batch += [(i, flip) for i in range(self.starts[w], self.ends[w])]
+            yield batch
+
+
 def describe(recs: list[Recording]) -> str:
     n_frames = sum(len(r.frames) for r in recs)
     dur = sum(float(r.t_s[-1] - r.t_s[0]) for r in recs)
@@ -969,7 +1013,7 @@ def describe(recs: list[Recording]) -> str:
 
 
 __all__ = [
-    "SampleSpec", "Frame", "Recording", "DatasetReport", "DatasetError", "TraversabilityDataset",
+    "SampleSpec", "Frame", "Recording", "DatasetReport", "DatasetError", "TraversabilityDataset", "WindowBatchSampler",
     "load_recordings", "read_mcap", "read_wayfaster_folder", "read_wayfaster_layout",
     "split_by_recording", "build_sample", "occupancy_from_depth", "depth_bin_targets",
     "scale_intrinsics", "level_from_body", "describe", "bev_centres", "visible_mask",

@@ -22,6 +22,8 @@ DEPTH_WEIGHT = 0.1
 DEPTH_DROPOUT_P = 0.3
 LDS_BINS = 5
 LDS_SIGMA_BINS = 1.0
+# The largest weight a label may get, relative to the mean weight of 1.
+LDS_MAX_WEIGHT = 10.0
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,10 @@ class LdsWeights:
             dens = np.convolve(hist, ker, mode="same")
             w = 1.0 / np.maximum(dens, 1e-6)
             if len(labels):
+                w = w / w[self._bin(labels[:, c])].mean()
+                # A bin with a handful of labels (a collision's few steps at μ ≈ 0) would
+                # otherwise outweigh the whole dataset; cap, then restore the mean weight of 1.
+                w = np.minimum(w, LDS_MAX_WEIGHT)
                 w = w / w[self._bin(labels[:, c])].mean()
             self.table[c] = w
 

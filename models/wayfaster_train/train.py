@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from .config import NetConfig, preset
-from .dataset import DatasetError, SampleSpec, TraversabilityDataset, describe, load_recordings, split_by_recording
+from .dataset import DatasetError, SampleSpec, TraversabilityDataset, WindowBatchSampler, describe, load_recordings, split_by_recording
 from .losses import Grid2, LdsWeights, check_depth_dropout, sample_map, total_loss
 
 INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
@@ -64,6 +64,29 @@ def init_trunk(net, explicit: str | None) -> str:
         return f"random initialization (the weights in {path} do not fit the {net.cfg.name} trunk)"
     net.frame.image.load_state_dict(take, strict=False)
     return f"ImageNet-pretrained trunk from {path} ({len(take)}/{len(own)} tensors)"
+
+
+def forward_shared(net, batch: dict, jitter=None):
+    """The network over a batch whose samples share frames: each distinct frame (by
+    ``frame_keys``) is encoded once, then every sample's fusion gathers its T frames. Equal to
+    ``net(*inputs)`` when no frame is shared, and to it up to the per-frame dropout draws
+    otherwise. ``jitter``, when given, is applied once to the distinct frames' images."""
+    keys = batch["frame_keys"]
+    b, t = keys.shape
+    uniq, inverse = torch.unique(keys.reshape(-1), return_inverse=True)
+    first = torch.full((len(uniq),), b * t, dtype=torch.long, device=keys.device)
+    first.scatter_reduce_(0, inverse, torch.arange(b * t, device=keys.device), reduce="amin")
+
+    def pick(name: str) -> torch.Tensor:
+        return batch[name].flatten(0, 1)[first]
+
+    images = pick("images")
+    if jitter is not None:
+        images = jitter(images)
+    feats, depth = net.frame(images, pick("occupancy"), pick("intrinsics"), pick("ego_from_camera"))
+    feats = feats[inverse].reshape(b, t, *feats.shape[1:])
+    depth = depth[inverse].reshape(b, t, *depth.shape[1:])
+    return net.fusion(feats, batch["ego_from_frame"]), depth, len(uniq)
 
 
 def to_device(batch: dict, device) -> dict:
@@ -164,6 +187,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--name", default=None, help="output name (default: the config's name)")
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--batch-size", type=int, default=4, help="per process")
+    ap.add_argument("--window", type=int, default=1, help="consecutive samples per window of a batch (> 1: frames shared, each encoded once; not with DDP)")
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--weight-decay", type=float, default=1e-4)
     ap.add_argument("--grad-clip", type=float, default=10.0)
@@ -232,8 +256,21 @@ def run(a: argparse.Namespace) -> dict:
 
     sampler = DistributedSampler(train_ds, shuffle=True, seed=a.seed) if ddp else None
     g = torch.Generator().manual_seed(a.seed)
-    loader = DataLoader(train_ds, batch_size=a.batch_size, shuffle=sampler is None, sampler=sampler, drop_last=len(train_ds) > a.batch_size,
-                        num_workers=a.workers, generator=g, worker_init_fn=reseed_worker, pin_memory=device.type == "cuda")  # fmt: skip
+    jitter = None
+    if a.window > 1 and not ddp:
+        # Windows of consecutive samples: each frame is encoded once per step (see
+        # WindowBatchSampler); the colour jitter is drawn once per batch, on its frames.
+        windows = WindowBatchSampler(train_ds, a.batch_size, a.window, seed=a.seed, augment=not a.no_augment)
+        loader = DataLoader(train_ds, batch_sampler=windows, num_workers=a.workers, worker_init_fn=reseed_worker,
+                            pin_memory=device.type == "cuda")  # fmt: skip
+        if not a.no_augment:
+            from torchvision.transforms import ColorJitter
+
+            jitter = ColorJitter(0.2, 0.2, 0.2, 0.1)
+        log(f"batches of {windows.windows} windows × {windows.window} consecutive samples (frames shared within a window)")
+    else:
+        loader = DataLoader(train_ds, batch_size=a.batch_size, shuffle=sampler is None, sampler=sampler, drop_last=len(train_ds) > a.batch_size,
+                            num_workers=a.workers, generator=g, worker_init_fn=reseed_worker, pin_memory=device.type == "cuda")  # fmt: skip
     val_loader = DataLoader(val_ds, batch_size=a.batch_size, shuffle=False, num_workers=a.workers)
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=a.weight_decay)
     total = a.epochs * len(loader)
@@ -291,7 +328,10 @@ def run(a: argparse.Namespace) -> dict:
         for batch in bar:
             batch = to_device(batch, device)
             with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
-                mu_nu, depth_logits = model(*(batch[k] for k in INPUTS))
+                if ddp:
+                    mu_nu, depth_logits = model(*(batch[k] for k in INPUTS))
+                else:
+                    mu_nu, depth_logits, _ = forward_shared(net, batch, jitter)
             loss, st = total_loss(mu_nu.float(), depth_logits.float(), batch, grid, lds)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()

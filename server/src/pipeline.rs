@@ -825,7 +825,7 @@ impl Pipeline {
         match self.params.perception {
             PerceptionMode::Oracle | PerceptionMode::Learned => self
                 .source
-                .truth_map(pose, grid)
+                .oracle_map(pose, grid)
                 .ok_or_else(|| "this source has no ground-truth map".to_owned()),
             PerceptionMode::Geometric => {
                 let f = self

@@ -39,7 +39,7 @@ pub mod surface;
 pub mod world;
 
 pub use camera::{CameraIntrinsics, CameraRig};
-pub use render::{RawFrame, RenderError, Renderer};
+pub use render::{Lighting, RawFrame, RenderError, Renderer};
 pub use robot::RobotProfile;
 pub use scenario::Scenario;
 pub use sensors::{

@@ -136,6 +136,41 @@ pub struct Renderer {
     errors: Arc<Mutex<Vec<String>>>,
     grid: [f32; 4],
     scene: Option<Scene>,
+    lighting: Lighting,
+}
+
+/// The sun that lights a rendered frame. Datasets randomize it so a network does not learn one
+/// afternoon's shading as a property of the ground.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lighting {
+    /// Direction toward the sun, anticlockwise from east (ENU), radians.
+    pub sun_azimuth_rad: f64,
+    /// The sun's height above the horizon, radians.
+    pub sun_elevation_rad: f64,
+    /// A gain on all light (1 = the default exposure).
+    pub intensity: f64,
+}
+
+impl Default for Lighting {
+    fn default() -> Self {
+        Self {
+            sun_azimuth_rad: 2.4,
+            sun_elevation_rad: 0.85,
+            intensity: 1.0,
+        }
+    }
+}
+
+impl Lighting {
+    /// A random sun drawn from `u` (three numbers in [0, 1)): any azimuth, elevation 15°–75°,
+    /// and an intensity from 0.7 (overcast) to 1.25 (bright).
+    pub fn from_unit(u: [f64; 3]) -> Self {
+        Self {
+            sun_azimuth_rad: std::f64::consts::TAU * u[0],
+            sun_elevation_rad: (15.0 + 60.0 * u[1]).to_radians(),
+            intensity: 0.7 + 0.55 * u[2],
+        }
+    }
 }
 
 /// The adapters wgpu can see, as `(name, backend, device type)`.
@@ -511,7 +546,18 @@ impl Renderer {
             errors,
             grid: [0.0; 4],
             scene: None,
+            lighting: Lighting::default(),
         })
+    }
+
+    /// Sets the sun for the frames rendered from now on.
+    pub fn set_lighting(&mut self, lighting: Lighting) {
+        self.lighting = lighting;
+    }
+
+    /// The sun frames are rendered with.
+    pub fn lighting(&self) -> Lighting {
+        self.lighting
     }
 
     /// The adapter's name (e.g. `llvmpipe (LLVM 19.1.7, 256 bits)`).
@@ -782,12 +828,13 @@ impl Renderer {
             }
         }
         let sun = {
-            let (az, el) = (2.4f64, 0.85f64);
+            let l = self.lighting;
+            let (az, el) = (l.sun_azimuth_rad, l.sun_elevation_rad);
             [
                 (el.cos() * az.cos()) as f32,
                 (el.cos() * az.sin()) as f32,
                 el.sin() as f32,
-                0.0,
+                l.intensity as f32,
             ]
         };
         let u = Uniforms {
@@ -1028,6 +1075,43 @@ mod tests {
         let b = r.render(&wc).unwrap();
         assert_eq!(a, b, "two renders of the same pose differ");
         (a, rig, wc)
+    }
+
+    #[test]
+    fn a_dimmer_lower_sun_renders_a_darker_frame_with_the_same_depth() {
+        let world = World::generate(&crate::sim::tests::scene("short_grass", WALL)).unwrap();
+        let rig = CameraRig::zed2_like();
+        let mut r = Renderer::new(&rig).unwrap_or_else(|e| panic!("{e}"));
+        r.load_world(&world).unwrap();
+        let wc = mat4_mul(
+            &world_from_base(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            &rig.base_from_camera,
+        );
+        let bright = r.render(&wc).unwrap();
+        r.set_lighting(Lighting::from_unit([0.5, 0.0, 0.0]));
+        assert!((r.lighting().intensity - 0.7).abs() < 1e-12);
+        let dim = r.render(&wc).unwrap();
+        // The sky is a clear colour, not lit: compare the pixels that see the world.
+        let mean = |f: &RawFrame| {
+            let lit: Vec<f64> = f
+                .depth_m
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| d.is_finite() && **d < 100.0)
+                .flat_map(|(i, _)| f.rgb[3 * i..3 * i + 3].iter().map(|&x| f64::from(x)))
+                .collect();
+            lit.iter().sum::<f64>() / lit.len().max(1) as f64
+        };
+        assert!(
+            mean(&dim) < 0.9 * mean(&bright),
+            "{} vs {}",
+            mean(&dim),
+            mean(&bright)
+        );
+        assert_eq!(
+            dim.depth_m, bright.depth_m,
+            "lighting must not move the geometry"
+        );
     }
 
     /// The z-depth of pixel (u, v) on the plane `n·p = d`, analytically.

@@ -5,7 +5,7 @@ struct Uniforms {
     clip_from_world: mat4x4<f32>,
     // z_cam = dot(view_z.xyz, p_world) + view_z.w
     view_z: vec4<f32>,
-    // Unit vector toward the sun, w unused.
+    // Unit vector toward the sun; w is the light's intensity (1 = default).
     sun: vec4<f32>,
     // Class raster: min x, min y, cell size, unused.
     grid: vec4<f32>,
@@ -63,7 +63,7 @@ fn base_rgb(kind: u32) -> vec3<f32> {
 }
 
 fn light(n: vec3<f32>) -> f32 {
-    return 0.55 + 0.55 * max(dot(normalize(n), u.sun.xyz), 0.0);
+    return u.sun.w * (0.55 + 0.55 * max(dot(normalize(n), u.sun.xyz), 0.0));
 }
 
 fn shade_out(color: vec3<f32>, world: vec3<f32>) -> FOut {

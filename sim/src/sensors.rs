@@ -49,7 +49,8 @@ pub struct ImuSample {
     pub yaw_rad: f64,
 }
 
-/// The (v, ω) the platform actually applied (after limits and acceleration bounds).
+/// The (v, ω) the drive applied: the setpoint after the speed limits and acceleration bounds
+/// (while an obstacle holds the robot, the drive still pushes at this setpoint).
 #[derive(Debug, Clone, PartialEq)]
 pub struct AppliedCommand {
     pub t_ns: u64,

@@ -75,6 +75,10 @@ pub struct Sim {
     pitch_rad: f64,
     cmd: Command,
     applied: Command,
+    /// The drive's setpoint after the speed and acceleration limits. It is what the command
+    /// log reports; unlike `applied` it is not zeroed while an obstacle holds the robot (the
+    /// motors keep pushing), so a labeller sees a commanded robot that does not move.
+    drive: Command,
     slip: [f64; 2],
     ground: Traction,
     effective: Traction,
@@ -172,6 +176,7 @@ impl Sim {
             pitch_rad: 0.0,
             cmd: Command::STOP,
             applied: Command::STOP,
+            drive: Command::STOP,
             slip: [0.0; 2],
             ground: Traction::NONE,
             effective: Traction::NONE,
@@ -239,6 +244,13 @@ impl Sim {
         self.renderer.as_ref()
     }
 
+    /// Sets the sun of the rendered camera frames (no effect without a renderer).
+    pub fn set_lighting(&mut self, lighting: crate::render::Lighting) {
+        if let Some(r) = self.renderer.as_mut() {
+            r.set_lighting(lighting);
+        }
+    }
+
     /// Gives the renderer back, to reuse it in another simulation.
     pub fn into_renderer(self) -> Option<Renderer> {
         self.renderer
@@ -276,7 +288,7 @@ impl Sim {
                 TRUTH => out.push(SensorEvent::Truth(self.truth())),
                 COMMAND => out.push(SensorEvent::Command(AppliedCommand {
                     t_ns: t,
-                    cmd: self.applied,
+                    cmd: self.drive,
                 })),
                 IMU => {
                     if let Some(e) = self.imu() {
@@ -332,11 +344,11 @@ impl Sim {
             .clamp(-p.max_yaw_rate_radps, p.max_yaw_rate_radps);
         let dv = p.max_accel_mps2 * dt_s;
         let dw = p.max_yaw_accel_radps2 * dt_s;
-        self.applied = Command {
-            v_mps: self.applied.v_mps + (v_want - self.applied.v_mps).clamp(-dv, dv),
-            omega_radps: self.applied.omega_radps
-                + (w_want - self.applied.omega_radps).clamp(-dw, dw),
+        self.drive = Command {
+            v_mps: self.drive.v_mps + (v_want - self.drive.v_mps).clamp(-dv, dv),
+            omega_radps: self.drive.omega_radps + (w_want - self.drive.omega_radps).clamp(-dw, dw),
         };
+        self.applied = self.drive;
         if self.options.slip_noise {
             let a = (-dt_s / SLIP_TAU_S).exp();
             let k = p.slip_sigma * (1.0 - a * a).sqrt();
@@ -724,20 +736,32 @@ pub(crate) mod tests {
         assert!(last.in_collision);
         assert_eq!(last.collisions, 1);
         assert!(last.applied.v_mps.abs() < 1e-12);
+        // The command log still shows the drive pushing forward: experience for the labeller.
+        let cmds: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                E::Command(c) => Some(c.cmd.v_mps),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            cmds.last().is_some_and(|v| (*v - 0.7).abs() < 1e-9),
+            "{cmds:?}"
+        );
         // It stayed put for the last seconds while still being commanded forward.
         assert!(
             t[t.len() - 100..]
                 .iter()
                 .all(|s| (s.pose.x_m - x).abs() < 1e-12)
         );
-        // Backing off frees it.
+        // Backing off frees it, once the drive has wound down from pushing forward.
         drive(
             &mut sim,
             Command {
                 v_mps: -0.5,
                 omega_radps: 0.0,
             },
-            2,
+            4,
         );
         assert!(sim.pose().x_m < x - 0.5);
         let ev = drive(&mut sim, Command::STOP, 1);

@@ -19,6 +19,15 @@ use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::Source;
 use crate::sources::sim::SimSource;
 
+/// The sun of the camera frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LightingArg {
+    /// The renderer's default afternoon sun.
+    Fixed,
+    /// A sun drawn from `--seed`: any azimuth, elevation 15°–75°, intensity 0.7–1.25.
+    Random,
+}
+
 /// The route the robot follows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Route {
@@ -54,6 +63,16 @@ pub struct Args {
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
+    /// The sun: fixed, or random per recording (from `--seed`).
+    #[arg(long, value_enum, default_value_t = LightingArg::Random)]
+    pub lighting: LightingArg,
+    /// Drive like an operator collecting data rather than a careful controller: no reward for
+    /// traversable ground, no clearance margin, and (with `--perception oracle`) a map without
+    /// the trunks and walls, so the robot crosses mud and grass and now and then pushes
+    /// against an obstacle: experience that the labeller turns into low μ and ν. In any mode a
+    /// waypoint the mission fails on (a stall) is skipped and the route goes on.
+    #[arg(long)]
+    pub explore: bool,
     /// Print progress as plain lines (`progress t_s=… messages=…`) instead of a bar.
     #[arg(long)]
     pub plain_progress: bool,
@@ -128,6 +147,10 @@ struct Progress {
     inner: RecorderSink,
     t_ns: Arc<AtomicU64>,
     messages: Arc<AtomicU64>,
+    /// The mission-state channel, once the registry is known.
+    mission_channel: Option<u32>,
+    /// Set to 1 + the active waypoint's index when the mission has failed (0: not failed).
+    failed_at: Arc<AtomicU64>,
 }
 
 impl Sink for Progress {
@@ -135,11 +158,19 @@ impl Sink for Progress {
         self.inner.name()
     }
     fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
+        self.mission_channel = registry.by_topic("/mission/state").map(|c| c.id);
         self.inner.open(registry)
     }
     fn push(&mut self, msg: &Message) {
         self.t_ns.fetch_max(msg.log_time_ns, Ordering::Relaxed);
         self.messages.fetch_add(1, Ordering::Relaxed);
+        if Some(msg.channel) == self.mission_channel
+            && let Ok(v) = serde_json::from_slice::<Value>(&msg.data)
+            && v["state"] == "failed"
+        {
+            let i = v["active_index"].as_u64().unwrap_or(0);
+            self.failed_at.store(i + 1, Ordering::Relaxed);
+        }
         self.inner.push(msg);
     }
     fn note(&mut self, note: &Note) {
@@ -167,6 +198,17 @@ impl Sink for Progress {
     }
 }
 
+/// The sun for this recording.
+fn lighting(arg: LightingArg, seed: u64) -> sim::Lighting {
+    match arg {
+        LightingArg::Fixed => sim::Lighting::default(),
+        LightingArg::Random => {
+            let mut rng = rand_pcg::Pcg64::seed_from_u64(seed ^ 0x5a11_c0de);
+            sim::Lighting::from_unit([rng.random(), rng.random(), rng.random()])
+        }
+    }
+}
+
 fn bar(done: f64, width: usize) -> String {
     let n = ((done.clamp(0.0, 1.0)) * width as f64).round() as usize;
     format!("{}{}", "#".repeat(n), "-".repeat(width - n))
@@ -180,8 +222,11 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
     }
     let perception = crate::cli::run::perception_mode(&args.perception)?;
-    let source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
+    let mut source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
         .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    let lighting = lighting(args.lighting, args.seed);
+    source.set_lighting(lighting);
+    source.hide_obstacles_from_oracle(args.explore);
     let waypoints = route(args, &source)?;
     let out = args.out.clone().unwrap_or_else(|| {
         Path::new("recordings").join(recording_file_name(SystemTime::now(), &args.scenario))
@@ -204,10 +249,13 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         duration_ns: Some((args.duration_s * 1e9) as u64),
     };
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
+    let failed_at = Arc::new(AtomicU64::new(0));
     pipeline.add_sink(Box::new(Progress {
         inner: recorder,
         t_ns: Arc::clone(&t_ns),
         messages: Arc::clone(&messages),
+        mission_channel: None,
+        failed_at: Arc::clone(&failed_at),
     }));
     let wps: Vec<Value> = waypoints
         .iter()
@@ -219,6 +267,16 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         HEADLESS_CLIENT,
         service("/control/acquire", json!({"name": "sim-record"})),
     );
+    if args.explore {
+        handle.tell(
+            HEADLESS_CLIENT,
+            Op::SetParameters(vec![
+                ("w_mu".into(), json!(0.0)),
+                ("w_nu".into(), json!(0.0)),
+                ("clearance_k".into(), json!(1)),
+            ]),
+        );
+    }
     handle.tell(
         HEADLESS_CLIENT,
         service("/mission/set_waypoints", json!({"waypoints": wps})),
@@ -236,11 +294,23 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         );
         let total_s = args.duration_s;
         let plain = args.plain_progress;
+        let failed_at = Arc::clone(&failed_at);
+        let mut remaining = wps.clone();
         std::thread::spawn(move || {
             let mut last_print = Instant::now();
             while !done.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(100));
                 handle.tell(HEADLESS_CLIENT, Op::Activity);
+                // A failed mission (a stall) goes on from the waypoint after the one it failed on.
+                let f = failed_at.swap(0, Ordering::Relaxed);
+                if f > 0 && (f as usize) < remaining.len() {
+                    remaining.drain(..f as usize);
+                    handle.tell(
+                        HEADLESS_CLIENT,
+                        service("/mission/set_waypoints", json!({"waypoints": remaining})),
+                    );
+                    handle.tell(HEADLESS_CLIENT, service("/mission/start", json!({})));
+                }
                 if last_print.elapsed() >= Duration::from_millis(500) {
                     last_print = Instant::now();
                     let t_s = t_ns.load(Ordering::Relaxed) as f64 * 1e-9;
@@ -272,14 +342,18 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let info = crate::recording::reader::read_info(&out)?;
     let wall = started.elapsed().as_secs_f64();
     println!(
-        "recorded {}: {:.1} s sim in {:.1} s ({:.1}× real time), {:.1} m, {} messages, {:.1} MB",
+        "recorded {}: {:.1} s sim in {:.1} s ({:.1}× real time), {:.1} m, {} messages, {:.1} MB, \
+         sun az {:.0}° el {:.0}° ×{:.2}",
         out.display(),
         info.duration_s,
         wall,
         info.duration_s / wall.max(1e-9),
         info.distance_m,
         messages.load(Ordering::Relaxed),
-        info.size_bytes as f64 / 1e6
+        info.size_bytes as f64 / 1e6,
+        lighting.sun_azimuth_rad.to_degrees(),
+        lighting.sun_elevation_rad.to_degrees(),
+        lighting.intensity
     );
     Ok(())
 }

@@ -99,6 +99,11 @@ pub trait Source: Send {
     fn step(&mut self, command: Command, dt_ns: u64) -> Vec<Sensor>;
     /// The true μ/ν map around `pose`, on `ego`'s grid with heading `pose.yaw_rad` (sim only).
     fn truth_map(&self, pose: Pose2, ego: &nav::map::BevGrid) -> Option<BevMap>;
+    /// The map the `oracle` perception mode drives on: the truth, unless the source is told to
+    /// hide something from the driver (data collection; see `wayfaster sim record --explore`).
+    fn oracle_map(&self, pose: Pose2, ego: &nav::map::BevGrid) -> Option<BevMap> {
+        self.truth_map(pose, ego)
+    }
     /// A short description of what produces the data (shown in diagnostics).
     fn describe(&self) -> String;
 }

@@ -20,6 +20,8 @@ pub struct SimSource {
     speed_mps: f64,
     /// The first step error, reported once (the sim keeps stepping without the failed sample).
     step_error_reported: bool,
+    /// Whether the oracle map hides trunks and walls (data collection).
+    obstacles_hidden: bool,
 }
 
 impl SimSource {
@@ -45,7 +47,19 @@ impl SimSource {
             last_truth: None,
             speed_mps: 0.0,
             step_error_reported: false,
+            obstacles_hidden: false,
         })
+    }
+
+    /// Hides trunks and walls from the `oracle` map (not from the recorded truth), so a data
+    /// collection drive meets obstacles the way a robot without a map does.
+    pub fn hide_obstacles_from_oracle(&mut self, hidden: bool) {
+        self.obstacles_hidden = hidden;
+    }
+
+    /// Sets the sun of the camera frames (datasets randomize it).
+    pub fn set_lighting(&mut self, lighting: sim::Lighting) {
+        self.sim.set_lighting(lighting);
     }
 
     fn convert(&mut self, ev: SensorEvent) -> Option<Sensor> {
@@ -195,6 +209,27 @@ impl Source for SimSource {
             pose,
             ego,
         ))
+    }
+
+    fn oracle_map(&self, pose: Pose2, ego: &BevGrid) -> Option<BevMap> {
+        let mut map = self.truth_map(pose, ego)?;
+        if self.obstacles_hidden {
+            // The driver sees the ground but not the trunks and walls: it will push against
+            // them now and then, as an operator collecting data does.
+            let ground = self
+                .sim
+                .profile()
+                .traction_on(::sim::SurfaceClass::ShortGrass.traction());
+            for iy in 0..ego.ny() {
+                for ix in 0..ego.nx() {
+                    let (mu, nu) = map.cell(ix, iy);
+                    if mu <= 0.0 && nu <= 0.0 {
+                        map.set(ix, iy, ground.mu as f32, ground.nu as f32);
+                    }
+                }
+            }
+        }
+        Some(map)
     }
 
     fn describe(&self) -> String {
