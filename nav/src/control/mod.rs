@@ -27,7 +27,7 @@ use critics::{
 };
 use noise::{NoisePool, POOL_ROWS};
 use rayon::prelude::*;
-use rollout::{ChunkBuf, Limits, MapView, Problem, Quad, clampf};
+use rollout::{Cell, ChunkBuf, Limits, MapView, Problem, States, clampf};
 
 /// Why a configuration or parameter set was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -343,13 +343,19 @@ pub struct ControlOutput {
 struct Block {
     first_chunk: usize,
     chunks: usize,
-    buf: ChunkBuf,
+    /// The states of the chunk being rolled out.
+    states: States,
+    /// The sampled controls of every chunk of the block, `[chunk][t][lane]`, kept for the
+    /// weighted mean.
+    v: Vec<f32>,
+    omega: Vec<f32>,
     /// Per-critic unweighted costs, `[critic][local sample]`.
     critic_costs: Vec<f32>,
     /// Weighted totals per local sample.
     totals: Vec<f32>,
-    acc_v: Vec<f64>,
-    acc_omega: Vec<f64>,
+    /// The weighted sums of the block's controls per step and lane, `[t][lane]`.
+    acc_v: Vec<f32>,
+    acc_omega: Vec<f32>,
 }
 
 /// The MPPI controller and its preallocated workspace.
@@ -365,8 +371,8 @@ pub struct Mppi {
     /// One noise-pool row per chunk of eight samples.
     offsets: Vec<u32>,
     scales: Vec<f32>,
-    /// The filtered map's bilinear corners, one load per lookup.
-    quads: Vec<Quad>,
+    /// The filtered map's bilinear coefficients, one load per lookup.
+    cells: Vec<Cell>,
     totals: Vec<f32>,
     weights: Vec<f32>,
     order: Vec<u32>,
@@ -423,11 +429,13 @@ impl Mppi {
                 Block {
                     first_chunk,
                     chunks: end - first_chunk,
-                    buf: ChunkBuf::new(n),
+                    states: States::new(n),
+                    v: vec![0.0; local * n],
+                    omega: vec![0.0; local * n],
                     critic_costs: vec![0.0; nc * local],
                     totals: vec![0.0; local],
-                    acc_v: vec![0.0; n],
-                    acc_omega: vec![0.0; n],
+                    acc_v: vec![0.0; n * LANES],
+                    acc_omega: vec![0.0; n * LANES],
                 }
             })
             .collect();
@@ -442,7 +450,7 @@ impl Mppi {
             blocks,
             critics,
             offsets: vec![0; k / LANES],
-            quads: Vec::with_capacity(crate::map::BevGrid::PAPER.cells()),
+            cells: Vec::with_capacity(crate::map::BevGrid::PAPER.cells()),
             scales,
             totals: vec![0.0; k],
             weights: vec![0.0; k],
@@ -587,7 +595,7 @@ impl Mppi {
             .map_err(|e| StopReason::MapInvalid {
                 message: e.to_string(),
             })?;
-        rollout::build_quads(&self.filtered, &mut self.quads);
+        rollout::build_cells(&self.filtered, &mut self.cells);
         let ego_from_world = world_from_ego.inverse();
         self.start_ego = ego_from_world.compose(&input.pose_in_world);
         let cmd = input.current_command;
@@ -671,7 +679,7 @@ impl Mppi {
 
     fn problem(&self) -> Problem<'_> {
         Problem {
-            map: MapView::new(&self.filtered, &self.quads),
+            map: MapView::new(&self.filtered, &self.cells),
             start: [
                 self.start_ego.x_m as f32,
                 self.start_ego.y_m as f32,
@@ -706,14 +714,17 @@ impl Mppi {
         let (critics, offsets, scales) = (&self.critics, &self.offsets, &self.scales);
         let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
         let steps = self.cfg.steps;
+        let len = steps * LANES;
         blocks.par_iter_mut().for_each(|b| {
             let local_n = b.chunks * LANES;
             for c in 0..b.chunks {
                 let first = (b.first_chunk + c) * LANES;
                 let (o, s) = lanes_of(offsets, scales, first);
-                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, &mut b.buf);
-                rollout::propagate(&problem, &mut b.buf);
-                let lanes = b.buf.lanes(steps);
+                let v = &mut b.v[c * len..(c + 1) * len];
+                let w = &mut b.omega[c * len..(c + 1) * len];
+                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, v, w);
+                rollout::propagate(&problem, v, w, &mut b.states);
+                let lanes = b.states.lanes(steps, v, w);
                 let mut total = [0.0f32; LANES];
                 for (ci, slot) in critics.iter().enumerate() {
                     let mut cost = [0.0f32; LANES];
@@ -761,43 +772,46 @@ impl Mppi {
     }
 
     /// Phase 3 (parallel): the weighted mean of the sampled controls becomes the new sequence.
+    ///
+    /// The controls are the ones stored by phase 1. Each block sums per lane (vectorized) and
+    /// the lanes and blocks are added in a fixed order, so the result does not depend on the
+    /// thread count. A chunk whose weights are all zero adds nothing and is skipped.
     fn weighted_mean(&mut self) {
         let mut blocks = std::mem::take(&mut self.blocks);
-        let problem = self.problem();
-        let (offsets, scales, weights) = (&self.offsets, &self.scales, &self.weights);
-        let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
+        let weights = &self.weights;
+        let len = self.cfg.steps * LANES;
         blocks.par_iter_mut().for_each(|b| {
             b.acc_v.fill(0.0);
             b.acc_omega.fill(0.0);
             for c in 0..b.chunks {
                 let first = (b.first_chunk + c) * LANES;
-                let (o, s) = lanes_of(offsets, scales, first);
-                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, &mut b.buf);
-                let w = &weights[first..first + LANES];
-                let rows = b
-                    .buf
-                    .v
-                    .chunks_exact(LANES)
-                    .zip(b.buf.omega.chunks_exact(LANES));
-                for (t, (vr, wr)) in rows.enumerate() {
-                    let (mut sv, mut sw) = (0.0f32, 0.0f32);
-                    for lane in 0..LANES {
-                        sv += w[lane] * vr[lane];
-                        sw += w[lane] * wr[lane];
-                    }
-                    b.acc_v[t] += f64::from(sv);
-                    b.acc_omega[t] += f64::from(sw);
+                let mut w = [0.0f32; LANES];
+                w.copy_from_slice(&weights[first..first + LANES]);
+                if w.iter().all(|&x| x == 0.0) {
+                    continue;
+                }
+                let v = &b.v[c * len..(c + 1) * len];
+                let omega = &b.omega[c * len..(c + 1) * len];
+                let acc = b.acc_v.iter_mut().zip(b.acc_omega.iter_mut());
+                for (i, (av, aw)) in acc.enumerate() {
+                    let lane = i % LANES;
+                    *av += w[lane] * v[i];
+                    *aw += w[lane] * omega[i];
                 }
             }
         });
         self.blocks = blocks;
-        self.next_v.fill(0.0);
-        self.next_omega.fill(0.0);
-        for b in &self.blocks {
-            for t in 0..self.cfg.steps {
-                self.next_v[t] += b.acc_v[t] as f32;
-                self.next_omega[t] += b.acc_omega[t] as f32;
+        let steps = self.cfg.steps;
+        for t in 0..steps {
+            let (mut sv, mut sw) = (0.0f64, 0.0f64);
+            for b in &self.blocks {
+                for lane in 0..LANES {
+                    sv += f64::from(b.acc_v[t * LANES + lane]);
+                    sw += f64::from(b.acc_omega[t * LANES + lane]);
+                }
             }
+            self.next_v[t] = sv as f32;
+            self.next_omega[t] = sw as f32;
         }
     }
 
@@ -812,9 +826,10 @@ impl Mppi {
             &self.next_omega,
             0,
             &[0.0; LANES],
-            &mut best,
+            &mut best.v,
+            &mut best.omega,
         );
-        rollout::propagate(&problem, &mut best);
+        best.propagate(&problem);
         self.best = best;
         let lanes = self.best.lanes(steps);
         let reference = self.ref_view();
@@ -837,11 +852,8 @@ impl Mppi {
             .push(world_from_ego.compose(&self.start_ego));
         for t in 0..steps {
             let i = t * LANES;
-            let p = Pose2::new(
-                f64::from(self.best.x[i]),
-                f64::from(self.best.y[i]),
-                f64::from(self.best.yaw[i]),
-            );
+            let st = &self.best.states;
+            let p = Pose2::new(f64::from(st.x[i]), f64::from(st.y[i]), f64::from(st.yaw[i]));
             out.best_path_world.push(world_from_ego.compose(&p));
         }
         out.effective_samples = 1.0
@@ -883,7 +895,7 @@ impl Mppi {
                 &s,
                 &mut buf,
             );
-            rollout::propagate(&problem, &mut buf);
+            buf.propagate(&problem);
             for (lane, &idx) in group.iter().enumerate() {
                 let slot = g * LANES + lane;
                 if slot == out.rollouts_world.len() {
@@ -896,7 +908,7 @@ impl Mppi {
                 r.path_world.push(start_world);
                 for t in 0..self.cfg.steps {
                     let i = t * LANES + lane;
-                    let p = [f64::from(buf.x[i]), f64::from(buf.y[i])];
+                    let p = [f64::from(buf.states.x[i]), f64::from(buf.states.y[i])];
                     r.path_world.push(world_from_ego.transform_point(p));
                 }
             }
@@ -931,32 +943,35 @@ fn finite_or_zero(v: f64) -> f64 {
 impl Mppi {
     /// Test access: sample `k`'s controls and per-critic unweighted costs from the last call.
     pub(crate) fn debug_sample(&mut self, k: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let problem = self.problem();
-        let first = k / LANES * LANES;
-        let (o, s) = lanes_of(&self.offsets, &self.scales, first);
-        let mut buf = ChunkBuf::new(self.cfg.steps);
-        rollout::sample_chunk(
-            &problem,
-            &self.nominal_v,
-            &self.nominal_omega,
-            o,
-            &s,
-            &mut buf,
-        );
-        let lane = k - first;
-        let v = buf.v.iter().skip(lane).step_by(LANES).copied().collect();
-        let w = buf
-            .omega
-            .iter()
-            .skip(lane)
-            .step_by(LANES)
-            .copied()
-            .collect();
+        let chunk = k / LANES;
         let block = self
             .blocks
             .iter()
-            .find(|b| (b.first_chunk..b.first_chunk + b.chunks).contains(&(k / LANES)))
+            .find(|b| (b.first_chunk..b.first_chunk + b.chunks).contains(&chunk))
             .expect("every sample is in a block");
+        let len = self.cfg.steps * LANES;
+        let c = chunk - block.first_chunk;
+        let lane = k % LANES;
+        let pick = |ch: &[f32]| -> Vec<f32> {
+            ch[c * len..(c + 1) * len]
+                .iter()
+                .skip(lane)
+                .step_by(LANES)
+                .copied()
+                .collect()
+        };
+        let (v, w) = (pick(&block.v), pick(&block.omega));
+        // The stored controls are the ones the noise gives.
+        let problem = self.problem();
+        let (o, s) = lanes_of(&self.offsets, &self.scales, chunk * LANES);
+        let mut buf = ChunkBuf::new(self.cfg.steps);
+        let (nv, nw) = (&self.nominal_v, &self.nominal_omega);
+        rollout::sample_chunk(&problem, nv, nw, o, &s, &mut buf.v, &mut buf.omega);
+        let again: Vec<f32> = buf.v.iter().skip(lane).step_by(LANES).copied().collect();
+        assert_eq!(
+            v, again,
+            "sample {k}: stored controls differ from the noise's"
+        );
         let local_n = block.chunks * LANES;
         let local = k - block.first_chunk * LANES;
         let costs = (0..self.critics.len())

@@ -1,32 +1,38 @@
 //! The fast rollout: sampling the controls of a chunk of rollouts and propagating eq. (1) through
 //! the map, in f32, [`LANES`] rollouts at a time with lanes innermost so the arithmetic vectorizes.
 //!
-//! The map lookups are gathers (scalar loads) between vectorized steps. The heading is carried as
-//! a unit vector turned by a short polynomial of the step angle, so there is no `sin`/`cos` call
-//! in the loop; `yaw` is kept alongside for the heading cost.
+//! A map lookup is done for all eight lanes at once in three stages: the grid coordinates, cell
+//! indices and fractions of every lane (vectorized), one 32-byte load of each lane's cell
+//! coefficients (the only scalar part), and the bilinear polynomials (vectorized). The heading is
+//! carried as a unit vector turned by a short polynomial of the step angle, so there is no
+//! `sin`/`cos` call in the loop; `yaw` is kept alongside for the heading cost.
 
 use super::critics::{LANES, Lanes};
 use crate::map::{BevMap, OUT_OF_MAP};
 
-/// The bilinear corners of one cell: μ at (i, j), (i+1, j), (i, j+1), (i+1, j+1), then ν.
-pub(crate) type Quad = [f32; 8];
+/// One cell's bilinear polynomial for μ then ν: `f(fx, fy) = a + b·fx + c·fy + d·fx·fy`, stored
+/// as `[a_μ, b_μ, c_μ, d_μ, a_ν, b_ν, c_ν, d_ν]` (fx, fy ∈ [0, 1] from the cell's centre on).
+pub(crate) type Cell = [f32; 8];
 
-/// Fills `quads` with each cell's four bilinear corners (clamped at the edges), so that one
-/// lookup is one 32-byte load.
-pub(crate) fn build_quads(map: &BevMap, quads: &mut Vec<Quad>) {
+/// Fills `cells` with each cell's bilinear coefficients (neighbours clamped at the edges), so one
+/// lookup is one 32-byte load, a multiply-add and no branch.
+pub(crate) fn build_cells(map: &BevMap, cells: &mut Vec<Cell>) {
     let g = map.grid();
     let (nx, ny) = (g.nx(), g.ny());
     let (mu, nu) = (map.mu(), map.nu());
-    quads.clear();
-    quads.reserve(nx * ny);
+    cells.clear();
+    cells.reserve(nx * ny);
+    let coeffs = |c: &[f32], i: [usize; 4]| {
+        let (q00, q10, q01, q11) = (c[i[0]], c[i[1]], c[i[2]], c[i[3]]);
+        [q00, q10 - q00, q01 - q00, (q11 - q01) - (q10 - q00)]
+    };
     for iy in 0..ny {
         let iy1 = (iy + 1).min(ny - 1);
         for ix in 0..nx {
             let ix1 = (ix + 1).min(nx - 1);
-            let c = [iy * nx + ix, iy * nx + ix1, iy1 * nx + ix, iy1 * nx + ix1];
-            quads.push([
-                mu[c[0]], mu[c[1]], mu[c[2]], mu[c[3]], nu[c[0]], nu[c[1]], nu[c[2]], nu[c[3]],
-            ]);
+            let i = [iy * nx + ix, iy * nx + ix1, iy1 * nx + ix, iy1 * nx + ix1];
+            let (m, n) = (coeffs(mu, i), coeffs(nu, i));
+            cells.push([m[0], m[1], m[2], m[3], n[0], n[1], n[2], n[3]]);
         }
     }
 }
@@ -34,59 +40,90 @@ pub(crate) fn build_quads(map: &BevMap, quads: &mut Vec<Quad>) {
 /// A bilinear view of a BEV map in f32, with the same semantics as [`BevMap::sample`].
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct MapView<'a> {
-    quads: &'a [Quad],
+    cells: &'a [Cell],
     nx: usize,
     x_min: f32,
     x_max: f32,
     y_min: f32,
     y_max: f32,
-    inv_cell_x: f32,
-    inv_cell_y: f32,
+    /// Grid coordinate `u = x·scale + offset` (cell centres at whole numbers).
+    scale_x: f32,
+    offset_x: f32,
+    scale_y: f32,
+    offset_y: f32,
     ux_max: f32,
     uy_max: f32,
 }
 
 impl<'a> MapView<'a> {
-    /// A view of `map` through its quads (made by [`build_quads`] from the same map).
-    pub(crate) fn new(map: &BevMap, quads: &'a [Quad]) -> Self {
+    /// A view of `map` through its cells (made by [`build_cells`] from the same map).
+    pub(crate) fn new(map: &BevMap, cells: &'a [Cell]) -> Self {
         let g = map.grid();
         let (nx, ny) = (g.nx(), g.ny());
         Self {
-            quads,
+            cells,
             nx,
             x_min: g.x.min_m as f32,
             x_max: g.x.max_m as f32,
             y_min: g.y.min_m as f32,
             y_max: g.y.max_m as f32,
-            inv_cell_x: (1.0 / g.x.cell_m) as f32,
-            inv_cell_y: (1.0 / g.y.cell_m) as f32,
+            scale_x: (1.0 / g.x.cell_m) as f32,
+            offset_x: (-g.x.min_m / g.x.cell_m - 0.5) as f32,
+            scale_y: (1.0 / g.y.cell_m) as f32,
+            offset_y: (-g.y.min_m / g.y.cell_m - 0.5) as f32,
             ux_max: (nx - 1) as f32,
             uy_max: (ny - 1) as f32,
         }
     }
 
     /// Bilinear (μ, ν) at an ego point; [`OUT_OF_MAP`] outside (and for NaN).
-    #[inline(always)]
     pub(crate) fn sample(&self, x: f32, y: f32) -> (f32, f32) {
-        let inside = x >= self.x_min && x <= self.x_max && y >= self.y_min && y <= self.y_max;
-        let ux = clampf((x - self.x_min) * self.inv_cell_x - 0.5, 0.0, self.ux_max);
-        let uy = clampf((y - self.y_min) * self.inv_cell_y - 0.5, 0.0, self.uy_max);
-        let (ix0, iy0) = (ux as usize, uy as usize);
-        let (fx, fy) = (ux - ix0 as f32, uy - iy0 as f32);
-        let q = self
-            .quads
-            .get(iy0 * self.nx + ix0)
-            .copied()
-            .unwrap_or([0.0; 8]);
-        let a = q[0] + (q[1] - q[0]) * fx;
-        let b = q[2] + (q[3] - q[2]) * fx;
-        let c = q[4] + (q[5] - q[4]) * fx;
-        let d = q[6] + (q[7] - q[6]) * fx;
-        let (mu, nu) = (a + (b - a) * fy, c + (d - c) * fy);
-        if inside {
-            (mu, nu)
-        } else {
-            (OUT_OF_MAP, OUT_OF_MAP)
+        let (mut mu, mut nu) = ([0.0; LANES], [0.0; LANES]);
+        self.sample_lanes(&[x; LANES], &[y; LANES], &mut mu, &mut nu);
+        (mu[0], nu[0])
+    }
+
+    /// Bilinear (μ, ν) at eight ego points at once; [`OUT_OF_MAP`] outside (and for NaN).
+    #[inline(always)]
+    pub(crate) fn sample_lanes(
+        &self,
+        x: &[f32; LANES],
+        y: &[f32; LANES],
+        mu: &mut [f32; LANES],
+        nu: &mut [f32; LANES],
+    ) {
+        let mut inside = [false; LANES];
+        let (mut ix, mut iy) = ([0i32; LANES], [0i32; LANES]);
+        let (mut fx, mut fy) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for l in 0..LANES {
+            inside[l] = x[l] >= self.x_min
+                && x[l] <= self.x_max
+                && y[l] >= self.y_min
+                && y[l] <= self.y_max;
+            // Clamped into the grid, so the truncation is a floor (NaN truncates to 0).
+            let ux = clampf(x[l] * self.scale_x + self.offset_x, 0.0, self.ux_max);
+            let uy = clampf(y[l] * self.scale_y + self.offset_y, 0.0, self.uy_max);
+            ix[l] = ux as i32;
+            iy[l] = uy as i32;
+            fx[l] = ux - ix[l] as f32;
+            fy[l] = uy - iy[l] as f32;
+        }
+        let mut q = [[0.0f32; LANES]; 8];
+        let last = self.cells.len().saturating_sub(1);
+        for l in 0..LANES {
+            let i = (iy[l] as usize * self.nx + ix[l] as usize).min(last);
+            let c = self.cells.get(i).copied().unwrap_or_default();
+            for (k, v) in c.iter().enumerate() {
+                q[k][l] = *v;
+            }
+        }
+        for l in 0..LANES {
+            let (a, b, c, d) = (q[0][l], q[1][l], q[2][l], q[3][l]);
+            let m = (a + c * fy[l]) + fx[l] * (b + d * fy[l]);
+            let (a, b, c, d) = (q[4][l], q[5][l], q[6][l], q[7][l]);
+            let n = (a + c * fy[l]) + fx[l] * (b + d * fy[l]);
+            mu[l] = if inside[l] { m } else { OUT_OF_MAP };
+            nu[l] = if inside[l] { n } else { OUT_OF_MAP };
         }
     }
 }
@@ -130,56 +167,82 @@ pub(crate) struct Problem<'a> {
     pub pool_omega: &'a [f32],
 }
 
-/// The time-major buffers of one chunk (`t · LANES + lane`).
+/// The time-major states and traction of one chunk (`t · LANES + lane`).
 #[derive(Debug, Clone, Default)]
-pub(crate) struct ChunkBuf {
+pub(crate) struct States {
     pub x: Vec<f32>,
     pub y: Vec<f32>,
     pub yaw: Vec<f32>,
-    pub v: Vec<f32>,
-    pub omega: Vec<f32>,
     pub mu: Vec<f32>,
     pub nu: Vec<f32>,
 }
 
-impl ChunkBuf {
+impl States {
     pub(crate) fn new(steps: usize) -> Self {
         let n = steps * LANES;
         Self {
             x: vec![0.0; n],
             y: vec![0.0; n],
             yaw: vec![0.0; n],
-            v: vec![0.0; n],
-            omega: vec![0.0; n],
             mu: vec![0.0; n],
             nu: vec![0.0; n],
         }
     }
 
-    pub(crate) fn lanes(&self, steps: usize) -> Lanes<'_> {
+    /// The critics' view of these states and the controls `v`, `omega` that led to them.
+    pub(crate) fn lanes<'a>(&'a self, steps: usize, v: &'a [f32], omega: &'a [f32]) -> Lanes<'a> {
         Lanes {
             steps,
             x: &self.x,
             y: &self.y,
             yaw: &self.yaw,
-            v: &self.v,
-            omega: &self.omega,
+            v,
+            omega,
             mu: &self.mu,
             nu: &self.nu,
         }
     }
 }
 
-/// Fills the chunk's controls: `nominal + σ·scale·noise`, within the velocity limits and the
-/// per-step change limits (which start from the current command). `noise(t)` gives the row of
-/// eight noise values (v, ω) at step `t`.
+/// The controls and states of one chunk, for the rollouts re-made after the optimization.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ChunkBuf {
+    pub v: Vec<f32>,
+    pub omega: Vec<f32>,
+    pub states: States,
+}
+
+impl ChunkBuf {
+    pub(crate) fn new(steps: usize) -> Self {
+        Self {
+            v: vec![0.0; steps * LANES],
+            omega: vec![0.0; steps * LANES],
+            states: States::new(steps),
+        }
+    }
+
+    pub(crate) fn lanes(&self, steps: usize) -> Lanes<'_> {
+        self.states.lanes(steps, &self.v, &self.omega)
+    }
+
+    /// Propagates this chunk's own controls.
+    pub(crate) fn propagate(&mut self, p: &Problem<'_>) {
+        propagate(p, &self.v, &self.omega, &mut self.states);
+    }
+}
+
+/// Fills a chunk's controls `v`, `omega` (time-major): `nominal + σ·scale·noise`, within the
+/// velocity limits and the per-step change limits (which start from the current command).
+/// `noise(t)` gives the row of eight noise values (v, ω) at step `t`.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)] // The chunk's inputs and its two outputs, all distinct.
 fn sample_with(
     p: &Problem<'_>,
     nominal_v: &[f32],
     nominal_omega: &[f32],
     scales: &[f32; LANES],
-    buf: &mut ChunkBuf,
+    v: &mut [f32],
+    omega: &mut [f32],
     noise: impl Fn(usize) -> ([f32; LANES], [f32; LANES]),
 ) {
     let l = p.limits;
@@ -190,10 +253,7 @@ fn sample_with(
         sv[lane] = p.sigma_v * scales[lane];
         sw[lane] = p.sigma_omega * scales[lane];
     }
-    let rows = buf
-        .v
-        .chunks_exact_mut(LANES)
-        .zip(buf.omega.chunks_exact_mut(LANES));
+    let rows = v.chunks_exact_mut(LANES).zip(omega.chunks_exact_mut(LANES));
     for (t, ((vr, wr), (&nv, &nw))) in rows
         .zip(nominal_v.iter().zip(nominal_omega))
         .enumerate()
@@ -219,17 +279,19 @@ fn sample_with(
 
 /// The controls of a whole chunk, whose eight lanes read the pool's eight lane sequences from
 /// row `offset` on (contiguous loads).
+#[allow(clippy::too_many_arguments)] // The chunk's inputs and its two outputs, all distinct.
 pub(crate) fn sample_chunk(
     p: &Problem<'_>,
     nominal_v: &[f32],
     nominal_omega: &[f32],
     offset: u32,
     scales: &[f32; LANES],
-    buf: &mut ChunkBuf,
+    v: &mut [f32],
+    omega: &mut [f32],
 ) {
     let base = offset as usize * LANES;
     let (pv, pw) = (p.pool_v, p.pool_omega);
-    sample_with(p, nominal_v, nominal_omega, scales, buf, |t| {
+    sample_with(p, nominal_v, nominal_omega, scales, v, omega, |t| {
         let i = base + t * LANES;
         let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
         ev.copy_from_slice(&pv[i..i + LANES]);
@@ -249,7 +311,8 @@ pub(crate) fn sample_lanes(
     buf: &mut ChunkBuf,
 ) {
     let (pv, pw) = (p.pool_v, p.pool_omega);
-    sample_with(p, nominal_v, nominal_omega, scales, buf, |t| {
+    let (v, omega) = (&mut buf.v, &mut buf.omega);
+    sample_with(p, nominal_v, nominal_omega, scales, v, omega, |t| {
         let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
         for lane in 0..LANES {
             let i = bases[lane] + t * LANES;
@@ -261,7 +324,7 @@ pub(crate) fn sample_lanes(
 }
 
 /// Turns a unit vector `(c, s)` by a small angle `d` (|d| ≤ 0.5): Taylor terms to d⁷.
-#[inline]
+#[inline(always)]
 fn rotate(c: f32, s: f32, d: f32) -> (f32, f32) {
     let d2 = d * d;
     let cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)));
@@ -269,11 +332,12 @@ fn rotate(c: f32, s: f32, d: f32) -> (f32, f32) {
     (c * cd - s * sd, s * cd + c * sd)
 }
 
-/// Propagates eq. (1) through the map for the chunk's controls, filling states and traction.
+/// Propagates eq. (1) through the map for a chunk's controls `v`, `omega`, filling its states
+/// and traction.
 ///
 /// The traction that scales the command `u_t` is the map's at state `x_t`; `mu[t]` is the
 /// traction at `x_{t+1}`, which also feeds the next step.
-pub(crate) fn propagate(p: &Problem<'_>, buf: &mut ChunkBuf) {
+pub(crate) fn propagate(p: &Problem<'_>, v: &[f32], omega: &[f32], out: &mut States) {
     let [x0, y0, yaw0] = p.start;
     let (s0, c0) = f64::from(yaw0).sin_cos();
     let (mu0, nu0) = p.map.sample(x0, y0);
@@ -281,43 +345,32 @@ pub(crate) fn propagate(p: &Problem<'_>, buf: &mut ChunkBuf) {
     let (mut c, mut s) = ([c0 as f32; LANES], [s0 as f32; LANES]);
     let (mut mu, mut nu) = ([mu0; LANES], [nu0; LANES]);
     let dt = p.dt_s;
-    let ChunkBuf {
+    let States {
         x: bx,
         y: by,
         yaw: byaw,
-        v: bv,
-        omega: bw,
         mu: bmu,
         nu: bnu,
-    } = buf;
+    } = out;
     let state_rows = bx
         .chunks_exact_mut(LANES)
         .zip(by.chunks_exact_mut(LANES))
         .zip(byaw.chunks_exact_mut(LANES));
-    let control_rows = bv.chunks_exact(LANES).zip(bw.chunks_exact(LANES));
+    let control_rows = v.chunks_exact(LANES).zip(omega.chunks_exact(LANES));
     let traction_rows = bmu.chunks_exact_mut(LANES).zip(bnu.chunks_exact_mut(LANES));
     for (((rx, ry), ryaw), ((rv, rw), (rmu, rnu))) in state_rows
         .zip(control_rows.zip(traction_rows))
         .take(p.steps)
     {
-        let mut d = [0.0f32; LANES];
         for lane in 0..LANES {
             let ds = mu[lane] * rv[lane] * dt;
             x[lane] += ds * c[lane];
             y[lane] += ds * s[lane];
+            let d = nu[lane] * rw[lane] * dt;
+            yaw[lane] += d;
+            (c[lane], s[lane]) = rotate(c[lane], s[lane], d);
         }
-        for lane in 0..LANES {
-            d[lane] = nu[lane] * rw[lane] * dt;
-            yaw[lane] += d[lane];
-        }
-        for lane in 0..LANES {
-            let (cn, sn) = rotate(c[lane], s[lane], d[lane]);
-            c[lane] = cn;
-            s[lane] = sn;
-        }
-        for lane in 0..LANES {
-            (mu[lane], nu[lane]) = p.map.sample(x[lane], y[lane]);
-        }
+        p.map.sample_lanes(&x, &y, &mut mu, &mut nu);
         rx.copy_from_slice(&x);
         ry.copy_from_slice(&y);
         ryaw.copy_from_slice(&yaw);
@@ -331,16 +384,27 @@ mod tests {
     use super::*;
     use crate::map::{BevGrid, BevMap};
 
-    /// Compares the f32 view with `BevMap::sample` at a point.
-    fn check(map: &BevMap, x: f64, y: f64) {
-        let (m, n) = map.sample(x, y);
-        let mut quads = Vec::new();
-        build_quads(map, &mut quads);
-        let (fm, fnu) = MapView::new(map, &quads).sample(x as f32, y as f32);
-        assert!(
-            (m - fm).abs() < 1e-4 && (n - fnu).abs() < 1e-4,
-            "({x}, {y}): {m},{n} vs {fm},{fnu}"
-        );
+    /// Compares the f32 view with `BevMap::sample` at eight points at once.
+    fn check(map: &BevMap, pts: [(f64, f64); LANES]) {
+        let mut cells = Vec::new();
+        build_cells(map, &mut cells);
+        let view = MapView::new(map, &cells);
+        let (mut x, mut y) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for (l, &(px, py)) in pts.iter().enumerate() {
+            (x[l], y[l]) = (px as f32, py as f32);
+        }
+        let (mut fm, mut fnu) = ([0.0; LANES], [0.0; LANES]);
+        view.sample_lanes(&x, &y, &mut fm, &mut fnu);
+        for (l, &(px, py)) in pts.iter().enumerate() {
+            let (m, n) = map.sample(px, py);
+            assert!(
+                (m - fm[l]).abs() < 1e-4 && (n - fnu[l]).abs() < 1e-4,
+                "({px}, {py}): {m},{n} vs {},{}",
+                fm[l],
+                fnu[l]
+            );
+            assert_eq!(view.sample(x[l], y[l]), (fm[l], fnu[l]));
+        }
     }
 
     #[test]
@@ -353,21 +417,35 @@ mod tests {
             .map(|i| ((i * 53) % 89) as f32 / 88.0)
             .collect();
         let map = BevMap::from_channels(g, mu, nu).unwrap();
-        for &(x, y) in &[
-            (0.0, 0.0),
-            (-1.99, 4.99),
-            (7.96, -4.97),
-            (3.333, 1.234),
-            (8.0, 5.0),
-            (8.01, 0.0),
-            (-2.5, 0.0),
-            (0.0, -5.2),
-        ] {
-            check(&map, x, y);
-        }
-        let mut quads = Vec::new();
-        build_quads(&map, &mut quads);
-        assert_eq!(MapView::new(&map, &quads).sample(f32::NAN, 0.0), (0.0, 0.0));
+        check(
+            &map,
+            [
+                (0.0, 0.0),
+                (-1.99, 4.99),
+                (7.96, -4.97),
+                (3.333, 1.234),
+                (8.0, 5.0),
+                (8.01, 0.0),
+                (-2.5, 0.0),
+                (0.0, -5.2),
+            ],
+        );
+        check(
+            &map,
+            [
+                (-2.0, -5.0),
+                (-1.95, -4.95),
+                (7.95, 4.95),
+                (0.05, 0.05),
+                (1.0, -1.0),
+                (2.049, 3.951),
+                (-2.001, 1.0),
+                (5.0, 5.001),
+            ],
+        );
+        let mut cells = Vec::new();
+        build_cells(&map, &mut cells);
+        assert_eq!(MapView::new(&map, &cells).sample(f32::NAN, 0.0), (0.0, 0.0));
     }
 
     #[test]
