@@ -27,7 +27,7 @@ use critics::{
 };
 use noise::{NoisePool, POOL_ROWS};
 use rayon::prelude::*;
-use rollout::{Cell, ChunkBuf, Limits, MapView, Problem, States, clampf};
+use rollout::{Cell, ChunkBuf, Limits, MapView, Problem, clampf};
 
 /// Why a configuration or parameter set was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -113,7 +113,7 @@ impl Default for MppiParams {
             qn_pos: 4.0,
             w_mu: 6.0,
             w_nu: 1.0,
-            lambda: 1.0,
+            lambda: 0.1,
             max_speed_mps: 1.0,
         }
     }
@@ -343,19 +343,15 @@ pub struct ControlOutput {
 struct Block {
     first_chunk: usize,
     chunks: usize,
-    /// The states of the chunk being rolled out.
-    states: States,
-    /// The sampled controls of every chunk of the block, `[chunk][t][lane]`, kept for the
-    /// weighted mean.
-    v: Vec<f32>,
-    omega: Vec<f32>,
+    /// The controls and states of the chunk being rolled out.
+    buf: ChunkBuf,
     /// Per-critic unweighted costs, `[critic][local sample]`.
     critic_costs: Vec<f32>,
     /// Weighted totals per local sample.
     totals: Vec<f32>,
     /// The weighted sums of the block's controls per step and lane, `[t][lane]`.
-    acc_v: Vec<f32>,
-    acc_omega: Vec<f32>,
+    acc_v: Vec<[f32; LANES]>,
+    acc_omega: Vec<[f32; LANES]>,
 }
 
 /// The MPPI controller and its preallocated workspace.
@@ -392,6 +388,8 @@ pub struct Mppi {
     start_ego: Pose2,
     start_cmd: [f32; 2],
     best: ChunkBuf,
+    /// The temperature of the last call's weights.
+    lambda_used: f64,
 }
 
 impl Mppi {
@@ -429,13 +427,11 @@ impl Mppi {
                 Block {
                     first_chunk,
                     chunks: end - first_chunk,
-                    states: States::new(n),
-                    v: vec![0.0; local * n],
-                    omega: vec![0.0; local * n],
+                    buf: ChunkBuf::new(n),
                     critic_costs: vec![0.0; nc * local],
                     totals: vec![0.0; local],
-                    acc_v: vec![0.0; n * LANES],
-                    acc_omega: vec![0.0; n * LANES],
+                    acc_v: vec![[0.0; LANES]; n],
+                    acc_omega: vec![[0.0; LANES]; n],
                 }
             })
             .collect();
@@ -468,6 +464,7 @@ impl Mppi {
             start_ego: Pose2::default(),
             start_cmd: [0.0; 2],
             best: ChunkBuf::new(n),
+            lambda_used: 0.0,
             cfg,
         })
     }
@@ -589,6 +586,12 @@ impl Mppi {
         }
         if let Some(index) = input.reference.iter().position(|p| !p.is_finite()) {
             return Err(StopReason::ReferenceNonFinite { index });
+        }
+        let cells = input.map.map.grid().cells();
+        if cells > rollout::MAX_CELLS {
+            return Err(StopReason::MapInvalid {
+                message: format!("{cells} cells, more than {}", rollout::MAX_CELLS),
+            });
         }
         self.clearance
             .apply(&input.map.map, self.params.clearance_k, &mut self.filtered)
@@ -714,17 +717,23 @@ impl Mppi {
         let (critics, offsets, scales) = (&self.critics, &self.offsets, &self.scales);
         let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
         let steps = self.cfg.steps;
-        let len = steps * LANES;
         blocks.par_iter_mut().for_each(|b| {
             let local_n = b.chunks * LANES;
             for c in 0..b.chunks {
                 let first = (b.first_chunk + c) * LANES;
                 let (o, s) = lanes_of(offsets, scales, first);
-                let v = &mut b.v[c * len..(c + 1) * len];
-                let w = &mut b.omega[c * len..(c + 1) * len];
-                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, v, w);
-                rollout::propagate(&problem, v, w, &mut b.states);
-                let lanes = b.states.lanes(steps, v, w);
+                let buf = &mut b.buf;
+                rollout::sample_chunk(
+                    &problem,
+                    nominal_v,
+                    nominal_w,
+                    o,
+                    &s,
+                    &mut buf.v,
+                    &mut buf.omega,
+                );
+                buf.propagate(&problem);
+                let lanes = buf.lanes(steps);
                 let mut total = [0.0f32; LANES];
                 for (ci, slot) in critics.iter().enumerate() {
                     let mut cost = [0.0f32; LANES];
@@ -756,11 +765,20 @@ impl Mppi {
                 cost: f64::from(cost),
             });
         }
+        let (lambda, _spread) = self.temperature();
+        self.lambda_used = lambda;
         let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
-        let inv_lambda = (1.0 / self.params.lambda) as f32;
+        let inv_lambda = (1.0 / lambda) as f32;
         let mut sum = 0.0f64;
         for (w, &c) in self.weights.iter_mut().zip(&self.totals) {
-            *w = (-(c - min) * inv_lambda).exp();
+            let x = (c - min) * inv_lambda;
+            // Past e^-60 a weight is 0: it could not change the mean, and denormal weights would
+            // make every product with them dozens of times slower.
+            *w = if x < NEGLIGIBLE_EXPONENT {
+                (-x).exp()
+            } else {
+                0.0
+            };
             sum += f64::from(*w);
         }
         // The cheapest sample has weight 1 before normalizing, so the sum is at least 1.
@@ -771,18 +789,33 @@ impl Mppi {
         Ok(())
     }
 
+    /// The temperature of this call's weights and the cost spread it was scaled by.
+    ///
+    /// `params.lambda` is relative: the temperature is `lambda · (mean − min)` of the sampled
+    /// costs, so the weights keep their shape whatever the scale of the critics' weights, and a
+    /// sample as costly as the average weighs `e^(−1/lambda)` of the best one. A spread of 0
+    /// (every sample equal) gives equal weights.
+    fn temperature(&self) -> (f64, f64) {
+        let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
+        let sum: f64 = self.totals.iter().map(|&c| f64::from(c - min)).sum();
+        let spread = sum / self.totals.len() as f64;
+        let lambda = (self.params.lambda * spread).max(MIN_TEMPERATURE);
+        (lambda, spread)
+    }
+
     /// Phase 3 (parallel): the weighted mean of the sampled controls becomes the new sequence.
     ///
-    /// The controls are the ones stored by phase 1. Each block sums per lane (vectorized) and
-    /// the lanes and blocks are added in a fixed order, so the result does not depend on the
-    /// thread count. A chunk whose weights are all zero adds nothing and is skipped.
+    /// Each block re-makes its chunks' controls from the noise and sums them per lane
+    /// (vectorized); the lanes and blocks are added in a fixed order, so the result does not
+    /// depend on the thread count. A chunk whose weights are all zero adds nothing and is skipped.
     fn weighted_mean(&mut self) {
         let mut blocks = std::mem::take(&mut self.blocks);
-        let weights = &self.weights;
-        let len = self.cfg.steps * LANES;
+        let problem = self.problem();
+        let (offsets, scales, weights) = (&self.offsets, &self.scales, &self.weights);
+        let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
         blocks.par_iter_mut().for_each(|b| {
-            b.acc_v.fill(0.0);
-            b.acc_omega.fill(0.0);
+            b.acc_v.fill([0.0; LANES]);
+            b.acc_omega.fill([0.0; LANES]);
             for c in 0..b.chunks {
                 let first = (b.first_chunk + c) * LANES;
                 let mut w = [0.0f32; LANES];
@@ -790,14 +823,9 @@ impl Mppi {
                 if w.iter().all(|&x| x == 0.0) {
                     continue;
                 }
-                let v = &b.v[c * len..(c + 1) * len];
-                let omega = &b.omega[c * len..(c + 1) * len];
-                let acc = b.acc_v.iter_mut().zip(b.acc_omega.iter_mut());
-                for (i, (av, aw)) in acc.enumerate() {
-                    let lane = i % LANES;
-                    *av += w[lane] * v[i];
-                    *aw += w[lane] * omega[i];
-                }
+                let (o, s) = lanes_of(offsets, scales, first);
+                let (av, aw) = (&mut b.acc_v, &mut b.acc_omega);
+                rollout::accumulate_chunk(&problem, nominal_v, nominal_w, o, &s, &w, av, aw);
             }
         });
         self.blocks = blocks;
@@ -806,8 +834,8 @@ impl Mppi {
             let (mut sv, mut sw) = (0.0f64, 0.0f64);
             for b in &self.blocks {
                 for lane in 0..LANES {
-                    sv += f64::from(b.acc_v[t * LANES + lane]);
-                    sw += f64::from(b.acc_omega[t * LANES + lane]);
+                    sv += f64::from(b.acc_v[t][lane]);
+                    sw += f64::from(b.acc_omega[t][lane]);
                 }
             }
             self.next_v[t] = sv as f32;
@@ -925,6 +953,12 @@ fn lanes_of(offsets: &[u32], scales: &[f32], first: usize) -> (u32, [f32; LANES]
     (offsets[first / LANES], s)
 }
 
+/// Weights below `e^-NEGLIGIBLE_EXPONENT` (relative to the best sample's) are set to 0.
+const NEGLIGIBLE_EXPONENT: f32 = 60.0;
+
+/// The lowest temperature, for a set of samples whose costs are all equal.
+const MIN_TEMPERATURE: f64 = 1e-9;
+
 /// An interval shrunk by a margin on both sides, or its midpoint when too small.
 fn inner(lo: f64, hi: f64, margin: f64) -> (f64, f64) {
     if hi - lo > 2.0 * margin {
@@ -943,35 +977,26 @@ fn finite_or_zero(v: f64) -> f64 {
 impl Mppi {
     /// Test access: sample `k`'s controls and per-critic unweighted costs from the last call.
     pub(crate) fn debug_sample(&mut self, k: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let chunk = k / LANES;
-        let block = self
-            .blocks
-            .iter()
-            .find(|b| (b.first_chunk..b.first_chunk + b.chunks).contains(&chunk))
-            .expect("every sample is in a block");
-        let len = self.cfg.steps * LANES;
-        let c = chunk - block.first_chunk;
-        let lane = k % LANES;
-        let pick = |ch: &[f32]| -> Vec<f32> {
-            ch[c * len..(c + 1) * len]
-                .iter()
-                .skip(lane)
-                .step_by(LANES)
-                .copied()
-                .collect()
-        };
-        let (v, w) = (pick(&block.v), pick(&block.omega));
-        // The stored controls are the ones the noise gives.
         let problem = self.problem();
-        let (o, s) = lanes_of(&self.offsets, &self.scales, chunk * LANES);
+        let first = k / LANES * LANES;
+        let (o, s) = lanes_of(&self.offsets, &self.scales, first);
         let mut buf = ChunkBuf::new(self.cfg.steps);
         let (nv, nw) = (&self.nominal_v, &self.nominal_omega);
         rollout::sample_chunk(&problem, nv, nw, o, &s, &mut buf.v, &mut buf.omega);
-        let again: Vec<f32> = buf.v.iter().skip(lane).step_by(LANES).copied().collect();
-        assert_eq!(
-            v, again,
-            "sample {k}: stored controls differ from the noise's"
-        );
+        let lane = k - first;
+        let v = buf.v.iter().skip(lane).step_by(LANES).copied().collect();
+        let w = buf
+            .omega
+            .iter()
+            .skip(lane)
+            .step_by(LANES)
+            .copied()
+            .collect();
+        let block = self
+            .blocks
+            .iter()
+            .find(|b| (b.first_chunk..b.first_chunk + b.chunks).contains(&(k / LANES)))
+            .expect("every sample is in a block");
         let local_n = block.chunks * LANES;
         let local = k - block.first_chunk * LANES;
         let costs = (0..self.critics.len())

@@ -92,27 +92,34 @@ impl<'a> MapView<'a> {
         mu: &mut [f32; LANES],
         nu: &mut [f32; LANES],
     ) {
+        let cells = self.cells;
+        if cells.is_empty() {
+            *mu = [OUT_OF_MAP; LANES];
+            *nu = [OUT_OF_MAP; LANES];
+            return;
+        }
         let mut inside = [false; LANES];
-        let (mut ix, mut iy) = ([0i32; LANES], [0i32; LANES]);
+        let mut index = [0u32; LANES];
         let (mut fx, mut fy) = ([0.0f32; LANES], [0.0f32; LANES]);
+        let nx = self.nx as f32;
         for l in 0..LANES {
             inside[l] = x[l] >= self.x_min
                 && x[l] <= self.x_max
                 && y[l] >= self.y_min
                 && y[l] <= self.y_max;
-            // Clamped into the grid, so the truncation is a floor (NaN truncates to 0).
             let ux = clampf(x[l] * self.scale_x + self.offset_x, 0.0, self.ux_max);
             let uy = clampf(y[l] * self.scale_y + self.offset_y, 0.0, self.uy_max);
-            ix[l] = ux as i32;
-            iy[l] = uy as i32;
-            fx[l] = ux - ix[l] as f32;
-            fy[l] = uy - iy[l] as f32;
+            let (cx, cy) = (floor_small(ux), floor_small(uy));
+            fx[l] = ux - cx;
+            fy[l] = uy - cy;
+            index[l] = small_to_u32(cy * nx + cx);
         }
         let mut q = [[0.0f32; LANES]; 8];
-        let last = self.cells.len().saturating_sub(1);
+        let last = cells.len() - 1;
         for l in 0..LANES {
-            let i = (iy[l] as usize * self.nx + ix[l] as usize).min(last);
-            let c = self.cells.get(i).copied().unwrap_or_default();
+            // The index is in the map for any finite point (NaN lanes are clamped here and
+            // masked below).
+            let c = cells[(index[l] as usize).min(last)];
             for (k, v) in c.iter().enumerate() {
                 q[k][l] = *v;
             }
@@ -126,6 +133,26 @@ impl<'a> MapView<'a> {
             nu[l] = if inside[l] { n } else { OUT_OF_MAP };
         }
     }
+}
+
+/// 2²³: adding it to a float in [0, 2²³) rounds that float to an integer held in the mantissa.
+const MAGIC: f32 = 8_388_608.0;
+
+/// The largest map, in cells, whose cell indices [`small_to_u32`] gives exactly.
+pub(crate) const MAX_CELLS: usize = 1 << 22;
+
+/// `floor(u)` for `u` in [0, 2²²], with float operations only (so it vectorizes on the baseline
+/// target, where a float-to-int conversion per lane does not).
+#[inline(always)]
+fn floor_small(u: f32) -> f32 {
+    let r = (u + MAGIC) - MAGIC;
+    if r > u { r - 1.0 } else { r }
+}
+
+/// A whole float in [0, 2²²] as an integer, read from the mantissa of `k + 2²³`.
+#[inline(always)]
+fn small_to_u32(k: f32) -> u32 {
+    (k + MAGIC).to_bits().wrapping_sub(MAGIC.to_bits())
 }
 
 /// Velocity and per-step change limits of the sampled controls.
@@ -231,19 +258,17 @@ impl ChunkBuf {
     }
 }
 
-/// Fills a chunk's controls `v`, `omega` (time-major): `nominal + σ·scale·noise`, within the
-/// velocity limits and the per-step change limits (which start from the current command).
-/// `noise(t)` gives the row of eight noise values (v, ω) at step `t`.
+/// Makes a chunk's controls, step by step: `nominal + σ·scale·noise`, within the velocity limits
+/// and the per-step change limits (which start from the current command). `noise(t)` gives the
+/// row of eight noise values (v, ω) at step `t`; `emit(t, v, ω)` takes the row of controls.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)] // The chunk's inputs and its two outputs, all distinct.
 fn sample_with(
     p: &Problem<'_>,
     nominal_v: &[f32],
     nominal_omega: &[f32],
     scales: &[f32; LANES],
-    v: &mut [f32],
-    omega: &mut [f32],
     noise: impl Fn(usize) -> ([f32; LANES], [f32; LANES]),
+    mut emit: impl FnMut(usize, &[f32; LANES], &[f32; LANES]),
 ) {
     let l = p.limits;
     let mut prev_v = [clampf(p.start_cmd[0], l.v_min, l.v_max); LANES];
@@ -253,12 +278,8 @@ fn sample_with(
         sv[lane] = p.sigma_v * scales[lane];
         sw[lane] = p.sigma_omega * scales[lane];
     }
-    let rows = v.chunks_exact_mut(LANES).zip(omega.chunks_exact_mut(LANES));
-    for (t, ((vr, wr), (&nv, &nw))) in rows
-        .zip(nominal_v.iter().zip(nominal_omega))
-        .enumerate()
-        .take(p.steps)
-    {
+    let nominal = nominal_v.iter().zip(nominal_omega).take(p.steps);
+    for (t, (&nv, &nw)) in nominal.enumerate() {
         let (ev, ew) = noise(t);
         // One channel at a time, each a plain loop over the lanes, so each vectorizes.
         for lane in 0..LANES {
@@ -272,13 +293,29 @@ fn sample_with(
             let w = clampf(raw, p - l.domega_max, p + l.domega_max);
             prev_w[lane] = clampf(w, -l.omega_max, l.omega_max);
         }
-        vr.copy_from_slice(&prev_v);
-        wr.copy_from_slice(&prev_w);
+        emit(t, &prev_v, &prev_w);
     }
 }
 
-/// The controls of a whole chunk, whose eight lanes read the pool's eight lane sequences from
-/// row `offset` on (contiguous loads).
+/// The noise rows of a chunk whose eight lanes read the pool's eight lane sequences from row
+/// `offset` on (contiguous loads).
+#[inline(always)]
+fn chunk_noise<'a>(
+    p: &Problem<'a>,
+    offset: u32,
+) -> impl Fn(usize) -> ([f32; LANES], [f32; LANES]) + 'a {
+    let base = offset as usize * LANES;
+    let (pv, pw) = (p.pool_v, p.pool_omega);
+    move |t| {
+        let i = base + t * LANES;
+        let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
+        ev.copy_from_slice(&pv[i..i + LANES]);
+        ew.copy_from_slice(&pw[i..i + LANES]);
+        (ev, ew)
+    }
+}
+
+/// The controls `v`, `omega` (time-major) of a whole chunk, with noise from row `offset`.
 #[allow(clippy::too_many_arguments)] // The chunk's inputs and its two outputs, all distinct.
 pub(crate) fn sample_chunk(
     p: &Problem<'_>,
@@ -289,14 +326,40 @@ pub(crate) fn sample_chunk(
     v: &mut [f32],
     omega: &mut [f32],
 ) {
-    let base = offset as usize * LANES;
-    let (pv, pw) = (p.pool_v, p.pool_omega);
-    sample_with(p, nominal_v, nominal_omega, scales, v, omega, |t| {
-        let i = base + t * LANES;
-        let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
-        ev.copy_from_slice(&pv[i..i + LANES]);
-        ew.copy_from_slice(&pw[i..i + LANES]);
-        (ev, ew)
+    let (vr, wr) = (
+        v.as_chunks_mut::<LANES>().0,
+        omega.as_chunks_mut::<LANES>().0,
+    );
+    let noise = chunk_noise(p, offset);
+    sample_with(p, nominal_v, nominal_omega, scales, noise, |t, v, w| {
+        if let (Some(a), Some(b)) = (vr.get_mut(t), wr.get_mut(t)) {
+            (*a, *b) = (*v, *w);
+        }
+    });
+}
+
+/// Re-makes a chunk's controls (as [`sample_chunk`]) and adds them, weighted per lane, to
+/// `acc_v[t][lane]` and `acc_omega[t][lane]`. Making them again is cheaper than storing them:
+/// the work stays in registers.
+#[allow(clippy::too_many_arguments)] // The chunk's inputs, its weights and two accumulators.
+pub(crate) fn accumulate_chunk(
+    p: &Problem<'_>,
+    nominal_v: &[f32],
+    nominal_omega: &[f32],
+    offset: u32,
+    scales: &[f32; LANES],
+    weights: &[f32; LANES],
+    acc_v: &mut [[f32; LANES]],
+    acc_omega: &mut [[f32; LANES]],
+) {
+    let noise = chunk_noise(p, offset);
+    sample_with(p, nominal_v, nominal_omega, scales, noise, |t, v, w| {
+        if let (Some(a), Some(b)) = (acc_v.get_mut(t), acc_omega.get_mut(t)) {
+            for lane in 0..LANES {
+                a[lane] += weights[lane] * v[lane];
+                b[lane] += weights[lane] * w[lane];
+            }
+        }
     });
 }
 
@@ -311,8 +374,7 @@ pub(crate) fn sample_lanes(
     buf: &mut ChunkBuf,
 ) {
     let (pv, pw) = (p.pool_v, p.pool_omega);
-    let (v, omega) = (&mut buf.v, &mut buf.omega);
-    sample_with(p, nominal_v, nominal_omega, scales, v, omega, |t| {
+    let noise = |t| {
         let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
         for lane in 0..LANES {
             let i = bases[lane] + t * LANES;
@@ -320,6 +382,15 @@ pub(crate) fn sample_lanes(
             ew[lane] = pw[i];
         }
         (ev, ew)
+    };
+    let (vr, wr) = (
+        buf.v.as_chunks_mut::<LANES>().0,
+        buf.omega.as_chunks_mut::<LANES>().0,
+    );
+    sample_with(p, nominal_v, nominal_omega, scales, noise, |t, v, w| {
+        if let (Some(a), Some(b)) = (vr.get_mut(t), wr.get_mut(t)) {
+            (*a, *b) = (*v, *w);
+        }
     });
 }
 
