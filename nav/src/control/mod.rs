@@ -27,7 +27,7 @@ use critics::{
 };
 use noise::{NoisePool, POOL_ROWS};
 use rayon::prelude::*;
-use rollout::{Cell, ChunkBuf, Limits, MapView, Problem, clampf};
+use rollout::{Cell, ChunkBuf, ChunkNoise, Limits, MapView, Problem, clampf};
 
 /// Why a configuration or parameter set was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -343,8 +343,8 @@ pub struct ControlOutput {
 struct Block {
     first_chunk: usize,
     chunks: usize,
-    /// The controls and states of the chunk being rolled out.
-    buf: ChunkBuf,
+    /// The controls and states of the chunks being rolled out together.
+    bufs: Vec<ChunkBuf>,
     /// Per-critic unweighted costs, `[critic][local sample]`.
     critic_costs: Vec<f32>,
     /// Weighted totals per local sample.
@@ -427,7 +427,7 @@ impl Mppi {
                 Block {
                     first_chunk,
                     chunks: end - first_chunk,
-                    buf: ChunkBuf::new(n),
+                    bufs: vec![ChunkBuf::new(n); rollout::GROUP],
                     critic_costs: vec![0.0; nc * local],
                     totals: vec![0.0; local],
                     acc_v: vec![[0.0; LANES]; n],
@@ -719,34 +719,38 @@ impl Mppi {
         let steps = self.cfg.steps;
         blocks.par_iter_mut().for_each(|b| {
             let local_n = b.chunks * LANES;
-            for c in 0..b.chunks {
-                let first = (b.first_chunk + c) * LANES;
-                let (o, s) = lanes_of(offsets, scales, first);
-                let buf = &mut b.buf;
-                rollout::sample_chunk(
-                    &problem,
-                    nominal_v,
-                    nominal_w,
-                    o,
-                    &s,
-                    &mut buf.v,
-                    &mut buf.omega,
-                );
-                buf.propagate(&problem);
-                let lanes = buf.lanes(steps);
-                let mut total = [0.0f32; LANES];
-                for (ci, slot) in critics.iter().enumerate() {
-                    let mut cost = [0.0f32; LANES];
-                    if slot.enabled {
-                        slot.critic.add_cost(&lanes, &reference, &mut cost);
-                    }
-                    let dst = &mut b.critic_costs[ci * local_n + c * LANES..][..LANES];
-                    dst.copy_from_slice(&cost);
-                    for (t, &x) in total.iter_mut().zip(&cost) {
-                        *t += slot.weight * x;
-                    }
+            let mut c0 = 0;
+            while c0 < b.chunks {
+                let group = &mut b.bufs[..(b.chunks - c0).min(rollout::GROUP)];
+                let mut noise = [ChunkNoise {
+                    offset: 0,
+                    scales: [0.0; LANES],
+                }; rollout::GROUP];
+                for (g, n) in noise.iter_mut().enumerate().take(group.len()) {
+                    let (offset, scales) =
+                        lanes_of(offsets, scales, (b.first_chunk + c0 + g) * LANES);
+                    *n = ChunkNoise { offset, scales };
                 }
-                b.totals[c * LANES..(c + 1) * LANES].copy_from_slice(&total);
+                let noise = &noise[..group.len()];
+                rollout::rollout_group(&problem, nominal_v, nominal_w, noise, group);
+                for (g, buf) in group.iter().enumerate() {
+                    let c = c0 + g;
+                    let lanes = buf.lanes(steps);
+                    let mut total = [0.0f32; LANES];
+                    for (ci, slot) in critics.iter().enumerate() {
+                        let mut cost = [0.0f32; LANES];
+                        if slot.enabled {
+                            slot.critic.add_cost(&lanes, &reference, &mut cost);
+                        }
+                        let dst = &mut b.critic_costs[ci * local_n + c * LANES..][..LANES];
+                        dst.copy_from_slice(&cost);
+                        for (t, &x) in total.iter_mut().zip(&cost) {
+                            *t += slot.weight * x;
+                        }
+                    }
+                    b.totals[c * LANES..(c + 1) * LANES].copy_from_slice(&total);
+                }
+                c0 += group.len();
             }
         });
         self.blocks = blocks;

@@ -254,7 +254,7 @@ impl ChunkBuf {
 
     /// Propagates this chunk's own controls.
     pub(crate) fn propagate(&mut self, p: &Problem<'_>) {
-        propagate(p, &self.v, &self.omega, &mut self.states);
+        propagate_group(p, std::slice::from_mut(self));
     }
 }
 
@@ -281,19 +281,60 @@ fn sample_with(
     let nominal = nominal_v.iter().zip(nominal_omega).take(p.steps);
     for (t, (&nv, &nw)) in nominal.enumerate() {
         let (ev, ew) = noise(t);
-        // One channel at a time, each a plain loop over the lanes, so each vectorizes.
-        for lane in 0..LANES {
-            let raw = nv + sv[lane] * ev[lane];
-            let p = prev_v[lane];
-            prev_v[lane] = clampf(clampf(raw, p - l.dv_max, p + l.dv_max), l.v_min, l.v_max);
-        }
-        for lane in 0..LANES {
-            let raw = nw + sw[lane] * ew[lane];
-            let p = prev_w[lane];
-            let w = clampf(raw, p - l.domega_max, p + l.domega_max);
-            prev_w[lane] = clampf(w, -l.omega_max, l.omega_max);
-        }
+        step_controls(&l, nv, nw, &sv, &sw, &ev, &ew, &mut prev_v, &mut prev_w);
         emit(t, &prev_v, &prev_w);
+    }
+}
+
+/// One step of the sampled controls of eight lanes: `nominal + σ·noise`, clamped into the
+/// change limits around the previous control and into the velocity limits.
+///
+/// The previous control is within the velocity limits, so clamping once into the intersection
+/// of the two ranges equals clamping into one and then the other (bit for bit: only selections
+/// and the same `p ± Δ`), with a shorter chain of dependent operations from step to step.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // Two channels of nominal, scale, noise and state.
+fn step_controls(
+    l: &Limits,
+    nv: f32,
+    nw: f32,
+    sv: &[f32; LANES],
+    sw: &[f32; LANES],
+    ev: &[f32; LANES],
+    ew: &[f32; LANES],
+    prev_v: &mut [f32; LANES],
+    prev_w: &mut [f32; LANES],
+) {
+    // One channel at a time, each a plain loop over the lanes, so each vectorizes.
+    for lane in 0..LANES {
+        let raw = nv + sv[lane] * ev[lane];
+        let p = prev_v[lane];
+        let lo = if p - l.dv_max > l.v_min {
+            p - l.dv_max
+        } else {
+            l.v_min
+        };
+        let hi = if p + l.dv_max < l.v_max {
+            p + l.dv_max
+        } else {
+            l.v_max
+        };
+        prev_v[lane] = clampf(raw, lo, hi);
+    }
+    for lane in 0..LANES {
+        let raw = nw + sw[lane] * ew[lane];
+        let p = prev_w[lane];
+        let lo = if p - l.domega_max > -l.omega_max {
+            p - l.domega_max
+        } else {
+            -l.omega_max
+        };
+        let hi = if p + l.domega_max < l.omega_max {
+            p + l.domega_max
+        } else {
+            l.omega_max
+        };
+        prev_w[lane] = clampf(raw, lo, hi);
     }
 }
 
@@ -403,50 +444,161 @@ fn rotate(c: f32, s: f32, d: f32) -> (f32, f32) {
     (c * cd - s * sd, s * cd + c * sd)
 }
 
-/// Propagates eq. (1) through the map for a chunk's controls `v`, `omega`, filling its states
-/// and traction.
+/// How many chunks [`propagate_group`] rolls out side by side at most.
+pub(crate) const GROUP: usize = 4;
+
+/// Propagates eq. (1) through the map for the controls of each chunk in `bufs` (at most
+/// [`GROUP`]), filling its states and traction.
 ///
 /// The traction that scales the command `u_t` is the map's at state `x_t`; `mu[t]` is the
-/// traction at `x_{t+1}`, which also feeds the next step.
-pub(crate) fn propagate(p: &Problem<'_>, v: &[f32], omega: &[f32], out: &mut States) {
+/// traction at `x_{t+1}`, which also feeds the next step. Each step of a rollout waits for the
+/// map lookup of the step before, so one chunk alone is bound by that latency; several
+/// independent chunks in one loop let the processor overlap them.
+pub(crate) fn propagate_group(p: &Problem<'_>, bufs: &mut [ChunkBuf]) {
+    match bufs {
+        [a, b, c, d] => propagate_n(p, &mut [a, b, c, d], None),
+        [a, b, c] => propagate_n(p, &mut [a, b, c], None),
+        [a, b] => propagate_n(p, &mut [a, b], None),
+        [a] => propagate_n(p, &mut [a], None),
+        _ => {
+            for chunk in bufs.chunks_mut(GROUP) {
+                propagate_group(p, chunk);
+            }
+        }
+    }
+}
+
+/// Where a chunk's noise comes from: its row in the pools and its lanes' noise scales.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ChunkNoise {
+    pub offset: u32,
+    pub scales: [f32; LANES],
+}
+
+/// Samples the controls of each chunk in `bufs` (as [`sample_chunk`], chunk `g` with
+/// `noise[g]`) and propagates them (as [`propagate_group`]) in the same loop over the steps,
+/// so the sampling of a step overlaps the map lookups.
+pub(crate) fn rollout_group(
+    p: &Problem<'_>,
+    nominal_v: &[f32],
+    nominal_omega: &[f32],
+    noise: &[ChunkNoise],
+    bufs: &mut [ChunkBuf],
+) {
+    let n = noise.len().min(bufs.len());
+    let (noise, bufs) = (&noise[..n], &mut bufs[..n]);
+    let nominal = (nominal_v, nominal_omega);
+    match (noise, bufs) {
+        ([n0, n1, n2, n3], [a, b, c, d]) => {
+            propagate_n(p, &mut [a, b, c, d], Some((nominal, [*n0, *n1, *n2, *n3])));
+        }
+        ([n0, n1, n2], [a, b, c]) => {
+            propagate_n(p, &mut [a, b, c], Some((nominal, [*n0, *n1, *n2])));
+        }
+        ([n0, n1], [a, b]) => propagate_n(p, &mut [a, b], Some((nominal, [*n0, *n1]))),
+        ([n0], [a]) => propagate_n(p, &mut [a], Some((nominal, [*n0]))),
+        (noise, bufs) => {
+            let groups = noise.chunks(GROUP).zip(bufs.chunks_mut(GROUP));
+            for (n, b) in groups {
+                rollout_group(p, nominal_v, nominal_omega, n, b);
+            }
+        }
+    }
+}
+
+/// The nominal sequence and each chunk's noise, when [`propagate_n`] samples the controls.
+type Sampling<'a, const G: usize> = ((&'a [f32], &'a [f32]), [ChunkNoise; G]);
+
+/// [`propagate_group`] (or, with `sampling`, [`rollout_group`]) for exactly `G` chunks.
+#[inline(always)]
+fn propagate_n<const G: usize>(
+    p: &Problem<'_>,
+    bufs: &mut [&mut ChunkBuf; G],
+    sampling: Option<Sampling<'_, G>>,
+) {
     let [x0, y0, yaw0] = p.start;
     let (s0, c0) = f64::from(yaw0).sin_cos();
     let (mu0, nu0) = p.map.sample(x0, y0);
-    let (mut x, mut y, mut yaw) = ([x0; LANES], [y0; LANES], [yaw0; LANES]);
-    let (mut c, mut s) = ([c0 as f32; LANES], [s0 as f32; LANES]);
-    let (mut mu, mut nu) = ([mu0; LANES], [nu0; LANES]);
+    let (mut x, mut y, mut yaw) = ([[x0; LANES]; G], [[y0; LANES]; G], [[yaw0; LANES]; G]);
+    let (mut c, mut s) = ([[c0 as f32; LANES]; G], [[s0 as f32; LANES]; G]);
+    let (mut mu, mut nu) = ([[mu0; LANES]; G], [[nu0; LANES]; G]);
     let dt = p.dt_s;
-    let States {
-        x: bx,
-        y: by,
-        yaw: byaw,
-        mu: bmu,
-        nu: bnu,
-    } = out;
-    let state_rows = bx
-        .chunks_exact_mut(LANES)
-        .zip(by.chunks_exact_mut(LANES))
-        .zip(byaw.chunks_exact_mut(LANES));
-    let control_rows = v.chunks_exact(LANES).zip(omega.chunks_exact(LANES));
-    let traction_rows = bmu.chunks_exact_mut(LANES).zip(bnu.chunks_exact_mut(LANES));
-    for (((rx, ry), ryaw), ((rv, rw), (rmu, rnu))) in state_rows
-        .zip(control_rows.zip(traction_rows))
-        .take(p.steps)
-    {
-        for lane in 0..LANES {
-            let ds = mu[lane] * rv[lane] * dt;
-            x[lane] += ds * c[lane];
-            y[lane] += ds * s[lane];
-            let d = nu[lane] * rw[lane] * dt;
-            yaw[lane] += d;
-            (c[lane], s[lane]) = rotate(c[lane], s[lane], d);
+    let steps = bufs
+        .iter()
+        .map(|b| {
+            let st = &b.states;
+            let n = [
+                b.v.len(),
+                b.omega.len(),
+                st.x.len(),
+                st.y.len(),
+                st.yaw.len(),
+            ];
+            let m = [st.mu.len(), st.nu.len()];
+            n.into_iter().chain(m).min().unwrap_or(0) / LANES
+        })
+        .min()
+        .unwrap_or(0)
+        .min(p.steps);
+    let l = p.limits;
+    let mut prev_v = [[clampf(p.start_cmd[0], l.v_min, l.v_max); LANES]; G];
+    let mut prev_w = [[clampf(p.start_cmd[1], -l.omega_max, l.omega_max); LANES]; G];
+    let (mut sv, mut sw) = ([[0.0f32; LANES]; G], [[0.0f32; LANES]; G]);
+    let mut bases = [0usize; G];
+    let (mut nominal_v, mut nominal_w): (&[f32], &[f32]) = (&[], &[]);
+    if let Some(((nv, nw), noise)) = &sampling {
+        (nominal_v, nominal_w) = (nv, nw);
+        for g in 0..G {
+            bases[g] = noise[g].offset as usize * LANES;
+            for lane in 0..LANES {
+                sv[g][lane] = p.sigma_v * noise[g].scales[lane];
+                sw[g][lane] = p.sigma_omega * noise[g].scales[lane];
+            }
         }
-        p.map.sample_lanes(&x, &y, &mut mu, &mut nu);
-        rx.copy_from_slice(&x);
-        ry.copy_from_slice(&y);
-        ryaw.copy_from_slice(&yaw);
-        rmu.copy_from_slice(&mu);
-        rnu.copy_from_slice(&nu);
+    }
+    let steps = if sampling.is_some() {
+        steps.min(nominal_v.len()).min(nominal_w.len())
+    } else {
+        steps
+    };
+    let (pv, pw) = (p.pool_v, p.pool_omega);
+    for t in 0..steps {
+        let row = t * LANES..(t + 1) * LANES;
+        if sampling.is_some() {
+            for g in 0..G {
+                let i = bases[g] + t * LANES;
+                let (mut ev, mut ew) = ([0.0; LANES], [0.0; LANES]);
+                ev.copy_from_slice(&pv[i..i + LANES]);
+                ew.copy_from_slice(&pw[i..i + LANES]);
+                let (nv, nw) = (nominal_v[t], nominal_w[t]);
+                let (pv_g, pw_g) = (&mut prev_v[g], &mut prev_w[g]);
+                step_controls(&l, nv, nw, &sv[g], &sw[g], &ev, &ew, pv_g, pw_g);
+                bufs[g].v[row.clone()].copy_from_slice(&prev_v[g]);
+                bufs[g].omega[row.clone()].copy_from_slice(&prev_w[g]);
+            }
+        }
+        for g in 0..G {
+            let (rv, rw) = (&bufs[g].v[row.clone()], &bufs[g].omega[row.clone()]);
+            for lane in 0..LANES {
+                let ds = mu[g][lane] * rv[lane] * dt;
+                x[g][lane] += ds * c[g][lane];
+                y[g][lane] += ds * s[g][lane];
+                let d = nu[g][lane] * rw[lane] * dt;
+                yaw[g][lane] += d;
+                (c[g][lane], s[g][lane]) = rotate(c[g][lane], s[g][lane], d);
+            }
+        }
+        for g in 0..G {
+            p.map.sample_lanes(&x[g], &y[g], &mut mu[g], &mut nu[g]);
+        }
+        for g in 0..G {
+            let st = &mut bufs[g].states;
+            st.x[row.clone()].copy_from_slice(&x[g]);
+            st.y[row.clone()].copy_from_slice(&y[g]);
+            st.yaw[row.clone()].copy_from_slice(&yaw[g]);
+            st.mu[row.clone()].copy_from_slice(&mu[g]);
+            st.nu[row.clone()].copy_from_slice(&nu[g]);
+        }
     }
 }
 

@@ -80,14 +80,21 @@ pub struct CriticCost {
 
 /// The squared wrapped angle difference, for f32 lanes.
 ///
-/// The nearest whole turn comes from a float-to-int truncation of a shifted value (one SSE2
-/// instruction), not `round`, which the baseline x86-64 target turns into a libm call. It is
-/// exact for |d| < 64 turns, far beyond a horizon's heading change.
+/// The nearest whole turn is rounded with float operations only (adding and taking away 1.5·2²³
+/// rounds to an integer), not `round` (a libm call on the baseline x86-64 target) or a cast to
+/// an integer (scalar there), so the loop over lanes vectorizes. It is exact for
+/// |d| < 2²² turns, far beyond a horizon's heading change.
 #[inline]
 pub(crate) fn wrapped_sq(d: f32) -> f32 {
     use std::f32::consts::TAU;
-    let turns = (d * (1.0 / TAU) + 64.5) as i32 - 64;
-    let w = d - TAU * turns as f32;
+    const ROUND: f32 = 12_582_912.0;
+    let x = d * (1.0 / TAU);
+    let turns = if x.abs() < 4_194_304.0 {
+        (x + ROUND) - ROUND
+    } else {
+        0.0
+    };
+    let w = d - TAU * turns;
     w * w
 }
 

@@ -35,12 +35,19 @@ mod tests {
         Chunk::put(&mut c.yaw, 0, 0, -3.0);
         Chunk::put(&mut c.yaw, 0, 1, 3.0);
         Chunk::put(&mut c.yaw, 0, 2, 3.0 + 2.0 * PI);
+        // Lanes 3 and 4 are whole turns the other way, 5 is past a half turn each way.
+        Chunk::put(&mut c.yaw, 0, 3, 3.0 - 4.0 * PI);
+        Chunk::put(&mut c.yaw, 0, 4, 3.0 - 20.0 * PI);
+        Chunk::put(&mut c.yaw, 0, 5, 3.0 - PI - 0.5);
         // Only the first step counts (the second is the terminal state).
         let e = 2.0 * PI - 6.0;
         let mut want = [9.0; LANES];
         want[0] = e * e;
         want[1] = 0.0;
         want[2] = 0.0;
+        want[3] = 0.0;
+        want[4] = 0.0;
+        want[5] = (PI - 0.5) * (PI - 0.5);
         check(&PathHeading, &c, want);
     }
 }
