@@ -324,3 +324,95 @@ fn a_mission_through_three_waypoints_completes() {
     let end = run.path.last().copied().unwrap_or_default();
     assert!(end.x_m.hypot(end.y_m - 6.0) <= 1.5, "{}", describe(&run));
 }
+
+/// A pit of untraversable ground (μ = 0, ν = 1: the robot could turn on the spot, not move).
+const PIT: Rect = Rect {
+    x0: -0.5,
+    x1: 0.5,
+    y0: -0.5,
+    y1: 0.5,
+};
+
+fn pit_field(x: f64, y: f64) -> (f64, f64) {
+    if PIT.contains(x, y) {
+        (0.0, 1.0)
+    } else {
+        (1.0, 1.0)
+    }
+}
+
+#[test]
+fn a_robot_on_untraversable_ground_stops_with_a_reason() {
+    let mut mppi = Mppi::new(MppiConfig::default()).unwrap();
+    let reference: Vec<Pose2> = (1..=56)
+        .map(|i| Pose2::new(CRUISE_MPS * DT_S * i as f64, 0.0, 0.0))
+        .collect();
+    let mut pose = Pose2::default();
+    let mut cmd = Command {
+        v_mps: 0.5,
+        omega_radps: 0.2,
+    };
+    let mut out = ControlOutput::default();
+    for i in 0..5u64 {
+        let now_ns = i * 100_000_000;
+        let placed = ego_map(&pit_field, pose);
+        mppi.optimize_into(
+            &ControlInput {
+                now_ns,
+                pose_in_world: pose,
+                estimate_ok: true,
+                map: &placed,
+                map_t_ns: now_ns,
+                reference: &reference,
+                current_command: cmd,
+            },
+            &mut out,
+        );
+        assert_eq!(out.command, Command::STOP, "call {i}");
+        let reason = out.stop_reason.clone().expect("a stop reason");
+        assert!(
+            matches!(reason, StopReason::Untraversable { mu, raw_mu, .. } if mu == 0.0 && raw_mu == 0.0),
+            "{reason:?}"
+        );
+        assert!(reason.message().contains("untraversable"), "{reason}");
+        assert!(out.rollouts_world.is_empty() && out.best_path_world.is_empty());
+        cmd = out.command;
+        let (mu, nu) = pit_field(pose.x_m, pose.y_m);
+        pose = step(pose, cmd, Traction { mu, nu }, DT_S);
+    }
+    assert_eq!(pose, Pose2::default(), "the robot did not move");
+
+    // Just outside the pit the raw map is traversable, but the clearance kernel (k = 3) widens
+    // the pit by a cell, so the rollouts could not move either: the reason names both values.
+    let pose = Pose2::new(PIT.x1 + 0.04, 0.0, 0.0);
+    let placed = ego_map(&pit_field, pose);
+    let out = mppi.optimize(&ControlInput {
+        now_ns: 10_000_000_000,
+        pose_in_world: pose,
+        estimate_ok: true,
+        map: &placed,
+        map_t_ns: 10_000_000_000,
+        reference: &reference,
+        current_command: Command::STOP,
+    });
+    assert!(
+        matches!(out.stop_reason, Some(StopReason::Untraversable { mu, raw_mu, .. }) if mu == 0.0 && raw_mu > 0.25),
+        "{:?}",
+        out.stop_reason
+    );
+
+    // Out of the pit it drives again.
+    let pose = Pose2::new(PIT.x1 + 0.5, 0.0, 0.0);
+    let placed = ego_map(&pit_field, pose);
+    let out = mppi.optimize(&ControlInput {
+        now_ns: 10_100_000_000,
+        pose_in_world: pose,
+        estimate_ok: true,
+        map: &placed,
+        map_t_ns: 10_100_000_000,
+        reference: &reference,
+        current_command: Command::STOP,
+    });
+    assert_eq!(out.stop_reason, None);
+    assert!(out.command.v_mps > 0.0, "{:?}", out.command);
+}

@@ -68,6 +68,11 @@ pub enum StopReason {
     ReferenceNonFinite { index: usize },
     #[error("rollout cost is not finite (sample {sample}, cost {cost})")]
     CostNotFinite { sample: usize, cost: f64 },
+    #[error(
+        "robot is on untraversable ground (or off the map): mu = {mu:.3} at the robot in the \
+         clearance-filtered map (raw map {raw_mu:.3}), below {limit:.3}, so no command can move it"
+    )]
+    Untraversable { mu: f64, raw_mu: f64, limit: f64 },
 }
 
 impl StopReason {
@@ -96,7 +101,10 @@ pub struct MppiParams {
     pub w_mu: f64,
     /// Reward weight of ν.
     pub w_nu: f64,
-    /// The temperature λ of the importance weights.
+    /// The temperature λ of the importance weights, relative to the cost spread: the weights
+    /// are `exp(−(c − c_min) / (λ · (c_mean − c_min)))`, so a sample as costly as the average
+    /// weighs `e^(−1/λ)` of the best one, whatever the scale of the critics' weights. Smaller is
+    /// greedier (fewer effective samples).
     pub lambda: f64,
     /// The speed limit, in (0, `MppiConfig::speed_ceiling_mps`].
     pub max_speed_mps: f64,
@@ -211,6 +219,9 @@ pub struct MppiConfig {
     pub map_stale_after_ns: u64,
     /// Reference points are clipped into the map shrunk by this margin.
     pub reference_margin_m: f64,
+    /// The robot stops when μ at its position (in the clearance-filtered map the rollouts use)
+    /// is below this: every rollout would stand still, so no command could move it.
+    pub stuck_below_mu: f64,
     /// Work blocks for rayon (fixed, so results do not depend on the thread count).
     pub blocks: usize,
     /// Seed of the noise pools and offsets.
@@ -236,6 +247,7 @@ impl Default for MppiConfig {
             speed_ceiling_mps: 2.0,
             map_stale_after_ns: 500_000_000,
             reference_margin_m: 0.5,
+            stuck_below_mu: 0.01,
             blocks: 16,
             seed: 0x5eed,
             params: MppiParams::default(),
@@ -274,6 +286,9 @@ impl MppiConfig {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(name, value, "finite and >= 0");
             }
+        }
+        if !(0.0..=1.0).contains(&self.stuck_below_mu) {
+            return bad("stuck_below_mu", self.stuck_below_mu, "in [0, 1]");
         }
         if !(0.0..1.0).contains(&self.noise_smoothing) {
             return bad("noise_smoothing", self.noise_smoothing, "in [0, 1)");
@@ -334,8 +349,10 @@ pub struct ControlOutput {
     pub critics: Vec<CriticCost>,
     /// The total cost of the chosen trajectory (the sum of `critics`).
     pub total_cost: f64,
-    /// The effective sample size `1 / Σ w²` of the importance weights.
+    /// The effective sample size `1 / Σ w²` of the importance weights (1 to `samples`).
     pub effective_samples: f64,
+    /// The temperature the weights were made with: `lambda` times the cost spread.
+    pub temperature: f64,
 }
 
 /// A fixed slice of the samples, processed by one rayon task, with its own scratch.
@@ -527,6 +544,7 @@ impl Mppi {
         out.best_path_world.clear();
         out.total_cost = 0.0;
         out.effective_samples = 0.0;
+        out.temperature = 0.0;
         self.fill_critic_names(out);
         if let Err(reason) = self.run(input, out) {
             out.command = Command::STOP;
@@ -601,6 +619,17 @@ impl Mppi {
         rollout::build_cells(&self.filtered, &mut self.cells);
         let ego_from_world = world_from_ego.inverse();
         self.start_ego = ego_from_world.compose(&input.pose_in_world);
+        let (x, y) = (self.start_ego.x_m, self.start_ego.y_m);
+        let (mu, _) = self.filtered.sample(x, y);
+        let limit = self.cfg.stuck_below_mu;
+        if f64::from(mu) < limit {
+            let (raw_mu, _) = input.map.map.sample(x, y);
+            return Err(StopReason::Untraversable {
+                mu: f64::from(mu),
+                raw_mu: f64::from(raw_mu),
+                limit,
+            });
+        }
         let cmd = input.current_command;
         self.start_cmd = [
             finite_or_zero(cmd.v_mps) as f32,
@@ -769,7 +798,7 @@ impl Mppi {
                 cost: f64::from(cost),
             });
         }
-        let (lambda, _spread) = self.temperature();
+        let lambda = self.temperature();
         self.lambda_used = lambda;
         let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
         let inv_lambda = (1.0 / lambda) as f32;
@@ -793,18 +822,17 @@ impl Mppi {
         Ok(())
     }
 
-    /// The temperature of this call's weights and the cost spread it was scaled by.
+    /// The temperature of this call's weights.
     ///
     /// `params.lambda` is relative: the temperature is `lambda · (mean − min)` of the sampled
     /// costs, so the weights keep their shape whatever the scale of the critics' weights, and a
     /// sample as costly as the average weighs `e^(−1/lambda)` of the best one. A spread of 0
     /// (every sample equal) gives equal weights.
-    fn temperature(&self) -> (f64, f64) {
+    fn temperature(&self) -> f64 {
         let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
         let sum: f64 = self.totals.iter().map(|&c| f64::from(c - min)).sum();
         let spread = sum / self.totals.len() as f64;
-        let lambda = (self.params.lambda * spread).max(MIN_TEMPERATURE);
-        (lambda, spread)
+        (self.params.lambda * spread).max(MIN_TEMPERATURE)
     }
 
     /// Phase 3 (parallel): the weighted mean of the sampled controls becomes the new sequence.
@@ -894,6 +922,7 @@ impl Mppi {
                 .iter()
                 .map(|&w| f64::from(w) * f64::from(w))
                 .sum::<f64>();
+        out.temperature = self.lambda_used;
         self.top_k(world_from_ego, out);
     }
 

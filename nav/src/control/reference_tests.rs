@@ -238,6 +238,11 @@ fn unsafe_inputs_command_zero_with_a_reason() {
         |r| *r == StopReason::PoseNonFinite,
     );
     check_stop(|i| i.reference = &[], |r| *r == StopReason::NoReference);
+    // Off the map every rollout stands still (μ = 0 outside), like on untraversable ground.
+    check_stop(
+        |i| i.pose_in_world = Pose2::new(100.0, 100.0, 0.0),
+        |r| matches!(r, StopReason::Untraversable { mu, .. } if *mu == 0.0),
+    );
     // A NaN in the reference poisons every cost; it is caught before the rollouts.
     const BAD: [Pose2; 1] = [Pose2::new(f64::NAN, 0.0, 0.0)];
     check_stop(
@@ -252,7 +257,7 @@ fn a_nan_cost_stops_the_robot() {
     let far = [Pose2::new(1e30, 1e30, 0.0)];
     let placed = PlacedMap {
         map: test_map(),
-        world_from_ego: Pose2::new(0.0, 0.0, 0.0),
+        world_from_ego: Pose2::new(10.0, -5.0, 0.3),
     };
     let mut mppi = Mppi::new(MppiConfig {
         reference_margin_m: 0.0,
@@ -337,4 +342,58 @@ fn params_are_validated_and_a_bad_set_changes_nothing() {
             Err(ControlError::BadConfig { .. })
         ));
     }
+}
+
+#[test]
+fn the_temperature_follows_the_cost_spread() {
+    let placed = PlacedMap {
+        map: test_map(),
+        world_from_ego: Pose2::new(10.0, -5.0, 0.3),
+    };
+    let reference = curve(56, 0.1);
+    let run = |params: MppiParams| {
+        let mut mppi = Mppi::new(MppiConfig {
+            params,
+            ..MppiConfig::default()
+        })
+        .unwrap();
+        let out = mppi.optimize(&input(&placed, &reference, 0));
+        assert_eq!(out.stop_reason, None);
+        assert!(out.temperature > 0.0);
+        out
+    };
+    let base = run(MppiParams::default());
+    // The default keeps a useful share of the samples, neither one nor all of them.
+    assert!(
+        base.effective_samples > 20.0 && base.effective_samples < 1000.0,
+        "{}",
+        base.effective_samples
+    );
+    // Greedier with a smaller λ, smoother with a larger one.
+    let greedy = run(MppiParams {
+        lambda: 0.02,
+        ..MppiParams::default()
+    });
+    let smooth = run(MppiParams {
+        lambda: 0.5,
+        ..MppiParams::default()
+    });
+    assert!(greedy.effective_samples < base.effective_samples);
+    assert!(smooth.effective_samples > base.effective_samples);
+    // Scaling every critic weight scales the costs and the temperature alike, so the weights,
+    // and with them the effective sample size, stay the same.
+    let p = MppiParams::default();
+    let scaled = run(MppiParams {
+        q_pos: 10.0 * p.q_pos,
+        q_yaw: 10.0 * p.q_yaw,
+        r_v: 10.0 * p.r_v,
+        r_omega: 10.0 * p.r_omega,
+        qn_pos: 10.0 * p.qn_pos,
+        w_mu: 10.0 * p.w_mu,
+        w_nu: 10.0 * p.w_nu,
+        ..p
+    });
+    let ratio = scaled.effective_samples / base.effective_samples;
+    assert!((ratio - 1.0).abs() < 0.01, "{ratio}");
+    assert!((scaled.temperature / base.temperature - 10.0).abs() < 0.1);
 }

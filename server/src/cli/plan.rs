@@ -51,6 +51,9 @@ pub struct Args {
     /// Rollouts per optimize call.
     #[arg(long, default_value_t = 2000)]
     samples: usize,
+    /// MPPI temperature, relative to the cost spread (smaller is greedier; > 0).
+    #[arg(long, default_value_t = MppiParams::default().lambda)]
+    lambda: f64,
     /// Optimize calls at the same pose before drawing (each warm-starts the next).
     #[arg(long, default_value_t = 10)]
     iterations: usize,
@@ -273,12 +276,14 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         samples: args.samples,
         params: MppiParams {
             clearance_k: args.clearance_k,
+            lambda: args.lambda,
             ..MppiParams::default()
         },
         ..MppiConfig::default()
     };
     let (steps, dt_s) = (cfg.steps, cfg.dt_s);
-    let mut mppi = Mppi::new(cfg).context("controller settings (--samples, --clearance-k)")?;
+    let mut mppi =
+        Mppi::new(cfg).context("controller settings (--samples, --clearance-k, --lambda)")?;
     let placed = PlacedMap {
         map,
         world_from_ego: Pose2::default(),
@@ -350,13 +355,15 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let end = out.best_path_world.last().copied().unwrap_or_default();
     println!(
         "plan: command v={:.2} m/s ω={:.2} rad/s, path ends at ({:.2}, {:.2}), cost {:.1}, \
-         {:.0} effective samples; wrote {}",
+         {:.0} effective samples (λ = {} relative, temperature {:.3}); wrote {}",
         out.command.v_mps,
         out.command.omega_radps,
         end.x_m,
         end.y_m,
         out.total_cost,
         out.effective_samples,
+        args.lambda,
+        out.temperature,
         args.out.display()
     );
     for c in &out.critics {
@@ -399,6 +406,7 @@ mod tests {
             channels: Channels::Luma,
             clearance_k: 3,
             samples: 256,
+            lambda: MppiParams::default().lambda,
             iterations: 2,
             cruise_mps: 0.7,
             scale: 2,

@@ -64,6 +64,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .collect();
     let mut out = ControlOutput::default();
     let mut samples_ms = Vec::with_capacity(args.iterations);
+    let mut ess_sum = 0.0;
     let mut now_ns = 0u64;
     pool.install(|| -> anyhow::Result<()> {
         for i in 0..20 + args.iterations {
@@ -87,6 +88,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             }
             if i >= 20 {
                 samples_ms.push(ms);
+                ess_sum += out.effective_samples;
             }
             now_ns += (dt_s * 1e9) as u64;
         }
@@ -94,14 +96,17 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     })?;
     let (median_ms, p99_ms) = super::median_p99(&mut samples_ms);
     let ns_per_sample_step = median_ms * 1e6 / (args.samples * args.steps) as f64;
+    let effective_samples = ess_sum / args.iterations.max(1) as f64;
     println!(
         "mppi {}×{} on {} threads: median {median_ms:.3} ms, p99 {p99_ms:.3} ms, \
-         {ns_per_sample_step:.2} ns per sample-step (command v={:.2} ω={:.2})",
+         {ns_per_sample_step:.2} ns per sample-step, {effective_samples:.0} effective samples \
+         (command v={:.2} ω={:.2})",
         args.samples, args.steps, args.threads, out.command.v_mps, out.command.omega_radps
     );
     super::print_summary(&serde_json::json!({
         "bench": "mppi", "samples": args.samples, "steps": args.steps, "threads": args.threads,
         "median_ms": median_ms, "p99_ms": p99_ms, "ns_per_sample_step": ns_per_sample_step,
+        "effective_samples": effective_samples,
     }));
     Ok(())
 }
