@@ -341,33 +341,38 @@ fn pit_field(x: f64, y: f64) -> (f64, f64) {
     }
 }
 
+/// One controller call at `pose` on the ego map of `field`, with a straight reference ahead.
+fn plan_at(
+    mppi: &mut Mppi,
+    field: &Field,
+    pose: Pose2,
+    now_ns: u64,
+    cmd: Command,
+) -> ControlOutput {
+    let reference: Vec<Pose2> = (1..=56)
+        .map(|i| pose.compose(&Pose2::new(CRUISE_MPS * DT_S * i as f64, 0.0, 0.0)))
+        .collect();
+    mppi.optimize(&ControlInput {
+        now_ns,
+        pose_in_world: pose,
+        estimate_ok: true,
+        map: &ego_map(field, pose),
+        map_t_ns: now_ns,
+        reference: &reference,
+        current_command: cmd,
+    })
+}
+
 #[test]
 fn a_robot_on_untraversable_ground_stops_with_a_reason() {
     let mut mppi = Mppi::new(MppiConfig::default()).unwrap();
-    let reference: Vec<Pose2> = (1..=56)
-        .map(|i| Pose2::new(CRUISE_MPS * DT_S * i as f64, 0.0, 0.0))
-        .collect();
     let mut pose = Pose2::default();
     let mut cmd = Command {
         v_mps: 0.5,
         omega_radps: 0.2,
     };
-    let mut out = ControlOutput::default();
     for i in 0..5u64 {
-        let now_ns = i * 100_000_000;
-        let placed = ego_map(&pit_field, pose);
-        mppi.optimize_into(
-            &ControlInput {
-                now_ns,
-                pose_in_world: pose,
-                estimate_ok: true,
-                map: &placed,
-                map_t_ns: now_ns,
-                reference: &reference,
-                current_command: cmd,
-            },
-            &mut out,
-        );
+        let out = plan_at(&mut mppi, &pit_field, pose, i * 100_000_000, cmd);
         assert_eq!(out.command, Command::STOP, "call {i}");
         let reason = out.stop_reason.clone().expect("a stop reason");
         assert!(
@@ -385,16 +390,7 @@ fn a_robot_on_untraversable_ground_stops_with_a_reason() {
     // Just outside the pit the raw map is traversable, but the clearance kernel (k = 3) widens
     // the pit by a cell, so the rollouts could not move either: the reason names both values.
     let pose = Pose2::new(PIT.x1 + 0.04, 0.0, 0.0);
-    let placed = ego_map(&pit_field, pose);
-    let out = mppi.optimize(&ControlInput {
-        now_ns: 10_000_000_000,
-        pose_in_world: pose,
-        estimate_ok: true,
-        map: &placed,
-        map_t_ns: 10_000_000_000,
-        reference: &reference,
-        current_command: Command::STOP,
-    });
+    let out = plan_at(&mut mppi, &pit_field, pose, 1_000_000_000, Command::STOP);
     assert!(
         matches!(out.stop_reason, Some(StopReason::Untraversable { mu, raw_mu, .. }) if mu == 0.0 && raw_mu > 0.25),
         "{:?}",
@@ -403,16 +399,7 @@ fn a_robot_on_untraversable_ground_stops_with_a_reason() {
 
     // Out of the pit it drives again.
     let pose = Pose2::new(PIT.x1 + 0.5, 0.0, 0.0);
-    let placed = ego_map(&pit_field, pose);
-    let out = mppi.optimize(&ControlInput {
-        now_ns: 10_100_000_000,
-        pose_in_world: pose,
-        estimate_ok: true,
-        map: &placed,
-        map_t_ns: 10_100_000_000,
-        reference: &reference,
-        current_command: Command::STOP,
-    });
+    let out = plan_at(&mut mppi, &pit_field, pose, 1_100_000_000, Command::STOP);
     assert_eq!(out.stop_reason, None);
     assert!(out.command.v_mps > 0.0, "{:?}", out.command);
 }
