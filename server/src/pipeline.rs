@@ -932,6 +932,7 @@ impl Pipeline {
                 "command": {"v_mps": applied.v_mps, "omega_radps": applied.omega_radps},
                 "best": best, "timing_ms": self.control_ms, "stop_reason": stop,
                 "effective_samples": p.effective_samples, "temperature": p.temperature,
+                "clearance_k_used": p.clearance_k_used,
                 "rollouts": p.rollouts_world.iter().take(20)
                     .map(|r| json!({"w": r.weight, "xy": r.path_world})).collect::<Vec<_>>()});
             self.emit(self.ch.mppi_plan, now, schemas::encode_json(&v));

@@ -376,7 +376,7 @@ fn a_robot_on_untraversable_ground_stops_with_a_reason() {
         assert_eq!(out.command, Command::STOP, "call {i}");
         let reason = out.stop_reason.clone().expect("a stop reason");
         assert!(
-            matches!(reason, StopReason::Untraversable { mu, raw_mu, .. } if mu == 0.0 && raw_mu == 0.0),
+            matches!(reason, StopReason::Untraversable { mu, .. } if mu == 0.0),
             "{reason:?}"
         );
         assert!(reason.message().contains("untraversable"), "{reason}");
@@ -387,19 +387,34 @@ fn a_robot_on_untraversable_ground_stops_with_a_reason() {
     }
     assert_eq!(pose, Pose2::default(), "the robot did not move");
 
-    // Just outside the pit the raw map is traversable, but the clearance kernel (k = 3) widens
-    // the pit by a cell, so the rollouts could not move either: the reason names both values.
-    let pose = Pose2::new(PIT.x1 + 0.04, 0.0, 0.0);
-    let out = plan_at(&mut mppi, &pit_field, pose, 1_000_000_000, Command::STOP);
-    assert!(
-        matches!(out.stop_reason, Some(StopReason::Untraversable { mu, raw_mu, .. }) if mu == 0.0 && raw_mu > 0.25),
-        "{:?}",
-        out.stop_reason
-    );
-
-    // Out of the pit it drives again.
+    // Out of the pit it drives again, with the clearance kernel.
     let pose = Pose2::new(PIT.x1 + 0.5, 0.0, 0.0);
-    let out = plan_at(&mut mppi, &pit_field, pose, 1_100_000_000, Command::STOP);
+    let out = plan_at(&mut mppi, &pit_field, pose, 1_000_000_000, Command::STOP);
     assert_eq!(out.stop_reason, None);
+    assert_eq!(out.clearance_k_used, 3);
     assert!(out.command.v_mps > 0.0, "{:?}", out.command);
+
+    // Just outside the pit the map is traversable, but the clearance kernel (k = 3) widens the
+    // pit by a cell, so with it every rollout would stand still: the call plans without the
+    // kernel, and the robot drives out of the margin.
+    let mut pose = Pose2::new(PIT.x1 + 0.04, 0.0, 0.0);
+    let mut cmd = Command::STOP;
+    let mut used = Vec::new();
+    for i in 0..20u64 {
+        let out = plan_at(
+            &mut mppi,
+            &pit_field,
+            pose,
+            2_000_000_000 + i * 100_000_000,
+            cmd,
+        );
+        assert_eq!(out.stop_reason, None, "call {i}");
+        used.push(out.clearance_k_used);
+        cmd = out.command;
+        let (mu, nu) = pit_field(pose.x_m, pose.y_m);
+        pose = step(pose, cmd, Traction { mu, nu }, DT_S);
+    }
+    assert_eq!(used[0], 1);
+    assert_eq!(used.last(), Some(&3), "{used:?}");
+    assert!(pose.x_m > PIT.x1 + 0.2, "{pose:?}");
 }

@@ -69,10 +69,10 @@ pub enum StopReason {
     #[error("rollout cost is not finite (sample {sample}, cost {cost})")]
     CostNotFinite { sample: usize, cost: f64 },
     #[error(
-        "robot is on untraversable ground (or off the map): mu = {mu:.3} at the robot in the \
-         clearance-filtered map (raw map {raw_mu:.3}), below {limit:.3}, so no command can move it"
+        "robot is on untraversable ground (or off the map): mu = {mu:.3} at the robot, below \
+         {limit:.3}, so no command can move it"
     )]
-    Untraversable { mu: f64, raw_mu: f64, limit: f64 },
+    Untraversable { mu: f64, limit: f64 },
 }
 
 impl StopReason {
@@ -219,8 +219,9 @@ pub struct MppiConfig {
     pub map_stale_after_ns: u64,
     /// Reference points are clipped into the map shrunk by this margin.
     pub reference_margin_m: f64,
-    /// The robot stops when μ at its position (in the clearance-filtered map the rollouts use)
-    /// is below this: every rollout would stand still, so no command could move it.
+    /// The robot stops when μ at its position in the map is below this: every rollout would
+    /// stand still, so no command could move it. (Below it only after the clearance kernel, the
+    /// call plans without the kernel instead.)
     pub stuck_below_mu: f64,
     /// Work blocks for rayon (fixed, so results do not depend on the thread count).
     pub blocks: usize,
@@ -353,6 +354,9 @@ pub struct ControlOutput {
     pub effective_samples: f64,
     /// The temperature the weights were made with: `lambda` times the cost spread.
     pub temperature: f64,
+    /// The clearance kernel this call planned with: `clearance_k`, or 1 while the robot stands
+    /// within the kernel's margin of an obstacle (so it can leave it).
+    pub clearance_k_used: usize,
 }
 
 /// A fixed slice of the samples, processed by one rayon task, with its own scratch.
@@ -545,6 +549,7 @@ impl Mppi {
         out.total_cost = 0.0;
         out.effective_samples = 0.0;
         out.temperature = 0.0;
+        out.clearance_k_used = 0;
         self.fill_critic_names(out);
         if let Err(reason) = self.run(input, out) {
             out.command = Command::STOP;
@@ -611,25 +616,10 @@ impl Mppi {
                 message: format!("{cells} cells, more than {}", rollout::MAX_CELLS),
             });
         }
-        self.clearance
-            .apply(&input.map.map, self.params.clearance_k, &mut self.filtered)
-            .map_err(|e| StopReason::MapInvalid {
-                message: e.to_string(),
-            })?;
-        rollout::build_cells(&self.filtered, &mut self.cells);
         let ego_from_world = world_from_ego.inverse();
         self.start_ego = ego_from_world.compose(&input.pose_in_world);
-        let (x, y) = (self.start_ego.x_m, self.start_ego.y_m);
-        let (mu, _) = self.filtered.sample(x, y);
-        let limit = self.cfg.stuck_below_mu;
-        if f64::from(mu) < limit {
-            let (raw_mu, _) = input.map.map.sample(x, y);
-            return Err(StopReason::Untraversable {
-                mu: f64::from(mu),
-                raw_mu: f64::from(raw_mu),
-                limit,
-            });
-        }
+        self.filter_map(&input.map.map, out)?;
+        rollout::build_cells(&self.filtered, &mut self.cells);
         let cmd = input.current_command;
         self.start_cmd = [
             finite_or_zero(cmd.v_mps) as f32,
@@ -644,6 +634,41 @@ impl Mppi {
         self.weighted_mean();
         self.finish(&world_from_ego, out);
         self.last_ns = Some(input.now_ns);
+        Ok(())
+    }
+
+    /// Applies the clearance kernel, and checks that the robot can move on the result.
+    ///
+    /// On ground that is untraversable in the map itself the robot stops. If only the kernel
+    /// made the robot's spot untraversable (it stands within the margin of an obstacle), this
+    /// call plans on the map without the kernel (`clearance_k_used = 1`), so the rollouts can
+    /// move and the robot can leave the margin, instead of every rollout standing still.
+    fn filter_map(&mut self, map: &BevMap, out: &mut ControlOutput) -> Result<(), StopReason> {
+        let invalid = |e: crate::map::MapError| StopReason::MapInvalid {
+            message: e.to_string(),
+        };
+        let k = self.params.clearance_k;
+        self.clearance
+            .apply(map, k, &mut self.filtered)
+            .map_err(invalid)?;
+        out.clearance_k_used = k;
+        let (x, y) = (self.start_ego.x_m, self.start_ego.y_m);
+        let (mu, _) = self.filtered.sample(x, y);
+        let limit = self.cfg.stuck_below_mu;
+        if f64::from(mu) >= limit {
+            return Ok(());
+        }
+        let (raw_mu, _) = map.sample(x, y);
+        if f64::from(raw_mu) < limit {
+            return Err(StopReason::Untraversable {
+                mu: f64::from(raw_mu),
+                limit,
+            });
+        }
+        self.clearance
+            .apply(map, 1, &mut self.filtered)
+            .map_err(invalid)?;
+        out.clearance_k_used = 1;
         Ok(())
     }
 
