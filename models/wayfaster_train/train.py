@@ -89,6 +89,34 @@ def forward_shared(net, batch: dict, jitter=None):
     return net.fusion(feats, batch["ego_from_frame"]), depth, len(uniq)
 
 
+@torch.no_grad()
+def recalibrate_batch_norm(net, loader, device, batches: int, jitter=None) -> int:
+    """Re-estimates every BatchNorm's running statistics as plain averages over ``batches``
+    training batches (no gradient, no weight change).
+
+    The running averages (momentum 0.1) start from the initial statistics; where a layer's true
+    variance is far from them (the splatted voxel features are tiny), they take hundreds of
+    steps to forget the start, and a short CPU run would validate and export a network whose
+    eval-mode outputs differ from what it learned. Returns the batches used."""
+    bns = [m for m in net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    saved = [m.momentum for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    was_training = net.training
+    net.train()
+    n = 0
+    for batch in loader:
+        if n >= batches:
+            break
+        forward_shared(net, to_device(batch, device), jitter)
+        n += 1
+    for m, mom in zip(bns, saved):
+        m.momentum = mom
+    net.train(was_training)
+    return n
+
+
 def to_device(batch: dict, device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
@@ -201,6 +229,8 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pretrained", default=None, help="ResNet-34 ImageNet state dict (else looked for locally)")
     ap.add_argument("--resume", default=None, help="checkpoint to resume from")
+    ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages)")
+    ap.add_argument("--init-from", default=None, help="checkpoint whose weights start this run (a new schedule and optimizer: fine-tuning on more data)")
     ap.add_argument("--no-export", action="store_true")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -284,6 +314,10 @@ def run(a: argparse.Namespace) -> dict:
     grid = Grid2.of(spec)
     history = {"step": [], "loss": [], "trav": [], "depth": [], "val_step": [], "val_mae": []}
     step, epoch0, best = 0, 0, math.inf
+    if a.init_from and not a.resume:
+        net.load_state_dict(torch.load(a.init_from, map_location="cpu", weights_only=False)["model"])
+        trunk = f"weights from {a.init_from}"
+        log(f"initialized from {a.init_from}")
     if a.resume:
         ck = torch.load(a.resume, map_location="cpu", weights_only=False)
         net.load_state_dict(ck["model"])
@@ -305,6 +339,8 @@ def run(a: argparse.Namespace) -> dict:
 
     def check_point(epoch: int, when: str) -> None:
         nonlocal best
+        if not ddp and a.bn_recalibrate > 0:
+            recalibrate_batch_norm(net, loader, device, a.bn_recalibrate, jitter)
         v = validate(net, val_loader, grid, device, a.val_batches)
         history["val_step"].append(step)
         history["val_mae"].append(v["mae"])
