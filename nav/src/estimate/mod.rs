@@ -3,7 +3,8 @@
 //!
 //! - [`problem`]: one horizon as a six-unknown least-squares problem (single shooting).
 //! - [`solver`]: the bounded Levenberg–Marquardt solver that keeps μ, ν ∈ [0, 1] exactly.
-//! - [`rhe`]: the streaming estimator ([`Rhe`]) that the pipeline runs at 10 Hz.
+//! - [`rhe`]: the streaming estimator ([`Rhe`]) that the pipeline runs at 10 Hz, with the
+//!   carried (EKF-form) arrival cost and the traction change test.
 //! - [`label`]: [`label_log`], which runs the RHE over a whole log and returns the labels.
 //! - [`synth`]: synthetic logs made from eq. (1) with known parameters, for tests and benches.
 

@@ -58,12 +58,15 @@ pub struct Horizon {
     pub commands: Vec<Command>,
     pub gnss: Vec<GnssTerm>,
     pub yaw: Vec<YawTerm>,
-    /// x̃_k and the square roots of the diagonal of P_x.
+    /// x̃_k, the mean of the arrival cost.
     pub arrival: Pose2,
-    pub arrival_inv_std: [f64; 3],
-    /// m̃ and the square roots of the diagonal of P_m.
+    /// m̃, the mean of the parameter prior.
     pub prior: [f64; 3],
-    pub prior_inv_std: [f64; 3],
+    /// The arrival cost and parameter prior as one term `‖S·(z − z̃)‖²`: `S` is a square root
+    /// of the joint information matrix `P⁻¹ = SᵀS` of `[x_k, m]`, so the cross terms between
+    /// the start state and the parameters that a carried-over covariance has are kept. A
+    /// diagonal `S` ([`Horizon::diagonal_sqrt_info`]) is the separate `P_x` and `P_m` of eq. (2).
+    pub sqrt_info: [[f64; NZ]; NZ],
     /// The GNSS antenna in the body frame (x forward, y left), metres.
     pub lever_arm_m: [f64; 2],
     /// Scratch: states and their Jacobians at the knots.
@@ -71,7 +74,7 @@ pub struct Horizon {
 }
 
 /// One Euler step of eq. (1) of length `dt_s`, carrying the Jacobian `∂x/∂z` along.
-fn advance(
+pub(super) fn advance(
     x: [f64; 3],
     d: &[[f64; NZ]; 3],
     u: Command,
@@ -94,7 +97,111 @@ fn advance(
     (next, nd)
 }
 
+/// The weight of the joint prior with `P_x` and `P_m` diagonal: `S = diag(1/σ)`.
+pub fn diagonal_sqrt_info(arrival_inv_std: [f64; 3], prior_inv_std: [f64; 3]) -> [[f64; NZ]; NZ] {
+    let mut s = [[0.0; NZ]; NZ];
+    for i in 0..3 {
+        s[PX + i][PX + i] = arrival_inv_std[i];
+        s[MU + i][MU + i] = prior_inv_std[i];
+    }
+    s
+}
+
+/// The whitened residuals of one GNSS fix at the state `x` (with `d = ∂x/∂z`), and their rows.
+fn gnss_rows(
+    g: &GnssTerm,
+    lever_arm_m: [f64; 2],
+    x: [f64; 3],
+    d: &[[f64; NZ]; 3],
+) -> ([f64; 2], [[f64; NZ]; 2]) {
+    let [lx, ly] = lever_arm_m;
+    let (s, c) = x[2].sin_cos();
+    let e = [
+        x[0] + c * lx - s * ly - g.enu_m[0],
+        x[1] + s * lx + c * ly - g.enu_m[1],
+    ];
+    let dth = [-s * lx - c * ly, c * lx - s * ly];
+    let mut de = [[0.0; NZ]; 2];
+    for k in 0..NZ {
+        de[0][k] = d[0][k] + dth[0] * d[2][k];
+        de[1][k] = d[1][k] + dth[1] * d[2][k];
+    }
+    let mut values = [0.0; 2];
+    let mut rows = [[0.0; NZ]; 2];
+    for (i, w) in g.whiten.iter().enumerate() {
+        for k in 0..NZ {
+            rows[i][k] = w[0] * de[0][k] + w[1] * de[1][k];
+        }
+        values[i] = w[0] * e[0] + w[1] * e[1];
+    }
+    (values, rows)
+}
+
+/// The whitened residual of one heading reading and its row.
+fn yaw_row(y: &YawTerm, x: [f64; 3], d: &[[f64; NZ]; 3], dth: f64) -> (f64, [f64; NZ]) {
+    let e = wrap_angle(x[2] - y.yaw_rad - dth);
+    let mut row = [0.0; NZ];
+    for k in 0..NZ {
+        row[k] = y.inv_std * d[2][k];
+    }
+    row[DTH] -= y.inv_std;
+    (y.inv_std * e, row)
+}
+
+/// Adds `row·rowᵀ` to the information matrix `info`.
+fn accumulate(info: &mut [[f64; NZ]; NZ], row: &[f64; NZ]) {
+    for a in 0..NZ {
+        for b in 0..NZ {
+            info[a][b] += row[a] * row[b];
+        }
+    }
+}
+
 impl Horizon {
+    /// The time of a measurement at `knot + delta_s` from the start of the horizon, seconds.
+    fn offset_s(&self, knot: usize, delta_s: f64) -> f64 {
+        knot as f64 * self.dt_s + delta_s
+    }
+
+    /// The information `Σ jᵀj` of the measurements taken before `before_s` (from the start of
+    /// the horizon), linearised at `z`: what leaves the window when it moves on to `before_s`.
+    pub fn information_before(&mut self, z: &[f64; NZ], before_s: f64) -> [[f64; NZ]; NZ] {
+        self.roll_out(z);
+        let mut info = [[0.0; NZ]; NZ];
+        // A microsecond of slack, so a sample at the new start stays with the new window.
+        let before_s = before_s - 1e-6;
+        for g in &self.gnss {
+            if self.offset_s(g.knot, g.delta_s) < before_s {
+                let (x, d) = self.state_at(g.knot, g.delta_s, z);
+                let (_, rows) = gnss_rows(g, self.lever_arm_m, x, &d);
+                rows.iter().for_each(|r| accumulate(&mut info, r));
+            }
+        }
+        for y in &self.yaw {
+            if self.offset_s(y.knot, y.delta_s) < before_s {
+                let (x, d) = self.state_at(y.knot, y.delta_s, z);
+                accumulate(&mut info, &yaw_row(y, x, &d, z[DTH]).1);
+            }
+        }
+        info
+    }
+
+    /// The sum of squared whitened GNSS residuals at `z` of the fixes taken at or after
+    /// `from_s` (from the start of the horizon), and how many fixes that is.
+    pub fn newest_gnss_chi2(&mut self, z: &[f64; NZ], from_s: f64) -> (f64, usize) {
+        self.roll_out(z);
+        let (mut sum, mut count) = (0.0, 0);
+        for g in &self.gnss {
+            if self.offset_s(g.knot, g.delta_s) >= from_s - 1e-6 {
+                let (x, d) = self.state_at(g.knot, g.delta_s, z);
+                let (values, _) = gnss_rows(g, self.lever_arm_m, x, &d);
+                sum += values[0] * values[0] + values[1] * values[1];
+                count += 1;
+            }
+        }
+        (sum, count)
+    }
+
     /// Number of steps N.
     pub fn steps(&self) -> usize {
         self.commands.len()
@@ -154,61 +261,33 @@ impl LeastSquares<NZ> for Horizon {
                 j.push(row);
             }
         };
-        // Arrival cost ‖x_k − x̃_k‖²_Px, with the heading difference wrapped.
-        let arrival = [
+        // Arrival cost and parameter prior ‖z − z̃‖²_P, with the heading and compass offset
+        // differences wrapped.
+        let e = [
             z[PX] - self.arrival.x_m,
             z[PY] - self.arrival.y_m,
             wrap_angle(z[TH] - self.arrival.yaw_rad),
-        ];
-        for (i, (&e, &w)) in arrival.iter().zip(&self.arrival_inv_std).enumerate() {
-            let mut row = [0.0; NZ];
-            row[PX + i] = w;
-            push(w * e, row, &mut rows);
-        }
-        // Parameter prior ‖m − m̃‖²_Pm, with the compass offset difference wrapped.
-        let prior = [
             z[MU] - self.prior[0],
             z[NU] - self.prior[1],
             wrap_angle(z[DTH] - self.prior[2]),
         ];
-        for (i, (&e, &w)) in prior.iter().zip(&self.prior_inv_std).enumerate() {
-            let mut row = [0.0; NZ];
-            row[MU + i] = w;
-            push(w * e, row, &mut rows);
+        for row in &self.sqrt_info {
+            let value = row.iter().zip(&e).map(|(a, b)| a * b).sum();
+            push(value, *row, &mut rows);
         }
         // GNSS: the antenna at p + R(θ)·l against the fix, whitened by the fix covariance.
-        let [lx, ly] = self.lever_arm_m;
         for g in &self.gnss {
             let (x, d) = self.state_at(g.knot, g.delta_s, z);
-            let (s, c) = x[2].sin_cos();
-            let e = [
-                x[0] + c * lx - s * ly - g.enu_m[0],
-                x[1] + s * lx + c * ly - g.enu_m[1],
-            ];
-            let dth = [-s * lx - c * ly, c * lx - s * ly];
-            let mut de = [[0.0; NZ]; 2];
-            for k in 0..NZ {
-                de[0][k] = d[0][k] + dth[0] * d[2][k];
-                de[1][k] = d[1][k] + dth[1] * d[2][k];
-            }
-            for w in &g.whiten {
-                let mut row = [0.0; NZ];
-                for k in 0..NZ {
-                    row[k] = w[0] * de[0][k] + w[1] * de[1][k];
-                }
-                push(w[0] * e[0] + w[1] * e[1], row, &mut rows);
+            let (values, jac_rows) = gnss_rows(g, self.lever_arm_m, x, &d);
+            for (v, row) in values.into_iter().zip(jac_rows) {
+                push(v, row, &mut rows);
             }
         }
         // IMU heading: the true heading is the compass reading plus the offset.
         for y in &self.yaw {
             let (x, d) = self.state_at(y.knot, y.delta_s, z);
-            let e = wrap_angle(x[2] - y.yaw_rad - z[DTH]);
-            let mut row = [0.0; NZ];
-            for k in 0..NZ {
-                row[k] = y.inv_std * d[2][k];
-            }
-            row[DTH] -= y.inv_std;
-            push(y.inv_std * e, row, &mut rows);
+            let (v, row) = yaw_row(y, x, &d, z[DTH]);
+            push(v, row, &mut rows);
         }
     }
 }

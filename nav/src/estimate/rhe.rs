@@ -1,14 +1,19 @@
 //! The streaming receding-horizon estimator: buffers GNSS, IMU heading and commands, and on
 //! each `update` solves eq. (2) over the last N steps, warm-started from the previous solution.
 
+// Reason: the covariance algebra indexes its 6 × 6 matrices as in the formulas.
+#![allow(clippy::needless_range_loop)]
+
 use std::collections::VecDeque;
 use std::f64::consts::PI;
 
 use super::EstimateError;
-use super::problem::{DTH, GnssTerm, Horizon, MU, NU, NZ, PX, PY, TH, YawTerm};
-use super::solver::{Bounds, SolveStatus, SolverSettings, Workspace, solve, spd_inverse};
+use super::problem::{DTH, GnssTerm, Horizon, MU, NU, NZ, PX, PY, TH, YawTerm, advance};
+use super::solver::{
+    Bounds, SolveReport, SolveStatus, SolverSettings, Workspace, cholesky, solve, spd_inverse,
+};
 use crate::geo::{Datum, Enu, LatLonAlt};
-use crate::model::{Command, Pose2, Traction, step, wrap_angle};
+use crate::model::{Command, Pose2, Traction, wrap_angle};
 
 /// Settings of the estimator. The defaults are the paper's horizon (N = 20 at 0.1 s) and
 /// weights that suit a GNSS receiver of a few centimetres and a consumer IMU.
@@ -25,18 +30,31 @@ pub struct RheConfig {
     pub min_gnss_std_m: f64,
     /// Standard deviation of an IMU heading reading.
     pub yaw_std_rad: f64,
-    /// Arrival cost P_x: standard deviations of the shifted previous start state.
-    pub arrival_position_std_m: f64,
-    pub arrival_yaw_std_rad: f64,
-    /// Parameter prior P_m: how far μ, ν and Δθ may move from the previous estimate per update.
-    pub prior_mu_std: f64,
-    pub prior_nu_std: f64,
-    pub prior_compass_std_rad: f64,
-    /// The starting parameters, and the looser arrival and compass prior of the first solves.
+    /// Process noise of the arrival cost, as random walks (standard deviation per √s): the
+    /// start state (slip and other motion that eq. (1) does not model) and the parameters
+    /// (how fast μ, ν and Δθ may drift). The arrival cost and parameter prior of each solve
+    /// is the previous solve's covariance carried forward (see [`Rhe::update`]) plus these.
+    pub position_walk_m_per_sqrt_s: f64,
+    pub yaw_walk_rad_per_sqrt_s: f64,
+    pub mu_walk_per_sqrt_s: f64,
+    pub nu_walk_per_sqrt_s: f64,
+    pub compass_walk_rad_per_sqrt_s: f64,
+    /// The change test: when the GNSS residuals of the newest `change_window_s` are not
+    /// consistent with their noise (χ² above its quantile at the standard-normal score
+    /// `change_test_z`), μ and ν have changed (driving into mud), and their prior is released
+    /// to `released_traction_std` and the start state's to `released_position_std_m` and
+    /// `released_yaw_std_rad` before the horizon is solved again.
+    pub change_window_s: f64,
+    pub change_test_z: f64,
+    pub released_traction_std: f64,
+    pub released_position_std_m: f64,
+    pub released_yaw_std_rad: f64,
+    /// The starting parameters and the loose arrival cost and prior of the first solve.
     pub initial_traction: Traction,
     pub initial_compass_offset_rad: f64,
     pub initial_position_std_m: f64,
     pub initial_yaw_std_rad: f64,
+    pub initial_traction_std: f64,
     pub initial_compass_std_rad: f64,
     /// The GNSS antenna in the body frame (x forward, y left), metres.
     pub lever_arm_m: [f64; 2],
@@ -62,15 +80,21 @@ impl Default for RheConfig {
             max_gnss_accuracy_m: 10.0,
             min_gnss_std_m: 0.005,
             yaw_std_rad: 0.02,
-            arrival_position_std_m: 0.05,
-            arrival_yaw_std_rad: 0.02,
-            prior_mu_std: 0.02,
-            prior_nu_std: 0.02,
-            prior_compass_std_rad: 0.005,
+            position_walk_m_per_sqrt_s: 0.003,
+            yaw_walk_rad_per_sqrt_s: 0.001,
+            mu_walk_per_sqrt_s: 0.003,
+            nu_walk_per_sqrt_s: 0.003,
+            compass_walk_rad_per_sqrt_s: 0.0001,
+            change_window_s: 0.5,
+            change_test_z: 4.5,
+            released_traction_std: 0.5,
+            released_position_std_m: 0.05,
+            released_yaw_std_rad: 0.02,
             initial_traction: Traction::FULL,
             initial_compass_offset_rad: 0.0,
             initial_position_std_m: 5.0,
             initial_yaw_std_rad: PI,
+            initial_traction_std: 0.5,
             initial_compass_std_rad: PI,
             lever_arm_m: [0.0, 0.0],
             min_distance_m: 0.5,
@@ -103,13 +127,10 @@ impl RheConfig {
         let positive = [
             ("max_gnss_accuracy_m", self.max_gnss_accuracy_m),
             ("yaw_std_rad", self.yaw_std_rad),
-            ("arrival_position_std_m", self.arrival_position_std_m),
-            ("arrival_yaw_std_rad", self.arrival_yaw_std_rad),
-            ("prior_mu_std", self.prior_mu_std),
-            ("prior_nu_std", self.prior_nu_std),
-            ("prior_compass_std_rad", self.prior_compass_std_rad),
+            ("released_traction_std", self.released_traction_std),
             ("initial_position_std_m", self.initial_position_std_m),
             ("initial_yaw_std_rad", self.initial_yaw_std_rad),
+            ("initial_traction_std", self.initial_traction_std),
             ("initial_compass_std_rad", self.initial_compass_std_rad),
             ("max_dead_reckoning_s", self.max_dead_reckoning_s),
         ];
@@ -120,6 +141,21 @@ impl RheConfig {
         }
         let non_negative = [
             ("min_gnss_std_m", self.min_gnss_std_m),
+            (
+                "position_walk_m_per_sqrt_s",
+                self.position_walk_m_per_sqrt_s,
+            ),
+            ("yaw_walk_rad_per_sqrt_s", self.yaw_walk_rad_per_sqrt_s),
+            ("mu_walk_per_sqrt_s", self.mu_walk_per_sqrt_s),
+            ("nu_walk_per_sqrt_s", self.nu_walk_per_sqrt_s),
+            (
+                "compass_walk_rad_per_sqrt_s",
+                self.compass_walk_rad_per_sqrt_s,
+            ),
+            ("change_window_s", self.change_window_s),
+            ("change_test_z", self.change_test_z),
+            ("released_position_std_m", self.released_position_std_m),
+            ("released_yaw_std_rad", self.released_yaw_std_rad),
             ("min_distance_m", self.min_distance_m),
             ("min_turn_rad", self.min_turn_rad),
             ("gradient_tolerance", self.gradient_tolerance),
@@ -169,6 +205,8 @@ pub struct RheQuality {
     pub mu_observable: bool,
     pub nu_observable: bool,
     pub compass_observable: bool,
+    /// Whether the change test fired this update, so the traction prior was released.
+    pub change_detected: bool,
 }
 
 /// One estimate, for the end of the horizon (the update time).
@@ -210,6 +248,56 @@ struct Solution {
     fresh: bool,
 }
 
+/// One solve of a horizon and what it was given.
+struct Attempt {
+    /// The start of the horizon solved.
+    t0_ns: i64,
+    z0: [f64; NZ],
+    z: [f64; NZ],
+    report: SolveReport<NZ>,
+    fixes: usize,
+    yaws: usize,
+    mu_free: bool,
+    nu_free: bool,
+    compass_free: bool,
+}
+
+/// A 6 × 6 matrix over the unknowns `[px, py, θ, μ, ν, Δθ]`.
+type Mat = [[f64; NZ]; NZ];
+
+/// `a·b`.
+fn mat_mul(a: &Mat, b: &Mat) -> Mat {
+    let mut c = [[0.0; NZ]; NZ];
+    for i in 0..NZ {
+        for k in 0..NZ {
+            for j in 0..NZ {
+                c[i][j] += a[i][k] * b[k][j];
+            }
+        }
+    }
+    c
+}
+
+/// `S` with `SᵀS = P⁻¹` (the upper factor `Lᵀ` of the information `P⁻¹ = L·Lᵀ`).
+fn sqrt_information(p: &Mat) -> Option<Mat> {
+    let l = cholesky(&spd_inverse(p)?)?;
+    let mut s = [[0.0; NZ]; NZ];
+    for i in 0..NZ {
+        for j in 0..NZ {
+            s[i][j] = l[j][i];
+        }
+    }
+    Some(s)
+}
+
+/// The χ² quantile with `dof` degrees of freedom at the standard-normal score `z`
+/// (Wilson–Hilferty: `(χ²/k)^(1/3)` is nearly normal with mean `1 − 2/(9k)`).
+fn chi2_quantile(dof: usize, z: f64) -> f64 {
+    let k = dof as f64;
+    let a = 2.0 / (9.0 * k);
+    k * (1.0 - a + z * a.sqrt()).max(0.0).powi(3)
+}
+
 /// The streaming estimator. Push measurements as they come (each stream in time order), and
 /// call [`Rhe::update`] at the horizon rate (10 Hz by default).
 #[derive(Debug)]
@@ -225,8 +313,11 @@ pub struct Rhe {
     last_update_ns: Option<i64>,
     solution: Option<Solution>,
     last_good_ns: i64,
-    compass_observed: bool,
     horizon: Horizon,
+    /// The horizon of the last good solve, kept for the arrival cost of the next one.
+    solved: Horizon,
+    /// Where the horizon starts after a detected change, until N steps have passed.
+    change_start_ns: Option<i64>,
     workspace: Workspace<NZ>,
 }
 
@@ -307,8 +398,9 @@ impl Rhe {
             last_update_ns: None,
             solution: None,
             last_good_ns: 0,
-            compass_observed: false,
             horizon: Horizon::default(),
+            solved: Horizon::default(),
+            change_start_ns: None,
             workspace: Workspace::default(),
         })
     }
@@ -423,18 +515,135 @@ impl Rhe {
         }
     }
 
-    /// Dead-reckons a pose from `from_ns` to `to_ns` with the buffered commands.
-    fn propagate(&self, mut pose: Pose2, from_ns: i64, to_ns: i64, m: &[f64; 3]) -> Pose2 {
+    /// Dead-reckons the start state of `sol` from its time to `to_ns` with the buffered
+    /// commands, with the Jacobian `F` of `[x, m]` at `to_ns` by `[x, m]` at the start.
+    fn propagate(&self, sol: &Solution, to_ns: i64) -> (Pose2, Mat) {
         let dt_ns = self.config.dt_ns();
-        let traction = Traction { mu: m[0], nu: m[1] };
-        let mut t = from_ns;
+        let [mu, nu, _] = sol.m;
+        let mut x = [sol.x0.x_m, sol.x0.y_m, sol.x0.yaw_rad];
+        let mut d = [[0.0; NZ]; 3];
+        for (i, row) in d.iter_mut().enumerate() {
+            row[PX + i] = 1.0;
+        }
+        let mut t = sol.t0_ns;
         while t < to_ns {
             let next = (t + dt_ns).min(to_ns);
             let u = average_command(&self.commands, t, next);
-            pose = step(pose, u, traction, (next - t) as f64 * 1e-9);
+            (x, d) = advance(x, &d, u, mu, nu, (next - t) as f64 * 1e-9);
             t = next;
         }
-        pose
+        let mut f = [[0.0; NZ]; NZ];
+        f[..3].copy_from_slice(&d);
+        for i in MU..NZ {
+            f[i][i] = 1.0;
+        }
+        (Pose2::new(x[0], x[1], x[2]), f)
+    }
+
+    /// The covariance of `[x, m]` for a solve that starts from `sol` with nothing carried
+    /// over: the loose initial arrival cost and parameter prior.
+    fn initial_covariance(&self) -> Mat {
+        let cfg = &self.config;
+        let std = [
+            cfg.initial_position_std_m,
+            cfg.initial_position_std_m,
+            cfg.initial_yaw_std_rad,
+            cfg.initial_traction_std,
+            cfg.initial_traction_std,
+            cfg.initial_compass_std_rad,
+        ];
+        let mut p = [[0.0; NZ]; NZ];
+        for i in 0..NZ {
+            p[i][i] = std[i] * std[i];
+        }
+        p
+    }
+
+    /// The arrival cost of the horizon starting at `t0`: its mean (the previous solution
+    /// dead-reckoned to `t0`) and covariance.
+    ///
+    /// This is the EKF form of the arrival cost update. The previous solve's prior is updated
+    /// with the measurements that leave the window (those before `t0`), linearised at the
+    /// previous solution, which gives the filtered information at the previous start; that is
+    /// carried to `t0` through the dynamics (`P = F·Λ⁻¹·Fᵀ`) and the random walks are added.
+    ///
+    /// Chosen by measurement (constant-parameter test, 8 seeds, every update after 5 s; step
+    /// μ 1 → 0.3). The first version had a fixed diagonal prior: the start state within 5 cm
+    /// and 0.02 rad of the shifted previous one, and μ within 0.02 of the previous estimate
+    /// per update. Its worst errors were μ 0.039 and Δθ 1.37° (RMS 0.011, 0.38°), because a
+    /// fixed weight cannot tell an estimate built from minutes of data from one built from
+    /// the last two seconds. Tightening it to 0.005 per update halved nothing (worst μ 0.025)
+    /// but slowed the step to 4.5 s and held Δθ up to 9° off for tens of seconds. Carrying
+    /// the covariance gives worst μ 0.015 and Δθ 0.89° (RMS 0.004, 0.11°); with the change
+    /// test ([`RheConfig::change_test_z`]) the step settles in 0.6–1.1 s instead of 1.9 s.
+    /// A longer horizon (N = 30, 40) lowered the worst μ only to 0.013 and 0.012 and left Δθ,
+    /// which converges from the GNSS track over the first seconds, where it was.
+    fn arrival_cost(&mut self, sol: &Solution, t0: i64) -> (Pose2, Mat) {
+        let (arrival, f) = self.propagate(sol, t0);
+        if sol.fresh || self.solved.steps() == 0 {
+            return (arrival, self.initial_covariance());
+        }
+        let z = [
+            sol.x0.x_m,
+            sol.x0.y_m,
+            sol.x0.yaw_rad,
+            sol.m[0],
+            sol.m[1],
+            sol.m[2],
+        ];
+        let moved_s = (t0 - sol.t0_ns) as f64 * 1e-9;
+        let mut info = self.solved.information_before(&z, moved_s);
+        let s = &self.solved.sqrt_info;
+        for i in 0..NZ {
+            for j in 0..NZ {
+                info[i][j] += (0..NZ).map(|k| s[k][i] * s[k][j]).sum::<f64>();
+            }
+        }
+        let Some(filtered) = spd_inverse(&info) else {
+            return (arrival, self.initial_covariance());
+        };
+        let mut ft = [[0.0; NZ]; NZ];
+        for i in 0..NZ {
+            for j in 0..NZ {
+                ft[i][j] = f[j][i];
+            }
+        }
+        let mut p = mat_mul(&mat_mul(&f, &filtered), &ft);
+        let cfg = &self.config;
+        let walk = [
+            cfg.position_walk_m_per_sqrt_s,
+            cfg.position_walk_m_per_sqrt_s,
+            cfg.yaw_walk_rad_per_sqrt_s,
+            cfg.mu_walk_per_sqrt_s,
+            cfg.nu_walk_per_sqrt_s,
+            cfg.compass_walk_rad_per_sqrt_s,
+        ];
+        for i in 0..NZ {
+            p[i][i] += walk[i] * walk[i] * moved_s;
+        }
+        (arrival, p)
+    }
+
+    /// Loosens the traction prior (and the start state) after a detected change.
+    fn release(&self, p: &mut Mat) {
+        let cfg = &self.config;
+        let loosen = |p: &mut Mat, i: usize, std: f64| {
+            let keep = p[i][i].max(std * std);
+            for j in 0..NZ {
+                p[i][j] = 0.0;
+                p[j][i] = 0.0;
+            }
+            p[i][i] = keep;
+        };
+        loosen(p, MU, cfg.released_traction_std);
+        loosen(p, NU, cfg.released_traction_std);
+        for (i, std) in [
+            (PX, cfg.released_position_std_m),
+            (PY, cfg.released_position_std_m),
+            (TH, cfg.released_yaw_std_rad),
+        ] {
+            p[i][i] += std * std;
+        }
     }
 
     /// Solves the horizon ending at `t_ns` and returns the estimate for that time.
@@ -462,51 +671,55 @@ impl Rhe {
                 None => return Ok(self.waiting(t_ns)),
             },
         };
-        // Warm start: the previous solution shifted to the new horizon start.
-        let arrival = self.propagate(sol.x0, sol.t0_ns, t0, &sol.m);
-        self.fill_horizon(t0, t, arrival, &sol);
-        let cfg = &self.config;
-        let h = &self.horizon;
-        let distance_m: f64 = h.commands.iter().map(|u| u.v_mps.abs() * h.dt_s).sum();
-        let turn_rad: f64 = h
-            .commands
-            .iter()
-            .map(|u| u.omega_radps.abs() * h.dt_s)
-            .sum();
-        let fixes = h.gnss.len();
-        let yaws = h.yaw.len();
-        let mu_free = fixes >= cfg.min_fixes && distance_m >= cfg.min_distance_m;
-        let compass_free = mu_free && sol.m[0] * distance_m >= cfg.min_distance_m && yaws >= 1;
-        let nu_free = turn_rad >= cfg.min_turn_rad && (yaws >= 2 || compass_free);
-
-        let mut bounds = Bounds::<NZ>::free();
-        bounds.lower[MU] = 0.0;
-        bounds.upper[MU] = 1.0;
-        bounds.lower[NU] = 0.0;
-        bounds.upper[NU] = 1.0;
-        bounds.frozen[MU] = !mu_free;
-        bounds.frozen[NU] = !nu_free;
-        bounds.frozen[DTH] = !compass_free;
-        let settings = SolverSettings {
-            max_iterations: cfg.max_iterations,
-            gradient_tolerance: cfg.gradient_tolerance,
-            ..SolverSettings::default()
+        // After a detected change the horizon starts at the change, and grows back to N steps.
+        let t0 = match self.change_start_ns {
+            Some(tc) if tc > t0 => t - ((t - tc) / dt_ns).max(1) * dt_ns,
+            _ => {
+                self.change_start_ns = None;
+                t0
+            }
         };
-        let z0 = [
-            arrival.x_m,
-            arrival.y_m,
-            arrival.yaw_rad,
-            sol.m[0],
-            sol.m[1],
-            sol.m[2],
-        ];
-        let (mut z, report) = solve(
-            &mut self.horizon,
+        let Some(mut attempt) = self.solve_window(&sol, t0, t, false) else {
+            // Not reachable with positive walks; start over rather than solve without a prior.
+            self.solution = None;
+            return Ok(self.waiting(t_ns));
+        };
+        // The change test on the newest fixes. When it fires, μ and ν have changed within the
+        // test window: the horizon is cut to start there, with the traction prior released,
+        // and solved again. A constant-μ window that still holds the old ground would settle
+        // only once the old ground has left it (2 s); the cut one follows within about 1 s.
+        let mut change_detected = false;
+        if attempt.report.ok() && !sol.fresh && attempt.mu_free {
+            let cfg = &self.config;
+            let window_s = (t - t0) as f64 * 1e-9;
+            let from_s = (window_s - cfg.change_window_s).max(0.0);
+            let (chi2, count) = self.horizon.newest_gnss_chi2(&attempt.z, from_s);
+            if count > 0 && chi2 > chi2_quantile(2 * count, cfg.change_test_z) {
+                change_detected = true;
+                let steps = (cfg.change_window_s / cfg.dt_s).round().max(1.0) as i64;
+                let tc = (t - steps * dt_ns).max(t0);
+                if tc > t0 {
+                    self.change_start_ns = Some(tc);
+                }
+                if let Some(second) = self.solve_window(&sol, tc, t, true) {
+                    let first = attempt.report.iterations;
+                    attempt = second;
+                    attempt.report.iterations += first;
+                }
+            }
+        }
+        let Attempt {
+            t0_ns: t0,
             z0,
-            &bounds,
-            &settings,
-            &mut self.workspace,
-        );
+            mut z,
+            report,
+            fixes,
+            yaws,
+            mu_free,
+            nu_free,
+            compass_free,
+        } = attempt;
+        let cfg = &self.config;
         let finite_z = z.iter().all(|v| v.is_finite());
         let mut quality = RheQuality {
             gnss_used: fixes,
@@ -514,6 +727,7 @@ impl Rhe {
             mu_observable: mu_free,
             nu_observable: nu_free,
             compass_observable: compass_free,
+            change_detected,
             ..RheQuality::default()
         };
         let (ok, reason) = if report.ok() && finite_z {
@@ -526,7 +740,6 @@ impl Rhe {
                 fresh: false,
             });
             self.last_good_ns = t;
-            self.compass_observed |= compass_free;
             (true, None)
         } else {
             // Keep the last good estimate, dead-reckoned to now, and say why.
@@ -539,6 +752,10 @@ impl Rhe {
             (false, Some(why))
         };
         let (end, g) = self.horizon.end_pose(&z);
+        if ok {
+            // Keep this horizon for the next arrival cost (a swap, so nothing is allocated).
+            std::mem::swap(&mut self.horizon, &mut self.solved);
+        }
         // Covariance of z is (JᵀJ)⁻¹ = 2·H⁻¹ with H = 2·JᵀJ; that of the end pose is G·Σ·Gᵀ.
         if let Some(inv) = spd_inverse(&report.hessian).filter(|_| ok) {
             let cov = |a: &[f64; NZ], b: &[f64; NZ]| -> f64 {
@@ -560,8 +777,8 @@ impl Rhe {
             quality.std_east_m = cfg.initial_position_std_m;
             quality.std_north_m = cfg.initial_position_std_m;
             quality.std_yaw_rad = cfg.initial_yaw_std_rad;
-            quality.std_mu = cfg.prior_mu_std;
-            quality.std_nu = cfg.prior_nu_std;
+            quality.std_mu = cfg.initial_traction_std;
+            quality.std_nu = cfg.initial_traction_std;
             quality.std_compass_offset_rad = cfg.initial_compass_std_rad;
         }
         let pose = Pose2::new(end.x_m, end.y_m, wrap_angle(end.yaw_rad));
@@ -609,6 +826,72 @@ impl Rhe {
         Ok(estimate)
     }
 
+    /// Builds the horizon `[t0, t]` with the arrival cost carried from `sol` (released after
+    /// a change when `release`), decides which parameters are observable, and solves it.
+    fn solve_window(&mut self, sol: &Solution, t0: i64, t: i64, release: bool) -> Option<Attempt> {
+        let (arrival, mut cov) = self.arrival_cost(sol, t0);
+        if release {
+            self.release(&mut cov);
+        }
+        let sqrt_info = sqrt_information(&cov)?;
+        self.fill_horizon(t0, t, arrival, sol, sqrt_info);
+        let cfg = &self.config;
+        let h = &self.horizon;
+        let distance_m: f64 = h.commands.iter().map(|u| u.v_mps.abs() * h.dt_s).sum();
+        let turn_rad: f64 = h
+            .commands
+            .iter()
+            .map(|u| u.omega_radps.abs() * h.dt_s)
+            .sum();
+        let fixes = h.gnss.len();
+        let yaws = h.yaw.len();
+        // A horizon cut short by a change needs proportionally fewer fixes.
+        let min_fixes = (cfg.min_fixes * h.steps()).div_ceil(cfg.horizon_steps);
+        let mu_free = fixes >= min_fixes && distance_m >= cfg.min_distance_m;
+        let compass_free = mu_free && sol.m[0] * distance_m >= cfg.min_distance_m && yaws >= 1;
+        let nu_free = turn_rad >= cfg.min_turn_rad && (yaws >= 2 || compass_free);
+
+        let mut bounds = Bounds::<NZ>::free();
+        bounds.lower[MU] = 0.0;
+        bounds.upper[MU] = 1.0;
+        bounds.lower[NU] = 0.0;
+        bounds.upper[NU] = 1.0;
+        bounds.frozen[MU] = !mu_free;
+        bounds.frozen[NU] = !nu_free;
+        bounds.frozen[DTH] = !compass_free;
+        let settings = SolverSettings {
+            max_iterations: cfg.max_iterations,
+            gradient_tolerance: cfg.gradient_tolerance,
+            ..SolverSettings::default()
+        };
+        let z0 = [
+            arrival.x_m,
+            arrival.y_m,
+            arrival.yaw_rad,
+            sol.m[0],
+            sol.m[1],
+            sol.m[2],
+        ];
+        let (z, report) = solve(
+            &mut self.horizon,
+            z0,
+            &bounds,
+            &settings,
+            &mut self.workspace,
+        );
+        Some(Attempt {
+            t0_ns: t0,
+            z0,
+            z,
+            report,
+            fixes,
+            yaws,
+            mu_free,
+            nu_free,
+            compass_free,
+        })
+    }
+
     /// The start of the estimate: the newest fix, heading from the newest IMU reading.
     fn initial_solution(&mut self, t0: i64) -> Option<Solution> {
         let fix = *self.fixes.back()?;
@@ -633,7 +916,7 @@ impl Rhe {
         };
         self.solution = Some(sol);
         self.last_good_ns = fix.t_ns;
-        self.compass_observed = false;
+        self.change_start_ns = None;
         Some(sol)
     }
 
@@ -651,8 +934,8 @@ impl Rhe {
                 std_east_m: cfg.initial_position_std_m,
                 std_north_m: cfg.initial_position_std_m,
                 std_yaw_rad: cfg.initial_yaw_std_rad,
-                std_mu: cfg.prior_mu_std,
-                std_nu: cfg.prior_nu_std,
+                std_mu: cfg.initial_traction_std,
+                std_nu: cfg.initial_traction_std,
                 std_compass_offset_rad: cfg.initial_compass_std_rad,
                 ..RheQuality::default()
             },
@@ -667,10 +950,11 @@ impl Rhe {
 
     /// Builds the horizon `[t0, t]`: step commands, one fix and one heading per knot at most
     /// (the sample nearest the knot), arrival cost and parameter prior.
-    fn fill_horizon(&mut self, t0: i64, t: i64, arrival: Pose2, sol: &Solution) {
+    fn fill_horizon(&mut self, t0: i64, t: i64, arrival: Pose2, sol: &Solution, sqrt_info: Mat) {
         let cfg = &self.config;
-        let n = cfg.horizon_steps;
         let dt_ns = cfg.dt_ns();
+        // The horizon ends at `t`; it is N steps long unless a change cut it short.
+        let n = ((t - t0) / dt_ns).max(1) as usize;
         let h = &mut self.horizon;
         h.dt_s = dt_ns as f64 * 1e-9;
         h.commands.clear();
@@ -729,30 +1013,8 @@ impl Rhe {
         }
         h.yaw.extend(best.iter().flatten().map(|(_, y)| *y));
         h.arrival = arrival;
-        h.arrival_inv_std = if sol.fresh {
-            [
-                1.0 / cfg.initial_position_std_m,
-                1.0 / cfg.initial_position_std_m,
-                1.0 / cfg.initial_yaw_std_rad,
-            ]
-        } else {
-            [
-                1.0 / cfg.arrival_position_std_m,
-                1.0 / cfg.arrival_position_std_m,
-                1.0 / cfg.arrival_yaw_std_rad,
-            ]
-        };
         h.prior = sol.m;
-        let compass_std = if self.compass_observed {
-            cfg.prior_compass_std_rad
-        } else {
-            cfg.initial_compass_std_rad
-        };
-        h.prior_inv_std = [
-            1.0 / cfg.prior_mu_std,
-            1.0 / cfg.prior_nu_std,
-            1.0 / compass_std,
-        ];
+        h.sqrt_info = sqrt_info;
         h.lever_arm_m = cfg.lever_arm_m;
     }
 }

@@ -5,9 +5,9 @@
 // Reason: exact equality is the point here (bounds held exactly, labels frozen bit for bit).
 #![allow(clippy::float_cmp)]
 
-use super::problem::{DTH, GnssTerm, Horizon, MU, NU, NZ, YawTerm};
+use super::problem::{DTH, GnssTerm, Horizon, MU, NU, NZ, YawTerm, diagonal_sqrt_info};
 use super::solver::{Bounds, LeastSquares, SolverSettings, Workspace, solve};
-use super::synth::{SynthSpec, synth_datum, synthesize, weave};
+use super::synth::{Gaussian, SynthSpec, synth_datum, synthesize, weave};
 use super::*;
 use crate::geo::LatLonAlt;
 use crate::model::{Command, Pose2, Traction, wrap_angle};
@@ -97,6 +97,11 @@ fn spec(duration_s: f64, seed: u64) -> SynthSpec {
     }
 }
 
+/// The time after which the constant-parameter bounds hold on every update: the compass
+/// offset starts unknown (the estimator assumes 0 against a true 12°) and must be learned from
+/// the GNSS track; μ and ν are free from the first second.
+const CONVERGENCE_S: f64 = 5.0;
+
 #[test]
 fn constant_parameters_are_recovered_with_5_cm_gnss() {
     // Slow weaving (a 16 s period) so that most horizons hold a sustained turn.
@@ -105,8 +110,12 @@ fn constant_parameters_are_recovered_with_5_cm_gnss() {
     let got = check(&spec, &RheConfig::default(), weave(1.5, 0.6, 16.0), |_| {
         truth
     });
-    let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= 10.0).collect();
+    let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= CONVERGENCE_S).collect();
     assert!(steady.iter().all(|c| c.est.ok), "every solve converged");
+    assert!(
+        steady.iter().all(|c| !c.est.quality.change_detected),
+        "the change test never fires on constant ground"
+    );
     let (mu_mean, mu_rms, mu_max) = stats(steady.iter().map(|c| c.est.traction.mu - truth.mu));
     // "While turning": horizons with a commanded turn of at least 0.25 rad/s on average.
     let turning: Vec<&&Compared> = steady.iter().filter(|c| c.mean_turn_radps > 0.25).collect();
@@ -119,28 +128,20 @@ fn constant_parameters_are_recovered_with_5_cm_gnss() {
     );
     let (_, pos_rms, pos_max) = stats(steady.iter().map(|c| c.pos_err_m));
     println!(
-        "over {} updates: μ err mean {mu_mean:+.4} rms {mu_rms:.4} max {mu_max:.4}; ν err mean \
-         {nu_mean:+.4} rms {nu_rms:.4} max {nu_max:.4}; Δθ err mean {:+.3}° rms {:.3}° max \
-         {:.3}°; position rms {pos_rms:.3} m max {pos_max:.3} m",
+        "over {} updates after {CONVERGENCE_S} s: μ err mean {mu_mean:+.4} rms {mu_rms:.4} max \
+         {mu_max:.4}; ν err mean {nu_mean:+.4} rms {nu_rms:.4} max {nu_max:.4}; Δθ err mean \
+         {:+.3}° rms {:.3}° max {:.3}°; position rms {pos_rms:.3} m max {pos_max:.3} m",
         steady.len(),
         dt_mean.to_degrees(),
         dt_rms.to_degrees(),
         dt_max.to_degrees()
     );
-    // The labels are unbiased and their typical (RMS) error is within the targets.
-    assert!(
-        mu_mean.abs() < 0.005 && mu_rms < 0.02,
-        "μ mean {mu_mean} rms {mu_rms}"
-    );
-    assert!(
-        nu_mean.abs() < 0.005 && nu_rms < 0.03,
-        "ν mean {nu_mean} rms {nu_rms}"
-    );
-    assert!(dt_rms < 1f64.to_radians(), "Δθ rms {dt_rms} rad");
-    // Single updates: ν meets its target on every turning horizon. A 2 s horizon at 1 m/s with
-    // 5 cm noise has σ(μ) ≈ 0.01 by itself, so the worst μ and Δθ of 800 updates sit near 3σ.
-    assert!(nu_max < 0.03, "ν error up to {nu_max}");
-    assert!(mu_max < 0.035 && dt_max < 1.5f64.to_radians());
+    // The issue's bounds on every single update, not only on average.
+    assert!(mu_max < 0.02, "μ error up to {mu_max}");
+    assert!(nu_max < 0.03, "ν error up to {nu_max} while turning");
+    assert!(dt_max < 1f64.to_radians(), "Δθ error up to {dt_max} rad");
+    // And the labels are unbiased.
+    assert!(mu_mean.abs() < 0.005 && nu_mean.abs() < 0.005);
     assert!(pos_max < 0.1, "position error up to {pos_max} m");
 }
 
@@ -159,10 +160,24 @@ fn a_step_into_mud_is_tracked_within_2_s() {
     let before = got.iter().filter(|c| c.t_s >= 10.0 && c.t_s < step_s);
     let (_, _, before_max) = stats(before.map(|c| c.est.traction.mu - 1.0));
     let settle = settle_time(&got, step_s, 0.3, 0.05);
+    let detected = got
+        .iter()
+        .find(|c| c.t_s >= step_s && c.est.quality.change_detected)
+        .map(|c| c.t_s - step_s);
     println!(
-        "μ before the step within {before_max:.4} of 1; settles to 0.3 ± 0.05 in {settle:?} s"
+        "μ before the step within {before_max:.4} of 1; change detected after {detected:?} s; \
+         settles to 0.3 ± 0.05 in {settle:?} s"
     );
     assert!(before_max < 0.05);
+    assert!(
+        got.iter()
+            .filter(|c| c.t_s >= 10.0 && c.t_s < step_s)
+            .all(|c| !c.est.quality.change_detected)
+    );
+    assert!(
+        detected.is_some_and(|d| d <= 1.0),
+        "detected after {detected:?} s"
+    );
     assert!(
         settle.is_some_and(|s| s <= 2.0 + 1e-9),
         "settled after {settle:?} s"
@@ -181,11 +196,18 @@ fn bounds_hold_when_the_data_pull_beyond_them() {
     let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= 5.0).collect();
     // `check` asserts μ, ν ∈ [0, 1] on every label; here the bound is also exactly active.
     assert!(steady.iter().all(|c| c.est.traction.mu == 1.0 && c.est.ok));
+    // With μ held at 1 below its true 1.3, the track's curvature νω/(μv) alone would ask for
+    // ν ≈ 0.96 and the heading rate for 1.25, so a horizon may settle just inside the bound.
+    let turning: Vec<&&Compared> = steady.iter().filter(|c| c.mean_turn_radps > 0.25).collect();
+    let at_bound = turning.iter().filter(|c| c.est.traction.nu == 1.0).count();
+    println!(
+        "ν at its bound on {at_bound} of {} turning horizons",
+        turning.len()
+    );
     assert!(
-        steady
-            .iter()
-            .filter(|c| c.mean_turn_radps > 0.25)
-            .all(|c| c.est.traction.nu == 1.0)
+        at_bound * 20 >= turning.len() * 19,
+        "{at_bound} of {}",
+        turning.len()
     );
     assert!(steady.iter().all(|c| c.est.projected_gradient_norm < 1e-3));
     // Pushed backwards while commanded forward: μ* = −0.2 pulls below 0.
@@ -397,9 +419,8 @@ fn horizon(seed: u64, mu: f64, nu: f64, lever_arm_m: [f64; 2]) -> (Horizon, [f64
     }
     let x0 = log.truth[0].0;
     h.arrival = Pose2::new(x0.x_m + 0.03, x0.y_m - 0.02, x0.yaw_rad + 0.01);
-    h.arrival_inv_std = [20.0, 20.0, 50.0];
+    h.sqrt_info = diagonal_sqrt_info([20.0, 20.0, 50.0], [20.0, 20.0, 200.0]);
     h.prior = [0.9, 0.5, 0.15];
-    h.prior_inv_std = [20.0, 20.0, 200.0];
     let z0 = [
         h.arrival.x_m,
         h.arrival.y_m,
@@ -420,9 +441,19 @@ fn box_bounds() -> Bounds<NZ> {
     b
 }
 
+/// Gives the horizon's prior cross terms between every pair of unknowns (`S` upper triangular).
+fn correlate(h: &mut Horizon) {
+    for i in 0..NZ {
+        for j in i + 1..NZ {
+            h.sqrt_info[i][j] = 4.0 * (1.0 + (i + 2 * j) as f64 % 3.0) - 6.0;
+        }
+    }
+}
+
 #[test]
 fn the_analytic_jacobian_matches_finite_differences() {
     let (mut h, z0) = horizon(1, 0.8, 0.6, [0.3, -0.2]);
+    correlate(&mut h);
     let z = [z0[0] + 0.1, z0[1] - 0.05, z0[2] + 0.2, 0.7, 0.4, 0.3];
     let (mut r, mut jac) = (Vec::new(), Vec::new());
     h.residuals(&z, &mut r, Some(&mut jac));
@@ -541,9 +572,22 @@ fn reference_minimum(h: &mut Horizon, z0: [f64; NZ]) -> ([f64; NZ], f64) {
 
 #[test]
 fn the_solution_is_the_bounded_minimum() {
-    // Interior, μ pulled above its bound, and ν pulled below 0, each with a lever arm.
-    for (seed, mu, nu) in [(1, 0.7, 0.6), (2, 1.2, 0.6), (3, 0.5, -0.3), (4, 1.1, 1.3)] {
+    // Interior, μ pulled above its bound, and ν pulled below 0, each with a lever arm; the last
+    // two with a joint prior whose start state and parameters are correlated, as a carried
+    // arrival cost is.
+    let cases = [
+        (1, 0.7, 0.6, false),
+        (2, 1.2, 0.6, false),
+        (3, 0.5, -0.3, false),
+        (4, 1.1, 1.3, false),
+        (5, 0.8, 0.7, true),
+        (6, 1.2, -0.2, true),
+    ];
+    for (seed, mu, nu, joint) in cases {
         let (mut h, z0) = horizon(seed, mu, nu, [0.3, 0.1]);
+        if joint {
+            correlate(&mut h);
+        }
         let mut ws = Workspace::default();
         let bounds = box_bounds();
         let (z, rep) = solve(&mut h, z0, &bounds, &SolverSettings::default(), &mut ws);
@@ -685,4 +729,92 @@ fn before_the_first_fix_the_estimate_waits() {
     let e = rhe.update(100_000_000).unwrap();
     assert!(!e.ok && e.reason.is_some() && e.status.is_none());
     assert!(e.pose.is_finite() && e.lat_deg.is_finite());
+}
+
+/// A Gauss–Markov relative slip (σ 3 %, τ 0.5 s), the sim robot's, sampled every 0.1 s.
+fn slip_series(seed: u64, steps: usize) -> Vec<[f64; 2]> {
+    let mut noise = Gaussian::new(seed);
+    let a = (-0.1_f64 / 0.5).exp();
+    let mut slip = [0.0; 2];
+    (0..=steps)
+        .map(|_| {
+            for v in &mut slip {
+                *v = a * *v + 0.03 * (1.0 - a * a).sqrt() * noise.sample();
+            }
+            slip
+        })
+        .collect()
+}
+
+#[test]
+fn the_bounds_hold_on_other_seeds_and_under_slip() {
+    // The constant-parameter bounds on every update after convergence, over eight noise draws.
+    let cfg = RheConfig::default();
+    let truth = Traction { mu: 0.7, nu: 0.6 };
+    let (mut mu_worst, mut nu_worst, mut dt_worst) = (0.0_f64, 0.0_f64, 0.0_f64);
+    for seed in [1, 2, 3, 4, 5, 6, 7, 8] {
+        let spec = spec(90.0, seed);
+        let got = check(&spec, &cfg, weave(1.5, 0.6, 16.0), |_| truth);
+        let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= CONVERGENCE_S).collect();
+        assert!(
+            steady
+                .iter()
+                .all(|c| c.est.ok && !c.est.quality.change_detected)
+        );
+        mu_worst = mu_worst.max(stats(steady.iter().map(|c| c.est.traction.mu - truth.mu)).2);
+        let turning = steady.iter().filter(|c| c.mean_turn_radps > 0.25);
+        nu_worst = nu_worst.max(stats(turning.map(|c| c.est.traction.nu - truth.nu)).2);
+        let dt = steady
+            .iter()
+            .map(|c| wrap_angle(c.est.compass_offset_rad - spec.compass_offset_rad));
+        dt_worst = dt_worst.max(stats(dt).2);
+    }
+    // The sim's robot: RTK fixes (2 cm) and slip on μ and ν, which eq. (1) does not model.
+    // The labels then follow the mean traction and the change test stays quiet.
+    let (mut slip_alarms, mut slip_mu_worst, mut slip_mu_rms) = (0, 0.0_f64, 0.0_f64);
+    for seed in [1, 2, 3] {
+        let spec = SynthSpec {
+            gnss_std_m: 0.02,
+            ..spec(90.0, seed)
+        };
+        let slip = slip_series(seed + 100, 900);
+        let got = check(&spec, &cfg, weave(1.0, 0.5, 12.0), |t| {
+            let k = ((t / 0.1).round() as usize).min(900);
+            Traction {
+                mu: truth.mu * (1.0 + slip[k][0]),
+                nu: truth.nu * (1.0 + slip[k][1]),
+            }
+        });
+        let steady: Vec<&Compared> = got.iter().filter(|c| c.t_s >= CONVERGENCE_S).collect();
+        slip_alarms += steady
+            .iter()
+            .filter(|c| c.est.quality.change_detected)
+            .count();
+        let (_, rms, max) = stats(steady.iter().map(|c| c.est.traction.mu - truth.mu));
+        slip_mu_worst = slip_mu_worst.max(max);
+        slip_mu_rms = slip_mu_rms.max(rms);
+    }
+    // The step into mud on other seeds.
+    let settle: Vec<f64> = [1, 2, 4]
+        .into_iter()
+        .map(|seed| {
+            let got = check(&spec(40.0, seed), &cfg, weave(1.0, 0.4, 8.0), |t| {
+                Traction {
+                    mu: if t < 20.0 { 1.0 } else { 0.3 },
+                    nu: 0.8,
+                }
+            });
+            settle_time(&got, 20.0, 0.3, 0.05).unwrap_or(f64::INFINITY)
+        })
+        .collect();
+    println!(
+        "worst over 8 seeds after {CONVERGENCE_S} s: μ {mu_worst:.4}, ν {nu_worst:.4}, Δθ \
+         {:.3}°; under slip: {slip_alarms} change alarms, μ err (vs the mean) rms up to \
+         {slip_mu_rms:.4}, max {slip_mu_worst:.4}; step settles in {settle:.1?} s",
+        dt_worst.to_degrees()
+    );
+    assert!(mu_worst < 0.02 && nu_worst < 0.03 && dt_worst < 1f64.to_radians());
+    assert_eq!(slip_alarms, 0);
+    assert!(slip_mu_rms < 0.02);
+    assert!(settle.iter().all(|&s| s <= 2.0 + 1e-9), "{settle:?}");
 }
