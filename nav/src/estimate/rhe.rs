@@ -278,16 +278,29 @@ fn mat_mul(a: &Mat, b: &Mat) -> Mat {
     c
 }
 
-/// `S` with `SᵀS = P⁻¹` (the upper factor `Lᵀ` of the information `P⁻¹ = L·Lᵀ`).
-fn sqrt_information(p: &Mat) -> Option<Mat> {
-    let l = cholesky(&spd_inverse(p)?)?;
-    let mut s = [[0.0; NZ]; NZ];
+/// `aᵀ`.
+fn transpose(a: &Mat) -> Mat {
+    let mut t = [[0.0; NZ]; NZ];
     for i in 0..NZ {
         for j in 0..NZ {
-            s[i][j] = l[j][i];
+            t[i][j] = a[j][i];
         }
     }
-    Some(s)
+    t
+}
+
+/// The diagonal covariance `diag(scale·σᵢ²)`.
+fn diagonal(std: &[f64; NZ], scale: f64) -> Mat {
+    let mut p = [[0.0; NZ]; NZ];
+    for i in 0..NZ {
+        p[i][i] = scale * std[i] * std[i];
+    }
+    p
+}
+
+/// `S` with `SᵀS = P⁻¹` (the upper factor `Lᵀ` of the information `P⁻¹ = L·Lᵀ`).
+fn sqrt_information(p: &Mat) -> Option<Mat> {
+    Some(transpose(&cholesky(&spd_inverse(p)?)?))
 }
 
 /// The χ² quantile with `dof` degrees of freedom at the standard-normal score `z`
@@ -552,11 +565,7 @@ impl Rhe {
             cfg.initial_traction_std,
             cfg.initial_compass_std_rad,
         ];
-        let mut p = [[0.0; NZ]; NZ];
-        for i in 0..NZ {
-            p[i][i] = std[i] * std[i];
-        }
-        p
+        diagonal(&std, 1.0)
     }
 
     /// The arrival cost of the horizon starting at `t0`: its mean (the previous solution
@@ -594,21 +603,16 @@ impl Rhe {
         let moved_s = (t0 - sol.t0_ns) as f64 * 1e-9;
         let mut info = self.solved.information_before(&z, moved_s);
         let s = &self.solved.sqrt_info;
+        let prior = mat_mul(&transpose(s), s);
         for i in 0..NZ {
             for j in 0..NZ {
-                info[i][j] += (0..NZ).map(|k| s[k][i] * s[k][j]).sum::<f64>();
+                info[i][j] += prior[i][j];
             }
         }
         let Some(filtered) = spd_inverse(&info) else {
             return (arrival, self.initial_covariance());
         };
-        let mut ft = [[0.0; NZ]; NZ];
-        for i in 0..NZ {
-            for j in 0..NZ {
-                ft[i][j] = f[j][i];
-            }
-        }
-        let mut p = mat_mul(&mat_mul(&f, &filtered), &ft);
+        let mut p = mat_mul(&mat_mul(&f, &filtered), &transpose(&f));
         let cfg = &self.config;
         let walk = [
             cfg.position_walk_m_per_sqrt_s,
@@ -618,8 +622,9 @@ impl Rhe {
             cfg.nu_walk_per_sqrt_s,
             cfg.compass_walk_rad_per_sqrt_s,
         ];
+        let q = diagonal(&walk, moved_s);
         for i in 0..NZ {
-            p[i][i] += walk[i] * walk[i] * moved_s;
+            p[i][i] += q[i][i];
         }
         (arrival, p)
     }

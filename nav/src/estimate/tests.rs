@@ -200,8 +200,12 @@ fn bounds_hold_when_the_data_pull_beyond_them() {
     // ν ≈ 0.96 and the heading rate for 1.25, so a horizon may settle just inside the bound.
     let turning: Vec<&&Compared> = steady.iter().filter(|c| c.mean_turn_radps > 0.25).collect();
     let at_bound = turning.iter().filter(|c| c.est.traction.nu == 1.0).count();
+    let alarms = steady
+        .iter()
+        .filter(|c| c.est.quality.change_detected)
+        .count();
     println!(
-        "ν at its bound on {at_bound} of {} turning horizons",
+        "ν at its bound on {at_bound} of {} turning horizons; {alarms} change alarms",
         turning.len()
     );
     assert!(
