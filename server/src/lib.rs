@@ -3,6 +3,7 @@
 
 pub mod api;
 pub mod cli;
+pub mod perception;
 pub mod pipeline;
 pub mod recording;
 pub mod schemas;

@@ -20,9 +20,11 @@ use nav::geo::{Datum, Enu, LatLonAlt};
 use nav::map::{BevGrid, BevMap, Clearance, PlacedMap};
 use nav::mission::{Mission, MissionConfig, MissionStatus};
 use nav::model::{Command, Pose2};
-use nav::perceive::{DepthImage, Geometric, GeometricConfig, Intrinsics, Rigid3};
+use nav::perceive::learned::RgbdFrame;
+use nav::perceive::{BodyPose, DepthImage, Geometric, GeometricConfig, Intrinsics, Rigid3};
 use serde_json::{Value, json};
 
+use crate::perception::LearnedPerception;
 use crate::schemas::{self, Channels, fg, images};
 use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::{Frame, Sensor, Source};
@@ -265,8 +267,9 @@ impl Params {
         "bev_channel",
     ];
 
-    /// Validates and sets one parameter; on error nothing changes.
-    pub fn set(&mut self, name: &str, v: &Value, learned_available: bool) -> Result<(), String> {
+    /// Validates and sets one parameter; on error nothing changes. `learned` says why the
+    /// learned mode is unavailable, if it is.
+    pub fn set(&mut self, name: &str, v: &Value, learned: Result<(), &str>) -> Result<(), String> {
         let num = || {
             v.as_f64()
                 .filter(|x| x.is_finite())
@@ -311,13 +314,13 @@ impl Params {
                         "parameter perception_mode: expected geometric, oracle or learned, got {v}"
                     )
                 })?;
-                if m == PerceptionMode::Learned && !learned_available {
-                    return Err(
-                        "parameter perception_mode: the learned model is not available \
-                                (no ONNX model is wired into the server yet); keeping the \
-                                current mode"
-                            .into(),
-                    );
+                if m == PerceptionMode::Learned
+                    && let Err(why) = learned
+                {
+                    return Err(format!(
+                        "parameter perception_mode: learned perception is unavailable: {why}; \
+                         keeping the current mode"
+                    ));
                 }
                 self.perception = m;
                 return Ok(());
@@ -379,6 +382,10 @@ pub struct Pipeline {
     truth_pose: Option<Pose2>,
     last_frame: Option<Box<Frame>>,
     geometric: Geometric,
+    /// The learned mode, or why it is unavailable.
+    learned: Result<LearnedPerception, String>,
+    /// Why the latest map update failed, if it did.
+    perception_error: Option<String>,
     /// The latest map before clearance (what MPPI takes) and after (what is shown).
     map: Option<(u64, PlacedMap)>,
     clearance: Clearance,
@@ -441,6 +448,8 @@ impl Pipeline {
             rhe: Rhe::new(RheConfig::default(), datum)?,
             mppi: Mppi::new(mppi_cfg)?,
             geometric: Geometric::new(GeometricConfig::PAPER)?,
+            learned: Err("no model was loaded into this pipeline".into()),
+            perception_error: None,
             source,
             sinks: Vec::new(),
             ch,
@@ -481,6 +490,11 @@ impl Pipeline {
     /// Adds a sink (before [`Pipeline::run`]).
     pub fn add_sink(&mut self, sink: Box<dyn Sink>) {
         self.sinks.push(sink);
+    }
+
+    /// Sets the learned mode (before [`Pipeline::run`]), or why it is unavailable.
+    pub fn set_learned(&mut self, learned: Result<LearnedPerception, String>) {
+        self.learned = learned;
     }
 
     /// Sets the mission to the scenario's own waypoints (headless runs).
@@ -682,6 +696,9 @@ impl Pipeline {
             }
             Sensor::Camera(frame) => {
                 self.on_frame(&frame);
+                if self.params.perception == PerceptionMode::Learned {
+                    self.submit_learned(&frame);
+                }
                 self.last_frame = Some(frame);
             }
             Sensor::Truth(t) => {
@@ -784,7 +801,13 @@ impl Pipeline {
         match tick {
             Tick::Estimate => self.tick_estimate(now),
             Tick::Map => self.tick_map(now),
-            Tick::Control => self.tick_control(now),
+            Tick::Control => {
+                // A learned map is taken as soon as the network delivers it.
+                if self.params.perception == PerceptionMode::Learned {
+                    self.tick_map(now);
+                }
+                self.tick_control(now);
+            }
             Tick::Pose => self.tick_pose(now),
             Tick::State => self.tick_state(now),
             Tick::Mission => self.publish_mission(now),
@@ -821,12 +844,72 @@ impl Pipeline {
             .filter(Pose2::is_finite)
     }
 
+    /// Hands a camera frame to the learned mode with the pose and attitude it was taken at.
+    fn submit_learned(&mut self, f: &Frame) {
+        let Some(pose) = self.pose() else {
+            return;
+        };
+        let Ok(learned) = self.learned.as_mut() else {
+            return;
+        };
+        let depth = match DepthImage::new(f.width as usize, f.height as usize, f.depth_m.clone()) {
+            Ok(d) => d,
+            Err(e) => {
+                self.perception_error = Some(format!("camera frame refused: {e}"));
+                return;
+            }
+        };
+        let [fx, fy, cx, cy] = f.intrinsics;
+        let frame = RgbdFrame {
+            stamp_ns: f.t_ns,
+            rgb: f.rgb.clone(),
+            depth,
+            intrinsics: Intrinsics { fx, fy, cx, cy },
+            base_from_camera: rigid_from(f.base_from_camera),
+        };
+        let (roll_rad, pitch_rad) = self.attitude;
+        let pose = BodyPose {
+            world_from_body: pose,
+            roll_rad,
+            pitch_rad,
+        };
+        learned.submit(frame, pose);
+    }
+
+    /// The learned mode's newest map with its pose and stamp; `None` when no new one came since
+    /// the last call and the last one is still fresh.
+    fn perceive_learned(&mut self, now: u64) -> Result<Option<(BevMap, Pose2, u64)>, String> {
+        let limit_ns = self.mppi.config().map_stale_after_ns;
+        let learned = self
+            .learned
+            .as_mut()
+            .map_err(|why| format!("learned perception is unavailable: {why}"))?;
+        let Some((m, fresh)) = learned.latest() else {
+            return Err("learned: waiting for the network's first map".into());
+        };
+        if fresh {
+            let map = m.map.as_ref().map_err(|e| format!("learned: {e}"))?;
+            return Ok(Some((map.clone(), m.world_from_ego, m.stamp_ns)));
+        }
+        let age_ns = now.saturating_sub(m.stamp_ns);
+        if age_ns > limit_ns {
+            return Err(format!(
+                "learned: the newest map is {:.0} ms old (limit {:.0} ms): the network is slower \
+                 than the camera, or frames stopped",
+                age_ns as f64 * 1e-6,
+                limit_ns as f64 * 1e-6
+            ));
+        }
+        Ok(None)
+    }
+
     fn perceive(&mut self, pose: Pose2, grid: &BevGrid) -> Result<BevMap, String> {
         match self.params.perception {
-            PerceptionMode::Oracle | PerceptionMode::Learned => self
+            PerceptionMode::Oracle => self
                 .source
                 .truth_map(pose, grid)
                 .ok_or_else(|| "this source has no ground-truth map".to_owned()),
+            PerceptionMode::Learned => Err("learned maps come from perceive_learned".into()),
             PerceptionMode::Geometric => {
                 let f = self
                     .last_frame
@@ -850,13 +933,21 @@ impl Pipeline {
             return;
         };
         let grid = BevGrid::PAPER;
-        let raw = match self.perceive(pose, &grid) {
-            Ok(m) => m,
+        let got = if self.params.perception == PerceptionMode::Learned {
+            self.perceive_learned(now)
+        } else {
+            self.perceive(pose, &grid).map(|m| Some((m, pose, now)))
+        };
+        let (raw, pose, map_t) = match got {
+            Ok(Some(m)) => m,
+            Ok(None) => return,
             Err(e) => {
                 self.stop_reason = Some(format!("perception: {e}"));
+                self.perception_error = Some(e);
                 return;
             }
         };
+        self.perception_error = None;
         let mut cleared = BevMap::filled(grid, 0.0, 0.0);
         if let Err(e) = self
             .clearance
@@ -900,7 +991,7 @@ impl Pipeline {
         }
         // MPPI applies the clearance kernel itself, so it takes the map before clearance.
         self.map = Some((
-            now,
+            map_t,
             PlacedMap {
                 map: raw,
                 world_from_ego: pose,
@@ -1025,6 +1116,7 @@ impl Pipeline {
             "lon_deg": lla.map(|l| l.lon_deg), "speed_mps": self.speed_mps,
             "command": {"v_mps": c.v_mps, "omega_radps": c.omega_radps},
             "collisions": self.collisions, "perception_mode": self.params.perception.as_str(),
+            "perception_note": self.perception_note(),
             "datum": {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m}});
         self.emit(self.ch.robot_state, now, schemas::encode_json(&v));
         if self.mission_dirty {
@@ -1096,11 +1188,7 @@ impl Pipeline {
             .map(|(t, _)| now.saturating_sub(*t) as f64 * 1e-6);
         let mut items = vec![
             json!({"name": "source", "level": 0, "message": self.source.describe()}),
-            json!({"name": "perception", "level": 0, "message": match self.params.perception {
-                PerceptionMode::Geometric => "geometric: occupancy from depth (nav::perceive)",
-                PerceptionMode::Oracle => "oracle: the sim's ground-truth μ/ν map",
-                PerceptionMode::Learned => "learned: not wired yet, ground truth shown",
-            }}),
+            self.perception_item(),
             json!({"name": "timing", "level": 0, "message": format!(
                 "RHE {:.1} ms, MPPI {:.1} ms ({} samples)", self.solve_ms, self.control_ms,
                 MPPI_SAMPLES)}),
@@ -1120,6 +1208,33 @@ impl Pipeline {
             "estimate_ok": self.estimate.as_ref().is_ok_and(|e| e.ok),
             "wall_s": self.started.elapsed().as_secs_f64()});
         self.emit(self.ch.diagnostics, now, schemas::encode_json(&v));
+    }
+
+    /// The diagnostics item of the map source: what runs, and what went wrong.
+    fn perception_item(&self) -> Value {
+        let what = match (self.params.perception, &self.learned) {
+            (PerceptionMode::Geometric, _) => {
+                "geometric: occupancy from depth (nav::perceive)".to_owned()
+            }
+            (PerceptionMode::Oracle, _) => "oracle: the sim's ground-truth μ/ν map".to_owned(),
+            (PerceptionMode::Learned, Ok(l)) => l.describe(),
+            (PerceptionMode::Learned, Err(why)) => format!("learned unavailable: {why}"),
+        };
+        match (&self.perception_error, self.perception_note()) {
+            (Some(e), _) => json!({"name": "perception", "level": 2,
+                "message": format!("{what}; map update failed: {e}")}),
+            (None, Some(note)) => json!({"name": "perception", "level": 1,
+                "message": format!("{what}; {note}")}),
+            (None, None) => json!({"name": "perception", "level": 0, "message": what}),
+        }
+    }
+
+    /// Why the learned mode cannot be chosen, for the console (`/robot/state`).
+    fn perception_note(&self) -> Option<String> {
+        self.learned
+            .as_ref()
+            .err()
+            .map(|why| format!("learned unavailable: {why}"))
     }
 
     fn lla(&self, x_m: f64, y_m: f64) -> Option<LatLonAlt> {
@@ -1232,10 +1347,18 @@ impl Pipeline {
             return Reply::Error(e);
         }
         let mut next = self.params.clone();
+        let learned = self.learned.as_ref().map(|_| ()).map_err(String::as_str);
         for (n, v) in &list {
-            if let Err(e) = next.set(n, v, false) {
+            if let Err(e) = next.set(n, v, learned) {
                 return Reply::Error(e);
             }
+        }
+        if next.perception == PerceptionMode::Learned
+            && self.params.perception != PerceptionMode::Learned
+            && let Ok(l) = self.learned.as_mut()
+        {
+            // Frames cached before the switch are old; start the history afresh.
+            l.reset();
         }
         if let Err(e) = self.mppi.set_params(next.mppi) {
             return Reply::Error(format!("controller refused the parameters: {e}"));
@@ -1616,10 +1739,13 @@ mod tests {
             ("perception_mode", json!("learned")),
             ("nope", json!(1)),
         ] {
-            assert!(p.set(n, &v, false).is_err(), "{n} = {v}");
+            assert!(p.set(n, &v, Err("no model")).is_err(), "{n} = {v}");
         }
         assert_eq!(p.mppi.clearance_k, 3);
-        assert!(p.set("clearance_k", &json!(5), false).is_ok());
+        assert!(p.set("clearance_k", &json!(5), Err("no model")).is_ok());
+        let e = p.set("perception_mode", &json!("learned"), Err("no model"));
+        assert!(e.is_err_and(|e| e.contains("no model")));
+        assert!(p.set("perception_mode", &json!("learned"), Ok(())).is_ok());
         assert_eq!(p.get("clearance_k"), Some(json!(5)));
     }
 }

@@ -123,6 +123,35 @@ impl<T> FrameHistory<T> {
     pub fn iter(&self) -> impl Iterator<Item = (u64, &BodyPose, &T)> {
         self.items.iter().map(|(t, p, x)| (*t, p, x))
     }
+
+    /// Drops the frames stamped before `stamp_ns`.
+    pub fn drop_before(&mut self, stamp_ns: u64) {
+        while self.items.front().is_some_and(|(t, _, _)| *t < stamp_ns) {
+            self.items.pop_front();
+        }
+    }
+}
+
+/// Which of the cached frames (stamps oldest first) feed a network that takes `t` frames
+/// `spacing_ns` apart, newest last: for step k back from the newest, the newest frame at or
+/// before `newest − k·spacing + spacing/4` (the quarter absorbs camera jitter), else the
+/// oldest. With `spacing_ns` 0 these are the last `t` frames, the oldest repeated in front
+/// when there are fewer.
+pub fn select_spaced(stamps_ns: &[u64], t: usize, spacing_ns: u64) -> Vec<usize> {
+    let Some(&newest) = stamps_ns.last() else {
+        return vec![];
+    };
+    let n = stamps_ns.len();
+    (0..t)
+        .map(|k| {
+            let back = (t - 1 - k) as u64;
+            if spacing_ns == 0 {
+                return (n + k).saturating_sub(t);
+            }
+            let target = newest.saturating_sub(back * spacing_ns) + spacing_ns / 4;
+            stamps_ns.iter().rposition(|&s| s <= target).unwrap_or(0)
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -156,6 +185,28 @@ mod tests {
         check(e.transform_point([0.0, 0.5, 3.0]), [-1.0, -3.0, 0.0]);
         // The old camera's optical axis points along the new −y.
         check(e.transform_point([0.0, 0.0, 1.0]), [-1.0, -1.0, 0.5]);
+    }
+
+    #[test]
+    fn spaced_frames_are_picked_from_a_faster_camera() {
+        // A 5 Hz camera (0.2 s) feeding a network trained on frames 0.5 s apart.
+        let stamps: Vec<u64> = (0..14).map(|i| i * 200).collect();
+        assert_eq!(select_spaced(&stamps, 4, 500), vec![6, 8, 11, 13]);
+        // Too short a history repeats the oldest frame in front.
+        assert_eq!(select_spaced(&stamps[..3], 4, 500), vec![0, 0, 0, 2]);
+        // No spacing: the last T frames.
+        assert_eq!(select_spaced(&stamps[..2], 3, 0), vec![0, 0, 1]);
+        assert_eq!(select_spaced(&stamps, 3, 0), vec![11, 12, 13]);
+        assert!(select_spaced(&[], 3, 500).is_empty());
+        let mut h = FrameHistory::new(4);
+        for s in [10, 20, 30] {
+            h.push(s, BodyPose::default(), ()).unwrap();
+        }
+        h.drop_before(20);
+        assert_eq!(
+            h.iter().map(|(t, _, _)| t).collect::<Vec<_>>(),
+            vec![20, 30]
+        );
     }
 
     #[test]

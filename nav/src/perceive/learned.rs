@@ -13,7 +13,7 @@ use ort::value::{TensorRef, ValueType};
 
 use super::PerceiveError;
 use super::camera::{DepthImage, Intrinsics, Rigid3};
-use super::frames::{BodyPose, FrameHistory, ego_from_frames};
+use super::frames::{BodyPose, FrameHistory, ego_from_frames, select_spaced};
 use super::splat::{FrustumSpec, SplatScratch, splat};
 use super::voxels::{VoxelGrid, occupancy_voxels};
 use crate::map::{BevGrid, BevMap, GridSpec};
@@ -574,6 +574,8 @@ pub struct Learned {
     grid: VoxelGrid,
     map_grid: BevGrid,
     history: FrameHistory<CachedFrame>,
+    /// The time between the frames the fusion model takes (0: consecutive frames).
+    spacing_ns: u64,
     inputs: FrameInputs,
     depth_logits: Vec<f32>,
     context: Vec<f32>,
@@ -615,6 +617,7 @@ impl Learned {
             grid,
             map_grid,
             history: FrameHistory::new(t),
+            spacing_ns: 0,
             inputs: FrameInputs::default(),
             depth_logits: Vec::new(),
             context: Vec::new(),
@@ -637,12 +640,27 @@ impl Learned {
         self.map_grid
     }
 
+    /// Feeds the fusion model frames `spacing_ns` apart (the training data's spacing) from a
+    /// camera that runs faster: every frame is still encoded once and cached (up to 4·T of
+    /// them), and each update picks T of them (see [`select_spaced`]). 0 takes the last T
+    /// frames. Clears the cache.
+    pub fn set_frame_spacing_ns(&mut self, spacing_ns: u64) {
+        let t = self.config().frames;
+        self.spacing_ns = spacing_ns;
+        self.history = FrameHistory::new(if spacing_ns == 0 { t } else { 4 * t });
+    }
+
     /// Forgets every cached frame (after a teleport or a reset).
     pub fn reset(&mut self) {
         self.history.clear();
     }
 
-    /// Frames cached so far (at most T).
+    /// The newest cached frame's stamp and pose: the map's ego frame.
+    pub fn newest(&self) -> Option<(u64, BodyPose)> {
+        self.history.iter().last().map(|(t, p, _)| (t, *p))
+    }
+
+    /// Frames cached so far (at most T, or 4·T with a frame spacing).
     pub fn cached_frames(&self) -> usize {
         self.history.len()
     }
@@ -677,32 +695,38 @@ impl Learned {
                 features = data.to_vec();
             })?;
         self.history
-            .push(frame.stamp_ns, *pose, CachedFrame { features })
+            .push(frame.stamp_ns, *pose, CachedFrame { features })?;
+        if self.spacing_ns > 0 {
+            let span = self.config().frames as u64 * self.spacing_ns;
+            self.history
+                .drop_before(frame.stamp_ns.saturating_sub(span));
+        }
+        Ok(())
     }
 
     /// The μ/ν map in the newest frame's ego frame from the cached frames. With fewer than T
     /// frames so far, the oldest is repeated in front (a robot that stood still).
     pub fn map(&mut self) -> Result<BevMap, PerceiveError> {
         let t = self.config().frames;
-        let n = self.history.len();
-        if n == 0 {
+        if self.history.is_empty() {
             return Err(PerceiveError::NoFrames);
         }
-        let poses: Vec<_> = self
-            .history
+        let stamps: Vec<u64> = self.history.iter().map(|(s, _, _)| s).collect();
+        let picked = select_spaced(&stamps, t, self.spacing_ns);
+        let frames: Vec<(&BodyPose, &CachedFrame)> =
+            self.history.iter().map(|(_, p, f)| (p, f)).collect();
+        let poses: Vec<_> = picked
             .iter()
-            .map(|(_, p, _)| p.world_from_body)
+            .map(|&i| frames[i].0.world_from_body)
             .collect();
         let rel = ego_from_frames(&poses);
-        let frames: Vec<&CachedFrame> = self.history.iter().map(|(_, _, f)| f).collect();
-        let per = frames[0].features.len();
+        let per = frames[0].1.features.len();
         self.stacked.clear();
         self.stacked.reserve(t * per);
         let mut ego_from_frame = Vec::with_capacity(t * 3);
-        for k in 0..t {
-            let i = (k + n).saturating_sub(t);
-            self.stacked.extend_from_slice(&frames[i].features);
-            ego_from_frame.extend([rel[i].x_m as f32, rel[i].y_m as f32, rel[i].yaw_rad as f32]);
+        for (&i, r) in picked.iter().zip(&rel) {
+            self.stacked.extend_from_slice(&frames[i].1.features);
+            ego_from_frame.extend([r.x_m as f32, r.y_m as f32, r.yaw_rad as f32]);
         }
         let cells = self.map_grid.cells();
         let (mut mu, mut nu) = (Vec::new(), Vec::new());
@@ -938,6 +962,24 @@ mod tests {
             l.push(&bad, &BodyPose::default()),
             Err(PerceiveError::ImageSize { .. })
         ));
+    }
+
+    #[test]
+    fn spaced_frames_come_from_a_longer_cache() {
+        let mut l = Learned::new(runtime(), MODELS, 1).unwrap();
+        l.set_frame_spacing_ns(500);
+        let t = l.config().frames;
+        // Frames 200 ns apart: the cache holds the last T·500 ns of them.
+        for k in 0..4 * t as u64 {
+            let pose = BodyPose {
+                world_from_body: Pose2::new(0.1 * k as f64, 0.0, 0.0),
+                ..BodyPose::default()
+            };
+            let m = l.update(&frame(200 * k, 128, 72), &pose).unwrap();
+            assert!(m.mu().iter().all(|v| (0.0..=1.0).contains(v)));
+            assert_eq!(l.newest().map(|(s, _)| s), Some(200 * k));
+        }
+        assert_eq!(l.cached_frames(), (t * 500 / 200) + 1);
     }
 
     #[test]

@@ -9,7 +9,7 @@ use anyhow::Context as _;
 use serde_json::json;
 
 use crate::api::{self, AppState};
-use crate::pipeline::{Config, Handle, PerceptionMode, Pipeline};
+use crate::pipeline::{Config, Handle, Pipeline};
 use crate::sinks::Sink;
 use crate::sinks::ws::{Hub, WsSink};
 use crate::sources::sim::SimSource;
@@ -28,9 +28,13 @@ pub struct Args {
     /// Access token; else the environment's WAYFASTER_TOKEN; else a fresh random one.
     #[arg(long)]
     pub token: Option<String>,
-    /// Map source: geometric, oracle or learned.
-    #[arg(long, default_value = "geometric")]
-    pub perception: String,
+    /// Map source: learned, geometric or oracle (switchable from the console). Default:
+    /// learned when the model and ONNX Runtime load, else geometric with a warning.
+    #[arg(long)]
+    pub perception: Option<String>,
+    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it.
+    #[arg(long, default_value = crate::perception::DEFAULT_MODEL)]
+    pub model: std::path::PathBuf,
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -75,21 +79,6 @@ pub fn choose_token(flag: Option<&str>) -> String {
         .unwrap_or_else(|| format!("{:032x}", rand::random::<u128>()))
 }
 
-/// Parses `--perception`; `learned` falls back to `geometric`, saying why, while no model is
-/// shipped.
-pub fn perception_mode(s: &str) -> anyhow::Result<PerceptionMode> {
-    let m = PerceptionMode::parse(s)
-        .with_context(|| format!("--perception {s:?}: expected geometric, oracle or learned"))?;
-    if m == PerceptionMode::Learned {
-        eprintln!(
-            "warning: --perception learned: no ONNX model is available yet (models/ ships none \
-             and nav::perceive has not landed); falling back to geometric"
-        );
-        return Ok(PerceptionMode::Geometric);
-    }
-    Ok(m)
-}
-
 /// Starts the pipeline thread and the HTTP/WebSocket server on the current tokio runtime.
 /// `extra_sinks` join the WebSocket sink (e.g. the recorder); `extra_routes` join the API.
 pub async fn start(
@@ -97,10 +86,17 @@ pub async fn start(
     extra_sinks: Vec<Box<dyn Sink>>,
     extra_routes: axum::Router<AppState>,
 ) -> anyhow::Result<Session> {
-    let perception = perception_mode(&args.perception)?;
     if !(args.speed >= 0.0 && args.speed.is_finite()) {
         anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
     }
+    // In real time the network runs on its own thread so that it never stalls the control
+    // loop; as fast as possible it runs inline, which keeps a run deterministic.
+    let (perception, learned) = crate::perception::start_up(
+        args.perception.as_deref(),
+        &args.model,
+        args.speed > 0.0,
+        true,
+    )?;
     let source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
         .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let cfg = Config {
@@ -111,6 +107,7 @@ pub async fn start(
         duration_ns: args.duration_s.map(|s| (s * 1e9) as u64),
     };
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
+    pipeline.set_learned(learned);
     let token = choose_token(args.token.as_deref());
     let metadata = json!({"mode": "live", "scenario": args.scenario, "robot": args.robot,
         "perception": perception.as_str(), "speed": args.speed.to_string(),
@@ -181,7 +178,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             env!("CARGO_PKG_VERSION"),
             args.scenario,
             args.robot,
-            args.perception,
+            args.perception.as_deref().unwrap_or("auto"),
             args.speed
         );
         println!("listening on {}", session.addr);

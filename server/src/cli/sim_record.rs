@@ -48,9 +48,12 @@ pub struct Args {
     /// Route: scripted (the scenario's waypoints, repeated) or random exploration.
     #[arg(long, value_enum, default_value_t = Route::Scripted)]
     pub route: Route,
-    /// Map source: geometric or oracle.
+    /// Map source: geometric, oracle or learned (with `--model`).
     #[arg(long, default_value = "geometric")]
     pub perception: String,
+    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it.
+    #[arg(long, default_value = crate::perception::DEFAULT_MODEL)]
+    pub model: PathBuf,
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
@@ -179,7 +182,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     if !(args.speed.is_finite() && args.speed >= 0.0) {
         anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
     }
-    let perception = crate::cli::run::perception_mode(&args.perception)?;
+    let (perception, learned) =
+        crate::perception::start_up(Some(&args.perception), &args.model, args.speed > 0.0, false)?;
     let source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
         .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let waypoints = route(args, &source)?;
@@ -204,6 +208,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         duration_ns: Some((args.duration_s * 1e9) as u64),
     };
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
+    pipeline.set_learned(learned);
     pipeline.add_sink(Box::new(Progress {
         inner: recorder,
         t_ns: Arc::clone(&t_ns),

@@ -61,7 +61,8 @@ pub fn schema_for(name: &str) -> String {
             &["t_ns", "pose", "speed_mps", "command"],
             json!({"t_ns": t, "pose": pose(), "lat_deg": num, "lon_deg": num,
                    "speed_mps": num, "command": command(), "collisions": {"type": "integer"},
-                   "perception_mode": {"type": "string"}, "datum": {"type": "object"}}),
+                   "perception_mode": {"type": "string"},
+                   "perception_note": {"type": ["string", "null"]}, "datum": {"type": "object"}}),
         ),
         "wayfaster.Diagnostics" => object(
             &["t_ns", "items"],

@@ -214,7 +214,14 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
       setBadge(badge, `STALE ${((store.client.ageMs("/bev/grid") ?? 0) / 1000).toFixed(1)} s`, "stale");
     } else {
       const mode = store.robot?.perception_mode;
+      const note = store.robot?.perception_note;
       setBadge(badge, `${channel.value === "mu" ? "μ" : "ν"}${mode ? ` · ${mode}` : ""} · ${fmt(store.client.stats.get("/bev/grid")?.fps, 1, " Hz")}`, "ok");
+      badge.title = note ?? "";
+      if (note && mode !== "learned") {
+        ctx.fillStyle = "#ffb703";
+        ctx.font = "12px system-ui, sans-serif";
+        ctx.fillText(note.length > 90 ? `${note.slice(0, 87)}…` : note, 12, hh - 10);
+      }
     }
     showHover();
   }

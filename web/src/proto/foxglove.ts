@@ -150,6 +150,8 @@ export interface RobotState {
   command: { v_mps: number; omega_radps: number };
   collisions: number;
   perception_mode: string;
+  /** Why the learned mode is unavailable; null when it is available. */
+  perception_note?: string | null;
   datum: { lat_deg: number; lon_deg: number; alt_m: number };
 }
 

@@ -8,7 +8,10 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use nav::model::Pose2;
 use nav::perceive::camera::forward_camera;
-use nav::perceive::learned::{Learned, LearnedModels, OnnxModel, OrtRuntime, Part, RgbdFrame};
+use nav::perceive::learned::{
+    FrameInputs, Learned, LearnedModels, OnnxModel, OrtRuntime, Part, RgbdFrame,
+};
+use nav::perceive::splat::{SplatScratch, splat};
 use nav::perceive::{BodyPose, DepthImage, Intrinsics};
 
 #[derive(Debug, clap::Args)]
@@ -123,6 +126,67 @@ fn pose(k: usize) -> BodyPose {
     }
 }
 
+/// Each part of a map update timed alone on the same inputs (median ms): building the frame's
+/// inputs (resize, occupancy voxels), the image model, the Rust splat, the compression model and
+/// the fusion model (warp + temporal fusion + BEV encoder–decoder).
+fn parts_ms(
+    rt: &OrtRuntime,
+    models: LearnedModels<'_>,
+    threads: usize,
+    frames: &[RgbdFrame],
+) -> anyhow::Result<serde_json::Value> {
+    let mut image = OnnxModel::load(rt, models.image, Part::Image, threads)?;
+    let mut compress = OnnxModel::load(rt, models.compress, Part::Compress, threads)?;
+    let mut fusion = OnnxModel::load(rt, models.fusion, Part::Fusion, threads)?;
+    let cfg = image.config().clone();
+    let grid = cfg.voxel_grid()?;
+    let mut inputs = FrameInputs::default();
+    let mut scratch = SplatScratch::default();
+    let (mut voxels, mut features) = (Vec::new(), Vec::new());
+    let mut times: [Vec<f64>; 5] = Default::default();
+    let ms = |t0: Instant| t0.elapsed().as_secs_f64() * 1e3;
+    for (k, f) in frames.iter().enumerate() {
+        let t0 = Instant::now();
+        FrameInputs::build(&cfg, &grid, f, &pose(k), &mut inputs)?;
+        times[0].push(ms(t0));
+        let t0 = Instant::now();
+        let out = image.run(&[&inputs.image])?;
+        times[1].push(ms(t0));
+        let [fx, fy, cx, cy] = inputs.intrinsics.map(f64::from);
+        let e = pose(k).ego_from_camera(&f.base_from_camera);
+        let t0 = Instant::now();
+        splat(
+            &cfg.frustum(),
+            &grid,
+            &out[0],
+            &out[1],
+            &Intrinsics { fx, fy, cx, cy },
+            &e,
+            &mut scratch,
+            &mut voxels,
+        );
+        times[2].push(ms(t0));
+        let t0 = Instant::now();
+        let feats = compress.run(&[&voxels, &inputs.occupancy])?.swap_remove(0);
+        times[3].push(ms(t0));
+        if features.is_empty() {
+            features = feats.repeat(cfg.frames);
+        }
+        let poses: Vec<f32> = (0..cfg.frames)
+            .flat_map(|i| [-0.25 * (cfg.frames - 1 - i) as f32, 0.0, 0.0])
+            .collect();
+        let t0 = Instant::now();
+        std::hint::black_box(fusion.run(&[&features, &poses])?);
+        times[4].push(ms(t0));
+    }
+    let names = ["inputs", "image", "splat", "compress", "fusion"];
+    let mut out = serde_json::Map::new();
+    for (name, t) in names.iter().zip(&mut times) {
+        out.insert((*name).into(), super::median_p99(t).0.into());
+    }
+    Ok(out.into())
+}
+
 /// Runs the Python package's PyTorch benchmark; `None` when torch is not installed.
 fn pytorch_median_ms(args: &Args, weights: &str) -> anyhow::Result<Option<f64>> {
     let Some(py) = venv_python() else {
@@ -214,6 +278,9 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         "map update (ort, cached): median {median_ms:.1} ms, p99 {p99_ms:.1} ms; of which the newest frame's encoding {push_median_ms:.1} ms"
     );
 
+    let parts = parts_ms(&rt, models, args.threads, &frames[t..])?;
+    println!("parts (median ms, each alone): {parts}");
+
     // The whole network through ONNX Runtime (every frame re-encoded), for comparison.
     let mut full = OnnxModel::load(&rt, &full_bytes, Part::Full, args.threads)?;
     let inputs: Vec<Vec<f32>> = full
@@ -256,6 +323,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         "median_ms": median_ms,
         "p99_ms": p99_ms,
         "frame_encode_median_ms": push_median_ms,
+        "parts_median_ms": parts,
         "ort_full_median_ms": ort_full_median_ms,
         "threads": args.threads,
         "ort_version": rt.version(),
