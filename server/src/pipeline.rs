@@ -907,7 +907,7 @@ impl Pipeline {
         match self.params.perception {
             PerceptionMode::Oracle => self
                 .source
-                .truth_map(pose, grid)
+                .oracle_map(pose, grid)
                 .ok_or_else(|| "this source has no ground-truth map".to_owned()),
             PerceptionMode::Learned => Err("learned maps come from perceive_learned".into()),
             PerceptionMode::Geometric => {
@@ -1022,7 +1022,8 @@ impl Pipeline {
             let v = json!({"t_ns": now,
                 "command": {"v_mps": applied.v_mps, "omega_radps": applied.omega_radps},
                 "best": best, "timing_ms": self.control_ms, "stop_reason": stop,
-                "effective_samples": p.effective_samples,
+                "effective_samples": p.effective_samples, "temperature": p.temperature,
+                "clearance_k_used": p.clearance_k_used,
                 "rollouts": p.rollouts_world.iter().take(20)
                     .map(|r| json!({"w": r.weight, "xy": r.path_world})).collect::<Vec<_>>()});
             self.emit(self.ch.mppi_plan, now, schemas::encode_json(&v));

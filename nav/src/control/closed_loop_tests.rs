@@ -324,3 +324,97 @@ fn a_mission_through_three_waypoints_completes() {
     let end = run.path.last().copied().unwrap_or_default();
     assert!(end.x_m.hypot(end.y_m - 6.0) <= 1.5, "{}", describe(&run));
 }
+
+/// A pit of untraversable ground (μ = 0, ν = 1: the robot could turn on the spot, not move).
+const PIT: Rect = Rect {
+    x0: -0.5,
+    x1: 0.5,
+    y0: -0.5,
+    y1: 0.5,
+};
+
+fn pit_field(x: f64, y: f64) -> (f64, f64) {
+    if PIT.contains(x, y) {
+        (0.0, 1.0)
+    } else {
+        (1.0, 1.0)
+    }
+}
+
+/// One controller call at `pose` on the ego map of `field`, with a straight reference ahead.
+fn plan_at(
+    mppi: &mut Mppi,
+    field: &Field,
+    pose: Pose2,
+    now_ns: u64,
+    cmd: Command,
+) -> ControlOutput {
+    let reference: Vec<Pose2> = (1..=56)
+        .map(|i| pose.compose(&Pose2::new(CRUISE_MPS * DT_S * i as f64, 0.0, 0.0)))
+        .collect();
+    mppi.optimize(&ControlInput {
+        now_ns,
+        pose_in_world: pose,
+        estimate_ok: true,
+        map: &ego_map(field, pose),
+        map_t_ns: now_ns,
+        reference: &reference,
+        current_command: cmd,
+    })
+}
+
+#[test]
+fn a_robot_on_untraversable_ground_stops_with_a_reason() {
+    let mut mppi = Mppi::new(MppiConfig::default()).unwrap();
+    let mut pose = Pose2::default();
+    let mut cmd = Command {
+        v_mps: 0.5,
+        omega_radps: 0.2,
+    };
+    for i in 0..5u64 {
+        let out = plan_at(&mut mppi, &pit_field, pose, i * 100_000_000, cmd);
+        assert_eq!(out.command, Command::STOP, "call {i}");
+        let reason = out.stop_reason.clone().expect("a stop reason");
+        assert!(
+            matches!(reason, StopReason::Untraversable { mu, .. } if mu == 0.0),
+            "{reason:?}"
+        );
+        assert!(reason.message().contains("untraversable"), "{reason}");
+        assert!(out.rollouts_world.is_empty() && out.best_path_world.is_empty());
+        cmd = out.command;
+        let (mu, nu) = pit_field(pose.x_m, pose.y_m);
+        pose = step(pose, cmd, Traction { mu, nu }, DT_S);
+    }
+    assert_eq!(pose, Pose2::default(), "the robot did not move");
+
+    // Out of the pit it drives again, with the clearance kernel.
+    let pose = Pose2::new(PIT.x1 + 0.5, 0.0, 0.0);
+    let out = plan_at(&mut mppi, &pit_field, pose, 1_000_000_000, Command::STOP);
+    assert_eq!(out.stop_reason, None);
+    assert_eq!(out.clearance_k_used, 3);
+    assert!(out.command.v_mps > 0.0, "{:?}", out.command);
+
+    // Just outside the pit the map is traversable, but the clearance kernel (k = 3) widens the
+    // pit by a cell, so with it every rollout would stand still: the call plans without the
+    // kernel, and the robot drives out of the margin.
+    let mut pose = Pose2::new(PIT.x1 + 0.04, 0.0, 0.0);
+    let mut cmd = Command::STOP;
+    let mut used = Vec::new();
+    for i in 0..20u64 {
+        let out = plan_at(
+            &mut mppi,
+            &pit_field,
+            pose,
+            2_000_000_000 + i * 100_000_000,
+            cmd,
+        );
+        assert_eq!(out.stop_reason, None, "call {i}");
+        used.push(out.clearance_k_used);
+        cmd = out.command;
+        let (mu, nu) = pit_field(pose.x_m, pose.y_m);
+        pose = step(pose, cmd, Traction { mu, nu }, DT_S);
+    }
+    assert_eq!(used[0], 1);
+    assert_eq!(used.last(), Some(&3), "{used:?}");
+    assert!(pose.x_m > PIT.x1 + 0.2, "{pose:?}");
+}

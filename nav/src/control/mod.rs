@@ -27,7 +27,7 @@ use critics::{
 };
 use noise::{NoisePool, POOL_ROWS};
 use rayon::prelude::*;
-use rollout::{ChunkBuf, Limits, MapView, Problem, Quad, clampf};
+use rollout::{Cell, ChunkBuf, ChunkNoise, Limits, MapView, Problem, clampf};
 
 /// Why a configuration or parameter set was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -68,6 +68,11 @@ pub enum StopReason {
     ReferenceNonFinite { index: usize },
     #[error("rollout cost is not finite (sample {sample}, cost {cost})")]
     CostNotFinite { sample: usize, cost: f64 },
+    #[error(
+        "robot is on untraversable ground (or off the map): mu = {mu:.3} at the robot, below \
+         {limit:.3}, so no command can move it"
+    )]
+    Untraversable { mu: f64, limit: f64 },
 }
 
 impl StopReason {
@@ -96,7 +101,10 @@ pub struct MppiParams {
     pub w_mu: f64,
     /// Reward weight of ν.
     pub w_nu: f64,
-    /// The temperature λ of the importance weights.
+    /// The temperature λ of the importance weights, relative to the cost spread: the weights
+    /// are `exp(−(c − c_min) / (λ · (c_mean − c_min)))`, so a sample as costly as the average
+    /// weighs `e^(−1/λ)` of the best one, whatever the scale of the critics' weights. Smaller is
+    /// greedier (fewer effective samples).
     pub lambda: f64,
     /// The speed limit, in (0, `MppiConfig::speed_ceiling_mps`].
     pub max_speed_mps: f64,
@@ -113,7 +121,7 @@ impl Default for MppiParams {
             qn_pos: 4.0,
             w_mu: 6.0,
             w_nu: 1.0,
-            lambda: 1.0,
+            lambda: 0.1,
             max_speed_mps: 1.0,
         }
     }
@@ -211,6 +219,10 @@ pub struct MppiConfig {
     pub map_stale_after_ns: u64,
     /// Reference points are clipped into the map shrunk by this margin.
     pub reference_margin_m: f64,
+    /// The robot stops when μ at its position in the map is below this: every rollout would
+    /// stand still, so no command could move it. (Below it only after the clearance kernel, the
+    /// call plans without the kernel instead.)
+    pub stuck_below_mu: f64,
     /// Work blocks for rayon (fixed, so results do not depend on the thread count).
     pub blocks: usize,
     /// Seed of the noise pools and offsets.
@@ -236,6 +248,7 @@ impl Default for MppiConfig {
             speed_ceiling_mps: 2.0,
             map_stale_after_ns: 500_000_000,
             reference_margin_m: 0.5,
+            stuck_below_mu: 0.01,
             blocks: 16,
             seed: 0x5eed,
             params: MppiParams::default(),
@@ -274,6 +287,9 @@ impl MppiConfig {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(name, value, "finite and >= 0");
             }
+        }
+        if !(0.0..=1.0).contains(&self.stuck_below_mu) {
+            return bad("stuck_below_mu", self.stuck_below_mu, "in [0, 1]");
         }
         if !(0.0..1.0).contains(&self.noise_smoothing) {
             return bad("noise_smoothing", self.noise_smoothing, "in [0, 1)");
@@ -334,8 +350,13 @@ pub struct ControlOutput {
     pub critics: Vec<CriticCost>,
     /// The total cost of the chosen trajectory (the sum of `critics`).
     pub total_cost: f64,
-    /// The effective sample size `1 / Σ w²` of the importance weights.
+    /// The effective sample size `1 / Σ w²` of the importance weights (1 to `samples`).
     pub effective_samples: f64,
+    /// The temperature the weights were made with: `lambda` times the cost spread.
+    pub temperature: f64,
+    /// The clearance kernel this call planned with: `clearance_k`, or 1 while the robot stands
+    /// within the kernel's margin of an obstacle (so it can leave it).
+    pub clearance_k_used: usize,
 }
 
 /// A fixed slice of the samples, processed by one rayon task, with its own scratch.
@@ -343,13 +364,15 @@ pub struct ControlOutput {
 struct Block {
     first_chunk: usize,
     chunks: usize,
-    buf: ChunkBuf,
+    /// The controls and states of the chunks being rolled out together.
+    bufs: Vec<ChunkBuf>,
     /// Per-critic unweighted costs, `[critic][local sample]`.
     critic_costs: Vec<f32>,
     /// Weighted totals per local sample.
     totals: Vec<f32>,
-    acc_v: Vec<f64>,
-    acc_omega: Vec<f64>,
+    /// The weighted sums of the block's controls per step and lane, `[t][lane]`.
+    acc_v: Vec<[f32; LANES]>,
+    acc_omega: Vec<[f32; LANES]>,
 }
 
 /// The MPPI controller and its preallocated workspace.
@@ -365,8 +388,8 @@ pub struct Mppi {
     /// One noise-pool row per chunk of eight samples.
     offsets: Vec<u32>,
     scales: Vec<f32>,
-    /// The filtered map's bilinear corners, one load per lookup.
-    quads: Vec<Quad>,
+    /// The filtered map's bilinear coefficients, one load per lookup.
+    cells: Vec<Cell>,
     totals: Vec<f32>,
     weights: Vec<f32>,
     order: Vec<u32>,
@@ -386,6 +409,8 @@ pub struct Mppi {
     start_ego: Pose2,
     start_cmd: [f32; 2],
     best: ChunkBuf,
+    /// The temperature of the last call's weights.
+    lambda_used: f64,
 }
 
 impl Mppi {
@@ -423,11 +448,11 @@ impl Mppi {
                 Block {
                     first_chunk,
                     chunks: end - first_chunk,
-                    buf: ChunkBuf::new(n),
+                    bufs: vec![ChunkBuf::new(n); rollout::GROUP],
                     critic_costs: vec![0.0; nc * local],
                     totals: vec![0.0; local],
-                    acc_v: vec![0.0; n],
-                    acc_omega: vec![0.0; n],
+                    acc_v: vec![[0.0; LANES]; n],
+                    acc_omega: vec![[0.0; LANES]; n],
                 }
             })
             .collect();
@@ -442,7 +467,7 @@ impl Mppi {
             blocks,
             critics,
             offsets: vec![0; k / LANES],
-            quads: Vec::with_capacity(crate::map::BevGrid::PAPER.cells()),
+            cells: Vec::with_capacity(crate::map::BevGrid::PAPER.cells()),
             scales,
             totals: vec![0.0; k],
             weights: vec![0.0; k],
@@ -460,6 +485,7 @@ impl Mppi {
             start_ego: Pose2::default(),
             start_cmd: [0.0; 2],
             best: ChunkBuf::new(n),
+            lambda_used: 0.0,
             cfg,
         })
     }
@@ -522,6 +548,8 @@ impl Mppi {
         out.best_path_world.clear();
         out.total_cost = 0.0;
         out.effective_samples = 0.0;
+        out.temperature = 0.0;
+        out.clearance_k_used = 0;
         self.fill_critic_names(out);
         if let Err(reason) = self.run(input, out) {
             out.command = Command::STOP;
@@ -582,14 +610,16 @@ impl Mppi {
         if let Some(index) = input.reference.iter().position(|p| !p.is_finite()) {
             return Err(StopReason::ReferenceNonFinite { index });
         }
-        self.clearance
-            .apply(&input.map.map, self.params.clearance_k, &mut self.filtered)
-            .map_err(|e| StopReason::MapInvalid {
-                message: e.to_string(),
-            })?;
-        rollout::build_quads(&self.filtered, &mut self.quads);
+        let cells = input.map.map.grid().cells();
+        if cells > rollout::MAX_CELLS {
+            return Err(StopReason::MapInvalid {
+                message: format!("{cells} cells, more than {}", rollout::MAX_CELLS),
+            });
+        }
         let ego_from_world = world_from_ego.inverse();
         self.start_ego = ego_from_world.compose(&input.pose_in_world);
+        self.filter_map(&input.map.map, out)?;
+        rollout::build_cells(&self.filtered, &mut self.cells);
         let cmd = input.current_command;
         self.start_cmd = [
             finite_or_zero(cmd.v_mps) as f32,
@@ -604,6 +634,41 @@ impl Mppi {
         self.weighted_mean();
         self.finish(&world_from_ego, out);
         self.last_ns = Some(input.now_ns);
+        Ok(())
+    }
+
+    /// Applies the clearance kernel, and checks that the robot can move on the result.
+    ///
+    /// On ground that is untraversable in the map itself the robot stops. If only the kernel
+    /// made the robot's spot untraversable (it stands within the margin of an obstacle), this
+    /// call plans on the map without the kernel (`clearance_k_used = 1`), so the rollouts can
+    /// move and the robot can leave the margin, instead of every rollout standing still.
+    fn filter_map(&mut self, map: &BevMap, out: &mut ControlOutput) -> Result<(), StopReason> {
+        let invalid = |e: crate::map::MapError| StopReason::MapInvalid {
+            message: e.to_string(),
+        };
+        let k = self.params.clearance_k;
+        self.clearance
+            .apply(map, k, &mut self.filtered)
+            .map_err(invalid)?;
+        out.clearance_k_used = k;
+        let (x, y) = (self.start_ego.x_m, self.start_ego.y_m);
+        let (mu, _) = self.filtered.sample(x, y);
+        let limit = self.cfg.stuck_below_mu;
+        if f64::from(mu) >= limit {
+            return Ok(());
+        }
+        let (raw_mu, _) = map.sample(x, y);
+        if f64::from(raw_mu) < limit {
+            return Err(StopReason::Untraversable {
+                mu: f64::from(raw_mu),
+                limit,
+            });
+        }
+        self.clearance
+            .apply(map, 1, &mut self.filtered)
+            .map_err(invalid)?;
+        out.clearance_k_used = 1;
         Ok(())
     }
 
@@ -671,7 +736,7 @@ impl Mppi {
 
     fn problem(&self) -> Problem<'_> {
         Problem {
-            map: MapView::new(&self.filtered, &self.quads),
+            map: MapView::new(&self.filtered, &self.cells),
             start: [
                 self.start_ego.x_m as f32,
                 self.start_ego.y_m as f32,
@@ -708,25 +773,38 @@ impl Mppi {
         let steps = self.cfg.steps;
         blocks.par_iter_mut().for_each(|b| {
             let local_n = b.chunks * LANES;
-            for c in 0..b.chunks {
-                let first = (b.first_chunk + c) * LANES;
-                let (o, s) = lanes_of(offsets, scales, first);
-                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, &mut b.buf);
-                rollout::propagate(&problem, &mut b.buf);
-                let lanes = b.buf.lanes(steps);
-                let mut total = [0.0f32; LANES];
-                for (ci, slot) in critics.iter().enumerate() {
-                    let mut cost = [0.0f32; LANES];
-                    if slot.enabled {
-                        slot.critic.add_cost(&lanes, &reference, &mut cost);
-                    }
-                    let dst = &mut b.critic_costs[ci * local_n + c * LANES..][..LANES];
-                    dst.copy_from_slice(&cost);
-                    for (t, &x) in total.iter_mut().zip(&cost) {
-                        *t += slot.weight * x;
-                    }
+            let mut c0 = 0;
+            while c0 < b.chunks {
+                let group = &mut b.bufs[..(b.chunks - c0).min(rollout::GROUP)];
+                let mut noise = [ChunkNoise {
+                    offset: 0,
+                    scales: [0.0; LANES],
+                }; rollout::GROUP];
+                for (g, n) in noise.iter_mut().enumerate().take(group.len()) {
+                    let (offset, scales) =
+                        lanes_of(offsets, scales, (b.first_chunk + c0 + g) * LANES);
+                    *n = ChunkNoise { offset, scales };
                 }
-                b.totals[c * LANES..(c + 1) * LANES].copy_from_slice(&total);
+                let noise = &noise[..group.len()];
+                rollout::rollout_group(&problem, nominal_v, nominal_w, noise, group);
+                for (g, buf) in group.iter().enumerate() {
+                    let c = c0 + g;
+                    let lanes = buf.lanes(steps);
+                    let mut total = [0.0f32; LANES];
+                    for (ci, slot) in critics.iter().enumerate() {
+                        let mut cost = [0.0f32; LANES];
+                        if slot.enabled {
+                            slot.critic.add_cost(&lanes, &reference, &mut cost);
+                        }
+                        let dst = &mut b.critic_costs[ci * local_n + c * LANES..][..LANES];
+                        dst.copy_from_slice(&cost);
+                        for (t, &x) in total.iter_mut().zip(&cost) {
+                            *t += slot.weight * x;
+                        }
+                    }
+                    b.totals[c * LANES..(c + 1) * LANES].copy_from_slice(&total);
+                }
+                c0 += group.len();
             }
         });
         self.blocks = blocks;
@@ -745,11 +823,20 @@ impl Mppi {
                 cost: f64::from(cost),
             });
         }
+        let lambda = self.temperature();
+        self.lambda_used = lambda;
         let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
-        let inv_lambda = (1.0 / self.params.lambda) as f32;
+        let inv_lambda = (1.0 / lambda) as f32;
         let mut sum = 0.0f64;
         for (w, &c) in self.weights.iter_mut().zip(&self.totals) {
-            *w = (-(c - min) * inv_lambda).exp();
+            let x = (c - min) * inv_lambda;
+            // Past e^-60 a weight is 0: it could not change the mean, and denormal weights would
+            // make every product with them dozens of times slower.
+            *w = if x < NEGLIGIBLE_EXPONENT {
+                (-x).exp()
+            } else {
+                0.0
+            };
             sum += f64::from(*w);
         }
         // The cheapest sample has weight 1 before normalizing, so the sum is at least 1.
@@ -760,44 +847,56 @@ impl Mppi {
         Ok(())
     }
 
+    /// The temperature of this call's weights.
+    ///
+    /// `params.lambda` is relative: the temperature is `lambda · (mean − min)` of the sampled
+    /// costs, so the weights keep their shape whatever the scale of the critics' weights, and a
+    /// sample as costly as the average weighs `e^(−1/lambda)` of the best one. A spread of 0
+    /// (every sample equal) gives equal weights.
+    fn temperature(&self) -> f64 {
+        let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
+        let sum: f64 = self.totals.iter().map(|&c| f64::from(c - min)).sum();
+        let spread = sum / self.totals.len() as f64;
+        (self.params.lambda * spread).max(MIN_TEMPERATURE)
+    }
+
     /// Phase 3 (parallel): the weighted mean of the sampled controls becomes the new sequence.
+    ///
+    /// Each block re-makes its chunks' controls from the noise and sums them per lane
+    /// (vectorized); the lanes and blocks are added in a fixed order, so the result does not
+    /// depend on the thread count. A chunk whose weights are all zero adds nothing and is skipped.
     fn weighted_mean(&mut self) {
         let mut blocks = std::mem::take(&mut self.blocks);
         let problem = self.problem();
         let (offsets, scales, weights) = (&self.offsets, &self.scales, &self.weights);
         let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
         blocks.par_iter_mut().for_each(|b| {
-            b.acc_v.fill(0.0);
-            b.acc_omega.fill(0.0);
+            b.acc_v.fill([0.0; LANES]);
+            b.acc_omega.fill([0.0; LANES]);
             for c in 0..b.chunks {
                 let first = (b.first_chunk + c) * LANES;
-                let (o, s) = lanes_of(offsets, scales, first);
-                rollout::sample_chunk(&problem, nominal_v, nominal_w, o, &s, &mut b.buf);
-                let w = &weights[first..first + LANES];
-                let rows = b
-                    .buf
-                    .v
-                    .chunks_exact(LANES)
-                    .zip(b.buf.omega.chunks_exact(LANES));
-                for (t, (vr, wr)) in rows.enumerate() {
-                    let (mut sv, mut sw) = (0.0f32, 0.0f32);
-                    for lane in 0..LANES {
-                        sv += w[lane] * vr[lane];
-                        sw += w[lane] * wr[lane];
-                    }
-                    b.acc_v[t] += f64::from(sv);
-                    b.acc_omega[t] += f64::from(sw);
+                let mut w = [0.0f32; LANES];
+                w.copy_from_slice(&weights[first..first + LANES]);
+                if w.iter().all(|&x| x == 0.0) {
+                    continue;
                 }
+                let (o, s) = lanes_of(offsets, scales, first);
+                let (av, aw) = (&mut b.acc_v, &mut b.acc_omega);
+                rollout::accumulate_chunk(&problem, nominal_v, nominal_w, o, &s, &w, av, aw);
             }
         });
         self.blocks = blocks;
-        self.next_v.fill(0.0);
-        self.next_omega.fill(0.0);
-        for b in &self.blocks {
-            for t in 0..self.cfg.steps {
-                self.next_v[t] += b.acc_v[t] as f32;
-                self.next_omega[t] += b.acc_omega[t] as f32;
+        let steps = self.cfg.steps;
+        for t in 0..steps {
+            let (mut sv, mut sw) = (0.0f64, 0.0f64);
+            for b in &self.blocks {
+                for lane in 0..LANES {
+                    sv += f64::from(b.acc_v[t][lane]);
+                    sw += f64::from(b.acc_omega[t][lane]);
+                }
             }
+            self.next_v[t] = sv as f32;
+            self.next_omega[t] = sw as f32;
         }
     }
 
@@ -812,9 +911,10 @@ impl Mppi {
             &self.next_omega,
             0,
             &[0.0; LANES],
-            &mut best,
+            &mut best.v,
+            &mut best.omega,
         );
-        rollout::propagate(&problem, &mut best);
+        best.propagate(&problem);
         self.best = best;
         let lanes = self.best.lanes(steps);
         let reference = self.ref_view();
@@ -837,11 +937,8 @@ impl Mppi {
             .push(world_from_ego.compose(&self.start_ego));
         for t in 0..steps {
             let i = t * LANES;
-            let p = Pose2::new(
-                f64::from(self.best.x[i]),
-                f64::from(self.best.y[i]),
-                f64::from(self.best.yaw[i]),
-            );
+            let st = &self.best.states;
+            let p = Pose2::new(f64::from(st.x[i]), f64::from(st.y[i]), f64::from(st.yaw[i]));
             out.best_path_world.push(world_from_ego.compose(&p));
         }
         out.effective_samples = 1.0
@@ -850,6 +947,7 @@ impl Mppi {
                 .iter()
                 .map(|&w| f64::from(w) * f64::from(w))
                 .sum::<f64>();
+        out.temperature = self.lambda_used;
         self.top_k(world_from_ego, out);
     }
 
@@ -883,7 +981,7 @@ impl Mppi {
                 &s,
                 &mut buf,
             );
-            rollout::propagate(&problem, &mut buf);
+            buf.propagate(&problem);
             for (lane, &idx) in group.iter().enumerate() {
                 let slot = g * LANES + lane;
                 if slot == out.rollouts_world.len() {
@@ -896,7 +994,7 @@ impl Mppi {
                 r.path_world.push(start_world);
                 for t in 0..self.cfg.steps {
                     let i = t * LANES + lane;
-                    let p = [f64::from(buf.x[i]), f64::from(buf.y[i])];
+                    let p = [f64::from(buf.states.x[i]), f64::from(buf.states.y[i])];
                     r.path_world.push(world_from_ego.transform_point(p));
                 }
             }
@@ -912,6 +1010,12 @@ fn lanes_of(offsets: &[u32], scales: &[f32], first: usize) -> (u32, [f32; LANES]
     s.copy_from_slice(&scales[first..first + LANES]);
     (offsets[first / LANES], s)
 }
+
+/// Weights below `e^-NEGLIGIBLE_EXPONENT` (relative to the best sample's) are set to 0.
+const NEGLIGIBLE_EXPONENT: f32 = 60.0;
+
+/// The lowest temperature, for a set of samples whose costs are all equal.
+const MIN_TEMPERATURE: f64 = 1e-9;
 
 /// An interval shrunk by a margin on both sides, or its midpoint when too small.
 fn inner(lo: f64, hi: f64, margin: f64) -> (f64, f64) {
@@ -935,14 +1039,8 @@ impl Mppi {
         let first = k / LANES * LANES;
         let (o, s) = lanes_of(&self.offsets, &self.scales, first);
         let mut buf = ChunkBuf::new(self.cfg.steps);
-        rollout::sample_chunk(
-            &problem,
-            &self.nominal_v,
-            &self.nominal_omega,
-            o,
-            &s,
-            &mut buf,
-        );
+        let (nv, nw) = (&self.nominal_v, &self.nominal_omega);
+        rollout::sample_chunk(&problem, nv, nw, o, &s, &mut buf.v, &mut buf.omega);
         let lane = k - first;
         let v = buf.v.iter().skip(lane).step_by(LANES).copied().collect();
         let w = buf
