@@ -69,6 +69,8 @@ pub struct Session {
     pub hub: Arc<Hub>,
     /// The pipeline thread.
     pub pipeline: std::thread::JoinHandle<anyhow::Result<()>>,
+    /// The map source it started with.
+    pub perception: crate::pipeline::PerceptionMode,
 }
 
 /// The token to use: the flag, else `WAYFASTER_TOKEN`, else 128 random bits in hex.
@@ -149,6 +151,7 @@ pub async fn start(
         handle,
         hub,
         pipeline,
+        perception,
     })
 }
 
@@ -178,7 +181,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             env!("CARGO_PKG_VERSION"),
             args.scenario,
             args.robot,
-            args.perception.as_deref().unwrap_or("auto"),
+            session.perception.as_str(),
             args.speed
         );
         println!("listening on {}", session.addr);
