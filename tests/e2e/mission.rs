@@ -205,18 +205,7 @@ async fn moving(server: &Server) -> anyhow::Result<(Client, Client)> {
         anyhow::bail!("no datum");
     };
     let (lat, lon) = offset(lat0, lon0, 0.0, -20.0);
-    ctl.call("/control/acquire", &json!({}))
-        .await?
-        .map_err(anyhow::Error::msg)?;
-    ctl.call(
-        "/mission/set_waypoints",
-        &json!({"waypoints": [{"lat_deg": lat, "lon_deg": lon}]}),
-    )
-    .await?
-    .map_err(anyhow::Error::msg)?;
-    ctl.call("/mission/start", &json!({}))
-        .await?
-        .map_err(anyhow::Error::msg)?;
+    ctl.start_mission_to(lat, lon).await?;
     let t0 = Instant::now();
     while speed(&watch) < 0.2 {
         assert!(
@@ -284,10 +273,10 @@ async fn a_silent_controller_link_stops_the_robot() -> anyhow::Result<()> {
     .await?;
     let stopped_after_s = t_ns(&watch).saturating_sub(silent_from_ns) as f64 * 1e-9;
     println!("stopped {stopped_after_s:.2} s (sim) after the controller fell silent");
-    // The deadman fires after 1 s of silence; the sim's robot then brakes within its
-    // acceleration limit (about 0.5 s from cruise, see the disconnect test), and the watcher
-    // sees /robot/state a little late: 2 s bounds all three.
-    assert!(stopped_after_s <= 2.0, "stopped after {stopped_after_s} s");
+    // From half the deadman on, a quiet link slows the robot down to a stop at the deadman
+    // (1 s), braking within its acceleration limit; the watcher sees /robot/state a little
+    // late. The requirement is 1.5 s.
+    assert!(stopped_after_s <= 1.5, "stopped after {stopped_after_s} s");
     until(
         &mut watch,
         Duration::from_secs(5),
