@@ -6,6 +6,9 @@
 //! The run alternates phases of `phase_s`: all clients at full speed (A), then client 0 reading
 //! at 1 Mbit/s (B), A, B. `throttled_p99_change` is the relative change of the other clients'
 //! p99 from the A phases to the B phases (alternating cancels slow drifts of machine load).
+//! `p50_ms`/`p99_ms` are over all clients at full speed; client 0 counts only in the first A
+//! phase, because in later A phases it is still draining the backlog of its throttled phase
+//! (its own figures are `throttled_client_p99_ms`).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -229,8 +232,10 @@ async fn client(
                     // The per-client /link channel carries the latest time, not a fresh one.
                     let sub = u32::from_le_bytes([data[1], data[2], data[3], data[4]]);
                     let is_link = link_sub == Some(u64::from(sub));
+                    // Client 0 drains its throttled backlog in the A phases after a B phase, so
+                    // only its first A phase (never throttled yet) counts as full speed.
                     if !is_link {
-                        if in_first {
+                        if in_first && (i != 0 || phase == 0) {
                             a.latencies_ms.push(lat_ms);
                         } else if in_second {
                             b.latencies_ms.push(lat_ms);
