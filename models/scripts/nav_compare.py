@@ -139,6 +139,8 @@ def main() -> None:
             for line in done.stderr.splitlines():
                 if line.startswith("warning"):
                     print(f"[nav] {mode}: {line}", file=sys.stderr)
+                    if mode == "learned" and "learned perception unavailable" in line:
+                        raise SystemExit(f"learned mode did not load: {line}")
             t = track(rec)
             tracks[mode] = t
             if waypoint is None:

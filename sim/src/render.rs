@@ -1060,8 +1060,9 @@ mod tests {
     const WALL: &str =
         "[[walls]]\nfrom_m = [6.0, -5.0]\nto_m = [6.0, 5.0]\nthickness_m = 0.4\nheight_m = 3.0\n";
 
-    /// Renders a test scene from the origin facing east; fails with the adapter fix if none.
-    fn check(extra: &str) -> (RawFrame, CameraRig, [[f64; 4]; 4]) {
+    /// A renderer loaded with a test scene, and the camera at the origin facing east; fails
+    /// with the adapter fix if there is no adapter.
+    fn facing_east(extra: &str) -> (Renderer, CameraRig, [[f64; 4]; 4]) {
         let s = crate::sim::tests::scene("short_grass", extra);
         let world = World::generate(&s).unwrap();
         let rig = CameraRig::zed2_like();
@@ -1071,6 +1072,12 @@ mod tests {
             &world_from_base(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
             &rig.base_from_camera,
         );
+        (r, rig, wc)
+    }
+
+    /// Renders a test scene from the origin facing east.
+    fn check(extra: &str) -> (RawFrame, CameraRig, [[f64; 4]; 4]) {
+        let (mut r, rig, wc) = facing_east(extra);
         let a = r.render(&wc).unwrap();
         let b = r.render(&wc).unwrap();
         assert_eq!(a, b, "two renders of the same pose differ");
@@ -1079,14 +1086,7 @@ mod tests {
 
     #[test]
     fn a_dimmer_lower_sun_renders_a_darker_frame_with_the_same_depth() {
-        let world = World::generate(&crate::sim::tests::scene("short_grass", WALL)).unwrap();
-        let rig = CameraRig::zed2_like();
-        let mut r = Renderer::new(&rig).unwrap_or_else(|e| panic!("{e}"));
-        r.load_world(&world).unwrap();
-        let wc = mat4_mul(
-            &world_from_base(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-            &rig.base_from_camera,
-        );
+        let (mut r, _, wc) = facing_east(WALL);
         let bright = r.render(&wc).unwrap();
         r.set_lighting(Lighting::from_unit([0.5, 0.0, 0.0]));
         assert!((r.lighting().intensity - 0.7).abs() < 1e-12);

@@ -449,3 +449,11 @@ pub fn offset(lat_deg: f64, lon_deg: f64, east_m: f64, north_m: f64) -> (f64, f6
         lon_deg + east_m / (m_per_deg * lat_deg.to_radians().cos()),
     )
 }
+
+/// The Python of the project's venv (`$WAYFASTER_VENV/bin/python`), else `python3`.
+pub fn python() -> PathBuf {
+    std::env::var_os("WAYFASTER_VENV").map_or_else(
+        || PathBuf::from("python3"),
+        |v| PathBuf::from(v).join("bin/python"),
+    )
+}

@@ -3,21 +3,13 @@
 //! Python `mcap` reader must open it and decode every message of every channel.
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail, ensure};
-use e2e::binary;
+use e2e::{binary, python};
 use serde_json::Value;
-
-/// The Python of the project's venv (`$WAYFASTER_VENV/bin/python`), else `python3`.
-fn python() -> PathBuf {
-    std::env::var_os("WAYFASTER_VENV").map_or_else(
-        || PathBuf::from("python3"),
-        |v| PathBuf::from(v).join("bin/python"),
-    )
-}
 
 /// Runs scripts/check_recording.py on `file` and returns its JSON line.
 fn python_check(file: &Path) -> anyhow::Result<Value> {
