@@ -66,7 +66,7 @@ def init_trunk(net, explicit: str | None) -> str:
     return f"ImageNet-pretrained trunk from {path} ({len(take)}/{len(own)} tensors)"
 
 
-def forward_shared(net, batch: dict, jitter=None):
+def forward_shared(net, batch: dict, jitter=None, history_dropout_p: float = 0.0):
     """The network over a batch whose samples share frames: each distinct frame (by
     ``frame_keys``) is encoded once, then every sample's fusion gathers its T frames. Equal to
     ``net(*inputs)`` when no frame is shared, and to it up to the per-frame dropout draws
@@ -84,9 +84,19 @@ def forward_shared(net, batch: dict, jitter=None):
     if jitter is not None:
         images = jitter(images)
     feats, depth = net.frame(images, pick("occupancy"), pick("intrinsics"), pick("ego_from_camera"))
-    feats = feats[inverse].reshape(b, t, *feats.shape[1:])
     depth = depth[inverse].reshape(b, t, *depth.shape[1:])
-    return net.fusion(feats, batch["ego_from_frame"]), depth, len(uniq)
+    ego_from_frame = batch["ego_from_frame"]
+    if history_dropout_p > 0:
+        # History dropout: some samples see only their newest frame, repeated at zero motion (a
+        # robot that has not moved yet), with their true labels, so that "no motion" is not
+        # learned as "stuck against something".
+        drop = torch.rand(b, device=keys.device) < history_dropout_p
+        inv = inverse.reshape(b, t).clone()
+        inv[drop] = inv[drop][:, -1:].expand(-1, t)
+        inverse = inv.reshape(-1)
+        ego_from_frame = torch.where(drop.view(b, 1, 1), torch.zeros_like(ego_from_frame), ego_from_frame)
+    feats = feats[inverse].reshape(b, t, *feats.shape[1:])
+    return net.fusion(feats, ego_from_frame), depth, len(uniq)
 
 
 @torch.no_grad()
@@ -229,6 +239,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pretrained", default=None, help="ResNet-34 ImageNet state dict (else looked for locally)")
     ap.add_argument("--resume", default=None, help="checkpoint to resume from")
+    ap.add_argument("--history-dropout", type=float, default=0.0, help="probability that a training sample sees only its newest frame at zero motion")
     ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages)")
     ap.add_argument("--init-from", default=None, help="checkpoint whose weights start this run (a new schedule and optimizer: fine-tuning on more data)")
     ap.add_argument("--no-export", action="store_true")
@@ -367,7 +378,7 @@ def run(a: argparse.Namespace) -> dict:
                 if ddp:
                     mu_nu, depth_logits = model(*(batch[k] for k in INPUTS))
                 else:
-                    mu_nu, depth_logits, _ = forward_shared(net, batch, jitter)
+                    mu_nu, depth_logits, _ = forward_shared(net, batch, jitter, a.history_dropout)
             loss, st = total_loss(mu_nu.float(), depth_logits.float(), batch, grid, lds)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
