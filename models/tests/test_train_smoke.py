@@ -97,6 +97,28 @@ def test_eval_on_sim_recordings_reports_truth_and_the_ablation(tmp_path, capsys)
     assert ablate(feeds, "voxel + temporal") is feeds
 
 
+def test_ablation_of_a_training_batch_keeps_paths_and_repeats_the_newest_frame():
+    """``train --ablation`` transforms torch batches the way eval does NumPy feeds."""
+    import torch
+    from wayfaster_train.ablation import ablate
+
+    batch = {
+        "images": torch.arange(6.0).reshape(2, 3, 1),
+        "frame_keys": torch.tensor([[4, 5, 6], [5, 6, 7]]),
+        "depth_target": torch.arange(6).reshape(2, 3, 1),
+        "occupancy": torch.ones(2, 3, 2),
+        "ego_from_frame": torch.ones(2, 3, 3),
+        "path_xy": torch.ones(2, 300, 2),
+    }
+    v = ablate(batch, "voxel fusion")
+    assert v["frame_keys"].tolist() == [[6, 6, 6], [7, 7, 7]]
+    assert v["depth_target"][:, :, 0].tolist() == [[2, 2, 2], [5, 5, 5]]
+    assert v["occupancy"].all() and not v["ego_from_frame"].any() and v["path_xy"] is batch["path_xy"]
+    assert not ablate(batch, "vision-only")["occupancy"].any()
+    with pytest.raises(ValueError, match="unknown ablation variant"):
+        ablate(batch, "lidar")
+
+
 def test_trunk_takes_imagenet_weights_when_present(tmp_path, monkeypatch):
     """A local ResNet-34 state dict loads into the paper trunk; lite's trunk does not fit it."""
     import torchvision

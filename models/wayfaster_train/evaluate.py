@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .ablation import VARIANTS, ablate
 from .config import NetConfig
 from .dataset import DatasetError, SampleSpec, TraversabilityDataset, describe, load_recordings, split_by_recording
 from .losses import Grid2, sample_map
 
 INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
-VARIANTS = ("vision-only", "voxel fusion", "voxel + temporal")
 PAPER = {"vision-only": 0.125, "voxel fusion": 0.115, "voxel + temporal": 0.095}
 
 
@@ -42,18 +42,6 @@ def model_config(path: Path) -> NetConfig:
     if "wayfaster_config" not in meta:
         raise DatasetError(f"{path}: no wayfaster_config in the ONNX metadata; not a WayFASTER export")
     return NetConfig.from_dict(json.loads(meta["wayfaster_config"]))
-
-
-def ablate(feeds: dict[str, np.ndarray], variant: str) -> dict[str, np.ndarray]:
-    """The inputs of one ablation variant (batch 1; frames oldest first)."""
-    if variant == "voxel + temporal":
-        return feeds
-    t = feeds["images"].shape[1]
-    out = {k: np.repeat(v[:, -1:], t, axis=1) for k, v in feeds.items()}
-    out["ego_from_frame"] = np.zeros_like(feeds["ego_from_frame"])
-    if variant == "vision-only":
-        out["occupancy"] = np.zeros_like(out["occupancy"])
-    return out
 
 
 class Runner:

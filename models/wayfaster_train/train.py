@@ -24,11 +24,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .ablation import VARIANTS, ablate
 from .config import NetConfig, preset
 from .dataset import DatasetError, SampleSpec, TraversabilityDataset, WindowBatchSampler, describe, load_recordings, split_by_recording
 from .losses import Grid2, LdsWeights, check_depth_dropout, sample_map, total_loss
 
 INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
+FULL = VARIANTS[-1]
 
 
 def log(msg: str) -> None:
@@ -100,7 +102,7 @@ def forward_shared(net, batch: dict, jitter=None, history_dropout_p: float = 0.0
 
 
 @torch.no_grad()
-def recalibrate_batch_norm(net, loader, device, batches: int, jitter=None) -> int:
+def recalibrate_batch_norm(net, loader, device, batches: int, jitter=None, variant: str = FULL) -> int:
     """Re-estimates every BatchNorm's running statistics as plain averages over ``batches``
     training batches (no gradient, no weight change).
 
@@ -119,7 +121,7 @@ def recalibrate_batch_norm(net, loader, device, batches: int, jitter=None) -> in
     for batch in loader:
         if n >= batches:
             break
-        forward_shared(net, to_device(batch, device), jitter)
+        forward_shared(net, ablate(to_device(batch, device), variant), jitter)
         n += 1
     for m, mom in zip(bns, saved):
         m.momentum = mom
@@ -132,15 +134,16 @@ def to_device(batch: dict, device) -> dict:
 
 
 @torch.no_grad()
-def validate(net, loader, grid: Grid2, device, max_batches: int | None = None) -> dict:
-    """MAE of the predicted against the experienced traversability along the path, per channel."""
+def validate(net, loader, grid: Grid2, device, max_batches: int | None = None, variant: str = FULL) -> dict:
+    """MAE of the predicted against the experienced traversability along the path, per channel,
+    with the inputs of the ablation ``variant``."""
     net.eval()
     err = torch.zeros(2, dtype=torch.float64)
     n = 0
     for bi, batch in enumerate(loader):
         if max_batches is not None and bi >= max_batches:
             break
-        batch = to_device(batch, device)
+        batch = ablate(to_device(batch, device), variant)
         mu_nu, _ = net(*(batch[k] for k in INPUTS))
         pred, inside = sample_map(mu_nu.float(), batch["path_xy"], grid)
         m = batch["path_mask"] & inside
@@ -239,6 +242,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pretrained", default=None, help="ResNet-34 ImageNet state dict (else looked for locally)")
     ap.add_argument("--resume", default=None, help="checkpoint to resume from")
+    ap.add_argument("--ablation", choices=VARIANTS, default=FULL, help="train a separate ablation model: its inputs always lack history (and, for vision-only, occupancy), as eval --ablation-models expects")
     ap.add_argument("--history-dropout", type=float, default=0.0, help="probability that a training sample sees only its newest frame at zero motion")
     ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages)")
     ap.add_argument("--init-from", default=None, help="checkpoint whose weights start this run (a new schedule and optimizer: fine-tuning on more data)")
@@ -351,8 +355,8 @@ def run(a: argparse.Namespace) -> dict:
     def check_point(epoch: int, when: str) -> None:
         nonlocal best
         if not ddp and a.bn_recalibrate > 0:
-            recalibrate_batch_norm(net, loader, device, a.bn_recalibrate, jitter)
-        v = validate(net, val_loader, grid, device, a.val_batches)
+            recalibrate_batch_norm(net, loader, device, a.bn_recalibrate, jitter, a.ablation)
+        v = validate(net, val_loader, grid, device, a.val_batches, a.ablation)
         history["val_step"].append(step)
         history["val_mae"].append(v["mae"])
         recent = history["loss"][-max(1, a.val_every or len(loader)):]
@@ -373,7 +377,7 @@ def run(a: argparse.Namespace) -> dict:
             sampler.set_epoch(epoch)
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{a.epochs}", disable=a.quiet or rank != 0, file=sys.stderr, leave=False)
         for batch in bar:
-            batch = to_device(batch, device)
+            batch = ablate(to_device(batch, device), a.ablation)
             with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
                 if ddp:
                     mu_nu, depth_logits = model(*(batch[k] for k in INPUTS))
@@ -411,7 +415,7 @@ def run(a: argparse.Namespace) -> dict:
         if stop:
             break
     minutes = (time.monotonic() - t0) / 60.0
-    summary = {"train": name, "config": cfg.name, "steps": step, "epochs": epoch + 1, "minutes": round(minutes, 2),
+    summary = {"train": name, "config": cfg.name, "steps": step, "epochs": epoch + 1, "minutes": round(minutes, 2), "ablation": a.ablation,
                "first_loss": first_loss, "last_loss": float(np.mean(history["loss"][-10:])) if history["loss"] else None,
                "val_mae": best if math.isfinite(best) else None, "trunk": trunk, "device": str(device),
                "train_samples": len(train_ds), "val_samples": len(val_ds) if val_recs else 0,
