@@ -15,7 +15,7 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
 COPY --from=build /src/target/release/wayfaster /usr/local/bin/wayfaster
 COPY --from=build /src/web/dist /opt/wayfaster/web
 COPY --from=build /src/models /opt/wayfaster/models
-ENV XDG_RUNTIME_DIR=/tmp WAYFASTER_WEB_DIR=/opt/wayfaster/web
+ENV XDG_RUNTIME_DIR=/tmp WAYFASTER_WEB_DIR=/opt/wayfaster/web WAYFASTER_MODEL=/opt/wayfaster/models/lite.onnx
 WORKDIR /data
 EXPOSE 8080
 ENTRYPOINT ["wayfaster"]

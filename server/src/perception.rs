@@ -13,8 +13,25 @@ use nav::perceive::learned::{Learned, LearnedModels, OrtRuntime, RgbdFrame};
 
 use crate::pipeline::PerceptionMode;
 
-/// The model the server loads unless `--model` says otherwise.
-pub const DEFAULT_MODEL: &str = "models/lite.onnx";
+/// The shipped model, relative to the repository root.
+pub const SHIPPED_MODEL: &str = "models/lite.onnx";
+
+/// The model the server loads unless `--model` says otherwise: the environment's
+/// `WAYFASTER_MODEL`, else `models/lite.onnx` under the working directory when it is there,
+/// else the repository's shipped model (so that a server started from another folder, as the
+/// end-to-end tests do, still finds it).
+pub fn default_model() -> PathBuf {
+    if let Some(p) = std::env::var_os("WAYFASTER_MODEL") {
+        return PathBuf::from(p);
+    }
+    let local = PathBuf::from(SHIPPED_MODEL);
+    if local.is_file() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(SHIPPED_MODEL)
+}
 
 /// The time between the frames the fusion model takes: the training samples' spacing
 /// (`frame_dt_s` in models/wayfaster_train/dataset.py).

@@ -32,8 +32,9 @@ pub struct Args {
     /// learned when the model and ONNX Runtime load, else geometric with a warning.
     #[arg(long)]
     pub perception: Option<String>,
-    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it.
-    #[arg(long, default_value = crate::perception::DEFAULT_MODEL)]
+    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it
+    /// (default: `WAYFASTER_MODEL`, else `models/lite.onnx` here or in the repository).
+    #[arg(long, default_value_os_t = crate::perception::default_model())]
     pub model: std::path::PathBuf,
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 1.0)]

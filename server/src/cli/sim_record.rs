@@ -60,8 +60,9 @@ pub struct Args {
     /// Map source: geometric, oracle or learned (with `--model`).
     #[arg(long, default_value = "geometric")]
     pub perception: String,
-    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it.
-    #[arg(long, default_value = crate::perception::DEFAULT_MODEL)]
+    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it
+    /// (default: `WAYFASTER_MODEL`, else `models/lite.onnx` here or in the repository).
+    #[arg(long, default_value_os_t = crate::perception::default_model())]
     pub model: PathBuf,
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 0.0)]

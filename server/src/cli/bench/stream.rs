@@ -70,7 +70,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         robot: "terrasentia".into(),
         token: Some("bench".into()),
         perception: Some("geometric".into()),
-        model: crate::perception::DEFAULT_MODEL.into(),
+        model: crate::perception::default_model(),
         speed: 1.0,
         seed: 1,
         deadman_s: 1.0,
