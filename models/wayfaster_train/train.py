@@ -14,6 +14,7 @@ printed is a JSON summary.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -245,7 +246,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--ablation", choices=VARIANTS, default=FULL, help="train a separate ablation model: its inputs always lack history (and, for vision-only, occupancy), as eval --ablation-models expects")
     ap.add_argument("--history-dropout", type=float, default=0.0, help="probability that a training sample sees only its newest frame at zero motion")
     ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages)")
-    ap.add_argument("--init-from", default=None, help="checkpoint whose weights start this run (a new schedule and optimizer: fine-tuning on more data)")
+    ap.add_argument("--init-from", default=None, help="checkpoint (.pt) or exported model (.onnx) whose weights start this run (a new schedule and optimizer: fine-tuning)")
     ap.add_argument("--no-export", action="store_true")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -329,7 +330,15 @@ def run(a: argparse.Namespace) -> dict:
     grid = Grid2.of(spec)
     history = {"step": [], "loss": [], "trav": [], "depth": [], "val_step": [], "val_mae": []}
     step, epoch0, best = 0, 0, math.inf
-    if a.init_from and not a.resume:
+    if a.init_from and not a.resume and a.init_from.endswith(".onnx"):
+        from .unfuse import load_onnx, match_batch_norm
+
+        loaded = load_onnx(net, Path(a.init_from))
+        used = match_batch_norm(net, itertools.islice(loader, max(1, a.bn_recalibrate)),
+                                lambda n, b: forward_shared(n, ablate(to_device(b, device), a.ablation)))  # fmt: skip
+        trunk = f"weights from the exported {a.init_from}"
+        log(f"initialized from {a.init_from} ({loaded} tensors; BatchNorm statistics from {used} batches)")
+    elif a.init_from and not a.resume:
         net.load_state_dict(torch.load(a.init_from, map_location="cpu", weights_only=False)["model"])
         trunk = f"weights from {a.init_from}"
         log(f"initialized from {a.init_from}")
