@@ -549,6 +549,12 @@ impl Pipeline {
         self.learned = learned;
     }
 
+    /// Sets how long a mission may make no progress before its waypoint fails (missions set
+    /// from now on).
+    pub fn set_stall_timeout_s(&mut self, stall_timeout_s: f64) {
+        self.mission_cfg.stall_timeout_s = stall_timeout_s;
+    }
+
     /// Sets the mission to the scenario's own waypoints (headless runs).
     pub fn use_default_waypoints(&mut self) -> Result<usize, String> {
         let wps = self.source.default_waypoints();

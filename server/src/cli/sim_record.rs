@@ -77,6 +77,10 @@ pub struct Args {
     /// waypoint the mission fails on (a stall) is skipped and the route goes on.
     #[arg(long)]
     pub explore: bool,
+    /// Seconds without progress after which a waypoint fails and the route goes on (an
+    /// exploring drive that hits a wall pushes this long: its μ ≈ 0 experience).
+    #[arg(long, default_value_t = nav::mission::MissionConfig::WHEELED.stall_timeout_s)]
+    pub stall_timeout_s: f64,
     /// Print progress as plain lines (`progress t_s=… messages=…`) instead of a bar.
     #[arg(long)]
     pub plain_progress: bool,
@@ -225,6 +229,12 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     if !(args.speed.is_finite() && args.speed >= 0.0) {
         anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
     }
+    if !(args.stall_timeout_s.is_finite() && args.stall_timeout_s > 0.0) {
+        anyhow::bail!(
+            "--stall-timeout-s {}: must be a finite number > 0",
+            args.stall_timeout_s
+        );
+    }
     let (perception, learned) =
         crate::perception::start_up(Some(&args.perception), &args.model, args.speed > 0.0, false)?;
     let mut source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
@@ -255,6 +265,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     };
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
     pipeline.set_learned(learned);
+    pipeline.set_stall_timeout_s(args.stall_timeout_s);
     let failed_at = Arc::new(AtomicU64::new(0));
     pipeline.add_sink(Box::new(Progress {
         inner: recorder,
