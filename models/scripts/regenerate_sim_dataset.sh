@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The dataset the shipped model's evaluation in models/README.md was measured on: 4 held-out
+# exploring drives and 20 training drives (11 careful oracle drives, 9 exploring), 240 s each,
+# recorded with `wayfaster sim record` and labelled with `wayfaster label`.
+# Usage: models/scripts/regenerate_sim_dataset.sh OUT_DIR    (writes OUT_DIR/heldout, OUT_DIR/train)
+# Runs already there are skipped, so an interrupted build resumes.
+set -uo pipefail
+out=$(realpath -m "${1:?usage: regenerate_sim_dataset.sh OUT_DIR}")
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+bin="${WAYFASTER_BIN:-${CARGO_TARGET_DIR:-$root/target}/release/wayfaster}"
+[[ -x "$bin" ]] || { echo "no $bin: build it with cargo build --release -p server" >&2; exit 2; }
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
+secs=240
+one() { # DIR NAME sim-record-args...
+  local dir=$1 name=$2; shift 2
+  [[ -f $dir/$name.mcap ]] && return
+  mkdir -p "$dir/raw"
+  "$bin" sim record "$@" --duration-s $secs --out "$dir/raw/$name.mcap" --plain-progress 2>/dev/null | tail -n1
+  "$bin" label "$dir/raw/$name.mcap" --out "$dir/$name.mcap" 2>&1 | tail -n1
+  rm -f "$dir/raw/$name.mcap"
+}
+ex() { one "$1" "$2-$3-$4" --scenario "$2" --route "$3" --seed "$4" --perception oracle --explore --lighting random; }
+H=$out/heldout T=$out/train
+ex "$H" belltower random 103
+ex "$H" forest-loop random 102
+ex "$H" forest-loop scripted 102
+ex "$H" open-field random 102
+for s in 1 2 3 4; do one "$T" careful-belltower-random-$s --scenario belltower --route random --seed $s --perception oracle --lighting fixed; done
+for s in 5 6 7 8 9; do one "$T" careful-belltower-random-$s --scenario belltower --route random --seed $s --perception oracle --lighting random; done
+for s in 1 2; do one "$T" careful-belltower-scripted-$s --scenario belltower --route scripted --seed $s --perception oracle --lighting random; done
+ex "$T" belltower scripted 101; ex "$T" belltower scripted 102
+ex "$T" belltower random 101; ex "$T" belltower random 102
+ex "$T" forest-loop scripted 101; ex "$T" forest-loop random 101
+ex "$T" open-field scripted 101; ex "$T" open-field scripted 102; ex "$T" open-field random 101
+echo "dataset: $(ls "$H"/*.mcap | wc -l) held out, $(ls "$T"/*.mcap | wc -l) for training, in $out" >&2
