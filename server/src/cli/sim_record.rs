@@ -374,3 +374,29 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: super::Args,
+    }
+
+    /// The error `sim record` gives for these arguments.
+    fn check(extra: &[&str]) -> String {
+        let cli = Cli::try_parse_from(std::iter::once("record").chain(extra.iter().copied()))
+            .expect("the arguments parse");
+        super::main(&cli.args).expect_err("refused").to_string()
+    }
+
+    #[test]
+    fn a_bad_stall_timeout_is_refused_by_name() {
+        for v in ["0", "-1", "NaN", "inf"] {
+            let err = check(&[&format!("--stall-timeout-s={v}")]);
+            assert!(err.contains("--stall-timeout-s"), "{v}: {err}");
+        }
+    }
+}
