@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The dataset the shipped model's evaluation in models/README.md was measured on: 4 held-out
 # exploring drives and 20 training drives (11 careful oracle drives, 9 exploring), 240 s each,
-# recorded with `wayfaster sim record` and labelled with `wayfaster label`.
+# recorded with `wayfaster sim record` and labelled with `wayfaster label`. An exploring drive
+# that is stopped head-on by a trunk gives up on its waypoint after 10 s and backs off.
 # Usage: models/scripts/regenerate_sim_dataset.sh OUT_DIR    (writes OUT_DIR/heldout, OUT_DIR/train)
 # Runs already there are skipped, so an interrupted build resumes.
 set -uo pipefail
@@ -19,7 +20,7 @@ one() { # DIR NAME sim-record-args...
   "$bin" label "$dir/raw/$name.mcap" --out "$dir/$name.mcap" 2>&1 | tail -n1
   rm -f "$dir/raw/$name.mcap"
 }
-ex() { one "$1" "$2-$3-$4" --scenario "$2" --route "$3" --seed "$4" --perception oracle --explore --lighting random; }
+ex() { one "$1" "$2-$3-$4" --scenario "$2" --route "$3" --seed "$4" --perception oracle --explore --stall-timeout-s 10 --lighting random; }
 H=$out/heldout T=$out/train
 ex "$H" belltower random 103
 ex "$H" forest-loop random 102

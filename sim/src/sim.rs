@@ -367,10 +367,20 @@ impl Sim {
                 self.collisions += 1;
                 self.contact_counted = true;
             }
-            self.blocked = true;
-            // The robot stops against the obstacle; it may still turn in place.
-            self.applied.v_mps = 0.0;
-            self.pose.yaw_rad = wrap_angle(next.yaw_rad);
+            // The robot slides along the obstacle with the part of its motion that does not
+            // push into it; pushed head-on, it stops (it may still turn in place).
+            let slid = self.slide(next);
+            self.blocked = slid.is_none();
+            match slid {
+                Some((pose, share)) => {
+                    self.applied.v_mps *= share;
+                    self.pose = pose;
+                }
+                None => {
+                    self.applied.v_mps = 0.0;
+                    self.pose.yaw_rad = wrap_angle(next.yaw_rad);
+                }
+            }
         } else {
             self.blocked = false;
             self.pose = Pose2 {
@@ -382,6 +392,36 @@ impl Sim {
         if !self.in_collision {
             self.contact_counted = false;
         }
+    }
+
+    /// The move to `next` without its component into the obstacle it would hit (the contact
+    /// normal is the clearance's gradient at the current position), with the share of the
+    /// step's length that is left; `None` when nothing is left or the slide hits too.
+    fn slide(&self, next: Pose2) -> Option<(Pose2, f64)> {
+        const H_M: f64 = 1e-4;
+        let (x, y) = (self.pose.x_m, self.pose.y_m);
+        let c = |x, y| self.world.clearance_m(x, y);
+        let n = [c(x + H_M, y) - c(x - H_M, y), c(x, y + H_M) - c(x, y - H_M)];
+        let n_len = n[0].hypot(n[1]);
+        let d = [next.x_m - x, next.y_m - y];
+        let d_len = d[0].hypot(d[1]);
+        if !(n_len > 0.0 && d_len > 0.0) {
+            return None;
+        }
+        let n = [n[0] / n_len, n[1] / n_len];
+        let into = (d[0] * n[0] + d[1] * n[1]).min(0.0);
+        let t = [d[0] - into * n[0], d[1] - into * n[1]];
+        let share = t[0].hypot(t[1]) / d_len;
+        if share < 1e-3 {
+            return None;
+        }
+        let p = Pose2 {
+            x_m: x + t[0],
+            y_m: y + t[1],
+            yaw_rad: wrap_angle(next.yaw_rad),
+        };
+        let r = self.profile.footprint_radius_m;
+        (!self.world.disc_hits_obstacle(p.x_m, p.y_m, r)).then_some((p, share))
     }
 
     fn truth(&self) -> TruthSample {
@@ -766,6 +806,40 @@ pub(crate) mod tests {
         assert!(sim.pose().x_m < x - 0.5);
         let ev = drive(&mut sim, Command::STOP, 1);
         assert!(!truths(&ev).last().unwrap().in_collision);
+    }
+
+    #[test]
+    fn a_glancing_contact_slides_round_the_trunk() {
+        // The trunk's centre is 0.3 m to the side of the robot's line: it touches the trunk off
+        // centre, slides round it with the part of its motion along the bark, and goes on.
+        let s = scene(
+            "short_grass",
+            "[[trees]]\nat_m = [5.0, -0.3]\nradius_m = 0.3\n",
+        );
+        let mut sim = Sim::new(
+            &s,
+            RobotProfile::TERRASENTIA,
+            1,
+            SimOptions::noiseless(false),
+        )
+        .unwrap();
+        let ev = drive(
+            &mut sim,
+            Command {
+                v_mps: 0.7,
+                omega_radps: 0.0,
+            },
+            15,
+        );
+        let p = sim.pose();
+        assert!(p.x_m > 7.0, "held at x = {}", p.x_m);
+        assert!(p.y_m > 0.0, "it was pushed off its line to the left: y = {}", p.y_m);
+        let t = truths(&ev);
+        assert_eq!(t.last().unwrap().collisions, 1);
+        // It never entered the trunk.
+        assert!(t.iter().all(|s| (s.pose.x_m - 5.0).hypot(s.pose.y_m + 0.3) > 0.6 - 1e-9));
+        // While sliding it moved slower than driving: the applied speed is the slide's share.
+        assert!(t.iter().any(|s| s.applied.v_mps > 0.0 && s.applied.v_mps < 0.69));
     }
 
     #[test]

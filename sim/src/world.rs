@@ -570,6 +570,30 @@ impl World {
         ]
     }
 
+    /// Distance from a point to the nearest trunk, wall or world edge (negative inside one),
+    /// capped at [`MAX_QUERY_RADIUS_M`]: what lies farther is not looked at.
+    pub fn clearance_m(&self, x_m: f64, y_m: f64) -> f64 {
+        if !(x_m.is_finite() && y_m.is_finite()) {
+            return f64::NEG_INFINITY;
+        }
+        let edge = (x_m - self.min_m[0])
+            .min(self.max_m[0] - x_m)
+            .min(y_m - self.min_m[1])
+            .min(self.max_m[1] - y_m);
+        let bx = self.bucket_index(x_m, self.min_m[0], self.bnx);
+        let by = self.bucket_index(y_m, self.min_m[1], self.bny);
+        self.buckets[by * self.bnx + bx]
+            .iter()
+            .map(|o| match *o {
+                Obstacle::Tree(i) => {
+                    let t = &self.trees[i];
+                    (t.x_m - x_m).hypot(t.y_m - y_m) - t.radius_m
+                }
+                Obstacle::Wall(i) => self.walls[i].distance_m(x_m, y_m),
+            })
+            .fold(edge.min(MAX_QUERY_RADIUS_M), f64::min)
+    }
+
     /// Whether a disc of radius `radius_m` (at most [`MAX_QUERY_RADIUS_M`]) touches a trunk,
     /// a wall or the world's edge.
     pub fn disc_hits_obstacle(&self, x_m: f64, y_m: f64, radius_m: f64) -> bool {

@@ -149,6 +149,26 @@ fn route(args: &Args, source: &SimSource) -> anyhow::Result<Vec<LatLonAlt>> {
     }
 }
 
+/// How far behind the robot the exploring driver backs off to after a stall.
+const DETOUR_M: f64 = 3.0;
+
+/// The waypoint an exploring driver turns away to after failing on a stall (pinned against a
+/// trunk it could not see, say): `DETOUR_M` straight behind it. The robot cannot reverse, so
+/// it turns in place and drives off; the sim stops any motion into an obstacle, and what it hit
+/// lies ahead of it, so only a heading more than 90° from the contact frees it. Without the
+/// detour it would push on towards the next waypoint, which often lies beyond the same trunk.
+fn detour(datum: &nav::geo::Datum, pose: [f64; 3]) -> Option<Value> {
+    let [x_m, y_m, yaw_rad] = pose;
+    let w = datum
+        .to_geodetic(Enu {
+            east_m: x_m - DETOUR_M * yaw_rad.cos(),
+            north_m: y_m - DETOUR_M * yaw_rad.sin(),
+            up_m: 0.0,
+        })
+        .ok()?;
+    Some(json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg}))
+}
+
 /// Forwards to the recorder and remembers the latest log time, for the progress bar.
 #[derive(Debug)]
 struct Progress {
@@ -159,6 +179,11 @@ struct Progress {
     mission_channel: Option<u32>,
     /// Set to 1 + the active waypoint's index when the mission has failed (0: not failed).
     failed_at: Arc<AtomicU64>,
+    /// The sim's true-state channel, once the registry is known.
+    truth_channel: Option<u32>,
+    /// The newest true pose (world x, y in metres, yaw in radians), for the exploring driver's
+    /// detours.
+    pose: Arc<std::sync::Mutex<Option<[f64; 3]>>>,
 }
 
 impl Sink for Progress {
@@ -167,6 +192,7 @@ impl Sink for Progress {
     }
     fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
         self.mission_channel = registry.by_topic("/mission/state").map(|c| c.id);
+        self.truth_channel = registry.by_topic("/truth/state").map(|c| c.id);
         self.inner.open(registry)
     }
     fn push(&mut self, msg: &Message) {
@@ -178,6 +204,17 @@ impl Sink for Progress {
         {
             let i = v["active_index"].as_u64().unwrap_or(0);
             self.failed_at.store(i + 1, Ordering::Relaxed);
+        }
+        if Some(msg.channel) == self.truth_channel
+            && let Ok(v) = serde_json::from_slice::<Value>(&msg.data)
+            && let (Some(x), Some(y), Some(yaw)) = (
+                v["pose"]["x_m"].as_f64(),
+                v["pose"]["y_m"].as_f64(),
+                v["pose"]["yaw_rad"].as_f64(),
+            )
+            && let Ok(mut pose) = self.pose.lock()
+        {
+            *pose = Some([x, y, yaw]);
         }
         self.inner.push(msg);
     }
@@ -243,6 +280,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     source.set_lighting(lighting);
     source.hide_obstacles_from_oracle(args.explore);
     let waypoints = route(args, &source)?;
+    let datum = source.datum();
     let out = args.out.clone().unwrap_or_else(|| {
         Path::new("recordings").join(recording_file_name(SystemTime::now(), &args.scenario))
     });
@@ -267,12 +305,15 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     pipeline.set_learned(learned);
     pipeline.set_stall_timeout_s(args.stall_timeout_s);
     let failed_at = Arc::new(AtomicU64::new(0));
+    let pose = Arc::new(std::sync::Mutex::new(None));
     pipeline.add_sink(Box::new(Progress {
         inner: recorder,
         t_ns: Arc::clone(&t_ns),
         messages: Arc::clone(&messages),
         mission_channel: None,
         failed_at: Arc::clone(&failed_at),
+        truth_channel: None,
+        pose: Arc::clone(&pose),
     }));
     let wps: Vec<Value> = waypoints
         .iter()
@@ -312,16 +353,32 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         let total_s = args.duration_s;
         let plain = args.plain_progress;
         let failed_at = Arc::clone(&failed_at);
+        let explore = args.explore;
         let mut remaining = wps.clone();
+        let mut detours = 0_u64;
+        let mut first_is_detour = false;
         std::thread::spawn(move || {
             let mut last_print = Instant::now();
             while !done.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(100));
                 handle.tell(HEADLESS_CLIENT, Op::Activity);
-                // A failed mission (a stall) goes on from the waypoint after the one it failed on.
+                // A failed mission (a stall) goes on from the waypoint after the one it failed on;
+                // an exploring one first turns away from what stopped it.
                 let f = failed_at.swap(0, Ordering::Relaxed);
                 if f > 0 && (f as usize) < remaining.len() {
+                    // A stall on the detour itself goes straight on with the route.
+                    let was_detour = std::mem::take(&mut first_is_detour) && f == 1;
                     remaining.drain(..f as usize);
+                    let here = pose.lock().ok().and_then(|p| *p);
+                    if explore
+                        && !was_detour
+                        && let Some(p) = here
+                        && let Some(d) = detour(&datum, p)
+                    {
+                        detours += 1;
+                        first_is_detour = true;
+                        remaining.insert(0, d);
+                    }
                     handle.tell(
                         HEADLESS_CLIENT,
                         service("/mission/set_waypoints", json!({"waypoints": remaining})),
@@ -347,11 +404,12 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
                     let _ = err.flush();
                 }
             }
+            detours
         })
     };
     let result = pipeline.run(&registry);
     done.store(true, Ordering::Relaxed);
-    let _ = beat.join();
+    let detours = beat.join().unwrap_or(0);
     if !args.plain_progress {
         eprintln!();
     }
@@ -360,7 +418,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let wall = started.elapsed().as_secs_f64();
     println!(
         "recorded {}: {:.1} s sim in {:.1} s ({:.1}× real time), {:.1} m, {} messages, {:.1} MB, \
-         sun az {:.0}° el {:.0}° ×{:.2}",
+         sun az {:.0}° el {:.0}° ×{:.2}{}",
         out.display(),
         info.duration_s,
         wall,
@@ -370,7 +428,12 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         info.size_bytes as f64 / 1e6,
         lighting.sun_azimuth_rad.to_degrees(),
         lighting.sun_elevation_rad.to_degrees(),
-        lighting.intensity
+        lighting.intensity,
+        if args.explore {
+            format!(", {detours} stalls backed off")
+        } else {
+            String::new()
+        }
     );
     Ok(())
 }

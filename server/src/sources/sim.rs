@@ -22,7 +22,17 @@ pub struct SimSource {
     step_error_reported: bool,
     /// Whether the oracle map hides trunks and walls (data collection).
     obstacles_hidden: bool,
+    /// Where the robot has hit something (world x, y): hidden obstacles near these are shown.
+    contacts_m: Vec<[f64; 2]>,
+    /// The sim's collision count when last looked at.
+    collisions_seen: u32,
 }
+
+/// Hidden obstacles within this distance of a place the robot hit something are shown again:
+/// the exploring driver learns of a trunk by bumping into it, and then steers around it.
+const REVEAL_RADIUS_M: f64 = 2.5;
+/// At most this many contact places are remembered (the oldest are forgotten first).
+const MAX_CONTACTS: usize = 256;
 
 impl SimSource {
     /// A built-in scenario (`belltower`, `forest-loop`, `open-field`) or a scenario file, a
@@ -48,11 +58,15 @@ impl SimSource {
             speed_mps: 0.0,
             step_error_reported: false,
             obstacles_hidden: false,
+            contacts_m: Vec::new(),
+            collisions_seen: 0,
         })
     }
 
     /// Hides trunks and walls from the `oracle` map (not from the recorded truth), so a data
-    /// collection drive meets obstacles the way a robot without a map does.
+    /// collection drive meets obstacles the way a robot without a map does. Those within
+    /// [`REVEAL_RADIUS_M`] of a place the robot has hit something are shown again, so it backs
+    /// off a trunk it is pinned against instead of pushing into it for the rest of the drive.
     pub fn hide_obstacles_from_oracle(&mut self, hidden: bool) {
         self.obstacles_hidden = hidden;
     }
@@ -60,6 +74,30 @@ impl SimSource {
     /// Sets the sun of the camera frames (datasets randomize it).
     pub fn set_lighting(&mut self, lighting: sim::Lighting) {
         self.sim.set_lighting(lighting);
+    }
+
+    /// Notes where the robot is when the sim counts a new collision.
+    fn remember_contact(&mut self) {
+        let n = self.sim.collisions();
+        if n == self.collisions_seen {
+            return;
+        }
+        self.collisions_seen = n;
+        let p = self.sim.pose();
+        let near = |c: &[f64; 2]| (c[0] - p.x_m).hypot(c[1] - p.y_m) < 0.5;
+        if !self.contacts_m.iter().any(near) {
+            if self.contacts_m.len() == MAX_CONTACTS {
+                self.contacts_m.remove(0);
+            }
+            self.contacts_m.push([p.x_m, p.y_m]);
+        }
+    }
+
+    /// Whether a hidden obstacle at world (x, y) has been found by touch.
+    fn revealed(&self, x_m: f64, y_m: f64) -> bool {
+        self.contacts_m
+            .iter()
+            .any(|c| (c[0] - x_m).hypot(c[1] - y_m) <= REVEAL_RADIUS_M)
     }
 
     fn convert(&mut self, ev: SensorEvent) -> Option<Sensor> {
@@ -187,7 +225,10 @@ impl Source for SimSource {
     fn step(&mut self, command: Command, dt_ns: u64) -> Vec<Sensor> {
         self.sim.set_command(command);
         match self.sim.step(dt_ns) {
-            Ok(events) => events.into_iter().filter_map(|e| self.convert(e)).collect(),
+            Ok(events) => {
+                self.remember_contact();
+                events.into_iter().filter_map(|e| self.convert(e)).collect()
+            }
             Err(e) => {
                 // The pipeline sees the missing samples as stale data and stops safely.
                 if !self.step_error_reported {
@@ -214,8 +255,8 @@ impl Source for SimSource {
     fn oracle_map(&self, pose: Pose2, ego: &BevGrid) -> Option<BevMap> {
         let mut map = self.truth_map(pose, ego)?;
         if self.obstacles_hidden {
-            // The driver sees the ground but not the trunks and walls: it will push against
-            // them now and then, as an operator collecting data does.
+            // The driver sees the ground but not the trunks and walls (until it hits one): it
+            // will push against them now and then, as an operator collecting data does.
             let ground = self
                 .sim
                 .profile()
@@ -223,8 +264,12 @@ impl Source for SimSource {
             for iy in 0..ego.ny() {
                 for ix in 0..ego.nx() {
                     let (mu, nu) = map.cell(ix, iy);
-                    if mu <= 0.0 && nu <= 0.0 {
-                        map.set(ix, iy, ground.mu as f32, ground.nu as f32);
+                    let obstacle = mu <= 0.0 && nu <= 0.0;
+                    if obstacle {
+                        let [x, y] = pose.transform_point(ego.centre_m(ix, iy));
+                        if !self.revealed(x, y) {
+                            map.set(ix, iy, ground.mu as f32, ground.nu as f32);
+                        }
                     }
                 }
             }
