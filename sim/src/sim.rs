@@ -833,13 +833,23 @@ pub(crate) mod tests {
         );
         let p = sim.pose();
         assert!(p.x_m > 7.0, "held at x = {}", p.x_m);
-        assert!(p.y_m > 0.0, "it was pushed off its line to the left: y = {}", p.y_m);
+        assert!(
+            p.y_m > 0.0,
+            "it was pushed off its line to the left: y = {}",
+            p.y_m
+        );
         let t = truths(&ev);
         assert_eq!(t.last().unwrap().collisions, 1);
         // It never entered the trunk.
-        assert!(t.iter().all(|s| (s.pose.x_m - 5.0).hypot(s.pose.y_m + 0.3) > 0.6 - 1e-9));
+        assert!(
+            t.iter()
+                .all(|s| (s.pose.x_m - 5.0).hypot(s.pose.y_m + 0.3) > 0.6 - 1e-9)
+        );
         // While sliding it moved slower than driving: the applied speed is the slide's share.
-        assert!(t.iter().any(|s| s.applied.v_mps > 0.0 && s.applied.v_mps < 0.69));
+        assert!(
+            t.iter()
+                .any(|s| s.applied.v_mps > 0.0 && s.applied.v_mps < 0.69)
+        );
     }
 
     #[test]
