@@ -74,7 +74,9 @@ pub struct Args {
     /// traversable ground, no clearance margin, and (with `--perception oracle`) a map without
     /// the trunks and walls, so the robot crosses mud and grass and now and then pushes
     /// against an obstacle: experience that the labeller turns into low μ and ν. In any mode a
-    /// waypoint the mission fails on (a stall) is skipped and the route goes on.
+    /// waypoint the mission fails on (a stall) is skipped and the route goes on; exploring, the
+    /// robot first backs off to a point 3 m behind it, and the oracle map then shows the
+    /// obstacles near where it hit something.
     #[arg(long)]
     pub explore: bool,
     /// Seconds without progress after which a waypoint fails and the route goes on (an
