@@ -458,6 +458,25 @@ mod tests {
     }
 
     #[test]
+    fn the_detour_lies_straight_behind_the_robot() {
+        let origin = nav::geo::LatLonAlt::new(40.0, -88.0, 200.0).unwrap();
+        let datum = nav::geo::Datum::new(origin).unwrap();
+        let yaw_rad = 0.3_f64;
+        let w = super::detour(&datum, [10.0, -2.0, yaw_rad]).expect("a detour");
+        let at = nav::geo::LatLonAlt::new(
+            w["lat_deg"].as_f64().unwrap(),
+            w["lon_deg"].as_f64().unwrap(),
+            200.0,
+        )
+        .unwrap();
+        let e = datum.to_enu(at).unwrap();
+        let (dx, dy) = (e.east_m - 10.0, e.north_m + 2.0);
+        assert!((dx.hypot(dy) - super::DETOUR_M).abs() < 1e-3, "{dx} {dy}");
+        let back = dy.atan2(dx) - (yaw_rad + std::f64::consts::PI);
+        assert!(back.sin().abs() < 1e-3 && back.cos() > 0.0, "{dx} {dy}");
+    }
+
+    #[test]
     fn a_bad_stall_timeout_is_refused_by_name() {
         for v in ["0", "-1", "NaN", "inf"] {
             let err = check(&[&format!("--stall-timeout-s={v}")]);

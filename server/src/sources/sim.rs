@@ -356,6 +356,48 @@ mod tests {
     }
 
     #[test]
+    fn a_hidden_trunk_shows_on_the_oracle_map_once_the_robot_has_hit_it() {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let path = dir.path().join("trunk.toml");
+        let scenario = "name = \"trunk\"\nseed = 5\n[datum]\nlat_deg = 40.0\nlon_deg = -88.0\n\
+                        alt_m = 200.0\n[world]\nmin_m = [-20.0, -20.0]\nmax_m = [60.0, 20.0]\n\
+                        base = \"short_grass\"\n[start]\nx_m = 0.0\ny_m = 0.0\nyaw_deg = 0.0\n\
+                        [[waypoints]]\nlat_deg = 40.0\nlon_deg = -87.9997\n\
+                        [[trees]]\nat_m = [5.0, 0.0]\nradius_m = 0.3\n";
+        std::fs::write(&path, scenario).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let s = SimSource::new(&path.to_string_lossy(), "terrasentia", 1, false);
+        let mut s = s.unwrap_or_else(|e| panic!("{e}"));
+        s.hide_obstacles_from_oracle(true);
+        let at = Pose2 {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        // The cells of trunk (μ = ν = 0) on a map.
+        let blocked = |m: Option<BevMap>| {
+            let m = m.unwrap_or_else(|| panic!("no map"));
+            let g = *m.grid();
+            (0..g.ny())
+                .flat_map(|iy| (0..g.nx()).map(move |ix| (ix, iy)))
+                .filter(|&(ix, iy)| m.cell(ix, iy) == (0.0, 0.0))
+                .count()
+        };
+        let trunk = blocked(s.truth_map(at, &BevGrid::PAPER));
+        assert!(trunk > 0, "the trunk is on the true map");
+        let oracle = |s: &SimSource| blocked(s.oracle_map(at, &BevGrid::PAPER));
+        assert_eq!(oracle(&s), 0, "the trunk is hidden before any contact");
+        let ahead = Command {
+            v_mps: 0.7,
+            omega_radps: 0.0,
+        };
+        for _ in 0..1500 {
+            s.step(ahead, 10_000_000);
+        }
+        assert_eq!(s.sim.collisions(), 1);
+        assert_eq!(oracle(&s), trunk, "the trunk is shown once hit");
+    }
+
+    #[test]
     fn unknown_names_are_errors() {
         let e = SimSource::new("moon", "terrasentia", 1, false)
             .err()
