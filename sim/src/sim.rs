@@ -747,27 +747,23 @@ pub(crate) mod tests {
         );
     }
 
+    /// Drives east at 0.7 m/s for 15 s, noiselessly, towards a 0.3 m trunk at (5, `y_m`).
+    fn drive_at_trunk(y_m: f64) -> (Sim, Vec<SensorEvent>) {
+        let tree = format!("[[trees]]\nat_m = [5.0, {y_m}]\nradius_m = 0.3\n");
+        let s = scene("short_grass", &tree);
+        let options = SimOptions::noiseless(false);
+        let mut sim = Sim::new(&s, RobotProfile::TERRASENTIA, 1, options).unwrap();
+        let ahead = Command {
+            v_mps: 0.7,
+            omega_radps: 0.0,
+        };
+        let ev = drive(&mut sim, ahead, 15);
+        (sim, ev)
+    }
+
     #[test]
     fn driving_into_a_trunk_stops_the_robot() {
-        let s = scene(
-            "short_grass",
-            "[[trees]]\nat_m = [5.0, 0.0]\nradius_m = 0.3\n",
-        );
-        let mut sim = Sim::new(
-            &s,
-            RobotProfile::TERRASENTIA,
-            1,
-            SimOptions::noiseless(false),
-        )
-        .unwrap();
-        let ev = drive(
-            &mut sim,
-            Command {
-                v_mps: 0.7,
-                omega_radps: 0.0,
-            },
-            15,
-        );
+        let (mut sim, ev) = drive_at_trunk(0.0);
         let x = sim.pose().x_m;
         // Footprint 0.3 m plus trunk radius 0.3 m: it stops just short of 4.4 m.
         assert!(x < 4.4 && x > 4.3, "stopped at {x}");
@@ -812,25 +808,7 @@ pub(crate) mod tests {
     fn a_glancing_contact_slides_round_the_trunk() {
         // The trunk's centre is 0.3 m to the side of the robot's line: it touches the trunk off
         // centre, slides round it with the part of its motion along the bark, and goes on.
-        let s = scene(
-            "short_grass",
-            "[[trees]]\nat_m = [5.0, -0.3]\nradius_m = 0.3\n",
-        );
-        let mut sim = Sim::new(
-            &s,
-            RobotProfile::TERRASENTIA,
-            1,
-            SimOptions::noiseless(false),
-        )
-        .unwrap();
-        let ev = drive(
-            &mut sim,
-            Command {
-                v_mps: 0.7,
-                omega_radps: 0.0,
-            },
-            15,
-        );
+        let (sim, ev) = drive_at_trunk(-0.3);
         let p = sim.pose();
         assert!(p.x_m > 7.0, "held at x = {}", p.x_m);
         assert!(
