@@ -156,9 +156,9 @@ const DETOUR_M: f64 = 3.0;
 
 /// The waypoint an exploring driver turns away to after failing on a stall (pinned against a
 /// trunk it could not see, say): `DETOUR_M` straight behind it. The robot cannot reverse, so
-/// it turns in place and drives off; the sim stops any motion into an obstacle, and what it hit
-/// lies ahead of it, so only a heading more than 90° from the contact frees it. Without the
-/// detour it would push on towards the next waypoint, which often lies beyond the same trunk.
+/// it turns in place and drives off. A stall means it was pushing head-on (a glancing contact
+/// slides), so what it hit lies ahead and straight behind is away from it. Without the detour
+/// it would push on towards the next waypoint, which often lies beyond the same trunk.
 fn detour(datum: &nav::geo::Datum, pose: [f64; 3]) -> Option<Value> {
     let [x_m, y_m, yaw_rad] = pose;
     let w = datum
@@ -181,7 +181,9 @@ struct Progress {
     mission_channel: Option<u32>,
     /// Set to 1 + the active waypoint's index when the mission has failed (0: not failed).
     failed_at: Arc<AtomicU64>,
-    /// The sim's true-state channel, once the registry is known.
+    /// Whether to follow the true pose (exploring drives).
+    track_pose: bool,
+    /// The sim's true-state channel, once the registry is known (when tracking the pose).
     truth_channel: Option<u32>,
     /// The newest true pose (world x, y in metres, yaw in radians), for the exploring driver's
     /// detours.
@@ -194,7 +196,10 @@ impl Sink for Progress {
     }
     fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
         self.mission_channel = registry.by_topic("/mission/state").map(|c| c.id);
-        self.truth_channel = registry.by_topic("/truth/state").map(|c| c.id);
+        // Only the exploring driver's detours need the pose.
+        if self.track_pose {
+            self.truth_channel = registry.by_topic("/truth/state").map(|c| c.id);
+        }
         self.inner.open(registry)
     }
     fn push(&mut self, msg: &Message) {
@@ -314,6 +319,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         messages: Arc::clone(&messages),
         mission_channel: None,
         failed_at: Arc::clone(&failed_at),
+        track_pose: args.explore,
         truth_channel: None,
         pose: Arc::clone(&pose),
     }));
