@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The dataset the shipped model's evaluation in models/README.md was measured on: 4 held-out
-# exploring drives and 20 training drives (11 careful oracle drives, 9 exploring), 240 s each,
+# exploring drives and 29 training drives (13 careful oracle drives, 16 exploring), 240 s each,
 # recorded with `wayfaster sim record` and labelled with `wayfaster label`. An exploring drive
 # that is stopped head-on by a trunk gives up on its waypoint after 10 s and backs off.
 # Usage: models/scripts/regenerate_sim_dataset.sh OUT_DIR    (writes OUT_DIR/heldout, OUT_DIR/train)
@@ -33,4 +33,9 @@ ex "$T" belltower scripted 101; ex "$T" belltower scripted 102
 ex "$T" belltower random 101; ex "$T" belltower random 102
 ex "$T" forest-loop scripted 101; ex "$T" forest-loop random 101
 ex "$T" open-field scripted 101; ex "$T" open-field scripted 102; ex "$T" open-field random 101
+# More forest and open field, so that belltower (13 of the first 20) does not dominate.
+for s in 1 2; do one "$T" careful-forest-loop-random-$s --scenario forest-loop --route random --seed $s --perception oracle --lighting random; done
+for s in 103 104 105; do ex "$T" forest-loop random $s; done
+for s in 103 104; do ex "$T" forest-loop scripted $s; done
+for s in 103 104; do ex "$T" open-field random $s; done
 echo "dataset: $(ls "$H"/*.mcap | wc -l) held out, $(ls "$T"/*.mcap | wc -l) for training, in $out" >&2
