@@ -96,6 +96,10 @@ class Meter:
         self.path_n = 0
         self.truth_err = 0.0
         self.truth_n = 0
+        # The path behind the robot (ego x < 0), which the newest camera does not see: only
+        # history can tell the network what is there.
+        self.behind_err = 0.0
+        self.behind_n = 0
 
     def add(self, mu_nu: np.ndarray, s: dict, grid: Grid2) -> None:
         pred, inside = sample_map(torch.from_numpy(mu_nu), s["path_xy"][None], grid)
@@ -103,6 +107,9 @@ class Meter:
         d = np.abs(pred.numpy() - s["path_trav"][None].numpy())
         self.path_err += (d * m[..., None]).sum(axis=(0, 1))
         self.path_n += int(m.sum())
+        behind = m & (s["path_xy"][None, :, 0] < 0.0).numpy()
+        self.behind_err += float((d.mean(-1) * behind).sum())
+        self.behind_n += int(behind.sum())
         tm = s["truth_mask"].numpy()
         if tm.any():
             self.truth_err += float((np.abs(mu_nu[0] - s["truth"].numpy()) * tm[None]).sum())
@@ -116,6 +123,7 @@ class Meter:
             "mae_nu": float(mae[1]),
             "mae": float(mae.mean()),
             "mae_vs_truth": self.truth_err / self.truth_n if self.truth_n else None,
+            "mae_behind": self.behind_err / self.behind_n if self.behind_n else None,
             "points": self.path_n,
         }
 
@@ -126,13 +134,15 @@ def fmt(v) -> str:
 
 def table(results: dict[str, dict], samples: int, note: str) -> str:
     lines = [
-        f"| variant | MAE μ | MAE ν | MAE (μ, ν) | MAE vs truth | paper MAE |",
-        "|---|---|---|---|---|---|",
+        "| variant | MAE μ | MAE ν | MAE (μ, ν) | MAE behind the robot | MAE vs truth | paper MAE |",
+        "|---|---|---|---|---|---|---|",
     ]
     for v, r in results.items():
-        lines.append(f"| {v} | {fmt(r['mae_mu'])} | {fmt(r['mae_nu'])} | {fmt(r['mae'])} | {fmt(r['mae_vs_truth'])} | {PAPER.get(v, '—')} |")
+        row = [fmt(r[k]) for k in ("mae_mu", "mae_nu", "mae", "mae_behind", "mae_vs_truth")]
+        lines.append(f"| {v} | {' | '.join(row)} | {PAPER.get(v, '—')} |")
     lines.append("")
-    lines.append(f"{samples} samples, {results[next(iter(results))]['points']} path points; {note}")
+    lines.append(f"{samples} samples, {results[next(iter(results))]['points']} path points; {note}. "
+                 "MAE behind the robot: the path points with ego x < 0, which the newest camera does not see.")
     return "\n".join(lines)
 
 
