@@ -13,7 +13,7 @@ use nav::geo::{Enu, LatLonAlt};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 
-use crate::pipeline::{Config, Op, Pipeline};
+use crate::pipeline::{Config, Handle, Op, Pipeline};
 use crate::recording::{RecorderConfig, RecorderSink, SessionInfo, recording_file_name};
 use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::Source;
@@ -171,7 +171,67 @@ fn detour(datum: &nav::geo::Datum, pose: [f64; 3]) -> Option<Value> {
     Some(json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg}))
 }
 
-/// Forwards to the recorder and remembers the latest log time, for the progress bar.
+/// The headless driver's route: what is left of it, and what a failed waypoint leads to. It
+/// runs inside the recorder's sink, on the pipeline's thread, so a restart is queued at the sim
+/// time the failure is logged and lands on the next step, whatever the machine's speed: a
+/// recording is repeatable.
+#[derive(Debug)]
+struct Driver {
+    handle: Handle,
+    datum: nav::geo::Datum,
+    /// The waypoints not yet reached or given up on, the active one first.
+    remaining: Vec<Value>,
+    /// Whether a stall first backs off (exploring drives).
+    explore: bool,
+    /// Whether the first remaining waypoint is a detour.
+    first_is_detour: bool,
+    /// A restart is queued: failed states until the mission runs again are the old mission's.
+    restarting: bool,
+    /// Detours taken, for the summary line.
+    detours: Arc<AtomicU64>,
+}
+
+impl Driver {
+    /// Sends the remaining route and starts it.
+    fn start(&self) {
+        let service = |name: &str, req: Value| Op::Service(name.to_owned(), req);
+        let wps = json!({"waypoints": self.remaining});
+        self.handle
+            .tell(HEADLESS_CLIENT, service("/mission/set_waypoints", wps));
+        self.handle
+            .tell(HEADLESS_CLIENT, service("/mission/start", json!({})));
+    }
+
+    /// A mission-state message: a failed mission (a stall) goes on from the waypoint after the
+    /// one it failed on; an exploring one first backs off from what stopped it, unless it
+    /// stalled on the detour itself.
+    fn on_state(&mut self, state: &Value, pose: Option<[f64; 3]>) {
+        if state["state"] != "failed" {
+            self.restarting = false;
+            return;
+        }
+        let failed = state["active_index"].as_u64().unwrap_or(0) as usize + 1;
+        if self.restarting || failed >= self.remaining.len() {
+            return;
+        }
+        let was_detour = std::mem::take(&mut self.first_is_detour) && failed == 1;
+        self.remaining.drain(..failed);
+        if self.explore
+            && !was_detour
+            && let Some(p) = pose
+            && let Some(d) = detour(&self.datum, p)
+        {
+            self.detours.fetch_add(1, Ordering::Relaxed);
+            self.first_is_detour = true;
+            self.remaining.insert(0, d);
+        }
+        self.start();
+        self.restarting = true;
+    }
+}
+
+/// Forwards to the recorder, remembers the latest log time for the progress bar, and drives
+/// the route.
 #[derive(Debug)]
 struct Progress {
     inner: RecorderSink,
@@ -179,15 +239,11 @@ struct Progress {
     messages: Arc<AtomicU64>,
     /// The mission-state channel, once the registry is known.
     mission_channel: Option<u32>,
-    /// Set to 1 + the active waypoint's index when the mission has failed (0: not failed).
-    failed_at: Arc<AtomicU64>,
-    /// Whether to follow the true pose (exploring drives).
-    track_pose: bool,
-    /// The sim's true-state channel, once the registry is known (when tracking the pose).
+    driver: Driver,
+    /// The sim's true-state channel, once the registry is known (exploring drives only).
     truth_channel: Option<u32>,
-    /// The newest true pose (world x, y in metres, yaw in radians), for the exploring driver's
-    /// detours.
-    pose: Arc<std::sync::Mutex<Option<[f64; 3]>>>,
+    /// The newest true pose (world x, y in metres, yaw in radians), for the detours.
+    pose: Option<[f64; 3]>,
 }
 
 impl Sink for Progress {
@@ -197,7 +253,7 @@ impl Sink for Progress {
     fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
         self.mission_channel = registry.by_topic("/mission/state").map(|c| c.id);
         // Only the exploring driver's detours need the pose.
-        if self.track_pose {
+        if self.driver.explore {
             self.truth_channel = registry.by_topic("/truth/state").map(|c| c.id);
         }
         self.inner.open(registry)
@@ -205,12 +261,12 @@ impl Sink for Progress {
     fn push(&mut self, msg: &Message) {
         self.t_ns.fetch_max(msg.log_time_ns, Ordering::Relaxed);
         self.messages.fetch_add(1, Ordering::Relaxed);
+        // The message is recorded before the route reacts to it.
+        self.inner.push(msg);
         if Some(msg.channel) == self.mission_channel
             && let Ok(v) = serde_json::from_slice::<Value>(&msg.data)
-            && v["state"] == "failed"
         {
-            let i = v["active_index"].as_u64().unwrap_or(0);
-            self.failed_at.store(i + 1, Ordering::Relaxed);
+            self.driver.on_state(&v, self.pose);
         }
         if Some(msg.channel) == self.truth_channel
             && let Ok(v) = serde_json::from_slice::<Value>(&msg.data)
@@ -219,11 +275,9 @@ impl Sink for Progress {
                 v["pose"]["y_m"].as_f64(),
                 v["pose"]["yaw_rad"].as_f64(),
             )
-            && let Ok(mut pose) = self.pose.lock()
         {
-            *pose = Some([x, y, yaw]);
+            self.pose = Some([x, y, yaw]);
         }
-        self.inner.push(msg);
     }
     fn note(&mut self, note: &Note) {
         self.inner.note(note);
@@ -311,22 +365,20 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
     pipeline.set_learned(learned);
     pipeline.set_stall_timeout_s(args.stall_timeout_s);
-    let failed_at = Arc::new(AtomicU64::new(0));
-    let pose = Arc::new(std::sync::Mutex::new(None));
-    pipeline.add_sink(Box::new(Progress {
-        inner: recorder,
-        t_ns: Arc::clone(&t_ns),
-        messages: Arc::clone(&messages),
-        mission_channel: None,
-        failed_at: Arc::clone(&failed_at),
-        track_pose: args.explore,
-        truth_channel: None,
-        pose: Arc::clone(&pose),
-    }));
     let wps: Vec<Value> = waypoints
         .iter()
         .map(|w| json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg}))
         .collect();
+    let detours = Arc::new(AtomicU64::new(0));
+    let driver = Driver {
+        handle: handle.clone(),
+        datum,
+        remaining: wps,
+        explore: args.explore,
+        first_is_detour: false,
+        restarting: false,
+        detours: Arc::clone(&detours),
+    };
     let service = |name: &str, req: Value| Op::Service(name.to_owned(), req);
     handle.tell(HEADLESS_CLIENT, Op::Connected("sim-record".into()));
     handle.tell(
@@ -343,11 +395,16 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             ]),
         );
     }
-    handle.tell(
-        HEADLESS_CLIENT,
-        service("/mission/set_waypoints", json!({"waypoints": wps})),
-    );
-    handle.tell(HEADLESS_CLIENT, service("/mission/start", json!({})));
+    driver.start();
+    pipeline.add_sink(Box::new(Progress {
+        inner: recorder,
+        t_ns: Arc::clone(&t_ns),
+        messages: Arc::clone(&messages),
+        mission_channel: None,
+        driver,
+        truth_channel: None,
+        pose: None,
+    }));
 
     let done = Arc::new(AtomicBool::new(false));
     let started = Instant::now();
@@ -360,39 +417,11 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         );
         let total_s = args.duration_s;
         let plain = args.plain_progress;
-        let failed_at = Arc::clone(&failed_at);
-        let explore = args.explore;
-        let mut remaining = wps.clone();
-        let mut detours = 0_u64;
-        let mut first_is_detour = false;
         std::thread::spawn(move || {
             let mut last_print = Instant::now();
             while !done.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(100));
                 handle.tell(HEADLESS_CLIENT, Op::Activity);
-                // A failed mission (a stall) goes on from the waypoint after the one it failed on;
-                // an exploring one first turns away from what stopped it.
-                let f = failed_at.swap(0, Ordering::Relaxed);
-                if f > 0 && (f as usize) < remaining.len() {
-                    // A stall on the detour itself goes straight on with the route.
-                    let was_detour = std::mem::take(&mut first_is_detour) && f == 1;
-                    remaining.drain(..f as usize);
-                    let here = pose.lock().ok().and_then(|p| *p);
-                    if explore
-                        && !was_detour
-                        && let Some(p) = here
-                        && let Some(d) = detour(&datum, p)
-                    {
-                        detours += 1;
-                        first_is_detour = true;
-                        remaining.insert(0, d);
-                    }
-                    handle.tell(
-                        HEADLESS_CLIENT,
-                        service("/mission/set_waypoints", json!({"waypoints": remaining})),
-                    );
-                    handle.tell(HEADLESS_CLIENT, service("/mission/start", json!({})));
-                }
                 if last_print.elapsed() >= Duration::from_millis(500) {
                     last_print = Instant::now();
                     let t_s = t_ns.load(Ordering::Relaxed) as f64 * 1e-9;
@@ -412,12 +441,12 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
                     let _ = err.flush();
                 }
             }
-            detours
         })
     };
     let result = pipeline.run(&registry);
     done.store(true, Ordering::Relaxed);
-    let detours = beat.join().unwrap_or(0);
+    let _ = beat.join();
+    let detours = detours.load(Ordering::Relaxed);
     if !args.plain_progress {
         eprintln!();
     }
@@ -480,6 +509,58 @@ mod tests {
         assert!((dx.hypot(dy) - super::DETOUR_M).abs() < 1e-3, "{dx} {dy}");
         let back = dy.atan2(dx) - (yaw_rad + std::f64::consts::PI);
         assert!(back.sin().abs() < 1e-3 && back.cos() > 0.0, "{dx} {dy}");
+    }
+
+    /// The routes a driver has sent so far: the waypoint count of each `set_waypoints`.
+    fn sent_routes(rx: &std::sync::mpsc::Receiver<crate::pipeline::Request>) -> Vec<usize> {
+        rx.try_iter()
+            .filter_map(|r| match r.op {
+                crate::pipeline::Op::Service(name, req) if name == "/mission/set_waypoints" => {
+                    req["waypoints"].as_array().map(Vec::len)
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_stall_restarts_the_route_once_and_backs_off_first_when_exploring() {
+        let origin = nav::geo::LatLonAlt::new(40.0, -88.0, 200.0).unwrap();
+        let (handle, rx) = crate::pipeline::Handle::detached();
+        let detours = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let wp = |i: f64| serde_json::json!({"lat_deg": 40.0 + 1e-4 * i, "lon_deg": -88.0});
+        let mut driver = super::Driver {
+            handle,
+            datum: nav::geo::Datum::new(origin).unwrap(),
+            remaining: vec![wp(1.0), wp(2.0), wp(3.0)],
+            explore: true,
+            first_is_detour: false,
+            restarting: false,
+            detours: std::sync::Arc::clone(&detours),
+        };
+        let failed_on = |i: u64| serde_json::json!({"state": "failed", "active_index": i});
+        let pose = Some([0.0, 0.0, 0.0]);
+        driver.on_state(&failed_on(0), pose);
+        // The old mission's failed states before the restart lands change nothing.
+        driver.on_state(&failed_on(0), pose);
+        assert_eq!(sent_routes(&rx), [3], "the detour, then waypoints 2 and 3");
+        assert_eq!(driver.remaining[1], wp(2.0));
+        driver.on_state(
+            &serde_json::json!({"state": "running", "active_index": 0}),
+            pose,
+        );
+        // A stall on the detour itself goes straight on with the route.
+        driver.on_state(&failed_on(0), pose);
+        assert_eq!(sent_routes(&rx), [2]);
+        assert_eq!(driver.remaining, [wp(2.0), wp(3.0)]);
+        assert_eq!(detours.load(std::sync::atomic::Ordering::Relaxed), 1);
+        // A failure on the last waypoint ends the drive.
+        driver.on_state(
+            &serde_json::json!({"state": "running", "active_index": 0}),
+            pose,
+        );
+        driver.on_state(&failed_on(1), pose);
+        assert!(sent_routes(&rx).is_empty());
     }
 
     #[test]
