@@ -171,6 +171,11 @@ fn detour(datum: &nav::geo::Datum, pose: [f64; 3]) -> Option<Value> {
     Some(json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg}))
 }
 
+/// A service request from the headless client.
+fn service(name: &str, req: Value) -> Op {
+    Op::Service(name.to_owned(), req)
+}
+
 /// The headless driver's route: what is left of it, and what a failed waypoint leads to. It
 /// runs inside the recorder's sink, on the pipeline's thread, so a restart is queued at the sim
 /// time the failure is logged and lands on the next step, whatever the machine's speed: a
@@ -194,7 +199,6 @@ struct Driver {
 impl Driver {
     /// Sends the remaining route and starts it.
     fn start(&self) {
-        let service = |name: &str, req: Value| Op::Service(name.to_owned(), req);
         let wps = json!({"waypoints": self.remaining});
         self.handle
             .tell(HEADLESS_CLIENT, service("/mission/set_waypoints", wps));
@@ -379,7 +383,6 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         restarting: false,
         detours: Arc::clone(&detours),
     };
-    let service = |name: &str, req: Value| Op::Service(name.to_owned(), req);
     handle.tell(HEADLESS_CLIENT, Op::Connected("sim-record".into()));
     handle.tell(
         HEADLESS_CLIENT,
