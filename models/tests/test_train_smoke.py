@@ -159,3 +159,23 @@ def test_the_meter_scores_the_path_behind_the_robot_on_its_own():
     m.add(mu_nu, s, grid)
     r = m.result()
     assert r["mae_behind"] == pytest.approx(0.4) and r["mae"] == pytest.approx(0.2) and r["points"] == 4
+
+
+def test_a_voxel_model_grown_from_a_vision_only_one_starts_as_that_model():
+    """``--forget-occupancy``: with the compressor's occupancy weights at zero, the network's
+    map no longer depends on the occupancy, so it equals the vision-only model it came from."""
+    net = build(TINY, seed=3).eval()
+    g = torch.Generator().manual_seed(0)
+    t, z, y, x = TINY.frames, TINY.nz, TINY.ny, TINY.nx
+    images = torch.rand(1, t, 3, TINY.image_height_px, TINY.image_width_px, generator=g)
+    k = torch.tensor([[40.0, 40.0, 31.5, 17.5]]).expand(1, t, 4)
+    cam = torch.tensor([[0.0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0.5], [0, 0, 0, 1]]).expand(1, t, 4, 4)
+    motion = torch.zeros(1, t, 3)
+    occupied = (torch.rand(1, t, z, y, x, generator=g) > 0.5).float()
+    with torch.no_grad():
+        before = net(images, occupied, k, cam, motion)[0]
+        net.frame.forget_occupancy()
+        after = net(images, occupied, k, cam, motion)[0]
+        vision = net(images, torch.zeros_like(occupied), k, cam, motion)[0]
+    assert not torch.allclose(before, after)
+    assert torch.allclose(after, vision, atol=1e-6)

@@ -170,6 +170,15 @@ class FrameEncoder(nn.Module):
             occupancy = occupancy * keep.to(occupancy.dtype)
         return self.compress(torch.cat([voxels, occupancy], dim=1))
 
+    @torch.no_grad()
+    def forget_occupancy(self) -> None:
+        """Zeroes the compressor's weights on the occupancy channels (the last Z of its input).
+
+        A vision-only model never sees occupancy, so these weights are left over from whatever
+        it started from. Zeroed, the network ignores occupancy until training teaches it to use
+        it: a voxel-fusion model grown from a vision-only one starts as exactly that model."""
+        self.compress[0].weight[:, -self.cfg.nz :] = 0.0
+
     def forward(
         self,
         image: torch.Tensor,

@@ -247,6 +247,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--history-dropout", type=float, default=0.0, help="probability that a training sample sees only its newest frame at zero motion")
     ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages)")
     ap.add_argument("--init-from", default=None, help="checkpoint (.pt) or exported model (.onnx) whose weights start this run (a new schedule and optimizer: fine-tuning)")
+    ap.add_argument("--forget-occupancy", action="store_true", help="with --init-from FILE.onnx: zero the compressor's occupancy weights, so that a voxel-fusion model grown from a vision-only one starts as exactly that model")
     ap.add_argument("--no-export", action="store_true")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -260,6 +261,8 @@ def run(a: argparse.Namespace) -> dict:
     from .export import export_all
     from .model import build, parameter_count
 
+    if a.forget_occupancy and not (a.init_from or "").endswith(".onnx"):
+        raise DatasetError("--forget-occupancy needs --init-from with an exported .onnx model")
     if a.threads:
         torch.set_num_threads(a.threads)
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -334,6 +337,9 @@ def run(a: argparse.Namespace) -> dict:
         from .unfuse import load_onnx, match_batch_norm
 
         loaded = load_onnx(net, Path(a.init_from))
+        if a.forget_occupancy:
+            net.frame.forget_occupancy()
+            log("the compressor's occupancy weights start at zero (--forget-occupancy)")
         used = match_batch_norm(net, itertools.islice(loader, max(1, a.bn_recalibrate)),
                                 lambda n, b: forward_shared(n, ablate(to_device(b, device), a.ablation)))  # fmt: skip
         trunk = f"weights from the exported {a.init_from}"
