@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The dataset the shipped model's evaluation in models/README.md was measured on: 4 held-out
+# The dataset the shipped model's evaluation in models/README.md was measured on: 8 held-out
 # exploring drives and 29 training drives (13 careful oracle drives, 16 exploring), 240 s each,
 # recorded with `wayfaster sim record` and labelled with `wayfaster label`. An exploring drive
 # that is stopped head-on by a trunk gives up on its waypoint after 10 s and backs off.
@@ -26,6 +26,9 @@ ex "$H" belltower random 103
 ex "$H" forest-loop random 102
 ex "$H" forest-loop scripted 102
 ex "$H" open-field random 102
+# 4 more held out, so that differences of 0.01 between the ablation models can be told from noise.
+ex "$H" belltower scripted 103; ex "$H" belltower random 104
+ex "$H" forest-loop scripted 105; ex "$H" open-field scripted 103
 for s in 1 2 3 4; do one "$T" careful-belltower-random-$s --scenario belltower --route random --seed $s --perception oracle --lighting fixed; done
 for s in 5 6 7 8 9; do one "$T" careful-belltower-random-$s --scenario belltower --route random --seed $s --perception oracle --lighting random; done
 for s in 1 2; do one "$T" careful-belltower-scripted-$s --scenario belltower --route scripted --seed $s --perception oracle --lighting random; done

@@ -179,3 +179,20 @@ def test_a_voxel_model_grown_from_a_vision_only_one_starts_as_that_model():
         vision = net(images, torch.zeros_like(occupied), k, cam, motion)[0]
     assert not torch.allclose(before, after)
     assert torch.allclose(after, vision, atol=1e-6)
+
+
+def test_recalibrate_re_estimates_the_batch_norm_of_an_exported_model(tmp_path, capsys):
+    """``recalibrate`` takes an exported model back, measures its BatchNorm statistics over
+    training batches, validates it and exports it again, agreeing with ONNX Runtime."""
+    from wayfaster_train.export import export_all
+    from wayfaster_train.recalibrate import main as recalibrate
+
+    data, out = tmp_path / "data", tmp_path / "out"
+    make_fixture(data, recordings=2, seconds=4.0)
+    export_all(build(TINY, seed=1), tmp_path, "random", name="tiny")
+    argv = ["--model", str(tmp_path / "tiny.onnx"), "--data", str(data), "--batches", "3", "--batch-size", "2",
+            "--window", "2", "--val-fraction", "0.5", "--out", str(out), "--name", "re"]  # fmt: skip
+    recalibrate(argv)
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert s["batches"] == 3 and 0.0 <= s["val_mae"] <= 1.0 and s["parity_max_abs"] < 1e-4
+    assert all((out / f"re{p}.onnx").is_file() for p in ("", ".frame", ".fusion"))

@@ -1,4 +1,4 @@
-"""The command line: ``python -m wayfaster_train {train,eval,export} …``."""
+"""The command line: ``python -m wayfaster_train {train,eval,export,recalibrate} …``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
-    cmds = ("train", "eval", "export")
+    cmds = ("train", "eval", "export", "recalibrate")
     if not argv or argv[0] not in cmds:
         print(f"usage: python -m wayfaster_train {{{','.join(cmds)}}} [options]   (each takes --help)", file=sys.stderr)
         sys.exit(0 if argv and argv[0] in ("-h", "--help") else 2)
@@ -16,6 +16,8 @@ def main(argv: list[str] | None = None) -> None:
         from .train import main as run
     elif cmd == "eval":
         from .evaluate import main as run
+    elif cmd == "recalibrate":
+        from .recalibrate import main as run
     else:
         from .export import main as run
     run(rest)

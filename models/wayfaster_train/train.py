@@ -245,7 +245,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--resume", default=None, help="checkpoint to resume from")
     ap.add_argument("--ablation", choices=VARIANTS, default=FULL, help="train a separate ablation model: its inputs always lack history (and, for vision-only, occupancy), as eval --ablation-models expects")
     ap.add_argument("--history-dropout", type=float, default=0.0, help="probability that a training sample sees only its newest frame at zero motion")
-    ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages)")
+    ap.add_argument("--bn-recalibrate", type=int, default=200, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages; 10 batches of consecutive windows gave one checkpoint validation MAEs 0.016 apart)")
     ap.add_argument("--init-from", default=None, help="checkpoint (.pt) or exported model (.onnx) whose weights start this run (a new schedule and optimizer: fine-tuning)")
     ap.add_argument("--forget-occupancy", action="store_true", help="with --init-from FILE.onnx: zero the compressor's occupancy weights, so that a voxel-fusion model grown from a vision-only one starts as exactly that model")
     ap.add_argument("--no-export", action="store_true")
