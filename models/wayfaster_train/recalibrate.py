@@ -13,8 +13,6 @@ Usage: ``python -m wayfaster_train recalibrate --model M.onnx --data DIR --ablat
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 
 import torch
@@ -81,10 +79,6 @@ def run(a: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    a = build_parser().parse_args(argv)
-    try:
-        s = run(a)
-    except DatasetError as e:
-        print(f"[recalibrate] error: {e}", file=sys.stderr)
-        sys.exit(2)
-    print(json.dumps(s))
+    from .train import run_cli
+
+    run_cli("recalibrate", build_parser(), run, argv)

@@ -245,7 +245,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--resume", default=None, help="checkpoint to resume from")
     ap.add_argument("--ablation", choices=VARIANTS, default=FULL, help="train a separate ablation model: its inputs always lack history (and, for vision-only, occupancy), as eval --ablation-models expects")
     ap.add_argument("--history-dropout", type=float, default=0.0, help="probability that a training sample sees only its newest frame at zero motion")
-    ap.add_argument("--bn-recalibrate", type=int, default=200, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages; 10 batches of consecutive windows gave one checkpoint validation MAEs 0.016 apart)")
+    ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages; see models/README.md on how noisy 10 batches are)")
     ap.add_argument("--init-from", default=None, help="checkpoint (.pt) or exported model (.onnx) whose weights start this run (a new schedule and optimizer: fine-tuning)")
     ap.add_argument("--forget-occupancy", action="store_true", help="with --init-from FILE.onnx: zero the compressor's occupancy weights, so that a voxel-fusion model grown from a vision-only one starts as exactly that model")
     ap.add_argument("--no-export", action="store_true")
@@ -453,15 +453,21 @@ def run(a: argparse.Namespace) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> None:
-    a = build_parser().parse_args(argv)
+def run_cli(tag: str, parser: argparse.ArgumentParser, command, argv: list[str] | None) -> None:
+    """Parses ``argv``, runs ``command``, and prints its summary as the last line (on DDP rank 0
+    only); a :class:`DatasetError` is one clear line on stderr and exit status 2."""
+    a = parser.parse_args(argv)
     try:
-        s = run(a)
+        s = command(a)
     except DatasetError as e:
-        print(f"[train] error: {e}", file=sys.stderr)
+        print(f"[{tag}] error: {e}", file=sys.stderr)
         sys.exit(2)
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(s))
+
+
+def main(argv: list[str] | None = None) -> None:
+    run_cli("train", build_parser(), run, argv)
 
 
 if __name__ == "__main__":
