@@ -4,7 +4,9 @@ it, and exports it again.
 Training measures the statistics over ``--bn-recalibrate`` batches before each validation and
 export. Batches are windows of consecutive samples, so 10 batches hold only 20 distinct scenes:
 two draws of 10 batches gave one checkpoint validation MAEs of 0.068 and 0.084. This command
-fixes a model exported that way without training it again.
+measures a model exported that way again, over as many batches as asked, without training it.
+Over 200 batches it made the models that use occupancy worse on held-out drives (see
+models/README.md), so it is a tool for that investigation, not a step of the recipe.
 
 Usage: ``python -m wayfaster_train recalibrate --model M.onnx --data DIR --ablation VARIANT
 --batches 200 --out DIR --name NAME``. The last line printed is a JSON summary.
