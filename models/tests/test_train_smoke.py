@@ -196,3 +196,19 @@ def test_recalibrate_re_estimates_the_batch_norm_of_an_exported_model(tmp_path, 
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert s["batches"] == 3 and 0.0 <= s["val_mae"] <= 1.0 and s["parity_max_abs"] < 1e-4
     assert all((out / f"re{p}.onnx").is_file() for p in ("", ".frame", ".fusion"))
+
+
+def test_frozen_batch_norm_keeps_the_statistics_it_measured_and_still_learns(tmp_path):
+    """``--freeze-bn N``: the statistics are measured once over N batches and no training step
+    changes them (each layer has counted exactly N batches), while the weights still learn."""
+    data, out = tmp_path / "data", tmp_path / "out"
+    make_fixture(data, recordings=2, seconds=4.0)
+    argv = ["--config", "tiny", "--data", str(data), "--out", str(out), "--epochs", "50", "--max-steps", "6",
+            "--batch-size", "2", "--window", "2", "--lr", "3e-3", "--val-fraction", "0.5", "--quiet",
+            "--threads", "2", "--freeze-bn", "3", "--val-every", "3", "--no-export"]  # fmt: skip
+    assert run(build_parser().parse_args(argv))["steps"] == 6
+    state = torch.load(out / "runs" / "tiny" / "last.pt", weights_only=False)["model"]
+    counts = {int(v) for k, v in state.items() if k.endswith("num_batches_tracked")}
+    assert counts == {3}, counts
+    start = build(TINY, seed=0).state_dict()
+    assert not torch.allclose(state["frame.compress.1.weight"], start["frame.compress.1.weight"])

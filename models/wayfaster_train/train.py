@@ -130,6 +130,20 @@ def recalibrate_batch_norm(net, loader, device, batches: int, jitter=None, varia
     return n
 
 
+def train_mode(net, freeze_bn: bool) -> None:
+    """Training mode, with every BatchNorm layer kept in eval mode when ``freeze_bn``.
+
+    Frozen, a layer normalizes with its measured population statistics in training exactly as
+    at inference, and only its affine weights learn. With batches of 2 windows of consecutive
+    samples, batch statistics come from 2 scenes: the network otherwise learns under a
+    per-batch normalization that inference never applies (see models/README.md)."""
+    net.train()
+    if freeze_bn:
+        for m in net.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
+
+
 def to_device(batch: dict, device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
@@ -241,11 +255,13 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--val-every", type=int, default=None, help="also validate and checkpoint every this many steps")
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--split-seed", type=int, default=None, help="seed of the split by recording (default: --seed), so that runs with several seeds can share one split")
     ap.add_argument("--pretrained", default=None, help="ResNet-34 ImageNet state dict (else looked for locally)")
     ap.add_argument("--resume", default=None, help="checkpoint to resume from")
     ap.add_argument("--ablation", choices=VARIANTS, default=FULL, help="train a separate ablation model: its inputs always lack history (and, for vision-only, occupancy), as eval --ablation-models expects")
     ap.add_argument("--history-dropout", type=float, default=0.0, help="probability that a training sample sees only its newest frame at zero motion")
     ap.add_argument("--bn-recalibrate", type=int, default=10, help="training batches to re-estimate the BatchNorm statistics from before each validation (0: keep the running averages; see models/README.md on how noisy 10 batches are)")
+    ap.add_argument("--freeze-bn", type=int, default=0, metavar="BATCHES", help="measure the BatchNorm statistics once, over this many training batches, then train with them fixed (eval-mode BatchNorm): training, validation and the exported model then normalize alike (0: off)")
     ap.add_argument("--init-from", default=None, help="checkpoint (.pt) or exported model (.onnx) whose weights start this run (a new schedule and optimizer: fine-tuning)")
     ap.add_argument("--forget-occupancy", action="store_true", help="with --init-from FILE.onnx: zero the compressor's occupancy weights, so that a voxel-fusion model grown from a vision-only one starts as exactly that model")
     ap.add_argument("--no-export", action="store_true")
@@ -288,7 +304,7 @@ def run(a: argparse.Namespace) -> dict:
         log("labels: the sim's /truth/state (oracle), not the RHE")
     if not report.recordings:
         raise DatasetError(f"no usable recording under {' '.join(a.data)} ({len(report.problems)} problems, listed above)")
-    train_recs, val_recs = split_by_recording(report.recordings, a.val_fraction, a.seed)
+    train_recs, val_recs = split_by_recording(report.recordings, a.val_fraction, a.seed if a.split_seed is None else a.split_seed)
     train_ds = TraversabilityDataset(train_recs, spec, augment=not a.no_augment, seed=a.seed + rank)
     val_ds = TraversabilityDataset(val_recs or train_recs, spec, augment=False)
     if len(train_ds) == 0:
@@ -355,6 +371,10 @@ def run(a: argparse.Namespace) -> dict:
         sched.load_state_dict(ck["scheduler"])
         step, epoch0, best, history = ck["step"], ck["epoch"] + 1, ck["best"], ck["history"]
         log(f"resumed from {a.resume} at step {step}")
+    if a.freeze_bn > 0 and not a.resume:
+        used = recalibrate_batch_norm(net, loader, device, a.freeze_bn, jitter, a.ablation)
+        log(f"BatchNorm frozen at statistics measured over {used} training batches (--freeze-bn)")
+    train_mode(net, a.freeze_bn > 0)
     log(f"device {device}{' ×' + str(world) + ' (DDP)' if ddp else ''}, AMP {'on (' + str(amp_dtype).split('.')[-1] + ')' if use_amp else 'off'}, {total} steps planned")
 
     def save(path: Path, epoch: int) -> None:
@@ -369,9 +389,10 @@ def run(a: argparse.Namespace) -> dict:
 
     def check_point(epoch: int, when: str) -> None:
         nonlocal best
-        if not ddp and a.bn_recalibrate > 0:
+        if not ddp and a.bn_recalibrate > 0 and a.freeze_bn == 0:
             recalibrate_batch_norm(net, loader, device, a.bn_recalibrate, jitter, a.ablation)
         v = validate(net, val_loader, grid, device, a.val_batches, a.ablation)
+        train_mode(net, a.freeze_bn > 0)
         history["val_step"].append(step)
         history["val_mae"].append(v["mae"])
         recent = history["loss"][-max(1, a.val_every or len(loader)):]
