@@ -1,0 +1,60 @@
+"""Plots the three-seed ablation of `lite-v6` from the evaluation summaries in a folder.
+
+Usage: python models/scripts/plot_seeds.py models/trained/lite-v6-seeds [OUT.png]
+
+Each summary is `all-s<SEED>-<LABELS>.json`, with LABELS `rhe` (the RHE labels) or `truth` (the
+sim's true μ/ν along the true path). Each bar is a variant's mean over the seeds; each dot is
+one seed.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+VARIANTS = ("vision-only", "voxel fusion", "voxel + temporal")
+PANELS = (
+    ("rhe", "mae", "along the path, RHE labels\n(the paper's metric)"),
+    ("truth", "mae", "along the true path,\nthe sim's true μ/ν"),
+    ("rhe", "mae_vs_truth", "the visible map,\nthe sim's true μ/ν"),
+    ("rhe", "mae_behind", "behind the robot,\nRHE labels"),
+)
+
+
+def main() -> int:
+    folder = Path(sys.argv[1])
+    out = Path(sys.argv[2]) if len(sys.argv) > 2 else folder / "seeds.png"
+    runs: dict[tuple[str, str], dict] = {}
+    for f in sorted(folder.glob("all-s*-*.json")):
+        j = json.loads(f.read_text())
+        runs[(str(j["seed"]), j["labels"])] = j["results"]
+    if not runs:
+        print(f"no all-s*-*.json summaries in {folder}", file=sys.stderr)
+        return 2
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(4 * len(PANELS), 3.6), sharey=True)
+    colours = ("#9aa5b1", "#5b8cc9", "#2f9e6f")
+    for ax, (labels, key, title) in zip(axes, PANELS):
+        for i, v in enumerate(VARIANTS):
+            xs = [r[v][key] for (_, lab), r in sorted(runs.items()) if lab == labels]
+            if not xs:
+                continue
+            ax.bar(i, sum(xs) / len(xs), color=colours[i], width=0.7)
+            ax.scatter([i] * len(xs), xs, color="black", s=12, zorder=3)
+            ax.text(i, sum(xs) / len(xs) / 2, f"{sum(xs) / len(xs):.3f}", ha="center", color="white", fontsize=9)
+        ax.set_title(title, fontsize=9)
+        ax.set_xticks(range(len(VARIANTS)), [v.replace(" + ", "\n+ ") for v in VARIANTS], fontsize=8)
+    axes[0].set_ylabel("MAE of μ and ν")
+    seeds = sorted({s for s, _ in runs})
+    fig.suptitle(f"lite-v6 recipe, seeds {', '.join(seeds)}: bars are means, dots are seeds", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
