@@ -20,6 +20,7 @@ import math
 import os
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -116,18 +117,29 @@ def recalibrate_batch_norm(net, loader, device, batches: int, jitter=None, varia
     for m in bns:
         m.reset_running_stats()
         m.momentum = None  # cumulative average
-    was_training = net.training
-    net.train()
     n = 0
-    for batch in loader:
-        if n >= batches:
-            break
-        forward_shared(net, ablate(to_device(batch, device), variant), jitter)
-        n += 1
+    with modes_kept(net):
+        net.train()
+        for batch in loader:
+            if n >= batches:
+                break
+            forward_shared(net, ablate(to_device(batch, device), variant), jitter)
+            n += 1
     for m, mom in zip(bns, saved):
         m.momentum = mom
-    net.train(was_training)
     return n
+
+
+@contextmanager
+def modes_kept(net):
+    """Restores each module's own training flag on exit. ``net.train(flag)`` would set every
+    module alike, and so undo the eval-mode BatchNorm layers of ``--freeze-bn``."""
+    saved = [(m, m.training) for m in net.modules()]
+    try:
+        yield
+    finally:
+        for m, training in saved:
+            m.training = training
 
 
 def train_mode(net, freeze_bn: bool) -> None:
@@ -151,20 +163,20 @@ def to_device(batch: dict, device) -> dict:
 @torch.no_grad()
 def validate(net, loader, grid: Grid2, device, max_batches: int | None = None, variant: str = FULL) -> dict:
     """MAE of the predicted against the experienced traversability along the path, per channel,
-    with the inputs of the ablation ``variant``."""
-    net.eval()
+    with the inputs of the ablation ``variant``. The modules keep their training flags."""
     err = torch.zeros(2, dtype=torch.float64)
     n = 0
-    for bi, batch in enumerate(loader):
-        if max_batches is not None and bi >= max_batches:
-            break
-        batch = ablate(to_device(batch, device), variant)
-        mu_nu, _ = net(*(batch[k] for k in INPUTS))
-        pred, inside = sample_map(mu_nu.float(), batch["path_xy"], grid)
-        m = batch["path_mask"] & inside
-        err += ((pred - batch["path_trav"]).abs() * m.unsqueeze(-1)).sum(dim=(0, 1)).double().cpu()
-        n += int(m.sum())
-    net.train()
+    with modes_kept(net):
+        net.eval()
+        for bi, batch in enumerate(loader):
+            if max_batches is not None and bi >= max_batches:
+                break
+            batch = ablate(to_device(batch, device), variant)
+            mu_nu, _ = net(*(batch[k] for k in INPUTS))
+            pred, inside = sample_map(mu_nu.float(), batch["path_xy"], grid)
+            m = batch["path_mask"] & inside
+            err += ((pred - batch["path_trav"]).abs() * m.unsqueeze(-1)).sum(dim=(0, 1)).double().cpu()
+            n += int(m.sum())
     if n == 0:
         return {"mae_mu": math.nan, "mae_nu": math.nan, "mae": math.nan, "points": 0}
     mae = err / n
@@ -392,7 +404,6 @@ def run(a: argparse.Namespace) -> dict:
         if not ddp and a.bn_recalibrate > 0 and a.freeze_bn == 0:
             recalibrate_batch_norm(net, loader, device, a.bn_recalibrate, jitter, a.ablation)
         v = validate(net, val_loader, grid, device, a.val_batches, a.ablation)
-        train_mode(net, a.freeze_bn > 0)
         history["val_step"].append(step)
         history["val_mae"].append(v["mae"])
         recent = history["loss"][-max(1, a.val_every or len(loader)):]
