@@ -88,7 +88,7 @@ def test_eval_on_sim_recordings_reports_truth_and_the_ablation(tmp_path, capsys)
     assert last["samples"] == 3 and 0.0 < last["mae_vs_truth"] < 1.0
     md = table.read_text()
     assert all(f"| {v} |" in md for v in ("vision-only", "voxel fusion", "voxel + temporal"))
-    assert "| MAE behind the robot |" in md.splitlines()[0]
+    assert all(f"| {c} |" in md.splitlines()[0] for c in ("MAE behind the robot", "MAE ahead", "MAE at obstacles"))
     # The ablations: no history = the newest frame repeated at zero motion; vision-only also
     # has no occupancy.
     feeds = {"images": np.arange(3.0).reshape(1, 3, 1), "occupancy": np.ones((1, 3, 2)), "ego_from_frame": np.ones((1, 3, 3))}
@@ -141,8 +141,9 @@ def test_trunk_takes_imagenet_weights_when_present(tmp_path, monkeypatch):
     assert init_trunk(build(LITE), str(weights)).startswith("random initialization (the weights")
 
 
-def test_the_meter_scores_the_path_behind_the_robot_on_its_own():
-    """Path points with ego x < 0 count in the MAE and, on their own, in the MAE behind."""
+def test_the_meter_scores_the_path_behind_ahead_and_at_obstacles_on_their_own():
+    """Path points with ego x < 0 count in the MAE and, on their own, in the MAE behind; the
+    others in the MAE ahead; points whose label μ is under 0.2 also in the MAE at obstacles."""
     from wayfaster_train.evaluate import Meter
 
     spec = SampleSpec.from_net_config(TINY)
@@ -151,14 +152,16 @@ def test_the_meter_scores_the_path_behind_the_robot_on_its_own():
     xy = torch.tensor([[-1.0, 0.0], [-0.5, 0.0], [1.0, 0.0], [2.0, 0.0]])
     s = {
         "path_xy": xy,
-        "path_trav": torch.tensor([[0.1, 0.1], [0.1, 0.1], [0.5, 0.5], [0.5, 0.5]]),
+        "path_trav": torch.tensor([[0.1, 0.1], [0.5, 0.5], [0.1, 0.1], [0.3, 0.3]]),
         "path_mask": torch.ones(4, dtype=torch.bool),
         "truth_mask": torch.zeros(spec.map_shape, dtype=torch.bool),
     }
     m = Meter()
     m.add(mu_nu, s, grid)
     r = m.result()
-    assert r["mae_behind"] == pytest.approx(0.4) and r["mae"] == pytest.approx(0.2) and r["points"] == 4
+    assert r["mae"] == pytest.approx(0.25) and r["points"] == 4
+    assert r["mae_behind"] == pytest.approx(0.2) and r["mae_ahead"] == pytest.approx(0.3)
+    assert r["mae_obstacle"] == pytest.approx(0.4) and r["obstacle_points"] == 2
 
 
 def test_a_voxel_model_grown_from_a_vision_only_one_starts_as_that_model():

@@ -90,26 +90,44 @@ class Runner:
         return self.fusion.run(["mu_nu"], {"frame_features": feats, "ego_from_frame": motion})[0]
 
 
+# A path point whose label μ is below this is where the robot was held back by an obstacle (a
+# trunk or a wall, μ = 0 in the sim) rather than slowed by the ground.
+OBSTACLE_MU = 0.2
+
+
 class Meter:
+    """Sums of absolute error over in-map path points: the whole path (per channel) and three
+    parts of it (both channels).
+
+    - behind: ego x < 0, which the newest camera does not see: only history can tell the
+      network what is there;
+    - ahead: ego x ≥ 0, the part the newest frame sees, and the part MPPI drives on;
+    - obstacle: label μ < ``OBSTACLE_MU``, where the robot pushed into geometry. This is where
+      the occupancy voxels should pay, and it is a small share of any driven path.
+    """
+
+    PARTS = ("behind", "ahead", "obstacle")
+
     def __init__(self):
         self.path_err = np.zeros(2)
         self.path_n = 0
         self.truth_err = 0.0
         self.truth_n = 0
-        # The path behind the robot (ego x < 0), which the newest camera does not see: only
-        # history can tell the network what is there.
-        self.behind_err = 0.0
-        self.behind_n = 0
+        self.part_err = dict.fromkeys(self.PARTS, 0.0)
+        self.part_n = dict.fromkeys(self.PARTS, 0)
 
     def add(self, mu_nu: np.ndarray, s: dict, grid: Grid2) -> None:
         pred, inside = sample_map(torch.from_numpy(mu_nu), s["path_xy"][None], grid)
         m = (s["path_mask"][None] & inside).numpy()
-        d = np.abs(pred.numpy() - s["path_trav"][None].numpy())
+        trav = s["path_trav"][None].numpy()
+        d = np.abs(pred.numpy() - trav)
         self.path_err += (d * m[..., None]).sum(axis=(0, 1))
         self.path_n += int(m.sum())
-        behind = m & (s["path_xy"][None, :, 0] < 0.0).numpy()
-        self.behind_err += float((d.mean(-1) * behind).sum())
-        self.behind_n += int(behind.sum())
+        behind = (s["path_xy"][None, :, 0] < 0.0).numpy()
+        parts = {"behind": m & behind, "ahead": m & ~behind, "obstacle": m & (trav[..., 0] < OBSTACLE_MU)}
+        for k, pm in parts.items():
+            self.part_err[k] += float((d.mean(-1) * pm).sum())
+            self.part_n[k] += int(pm.sum())
         tm = s["truth_mask"].numpy()
         if tm.any():
             self.truth_err += float((np.abs(mu_nu[0] - s["truth"].numpy()) * tm[None]).sum())
@@ -118,14 +136,17 @@ class Meter:
     def result(self) -> dict:
         n = max(self.path_n, 1)
         mae = self.path_err / n if self.path_n else np.full(2, math.nan)
-        return {
+        out = {
             "mae_mu": float(mae[0]),
             "mae_nu": float(mae[1]),
             "mae": float(mae.mean()),
             "mae_vs_truth": self.truth_err / self.truth_n if self.truth_n else None,
-            "mae_behind": self.behind_err / self.behind_n if self.behind_n else None,
-            "points": self.path_n,
         }
+        for k in self.PARTS:
+            out[f"mae_{k}"] = self.part_err[k] / self.part_n[k] if self.part_n[k] else None
+        out["points"] = self.path_n
+        out["obstacle_points"] = self.part_n["obstacle"]
+        return out
 
 
 def fmt(v) -> str:
@@ -134,15 +155,19 @@ def fmt(v) -> str:
 
 def table(results: dict[str, dict], samples: int, note: str) -> str:
     lines = [
-        "| variant | MAE μ | MAE ν | MAE (μ, ν) | MAE behind the robot | MAE vs truth | paper MAE |",
-        "|---|---|---|---|---|---|---|",
+        "| variant | MAE μ | MAE ν | MAE (μ, ν) | MAE behind the robot | MAE ahead | MAE at obstacles | MAE vs truth | paper MAE |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
+    keys = ("mae_mu", "mae_nu", "mae", "mae_behind", "mae_ahead", "mae_obstacle", "mae_vs_truth")
     for v, r in results.items():
-        row = [fmt(r[k]) for k in ("mae_mu", "mae_nu", "mae", "mae_behind", "mae_vs_truth")]
+        row = [fmt(r.get(k)) for k in keys]
         lines.append(f"| {v} | {' | '.join(row)} | {PAPER.get(v, '—')} |")
     lines.append("")
-    lines.append(f"{samples} samples, {results[next(iter(results))]['points']} path points; {note}. "
-                 "MAE behind the robot: the path points with ego x < 0, which the newest camera does not see.")
+    first = results[next(iter(results))]
+    lines.append(f"{samples} samples, {first['points']} path points; {note}. "
+                 "MAE behind the robot: the path points with ego x < 0, which the newest camera does not see; "
+                 "ahead: the rest. MAE at obstacles: the path points whose label μ is below "
+                 f"{OBSTACLE_MU} ({first.get('obstacle_points', 0)} points), where the robot pushed into a trunk or a wall.")
     return "\n".join(lines)
 
 
