@@ -22,7 +22,10 @@ PANELS = (
     ("truth", "mae", "along the true path,\nthe sim's true μ/ν"),
     ("rhe", "mae_vs_truth", "the visible map,\nthe sim's true μ/ν"),
     ("rhe", "mae_behind", "behind the robot,\nRHE labels"),
+    ("rhe", "mae_ahead", "ahead of the robot,\nRHE labels"),
+    ("rhe", "mae_obstacle", "at obstacles (label μ < 0.2),\nRHE labels"),
 )
+COLUMNS = 3
 
 
 def main() -> int:
@@ -35,11 +38,14 @@ def main() -> int:
     if not runs:
         print(f"no all-s*-*.json summaries in {folder}", file=sys.stderr)
         return 2
-    fig, axes = plt.subplots(1, len(PANELS), figsize=(4 * len(PANELS), 3.6), sharey=True)
+    rows = -(-len(PANELS) // COLUMNS)
+    fig, grid = plt.subplots(rows, COLUMNS, figsize=(4 * COLUMNS, 3.4 * rows), sharey=True, squeeze=False)
+    axes = grid.ravel()
     colours = ("#9aa5b1", "#5b8cc9", "#2f9e6f")
     for ax, (labels, key, title) in zip(axes, PANELS):
         for i, v in enumerate(VARIANTS):
-            xs = [r[v][key] for (_, lab), r in sorted(runs.items()) if lab == labels]
+            # Summaries written before a column existed have no value for it.
+            xs = [r[v][key] for (_, lab), r in sorted(runs.items()) if lab == labels and r[v].get(key) is not None]
             if not xs:
                 continue
             ax.bar(i, sum(xs) / len(xs), color=colours[i], width=0.7)
@@ -47,7 +53,10 @@ def main() -> int:
             ax.text(i, sum(xs) / len(xs) / 2, f"{sum(xs) / len(xs):.3f}", ha="center", color="white", fontsize=9)
         ax.set_title(title, fontsize=9)
         ax.set_xticks(range(len(VARIANTS)), [v.replace(" + ", "\n+ ") for v in VARIANTS], fontsize=8)
-    axes[0].set_ylabel("MAE of μ and ν")
+    for ax in grid[:, 0]:
+        ax.set_ylabel("MAE of μ and ν")
+    for ax in axes[len(PANELS) :]:
+        ax.set_visible(False)
     seeds = sorted({s for s, _ in runs})
     fig.suptitle(f"lite-v6 recipe, seeds {', '.join(seeds)}: bars are means, dots are seeds", fontsize=10)
     fig.tight_layout()
