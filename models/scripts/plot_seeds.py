@@ -1,4 +1,4 @@
-"""Plots the three-seed ablation of `lite-v6` from the evaluation summaries in a folder.
+"""Plots the ablation of `lite-v6` over its seeds, from the evaluation summaries in a folder.
 
 Usage: python models/scripts/plot_seeds.py models/trained/lite-v6-seeds [OUT.png]
 
