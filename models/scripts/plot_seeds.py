@@ -48,9 +48,10 @@ def main() -> int:
             xs = [r[v][key] for (_, lab), r in sorted(runs.items()) if lab == labels and r[v].get(key) is not None]
             if not xs:
                 continue
-            ax.bar(i, sum(xs) / len(xs), color=colours[i], width=0.7)
+            mean = sum(xs) / len(xs)
+            ax.bar(i, mean, color=colours[i], width=0.7)
             ax.scatter([i] * len(xs), xs, color="black", s=12, zorder=3)
-            ax.text(i, sum(xs) / len(xs) / 2, f"{sum(xs) / len(xs):.3f}", ha="center", color="white", fontsize=9)
+            ax.text(i, mean / 2, f"{mean:.3f}", ha="center", color="white", fontsize=9)
         ax.set_title(title, fontsize=9)
         ax.set_xticks(range(len(VARIANTS)), [v.replace(" + ", "\n+ ") for v in VARIANTS], fontsize=8)
     for ax in grid[:, 0]:

@@ -125,8 +125,9 @@ class Meter:
         self.path_n += int(m.sum())
         behind = (s["path_xy"][None, :, 0] < 0.0).numpy()
         parts = {"behind": m & behind, "ahead": m & ~behind, "obstacle": m & (trav[..., 0] < OBSTACLE_MU)}
+        d_both = d.mean(-1)
         for k, pm in parts.items():
-            self.part_err[k] += float((d.mean(-1) * pm).sum())
+            self.part_err[k] += float((d_both * pm).sum())
             self.part_n[k] += int(pm.sum())
         tm = s["truth_mask"].numpy()
         if tm.any():
@@ -160,14 +161,14 @@ def table(results: dict[str, dict], samples: int, note: str) -> str:
     ]
     keys = ("mae_mu", "mae_nu", "mae", "mae_behind", "mae_ahead", "mae_obstacle", "mae_vs_truth")
     for v, r in results.items():
-        row = [fmt(r.get(k)) for k in keys]
+        row = [fmt(r[k]) for k in keys]
         lines.append(f"| {v} | {' | '.join(row)} | {PAPER.get(v, '—')} |")
     lines.append("")
     first = results[next(iter(results))]
     lines.append(f"{samples} samples, {first['points']} path points; {note}. "
                  "MAE behind the robot: the path points with ego x < 0, which the newest camera does not see; "
                  "ahead: the rest. MAE at obstacles: the path points whose label μ is below "
-                 f"{OBSTACLE_MU} ({first.get('obstacle_points', 0)} points), where the robot pushed into a trunk or a wall.")
+                 f"{OBSTACLE_MU} ({first['obstacle_points']} points), where the robot pushed into a trunk or a wall.")
     return "\n".join(lines)
 
 
