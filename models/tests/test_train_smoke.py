@@ -89,6 +89,7 @@ def test_eval_on_sim_recordings_reports_truth_and_the_ablation(tmp_path, capsys)
     md = table.read_text()
     assert all(f"| {v} |" in md for v in ("vision-only", "voxel fusion", "voxel + temporal"))
     assert all(f"| {c} |" in md.splitlines()[0] for c in ("MAE behind the robot", "MAE ahead", "MAE at obstacles"))
+    assert "| vision-only | voxel fusion |" in md and "paired block bootstrap" in md
     # The ablations: no history = the newest frame repeated at zero motion; vision-only also
     # has no occupancy.
     feeds = {"images": np.arange(3.0).reshape(1, 3, 1), "occupancy": np.ones((1, 3, 2)), "ego_from_frame": np.ones((1, 3, 3))}
@@ -162,6 +163,41 @@ def test_the_meter_scores_the_path_behind_ahead_and_at_obstacles_on_their_own():
     assert r["mae"] == pytest.approx(0.25) and r["points"] == 4
     assert r["mae_behind"] == pytest.approx(0.2) and r["mae_ahead"] == pytest.approx(0.3)
     assert r["mae_obstacle"] == pytest.approx(0.4) and r["obstacle_points"] == 2
+
+
+def test_the_paired_bootstrap_tells_a_real_gap_from_a_tie():
+    """A model worse on every block of the drive has its whole interval above zero; two models
+    that trade places block by block have an interval that spans zero; meters of different
+    samples are refused."""
+    from wayfaster_train.evaluate import Meter, order_lines, paired_bootstrap
+
+    spec = SampleSpec.from_net_config(TINY)
+    grid = Grid2.of(spec)
+    s = {
+        "path_xy": torch.tensor([[1.0, 0.0], [2.0, 0.0]]),
+        "path_trav": torch.full((2, 2), 0.5),
+        "path_mask": torch.ones(2, dtype=torch.bool),
+        "truth_mask": torch.zeros(spec.map_shape, dtype=torch.bool),
+    }
+    rng = np.random.default_rng(1)
+    meters = {v: Meter() for v in ("vision-only", "voxel fusion", "voxel + temporal")}
+    for block in range(40):
+        e = rng.uniform(0.05, 0.15)
+        swing = 0.05 if block % 2 else -0.05
+        for v, err in zip(meters, (e + 0.03, e + 0.03 + swing, e)):
+            meters[v].add(np.full((1, 2, *spec.map_shape), 0.5 + err, dtype=np.float32), s, grid, block)
+    gap = paired_bootstrap(meters["vision-only"], meters["voxel + temporal"])
+    assert gap["diff"] == pytest.approx(0.03, abs=1e-5) and gap["lo"] > 0.0 and gap["above_zero"] == 1.0
+    assert gap["blocks"] == 40
+    tie = paired_bootstrap(meters["vision-only"], meters["voxel fusion"])
+    assert abs(tie["diff"]) < 1e-5 and tie["lo"] < 0.0 < tie["hi"]
+    lines = order_lines(meters)
+    assert any(line.startswith("| vision-only | voxel fusion |") for line in lines)
+    assert any(line.startswith("| voxel fusion | voxel + temporal |") for line in lines)
+    other = Meter()
+    other.add(np.full((1, 2, *spec.map_shape), 0.5, dtype=np.float32), s, grid, "elsewhere")
+    with pytest.raises(ValueError, match="same samples"):
+        paired_bootstrap(meters["vision-only"], other)
 
 
 def test_a_voxel_model_grown_from_a_vision_only_one_starts_as_that_model():

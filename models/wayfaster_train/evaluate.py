@@ -8,6 +8,8 @@
   inference-time ablations: history is removed by repeating the newest frame at zero motion,
   voxels by zeroing the occupancy (the network is trained with that branch dropped 30 % of the
   time). ``--ablation-models`` evaluates separately trained models instead.
+- Under the table, the paper's order pair by pair: each variant's MAE minus the next one's, with
+  a 95 % interval from a paired block bootstrap, so that a gap can be told from noise.
 
 Usage: ``python -m wayfaster_train eval --model models/lite.onnx --data DIR``. The last line
 printed is ``{"eval":"traversability","model":…,"mae_mu":…,"mae_nu":…,"mae":…,
@@ -109,6 +111,8 @@ class Meter:
     PARTS = ("behind", "ahead", "obstacle")
 
     def __init__(self):
+        self.block_err: dict = {}
+        self.block_n: dict = {}
         self.path_err = np.zeros(2)
         self.path_n = 0
         self.truth_err = 0.0
@@ -116,7 +120,9 @@ class Meter:
         self.part_err = dict.fromkeys(self.PARTS, 0.0)
         self.part_n = dict.fromkeys(self.PARTS, 0)
 
-    def add(self, mu_nu: np.ndarray, s: dict, grid: Grid2) -> None:
+    def add(self, mu_nu: np.ndarray, s: dict, grid: Grid2, block=0) -> None:
+        """Scores one sample; ``block`` names the stretch of drive it belongs to, for
+        :func:`paired_bootstrap` (samples close in time share their path points)."""
         pred, inside = sample_map(torch.from_numpy(mu_nu), s["path_xy"][None], grid)
         m = (s["path_mask"][None] & inside).numpy()
         trav = s["path_trav"][None].numpy()
@@ -126,6 +132,8 @@ class Meter:
         behind = (s["path_xy"][None, :, 0] < 0.0).numpy()
         parts = {"behind": m & behind, "ahead": m & ~behind, "obstacle": m & (trav[..., 0] < OBSTACLE_MU)}
         d_both = d.mean(-1)
+        self.block_err[block] = self.block_err.get(block, 0.0) + float((d_both * m).sum())
+        self.block_n[block] = self.block_n.get(block, 0) + int(m.sum())
         for k, pm in parts.items():
             self.part_err[k] += float((d_both * pm).sum())
             self.part_n[k] += int(pm.sum())
@@ -150,11 +158,56 @@ class Meter:
         return out
 
 
+# Consecutive evaluated samples of one recording that are resampled together: with 1200 samples
+# over 8 drives of 240 s, 10 samples span 16 s, longer than one sample's path reaches.
+BLOCK_SAMPLES = 10
+
+
+def paired_bootstrap(a: Meter, b: Meter, draws: int = 2000, seed: int = 0) -> dict:
+    """The whole-path MAE of ``a`` minus that of ``b`` (both channels), with a 95 % interval from
+    a block bootstrap: the blocks are drawn with replacement, the same draw for both meters,
+    because both scored the same samples. ``above_zero`` is the share of draws where ``a`` has
+    the larger error (by more than rounding). Blocks, not samples, are the unit, because neighbouring samples share
+    most of their path points and are far from independent."""
+    keys = [k for k in a.block_n if a.block_n[k] > 0]
+    if not keys or set(keys) != {k for k in b.block_n if b.block_n[k] > 0}:
+        raise ValueError("paired_bootstrap needs two meters that scored the same samples")
+    ea = np.array([a.block_err[k] for k in keys])
+    eb = np.array([b.block_err[k] for k in keys])
+    n = np.array([a.block_n[k] for k in keys], dtype=float)
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(keys), size=(draws, len(keys)))
+    diffs = (ea[pick].sum(1) - eb[pick].sum(1)) / n[pick].sum(1)
+    lo, hi = np.quantile(diffs, [0.025, 0.975])
+    return {"diff": float((ea.sum() - eb.sum()) / n.sum()), "lo": float(lo), "hi": float(hi),
+            "above_zero": float((diffs > 1e-9).mean()), "blocks": len(keys)}  # fmt: skip
+
+
+def order_lines(meters: dict[str, Meter]) -> list[str]:
+    """The paper's order, one adjacent pair of variants per row, with bootstrap intervals."""
+    pairs = [(x, y) for x, y in zip(VARIANTS, VARIANTS[1:]) if x in meters and y in meters]
+    if not pairs:
+        return []
+    rows = [paired_bootstrap(meters[x], meters[y]) for x, y in pairs]
+    lines = [
+        "",
+        "| paper's order: MAE of | minus MAE of | difference | 95 % interval | share of draws > 0 |",
+        "|---|---|---|---|---|",
+    ]
+    for (x, y), r in zip(pairs, rows):
+        lines.append(f"| {x} | {y} | {r['diff']:+.4f} | {r['lo']:+.4f} to {r['hi']:+.4f} | {r['above_zero']:.0%} |")
+    lines.append("")
+    lines.append(f"The paper's order needs each difference above 0. Whole-path MAE of μ and ν against the same labels; "
+                 f"the interval is a paired block bootstrap over {rows[0]['blocks']} block(s) of up to {BLOCK_SAMPLES} "
+                 "consecutive samples of one recording, 2000 draws.")  # fmt: skip
+    return lines
+
+
 def fmt(v) -> str:
     return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f}"
 
 
-def table(results: dict[str, dict], samples: int, note: str) -> str:
+def table(results: dict[str, dict], samples: int, note: str, meters: dict[str, Meter] | None = None) -> str:
     lines = [
         "| variant | MAE μ | MAE ν | MAE (μ, ν) | MAE behind the robot | MAE ahead | MAE at obstacles | MAE vs truth | paper MAE |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -169,12 +222,14 @@ def table(results: dict[str, dict], samples: int, note: str) -> str:
                  "MAE behind the robot: the path points with ego x < 0, which the newest camera does not see; "
                  "ahead: the rest. MAE at obstacles: the path points whose label μ is below "
                  f"{OBSTACLE_MU} ({first['obstacle_points']} points), where the robot pushed into a trunk or a wall.")
+    if meters:
+        lines += order_lines(meters)
     return "\n".join(lines)
 
 
 def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_fraction: float = 0.2, seed: int = 0,
-             max_samples: int | None = None, threads: int = 2, quiet: bool = False, label_source: str = "rhe") -> tuple[dict[str, dict], int]:  # fmt: skip
-    """{variant: metrics} over the samples of ``data``; ``models`` maps each variant to a file."""
+             max_samples: int | None = None, threads: int = 2, quiet: bool = False, label_source: str = "rhe") -> tuple[dict[str, Meter], int]:  # fmt: skip
+    """{variant: meter} over the samples of ``data``; ``models`` maps each variant to a file."""
     import onnxruntime as ort
     from tqdm import tqdm
 
@@ -201,14 +256,17 @@ def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_
         runners.setdefault(str(p), Runner(Path(p), so))
     grid = Grid2.of(spec)
     meters = {v: Meter() for v in models}
+    per_recording: dict[int, int] = {}
     for i in tqdm(idx, desc="eval", disable=quiet, file=sys.stderr):
         s = ds[int(i)]
         ri, frames = ds.index.items[int(i)]
+        nth = per_recording[ri] = per_recording.get(ri, -1) + 1
+        block = (ri, nth // BLOCK_SAMPLES)
         keys = [(ri, fi) for fi in frames]
         feeds = {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
         for v, p in models.items():
-            meters[v].add(runners[str(p)].run(feeds, keys, v), s, grid)
-    return {v: m.result() for v, m in meters.items()}, len(idx)
+            meters[v].add(runners[str(p)].run(feeds, keys, v), s, grid, block)
+    return meters, len(idx)
 
 
 def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -238,12 +296,13 @@ def main(argv: list[str] | None = None) -> None:
     else:
         models = {v: model for v in VARIANTS}
     try:
-        results, n = evaluate(models, [Path(d) for d in a.data], a.split, a.val_fraction, a.seed, a.max_samples, a.threads, a.quiet, a.labels)
+        meters, n = evaluate(models, [Path(d) for d in a.data], a.split, a.val_fraction, a.seed, a.max_samples, a.threads, a.quiet, a.labels)
     except DatasetError as e:
         print(f"[eval] error: {e}", file=sys.stderr)
         sys.exit(2)
+    results = {v: m.result() for v, m in meters.items()}
     note = "separately trained models" if a.ablation_models else "inference-time ablation of one model" if len(models) > 1 else "full input"
-    md = table(results, n, note)
+    md = table(results, n, note, meters)
     print(md)
     if a.table:
         Path(a.table).write_text(md + "\n")
