@@ -1,0 +1,98 @@
+"""The path error of each ablation variant split by the sim's ground class, and its bias in μ.
+
+Against ``--labels truth`` every path point carries its class's true (μ, ν), so the classes can
+be told apart by value: short grass (0.95, 0.90), tall grass (0.75, 0.65), mud (0.30, 0.40),
+gravel (0.85, 0.75) and concrete (1.0, 1.0), as in sim/src/surface.rs. A point within 0.02 of
+no class (a boundary between two, sampled bilinearly) counts as "boundary".
+
+Usage: python models/scripts/terrain_breakdown.py --data HELDOUT --models VISION VOXEL TEMPORAL
+       [--max-samples 1200] [--out table.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from wayfaster_train.ablation import VARIANTS  # noqa: E402
+from wayfaster_train.dataset import SampleSpec, TraversabilityDataset, load_recordings  # noqa: E402
+from wayfaster_train.evaluate import INPUTS, Runner, model_config  # noqa: E402
+from wayfaster_train.losses import Grid2, sample_map  # noqa: E402
+
+# The sim's true traction per ground class (sim/src/surface.rs, `SurfaceClass::traction`).
+CLASSES = {"short grass": (0.95, 0.90), "tall grass": (0.75, 0.65), "mud": (0.30, 0.40), "gravel": (0.85, 0.75), "concrete": (1.0, 1.0)}
+TOLERANCE = 0.02
+
+
+def classify(trav: np.ndarray) -> np.ndarray:
+    """(N, 2) true (μ, ν) → (N,) class names, "boundary" where no class is within tolerance."""
+    names = np.full(len(trav), "boundary", dtype=object)
+    for name, pair in CLASSES.items():
+        names[np.abs(trav - np.array(pair)).max(axis=1) < TOLERANCE] = name
+    return names
+
+
+def main() -> None:
+    import onnxruntime as ort
+    from tqdm import tqdm
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--models", nargs=3, required=True, metavar=("VISION_ONLY", "VOXEL", "TEMPORAL"))
+    ap.add_argument("--max-samples", type=int, default=1200)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    models = dict(zip(VARIANTS, map(Path, a.models)))
+    spec = SampleSpec.from_net_config(model_config(models["voxel + temporal"]))
+    recs = load_recordings([Path(a.data)], label_source="truth").recordings
+    ds = TraversabilityDataset(recs, spec, augment=False)
+    idx = np.linspace(0, len(ds) - 1, min(a.max_samples, len(ds))).round().astype(int)
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = a.threads
+    runners = {v: Runner(p, so) for v, p in models.items()}
+    grid = Grid2.of(spec)
+    err = {v: {} for v in VARIANTS}
+    bias = {v: {} for v in VARIANTS}
+    count: dict[str, int] = {}
+    for i in tqdm(idx, desc="terrain", file=sys.stderr):
+        s = ds[int(i)]
+        ri, frames = ds.index.items[int(i)]
+        keys = [(ri, fi) for fi in frames]
+        feeds = {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
+        trav = s["path_trav"].numpy()
+        for v in VARIANTS:
+            pred, inside = sample_map(torch.from_numpy(runners[v].run(feeds, keys, v)), s["path_xy"][None], grid)
+            m = (s["path_mask"][None] & inside).numpy()[0]
+            signed = pred.numpy()[0] - trav
+            d = np.abs(signed).mean(-1)[m]
+            b = signed[..., 0][m]
+            names = classify(trav[m])
+            for name in np.unique(names):
+                sel = names == name
+                err[v][name] = err[v].get(name, 0.0) + float(d[sel].sum())
+                bias[v][name] = bias[v].get(name, 0.0) + float(b[sel].sum())
+                if v == VARIANTS[0]:
+                    count[name] = count.get(name, 0) + int(sel.sum())
+    total = sum(count.values())
+    order = sorted(count, key=lambda k: -count[k])
+    lines = ["| variant | " + " | ".join(f"{k} ({count[k] / total:.0%})" for k in order) + " |", "|---" * (len(order) + 1) + "|"]
+    for v in VARIANTS:
+        lines.append(f"| {v} | " + " | ".join(f"{err[v][k] / count[k]:.3f}" for k in order) + " |")
+    lines += ["", f"MAE of μ and ν against the sim's truth along the true path, by ground class; {len(idx)} samples, {total} path points.", ""]
+    lines += [lines[0].replace("| variant |", "| bias of μ (predicted − true) |"), lines[1]]
+    for v in VARIANTS:
+        lines.append(f"| {v} | " + " | ".join(f"{bias[v][k] / count[k]:+.3f}" for k in order) + " |")
+    md = "\n".join(lines)
+    print(md)
+    if a.out:
+        Path(a.out).write_text(md + "\n")
+
+
+if __name__ == "__main__":
+    main()
