@@ -1,0 +1,32 @@
+"""Tests of the analysis scripts under models/scripts that hold facts of their own."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "models" / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_terrain_breakdown_knows_the_sims_ground_classes_and_tells_them_apart():
+    """The script's table of true (μ, ν) per ground class is the sim's own, and a point between
+    two classes is a boundary, not either of them."""
+    tb = load_script("terrain_breakdown")
+    src = (ROOT / "sim" / "src" / "surface.rs").read_text()
+    sim = {m[0]: (float(m[1]), float(m[2])) for m in re.findall(r"Self::(\w+) => \(([\d.]+), ([\d.]+)\)", src)}
+    names = {"ShortGrass": "short grass", "TallGrass": "tall grass", "Mud": "mud", "Gravel": "gravel", "Concrete": "concrete"}
+    # Trunks and walls (μ = ν = 0) are never under the robot, so the script has no class for them.
+    assert {names[k]: v for k, v in sim.items() if k in names} == tb.CLASSES
+    assert set(sim) - set(names) == {"Wall"}
+    trav = np.array([[0.95, 0.90], [0.751, 0.649], [0.30, 0.40], [0.625, 0.65]])
+    assert tb.classify(trav).tolist() == ["short grass", "tall grass", "mud", "boundary"]
