@@ -5,6 +5,10 @@ be told apart by value: short grass (0.95, 0.90), tall grass (0.75, 0.65), mud (
 gravel (0.85, 0.75) and concrete (1.0, 1.0), as in sim/src/surface.rs. A point within 0.02 of
 no class (a boundary between two, sampled bilinearly) counts as "boundary".
 
+A second pair of tables splits the same points into those beside an obstacle (within
+``BESIDE_M`` in x and in y of a visible map cell whose true μ is 0: a trunk or a wall the
+newest camera sees) and those in the open.
+
 Usage: python models/scripts/terrain_breakdown.py --data HELDOUT --models VISION VOXEL TEMPORAL
        [--max-samples 1200] [--out table.md]
 """
@@ -27,6 +31,7 @@ from wayfaster_train.losses import Grid2, sample_map  # noqa: E402
 # The sim's true traction per ground class (sim/src/surface.rs, `SurfaceClass::traction`).
 CLASSES = {"short grass": (0.95, 0.90), "tall grass": (0.75, 0.65), "mud": (0.30, 0.40), "gravel": (0.85, 0.75), "concrete": (1.0, 1.0)}
 TOLERANCE = 0.02
+BESIDE_M = 1.0
 
 
 def classify(trav: np.ndarray) -> np.ndarray:
@@ -35,6 +40,29 @@ def classify(trav: np.ndarray) -> np.ndarray:
     for name, pair in CLASSES.items():
         names[np.abs(trav - np.array(pair)).max(axis=1) < TOLERANCE] = name
     return names
+
+
+def beside_obstacle(s: dict, xy: torch.Tensor, grid: Grid2) -> np.ndarray:
+    """(P,) whether each path point lies within ``BESIDE_M`` of a visible trunk or wall cell."""
+    truth, seen = s["truth"], s["truth_mask"]
+    obstacle = (seen & (truth[0] < TOLERANCE)).float()[None, None]
+    cell_m = (grid.x_max_m - grid.x_min_m) / truth.shape[-1]
+    r = max(1, round(BESIDE_M / cell_m))
+    near = torch.nn.functional.max_pool2d(obstacle, 2 * r + 1, stride=1, padding=r)
+    v, _ = sample_map(near.expand(1, 2, -1, -1), xy[None], grid)
+    return v.numpy()[0, :, 0] > 0.5
+
+
+def table_lines(err: dict, bias: dict, count: dict, caption: str) -> list[str]:
+    """Two markdown tables over the same columns: MAE of μ and ν, then the bias of μ."""
+    total = sum(count.values())
+    order = sorted(count, key=lambda k: -count[k])
+    head = " | ".join(f"{k} ({count[k] / total:.0%})" for k in order)
+    lines = [f"| variant | {head} |", "|---" * (len(order) + 1) + "|"]
+    lines += [f"| {v} | " + " | ".join(f"{err[v][k] / count[k]:.3f}" for k in order) + " |" for v in VARIANTS]
+    lines += ["", caption, "", f"| bias of μ (predicted − true) | {head} |", "|---" * (len(order) + 1) + "|"]
+    lines += [f"| {v} | " + " | ".join(f"{bias[v][k] / count[k]:+.3f}" for k in order) + " |" for v in VARIANTS]
+    return lines
 
 
 def main() -> None:
@@ -57,15 +85,14 @@ def main() -> None:
     so.intra_op_num_threads = a.threads
     runners = {v: Runner(p, so) for v, p in models.items()}
     grid = Grid2.of(spec)
-    err = {v: {} for v in VARIANTS}
-    bias = {v: {} for v in VARIANTS}
-    count: dict[str, int] = {}
+    sums = {split: ({v: {} for v in VARIANTS}, {v: {} for v in VARIANTS}, {}) for split in ("class", "beside")}
     for i in tqdm(idx, desc="terrain", file=sys.stderr):
         s = ds[int(i)]
         ri, frames = ds.index.items[int(i)]
         keys = [(ri, fi) for fi in frames]
         feeds = {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
         trav = s["path_trav"].numpy()
+        beside = beside_obstacle(s, s["path_xy"], grid)
         for v in VARIANTS:
             pred, inside = sample_map(torch.from_numpy(runners[v].run(feeds, keys, v)), s["path_xy"][None], grid)
             m = (s["path_mask"][None] & inside).numpy()[0]
@@ -73,21 +100,18 @@ def main() -> None:
             d = np.abs(signed).mean(-1)[m]
             b = signed[..., 0][m]
             names = classify(trav[m])
-            for name in np.unique(names):
-                sel = names == name
-                err[v][name] = err[v].get(name, 0.0) + float(d[sel].sum())
-                bias[v][name] = bias[v].get(name, 0.0) + float(b[sel].sum())
-                if v == VARIANTS[0]:
-                    count[name] = count.get(name, 0) + int(sel.sum())
-    total = sum(count.values())
-    order = sorted(count, key=lambda k: -count[k])
-    lines = ["| variant | " + " | ".join(f"{k} ({count[k] / total:.0%})" for k in order) + " |", "|---" * (len(order) + 1) + "|"]
-    for v in VARIANTS:
-        lines.append(f"| {v} | " + " | ".join(f"{err[v][k] / count[k]:.3f}" for k in order) + " |")
-    lines += ["", f"MAE of μ and ν against the sim's truth along the true path, by ground class; {len(idx)} samples, {total} path points.", ""]
-    lines += [lines[0].replace("| variant |", "| bias of μ (predicted − true) |"), lines[1]]
-    for v in VARIANTS:
-        lines.append(f"| {v} | " + " | ".join(f"{bias[v][k] / count[k]:+.3f}" for k in order) + " |")
+            where = np.where(beside[m], "beside an obstacle", "in the open")
+            for split, labels in (("class", names), ("beside", where)):
+                err, bias, count = sums[split]
+                for name in np.unique(labels):
+                    sel = labels == name
+                    err[v][name] = err[v].get(name, 0.0) + float(d[sel].sum())
+                    bias[v][name] = bias[v].get(name, 0.0) + float(b[sel].sum())
+                    if v == VARIANTS[0]:
+                        count[name] = count.get(name, 0) + int(sel.sum())
+    total = sum(sums["class"][2].values())
+    lines = table_lines(*sums["class"], f"MAE of μ and ν against the sim's truth along the true path, by ground class; {len(idx)} samples, {total} path points.")
+    lines += [""] + table_lines(*sums["beside"], f"The same points, split by whether a trunk or wall cell the camera sees lies within {BESIDE_M} m in x and y.")
     md = "\n".join(lines)
     print(md)
     if a.out:

@@ -30,3 +30,29 @@ def test_terrain_breakdown_knows_the_sims_ground_classes_and_tells_them_apart():
     assert set(sim) - set(names) == {"Wall"}
     trav = np.array([[0.95, 0.90], [0.751, 0.649], [0.30, 0.40], [0.625, 0.65]])
     assert tb.classify(trav).tolist() == ["short grass", "tall grass", "mud", "boundary"]
+
+
+def test_a_path_point_is_beside_an_obstacle_only_near_a_trunk_the_camera_sees():
+    """A point 0.5 m from a visible trunk cell is beside it, one 3 m away is not, and a trunk
+    cell outside the visible mask counts for nothing."""
+    import torch
+
+    from wayfaster_train.config import TINY
+    from wayfaster_train.dataset import SampleSpec
+    from wayfaster_train.losses import Grid2
+
+    tb = load_script("terrain_breakdown")
+    spec = SampleSpec.from_net_config(TINY)
+    grid = Grid2.of(spec)
+    ny, nx = spec.map_shape
+    cell_m = (grid.x_max_m - grid.x_min_m) / nx
+    truth = torch.ones(2, ny, nx)
+    seen = torch.ones(ny, nx, dtype=torch.bool)
+    # The cell whose centre is nearest (1 m, 0 m) is a trunk.
+    col = int((1.0 - grid.x_min_m) / cell_m)
+    row = int((0.0 - grid.y_min_m) / cell_m)
+    truth[:, row, col] = 0.0
+    xy = torch.tensor([[1.5, 0.0], [1.0, 3.0]])
+    assert tb.beside_obstacle({"truth": truth, "truth_mask": seen}, xy, grid).tolist() == [True, False]
+    seen[row, col] = False
+    assert not tb.beside_obstacle({"truth": truth, "truth_mask": seen}, xy, grid).any()
