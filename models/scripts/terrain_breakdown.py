@@ -25,7 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from wayfaster_train.ablation import VARIANTS  # noqa: E402
 from wayfaster_train.dataset import SampleSpec, TraversabilityDataset, load_recordings  # noqa: E402
-from wayfaster_train.evaluate import INPUTS, Runner, model_config  # noqa: E402
+from wayfaster_train.evaluate import Runner, evenly_spaced, model_config, samples  # noqa: E402
 from wayfaster_train.losses import Grid2, sample_map  # noqa: E402
 
 # The sim's true traction per ground class (sim/src/surface.rs, `SurfaceClass::traction`).
@@ -67,7 +67,6 @@ def table_lines(err: dict, bias: dict, count: dict, caption: str) -> list[str]:
 
 def main() -> None:
     import onnxruntime as ort
-    from tqdm import tqdm
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
@@ -80,17 +79,13 @@ def main() -> None:
     spec = SampleSpec.from_net_config(model_config(models["voxel + temporal"]))
     recs = load_recordings([Path(a.data)], label_source="truth").recordings
     ds = TraversabilityDataset(recs, spec, augment=False)
-    idx = np.linspace(0, len(ds) - 1, min(a.max_samples, len(ds))).round().astype(int)
+    idx = evenly_spaced(len(ds), a.max_samples)
     so = ort.SessionOptions()
     so.intra_op_num_threads = a.threads
     runners = {v: Runner(p, so) for v, p in models.items()}
     grid = Grid2.of(spec)
     sums = {split: ({v: {} for v in VARIANTS}, {v: {} for v in VARIANTS}, {}) for split in ("class", "beside")}
-    for i in tqdm(idx, desc="terrain", file=sys.stderr):
-        s = ds[int(i)]
-        ri, frames = ds.index.items[int(i)]
-        keys = [(ri, fi) for fi in frames]
-        feeds = {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
+    for s, _, keys, feeds in samples(ds, idx, "terrain"):
         trav = s["path_trav"].numpy()
         beside = beside_obstacle(s, s["path_xy"], grid)
         for v in VARIANTS:

@@ -161,14 +161,15 @@ class Meter:
 # Consecutive evaluated samples of one recording that are resampled together: with 1200 samples
 # over 8 drives of 240 s, 10 samples span 16 s, longer than one sample's path reaches.
 BLOCK_SAMPLES = 10
+BOOTSTRAP_DRAWS = 2000
 
 
-def paired_bootstrap(a: Meter, b: Meter, draws: int = 2000, seed: int = 0) -> dict:
+def paired_bootstrap(a: Meter, b: Meter, draws: int = BOOTSTRAP_DRAWS, seed: int = 0) -> dict:
     """The whole-path MAE of ``a`` minus that of ``b`` (both channels), with a 95 % interval from
     a block bootstrap: the blocks are drawn with replacement, the same draw for both meters,
     because both scored the same samples. ``above_zero`` is the share of draws where ``a`` has
-    the larger error (by more than rounding). Blocks, not samples, are the unit, because neighbouring samples share
-    most of their path points and are far from independent."""
+    the larger error (by more than rounding). Blocks, not samples, are the unit, because
+    neighbouring samples share most of their path points and are far from independent."""
     keys = [k for k in a.block_n if a.block_n[k] > 0]
     if not keys or set(keys) != {k for k in b.block_n if b.block_n[k] > 0}:
         raise ValueError("paired_bootstrap needs two meters that scored the same samples")
@@ -199,7 +200,7 @@ def order_lines(meters: dict[str, Meter]) -> list[str]:
     lines.append("")
     lines.append(f"The paper's order needs each difference above 0. Whole-path MAE of μ and ν against the same labels; "
                  f"the interval is a paired block bootstrap over {rows[0]['blocks']} block(s) of up to {BLOCK_SAMPLES} "
-                 "consecutive samples of one recording, 2000 draws.")  # fmt: skip
+                 f"consecutive samples of one recording, {BOOTSTRAP_DRAWS} draws.")  # fmt: skip
     return lines
 
 
@@ -227,11 +228,28 @@ def table(results: dict[str, dict], samples: int, note: str, meters: dict[str, M
     return "\n".join(lines)
 
 
+def evenly_spaced(n: int, max_samples: int | None) -> np.ndarray:
+    """The indices of all ``n`` samples, or of ``max_samples`` of them evenly spaced."""
+    if max_samples and n > max_samples:
+        return np.linspace(0, n - 1, max_samples).round().astype(int)
+    return np.arange(n)
+
+
+def samples(ds: TraversabilityDataset, idx: np.ndarray, desc: str, quiet: bool = False):
+    """Yields ``(sample, recording index, frame keys, ONNX feeds)`` for each index, with a
+    progress bar: the keys let :class:`Runner` reuse a frame's features across samples."""
+    from tqdm import tqdm
+
+    for i in tqdm(idx, desc=desc, disable=quiet, file=sys.stderr):
+        s = ds[int(i)]
+        ri, frames = ds.index.items[int(i)]
+        yield s, ri, [(ri, fi) for fi in frames], {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
+
+
 def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_fraction: float = 0.2, seed: int = 0,
              max_samples: int | None = None, threads: int = 2, quiet: bool = False, label_source: str = "rhe") -> tuple[dict[str, Meter], int]:  # fmt: skip
     """{variant: meter} over the samples of ``data``; ``models`` maps each variant to a file."""
     import onnxruntime as ort
-    from tqdm import tqdm
 
     cfgs = {v: model_config(p) for v, p in models.items()}
     cfg = next(iter(cfgs.values()))
@@ -245,9 +263,7 @@ def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_
     ds = TraversabilityDataset(recs, spec, augment=False)
     if len(ds) == 0:
         raise DatasetError(f"no sample in {describe(recs)}")
-    idx = np.arange(len(ds))
-    if max_samples and len(ds) > max_samples:
-        idx = np.linspace(0, len(ds) - 1, max_samples).round().astype(int)
+    idx = evenly_spaced(len(ds), max_samples)
     print(f"[eval] {describe(recs)} → {len(idx)} samples", file=sys.stderr)
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
@@ -257,13 +273,9 @@ def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_
     grid = Grid2.of(spec)
     meters = {v: Meter() for v in models}
     per_recording: dict[int, int] = {}
-    for i in tqdm(idx, desc="eval", disable=quiet, file=sys.stderr):
-        s = ds[int(i)]
-        ri, frames = ds.index.items[int(i)]
+    for s, ri, keys, feeds in samples(ds, idx, "eval", quiet):
         nth = per_recording[ri] = per_recording.get(ri, -1) + 1
         block = (ri, nth // BLOCK_SAMPLES)
-        keys = [(ri, fi) for fi in frames]
-        feeds = {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
         for v, p in models.items():
             meters[v].add(runners[str(p)].run(feeds, keys, v), s, grid, block)
     return meters, len(idx)
