@@ -11,11 +11,14 @@ import pytest
 from _fixture import make_fixture, make_mcap_fixture, mu_field
 from wayfaster_train.config import PAPER, TINY
 from wayfaster_train.dataset import (
+    DatasetError,
+    Recording,
     SampleSpec,
     TraversabilityDataset,
     bev_centres,
     build_sample,
     depth_bin_targets,
+    label_positions,
     load_recordings,
     parse_array,
     scale_intrinsics,
@@ -164,3 +167,31 @@ def test_parsers_and_helpers():
     spec = SampleSpec(replace(PAPER, image_width_px=24, image_height_px=16))  # features 3 × 2
     assert (spec.feature_width_px, spec.feature_height_px, spec.depth_bins) == (3, 2, 38)
     assert depth_bin_targets(d, spec).tolist() == [[-1, 0, 1], [1, -1, -1]]
+
+
+def stalled_recording(heading_rad: float, vel_mps: tuple[float, float]) -> Recording:
+    """A drive at constant heading and velocity whose middle second is a stall (μ = 0.05)."""
+    t = np.arange(0.0, 3.0, 0.1)
+    xy = np.stack([vel_mps[0] * t, vel_mps[1] * t], 1)
+    mu = np.where((t > 1.0) & (t < 2.0), 0.05, 0.9)
+    z = np.zeros_like(t)
+    return Recording("stall", t, xy, z + heading_rad, z, z, mu, mu.copy(), [])
+
+
+def test_a_stall_is_labelled_where_the_robot_meets_the_obstacle():
+    def check(rec: Recording, want_offset_m: tuple[float, float], stall_label: str = "contact") -> None:
+        spec = replace(SPEC, stall_label=stall_label)
+        xy = label_positions(rec, spec)
+        stalled = rec.mu < spec.stall_mu
+        assert np.allclose(xy[~stalled], rec.xy_m[~stalled]), "a label off a stall moved"
+        assert np.allclose(xy[stalled] - rec.xy_m[stalled], want_offset_m, atol=1e-6)
+
+    reach = SPEC.contact_reach_m
+    # Pushed head-on (no motion): the contact is straight ahead.
+    check(stalled_recording(math.pi / 2, (0.0, 0.0)), (0.0, reach))
+    # Facing a wall at 45° and sliding along it (+x): the contact is along the wall's normal.
+    check(stalled_recording(math.pi / 4, (0.2, 0.0)), (0.0, reach))
+    # The paper's rule keeps every label on the robot.
+    check(stalled_recording(math.pi / 2, (0.0, 0.0)), (0.0, 0.0), stall_label="body")
+    with pytest.raises(DatasetError, match="stall label 'bumper'"):
+        label_positions(stalled_recording(0.0, (0.0, 0.0)), replace(SPEC, stall_label="bumper"))

@@ -59,6 +59,15 @@ class SampleSpec:
     frame_tolerance_s: float = 0.2
     # States further apart than this are a gap: path points inside a gap are masked.
     state_gap_s: float = 0.6
+    # Where a stall's label lies (see :func:`label_positions`). "contact" puts a state whose μ is
+    # below stall_mu (below every ground's; the robot is pushing into an obstacle) at the point
+    # it pushes against, contact_reach_m from its centre; "body" keeps every label at the
+    # robot's own position, as the paper defines the path. The motion that tells which way
+    # the robot is blocked is measured over ±contact_window_s.
+    stall_label: str = "contact"
+    stall_mu: float = 0.15
+    contact_reach_m: float = 0.4
+    contact_window_s: float = 0.5
 
     def __getattr__(self, name: str):
         # Only called for names the spec itself lacks: the network's sizes and grid.
@@ -240,6 +249,8 @@ class Recording:
     frames: list[Frame]
     truth: Callable[[float, np.ndarray, SampleSpec], np.ndarray | None] | None = None
     problems: list[str] = field(default_factory=list)
+    # label_positions() per stall rule, computed once.
+    label_xy_cache: dict = field(default_factory=dict, repr=False)
 
     def pose_at(self, t: float) -> tuple[float, float, float, float, float]:
         """(x, y, yaw, roll, pitch) interpolated at time t (clamped to the track)."""
@@ -780,13 +791,54 @@ class SequenceIndex:
         return len(self.items)
 
 
+STALL_LABELS = ("contact", "body")
+
+
+def label_positions(rec: Recording, spec: SampleSpec) -> np.ndarray:
+    """(N, 2) where in the world each state's label lies.
+
+    A robot pushing into a trunk or a wall barely moves, so the RHE labels the step with μ near
+    0. The paper places that label on the robot's own position, which is open ground in front
+    of the obstacle: the network is then taught that ground beside an obstacle is slow. With
+    ``stall_label="contact"`` such a state's label lies instead where the robot meets the
+    obstacle: ``contact_reach_m`` from its centre, along the part of its heading that its motion
+    does not follow. Sliding along a wall, that is the wall's normal; stopped head-on, it is
+    the heading. Only the labeller's pose is used, so the rule stays self-supervised.
+    """
+    if spec.stall_label not in STALL_LABELS:
+        raise DatasetError(f"stall label {spec.stall_label!r}: use {' or '.join(STALL_LABELS)}")
+    key = (spec.stall_label, spec.stall_mu, spec.contact_reach_m, spec.contact_window_s)
+    if key in rec.label_xy_cache:
+        return rec.label_xy_cache[key]
+    xy = np.asarray(rec.xy_m, dtype=np.float64).copy()
+    stalled = np.isfinite(rec.mu) & (rec.mu < spec.stall_mu)
+    if spec.stall_label == "contact" and stalled.any() and len(rec.t_s) >= 2:
+        k = np.flatnonzero(stalled)
+        a = np.searchsorted(rec.t_s, rec.t_s[k] - spec.contact_window_s).clip(0, len(rec.t_s) - 1)
+        b = (np.searchsorted(rec.t_s, rec.t_s[k] + spec.contact_window_s, side="right") - 1).clip(0, len(rec.t_s) - 1)
+        dt = np.maximum(rec.t_s[b] - rec.t_s[a], 1e-6)
+        vel = (rec.xy_m[b] - rec.xy_m[a]) / dt[:, None]
+        speed = np.linalg.norm(vel, axis=1)
+        heading = np.stack([np.cos(rec.yaw_rad[k]), np.sin(rec.yaw_rad[k])], 1)
+        along = vel / np.maximum(speed, 1e-9)[:, None]
+        blocked = heading - (heading * along).sum(1, keepdims=True) * along
+        norm = np.linalg.norm(blocked, axis=1)
+        # Creeping straight ahead (or not moving at all), the heading itself is blocked.
+        use_heading = (speed < 1e-3) | (norm < 0.1)
+        direction = np.where(use_heading[:, None], heading, blocked / np.maximum(norm, 1e-9)[:, None])
+        xy[k] += spec.contact_reach_m * direction
+    rec.label_xy_cache[key] = xy
+    return xy
+
+
 def _path_labels(rec: Recording, t_k: float, pose_k, spec: SampleSpec):
     m = spec.path_half_steps
     tq = t_k + spec.path_dt_s * (np.arange(2 * m) - m + 1)
     inside = (tq >= rec.t_s[0]) & (tq <= rec.t_s[-1])
     j = np.searchsorted(rec.t_s, tq).clip(1, len(rec.t_s) - 1)
     gap = (rec.t_s[j] - rec.t_s[j - 1]) > spec.state_gap_s
-    xy = np.stack([np.interp(tq, rec.t_s, rec.xy_m[:, 0]), np.interp(tq, rec.t_s, rec.xy_m[:, 1])], 1)
+    lxy = label_positions(rec, spec)
+    xy = np.stack([np.interp(tq, rec.t_s, lxy[:, 0]), np.interp(tq, rec.t_s, lxy[:, 1])], 1)
     # Non-finite labels must not leak into their neighbours' interpolation.
     fin = np.isfinite(rec.mu) & np.isfinite(rec.nu)
     if fin.sum() >= 2:

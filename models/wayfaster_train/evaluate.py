@@ -29,7 +29,7 @@ import torch
 
 from .ablation import VARIANTS, ablate
 from .config import NetConfig
-from .dataset import DatasetError, SampleSpec, TraversabilityDataset, describe, load_recordings, split_by_recording
+from .dataset import STALL_LABELS, DatasetError, SampleSpec, TraversabilityDataset, describe, load_recordings, split_by_recording
 from .losses import Grid2, sample_map
 
 INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
@@ -104,8 +104,9 @@ class Meter:
     - behind: ego x < 0, which the newest camera does not see: only history can tell the
       network what is there;
     - ahead: ego x ≥ 0, the part the newest frame sees, and the part MPPI drives on;
-    - obstacle: label μ < ``OBSTACLE_MU``, where the robot pushed into geometry. This is where
-      the occupancy voxels should pay, and it is a small share of any driven path.
+    - obstacle: label μ < ``OBSTACLE_MU``, where the robot pushed into geometry (with stalls
+      labelled at the contact, these points lie on the obstacle itself). This is where the
+      occupancy voxels should pay, and it is a small share of any driven path.
     """
 
     PARTS = ("behind", "ahead", "obstacle")
@@ -247,13 +248,14 @@ def samples(ds: TraversabilityDataset, idx: np.ndarray, desc: str, quiet: bool =
 
 
 def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_fraction: float = 0.2, seed: int = 0,
-             max_samples: int | None = None, threads: int = 2, quiet: bool = False, label_source: str = "rhe") -> tuple[dict[str, Meter], int]:  # fmt: skip
+             max_samples: int | None = None, threads: int = 2, quiet: bool = False, label_source: str = "rhe",
+             stall_label: str = "contact") -> tuple[dict[str, Meter], int]:  # fmt: skip
     """{variant: meter} over the samples of ``data``; ``models`` maps each variant to a file."""
     import onnxruntime as ort
 
     cfgs = {v: model_config(p) for v, p in models.items()}
     cfg = next(iter(cfgs.values()))
-    spec = SampleSpec.from_net_config(cfg)
+    spec = SampleSpec.from_net_config(cfg, stall_label=stall_label)
     report = load_recordings(data, label_source=label_source)
     recs = report.recordings
     if split == "val":
@@ -294,6 +296,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--table", default=None, help="also write the markdown table to this file")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--labels", choices=("rhe", "truth"), default="rhe", help="MCAP labels: the labeller's channel, or the sim's truth")
+    ap.add_argument("--stall-label", choices=STALL_LABELS, default="contact", help="where a stall's label lies: where the robot meets the obstacle, or (the paper's) on the robot itself")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -308,12 +311,13 @@ def main(argv: list[str] | None = None) -> None:
     else:
         models = {v: model for v in VARIANTS}
     try:
-        meters, n = evaluate(models, [Path(d) for d in a.data], a.split, a.val_fraction, a.seed, a.max_samples, a.threads, a.quiet, a.labels)
+        meters, n = evaluate(models, [Path(d) for d in a.data], a.split, a.val_fraction, a.seed, a.max_samples, a.threads, a.quiet, a.labels, a.stall_label)
     except DatasetError as e:
         print(f"[eval] error: {e}", file=sys.stderr)
         sys.exit(2)
     results = {v: m.result() for v, m in meters.items()}
     note = "separately trained models" if a.ablation_models else "inference-time ablation of one model" if len(models) > 1 else "full input"
+    note += f"; stalls labelled {'at the contact' if a.stall_label == 'contact' else 'on the robot'}"
     md = table(results, n, note, meters)
     print(md)
     if a.table:

@@ -28,7 +28,7 @@ import torch
 
 from .ablation import VARIANTS, ablate
 from .config import NetConfig, preset
-from .dataset import DatasetError, SampleSpec, TraversabilityDataset, WindowBatchSampler, describe, load_recordings, split_by_recording
+from .dataset import STALL_LABELS, DatasetError, SampleSpec, TraversabilityDataset, WindowBatchSampler, describe, load_recordings, split_by_recording
 from .losses import Grid2, LdsWeights, check_depth_dropout, sample_map, total_loss
 
 INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
@@ -261,6 +261,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--grad-clip", type=float, default=10.0)
     ap.add_argument("--val-fraction", type=float, default=0.2, help="share of recordings held out")
     ap.add_argument("--labels", choices=("rhe", "truth"), default="rhe", help="MCAP labels: the labeller's channel, or the sim's truth (an oracle check)")
+    ap.add_argument("--stall-label", choices=STALL_LABELS, default="contact", help="where a stall's label lies: where the robot meets the obstacle, or (the paper's) on the robot itself")
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time; the cosine schedule is fitted to it")
     ap.add_argument("--val-batches", type=int, default=None, help="limit validation to this many batches")
@@ -310,7 +311,7 @@ def run(a: argparse.Namespace) -> dict:
     name = a.name or cfg.name
     out = Path(a.out)
     runs = Path(a.runs) if a.runs else out / "runs" / name
-    spec = SampleSpec.from_net_config(cfg)
+    spec = SampleSpec.from_net_config(cfg, stall_label=a.stall_label)
     report = load_recordings([Path(d) for d in a.data], label_source=a.labels)
     if a.labels == "truth":
         log("labels: the sim's /truth/state (oracle), not the RHE")
@@ -462,7 +463,7 @@ def run(a: argparse.Namespace) -> dict:
         if stop:
             break
     minutes = (time.monotonic() - t0) / 60.0
-    summary = {"train": name, "config": cfg.name, "steps": step, "epochs": epoch + 1, "minutes": round(minutes, 2), "ablation": a.ablation,
+    summary = {"train": name, "config": cfg.name, "steps": step, "epochs": epoch + 1, "minutes": round(minutes, 2), "ablation": a.ablation, "stall_label": a.stall_label,
                "first_loss": first_loss, "last_loss": float(np.mean(history["loss"][-10:])) if history["loss"] else None,
                "val_mae": best if math.isfinite(best) else None, "trunk": trunk, "device": str(device),
                "train_samples": len(train_ds), "val_samples": len(val_ds) if val_recs else 0,
