@@ -56,3 +56,28 @@ def test_a_path_point_is_beside_an_obstacle_only_near_a_trunk_the_camera_sees():
     assert tb.beside_obstacle({"truth": truth, "truth_mask": seen}, xy, grid).tolist() == [True, False]
     seen[row, col] = False
     assert not tb.beside_obstacle({"truth": truth, "truth_mask": seen}, xy, grid).any()
+
+
+def test_stall_contacts_counts_a_stall_label_on_the_trunk_it_pushed_against():
+    """A robot stopped head-on at a trunk 0.4 m ahead: the contact rule's labels read the trunk,
+    the body rule's read the open ground under the robot."""
+    from dataclasses import replace
+
+    from wayfaster_train.config import TINY
+    from wayfaster_train.dataset import Recording, SampleSpec
+
+    sc = load_script("stall_contacts")
+    t = np.arange(0.0, 2.0, 0.1)
+    z = np.zeros_like(t)
+    mu = np.where(t > 1.0, 0.02, 0.9)
+
+    def truth(t_s, pts_body, spec):
+        # Ground everywhere but a trunk from 0.3 m to 0.6 m straight ahead (body x).
+        trunk = (pts_body[:, 0] > 0.3) & (pts_body[:, 0] < 0.6) & (np.abs(pts_body[:, 1]) < 0.15)
+        return np.stack([np.where(trunk, 0.0, 0.95)] * 2)
+
+    rec = Recording("push", t, np.zeros((len(t), 2)), z, z, z, mu, mu.copy(), [], truth)
+    spec = SampleSpec.from_net_config(TINY)
+    stalls = int((mu < spec.stall_mu).sum())
+    assert sc.on_obstacle(rec, spec) == (stalls, stalls)
+    assert sc.on_obstacle(rec, replace(spec, stall_label="body")) == (stalls, 0)
