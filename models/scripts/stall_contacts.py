@@ -20,6 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from wayfaster_train.config import LITE  # noqa: E402
 from wayfaster_train.dataset import STALL_LABELS, SampleSpec, label_positions, load_recordings  # noqa: E402
+from wayfaster_train.evaluate import emit_markdown  # noqa: E402
 
 OBSTACLE_MU = 0.05
 
@@ -61,10 +62,7 @@ def main() -> None:
             total[rule] += per[rule][1]
         lines.append(f"| {r.name} | {n} | " + " | ".join(f"{per[rule][1] / n:.0%}" for rule in STALL_LABELS) + " |")
     lines.append(f"| **all** | {n_all} | " + " | ".join(f"**{total[rule] / max(n_all, 1):.0%}**" for rule in STALL_LABELS) + " |")
-    md = "\n".join(lines)
-    print(md)
-    if a.out:
-        Path(a.out).write_text(md + "\n")
+    emit_markdown("\n".join(lines), a.out)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from wayfaster_train.ablation import VARIANTS  # noqa: E402
 from wayfaster_train.dataset import SampleSpec, TraversabilityDataset, load_recordings  # noqa: E402
-from wayfaster_train.evaluate import Runner, evenly_spaced, model_config, samples  # noqa: E402
+from wayfaster_train.evaluate import Runner, emit_markdown, evenly_spaced, model_config, samples  # noqa: E402
 from wayfaster_train.losses import Grid2, sample_map  # noqa: E402
 
 # The sim's true traction per ground class (sim/src/surface.rs, `SurfaceClass::traction`).
@@ -107,10 +107,7 @@ def main() -> None:
     total = sum(sums["class"][2].values())
     lines = table_lines(*sums["class"], f"MAE of μ and ν against the sim's truth along the true path, by ground class; {len(idx)} samples, {total} path points.")
     lines += [""] + table_lines(*sums["beside"], f"The same points, split by whether a trunk or wall cell the camera sees lies within {BESIDE_M} m in x and y.")
-    md = "\n".join(lines)
-    print(md)
-    if a.out:
-        Path(a.out).write_text(md + "\n")
+    emit_markdown("\n".join(lines), a.out)
 
 
 if __name__ == "__main__":

@@ -283,6 +283,13 @@ def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_
     return meters, len(idx)
 
 
+def emit_markdown(md: str, out: str | None) -> None:
+    """Prints a markdown table, and writes it to ``out`` too when given."""
+    print(md)
+    if out:
+        Path(out).write_text(md + "\n")
+
+
 def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     ap = ap or argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", required=True, help="the full-network ONNX file (e.g. models/lite.onnx)")
@@ -318,10 +325,7 @@ def main(argv: list[str] | None = None) -> None:
     results = {v: m.result() for v, m in meters.items()}
     note = "separately trained models" if a.ablation_models else "inference-time ablation of one model" if len(models) > 1 else "full input"
     note += f"; stalls labelled {'at the contact' if a.stall_label == 'contact' else 'on the robot'}"
-    md = table(results, n, note, meters)
-    print(md)
-    if a.table:
-        Path(a.table).write_text(md + "\n")
+    emit_markdown(table(results, n, note, meters), a.table)
     full = results["voxel + temporal"]
     print(json.dumps({"eval": "traversability", "model": str(model), "mae_mu": full["mae_mu"], "mae_nu": full["mae_nu"],
                       "mae": full["mae"], "mae_vs_truth": full["mae_vs_truth"], "samples": n}))  # fmt: skip
