@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from wayfaster_train.config import LITE  # noqa: E402
-from wayfaster_train.dataset import STALL_LABELS, SampleSpec, label_positions, load_recordings  # noqa: E402
+from wayfaster_train.dataset import STALL_LABELS, SampleSpec, ego_xy, label_positions, load_recordings  # noqa: E402
 from wayfaster_train.evaluate import emit_markdown  # noqa: E402
 
 OBSTACLE_MU = 0.05
@@ -31,9 +31,8 @@ def on_obstacle(rec, spec: SampleSpec) -> tuple[int, int]:
     checked = hits = 0
     for k in np.flatnonzero(np.isfinite(rec.mu) & (rec.mu < spec.stall_mu)):
         # The truth is sampled in the robot's frame at that time.
-        c, s = np.cos(rec.yaw_rad[k]), np.sin(rec.yaw_rad[k])
-        d = xy[k] - rec.xy_m[k]
-        tv = rec.truth(float(rec.t_s[k]), np.array([[c * d[0] + s * d[1], -s * d[0] + c * d[1]]]), spec)
+        pose = (rec.xy_m[k, 0], rec.xy_m[k, 1], rec.yaw_rad[k])
+        tv = rec.truth(float(rec.t_s[k]), ego_xy(pose, xy[k : k + 1]), spec)
         if tv is None or not np.isfinite(tv).all():
             continue
         checked += 1

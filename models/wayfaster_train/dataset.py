@@ -249,8 +249,6 @@ class Recording:
     frames: list[Frame]
     truth: Callable[[float, np.ndarray, SampleSpec], np.ndarray | None] | None = None
     problems: list[str] = field(default_factory=list)
-    # label_positions() per stall rule, computed once.
-    label_xy_cache: dict = field(default_factory=dict, repr=False)
 
     def pose_at(self, t: float) -> tuple[float, float, float, float, float]:
         """(x, y, yaw, roll, pitch) interpolated at time t (clamped to the track)."""
@@ -739,7 +737,8 @@ def split_by_recording(recs: list[Recording], val_fraction: float, seed: int = 0
 # ---------------------------------------------------------------------------------------------
 
 
-def _ego_xy(pose_k, xy: np.ndarray) -> np.ndarray:
+def ego_xy(pose_k, xy: np.ndarray) -> np.ndarray:
+    """World points (N, 2) in the ego frame of ``pose_k`` = (x, y, yaw, …)."""
     x, y, yaw = pose_k[:3]
     c, s = math.cos(yaw), math.sin(yaw)
     d = xy - np.array([x, y])
@@ -794,6 +793,11 @@ class SequenceIndex:
 STALL_LABELS = ("contact", "body")
 
 
+def add_stall_label_argument(ap) -> None:
+    """``--stall-label``, shared by ``train`` and ``eval`` (see :func:`label_positions`)."""
+    ap.add_argument("--stall-label", choices=STALL_LABELS, default="contact", help="where a stall's label lies: where the robot meets the obstacle, or (the paper's) on the robot itself")
+
+
 def label_positions(rec: Recording, spec: SampleSpec) -> np.ndarray:
     """(N, 2) where in the world each state's label lies.
 
@@ -807,27 +811,23 @@ def label_positions(rec: Recording, spec: SampleSpec) -> np.ndarray:
     """
     if spec.stall_label not in STALL_LABELS:
         raise DatasetError(f"stall label {spec.stall_label!r}: use {' or '.join(STALL_LABELS)}")
-    key = (spec.stall_label, spec.stall_mu, spec.contact_reach_m, spec.contact_window_s)
-    if key in rec.label_xy_cache:
-        return rec.label_xy_cache[key]
-    xy = np.asarray(rec.xy_m, dtype=np.float64).copy()
-    stalled = np.isfinite(rec.mu) & (rec.mu < spec.stall_mu)
-    if spec.stall_label == "contact" and stalled.any() and len(rec.t_s) >= 2:
-        k = np.flatnonzero(stalled)
-        a = np.searchsorted(rec.t_s, rec.t_s[k] - spec.contact_window_s).clip(0, len(rec.t_s) - 1)
-        b = (np.searchsorted(rec.t_s, rec.t_s[k] + spec.contact_window_s, side="right") - 1).clip(0, len(rec.t_s) - 1)
-        dt = np.maximum(rec.t_s[b] - rec.t_s[a], 1e-6)
-        vel = (rec.xy_m[b] - rec.xy_m[a]) / dt[:, None]
-        speed = np.linalg.norm(vel, axis=1)
-        heading = np.stack([np.cos(rec.yaw_rad[k]), np.sin(rec.yaw_rad[k])], 1)
-        along = vel / np.maximum(speed, 1e-9)[:, None]
-        blocked = heading - (heading * along).sum(1, keepdims=True) * along
-        norm = np.linalg.norm(blocked, axis=1)
-        # Creeping straight ahead (or not moving at all), the heading itself is blocked.
-        use_heading = (speed < 1e-3) | (norm < 0.1)
-        direction = np.where(use_heading[:, None], heading, blocked / np.maximum(norm, 1e-9)[:, None])
-        xy[k] += spec.contact_reach_m * direction
-    rec.label_xy_cache[key] = xy
+    k = np.flatnonzero(np.isfinite(rec.mu) & (rec.mu < spec.stall_mu))
+    if spec.stall_label == "body" or len(k) == 0 or len(rec.t_s) < 2:
+        return rec.xy_m
+    xy = np.array(rec.xy_m, dtype=np.float64)
+    a = np.searchsorted(rec.t_s, rec.t_s[k] - spec.contact_window_s).clip(0, len(rec.t_s) - 1)
+    b = (np.searchsorted(rec.t_s, rec.t_s[k] + spec.contact_window_s, side="right") - 1).clip(0, len(rec.t_s) - 1)
+    dt = np.maximum(rec.t_s[b] - rec.t_s[a], 1e-6)
+    vel = (rec.xy_m[b] - rec.xy_m[a]) / dt[:, None]
+    speed = np.linalg.norm(vel, axis=1)
+    heading = np.stack([np.cos(rec.yaw_rad[k]), np.sin(rec.yaw_rad[k])], 1)
+    along = vel / np.maximum(speed, 1e-9)[:, None]
+    blocked = heading - (heading * along).sum(1, keepdims=True) * along
+    norm = np.linalg.norm(blocked, axis=1)
+    # Creeping straight ahead (or not moving at all), the heading itself is blocked.
+    use_heading = (speed < 1e-3) | (norm < 0.1)
+    direction = np.where(use_heading[:, None], heading, blocked / np.maximum(norm, 1e-9)[:, None])
+    xy[k] += spec.contact_reach_m * direction
     return xy
 
 
@@ -850,7 +850,7 @@ def _path_labels(rec: Recording, t_k: float, pose_k, spec: SampleSpec):
         near = np.zeros_like(inside)
     mask = inside & ~gap & near.astype(bool)
     trav = np.stack([mu, nu], 1).clip(0.0, 1.0)
-    return _ego_xy(pose_k, xy), trav, mask
+    return ego_xy(pose_k, xy), trav, mask
 
 
 # Per-frame inputs are the same in every sample that uses the frame, so they are cached (per
@@ -909,7 +909,7 @@ def build_sample(rec: Recording, frame_idx: list[int], spec: SampleSpec, flip: b
     for fi in frame_idx:
         f = frame_inputs(rec, fi, spec, flip)
         x, y, yaw = rec.pose_at(rec.frames[fi].t_s)[:3]
-        rel = _ego_xy(pose_k, np.array([[x, y]]))[0]
+        rel = ego_xy(pose_k, np.array([[x, y]]))[0]
         dyaw = float(wrap_angle(yaw - pose_k[2]))
         if flip:
             rel = rel * np.array([1.0, -1.0])

@@ -29,7 +29,7 @@ import torch
 
 from .ablation import VARIANTS, ablate
 from .config import NetConfig
-from .dataset import STALL_LABELS, DatasetError, SampleSpec, TraversabilityDataset, describe, load_recordings, split_by_recording
+from .dataset import DatasetError, SampleSpec, TraversabilityDataset, add_stall_label_argument, describe, load_recordings, split_by_recording
 from .losses import Grid2, sample_map
 
 INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
@@ -303,7 +303,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--table", default=None, help="also write the markdown table to this file")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--labels", choices=("rhe", "truth"), default="rhe", help="MCAP labels: the labeller's channel, or the sim's truth")
-    ap.add_argument("--stall-label", choices=STALL_LABELS, default="contact", help="where a stall's label lies: where the robot meets the obstacle, or (the paper's) on the robot itself")
+    add_stall_label_argument(ap)
     ap.add_argument("--quiet", action="store_true")
     return ap
 

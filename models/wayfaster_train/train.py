@@ -28,7 +28,7 @@ import torch
 
 from .ablation import VARIANTS, ablate
 from .config import NetConfig, preset
-from .dataset import STALL_LABELS, DatasetError, SampleSpec, TraversabilityDataset, WindowBatchSampler, describe, load_recordings, split_by_recording
+from .dataset import DatasetError, SampleSpec, TraversabilityDataset, WindowBatchSampler, add_stall_label_argument, describe, load_recordings, split_by_recording
 from .losses import Grid2, LdsWeights, check_depth_dropout, sample_map, total_loss
 
 INPUTS = ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame")
@@ -261,7 +261,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--grad-clip", type=float, default=10.0)
     ap.add_argument("--val-fraction", type=float, default=0.2, help="share of recordings held out")
     ap.add_argument("--labels", choices=("rhe", "truth"), default="rhe", help="MCAP labels: the labeller's channel, or the sim's truth (an oracle check)")
-    ap.add_argument("--stall-label", choices=STALL_LABELS, default="contact", help="where a stall's label lies: where the robot meets the obstacle, or (the paper's) on the robot itself")
+    add_stall_label_argument(ap)
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time; the cosine schedule is fitted to it")
     ap.add_argument("--val-batches", type=int, default=None, help="limit validation to this many batches")
