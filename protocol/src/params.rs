@@ -335,35 +335,35 @@ mod tests {
 
     use super::*;
 
-    fn check(name: &str, v: Value) -> Result<ParamValue, String> {
+    fn check(name: &str, v: &Value) -> Result<ParamValue, String> {
         spec(name)
-            .and_then(|p| p.validate(&v))
+            .and_then(|p| p.validate(v))
             .map_err(|e| e.to_string())
     }
 
     #[test]
     fn values_are_checked_against_the_table() {
-        assert_eq!(check("clearance_k", json!(5)), Ok(ParamValue::Integer(5)));
+        assert_eq!(check("clearance_k", &json!(5)), Ok(ParamValue::Integer(5)));
         assert_eq!(
-            check("clearance_k", json!(4)),
+            check("clearance_k", &json!(4)),
             Err("parameter clearance_k: must be odd and in 1–9, got 4".into())
         );
-        assert!(check("clearance_k", json!(11)).is_err());
-        assert!(check("clearance_k", json!(2.5)).is_err());
-        assert_eq!(check("w_mu", json!(2.0)), Ok(ParamValue::Float(2.0)));
+        assert!(check("clearance_k", &json!(11)).is_err());
+        assert!(check("clearance_k", &json!(2.5)).is_err());
+        assert_eq!(check("w_mu", &json!(2.0)), Ok(ParamValue::Float(2.0)));
         // A weight so large that the costs overflow is refused by the table's magnitude limit.
-        assert!(check("w_mu", json!(1e39)).is_err_and(|e| e.contains("[0, 1000]")));
-        assert!(check("w_mu", json!(-1.0)).is_err());
-        assert!(check("w_mu", json!("x")).is_err_and(|e| e.contains("finite number")));
-        assert!(check("lambda", json!(0.0)).is_err());
-        assert!(check("max_speed_mps", json!(3.0)).is_err());
+        assert!(check("w_mu", &json!(1e39)).is_err_and(|e| e.contains("[0, 1000]")));
+        assert!(check("w_mu", &json!(-1.0)).is_err());
+        assert!(check("w_mu", &json!("x")).is_err_and(|e| e.contains("finite number")));
+        assert!(check("lambda", &json!(0.0)).is_err());
+        assert!(check("max_speed_mps", &json!(3.0)).is_err());
         assert_eq!(
-            check("perception_mode", json!("oracle")),
+            check("perception_mode", &json!("oracle")),
             Ok(ParamValue::Text("oracle"))
         );
-        assert!(check("bev_channel", json!("z")).is_err_and(|e| e.contains("mu, nu")));
+        assert!(check("bev_channel", &json!("z")).is_err_and(|e| e.contains("mu, nu")));
         assert_eq!(
-            check("nope", json!(1)),
+            check("nope", &json!(1)),
             Err("unknown parameter \"nope\"".into())
         );
     }
