@@ -2,18 +2,20 @@
 """Checks a WayFASTER recording with the official `mcap` reader (and mcap-protobuf-support).
 
 It opens the file, reads the summary, decodes every message of every channel (protobuf through
-its FileDescriptorSet, JSON through json.loads), and prints one JSON line:
+its FileDescriptorSet, JSON through json.loads and then validated against the channel's own
+JSON Schema with the `jsonschema` package), and prints one JSON line:
 {"file", "channels": {topic: count}, "messages", "duration_s", "metadata", "attachments"}.
-It exits non-zero when the file does not open, a message does not decode, or a topic named
-with --require has no message.
+It exits non-zero when the file does not open, a message does not decode or does not follow
+its channel's schema, or a topic named with --require has no message.
 
-Usage: check_recording.py FILE [--require TOPIC ...]
+Usage: check_recording.py FILE [--require TOPIC ...] [--no-schemas]
 """
 
 import argparse
 import json
 import sys
 
+import jsonschema
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -22,10 +24,16 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("file")
     ap.add_argument("--require", nargs="*", default=[], help="topics that must have messages")
+    ap.add_argument(
+        "--no-schemas",
+        action="store_true",
+        help="decode JSON without validating it (for files of placeholder payloads)",
+    )
     args = ap.parse_args()
 
     factory = DecoderFactory()
     decoders = {}
+    validators = {}
     counts = {}
     errors = []
     first = last = None
@@ -40,7 +48,15 @@ def main() -> int:
             last = message.log_time if last is None else max(last, message.log_time)
             try:
                 if channel.message_encoding == "json":
-                    json.loads(message.data)
+                    value = json.loads(message.data)
+                    checked = schema is not None and schema.encoding == "jsonschema"
+                    if checked and schema.data and not args.no_schemas:
+                        if channel.id not in validators:
+                            doc = json.loads(schema.data)
+                            cls = jsonschema.validators.validator_for(doc)
+                            cls.check_schema(doc)
+                            validators[channel.id] = cls(doc)
+                        validators[channel.id].validate(value)
                 else:
                     key = channel.id
                     if key not in decoders:
@@ -48,6 +64,10 @@ def main() -> int:
                     if decoders[key] is None:
                         raise ValueError(f"no decoder for {channel.message_encoding}")
                     decoders[key](message.data)
+            except jsonschema.ValidationError as e:
+                if len(errors) < 20:
+                    where = "/".join(str(p) for p in e.absolute_path) or "the message"
+                    errors.append(f"{channel.topic} @ {message.log_time}: {where}: {e.message}")
             except Exception as e:  # noqa: BLE001 - every failure is reported, none hidden
                 if len(errors) < 20:
                     errors.append(f"{channel.topic} @ {message.log_time}: {e}")

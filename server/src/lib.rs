@@ -1,12 +1,19 @@
-//! The console server's library: the pipeline, its sources and sinks, the wire schemas, the
-//! HTTP API and the command-line tools. The `wayfaster` binary is a thin entry over [`cli`].
+//! The console server's library: the pipeline, its sources and sinks, the recorder, the HTTP
+//! app and the command-line tools. The `wayfaster` binary is a thin entry over [`cli`].
+//!
+//! Dependencies point one way (checked by the `layers` test): `protocol` (the wire contract,
+//! a crate of its own) ← `inbox` ← `sinks` ← `schemas` ← `recording` ← `sources`,
+//! `perception` ← `pipeline` ← `http` ← `cli`.
 
-pub mod api;
 pub mod cli;
+pub mod http;
+pub mod inbox;
 pub mod perception;
 pub mod pipeline;
 pub mod recording;
 pub mod schemas;
 pub mod sinks;
 pub mod sources;
-pub mod switch;
+
+#[cfg(test)]
+mod layers;

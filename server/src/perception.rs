@@ -11,7 +11,7 @@ use nav::model::Pose2;
 use nav::perceive::BodyPose;
 use nav::perceive::learned::{Learned, LearnedModels, OrtRuntime, RgbdFrame};
 
-use crate::pipeline::PerceptionMode;
+use protocol::PerceptionMode;
 
 /// The shipped model, relative to the repository root.
 pub const SHIPPED_MODEL: &str = "models/lite.onnx";

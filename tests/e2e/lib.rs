@@ -258,7 +258,7 @@ impl Client {
                     self.time_ns = u64::from_le_bytes(t);
                     Got::Other
                 }
-                Some(4) if b.len() >= 15 => {
+                Some(5) if b.len() >= 15 => {
                     let mut t = [0_u8; 8];
                     t.copy_from_slice(&b[2..10]);
                     self.playback = Some((b[1], u64::from_le_bytes(t), b[14] == 1));

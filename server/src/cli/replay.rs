@@ -9,9 +9,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 
-use crate::api::{self, AppState};
-use crate::pipeline::Handle;
-use crate::recording::api::{RecordingsApi, router as recordings_router};
+use crate::http::{self, AppState};
+use crate::inbox::Handle;
 use crate::sinks::ws::Hub;
 use crate::sources::replay::{Player, answer_requests};
 
@@ -37,19 +36,14 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let player = Player::open(&args.file)?;
     let (start_ns, end_ns) = player.span_ns();
     let token = crate::cli::run::choose_token(args.token.as_deref());
-    let (handle, requests) = Handle::detached();
+    let (handle, requests) = Handle::new();
     let name = args
         .file
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let metadata = crate::switch::replay_metadata(&player, &name);
-    let hub = Hub::new(
-        player.registry().clone(),
-        handle.clone(),
-        token.clone(),
-        metadata,
-    );
+    let metadata = http::switch::replay_metadata(&player, &name);
+    let hub = Hub::new(player.registry().clone(), handle.clone(), metadata);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -60,24 +54,16 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .parent()
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("."));
-    let auth_hub = hub.clone();
-    let recordings = recordings_router(RecordingsApi {
-        dir,
-        is_authorized: Arc::new(move |h, u| {
-            api::request_token(u.query(), h).is_some_and(|t| auth_hub.token_ok(&t))
-        }),
-        // A replay session has no controller, so nothing may be deleted from it.
-        is_controller: Arc::new(|_, _| {
-            Err("not the controller: a replay session has no control lease".into())
-        }),
-    });
+    // A replay session has no controller, so nothing may be deleted from it.
     let state = AppState {
         hub: hub.clone(),
-        web_dir: api::web_dir(),
-        mode: "replay".into(),
+        token: token.as_str().into(),
+        web_dir: http::web_dir(),
+        recordings: dir,
+        mode: "replay",
         started: Instant::now(),
     };
-    let router = api::router(state, recordings);
+    let router = http::app(state, None);
     let listener = rt
         .block_on(tokio::net::TcpListener::bind(args.bind))
         .with_context(|| format!("binding {}", args.bind))?;
@@ -89,7 +75,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
         };
-        if let Err(e) = api::serve(listener, router, shutdown).await {
+        if let Err(e) = http::serve(listener, router, shutdown).await {
             eprintln!("error: HTTP server: {e:#}");
         }
     });
@@ -124,7 +110,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             }
         });
     }
-    let result = crate::switch::play(&player, &hub, &cmd_rx, &stop, args.speed, true);
+    let result = http::switch::play(&player, &hub, &cmd_rx, &stop, args.speed, true);
     handle.stop();
     result
 }

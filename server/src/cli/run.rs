@@ -8,8 +8,9 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use serde_json::json;
 
-use crate::api::{self, AppState};
-use crate::pipeline::{Config, Handle, Pipeline};
+use crate::http::{self, AppState};
+use crate::inbox::Handle;
+use crate::pipeline::{Config, Pipeline};
 use crate::sinks::Sink;
 use crate::sinks::ws::{Hub, WsSink};
 use crate::sources::sim::SimSource;
@@ -71,7 +72,7 @@ pub struct Session {
     /// The pipeline thread.
     pub pipeline: std::thread::JoinHandle<anyhow::Result<()>>,
     /// The map source it started with.
-    pub perception: crate::pipeline::PerceptionMode,
+    pub perception: protocol::PerceptionMode,
 }
 
 /// The token to use: the flag, else `WAYFASTER_TOKEN`, else 128 random bits in hex.
@@ -83,12 +84,8 @@ pub fn choose_token(flag: Option<&str>) -> String {
 }
 
 /// Starts the pipeline thread and the HTTP/WebSocket server on the current tokio runtime.
-/// `extra_sinks` join the WebSocket sink (e.g. the recorder); `extra_routes` join the API.
-pub async fn start(
-    args: &Args,
-    extra_sinks: Vec<Box<dyn Sink>>,
-    extra_routes: axum::Router<AppState>,
-) -> anyhow::Result<Session> {
+/// `extra_sinks` join the WebSocket sink (e.g. the recorder).
+pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Result<Session> {
     if !(args.speed >= 0.0 && args.speed.is_finite()) {
         anyhow::bail!("--speed {}: must be a finite number ≥ 0", args.speed);
     }
@@ -115,7 +112,7 @@ pub async fn start(
     let metadata = json!({"mode": "live", "scenario": args.scenario, "robot": args.robot,
         "perception": perception.as_str(), "speed": args.speed.to_string(),
         "seed": args.seed.to_string()});
-    let hub = Hub::new(registry.clone(), handle.clone(), token.clone(), metadata);
+    let hub = Hub::new(registry.clone(), handle.clone(), metadata);
     pipeline.add_sink(Box::new(WsSink::new(hub.clone())));
     for s in extra_sinks {
         pipeline.add_sink(s);
@@ -124,18 +121,17 @@ pub async fn start(
         .await
         .with_context(|| format!("binding {}", args.bind))?;
     let addr = listener.local_addr()?;
+    let recordings = crate::recording::recordings_dir(args.recordings.as_deref());
+    let switcher = http::switch::Switcher::new(hub.clone(), handle.clone(), recordings.clone());
     let state = AppState {
         hub: hub.clone(),
-        web_dir: api::web_dir(),
-        mode: "live".into(),
+        token: token.as_str().into(),
+        web_dir: http::web_dir(),
+        recordings,
+        mode: "live",
         started: Instant::now(),
     };
-    let switcher = crate::switch::Switcher::new(
-        hub.clone(),
-        handle.clone(),
-        crate::recording::recordings_dir(args.recordings.as_deref()),
-    );
-    let router = api::router(state, extra_routes.merge(crate::switch::router(switcher)));
+    let router = http::app(state, Some(switcher));
     let stop = handle.clone();
     tokio::spawn(async move {
         let shutdown = async move {
@@ -143,7 +139,7 @@ pub async fn start(
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
         };
-        if let Err(e) = api::serve(listener, router, shutdown).await {
+        if let Err(e) = http::serve(listener, router, shutdown).await {
             eprintln!("error: HTTP server: {e:#}");
         }
     });
@@ -161,6 +157,37 @@ pub async fn start(
     })
 }
 
+/// What `wayfaster run` adds for recording: it repairs the folder's unfinished recordings and
+/// starts this run's recorder (when `record`).
+pub fn recorder_sinks(
+    dir: &std::path::Path,
+    scenario: &str,
+    robot: &str,
+    seed: u64,
+    record: bool,
+) -> anyhow::Result<Vec<Box<dyn Sink>>> {
+    for r in crate::recording::recover_unfinished(dir) {
+        match r {
+            Ok(report) => eprintln!("recovered: {report}"),
+            Err(e) => eprintln!("warning: could not recover a recording: {e}"),
+        }
+    }
+    let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
+    if record {
+        let session = crate::recording::SessionInfo {
+            scenario: scenario.to_owned(),
+            robot: robot.to_owned(),
+            seed: Some(seed),
+            mode: "live".into(),
+        };
+        let rec = crate::recording::RecorderSink::in_dir(dir, &session)?;
+        println!("recording: {}", rec.path().display());
+        sinks.push(Box::new(rec));
+    }
+    Ok(sinks)
+}
+
+/// `wayfaster run`.
 pub fn main(args: &Args) -> anyhow::Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -168,15 +195,14 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async {
-        let hooks = crate::recording::run_hooks(
+        let sinks = recorder_sinks(
             &crate::recording::recordings_dir(args.recordings.as_deref()),
             &args.scenario,
             &args.robot,
             args.seed,
             !args.no_record,
         )?;
-        let session = start(args, hooks.sinks, hooks.routes).await?;
-        let _ = hooks.hub.set(session.hub.clone());
+        let session = start(args, sinks).await?;
         let host = if session.addr.ip().is_unspecified() {
             "localhost".to_owned()
         } else {

@@ -13,7 +13,10 @@ use nav::geo::{Enu, LatLonAlt};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 
-use crate::pipeline::{Config, Handle, Op, Pipeline};
+use protocol::Op;
+
+use crate::inbox::Handle;
+use crate::pipeline::{Config, Pipeline};
 use crate::recording::{RecorderConfig, RecorderSink, SessionInfo, recording_file_name};
 use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::Source;
@@ -481,6 +484,9 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use clap::Parser;
+    use protocol::Op;
+
+    use crate::inbox::Handle;
 
     #[derive(Parser)]
     struct Cli {
@@ -515,10 +521,10 @@ mod tests {
     }
 
     /// The routes a driver has sent so far: the waypoint count of each `set_waypoints`.
-    fn sent_routes(rx: &std::sync::mpsc::Receiver<crate::pipeline::Request>) -> Vec<usize> {
+    fn sent_routes(rx: &std::sync::mpsc::Receiver<crate::inbox::Request>) -> Vec<usize> {
         rx.try_iter()
             .filter_map(|r| match r.op {
-                crate::pipeline::Op::Service(name, req) if name == "/mission/set_waypoints" => {
+                Op::Service(name, req) if name == "/mission/set_waypoints" => {
                     req["waypoints"].as_array().map(Vec::len)
                 }
                 _ => None,
@@ -529,7 +535,7 @@ mod tests {
     #[test]
     fn a_stall_restarts_the_route_once_and_backs_off_first_when_exploring() {
         let origin = nav::geo::LatLonAlt::new(40.0, -88.0, 200.0).unwrap();
-        let (handle, rx) = crate::pipeline::Handle::detached();
+        let (handle, rx) = Handle::new();
         let detours = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
         let wp = |i: f64| serde_json::json!({"lat_deg": 40.0 + 1e-4 * i, "lon_deg": -88.0});
         let mut driver = super::Driver {

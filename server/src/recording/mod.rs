@@ -9,20 +9,23 @@
 //! attachment `mission-plan.json`; the closing `wayfaster.summary` metadata record holds the
 //! duration and the distance so that listing a folder does not read whole files.
 
-pub mod api;
+pub mod copy;
 pub mod reader;
 pub mod recover;
 pub mod sink;
+pub mod stats;
 pub mod writer;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
-pub use reader::{ExtraChannel, Recording, RecordingInfo, copy_adding_channels, list_recordings};
+pub use copy::{ExtraChannel, copy_adding_channels};
+pub use reader::{Recording, RecordingInfo, list_recordings};
 pub use recover::{RecoverReport, recover_file, recover_unfinished};
 pub use sink::RecorderSink;
-pub use writer::{Recorder, RecorderConfig, RecorderStats};
+pub use stats::RecorderStats;
+pub use writer::{Recorder, RecorderConfig};
 
 /// Metadata record naming the session: scenario, robot, seed, start time, mode.
 pub const META_SESSION: &str = "wayfaster.session";
@@ -112,72 +115,6 @@ pub fn recordings_dir(flag: Option<&Path>) -> PathBuf {
     flag.map(Path::to_path_buf)
         .or_else(|| std::env::var_os("WAYFASTER_RECORDINGS").map(PathBuf::from))
         .unwrap_or_else(|| PathBuf::from("recordings"))
-}
-
-/// Where `wayfaster run` puts its hub once started, for the recordings routes' token check.
-pub type HubCell = std::sync::Arc<std::sync::OnceLock<std::sync::Arc<crate::sinks::ws::Hub>>>;
-
-/// The recorder sink (when recording), the recordings routes, and the cell for the hub.
-#[allow(missing_debug_implementations)] // Boxed sinks and routers have no useful Debug.
-pub struct RunHooks<S> {
-    pub sinks: Vec<Box<dyn crate::sinks::Sink>>,
-    pub routes: axum::Router<S>,
-    pub hub: HubCell,
-}
-
-/// What `wayfaster run` adds for recording: it repairs the folder's unfinished recordings,
-/// starts this run's recorder (when `record`), and builds the recordings routes, whose token
-/// check uses the hub set into the returned cell once the server has started.
-pub fn run_hooks<S: Clone + Send + Sync + 'static>(
-    dir: &Path,
-    scenario: &str,
-    robot: &str,
-    seed: u64,
-    record: bool,
-) -> anyhow::Result<RunHooks<S>> {
-    use std::sync::{Arc, OnceLock};
-    for r in recover_unfinished(dir) {
-        match r {
-            Ok(report) => eprintln!("recovered: {report}"),
-            Err(e) => eprintln!("warning: could not recover a recording: {e}"),
-        }
-    }
-    let mut sinks: Vec<Box<dyn crate::sinks::Sink>> = Vec::new();
-    if record {
-        let session = SessionInfo {
-            scenario: scenario.to_owned(),
-            robot: robot.to_owned(),
-            seed: Some(seed),
-            mode: "live".into(),
-        };
-        let rec = RecorderSink::in_dir(dir, &session)?;
-        println!("recording: {}", rec.path().display());
-        sinks.push(Box::new(rec));
-    }
-    let cell: HubCell = Arc::new(OnceLock::new());
-    let auth = Arc::clone(&cell);
-    let lease = Arc::clone(&cell);
-    let routes = api::router(api::RecordingsApi {
-        dir: dir.to_path_buf(),
-        is_authorized: Arc::new(move |h, u| {
-            let token = crate::api::request_token(u.query(), h);
-            match (auth.get(), token) {
-                (Some(hub), Some(t)) => hub.token_ok(&t),
-                _ => false,
-            }
-        }),
-        // The pipeline publishes who holds the lease; the controller's HTTP requests carry the
-        // lease token its WebSocket session got from /control/acquire.
-        is_controller: Arc::new(move |h, u| match lease.get() {
-            Some(hub) => hub.handle.check_lease(api::lease_token(h, u).as_deref()),
-            None => Err("not the controller: the server is starting".into()),
-        }),
-    });
-    Ok(RunHooks {
-        sinks,
-        routes,
-        hub: cell,
-    })
 }
 
 /// Whether `name` is an acceptable recording file name: `[A-Za-z0-9._-]+\.mcap`, not hidden.

@@ -5,7 +5,8 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use super::reader::{Copier, Recording, temp_path};
+use super::copy::{Copier, temp_path};
+use super::reader::Recording;
 use super::{RecordingError, is_valid_name};
 
 /// What a repair did.

@@ -12,7 +12,8 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::Context as _;
 
-use super::writer::{Recorder, RecorderConfig, RecorderStats};
+use super::stats::RecorderStats;
+use super::writer::{Recorder, RecorderConfig};
 use super::{ChannelSpec, META_SESSION, SessionInfo, recording_file_name};
 use crate::sinks::{Message, Note, Registry, Sink};
 
@@ -402,7 +403,8 @@ mod python_check {
         }
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/check_recording.py");
         let mut cmd = std::process::Command::new(&py);
-        cmd.arg(&script).arg(&path).arg("--require");
+        // The payloads here are placeholders (`{}`), so only decoding is checked, not schemas.
+        cmd.arg(&script).arg(&path).arg("--no-schemas").arg("--require");
         for c in reg.channels() {
             cmd.arg(&c.topic);
         }

@@ -12,7 +12,7 @@ use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
-use super::reader::Odometer;
+use super::stats::{Odometer, RecorderStats, summary_metadata};
 use super::{
     ATTACHMENT_MISSION_PLAN, ChannelSpec, META_PARAMETERS, META_SESSION, META_SUMMARY,
     RecordingError, SessionInfo,
@@ -42,32 +42,6 @@ impl Default for RecorderConfig {
             flush_interval: Duration::from_secs(1),
             compression: Some(mcap::Compression::Zstd),
             sync_on_flush: true,
-        }
-    }
-}
-
-/// What the recorder did, for the run's summary and the tests.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct RecorderStats {
-    pub messages: u64,
-    pub chunks: u64,
-    /// Largest chunk's uncompressed records, as counted by the recorder.
-    pub max_chunk_bytes: u64,
-    /// Longest wall time a written message waited before its chunk reached the file.
-    pub max_flush_wait: Duration,
-    /// Longest log-time span of one chunk, in nanoseconds.
-    pub max_chunk_span_ns: u64,
-    pub first_log_ns: Option<u64>,
-    pub last_log_ns: Option<u64>,
-    pub distance_m: f64,
-    pub file_bytes: u64,
-}
-
-impl RecorderStats {
-    pub fn duration_s(&self) -> f64 {
-        match (self.first_log_ns, self.last_log_ns) {
-            (Some(a), Some(b)) => b.saturating_sub(a) as f64 * 1e-9,
-            _ => 0.0,
         }
     }
 }
@@ -352,21 +326,6 @@ impl Recorder {
             .len();
         Ok(self.stats)
     }
-}
-
-/// The `wayfaster.summary` record for the given figures.
-pub(crate) fn summary_metadata(stats: &RecorderStats, distance_m: f64) -> BTreeMap<String, String> {
-    let mut m = BTreeMap::new();
-    m.insert("duration_s".into(), format!("{:.3}", stats.duration_s()));
-    m.insert("distance_m".into(), format!("{distance_m:.3}"));
-    m.insert("messages".into(), stats.messages.to_string());
-    if let Some(t) = stats.first_log_ns {
-        m.insert("first_log_ns".into(), t.to_string());
-    }
-    if let Some(t) = stats.last_log_ns {
-        m.insert("last_log_ns".into(), t.to_string());
-    }
-    m
 }
 
 /// Adds a channel (and its schema, when it has one) to an MCAP writer; returns the channel id.

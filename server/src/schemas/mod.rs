@@ -1,11 +1,10 @@
 //! The session's channels: Foxglove well-known schemas (protobuf, with the `foxglove` crate's
 //! `FileDescriptorSet`s) and our JSON channels, plus the helpers that encode messages for them.
 //!
-//! The topic table here is the one in docs/protocol.md; every sink (WebSocket, MCAP) sees the
-//! same [`Registry`] and the same bytes.
+//! The topics, their schema names and priorities come from the protocol's table; every sink
+//! (WebSocket, MCAP) sees the same [`Registry`] and the same bytes.
 
 pub mod images;
-pub mod json;
 
 use bytes::Bytes;
 use foxglove::Encode;
@@ -45,58 +44,80 @@ pub struct Channels {
     pub truth_bev: u32,
 }
 
-fn proto<T: Encode>(r: &mut Registry, topic: &str, priority: Priority) -> u32 {
+/// The protocol table's entry of a topic. Every topic registered here is in the table; a
+/// test checks the whole registry against it.
+fn spec(topic: &str) -> protocol::Topic {
+    protocol::topics::by_name(topic)
+        .copied()
+        .unwrap_or(protocol::Topic {
+            topic: "",
+            schema_name: "",
+            encoding: protocol::TopicEncoding::Json,
+            priority: Priority::Raw,
+            rate: "",
+            description: "",
+        })
+}
+
+fn proto<T: Encode>(r: &mut Registry, topic: &str) -> u32 {
     // Every well-known Foxglove type carries its schema; the fallback keeps the channel
     // advertised (and decodable by name) should a future version return none.
     let (name, encoding, data) = match T::get_schema() {
         Some(s) => (s.name, s.encoding, Bytes::from(s.data.into_owned())),
         None => ("unknown".to_owned(), String::new(), Bytes::new()),
     };
-    r.add(topic, &name, &encoding, data, "protobuf", priority)
-}
-
-fn json_channel(r: &mut Registry, topic: &str, name: &str, priority: Priority) -> u32 {
-    let schema = json::schema_for(name);
     r.add(
         topic,
-        name,
+        &name,
+        &encoding,
+        data,
+        "protobuf",
+        spec(topic).priority,
+    )
+}
+
+fn json_channel(r: &mut Registry, topic: &str) -> u32 {
+    let t = spec(topic);
+    let schema = protocol::messages::json_schema(t.schema_name).unwrap_or_default();
+    r.add(
+        topic,
+        t.schema_name,
         "jsonschema",
         Bytes::from(schema),
         "json",
-        priority,
+        t.priority,
     )
 }
 
 impl Channels {
-    /// Registers every channel of a session, in the order of docs/protocol.md.
+    /// Registers every channel of a session, in the order of the protocol's topic table.
     pub fn register(r: &mut Registry) -> Self {
-        use Priority::{Image, Map, Raw, State};
         Self {
-            bev_grid: proto::<fg::Grid>(r, "/bev/grid", Map),
-            bev_image: proto::<fg::CompressedImage>(r, "/bev/image", Map),
-            mppi_rollouts: proto::<fg::SceneUpdate>(r, "/mppi/rollouts", Map),
-            mppi_critics: json_channel(r, "/mppi/critics", "wayfaster.CriticCosts", State),
-            mppi_plan: json_channel(r, "/mppi/plan", "wayfaster.Plan", Map),
-            rhe_estimate: json_channel(r, "/rhe/estimate", "wayfaster.RheEstimate", State),
-            gnss_fix: proto::<fg::LocationFix>(r, "/gnss/fix", State),
-            robot_pose: proto::<fg::PoseInFrame>(r, "/robot/pose", State),
-            tf: proto::<fg::FrameTransform>(r, "/tf", State),
-            camera_color: proto::<fg::CompressedImage>(r, "/camera/color", Image),
-            camera_depth: proto::<fg::CompressedImage>(r, "/camera/depth", Image),
-            mission_geojson: proto::<fg::GeoJson>(r, "/mission/geojson", State),
-            mission_state: json_channel(r, "/mission/state", "wayfaster.MissionState", State),
-            robot_state: json_channel(r, "/robot/state", "wayfaster.RobotState", State),
-            diagnostics: json_channel(r, "/diagnostics", "wayfaster.Diagnostics", State),
-            link: json_channel(r, "/link", "wayfaster.Link", State),
-            raw_color: proto::<fg::RawImage>(r, "/raw/camera/color", Raw),
-            raw_depth: proto::<fg::RawImage>(r, "/raw/camera/depth", Raw),
-            raw_calibration: proto::<fg::CameraCalibration>(r, "/raw/camera/calibration", Raw),
-            raw_extrinsic: proto::<fg::FrameTransform>(r, "/raw/camera/extrinsic", Raw),
-            raw_gnss: json_channel(r, "/raw/gnss", "wayfaster.RawGnss", Raw),
-            raw_imu: json_channel(r, "/raw/imu", "wayfaster.RawImu", Raw),
-            raw_command: json_channel(r, "/raw/command", "wayfaster.RawCommand", Raw),
-            truth_state: json_channel(r, "/truth/state", "wayfaster.TruthState", Raw),
-            truth_bev: proto::<fg::Grid>(r, "/truth/bev", Raw),
+            bev_grid: proto::<fg::Grid>(r, "/bev/grid"),
+            bev_image: proto::<fg::CompressedImage>(r, "/bev/image"),
+            mppi_rollouts: proto::<fg::SceneUpdate>(r, "/mppi/rollouts"),
+            mppi_critics: json_channel(r, "/mppi/critics"),
+            mppi_plan: json_channel(r, "/mppi/plan"),
+            rhe_estimate: json_channel(r, "/rhe/estimate"),
+            gnss_fix: proto::<fg::LocationFix>(r, "/gnss/fix"),
+            robot_pose: proto::<fg::PoseInFrame>(r, "/robot/pose"),
+            tf: proto::<fg::FrameTransform>(r, "/tf"),
+            camera_color: proto::<fg::CompressedImage>(r, "/camera/color"),
+            camera_depth: proto::<fg::CompressedImage>(r, "/camera/depth"),
+            mission_geojson: proto::<fg::GeoJson>(r, "/mission/geojson"),
+            mission_state: json_channel(r, "/mission/state"),
+            robot_state: json_channel(r, "/robot/state"),
+            diagnostics: json_channel(r, "/diagnostics"),
+            link: json_channel(r, "/link"),
+            raw_color: proto::<fg::RawImage>(r, "/raw/camera/color"),
+            raw_depth: proto::<fg::RawImage>(r, "/raw/camera/depth"),
+            raw_calibration: proto::<fg::CameraCalibration>(r, "/raw/camera/calibration"),
+            raw_extrinsic: proto::<fg::FrameTransform>(r, "/raw/camera/extrinsic"),
+            raw_gnss: json_channel(r, "/raw/gnss"),
+            raw_imu: json_channel(r, "/raw/imu"),
+            raw_command: json_channel(r, "/raw/command"),
+            truth_state: json_channel(r, "/truth/state"),
+            truth_bev: proto::<fg::Grid>(r, "/truth/bev"),
         }
     }
 }
@@ -106,9 +127,10 @@ pub fn encode_proto<T: prost::Message>(m: &T) -> Bytes {
     Bytes::from(m.encode_to_vec())
 }
 
-/// Encodes a JSON value into the bytes a sink receives.
-pub fn encode_json(v: &serde_json::Value) -> Bytes {
-    Bytes::from(v.to_string())
+/// Encodes a JSON payload (a protocol message type, or a JSON value) into the bytes a sink
+/// receives.
+pub fn encode_json<T: serde::Serialize>(v: &T) -> Bytes {
+    Bytes::from(serde_json::to_vec(v).unwrap_or_default())
 }
 
 /// A Foxglove timestamp from sim-clock nanoseconds.
@@ -213,20 +235,20 @@ mod tests {
     }
 
     #[test]
-    fn every_channel_has_its_schema() {
+    fn the_channels_are_the_protocol_table() {
         let mut r = Registry::default();
         let ch = Channels::register(&mut r);
-        check(&r, "/bev/grid", "foxglove.Grid", "protobuf");
-        check(&r, "/camera/color", "foxglove.CompressedImage", "protobuf");
-        check(&r, "/gnss/fix", "foxglove.LocationFix", "protobuf");
-        check(&r, "/robot/pose", "foxglove.PoseInFrame", "protobuf");
-        check(&r, "/tf", "foxglove.FrameTransform", "protobuf");
-        check(&r, "/mppi/rollouts", "foxglove.SceneUpdate", "protobuf");
-        check(&r, "/mission/geojson", "foxglove.GeoJSON", "protobuf");
-        check(&r, "/rhe/estimate", "wayfaster.RheEstimate", "json");
-        check(&r, "/raw/camera/depth", "foxglove.RawImage", "protobuf");
-        check(&r, "/truth/state", "wayfaster.TruthState", "json");
+        assert_eq!(r.channels().len(), protocol::TOPICS.len());
         assert_eq!(r.channels().len() as u32, ch.truth_bev + 1);
+        for (c, t) in r.channels().iter().zip(&protocol::TOPICS) {
+            assert_eq!(c.topic, t.topic);
+            assert_eq!(c.priority, t.priority, "{}", t.topic);
+            let encoding = match t.encoding {
+                protocol::TopicEncoding::Protobuf => "protobuf",
+                protocol::TopicEncoding::Json => "json",
+            };
+            check(&r, t.topic, t.schema_name, encoding);
+        }
     }
 
     #[test]

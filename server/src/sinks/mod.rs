@@ -1,32 +1,19 @@
-//! Sinks: where every encoded message of the pipeline goes (WebSocket clients, the MCAP
-//! recorder, later Rerun), all behind the one [`Sink`] trait.
+//! Sinks: where every encoded message of the pipeline goes (the WebSocket clients and the
+//! MCAP recorder), all behind the one [`Sink`] trait.
 //!
 //! The pipeline encodes each message exactly once ([`Message`]) on a channel of the
 //! [`Registry`]; every sink receives the same bytes and the same schemas, so a recording and a
 //! replay carry exactly what the WebSocket streamed. A sink must never block the pipeline:
-//! [`Sink::push`] hands the message to the sink's own bounded queue ([`DropQueue`] or a
-//! per-channel latest-value slot) and returns.
+//! [`Sink::push`] hands the message to the sink's own bounded queue (the recorder's queue
+//! bounded in bytes, or a WebSocket client's per-channel latest-value slots) and returns.
 
 pub mod ws;
 
-use std::collections::VecDeque;
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::Arc;
 
 use bytes::Bytes;
 
-/// How a sink should treat a channel when its link or disk is slow.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Priority {
-    /// Small state and command feedback: sent first, never adapted.
-    State = 0,
-    /// Maps and plans: medium size, sent after state.
-    Map = 1,
-    /// Camera images for viewers: sent last, with rate and quality adapted per client.
-    Image = 2,
-    /// Raw sensor data and ground truth, for recording and re-labelling (large, lowest priority
-    /// on a link).
-    Raw = 3,
-}
+pub use protocol::Priority;
 
 /// One channel: a topic with its schema, fixed for the whole session.
 #[derive(Debug, Clone)]
@@ -166,100 +153,9 @@ pub trait Sink: Send {
     fn close(&mut self) -> anyhow::Result<()>;
 }
 
-/// A bounded FIFO shared between a producer (the pipeline) and one consumer thread: when it is
-/// full, pushing drops the oldest item and counts it, so the producer never waits.
-#[derive(Debug)]
-pub struct DropQueue<T> {
-    inner: Mutex<QueueState<T>>,
-    ready: Condvar,
-    capacity: usize,
-}
-
-#[derive(Debug)]
-struct QueueState<T> {
-    items: VecDeque<T>,
-    dropped: u64,
-    closed: bool,
-}
-
-impl<T> DropQueue<T> {
-    /// A queue that holds at most `capacity` items (at least one).
-    pub fn new(capacity: usize) -> Arc<Self> {
-        Arc::new(Self {
-            inner: Mutex::new(QueueState {
-                items: VecDeque::new(),
-                dropped: 0,
-                closed: false,
-            }),
-            ready: Condvar::new(),
-            capacity: capacity.max(1),
-        })
-    }
-
-    /// Appends an item, dropping the oldest when full. Never blocks for long.
-    pub fn push(&self, item: T) {
-        let Ok(mut s) = self.inner.lock() else {
-            return;
-        };
-        if s.items.len() >= self.capacity {
-            s.items.pop_front();
-            s.dropped += 1;
-        }
-        s.items.push_back(item);
-        drop(s);
-        self.ready.notify_one();
-    }
-
-    /// Waits for items and takes them all; `None` once closed and empty.
-    pub fn pop_all(&self, timeout: std::time::Duration) -> Option<Vec<T>> {
-        let mut s = self.inner.lock().ok()?;
-        if s.items.is_empty() && !s.closed {
-            s = self.ready.wait_timeout(s, timeout).ok()?.0;
-        }
-        if s.items.is_empty() && s.closed {
-            return None;
-        }
-        Some(s.items.drain(..).collect())
-    }
-
-    /// Items dropped so far.
-    pub fn dropped(&self) -> u64 {
-        self.inner.lock().map(|s| s.dropped).unwrap_or(0)
-    }
-
-    /// Marks the queue closed; the consumer drains what is left and then sees `None`.
-    pub fn close(&self) {
-        if let Ok(mut s) = self.inner.lock() {
-            s.closed = true;
-        }
-        self.ready.notify_all();
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn check(capacity: usize, pushes: u32, want_left: &[u32], want_dropped: u64) {
-        let q = DropQueue::new(capacity);
-        for i in 0..pushes {
-            q.push(i);
-        }
-        q.close();
-        let left = q
-            .pop_all(std::time::Duration::from_millis(1))
-            .unwrap_or_default();
-        assert_eq!(left, want_left);
-        assert_eq!(q.dropped(), want_dropped);
-        assert!(q.pop_all(std::time::Duration::from_millis(1)).is_none());
-    }
-
-    #[test]
-    fn drop_queue_keeps_the_newest() {
-        check(3, 5, &[2, 3, 4], 2);
-        check(8, 2, &[0, 1], 0);
-        check(0, 2, &[1], 1);
-    }
 
     #[test]
     fn registry_finds_by_topic() {

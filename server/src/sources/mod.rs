@@ -1,5 +1,5 @@
-//! Sources: where sensor data comes from (the simulator now; replay and a live robot later),
-//! behind one [`Source`] trait that the pipeline steps on the source's own clock.
+//! Sources: where sensor data comes from (the simulator, or a recording in replay), behind one
+//! [`Source`] trait that the pipeline steps on the source's own clock.
 
 pub mod replay;
 pub mod sim;
@@ -7,6 +7,7 @@ pub mod sim;
 use nav::geo::{Datum, LatLonAlt};
 use nav::map::BevMap;
 use nav::model::{Command, Pose2};
+use nav::perceive::Rigid3;
 
 /// One RGB-D frame with its calibration.
 #[derive(Debug, Clone)]
@@ -26,6 +27,38 @@ pub struct Frame {
     /// Camera (optical) pose in the body frame: translation (m) and rotation quaternion
     /// `[x, y, z, w]`.
     pub base_from_camera: ([f64; 3], [f64; 4]),
+}
+
+impl Frame {
+    /// The camera's pose in the body frame as a rigid transform.
+    pub fn rigid_base_from_camera(&self) -> Rigid3 {
+        rigid_from(self.base_from_camera)
+    }
+}
+
+/// A rigid transform from a translation (m) and a unit quaternion `[x, y, z, w]`.
+pub fn rigid_from((t, q): ([f64; 3], [f64; 4])) -> Rigid3 {
+    let [x, y, z, w] = q;
+    Rigid3 {
+        rotation: [
+            [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - z * w),
+                2.0 * (x * z + y * w),
+            ],
+            [
+                2.0 * (x * y + z * w),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - x * w),
+            ],
+            [
+                2.0 * (x * z - y * w),
+                2.0 * (y * z + x * w),
+                1.0 - 2.0 * (x * x + y * y),
+            ],
+        ],
+        translation_m: t,
+    }
 }
 
 /// What the sim knows and the robot does not.

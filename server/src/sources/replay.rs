@@ -4,7 +4,7 @@
 //! The [`Player`] reads the file chunk by chunk through its summary (a file left unfinished is
 //! repaired first), so memory holds the compressed file and one open chunk, not every message.
 //! It knows nothing of sockets: commands come in on a channel ([`PlaybackCommand`], parsed from
-//! the client's JSON by [`parse_playback_control`]) and every state change goes out through a
+//! the client's JSON by [`PlaybackCommand::parse`]) and every state change goes out through a
 //! callback as a [`PlaybackState`], whose wire form is [`PlaybackState::frame`].
 
 use std::collections::HashMap;
@@ -15,16 +15,17 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use bytes::Bytes;
-use serde_json::Value;
 
+use protocol::ops::PLAYBACK_SERVICE;
+use protocol::topics::priority_of;
+use protocol::{Op, PlaybackCommand, Reply};
+
+use crate::inbox::Request;
 use crate::recording::{self, Recording};
-use crate::sinks::{Message, Priority, Registry, Sink};
-
-/// The pipeline service name that carries a client's playbackControl to the replay.
-pub const PLAYBACK_SERVICE: &str = "playbackControl";
+use crate::sinks::{Message, Registry, Sink};
 
 /// Binary opcode of PlaybackState (server → client).
-pub const OP_PLAYBACK_STATE: u8 = 0x04;
+pub const OP_PLAYBACK_STATE: u8 = 0x05;
 
 /// Playback status on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -33,65 +34,6 @@ pub enum Status {
     Paused = 1,
     Buffering = 2,
     Ended = 3,
-}
-
-/// A client's playbackControl request.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PlaybackCommand {
-    pub play: bool,
-    /// Recording seconds per wall second, in (0, 100].
-    pub speed: f64,
-    /// Log time to jump to, in nanoseconds.
-    pub seek_ns: Option<u64>,
-    pub request_id: String,
-}
-
-/// Parses `{op: "playbackControl", playbackCommand: 0 play | 1 pause, playbackSpeed,
-/// seekTime?, requestId}`; a bad field is an error naming it.
-pub fn parse_playback_control(v: &Value) -> Result<PlaybackCommand, String> {
-    let play = match v.get("playbackCommand").and_then(Value::as_u64) {
-        Some(0) => true,
-        Some(1) => false,
-        _ => {
-            return Err(format!(
-                "playbackControl: `playbackCommand` must be 0 (play) or 1 (pause), got {}",
-                v.get("playbackCommand").unwrap_or(&Value::Null)
-            ));
-        }
-    };
-    let speed = match v.get("playbackSpeed") {
-        None | Some(Value::Null) => 1.0,
-        Some(s) => match s.as_f64() {
-            Some(x) if x.is_finite() && x > 0.0 && x <= 100.0 => x,
-            _ => {
-                return Err(format!(
-                    "playbackControl: `playbackSpeed` must be a number in (0, 100], got {s}"
-                ));
-            }
-        },
-    };
-    let seek_ns = match v.get("seekTime") {
-        None | Some(Value::Null) => None,
-        Some(t) => match t.as_u64() {
-            Some(t) => Some(t),
-            None => {
-                return Err(format!(
-                    "playbackControl: `seekTime` must be a non-negative integer of ns, got {t}"
-                ));
-            }
-        },
-    };
-    let request_id = match v.get("requestId") {
-        None | Some(Value::Null) => String::new(),
-        Some(Value::String(s)) => s.clone(),
-        Some(other) => other.to_string(),
-    };
-    Ok(PlaybackCommand {
-        play,
-        speed,
-        seek_ns,
-        request_id,
-    })
 }
 
 /// Where playback stands.
@@ -105,7 +47,7 @@ pub struct PlaybackState {
 }
 
 impl PlaybackState {
-    /// The binary frame: `u8 0x04 | u8 status | u64 current_time_ns | f32 speed | u8 didSeek |
+    /// The binary frame: `u8 0x05 | u8 status | u64 current_time_ns | f32 speed | u8 didSeek |
     /// u32 requestIdLength | requestId`.
     pub fn frame(&self) -> Bytes {
         let id = self.request_id.as_bytes();
@@ -123,18 +65,14 @@ impl PlaybackState {
 
 /// A replay's answer to one client request: playbackControl goes to the player, parameters
 /// and services are refused, since a recording cannot be changed.
-pub fn answer(
-    op: crate::pipeline::Op,
-    player: &std::sync::mpsc::Sender<PlaybackCommand>,
-) -> crate::pipeline::Reply {
-    use crate::pipeline::{Op, Reply};
+pub fn answer(op: Op, player: &std::sync::mpsc::Sender<PlaybackCommand>) -> Reply {
     match op {
-        Op::Service(name, v) if name == PLAYBACK_SERVICE => match parse_playback_control(&v) {
+        Op::Service(name, v) if name == PLAYBACK_SERVICE => match PlaybackCommand::parse(&v) {
             Ok(cmd) => {
                 let _ = player.send(cmd);
                 Reply::Done
             }
-            Err(e) => Reply::Error(e),
+            Err(e) => Reply::Error(e.to_string()),
         },
         Op::Service(name, _) => Reply::Service(Err(format!(
             "{name}: this session replays a recording; services are not available"
@@ -151,10 +89,9 @@ pub fn answer(
 }
 
 /// Answers the requests a replay session's clients make (the WebSocket hub sends them to a
-/// [`crate::pipeline::Handle::detached`] handle) with [`answer`]. Returns when every sender is
-/// gone.
+/// handle with no pipeline behind it) with [`answer`]. Returns when every sender is gone.
 pub fn answer_requests(
-    requests: &Receiver<crate::pipeline::Request>,
+    requests: &Receiver<Request>,
     player: &std::sync::mpsc::Sender<PlaybackCommand>,
 ) {
     for r in requests {
@@ -162,19 +99,6 @@ pub fn answer_requests(
         if let Some(tx) = r.reply {
             let _ = tx.send(reply);
         }
-    }
-}
-
-/// The link priority a recorded topic gets in replay.
-fn priority_of(topic: &str) -> Priority {
-    if topic.starts_with("/camera/") {
-        Priority::Image
-    } else if topic.starts_with("/raw/") || topic.starts_with("/truth/") {
-        Priority::Raw
-    } else if topic.starts_with("/bev/") || topic.starts_with("/mppi/") {
-        Priority::Map
-    } else {
-        Priority::State
     }
 }
 
@@ -579,14 +503,14 @@ mod tests {
     fn parse_and_frame() {
         let v = json!({"op": "playbackControl", "playbackCommand": 0, "playbackSpeed": 2.0,
             "seekTime": 5, "requestId": "r"});
-        assert_eq!(parse_playback_control(&v), Ok(cmd(true, 2.0, Some(5), "r")));
+        assert_eq!(PlaybackCommand::parse(&v), Ok(cmd(true, 2.0, Some(5), "r")));
         for bad in [
             json!({"playbackCommand": 2}),
             json!({"playbackCommand": 0, "playbackSpeed": -1}),
             json!({"playbackCommand": 0, "playbackSpeed": "fast"}),
             json!({"playbackCommand": 1, "seekTime": -5}),
         ] {
-            assert!(parse_playback_control(&bad).is_err(), "{bad}");
+            assert!(PlaybackCommand::parse(&bad).is_err(), "{bad}");
         }
         let f = PlaybackState {
             status: Status::Paused,
@@ -597,7 +521,7 @@ mod tests {
         }
         .frame();
         assert_eq!(f.len(), 1 + 1 + 8 + 4 + 1 + 4 + 2);
-        assert_eq!(f[0], 0x04);
+        assert_eq!(f[0], 0x05);
         assert_eq!(f[1], 1);
         assert_eq!(&f[2..10], &7u64.to_le_bytes());
         assert_eq!(&f[10..14], &0.5f32.to_le_bytes());

@@ -347,7 +347,7 @@ mod tests {
             [0.0, -1.0, 0.0, 0.5],
             [0.0, 0.0, 0.0, 1.0],
         ];
-        let r = crate::pipeline::rigid_from(([0.0; 3], quaternion_from_rotation(&m))).rotation;
+        let r = crate::sources::rigid_from(([0.0; 3], quaternion_from_rotation(&m))).rotation;
         for i in 0..3 {
             for j in 0..3 {
                 assert!((r[i][j] - m[i][j]).abs() < 1e-12, "{i}{j}: {r:?}");

@@ -78,7 +78,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         recordings: None,
         no_record: true,
     };
-    let session = run::start(&run_args, Vec::new(), axum::Router::new()).await?;
+    let session = run::start(&run_args, Vec::new()).await?;
     let addr = session.addr;
     let throttled = Arc::new(AtomicBool::new(false));
     let half = Duration::from_secs_f64(args.phase_s);
@@ -160,7 +160,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
 async fn client(
     i: usize,
     addr: std::net::SocketAddr,
-    handle: crate::pipeline::Handle,
+    handle: crate::inbox::Handle,
     throttled: Arc<AtomicBool>,
     throttle_bytes_per_s: f64,
     rcvbuf_bytes: usize,

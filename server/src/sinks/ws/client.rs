@@ -11,10 +11,10 @@ use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio::sync::mpsc;
 
-use super::protocol::{self, ClientBinary};
+use super::frames::{self, ClientBinary};
 use super::{ClientShared, Hub};
-use crate::pipeline::{Op, Reply};
 use crate::sinks::{Message, Priority};
+use protocol::{Op, Reply};
 
 /// Largest client frame we accept.
 pub const MAX_CLIENT_FRAME: usize = 1 << 20;
@@ -31,13 +31,13 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
     let (tx, mut rx) = socket.split();
     let ctrl = shared.ctrl.clone();
     let view = hub.view();
-    let _ = ctrl.try_send(WsMsg::text(protocol::server_info(
+    let _ = ctrl.try_send(WsMsg::text(frames::server_info(
         &view.metadata,
         &hub.session_id,
     )));
-    let _ = ctrl.try_send(WsMsg::text(protocol::advertise(&view.registry)));
+    let _ = ctrl.try_send(WsMsg::text(frames::advertise(&view.registry)));
     drop(view);
-    let _ = ctrl.try_send(WsMsg::text(protocol::advertise_services()));
+    let _ = ctrl.try_send(WsMsg::text(frames::advertise_services()));
     let writer = tokio::spawn(write_loop(
         hub.clone(),
         shared.clone(),
@@ -102,7 +102,7 @@ impl Reader {
     }
 
     fn error(&self, message: &str) {
-        self.send(protocol::status(2, message));
+        self.send(frames::status(2, message));
     }
 
     async fn on_text(&mut self, text: &str) {
@@ -126,7 +126,7 @@ impl Reader {
                         .and_then(|i| u32::try_from(i).ok())
                         .is_some_and(|i| self.shared.unsubscribe(i));
                     if !ok {
-                        self.send(protocol::status(
+                        self.send(frames::status(
                             1,
                             &format!("unsubscribe: no subscription {id}"),
                         ));
@@ -147,7 +147,7 @@ impl Reader {
                                 *val = json!(self.quality.load(Ordering::Relaxed));
                             }
                         }
-                        self.send(protocol::parameter_values(&ps, v.get("id")));
+                        self.send(frames::parameter_values(&ps, v.get("id")));
                     }
                     other => self.error(&reply_error(&other)),
                 }
@@ -156,9 +156,9 @@ impl Reader {
             "subscribeParameterUpdates" | "unsubscribeParameterUpdates" => {
                 let mut names = string_list(v.get("parameterNames"));
                 if names.is_empty() {
-                    names = crate::pipeline::Params::NAMES
+                    names = protocol::PARAMETERS
                         .iter()
-                        .map(|s| (*s).to_owned())
+                        .map(|p| p.name.to_owned())
                         .collect();
                 }
                 if let Ok(mut s) = self.shared.param_subs.lock() {
@@ -171,7 +171,8 @@ impl Reader {
                     }
                 }
             }
-            "clientAdvertise" => {
+            // The spec names the client's op `advertise`; older consoles sent `clientAdvertise`.
+            "advertise" | "clientAdvertise" => {
                 let chans = v.get("channels").and_then(Value::as_array);
                 let Some(chans) = chans else {
                     return self.error("clientAdvertise: expected `channels`: [...]");
@@ -199,7 +200,7 @@ impl Reader {
             }
             "ping" => self.send(json!({"op": "pong", "t": v.get("t")}).to_string()),
             "playbackControl" if self.hub.is_replay() => {
-                let op = Op::Service(crate::sources::replay::PLAYBACK_SERVICE.into(), v);
+                let op = Op::Service(protocol::ops::PLAYBACK_SERVICE.into(), v);
                 if let Reply::Error(e) = self.hub.handle.ask(self.shared.id, op).await {
                     self.error(&e);
                 }
@@ -250,14 +251,12 @@ impl Reader {
                 return self.error("setParameters: each parameter needs a string `name`");
             };
             let value = p.get("value").cloned().unwrap_or(Value::Null);
+            // The one per-client parameter is this connection's own; the pipeline never sees it.
             if name == "camera_quality" {
-                match value.as_u64().filter(|q| (10..=95).contains(q)) {
-                    Some(q) => quality = Some(q as u8),
-                    None => {
-                        return self.error(&format!(
-                            "parameter camera_quality: expected an integer in 10–95, got {value}"
-                        ));
-                    }
+                match protocol::params::spec(name).and_then(|s| s.validate(&value)) {
+                    Ok(protocol::ParamValue::Integer(q)) => quality = u8::try_from(q).ok(),
+                    Ok(_) => {}
+                    Err(e) => return self.error(&e.to_string()),
                 }
             } else {
                 shared_params.push((name.to_owned(), value));
@@ -279,7 +278,7 @@ impl Reader {
             self.quality.store(q, Ordering::Relaxed);
             accepted.push(("camera_quality".into(), json!(q)));
         }
-        self.send(protocol::parameter_values(&accepted, v.get("id")));
+        self.send(frames::parameter_values(&accepted, v.get("id")));
         let others: Vec<(String, Value)> = accepted
             .into_iter()
             .filter(|(n, _)| n != "camera_quality")
@@ -290,7 +289,7 @@ impl Reader {
     }
 
     async fn on_binary(&mut self, b: &[u8]) {
-        match protocol::parse_client_binary(b) {
+        match frames::parse_client_binary(b) {
             Err(e) => self.error(&e),
             Ok(ClientBinary::Message(ch, _)) => {
                 if !self.client_channels.contains(&u64::from(ch)) {
@@ -304,9 +303,9 @@ impl Reader {
                     let _ = self
                         .shared
                         .ctrl
-                        .try_send(WsMsg::text(protocol::service_failure(sid, cid, m)));
+                        .try_send(WsMsg::text(frames::service_failure(sid, cid, m)));
                 };
-                let Some(name) = protocol::service_name(sid) else {
+                let Some(name) = frames::service_name(sid) else {
                     return fail(&format!("unknown service id {sid}"));
                 };
                 if enc != "json" {
@@ -332,7 +331,7 @@ impl Reader {
                         let _ = self
                             .shared
                             .ctrl
-                            .try_send(WsMsg::Binary(protocol::service_response(sid, cid, &resp)));
+                            .try_send(WsMsg::Binary(frames::service_response(sid, cid, &resp)));
                     }
                     Reply::Service(Err(m)) => fail(&m),
                     other => fail(&reply_error(&other)),
@@ -409,7 +408,7 @@ async fn write_loop(
             if msg.log_time_ns >= last_time_sent + 100_000_000 || msg.log_time_ns < last_time_sent {
                 last_time_sent = msg.log_time_ns;
                 if tx
-                    .send(WsMsg::Binary(protocol::time(msg.log_time_ns)))
+                    .send(WsMsg::Binary(frames::time(msg.log_time_ns)))
                     .await
                     .is_err()
                 {
@@ -445,7 +444,7 @@ async fn write_loop(
                 if let Some(sub) = subscribed {
                     let v = link_json(&hub, &shared, &stats, &name);
                     let t = hub.latest_time_ns.load(Ordering::Relaxed);
-                    let data = protocol::message_data(sub, t, v.to_string().as_bytes());
+                    let data = frames::message_data(sub, t, v.to_string().as_bytes());
                     if tx.send(WsMsg::Binary(data)).await.is_err() {
                         return;
                     }
@@ -479,9 +478,9 @@ async fn encode_for_client(
             let payload = tokio::task::spawn_blocking(move || v.at_quality(q))
                 .await
                 .unwrap_or_else(|_| msg.data.clone());
-            protocol::message_data(sub, msg.log_time_ns, &payload)
+            frames::message_data(sub, msg.log_time_ns, &payload)
         }
-        None => protocol::message_data(sub, msg.log_time_ns, &msg.data),
+        None => frames::message_data(sub, msg.log_time_ns, &msg.data),
     }
 }
 

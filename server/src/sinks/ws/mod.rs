@@ -4,7 +4,7 @@
 //! client's link allows. A slow client only loses its own stale values.
 
 pub mod client;
-pub mod protocol;
+pub mod frames;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex, RwLock};
 use serde_json::Value;
 
 use super::{Message, Note, Priority, Registry, Sink};
-use crate::pipeline::Handle;
+use crate::inbox::Handle;
 
 /// One client's slots and subscriptions, shared by the pipeline side and its writer task.
 #[derive(Debug)]
@@ -150,8 +150,6 @@ impl View {
 pub struct Hub {
     /// The pipeline.
     pub handle: Handle,
-    /// The access token.
-    pub token: String,
     /// Session id.
     pub session_id: String,
     /// Default camera quality ceiling for new clients.
@@ -165,11 +163,10 @@ pub struct Hub {
 
 impl Hub {
     /// A hub over a registry.
-    pub fn new(registry: Registry, handle: Handle, token: String, metadata: Value) -> Arc<Self> {
+    pub fn new(registry: Registry, handle: Handle, metadata: Value) -> Arc<Self> {
         let session_id = format!("{:016x}", rand::random::<u64>());
         Arc::new(Self {
             handle,
-            token,
             session_id,
             camera_quality: 70,
             view: RwLock::new(View::new(registry, metadata)),
@@ -202,9 +199,9 @@ impl Hub {
         self.latest_time_ns.store(0, Ordering::Relaxed);
         let gone: Vec<u32> = old.registry.channels().iter().map(|c| c.id).collect();
         let frames = [
-            protocol::unadvertise(&gone),
-            protocol::server_info(&new.metadata, &self.session_id),
-            protocol::advertise(&new.registry),
+            frames::unadvertise(&gone),
+            frames::server_info(&new.metadata, &self.session_id),
+            frames::advertise(&new.registry),
         ];
         let clients = self.clients.lock().map(|c| c.clone()).unwrap_or_default();
         for c in clients {
@@ -252,9 +249,11 @@ impl Hub {
                 })
                 .unwrap_or_default();
             if !mine.is_empty() {
-                let _ = c.ctrl.try_send(axum::extract::ws::Message::text(
-                    protocol::parameter_values(&mine, None),
-                ));
+                let _ =
+                    c.ctrl
+                        .try_send(axum::extract::ws::Message::text(frames::parameter_values(
+                            &mine, None,
+                        )));
             }
         }
     }
@@ -274,11 +273,6 @@ impl Hub {
     /// Number of connected clients.
     pub fn client_count(&self) -> usize {
         self.clients.lock().map(|c| c.len()).unwrap_or(0)
-    }
-
-    /// Whether `token` is the session's token (constant-time comparison).
-    pub fn token_ok(&self, token: &str) -> bool {
-        crate::pipeline::constant_time_eq(&self.token, token)
     }
 
     fn fanout(&self, msg: &Message) {

@@ -9,19 +9,19 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Receiver;
 
-use axum::Router;
 use axum::extract::State;
-use axum::http::{HeaderMap, StatusCode, Uri};
-use axum::response::{IntoResponse, Response};
 use axum::routing::post;
+use axum::{Json, Router};
 use bytes::Bytes;
+use protocol::{Op, PlaybackCommand, Reply};
 use serde_json::{Value, json};
 
-use crate::pipeline::{Handle, Op, Reply};
+use super::ApiError;
+use crate::inbox::Handle;
 use crate::recording::{self, RecordingError};
 use crate::sinks::ws::{Hub, View, WsSink};
 use crate::sinks::{Message, Note, Registry, Sink};
-use crate::sources::replay::{PlaybackCommand, PlaybackState, Player};
+use crate::sources::replay::{PlaybackState, Player};
 
 /// The `serverInfo` metadata of a replay of `name`.
 pub fn replay_metadata(player: &Player, name: &str) -> Value {
@@ -133,27 +133,12 @@ impl Switcher {
     }
 }
 
-/// `POST /api/replay` and `POST /api/live`, for merging into a router of any state.
-pub fn router<S: Clone + Send + Sync + 'static>(switcher: Arc<Switcher>) -> Router<S> {
+/// `POST /api/replay` and `POST /api/live`, for merging into the app (behind its token layer).
+pub fn routes<S: Clone + Send + Sync + 'static>(switcher: Arc<Switcher>) -> Router<S> {
     Router::new()
         .route("/api/replay", post(replay))
         .route("/api/live", post(live))
         .with_state(switcher)
-}
-
-fn error(status: StatusCode, message: impl Into<String>) -> Response {
-    let body = json!({"ok": false, "error": message.into()});
-    (status, axum::Json(body)).into_response()
-}
-
-fn authorized(s: &Switcher, headers: &HeaderMap, uri: &Uri) -> Result<(), Response> {
-    match crate::api::request_token(uri.query(), headers) {
-        Some(t) if s.hub.token_ok(&t) => Ok(()),
-        _ => Err(error(
-            StatusCode::UNAUTHORIZED,
-            "token required: add ?token=TOKEN or an Authorization: Bearer header",
-        )),
-    }
 }
 
 /// Whether an error chain says the file is held by a running recorder.
@@ -166,55 +151,39 @@ fn is_locked(e: &anyhow::Error) -> bool {
     })
 }
 
-async fn replay(
-    State(s): State<Arc<Switcher>>,
-    headers: HeaderMap,
-    uri: Uri,
-    body: Bytes,
-) -> Response {
-    if let Err(r) = authorized(&s, &headers, &uri) {
-        return r;
-    }
-    let req: Value = match serde_json::from_slice(&body) {
-        Ok(v) => v,
-        Err(e) => {
-            return error(
-                StatusCode::BAD_REQUEST,
-                format!("expected a JSON body {{\"name\": \"NAME.mcap\"}}: {e}"),
-            );
-        }
-    };
+async fn replay(State(s): State<Arc<Switcher>>, body: Bytes) -> Result<Json<Value>, ApiError> {
+    let req: Value = serde_json::from_slice(&body).map_err(|e| {
+        ApiError::BadRequest(format!(
+            "expected a JSON body {{\"name\": \"NAME.mcap\"}}: {e}"
+        ))
+    })?;
     let Some(name) = req.get("name").and_then(Value::as_str).map(str::to_owned) else {
-        return error(
-            StatusCode::BAD_REQUEST,
-            "expected a JSON body {\"name\": \"NAME.mcap\"} naming a recording of GET /api/recordings",
-        );
+        return Err(ApiError::BadRequest(
+            "expected a JSON body {\"name\": \"NAME.mcap\"} naming a recording of GET \
+             /api/recordings"
+                .into(),
+        ));
     };
-    let Ok(path) = recording::resolve_name(&s.dir, &name) else {
-        return error(
-            StatusCode::BAD_REQUEST,
-            format!("bad recording name {name:?}: expected [A-Za-z0-9._-]+.mcap"),
-        );
-    };
+    let path = recording::resolve_name(&s.dir, &name).map_err(|_| {
+        ApiError::BadRequest(format!(
+            "bad recording name {name:?}: expected [A-Za-z0-9._-]+.mcap"
+        ))
+    })?;
     if !path.is_file() {
-        return error(StatusCode::NOT_FOUND, format!("no recording {name}"));
+        return Err(ApiError::NotFound(format!("no recording {name}")));
     }
-    let opened = tokio::task::spawn_blocking(move || Player::open(&path)).await;
-    let player = match opened {
-        Ok(Ok(p)) => p,
-        Ok(Err(e)) if is_locked(&e) => {
-            return error(
-                StatusCode::CONFLICT,
-                format!("{name} is being recorded; it can be replayed once it is finished"),
-            );
+    let player = match tokio::task::spawn_blocking(move || Player::open(&path)).await? {
+        Ok(p) => p,
+        Err(e) if is_locked(&e) => {
+            return Err(ApiError::Conflict(format!(
+                "{name} is being recorded; it can be replayed once it is finished"
+            )));
         }
-        Ok(Err(e)) => {
-            return error(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                format!("{name} cannot be replayed: {e:#}"),
-            );
+        Err(e) => {
+            return Err(ApiError::Unprocessable(format!(
+                "{name} cannot be replayed: {e:#}"
+            )));
         }
-        Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
     };
     let mut playing = s.playing.lock().await;
     // The pipeline first: it refuses while a mission runs, else freezes the live source (and
@@ -222,8 +191,8 @@ async fn replay(
     let (tx, rx) = std::sync::mpsc::channel();
     match s.handle.ask(0, Op::Replay(tx)).await {
         Reply::Done => {}
-        Reply::Error(e) => return error(StatusCode::CONFLICT, e),
-        other => return error(StatusCode::INTERNAL_SERVER_ERROR, format!("{other:?}")),
+        Reply::Error(e) => return Err(ApiError::Conflict(e)),
+        other => return Err(ApiError::Internal(format!("{other:?}"))),
     }
     if let Some(old) = playing.take() {
         old.finish().await;
@@ -240,10 +209,9 @@ async fn replay(
         Ok(t) => t,
         Err(e) => {
             back_to_live(&s).await;
-            return error(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                format!("starting the replay thread: {e}"),
-            );
+            return Err(ApiError::Internal(format!(
+                "starting the replay thread: {e}"
+            )));
         }
     };
     *playing = Some(Playing {
@@ -251,10 +219,9 @@ async fn replay(
         stop,
         thread,
     });
-    axum::Json(json!({"ok": true, "mode": "replay", "name": name,
+    Ok(Json(json!({"ok": true, "mode": "replay", "name": name,
         "start_ns": start_ns, "end_ns": end_ns,
-        "duration_s": end_ns.saturating_sub(start_ns) as f64 * 1e-9}))
-    .into_response()
+        "duration_s": end_ns.saturating_sub(start_ns) as f64 * 1e-9})))
 }
 
 /// Moves the clients back to the live channels and unfreezes the pipeline.
@@ -264,17 +231,13 @@ async fn back_to_live(s: &Switcher) {
     let _ = s.handle.ask(0, Op::Live).await;
 }
 
-async fn live(State(s): State<Arc<Switcher>>, headers: HeaderMap, uri: Uri) -> Response {
-    if let Err(r) = authorized(&s, &headers, &uri) {
-        return r;
-    }
+async fn live(State(s): State<Arc<Switcher>>) -> Json<Value> {
     let mut playing = s.playing.lock().await;
     let Some(p) = playing.take() else {
-        return axum::Json(json!({"ok": true, "mode": "live", "message": "already live"}))
-            .into_response();
+        return Json(json!({"ok": true, "mode": "live", "message": "already live"}));
     };
     let name = p.name.clone();
     p.finish().await;
     back_to_live(&s).await;
-    axum::Json(json!({"ok": true, "mode": "live", "left": name})).into_response()
+    Json(json!({"ok": true, "mode": "live", "left": name}))
 }

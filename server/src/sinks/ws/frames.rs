@@ -22,22 +22,9 @@ pub const OP_CLIENT_MESSAGE: u8 = 0x01;
 /// Service call request.
 pub const OP_SERVICE_REQUEST: u8 = 0x02;
 
-/// The services, by id (1-based) and name.
-pub const SERVICES: [&str; 9] = [
-    "/mission/set_waypoints",
-    "/mission/start",
-    "/mission/pause",
-    "/mission/resume",
-    "/mission/abort",
-    "/estop",
-    "/control/acquire",
-    "/control/release",
-    "/mission/use_scenario_waypoints",
-];
-
-/// The service name of an id.
+/// The service name of a wire id (the protocol's service table).
 pub fn service_name(id: u32) -> Option<&'static str> {
-    SERVICES.get((id as usize).checked_sub(1)?).copied()
+    protocol::services::by_id(id).map(|s| s.name)
 }
 
 /// `serverInfo`.
@@ -91,10 +78,11 @@ pub fn unadvertise(channel_ids: &[u32]) -> String {
 /// `advertiseServices`.
 pub fn advertise_services() -> String {
     let open = json!({"type": "object"}).to_string();
-    let services: Vec<Value> = SERVICES
+    let services: Vec<Value> = protocol::SERVICES
         .iter()
         .enumerate()
-        .map(|(i, name)| {
+        .map(|(i, spec)| {
+            let name = spec.name;
             json!({"id": i + 1, "name": name, "type": format!("wayfaster{}", name.replace('/', ".")),
                    "request": {"encoding": "json", "schemaName": "wayfaster.Request",
                                "schemaEncoding": "jsonschema", "schema": open},

@@ -1,0 +1,123 @@
+//! The recordings routes: list, download and delete (controller only), mounted behind the
+//! token layer of [`super::app`].
+//!
+//! Names are plain file names (`[A-Za-z0-9._-]+\.mcap`); anything else is 400 before any path
+//! is built, so no request can reach outside the recordings folder.
+
+use std::io::Read as _;
+
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path as UrlPath, State};
+use axum::http::{HeaderMap, HeaderValue, Uri, header};
+use axum::response::{IntoResponse, Response};
+use bytes::Bytes;
+use serde_json::{Value, json};
+
+use super::{ApiError, AppState, auth};
+use crate::recording::{RecordingInfo, is_valid_name, list_recordings, resolve_name};
+
+fn bad_name(name: &str) -> ApiError {
+    ApiError::BadRequest(format!(
+        "bad recording name {name:?}: expected [A-Za-z0-9._-]+.mcap"
+    ))
+}
+
+/// `GET /api/recordings`.
+pub async fn list(State(s): State<AppState>) -> Result<Json<Vec<RecordingInfo>>, ApiError> {
+    let dir = s.recordings.clone();
+    let list = tokio::task::spawn_blocking(move || list_recordings(&dir)).await?;
+    list.map(Json)
+        .map_err(|e| ApiError::Internal(e.to_string()))
+}
+
+/// Reads a file as a stream of 256 KiB blocks, each read on the blocking pool.
+fn file_body(file: std::fs::File) -> Body {
+    let stream = futures_util::stream::unfold(Some(file), |state| async move {
+        let mut file = state?;
+        let block = tokio::task::spawn_blocking(move || {
+            let mut buf = vec![0; 256 * 1024];
+            let n = file.read(&mut buf)?;
+            buf.truncate(n);
+            Ok::<_, std::io::Error>((file, buf))
+        })
+        .await;
+        match block {
+            Ok(Ok((_, buf))) if buf.is_empty() => None,
+            Ok(Ok((file, buf))) => Some((Ok(Bytes::from(buf)), Some(file))),
+            Ok(Err(e)) => Some((Err(e), None)),
+            Err(e) => Some((Err(std::io::Error::other(e)), None)),
+        }
+    });
+    Body::from_stream(stream)
+}
+
+/// `GET /api/recordings/{name}`: the file, streamed.
+pub async fn download(
+    State(s): State<AppState>,
+    UrlPath(name): UrlPath<String>,
+) -> Result<Response, ApiError> {
+    let path = resolve_name(&s.recordings, &name).map_err(|_| bad_name(&name))?;
+    let file = match std::fs::File::open(&path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(ApiError::NotFound(format!("no recording {name}")));
+        }
+        Err(e) => return Err(ApiError::Internal(e.to_string())),
+    };
+    let len = file.metadata().map(|m| m.len()).ok();
+    let mut headers = HeaderMap::new();
+    headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
+    // The name is checked to be plain ASCII without quotes, so it is a valid header value.
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{name}\"")) {
+        headers.insert(header::CONTENT_DISPOSITION, v);
+    }
+    if let Some(len) = len {
+        headers.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
+    }
+    Ok((headers, file_body(file)).into_response())
+}
+
+/// `DELETE /api/recordings/{name}`: needs the controller's lease token.
+pub async fn remove(
+    State(s): State<AppState>,
+    UrlPath(name): UrlPath<String>,
+    headers: HeaderMap,
+    uri: Uri,
+) -> Result<Json<Value>, ApiError> {
+    if !is_valid_name(&name) {
+        return Err(bad_name(&name));
+    }
+    if let Err(why) = s
+        .hub
+        .handle
+        .check_lease(auth::lease_token(&uri, &headers).as_deref())
+    {
+        return Err(ApiError::Forbidden(format!(
+            "{why}: deleting a recording needs the control lease"
+        )));
+    }
+    let path = resolve_name(&s.recordings, &name).map_err(|_| bad_name(&name))?;
+    let result = tokio::task::spawn_blocking(move || {
+        let f = std::fs::File::open(&path)?;
+        if f.try_lock().is_err() {
+            return Ok(false);
+        }
+        std::fs::remove_file(&path)?;
+        Ok::<_, std::io::Error>(true)
+    })
+    .await?;
+    match result {
+        Ok(true) => Ok(Json(json!({"ok": true, "deleted": name}))),
+        Ok(false) => Err(ApiError::Conflict(format!(
+            "{name} is being recorded; stop the recording first"
+        ))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            Err(ApiError::NotFound(format!("no recording {name}")))
+        }
+        Err(e) => Err(ApiError::Internal(e.to_string())),
+    }
+}

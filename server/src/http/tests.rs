@@ -1,0 +1,205 @@
+//! The app tested without a socket: each request goes through [`app`] with `oneshot`.
+
+use std::path::Path;
+
+use axum::body::Body;
+use axum::http::{Method, Request};
+use serde_json::Value;
+
+use super::*;
+use crate::inbox::{Handle, Lease};
+use crate::recording::{Recorder, RecorderConfig, SessionInfo};
+use crate::sinks::Registry;
+
+const TOKEN: &str = "t0ken";
+
+/// A session's app over `recordings` and `web`, with its pipeline handle (nothing answers it).
+fn app_over(recordings: &Path, web: &Path) -> (Router, Handle) {
+    let (handle, rx) = Handle::new();
+    // Nothing answers the pipeline's requests here; the receiver lives as long as the test.
+    std::mem::forget(rx);
+    let hub = Hub::new(Registry::default(), handle.clone(), json!({"mode": "live"}));
+    let state = AppState {
+        hub,
+        token: TOKEN.into(),
+        web_dir: web.to_path_buf(),
+        recordings: recordings.to_path_buf(),
+        mode: "live",
+        started: Instant::now(),
+    };
+    (app(state, None), handle)
+}
+
+/// Sends one request; returns the status and the body.
+async fn check(
+    app: &Router,
+    method: Method,
+    uri: &str,
+    headers: &[(&str, &str)],
+) -> (u16, Vec<u8>) {
+    let mut req = Request::builder().method(method).uri(uri);
+    for (k, v) in headers {
+        req = req.header(*k, *v);
+    }
+    let req = req.body(Body::empty()).unwrap_or_default();
+    let Ok(resp) = app.clone().oneshot(req).await;
+    let status = resp.status().as_u16();
+    let body = axum::body::to_bytes(resp.into_body(), 1 << 26)
+        .await
+        .map(|b| b.to_vec())
+        .unwrap_or_default();
+    (status, body)
+}
+
+fn json_of(body: &[u8]) -> Value {
+    serde_json::from_slice(body).unwrap_or(Value::Null)
+}
+
+#[tokio::test]
+async fn every_guarded_route_refuses_without_the_token_with_one_body() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (app, _h) = app_over(dir.path(), dir.path());
+    let routes = [
+        (Method::GET, "/ws"),
+        (Method::GET, "/api/recordings"),
+        (Method::GET, "/api/recordings/a.mcap"),
+        (Method::DELETE, "/api/recordings/a.mcap"),
+    ];
+    let mut bodies = Vec::new();
+    for (m, uri) in routes {
+        let (code, body) = check(&app, m.clone(), uri, &[]).await;
+        assert_eq!(code, 401, "{m} {uri}");
+        bodies.push(json_of(&body));
+        let wrong = format!("{uri}?token=nope");
+        let (code, body) = check(&app, m, &wrong, &[]).await;
+        assert_eq!(code, 401, "{wrong}");
+        assert_eq!(json_of(&body)["error"], "wrong token");
+    }
+    assert!(bodies.windows(2).all(|w| w[0] == w[1]), "{bodies:?}");
+    assert_eq!(bodies[0]["ok"], false);
+    // Health needs no token; a WebSocket route with the token but no upgrade is not a 401.
+    let (code, body) = check(&app, Method::GET, "/api/health", &[]).await;
+    assert_eq!(
+        (code, json_of(&body)["ok"].clone()),
+        (200, Value::Bool(true))
+    );
+    let bearer = format!("Bearer {TOKEN}");
+    let (code, _) = check(&app, Method::GET, "/ws", &[("authorization", &bearer)]).await;
+    assert_ne!(code, 401);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recordings_list_download_delete_and_no_traversal() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec_dir = dir.path().join("recordings");
+    let path = rec_dir.join("a-belltower.mcap");
+    let session = SessionInfo {
+        scenario: "belltower".into(),
+        ..SessionInfo::default()
+    };
+    Recorder::create(&path, &session, RecorderConfig::default())
+        .expect("create")
+        .finish()
+        .expect("finish");
+    std::fs::write(dir.path().join("secret.mcap"), b"secret").expect("write");
+    let size = std::fs::metadata(&path).expect("meta").len() as usize;
+    let (app, handle) = app_over(&rec_dir, dir.path());
+    let t = format!("token={TOKEN}");
+
+    let (code, body) = check(&app, Method::GET, &format!("/api/recordings?{t}"), &[]).await;
+    assert_eq!(code, 200);
+    let v = json_of(&body);
+    assert_eq!(v[0]["name"], "a-belltower.mcap");
+    assert_eq!(v[0]["scenario"], "belltower");
+
+    let uri = format!("/api/recordings/a-belltower.mcap?{t}");
+    let (code, body) = check(&app, Method::GET, &uri, &[]).await;
+    assert_eq!((code, body.len()), (200, size));
+    assert!(body.starts_with(mcap::MAGIC));
+    for bad in [
+        "/api/recordings/..%2Fsecret.mcap",
+        "/api/recordings/%2E%2E%2Fsecret.mcap",
+        "/api/recordings/..",
+        "/api/recordings/a.txt",
+    ] {
+        let (code, _) = check(&app, Method::GET, &format!("{bad}?{t}"), &[]).await;
+        assert_eq!(code, 400, "{bad}");
+    }
+    let none = format!("/api/recordings/none.mcap?{t}");
+    assert_eq!(check(&app, Method::GET, &none, &[]).await.0, 404);
+
+    // Deleting needs the controller's lease token.
+    let (code, body) = check(&app, Method::DELETE, &uri, &[]).await;
+    assert_eq!(code, 403);
+    assert!(
+        json_of(&body)["error"]
+            .as_str()
+            .is_some_and(|e| e.starts_with("not the controller:"))
+    );
+    handle.publish_lease(Some(Lease {
+        name: "ann".into(),
+        token: "L".into(),
+    }));
+    let lease = [("x-lease-token", "L")];
+    let bad = format!("/api/recordings/..%2Fsecret.mcap?{t}");
+    assert_eq!(check(&app, Method::DELETE, &bad, &lease).await.0, 400);
+    assert_eq!(
+        check(&app, Method::DELETE, &uri, &[("x-lease-token", "M")])
+            .await
+            .0,
+        403
+    );
+    assert!(path.exists());
+    assert_eq!(check(&app, Method::DELETE, &uri, &lease).await.0, 200);
+    assert!(!path.exists());
+    assert!(dir.path().join("secret.mcap").exists());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_in_progress_is_not_deleted() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("live.mcap");
+    let _rec = Recorder::create(&path, &SessionInfo::default(), RecorderConfig::default())
+        .expect("create");
+    let (app, handle) = app_over(dir.path(), dir.path());
+    handle.publish_lease(Some(Lease {
+        name: "ann".into(),
+        token: "L".into(),
+    }));
+    let uri = format!("/api/recordings/live.mcap?token={TOKEN}&lease=L");
+    assert_eq!(check(&app, Method::DELETE, &uri, &[]).await.0, 409);
+    assert!(path.exists());
+}
+
+#[tokio::test]
+async fn the_console_is_served_without_leaving_its_folder() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let web = dir.path().join("web");
+    let (app, _h) = app_over(dir.path(), &web);
+    let (code, body) = check(&app, Method::GET, "/", &[]).await;
+    assert_eq!(code, 200);
+    assert!(String::from_utf8_lossy(&body).contains("not built"));
+
+    std::fs::create_dir_all(web.join("assets")).expect("mkdir");
+    std::fs::write(web.join("index.html"), "<p>console</p>").expect("write");
+    std::fs::write(web.join("assets/app.js"), "let x = 1;").expect("write");
+    std::fs::write(dir.path().join("secret.txt"), "secret").expect("write");
+    let (code, body) = check(&app, Method::GET, "/", &[]).await;
+    assert_eq!((code, body), (200, b"<p>console</p>".to_vec()));
+    let (code, body) = check(&app, Method::GET, "/assets/app.js", &[]).await;
+    assert_eq!((code, body), (200, b"let x = 1;".to_vec()));
+    // A route of the single-page app gets the index; a missing asset does not.
+    assert_eq!(check(&app, Method::GET, "/review/today", &[]).await.0, 200);
+    assert_eq!(
+        check(&app, Method::GET, "/assets/none.js", &[]).await.0,
+        404
+    );
+    for bad in [
+        "/../secret.txt",
+        "/assets/../../secret.txt",
+        "/%2e%2e/secret.txt",
+    ] {
+        let (code, body) = check(&app, Method::GET, bad, &[]).await;
+        assert_ne!(body, b"secret".to_vec(), "{bad}: {code}");
+    }
+}

@@ -1,0 +1,382 @@
+//! The pipeline: one synchronous loop over a closed [`Event`] enum (sensor data, ticks,
+//! requests) that steps the source on its own clock, runs estimate (RHE) → map (perception and
+//! clearance) → control (MPPI) → mission, applies the command, and hands every encoded message
+//! to the sinks.
+//!
+//! It runs on its own thread; the network reaches it only through the [`Handle`] of
+//! [`crate::inbox`], so a slow client can never slow it. The parts, one file each:
+//! - `safety`: the control lease, the deadman and the e-stop (every command path obeys them);
+//! - `requests` and `services`: what clients ask; `params`: the tunable parameters;
+//! - `perceive`: the map from the chosen perception mode; `control`: MPPI and the mission;
+//! - `publish/`: one publisher per topic family (sensors, map, plan, state);
+//! - `waypoints`: the waypoint formats of `/mission/set_waypoints`.
+
+mod control;
+mod params;
+mod perceive;
+mod publish;
+mod requests;
+mod safety;
+mod services;
+pub mod waypoints;
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use nav::control::{ControlOutput, Mppi, MppiConfig};
+use nav::estimate::{Rhe, RheConfig, RheEstimate};
+use nav::geo::{Datum, Enu, LatLonAlt};
+use nav::map::{Clearance, PlacedMap};
+use nav::mission::{Mission, MissionConfig, MissionStatus};
+use nav::model::{Command, Pose2};
+use nav::perceive::{Geometric, GeometricConfig};
+use protocol::{ClientId, PerceptionMode, PlaybackCommand};
+
+pub use params::Params;
+
+use crate::inbox::{Handle, Request};
+use crate::perception::LearnedPerception;
+use crate::schemas::Channels;
+use crate::sinks::{Message, Note, Registry, Sink};
+use crate::sources::{Frame, Sensor, Source};
+use safety::Safety;
+
+/// How the pipeline runs.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// Sim seconds per wall second; 0 runs as fast as possible.
+    pub speed: f64,
+    /// Map source at start.
+    pub perception: PerceptionMode,
+    /// Controller silence that stops a running mission.
+    pub deadman: Duration,
+    /// Seed (recorded in the session note).
+    pub seed: u64,
+    /// Stop after this much sim time (headless runs and tests); `None` runs until stopped.
+    pub duration_ns: Option<u64>,
+}
+
+/// The closed set of things the loop reacts to.
+#[derive(Debug)]
+enum Event {
+    Sensor(Sensor),
+    Tick(Tick),
+    Command(Request),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Tick {
+    Estimate,
+    Map,
+    Control,
+    Pose,
+    State,
+    Mission,
+    Diagnostics,
+}
+
+/// The loop's step on the source clock.
+const STEP_NS: u64 = 10_000_000;
+/// Tick periods on the source clock.
+const TICKS: [(Tick, u64); 7] = [
+    (Tick::Estimate, 100_000_000),
+    (Tick::Map, 200_000_000),
+    (Tick::Control, 50_000_000),
+    (Tick::Pose, 50_000_000),
+    (Tick::State, 100_000_000),
+    (Tick::Mission, 500_000_000),
+    (Tick::Diagnostics, 1_000_000_000),
+];
+
+/// MPPI samples per call: fewer than nav's default so that 20 Hz control fits a 2-core
+/// machine next to the sim (measured in the report).
+const MPPI_SAMPLES: usize = 1024;
+
+/// The pipeline's whole state; see the module comment.
+#[allow(missing_debug_implementations)] // It holds trait objects (source, sinks).
+pub struct Pipeline {
+    cfg: Config,
+    source: Box<dyn Source>,
+    sinks: Vec<Box<dyn Sink>>,
+    ch: Channels,
+    datum: Datum,
+    rx: mpsc::Receiver<Request>,
+    handle: Handle,
+    params: Params,
+    safety: Safety,
+    rhe: Rhe,
+    estimate: Result<RheEstimate, String>,
+    solve_ms: f64,
+    attitude: (f64, f64),
+    truth_pose: Option<Pose2>,
+    last_frame: Option<Box<Frame>>,
+    geometric: Geometric,
+    /// The learned mode, or why it is unavailable.
+    learned: Result<LearnedPerception, String>,
+    /// Why the latest map update failed, if it did.
+    perception_error: Option<String>,
+    /// The latest map before clearance (what MPPI takes), with its stamp.
+    map: Option<(u64, PlacedMap)>,
+    clearance: Clearance,
+    map_count: u64,
+    mppi: Mppi,
+    plan: Option<ControlOutput>,
+    control_ms: f64,
+    command: Command,
+    last_pushed_command: Option<(u64, Command)>,
+    stop_reason: Option<String>,
+    mission: Option<Mission>,
+    mission_cfg: MissionConfig,
+    /// Our own reason for the latest stop (deadman, e-stop, disconnect), shown with the state.
+    pause_reason: Option<String>,
+    track: Vec<[f64; 2]>,
+    clients: std::collections::BTreeMap<ClientId, String>,
+    collisions: u32,
+    speed_mps: f64,
+    next_tick: [u64; 7],
+    started: Instant,
+    mission_dirty: bool,
+    /// While a recording is replayed (`POST /api/replay`): where playbackControl goes, and
+    /// since when the live source is frozen.
+    replay: Option<(mpsc::Sender<PlaybackCommand>, Instant)>,
+}
+
+impl Pipeline {
+    /// Builds a pipeline over a source; returns it with the channel registry (for the sinks)
+    /// and the handle (for the network).
+    pub fn new(source: Box<dyn Source>, cfg: Config) -> anyhow::Result<(Self, Registry, Handle)> {
+        let mut registry = Registry::default();
+        let ch = Channels::register(&mut registry);
+        let (handle, rx) = Handle::new();
+        let datum = source.datum();
+        let mission_cfg = if source.robot() == "go1" {
+            MissionConfig::QUADRUPED
+        } else {
+            MissionConfig::WHEELED
+        };
+        let params = Params::initial(cfg.perception);
+        let mppi_cfg = MppiConfig {
+            samples: MPPI_SAMPLES,
+            seed: cfg.seed,
+            params: params.mppi,
+            ..MppiConfig::default()
+        };
+        let p = Self {
+            rhe: Rhe::new(RheConfig::default(), datum)?,
+            mppi: Mppi::new(mppi_cfg)?,
+            geometric: Geometric::new(GeometricConfig::PAPER)?,
+            learned: Err("no model was loaded into this pipeline".into()),
+            perception_error: None,
+            source,
+            sinks: Vec::new(),
+            ch,
+            datum,
+            rx,
+            handle: handle.clone(),
+            params,
+            safety: Safety::new(cfg.deadman, cfg.speed),
+            estimate: Err("starting".into()),
+            solve_ms: 0.0,
+            attitude: (0.0, 0.0),
+            truth_pose: None,
+            last_frame: None,
+            map: None,
+            clearance: Clearance::default(),
+            map_count: 0,
+            plan: None,
+            control_ms: 0.0,
+            command: Command::STOP,
+            last_pushed_command: None,
+            stop_reason: None,
+            mission: None,
+            mission_cfg,
+            pause_reason: None,
+            track: Vec::new(),
+            clients: std::collections::BTreeMap::new(),
+            collisions: 0,
+            speed_mps: 0.0,
+            next_tick: [0; 7],
+            started: Instant::now(),
+            mission_dirty: true,
+            replay: None,
+            cfg,
+        };
+        Ok((p, registry, handle))
+    }
+
+    /// Adds a sink (before [`Pipeline::run`]).
+    pub fn add_sink(&mut self, sink: Box<dyn Sink>) {
+        self.sinks.push(sink);
+    }
+
+    /// Sets the learned mode (before [`Pipeline::run`]), or why it is unavailable.
+    pub fn set_learned(&mut self, learned: Result<LearnedPerception, String>) {
+        self.learned = learned;
+    }
+
+    /// Sets how long a mission may make no progress before its waypoint fails (missions set
+    /// from now on).
+    pub fn set_stall_timeout_s(&mut self, stall_timeout_s: f64) {
+        self.mission_cfg.stall_timeout_s = stall_timeout_s;
+    }
+
+    /// Sets the mission to the scenario's own waypoints (headless runs).
+    pub fn use_default_waypoints(&mut self) -> Result<usize, String> {
+        let wps = self.source.default_waypoints();
+        self.set_waypoints_lla(&wps)
+    }
+
+    /// Starts the mission without a controlling client (headless runs: no deadman).
+    pub fn start_headless(&mut self) -> Result<(), String> {
+        let m = self.mission.as_mut().ok_or("no waypoints")?;
+        m.start().map_err(|e| e.to_string())?;
+        self.safety.headless(Instant::now(), self.source.now_ns());
+        Ok(())
+    }
+
+    /// Runs until stopped (or the configured duration); closes the sinks.
+    pub fn run(mut self, registry: &Registry) -> anyhow::Result<()> {
+        for s in &mut self.sinks {
+            s.open(registry)?;
+        }
+        let note = Note::Session {
+            mode: "live".into(),
+            scenario: self.source.scenario().to_owned(),
+            robot: self.source.robot().to_owned(),
+            seed: self.cfg.seed,
+            perception: self.params.perception.as_str().into(),
+        };
+        self.note(&note);
+        self.started = Instant::now();
+        self.handle.set_epoch(std::time::SystemTime::now());
+        let mut events = Vec::new();
+        while !self.handle.stopping() {
+            if self.replay.is_some() {
+                // Replaying: the live source stands still and only requests are answered.
+                if let Ok(r) = self.rx.recv_timeout(Duration::from_millis(50)) {
+                    self.handle_event(Event::Command(r));
+                }
+                continue;
+            }
+            let now_ns = self.source.now_ns();
+            if self.cfg.duration_ns.is_some_and(|d| now_ns >= d) {
+                break;
+            }
+            // Data stamped t leaves no earlier than wall time t (at the configured speed).
+            self.pace(now_ns + STEP_NS);
+            // Requests first, then the source's step, then the ticks that fall due.
+            events.extend(self.rx.try_iter().map(Event::Command));
+            let cmd = self.applied_command();
+            events.extend(
+                self.source
+                    .step(cmd, STEP_NS)
+                    .into_iter()
+                    .map(Event::Sensor),
+            );
+            let now_ns = self.source.now_ns();
+            for (i, (tick, period)) in TICKS.iter().enumerate() {
+                if now_ns >= self.next_tick[i] {
+                    self.next_tick[i] = now_ns + period;
+                    events.push(Event::Tick(*tick));
+                }
+            }
+            for ev in events.drain(..) {
+                self.handle_event(ev);
+            }
+            self.check_deadman();
+        }
+        for s in &mut self.sinks {
+            s.close()?;
+        }
+        Ok(())
+    }
+
+    fn status(&self) -> MissionStatus {
+        self.mission
+            .as_ref()
+            .map_or(MissionStatus::Idle, |m| m.state().status)
+    }
+
+    fn pace(&self, sim_ns: u64) {
+        if self.cfg.speed <= 0.0 {
+            return;
+        }
+        let due = Duration::from_secs_f64(sim_ns as f64 * 1e-9 / self.cfg.speed);
+        let elapsed = self.started.elapsed();
+        if due > elapsed {
+            std::thread::sleep(due - elapsed);
+        }
+    }
+
+    fn handle_event(&mut self, ev: Event) {
+        match ev {
+            Event::Sensor(s) => self.on_sensor(s),
+            Event::Tick(t) => self.on_tick(t),
+            Event::Command(r) => {
+                let reply = self.on_request(r.client, r.op);
+                if let Some(tx) = r.reply {
+                    let _ = tx.send(reply);
+                }
+            }
+        }
+    }
+
+    fn on_tick(&mut self, tick: Tick) {
+        let now = self.source.now_ns();
+        match tick {
+            Tick::Estimate => self.tick_estimate(now),
+            Tick::Map => self.tick_map(now),
+            Tick::Control => {
+                // A learned map is taken as soon as the network delivers it.
+                if self.params.perception == PerceptionMode::Learned {
+                    self.tick_map(now);
+                }
+                self.tick_control(now);
+            }
+            Tick::Pose => self.tick_pose(now),
+            Tick::State => self.tick_state(now),
+            Tick::Mission => self.publish_mission(now),
+            Tick::Diagnostics => self.tick_diagnostics(now),
+        }
+    }
+
+    fn emit(&mut self, channel: u32, t_ns: u64, data: bytes::Bytes) {
+        self.emit_msg(&Message {
+            channel,
+            log_time_ns: t_ns,
+            data,
+            variants: None,
+        });
+    }
+
+    fn emit_msg(&mut self, msg: &Message) {
+        for s in &mut self.sinks {
+            s.push(msg);
+        }
+    }
+
+    fn note(&mut self, note: &Note) {
+        for s in &mut self.sinks {
+            s.note(note);
+        }
+    }
+
+    /// The pose to act on: the RHE's when it has one, else none.
+    fn pose(&self) -> Option<Pose2> {
+        self.estimate
+            .as_ref()
+            .ok()
+            .map(|e| e.pose)
+            .filter(Pose2::is_finite)
+    }
+
+    fn lla(&self, x_m: f64, y_m: f64) -> Option<LatLonAlt> {
+        self.datum
+            .to_geodetic(Enu {
+                east_m: x_m,
+                north_m: y_m,
+                up_m: 0.0,
+            })
+            .ok()
+    }
+}

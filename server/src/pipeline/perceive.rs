@@ -1,0 +1,144 @@
+//! The map at the map rate: from the chosen perception mode (the learned network's newest
+//! map, occupancy from depth, or the sim's truth), through the clearance kernel for display,
+//! kept unfiltered for MPPI (which applies the kernel itself).
+
+use nav::map::{BevGrid, BevMap, PlacedMap};
+use nav::model::Pose2;
+use nav::perceive::learned::RgbdFrame;
+use nav::perceive::{BodyPose, DepthImage, Intrinsics};
+use protocol::PerceptionMode;
+
+use super::Pipeline;
+use crate::sources::Frame;
+
+impl Pipeline {
+    /// Hands a camera frame to the learned mode with the pose and attitude it was taken at.
+    pub(super) fn submit_learned(&mut self, f: &Frame) {
+        let Some(pose) = self.pose() else {
+            return;
+        };
+        let Ok(learned) = self.learned.as_mut() else {
+            return;
+        };
+        let depth = match DepthImage::new(f.width as usize, f.height as usize, f.depth_m.clone()) {
+            Ok(d) => d,
+            Err(e) => {
+                self.perception_error = Some(format!("camera frame refused: {e}"));
+                return;
+            }
+        };
+        let [fx, fy, cx, cy] = f.intrinsics;
+        let frame = RgbdFrame {
+            stamp_ns: f.t_ns,
+            rgb: f.rgb.clone(),
+            depth,
+            intrinsics: Intrinsics { fx, fy, cx, cy },
+            base_from_camera: f.rigid_base_from_camera(),
+        };
+        let (roll_rad, pitch_rad) = self.attitude;
+        let pose = BodyPose {
+            world_from_body: pose,
+            roll_rad,
+            pitch_rad,
+        };
+        learned.submit(frame, pose);
+    }
+
+    /// The learned mode's newest map with its pose and stamp; `None` when no new one came since
+    /// the last call and the last one is still fresh.
+    fn perceive_learned(&mut self, now: u64) -> Result<Option<(BevMap, Pose2, u64)>, String> {
+        let limit_ns = self.mppi.config().map_stale_after_ns;
+        let learned = self
+            .learned
+            .as_mut()
+            .map_err(|why| format!("learned perception is unavailable: {why}"))?;
+        let Some((m, fresh)) = learned.latest() else {
+            return Err("learned: waiting for the network's first map".into());
+        };
+        if fresh {
+            let map = m.map.as_ref().map_err(|e| format!("learned: {e}"))?;
+            return Ok(Some((map.clone(), m.world_from_ego, m.stamp_ns)));
+        }
+        let age_ns = now.saturating_sub(m.stamp_ns);
+        if age_ns > limit_ns {
+            return Err(format!(
+                "learned: the newest map is {:.0} ms old (limit {:.0} ms): the network is slower \
+                 than the camera, or frames stopped",
+                age_ns as f64 * 1e-6,
+                limit_ns as f64 * 1e-6
+            ));
+        }
+        Ok(None)
+    }
+
+    fn perceive(&mut self, pose: Pose2, grid: &BevGrid) -> Result<BevMap, String> {
+        match self.params.perception {
+            PerceptionMode::Oracle => self
+                .source
+                .oracle_map(pose, grid)
+                .ok_or_else(|| "this source has no ground-truth map".to_owned()),
+            PerceptionMode::Learned => Err("learned maps come from perceive_learned".into()),
+            PerceptionMode::Geometric => {
+                let f = self
+                    .last_frame
+                    .as_ref()
+                    .ok_or_else(|| "no camera frame yet".to_owned())?;
+                let depth = DepthImage::new(f.width as usize, f.height as usize, f.depth_m.clone())
+                    .map_err(|e| e.to_string())?;
+                let [fx, fy, cx, cy] = f.intrinsics;
+                let k = Intrinsics { fx, fy, cx, cy };
+                let base_from_camera = f.rigid_base_from_camera();
+                let (roll, pitch) = self.attitude;
+                self.geometric
+                    .map(&depth, &k, &base_from_camera, roll, pitch)
+                    .map_err(|e| e.to_string())
+            }
+        }
+    }
+
+    pub(super) fn tick_map(&mut self, now: u64) {
+        let Some(pose) = self.pose() else {
+            return;
+        };
+        let grid = BevGrid::PAPER;
+        let got = if self.params.perception == PerceptionMode::Learned {
+            self.perceive_learned(now)
+        } else {
+            self.perceive(pose, &grid).map(|m| Some((m, pose, now)))
+        };
+        let (raw, pose, map_t) = match got {
+            Ok(Some(m)) => m,
+            Ok(None) => return,
+            Err(e) => {
+                self.stop_reason = Some(format!("perception: {e}"));
+                self.perception_error = Some(e);
+                return;
+            }
+        };
+        self.perception_error = None;
+        let mut cleared = BevMap::filled(grid, 0.0, 0.0);
+        if let Err(e) = self
+            .clearance
+            .apply(&raw, self.params.mppi.clearance_k, &mut cleared)
+        {
+            self.stop_reason = Some(format!("clearance failed: {e}"));
+            return;
+        }
+        self.publish_map(now, pose, &cleared);
+        // MPPI applies the clearance kernel itself, so it takes the map before clearance.
+        self.map = Some((
+            map_t,
+            PlacedMap {
+                map: raw,
+                world_from_ego: pose,
+            },
+        ));
+    }
+
+    pub(super) fn tick_estimate(&mut self, now: u64) {
+        let t0 = std::time::Instant::now();
+        self.estimate = self.rhe.update(now).map_err(|e| e.to_string());
+        self.solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.publish_estimate(now);
+    }
+}

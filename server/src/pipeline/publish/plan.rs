@@ -1,0 +1,109 @@
+//! MPPI's plan out: `/mppi/plan` (the console's light JSON), `/mppi/critics` (each critic's
+//! cost) and `/mppi/rollouts` (a `foxglove.SceneUpdate` of the top rollouts and the chosen
+//! path).
+
+use nav::control::ControlOutput;
+use protocol::messages;
+
+use super::command_msg;
+use crate::pipeline::Pipeline;
+use crate::schemas::{self, fg};
+
+/// Rollouts streamed per plan (the best by weight).
+const TOP_ROLLOUTS: usize = 20;
+
+impl Pipeline {
+    /// Publishes one controller output; `stop` is why the command is zero, if it is.
+    pub(in crate::pipeline) fn publish_plan(
+        &mut self,
+        now: u64,
+        p: &ControlOutput,
+        stop: Option<String>,
+    ) {
+        let best: Vec<[f64; 2]> = p.best_path_world.iter().map(|q| [q.x_m, q.y_m]).collect();
+        let plan = messages::Plan {
+            t_ns: now,
+            command: command_msg(self.applied_command()),
+            best: best.clone(),
+            timing_ms: self.control_ms,
+            stop_reason: stop,
+            effective_samples: p.effective_samples,
+            temperature: p.temperature,
+            clearance_k_used: p.clearance_k_used,
+            rollouts: p
+                .rollouts_world
+                .iter()
+                .take(TOP_ROLLOUTS)
+                .map(|r| messages::Rollout {
+                    w: r.weight,
+                    xy: r.path_world.clone(),
+                })
+                .collect(),
+        };
+        self.emit(self.ch.mppi_plan, now, schemas::encode_json(&plan));
+        let critics = messages::CriticCosts {
+            t_ns: now,
+            total: p.total_cost,
+            critics: p
+                .critics
+                .iter()
+                .map(|c| messages::CriticCost {
+                    name: c.name.clone(),
+                    enabled: c.enabled,
+                    weight: c.weight,
+                    cost: c.cost,
+                })
+                .collect(),
+        };
+        self.emit(self.ch.mppi_critics, now, schemas::encode_json(&critics));
+        let scene = rollouts_scene(now, p, &best);
+        self.emit(self.ch.mppi_rollouts, now, schemas::encode_proto(&scene));
+    }
+}
+
+fn rollouts_scene(t_ns: u64, p: &ControlOutput, best: &[[f64; 2]]) -> fg::SceneUpdate {
+    let line = |xy: &[[f64; 2]], rgba: [f64; 4], thickness: f64| fg::LinePrimitive {
+        r#type: fg::line_primitive::Type::LineStrip as i32,
+        pose: Some(schemas::pose(0.0, 0.0, 0.0)),
+        thickness,
+        scale_invariant: false,
+        points: xy
+            .iter()
+            .map(|q| fg::Point3 {
+                x: q[0],
+                y: q[1],
+                z: 0.05,
+            })
+            .collect(),
+        color: Some(fg::Color {
+            r: rgba[0],
+            g: rgba[1],
+            b: rgba[2],
+            a: rgba[3],
+        }),
+        colors: Vec::new(),
+        indices: Vec::new(),
+    };
+    let top = &p.rollouts_world[..p.rollouts_world.len().min(TOP_ROLLOUTS)];
+    let wmax = top.iter().map(|r| r.weight).fold(1e-12_f64, f64::max);
+    let mut lines: Vec<fg::LinePrimitive> = top
+        .iter()
+        .map(|r| {
+            let s = r.weight / wmax;
+            line(&r.path_world, [1.0 - s, s, 0.2, 0.3 + 0.5 * s], 0.02)
+        })
+        .collect();
+    lines.push(line(best, [0.1, 0.4, 1.0, 1.0], 0.06));
+    fg::SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![fg::SceneEntity {
+            timestamp: Some(schemas::stamp(t_ns)),
+            frame_id: "world".into(),
+            id: "mppi".into(),
+            lifetime: None,
+            frame_locked: false,
+            lines,
+            ..Default::default()
+        }],
+    }
+}

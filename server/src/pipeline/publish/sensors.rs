@@ -1,0 +1,204 @@
+//! Sensor data in: each reading goes to the estimator (or the perception stage) and out on
+//! its topics, the raw channels included, so a recording can be re-labelled and trained on.
+
+use std::sync::Arc;
+
+use bytes::Bytes;
+use protocol::{PerceptionMode, messages};
+
+use super::pose_msg;
+use crate::pipeline::{Pipeline, STEP_NS};
+use crate::schemas::{self, fg, images};
+use crate::sinks::Message;
+use crate::sources::{Frame, Sensor};
+
+impl Pipeline {
+    pub(in crate::pipeline) fn on_sensor(&mut self, s: Sensor) {
+        match s {
+            Sensor::Gnss {
+                t_ns,
+                fix,
+                covariance_m2,
+            } => {
+                let accuracy_m = covariance_m2[0].max(covariance_m2[4]).max(1e-6).sqrt();
+                let cov = [
+                    [covariance_m2[0], covariance_m2[1]],
+                    [covariance_m2[3], covariance_m2[4]],
+                ];
+                if let Err(e) =
+                    self.rhe
+                        .push_gnss(t_ns, fix.lat_deg, fix.lon_deg, accuracy_m, Some(cov))
+                {
+                    self.stop_reason = Some(format!("GNSS fix refused: {e}"));
+                }
+                let msg = fg::LocationFix {
+                    timestamp: Some(schemas::stamp(t_ns)),
+                    frame_id: "gnss".into(),
+                    latitude: fix.lat_deg,
+                    longitude: fix.lon_deg,
+                    altitude: fix.alt_m,
+                    position_covariance: covariance_m2.to_vec(),
+                    position_covariance_type:
+                        fg::location_fix::PositionCovarianceType::DiagonalKnown as i32,
+                    ..Default::default()
+                };
+                self.emit(self.ch.gnss_fix, t_ns, schemas::encode_proto(&msg));
+                let raw = messages::RawGnss {
+                    t_ns,
+                    lat_deg: fix.lat_deg,
+                    lon_deg: fix.lon_deg,
+                    alt_m: fix.alt_m,
+                    covariance_enu_m2: covariance_m2,
+                };
+                self.emit(self.ch.raw_gnss, t_ns, schemas::encode_json(&raw));
+            }
+            Sensor::Imu {
+                t_ns,
+                roll_rad,
+                pitch_rad,
+                yaw_rad,
+            } => {
+                self.attitude = (roll_rad, pitch_rad);
+                if let Err(e) = self.rhe.push_yaw(t_ns, yaw_rad) {
+                    self.stop_reason = Some(format!("IMU yaw refused: {e}"));
+                }
+                let raw = messages::RawImu {
+                    t_ns,
+                    roll_rad,
+                    pitch_rad,
+                    yaw_rad,
+                };
+                self.emit(self.ch.raw_imu, t_ns, schemas::encode_json(&raw));
+            }
+            Sensor::Applied { t_ns, command } => {
+                // The RHE takes the command signal zero-order held: push it when it changes
+                // (and at 10 Hz, so its buffer always spans the horizon).
+                let changed = self
+                    .last_pushed_command
+                    .is_none_or(|(t, c)| c != command || t_ns.saturating_sub(t) >= 100_000_000);
+                if changed {
+                    self.last_pushed_command = Some((t_ns, command));
+                    if let Err(e) = self.rhe.push_command(t_ns, command) {
+                        self.stop_reason = Some(format!("command refused by the RHE: {e}"));
+                    }
+                }
+                // Recorded at the control rate's resolution is enough for labelling; the
+                // applied command changes only when the controller runs.
+                if t_ns % 50_000_000 < STEP_NS {
+                    let raw = messages::RawCommand {
+                        t_ns,
+                        v_mps: command.v_mps,
+                        omega_radps: command.omega_radps,
+                    };
+                    self.emit(self.ch.raw_command, t_ns, schemas::encode_json(&raw));
+                }
+            }
+            Sensor::Camera(frame) => {
+                self.on_frame(&frame);
+                if self.params.perception == PerceptionMode::Learned {
+                    self.submit_learned(&frame);
+                }
+                self.last_frame = Some(frame);
+            }
+            Sensor::Truth(t) => {
+                self.truth_pose = Some(t.pose);
+                self.collisions = t.collisions;
+                self.speed_mps = t.speed_mps;
+                let v = messages::TruthState {
+                    t_ns: t.t_ns,
+                    pose: pose_msg(t.pose),
+                    mu: t.mu,
+                    nu: t.nu,
+                    collisions: t.collisions,
+                    dtheta_rad: t.dtheta_rad,
+                    speed_mps: t.speed_mps,
+                };
+                self.emit(self.ch.truth_state, t.t_ns, schemas::encode_json(&v));
+            }
+        }
+    }
+
+    /// A camera frame out: JPEG for viewers (re-encoded per client on demand), the depth as a
+    /// colour map, and the raw channels (RGB8, depth in mm, calibration, extrinsic).
+    fn on_frame(&mut self, f: &Frame) {
+        let t = f.t_ns;
+        let rgb = Arc::new(f.rgb.clone());
+        let variants = Arc::new(images::JpegVariants::new(
+            t,
+            "camera",
+            rgb.clone(),
+            f.width,
+            f.height,
+        ));
+        let data = crate::sinks::Reencode::at_quality(&*variants, self.params.camera_quality);
+        self.emit_msg(&Message {
+            channel: self.ch.camera_color,
+            log_time_ns: t,
+            data,
+            variants: Some(variants),
+        });
+        let depth_rgb = images::depth_colours(&f.depth_m, 20.0);
+        let png = images::png_rgb(&depth_rgb, f.width, f.height);
+        self.emit(
+            self.ch.camera_depth,
+            t,
+            images::compressed(t, "camera", "png", png),
+        );
+        let raw = fg::RawImage {
+            timestamp: Some(schemas::stamp(t)),
+            frame_id: "camera".into(),
+            width: f.width,
+            height: f.height,
+            encoding: "rgb8".into(),
+            step: 3 * f.width,
+            data: Bytes::from(f.rgb.clone()),
+        };
+        self.emit(self.ch.raw_color, t, schemas::encode_proto(&raw));
+        let mm: Vec<u8> = f
+            .depth_m
+            .iter()
+            .flat_map(|d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes())
+            .collect();
+        let raw = fg::RawImage {
+            timestamp: Some(schemas::stamp(t)),
+            frame_id: "camera".into(),
+            width: f.width,
+            height: f.height,
+            encoding: "16UC1".into(),
+            step: 2 * f.width,
+            data: Bytes::from(mm),
+        };
+        self.emit(self.ch.raw_depth, t, schemas::encode_proto(&raw));
+        let [fx, fy, cx, cy] = f.intrinsics;
+        let cal = fg::CameraCalibration {
+            timestamp: Some(schemas::stamp(t)),
+            frame_id: "camera".into(),
+            width: f.width,
+            height: f.height,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        };
+        self.emit(self.ch.raw_calibration, t, schemas::encode_proto(&cal));
+        let (tr, q) = f.base_from_camera;
+        let ext = fg::FrameTransform {
+            timestamp: Some(schemas::stamp(t)),
+            parent_frame_id: "base_link".into(),
+            child_frame_id: "camera".into(),
+            translation: Some(fg::Vector3 {
+                x: tr[0],
+                y: tr[1],
+                z: tr[2],
+            }),
+            rotation: Some(fg::Quaternion {
+                x: q[0],
+                y: q[1],
+                z: q[2],
+                w: q[3],
+            }),
+        };
+        self.emit(self.ch.raw_extrinsic, t, schemas::encode_proto(&ext));
+    }
+}

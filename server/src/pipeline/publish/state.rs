@@ -1,0 +1,262 @@
+//! State out: `/rhe/estimate`, `/robot/pose` and `/tf`, `/robot/state`, `/mission/state` and
+//! `/mission/geojson`, and `/diagnostics`.
+
+use protocol::{PerceptionMode, messages};
+use serde_json::{Value, json};
+
+use super::{command_msg, pose_msg, status_of};
+use crate::pipeline::{MPPI_SAMPLES, Pipeline};
+use crate::schemas::{self, fg};
+
+impl Pipeline {
+    pub(in crate::pipeline) fn publish_estimate(&mut self, now: u64) {
+        let v = match &self.estimate {
+            Ok(e) => {
+                let q = &e.quality;
+                messages::RheEstimate {
+                    t_ns: now,
+                    pose: Some(pose_msg(e.pose)),
+                    lat_deg: Some(e.lat_deg),
+                    lon_deg: Some(e.lon_deg),
+                    mu: Some(e.traction.mu),
+                    nu: Some(e.traction.nu),
+                    dtheta_rad: Some(e.compass_offset_rad),
+                    quality: Some(1.0 / (1.0 + q.std_east_m.hypot(q.std_north_m))),
+                    std: Some(messages::RheStd {
+                        std_east_m: q.std_east_m,
+                        std_north_m: q.std_north_m,
+                        std_yaw_rad: q.std_yaw_rad,
+                        std_mu: q.std_mu,
+                        std_nu: q.std_nu,
+                        std_compass_offset_rad: q.std_compass_offset_rad,
+                        gnss_used: q.gnss_used,
+                        yaw_used: q.yaw_used,
+                        mu_observable: q.mu_observable,
+                        nu_observable: q.nu_observable,
+                        compass_observable: q.compass_observable,
+                        change_detected: q.change_detected,
+                    }),
+                    solve_ms: self.solve_ms,
+                    iterations: Some(e.iterations),
+                    cost: Some(e.cost),
+                    ok: e.ok,
+                    reason: e.reason.clone(),
+                }
+            }
+            Err(r) => messages::RheEstimate {
+                t_ns: now,
+                pose: None,
+                lat_deg: None,
+                lon_deg: None,
+                mu: None,
+                nu: None,
+                dtheta_rad: None,
+                quality: None,
+                std: None,
+                solve_ms: self.solve_ms,
+                iterations: None,
+                cost: None,
+                ok: false,
+                reason: Some(r.clone()),
+            },
+        };
+        self.emit(self.ch.rhe_estimate, now, schemas::encode_json(&v));
+    }
+
+    pub(in crate::pipeline) fn tick_pose(&mut self, now: u64) {
+        let Some(p) = self.pose() else {
+            return;
+        };
+        let pif = fg::PoseInFrame {
+            timestamp: Some(schemas::stamp(now)),
+            frame_id: "world".into(),
+            pose: Some(schemas::pose(p.x_m, p.y_m, p.yaw_rad)),
+        };
+        self.emit(self.ch.robot_pose, now, schemas::encode_proto(&pif));
+        let tf = fg::FrameTransform {
+            timestamp: Some(schemas::stamp(now)),
+            parent_frame_id: "world".into(),
+            child_frame_id: "base_link".into(),
+            translation: Some(fg::Vector3 {
+                x: p.x_m,
+                y: p.y_m,
+                z: 0.0,
+            }),
+            rotation: Some(schemas::yaw_quaternion(p.yaw_rad)),
+        };
+        self.emit(self.ch.tf, now, schemas::encode_proto(&tf));
+        if self
+            .track
+            .last()
+            .is_none_or(|l| (l[0] - p.x_m).hypot(l[1] - p.y_m) > 0.5)
+        {
+            self.track.push([p.x_m, p.y_m]);
+        }
+    }
+
+    pub(in crate::pipeline) fn tick_state(&mut self, now: u64) {
+        let pose = self.pose();
+        let lla = pose.and_then(|p| self.lla(p.x_m, p.y_m));
+        let o = self.datum.origin();
+        let v = messages::RobotState {
+            t_ns: now,
+            pose: pose.map(pose_msg),
+            lat_deg: lla.map(|l| l.lat_deg),
+            lon_deg: lla.map(|l| l.lon_deg),
+            speed_mps: self.speed_mps,
+            command: command_msg(self.applied_command()),
+            collisions: self.collisions,
+            perception_mode: self.params.perception,
+            perception_note: self.perception_note(),
+            datum: messages::Datum {
+                lat_deg: o.lat_deg,
+                lon_deg: o.lon_deg,
+                alt_m: o.alt_m,
+            },
+        };
+        self.emit(self.ch.robot_state, now, schemas::encode_json(&v));
+        if self.mission_dirty {
+            self.publish_mission(now);
+        }
+    }
+
+    pub(in crate::pipeline) fn publish_mission(&mut self, now: u64) {
+        self.mission_dirty = false;
+        let state = self.mission.as_ref().map(|m| m.state().clone());
+        let waypoints = state
+            .as_ref()
+            .map(|s| {
+                s.waypoints
+                    .iter()
+                    .map(|w| messages::Waypoint {
+                        lat_deg: w.lat_deg,
+                        lon_deg: w.lon_deg,
+                        x_m: w.x_m,
+                        y_m: w.y_m,
+                        reached: w.reached,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let reason = self
+            .pause_reason
+            .clone()
+            .or_else(|| state.as_ref().and_then(|s| s.reason.clone()));
+        let v = messages::MissionState {
+            t_ns: now,
+            state: status_of(self.status()),
+            reason,
+            waypoints,
+            active_index: state.as_ref().map_or(0, |s| s.active_index),
+            distance_to_next_m: state.as_ref().and_then(|s| s.distance_to_next_m),
+            controller: self.safety.controller_name(),
+            estop: self.safety.estop,
+        };
+        self.emit(self.ch.mission_state, now, schemas::encode_json(&v));
+        let gj = fg::GeoJson {
+            geojson: self.geojson().to_string(),
+        };
+        self.emit(self.ch.mission_geojson, now, schemas::encode_proto(&gj));
+    }
+
+    /// The waypoints as Points and the driven track as a LineString named `track`.
+    pub(in crate::pipeline) fn geojson(&self) -> Value {
+        let mut features: Vec<Value> = self
+            .mission
+            .iter()
+            .flat_map(|m| m.state().waypoints.iter())
+            .enumerate()
+            .map(|(i, w)| {
+                json!({"type": "Feature", "geometry": {"type": "Point",
+                    "coordinates": [w.lon_deg, w.lat_deg]},
+                    "properties": {"index": i, "reached": w.reached}})
+            })
+            .collect();
+        let track: Vec<Value> = self
+            .track
+            .iter()
+            .filter_map(|p| self.lla(p[0], p[1]))
+            .map(|l| json!([l.lon_deg, l.lat_deg]))
+            .collect();
+        if track.len() >= 2 {
+            features.push(json!({"type": "Feature", "geometry": {"type": "LineString",
+                "coordinates": track}, "properties": {"name": "track"}}));
+        }
+        json!({"type": "FeatureCollection", "features": features})
+    }
+
+    pub(in crate::pipeline) fn tick_diagnostics(&mut self, now: u64) {
+        let item = |name: &str, level: u8, message: String| messages::DiagnosticItem {
+            name: name.to_owned(),
+            level,
+            message,
+        };
+        let map_age_ms = self
+            .map
+            .as_ref()
+            .map(|(t, _)| now.saturating_sub(*t) as f64 * 1e-6);
+        let mut items = vec![
+            item("source", 0, self.source.describe()),
+            self.perception_item(),
+            item(
+                "timing",
+                0,
+                format!(
+                    "RHE {:.1} ms, MPPI {:.1} ms ({} samples)",
+                    self.solve_ms, self.control_ms, MPPI_SAMPLES
+                ),
+            ),
+        ];
+        for s in &self.sinks {
+            items.push(item(
+                &format!("sink {}", s.name()),
+                0,
+                format!("{} dropped", s.dropped()),
+            ));
+        }
+        match &self.estimate {
+            Err(r) => items.push(item("estimate", 2, r.clone())),
+            Ok(e) if !e.ok => items.push(item("estimate", 1, e.reason.clone().unwrap_or_default())),
+            Ok(_) => {}
+        }
+        let v = messages::Diagnostics {
+            t_ns: now,
+            items,
+            stop_reason: self.stop_reason.clone(),
+            map_age_ms,
+            estimate_ok: self.estimate.as_ref().is_ok_and(|e| e.ok),
+            wall_s: self.started.elapsed().as_secs_f64(),
+        };
+        self.emit(self.ch.diagnostics, now, schemas::encode_json(&v));
+    }
+
+    /// The diagnostics item of the map source: what runs, and what went wrong.
+    fn perception_item(&self) -> messages::DiagnosticItem {
+        let what = match (self.params.perception, &self.learned) {
+            (PerceptionMode::Geometric, _) => {
+                "geometric: occupancy from depth (nav::perceive)".to_owned()
+            }
+            (PerceptionMode::Oracle, _) => "oracle: the sim's ground-truth μ/ν map".to_owned(),
+            (PerceptionMode::Learned, Ok(l)) => l.describe(),
+            (PerceptionMode::Learned, Err(why)) => format!("learned unavailable: {why}"),
+        };
+        let (level, message) = match (&self.perception_error, self.perception_note()) {
+            (Some(e), _) => (2, format!("{what}; map update failed: {e}")),
+            (None, Some(note)) => (1, format!("{what}; {note}")),
+            (None, None) => (0, what),
+        };
+        messages::DiagnosticItem {
+            name: "perception".into(),
+            level,
+            message,
+        }
+    }
+
+    /// Why the learned mode cannot be chosen, for the console (`/robot/state`).
+    fn perception_note(&self) -> Option<String> {
+        self.learned
+            .as_ref()
+            .err()
+            .map(|why| format!("learned unavailable: {why}"))
+    }
+}

@@ -1,0 +1,97 @@
+//! What clients ask of the pipeline: connections, parameters, services, and the switch
+//! between the live source and a replay. Every request counts as a sign of life for the
+//! deadman, and after each one the lease the HTTP side checks is brought up to date.
+
+use std::time::Instant;
+
+use nav::mission::MissionStatus;
+use nav::model::Command;
+use protocol::{ClientId, Op, Reply};
+
+use super::Pipeline;
+use super::safety::MAX_NAME_CHARS;
+
+impl Pipeline {
+    pub(super) fn on_request(&mut self, client: ClientId, op: Op) -> Reply {
+        let reply = self.answer(client, op);
+        self.handle.publish_lease(self.safety.lease());
+        reply
+    }
+
+    /// Whether a request still reaches the live pipeline while a recording is replayed: the
+    /// session's own ops, the lease, and the e-stop (always honoured).
+    fn live_during_replay(op: &Op) -> bool {
+        match op {
+            Op::Service(name, _) => {
+                matches!(
+                    name.as_str(),
+                    "/estop" | "/control/acquire" | "/control/release"
+                )
+            }
+            Op::Connected(_)
+            | Op::Disconnected
+            | Op::Activity
+            | Op::GetParameters(_)
+            | Op::Replay(_)
+            | Op::Live => true,
+            Op::SetParameters(_) => false,
+        }
+    }
+
+    fn answer(&mut self, client: ClientId, op: Op) -> Reply {
+        self.safety
+            .heard(client, Instant::now(), self.source.now_ns());
+        if let Some((player, _)) = &self.replay
+            && !Self::live_during_replay(&op)
+        {
+            return crate::sources::replay::answer(op, player);
+        }
+        match op {
+            Op::Replay(player) => {
+                if self.status() == MissionStatus::Running {
+                    return Reply::Error(
+                        "a mission is running: stop it first (pause or abort) before opening a \
+                         recording"
+                            .into(),
+                    );
+                }
+                let since = self.replay.take().map_or_else(Instant::now, |(_, t)| t);
+                self.command = Command::STOP;
+                self.replay = Some((player, since));
+                Reply::Done
+            }
+            Op::Live => {
+                if let Some((_, since)) = self.replay.take() {
+                    // The sim stood still meanwhile: shift the pacing anchor so that it does
+                    // not race to catch up with the wall clock.
+                    self.started += since.elapsed();
+                    self.mission_dirty = true;
+                }
+                Reply::Done
+            }
+            Op::Connected(name) => {
+                self.clients
+                    .insert(client, name.chars().take(MAX_NAME_CHARS).collect());
+                Reply::Done
+            }
+            Op::Disconnected => {
+                self.clients.remove(&client);
+                if let Some(name) = self.safety.drop_lease_of(client) {
+                    if self.status() == MissionStatus::Running {
+                        self.pause(&format!(
+                            "the controller ({name}) disconnected: robot stopped, mission paused"
+                        ));
+                    }
+                    self.mission_dirty = true;
+                }
+                Reply::Done
+            }
+            Op::Activity => Reply::Done,
+            Op::GetParameters(names) => self.get_parameters(names),
+            Op::SetParameters(list) => self.set_parameters(client, list),
+            Op::Service(name, req) => {
+                Reply::Service(self.service(client, &name, &req).map_err(|e| e.to_string()))
+            }
+        }
+    }
+}

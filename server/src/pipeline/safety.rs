@@ -1,0 +1,282 @@
+//! Safety: the control lease, the deadman and the e-stop, in one place so that every command
+//! path obeys them. Time is passed in (a wall-clock `Instant` and the source's clock), so the
+//! rules are tested here without waiting.
+//!
+//! - Exactly one client holds the lease; a viewer's command fails with a message that starts
+//!   with `not the controller:`.
+//! - The controller's silence counts on both clocks, whichever is longer: wall time for a
+//!   stalled link, and source time over the speed, so that a sim catching up after a slow step
+//!   still stops the robot in time.
+//! - Past half the deadman the command is scaled down linearly, to zero at the deadman.
+//! - The e-stop holds the command at zero until the controller releases it.
+
+use std::time::{Duration, Instant};
+
+use protocol::ClientId;
+
+use crate::inbox::Lease;
+
+/// Why a client may not do what it asked; each message says what to do instead.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SafetyError {
+    /// The request needs the lease and nobody holds it.
+    #[error("not the controller: nobody holds control; call /control/acquire first")]
+    Nobody,
+    /// The request needs the lease and another client holds it.
+    #[error("not the controller: {holder} holds control; call /control/acquire (with force) first")]
+    HeldBy {
+        /// The controller's name.
+        holder: String,
+    },
+    /// An acquire without `force` while another client holds the lease.
+    #[error("control is held by {holder}; pass force: true to take it over")]
+    TakeoverNeedsForce {
+        /// The controller's name.
+        holder: String,
+    },
+}
+
+/// The client that holds the lease.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    /// Its connection.
+    pub id: ClientId,
+    /// Its display name.
+    pub name: String,
+    /// When it was last heard from, on the wall clock.
+    pub last_seen: Instant,
+    /// Source time of the last frame heard from it.
+    pub last_seen_ns: u64,
+    /// The secret that lets its HTTP requests act with the lease (deleting recordings).
+    pub lease_token: String,
+}
+
+/// The lease, the deadman and the e-stop.
+#[derive(Debug, Clone)]
+pub struct Safety {
+    /// Who controls, if anyone.
+    pub controller: Option<Controller>,
+    /// Whether the e-stop is engaged.
+    pub estop: bool,
+    /// Controller silence that stops a running mission.
+    pub deadman: Duration,
+    /// Source seconds per wall second (0: as fast as possible).
+    speed: f64,
+}
+
+/// The longest display name a client may give itself; longer names are cut.
+pub const MAX_NAME_CHARS: usize = 64;
+
+impl Safety {
+    /// Nobody in control, e-stop released.
+    pub fn new(deadman: Duration, speed: f64) -> Self {
+        Self {
+            controller: None,
+            estop: false,
+            deadman,
+            speed,
+        }
+    }
+
+    /// A frame came from `client`: if it controls, its link is alive.
+    pub fn heard(&mut self, client: ClientId, now: Instant, now_ns: u64) {
+        if let Some(c) = self.controller.as_mut()
+            && c.id == client
+        {
+            c.last_seen = now;
+            c.last_seen_ns = now_ns;
+        }
+    }
+
+    /// How long the controller has been silent (`None` without a controller).
+    pub fn silence(&self, now: Instant, now_ns: u64) -> Option<Duration> {
+        self.controller.as_ref().map(|c| {
+            let wall = now.saturating_duration_since(c.last_seen);
+            if self.speed > 0.0 {
+                let source_s = now_ns.saturating_sub(c.last_seen_ns) as f64 * 1e-9;
+                wall.max(Duration::from_secs_f64(source_s / self.speed))
+            } else {
+                wall
+            }
+        })
+    }
+
+    /// The factor on the command: 1 while the link is fresh, falling linearly from half the
+    /// deadman to 0 at the deadman, so the robot is braking already when the deadman fires.
+    pub fn command_scale(&self, now: Instant, now_ns: u64) -> f64 {
+        self.silence(now, now_ns).map_or(1.0, |s| {
+            let d = self.deadman.as_secs_f64();
+            (2.0 * (1.0 - s.as_secs_f64() / d)).clamp(0.0, 1.0)
+        })
+    }
+
+    /// Why a running mission must pause now, if it must: nobody controls, or the controller
+    /// has been silent past the deadman.
+    pub fn deadman_reason(&self, now: Instant, now_ns: u64) -> Option<String> {
+        match self.silence(now, now_ns) {
+            None => Some("no controller holds the lease".to_owned()),
+            Some(s) if s > self.deadman => Some(format!(
+                "deadman: the controller's link was silent for {:.1} s (limit {:.1} s): robot \
+                 stopped, mission paused",
+                s.as_secs_f64(),
+                self.deadman.as_secs_f64()
+            )),
+            Some(_) => None,
+        }
+    }
+
+    /// Whether `client` holds the lease; the error says who does.
+    pub fn need_lease(&self, client: ClientId) -> Result<(), SafetyError> {
+        match &self.controller {
+            Some(c) if c.id == client => Ok(()),
+            Some(c) => Err(SafetyError::HeldBy {
+                holder: c.name.clone(),
+            }),
+            None => Err(SafetyError::Nobody),
+        }
+    }
+
+    /// Gives the lease to `client` under `name` (cut to [`MAX_NAME_CHARS`]); another
+    /// client's lease is taken only with `force`. Returns the new lease token.
+    pub fn acquire(
+        &mut self,
+        client: ClientId,
+        name: &str,
+        force: bool,
+        now: Instant,
+        now_ns: u64,
+    ) -> Result<String, SafetyError> {
+        if let Some(c) = &self.controller
+            && c.id != client
+            && !force
+        {
+            return Err(SafetyError::TakeoverNeedsForce {
+                holder: c.name.clone(),
+            });
+        }
+        let lease_token = format!("{:032x}", rand::random::<u128>());
+        self.controller = Some(Controller {
+            id: client,
+            name: name.chars().take(MAX_NAME_CHARS).collect(),
+            last_seen: now,
+            last_seen_ns: now_ns,
+            lease_token: lease_token.clone(),
+        });
+        Ok(lease_token)
+    }
+
+    /// Gives a headless run a controller that never goes silent.
+    pub fn headless(&mut self, now: Instant, now_ns: u64) {
+        self.deadman = Duration::MAX;
+        self.controller = Some(Controller {
+            id: 0,
+            name: "headless".into(),
+            last_seen: now,
+            last_seen_ns: now_ns,
+            lease_token: String::new(),
+        });
+    }
+
+    /// Drops the lease of `client`, if it holds it; returns its name.
+    pub fn drop_lease_of(&mut self, client: ClientId) -> Option<String> {
+        if self.controller.as_ref().is_some_and(|c| c.id == client) {
+            self.controller.take().map(|c| c.name)
+        } else {
+            None
+        }
+    }
+
+    /// The controller's name, if any.
+    pub fn controller_name(&self) -> Option<String> {
+        self.controller.as_ref().map(|c| c.name.clone())
+    }
+
+    /// The lease as the HTTP side checks it.
+    pub fn lease(&self) -> Option<Lease> {
+        self.controller.as_ref().map(|c| Lease {
+            name: c.name.clone(),
+            token: c.lease_token.clone(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: Duration = Duration::from_secs(1);
+
+    fn check_scale(safety: &Safety, t0: Instant, wall_s: f64, source_s: f64, want: f64) {
+        let now = t0 + Duration::from_secs_f64(wall_s);
+        let got = safety.command_scale(now, (source_s * 1e9) as u64);
+        assert!((got - want).abs() < 1e-9, "{wall_s} s: {got} ≠ {want}");
+    }
+
+    #[test]
+    fn silence_slows_then_stops_the_robot() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(S, 1.0);
+        check_scale(&s, t0, 0.0, 0.0, 1.0);
+        assert_eq!(
+            s.deadman_reason(t0, 0).as_deref(),
+            Some("no controller holds the lease")
+        );
+        assert!(s.acquire(1, "ann", false, t0, 0).is_ok());
+        check_scale(&s, t0, 0.25, 0.25, 1.0);
+        check_scale(&s, t0, 0.75, 0.75, 0.5);
+        check_scale(&s, t0, 1.5, 1.5, 0.0);
+        // Either clock's silence counts: a sim that races ahead of the wall clock.
+        check_scale(&s, t0, 0.1, 0.75, 0.5);
+        assert!(s.deadman_reason(t0 + S / 2, 500_000_000).is_none());
+        let why = s.deadman_reason(t0 + 2 * S, 2_000_000_000);
+        assert!(why.is_some_and(|w| w.starts_with("deadman:")));
+        // A frame from a viewer keeps nothing alive; one from the controller does.
+        s.heard(2, t0 + 2 * S, 2_000_000_000);
+        assert!(s.deadman_reason(t0 + 2 * S, 2_000_000_000).is_some());
+        s.heard(1, t0 + 2 * S, 2_000_000_000);
+        assert!(s.deadman_reason(t0 + 2 * S, 2_000_000_000).is_none());
+    }
+
+    #[test]
+    fn the_lease_has_one_holder() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(S, 1.0);
+        assert!(
+            s.need_lease(1)
+                .is_err_and(|e| e.to_string().starts_with("not the controller:"))
+        );
+        let token = s.acquire(1, "ann", false, t0, 0);
+        assert!(token.as_ref().is_ok_and(|t| t.len() == 32));
+        assert!(s.need_lease(1).is_ok());
+        let refused = s.acquire(2, "bob", false, t0, 0);
+        assert!(refused.is_err_and(|e| e.to_string().contains("held by ann")));
+        assert!(
+            s.need_lease(2)
+                .is_err_and(|e| e.to_string().contains("ann holds control"))
+        );
+        assert!(s.acquire(2, "bob", true, t0, 0).is_ok());
+        assert_eq!(s.controller_name().as_deref(), Some("bob"));
+        assert_eq!(s.drop_lease_of(1), None);
+        assert_eq!(s.drop_lease_of(2).as_deref(), Some("bob"));
+        assert!(s.lease().is_none());
+    }
+
+    #[test]
+    fn long_names_are_cut() {
+        let mut s = Safety::new(S, 1.0);
+        let long = "x".repeat(10_000);
+        assert!(s.acquire(1, &long, false, Instant::now(), 0).is_ok());
+        assert_eq!(
+            s.controller_name().map(|n| n.chars().count()),
+            Some(MAX_NAME_CHARS)
+        );
+    }
+
+    #[test]
+    fn a_headless_run_never_times_out() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(S, 1.0);
+        s.headless(t0, 0);
+        assert!(s.deadman_reason(t0 + 1000 * S, 10u64.pow(12)).is_none());
+    }
+}
