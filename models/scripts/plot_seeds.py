@@ -1,6 +1,9 @@
 """Plots the ablation of `lite-v6` over its seeds, from the evaluation summaries in a folder.
 
-Usage: python models/scripts/plot_seeds.py models/trained/lite-v6-seeds [OUT.png]
+Usage: python models/scripts/plot_seeds.py FOLDER [OUT.png]
+
+The `lite-v6` seeds' folder has left the tree; `git archive afc5d19 models/trained/lite-v6-seeds
+| tar -x` puts it back, and then FOLDER is `models/trained/lite-v6-seeds`.
 
 Each summary is `all-s<SEED>-<LABELS>.json`, with LABELS `rhe` (the RHE labels) or `truth` (the
 sim's true μ/ν along the true path). Each bar is a variant's mean over the seeds; each dot is

@@ -105,7 +105,7 @@ def _export(module: torch.nn.Module, args: tuple, path: Path, inputs: list[str],
 
 
 def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = None) -> dict[str, Path]:
-    """Writes the three files for ``net`` into ``out_dir`` and returns their paths."""
+    """Writes the five files for ``net`` into ``out_dir`` and returns their paths."""
     cfg = net.cfg
     name = name or cfg.name
     net.eval()
