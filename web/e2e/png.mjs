@@ -1,4 +1,4 @@
-// A tiny RGB PNG encoder for test images (mock camera frames, offline map tiles).
+// A tiny RGB PNG encoder for the browser tests' offline map tiles.
 import { deflateSync } from "node:zlib";
 
 const CRC = new Int32Array(256).map((_, n) => {

@@ -2,7 +2,6 @@
 // Debian's Chromium headless. Each step saves a screenshot under web/artifacts/.
 //
 // The server binary is $WAYFASTER_BIN, else ${CARGO_TARGET_DIR:-<repo>/target}/debug/wayfaster.
-// WAYFASTER_E2E_MOCK=1 runs against e2e/mock-server.mjs instead (for work on the console alone).
 import { spawn } from "node:child_process";
 import { existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { createServer } from "node:net";
@@ -15,7 +14,6 @@ import { png } from "./png.mjs";
 const web = resolve(dirname(fileURLToPath(import.meta.url)), "..");
 const repo = resolve(web, "..");
 const artifacts = join(web, "artifacts");
-const mock = process.env.WAYFASTER_E2E_MOCK === "1";
 const bin = process.env.WAYFASTER_BIN || join(process.env.CARGO_TARGET_DIR || join(repo, "target"), "debug", "wayfaster");
 const chromePath = process.env.CHROMIUM || "/usr/bin/chromium";
 
@@ -24,7 +22,7 @@ function die(msg) {
   console.log("0 passed, 1 failed");
   process.exit(1);
 }
-if (!mock && !existsSync(bin)) die(`the server binary ${bin} is missing: run \`cargo build -p server\` first, or set WAYFASTER_BIN`);
+if (!existsSync(bin)) die(`the server binary ${bin} is missing: run \`cargo build -p server\` first, or set WAYFASTER_BIN`);
 if (!existsSync(join(web, "dist", "index.html"))) die("web/dist is missing: run `npm run build` in web/ first");
 if (!existsSync(chromePath)) die(`${chromePath} is missing: apt-get install chromium`);
 mkdirSync(artifacts, { recursive: true });
@@ -98,20 +96,16 @@ async function stopServer(h) {
 
 // A short headless recording to open later, when the binary can make one.
 let fixtureNote = "";
-if (!mock) {
-  const help = (await run(bin, ["--help"], 20000)).out;
-  const sub = /^\s+sim-record\b/m.test(help) ? ["sim-record"] : /^\s+sim\b/m.test(help) ? ["sim", "record"] : null;
-  if (sub) {
-    const t0 = Date.now();
-    const r = await run(bin, [...sub, "--duration-s", "20", "--out", join("recordings", FIXTURE)], 240000);
-    fixtureNote = r.code === 0 ? `recorded ${FIXTURE} with \`wayfaster ${sub.join(" ")}\` in ${((Date.now() - t0) / 1000).toFixed(0)} s` : `\`wayfaster ${sub.join(" ")}\` failed (${r.code}): ${r.out.slice(-500)}`;
-  } else fixtureNote = "the binary has no sim record subcommand";
-  console.log(`fixture: ${fixtureNote}`);
-}
+const help = (await run(bin, ["--help"], 20000)).out;
+const sub = /^\s+sim-record\b/m.test(help) ? ["sim-record"] : /^\s+sim\b/m.test(help) ? ["sim", "record"] : null;
+if (sub) {
+  const t0 = Date.now();
+  const r = await run(bin, [...sub, "--duration-s", "20", "--out", join("recordings", FIXTURE)], 240000);
+  fixtureNote = r.code === 0 ? `recorded ${FIXTURE} with \`wayfaster ${sub.join(" ")}\` in ${((Date.now() - t0) / 1000).toFixed(0)} s` : `\`wayfaster ${sub.join(" ")}\` failed (${r.code}): ${r.out.slice(-500)}`;
+} else fixtureNote = "the binary has no sim record subcommand";
+console.log(`fixture: ${fixtureNote}`);
 
-const live = mock
-  ? startServer(process.execPath, [join(web, "e2e", "mock-server.mjs"), "--bind", `127.0.0.1:${port}`, "--token", token, ...(process.env.WAYFASTER_E2E_MOCK_NO_REPLAY_API ? ["--no-replay-api"] : [])])
-  : startServer(bin, ["run", "--bind", `127.0.0.1:${port}`, "--token", token]);
+const live = startServer(bin, ["run", "--bind", `127.0.0.1:${port}`, "--token", token]);
 
 const userDir = mkdtempSync(join(tmpdir(), "wayfaster-e2e-"));
 let ctx = null;
