@@ -3,20 +3,13 @@
 //!
 //! Messages are decoded as they arrive and handed to listeners, which keep only the latest value;
 //! drawing happens on animation frames, so a burst of frames is dropped, never queued.
+//!
+//! The Foxglove protocol itself is `@foxglove/ws-protocol`'s FoxgloveClient; what it lacks
+//! (PlaybackState, playbackControl, ping, our clientAdvertise) is in proto/extensions.ts.
 
-import { decoderFor, type Decoder } from "./proto/foxglove";
-import {
-  encodeClientMessage,
-  encodeServiceCall,
-  parseBinary,
-  parseText,
-  responseJson,
-  timeNs,
-  type Channel,
-  type Param,
-  type PlaybackStatus,
-  type Service,
-} from "./proto/ws";
+import { FoxgloveClient, type Channel, type Parameter, type ServerInfo, type Service, type StatusMessage } from "@foxglove/ws-protocol";
+import { decoderFor, type Decoder } from "./proto/decode";
+import { ExtendedSocket, clientAdvertiseOp, pingOp, playbackControlOp, type PlaybackState, type PlaybackStatus } from "./proto/extensions";
 
 export type Listener = (msg: unknown, logTimeNs: number) => void;
 
@@ -80,6 +73,20 @@ function nsOf(v: unknown): number | null {
   return Number.isFinite(n) ? n : null;
 }
 
+/** Foxglove's `{sec, nsec}` time (or a plain nanosecond number) in nanoseconds. */
+function timeNs(t: unknown): number | null {
+  if (typeof t === "number") return t;
+  const s = t as { sec?: unknown; nsec?: unknown } | null | undefined;
+  if (s && typeof s.sec === "number") return s.sec * 1e9 + (typeof s.nsec === "number" ? s.nsec : 0);
+  return null;
+}
+
+/** serverInfo as our server may send it: Foxglove's fields plus a replay's data time range. */
+type ServerInfoMsg = ServerInfo & { dataStartTime?: unknown; dataEndTime?: unknown };
+
+const utf8 = new TextDecoder();
+const utf8enc = new TextEncoder();
+
 const HEARTBEAT_MS = 200;
 const PING_MS = 1000;
 const CALL_TIMEOUT_MS = 5000;
@@ -94,14 +101,14 @@ export class Client {
   readonly params = new Map<string, unknown>();
   readonly channels = new Map<number, Channel>();
 
-  private ws: WebSocket | null = null;
+  private sock: ExtendedSocket | null = null;
+  private fox: FoxgloveClient | null = null;
   private subs = new Map<number, { topic: string; decode: Decoder }>();
   private byTopic = new Map<string, Channel>();
   private services = new Map<string, Service>();
   private listeners = new Map<string, Set<Listener>>();
   private pending = new Map<number, Pending>();
   private paramWaiters = new Map<string, Pending>();
-  private nextSub = 1;
   private nextCall = 1;
   private nextReq = 1;
   private heartbeatChannel: number | null = null;
@@ -148,12 +155,12 @@ export class Client {
   close(): void {
     this.stopped = true;
     if (this.reconnectTimer) clearTimeout(this.reconnectTimer);
-    this.ws?.close();
+    this.sock?.close();
   }
 
   /** Drops the socket and connects again, e.g. after the server switched into replay. */
   reconnect(): void {
-    this.ws?.close();
+    this.sock?.close();
   }
 
   private emitChange(): void {
@@ -171,19 +178,23 @@ export class Client {
     u.searchParams.set("name", this.clientName);
     this.state = "connecting";
     this.emitChange();
-    const ws = new WebSocket(u.toString(), ["foxglove.sdk.v1", "foxglove.websocket.v1"]);
-    ws.binaryType = "arraybuffer";
-    this.ws = ws;
+    const sock = new ExtendedSocket(new WebSocket(u.toString(), ["foxglove.sdk.v1", "foxglove.websocket.v1"]), {
+      pong: (t) => (this.rttMs = performance.now() - t),
+      playbackState: (b) => this.onPlaybackState(b),
+      badFrame: (message) => this.status(2, `bad binary frame from server: ${message}`),
+    });
+    const fox = new FoxgloveClient({ ws: sock });
+    this.sock = sock;
+    this.fox = fox;
     let opened = false;
-    ws.onopen = () => {
+    fox.on("open", () => {
       opened = true;
       this.state = "open";
       this.emitChange();
       this.timers.push(setInterval(() => this.ping(), PING_MS));
       this.timers.push(setInterval(() => this.heartbeat(), HEARTBEAT_MS));
-    };
-    ws.onmessage = (ev) => this.onMessage(ev.data);
-    ws.onclose = async () => {
+    });
+    fox.on("close", async () => {
       for (const t of this.timers) clearInterval(t);
       this.timers = [];
       this.resetSession();
@@ -196,7 +207,35 @@ export class Client {
       if (!this.stopped && this.state !== "unauthorized") {
         this.reconnectTimer = setTimeout(() => this.open(), 1000);
       }
-    };
+    });
+    fox.on("error", (e) => this.status(2, `bad frame from server: ${e.message}`));
+    fox.on("serverInfo", (m) => this.onServerInfo(m));
+    fox.on("advertise", (channels) => this.onAdvertise(channels));
+    fox.on("unadvertise", (ids) => this.onUnadvertise(ids));
+    fox.on("advertiseServices", (services) => {
+      for (const s of services) this.services.set(s.name, s);
+      this.emitChange();
+    });
+    fox.on("unadvertiseServices", (ids) => {
+      const gone = new Set(ids);
+      for (const [name, s] of this.services) if (gone.has(s.id)) this.services.delete(name);
+    });
+    fox.on("parameterValues", (m) => this.onParameterValues(m.parameters, m.id));
+    fox.on("status", (m) => this.onStatusMsg(m));
+    fox.on("message", (m) => this.onData(m.subscriptionId, Number(m.timestamp), new Uint8Array(m.data.buffer, m.data.byteOffset, m.data.byteLength)));
+    fox.on("time", (m) => (this.simTimeNs = Number(m.timestamp)));
+    fox.on("serviceCallResponse", (r) => {
+      const p = this.settle(r.callId);
+      if (!p) return;
+      try {
+        if (r.encoding !== "json") throw new Error(`service response encoding ${r.encoding} is not json`);
+        const text = utf8.decode(r.data);
+        p.resolve(text.length ? JSON.parse(text) : {});
+      } catch (e) {
+        p.reject(e as Error);
+      }
+    });
+    fox.on("serviceCallFailure", (m) => this.settle(m.callId)?.reject(new Error(m.message)));
   }
 
   private async tokenAccepted(): Promise<boolean> {
@@ -234,77 +273,36 @@ export class Client {
     return { Authorization: `Bearer ${this.token}` };
   }
 
-  private send(data: string | Uint8Array): boolean {
-    if (!this.ws || this.ws.readyState !== WebSocket.OPEN) return false;
-    this.ws.send(data as string | Uint8Array<ArrayBuffer>);
-    return true;
+  /** The FoxgloveClient of the open connection, or null while there is none. */
+  private connected(): FoxgloveClient | null {
+    return this.sock?.isOpen ? this.fox : null;
   }
 
-  private sendJson(v: unknown): boolean {
-    return this.send(JSON.stringify(v));
-  }
-
-  private onMessage(data: unknown): void {
-    if (typeof data === "string") {
-      let m;
-      try {
-        m = parseText(data);
-      } catch (e) {
-        this.status(2, `bad frame from server: ${(e as Error).message}`);
-        return;
-      }
-      this.onText(m);
-      return;
-    }
-    let b;
+  private onData(subscriptionId: number, logTimeNs: number, payload: Uint8Array): void {
+    const sub = this.subs.get(subscriptionId);
+    if (!sub) return;
+    this.noteRecv(sub.topic);
+    let msg: unknown;
     try {
-      b = parseBinary(data as ArrayBuffer);
+      msg = sub.decode(payload);
     } catch (e) {
-      this.status(2, `bad binary frame from server: ${(e as Error).message}`);
+      const st = this.stats.get(sub.topic)!;
+      st.errors++;
+      st.lastError = (e as Error).message;
       return;
     }
-    if (!b) return;
-    switch (b.op) {
-      case "messageData": {
-        const sub = this.subs.get(b.subscriptionId);
-        if (!sub) return;
-        this.noteRecv(sub.topic);
-        let msg: unknown;
-        try {
-          msg = sub.decode(b.payload);
-        } catch (e) {
-          const st = this.stats.get(sub.topic)!;
-          st.errors++;
-          st.lastError = (e as Error).message;
-          return;
-        }
-        for (const f of this.listeners.get(sub.topic) ?? []) f(msg, b.logTimeNs);
-        return;
-      }
-      case "time":
-        this.simTimeNs = b.timestampNs;
-        return;
-      case "serviceCallResponse": {
-        const p = this.settle(b.callId);
-        if (!p) return;
-        try {
-          p.resolve(responseJson(b));
-        } catch (e) {
-          p.reject(e as Error);
-        }
-        return;
-      }
-      case "playbackState":
-        this.playback = {
-          status: b.status,
-          currentTimeNs: b.currentTimeNs,
-          speed: b.speed,
-          startNs: this.info?.startNs ?? this.playback?.startNs ?? null,
-          endNs: this.info?.endNs ?? this.playback?.endNs ?? null,
-        };
-        this.emitChange();
-        return;
-    }
+    for (const f of this.listeners.get(sub.topic) ?? []) f(msg, logTimeNs);
+  }
+
+  private onPlaybackState(b: PlaybackState): void {
+    this.playback = {
+      status: b.status,
+      currentTimeNs: b.currentTimeNs,
+      speed: b.speed,
+      startNs: this.info?.startNs ?? this.playback?.startNs ?? null,
+      endNs: this.info?.endNs ?? this.playback?.endNs ?? null,
+    };
+    this.emitChange();
   }
 
   /** Takes a pending service call out of the table and stops its timeout. */
@@ -316,125 +314,97 @@ export class Client {
     return p;
   }
 
-  private onText(m: ReturnType<typeof parseText>): void {
-    switch (m.op) {
-      case "serverInfo": {
-        const md = m.metadata ?? {};
-        this.info = {
-          name: m.name,
-          capabilities: m.capabilities ?? [],
-          mode: md.mode ?? "live",
-          scenario: md.scenario ?? "",
-          robot: md.robot ?? "",
-          sessionId: md.session_id ?? m.sessionId ?? "",
-          // Foxglove's dataStartTime/dataEndTime, else our metadata's start_ns/end_ns strings.
-          startNs: timeNs(m.dataStartTime) ?? nsOf(md.start_ns),
-          endNs: timeNs(m.dataEndTime) ?? nsOf(md.end_ns),
-          metadata: md,
-        };
-        if (this.info.mode !== "replay") this.playback = null;
-        if (this.has("clientPublish")) {
-          this.heartbeatChannel = 1;
-          this.sendJson({
-            op: "clientAdvertise",
-            channels: [{ id: 1, topic: "/console/heartbeat", encoding: "json", schemaName: "wayfaster.Heartbeat", schema: "" }],
-          });
-        }
-        if (this.has("parameters")) this.sendJson({ op: "getParameters", parameterNames: [], id: "init" });
-        if (this.has("parametersSubscribe")) {
-          this.sendJson({ op: "subscribeParameterUpdates", parameterNames: [] });
-        }
-        this.emitChange();
-        return;
-      }
-      case "advertise": {
-        const subscriptions: { id: number; channelId: number }[] = [];
-        for (const ch of m.channels) {
-          this.channels.set(ch.id, ch);
-          if (!TOPICS.includes(ch.topic) || this.byTopic.has(ch.topic)) continue;
-          let decode: Decoder;
-          try {
-            decode = decoderFor(ch);
-          } catch (e) {
-            this.status(1, (e as Error).message);
-            continue;
-          }
-          const id = this.nextSub++;
-          this.byTopic.set(ch.topic, ch);
-          this.subs.set(id, { topic: ch.topic, decode });
-          subscriptions.push({ id, channelId: ch.id });
-        }
-        if (subscriptions.length) this.sendJson({ op: "subscribe", subscriptions });
-        this.emitChange();
-        return;
-      }
-      case "unadvertise": {
-        const gone = new Set(m.channelIds);
-        for (const [id, sub] of this.subs) {
-          const ch = this.byTopic.get(sub.topic);
-          if (ch && gone.has(ch.id)) {
-            this.subs.delete(id);
-            this.byTopic.delete(sub.topic);
-          }
-        }
-        for (const id of gone) this.channels.delete(id);
-        return;
-      }
-      case "advertiseServices":
-        for (const s of m.services) this.services.set(s.name, s);
-        this.emitChange();
-        return;
-      case "unadvertiseServices": {
-        const gone = new Set(m.serviceIds);
-        for (const [name, s] of this.services) if (gone.has(s.id)) this.services.delete(name);
-        return;
-      }
-      case "parameterValues": {
-        for (const p of m.parameters) this.params.set(p.name, p.value);
-        if (m.id) {
-          const w = this.paramWaiters.get(m.id);
-          if (w) {
-            this.paramWaiters.delete(m.id);
-            clearTimeout(w.timer);
-            w.resolve(m.parameters);
-          }
-        }
-        this.emitChange();
-        return;
-      }
-      case "status": {
-        if (m.id) {
-          const w = this.paramWaiters.get(m.id);
-          if (w && m.level >= 2) {
-            this.paramWaiters.delete(m.id);
-            clearTimeout(w.timer);
-            w.reject(new Error(m.message));
-            return;
-          }
-        }
-        // Without an id, an error that names a pending parameter refuses that change.
-        if (m.level >= 2) {
-          for (const [id, w] of this.paramWaiters) {
-            const name = id.split("#")[0];
-            if (m.message.includes(name)) {
-              this.paramWaiters.delete(id);
-              clearTimeout(w.timer);
-              w.reject(new Error(m.message));
-              return;
-            }
-          }
-        }
-        this.status(m.level, m.message);
-        return;
-      }
-      case "serviceCallFailure": {
-        this.settle(m.callId)?.reject(new Error(m.message));
-        return;
-      }
-      case "pong":
-        if (typeof m.t === "number") this.rttMs = performance.now() - m.t;
-        return;
+  private onServerInfo(m: ServerInfoMsg): void {
+    const md = m.metadata ?? {};
+    this.info = {
+      name: m.name,
+      capabilities: m.capabilities ?? [],
+      mode: md.mode ?? "live",
+      scenario: md.scenario ?? "",
+      robot: md.robot ?? "",
+      sessionId: md.session_id ?? m.sessionId ?? "",
+      // Foxglove's dataStartTime/dataEndTime, else our metadata's start_ns/end_ns strings.
+      startNs: timeNs(m.dataStartTime) ?? nsOf(md.start_ns),
+      endNs: timeNs(m.dataEndTime) ?? nsOf(md.end_ns),
+      metadata: md,
+    };
+    if (this.info.mode !== "replay") this.playback = null;
+    if (this.has("clientPublish")) {
+      this.heartbeatChannel = 1;
+      this.sock?.sendOp(clientAdvertiseOp({ id: 1, topic: "/console/heartbeat", encoding: "json", schemaName: "wayfaster.Heartbeat", schema: "" }));
     }
+    const fox = this.connected();
+    if (this.has("parameters")) fox?.getParameters([], "init");
+    if (this.has("parametersSubscribe")) fox?.subscribeParameterUpdates([]);
+    this.emitChange();
+  }
+
+  private onAdvertise(channels: Channel[]): void {
+    const fox = this.connected();
+    for (const ch of channels) {
+      this.channels.set(ch.id, ch);
+      if (!fox || !TOPICS.includes(ch.topic) || this.byTopic.has(ch.topic)) continue;
+      let decode: Decoder;
+      try {
+        decode = decoderFor(ch);
+      } catch (e) {
+        this.status(1, (e as Error).message);
+        continue;
+      }
+      this.byTopic.set(ch.topic, ch);
+      this.subs.set(fox.subscribe(ch.id), { topic: ch.topic, decode });
+    }
+    this.emitChange();
+  }
+
+  private onUnadvertise(channelIds: number[]): void {
+    const gone = new Set(channelIds);
+    for (const [id, sub] of this.subs) {
+      const ch = this.byTopic.get(sub.topic);
+      if (ch && gone.has(ch.id)) {
+        this.subs.delete(id);
+        this.byTopic.delete(sub.topic);
+      }
+    }
+    for (const id of gone) this.channels.delete(id);
+  }
+
+  private onParameterValues(parameters: Parameter[], id?: string): void {
+    for (const p of parameters) this.params.set(p.name, p.value);
+    if (id) {
+      const w = this.paramWaiters.get(id);
+      if (w) {
+        this.paramWaiters.delete(id);
+        clearTimeout(w.timer);
+        w.resolve(parameters);
+      }
+    }
+    this.emitChange();
+  }
+
+  private onStatusMsg(m: StatusMessage): void {
+    if (m.id) {
+      const w = this.paramWaiters.get(m.id);
+      if (w && m.level >= 2) {
+        this.paramWaiters.delete(m.id);
+        clearTimeout(w.timer);
+        w.reject(new Error(m.message));
+        return;
+      }
+    }
+    // Without an id, an error that names a pending parameter refuses that change.
+    if (m.level >= 2) {
+      for (const [id, w] of this.paramWaiters) {
+        const name = id.split("#")[0];
+        if (m.message.includes(name)) {
+          this.paramWaiters.delete(id);
+          clearTimeout(w.timer);
+          w.reject(new Error(m.message));
+          return;
+        }
+      }
+    }
+    this.status(m.level, m.message);
   }
 
   private noteRecv(topic: string): void {
@@ -460,13 +430,12 @@ export class Client {
   }
 
   private ping(): void {
-    this.sendJson({ op: "ping", t: performance.now() });
+    this.sock?.sendOp(pingOp(performance.now()));
   }
 
   private heartbeat(): void {
     if (this.heartbeatChannel === null) return;
-    const payload = new TextEncoder().encode(JSON.stringify({ t_ms: Date.now() }));
-    this.send(encodeClientMessage(this.heartbeatChannel, payload));
+    this.connected()?.sendMessage(this.heartbeatChannel, utf8enc.encode(JSON.stringify({ t_ms: Date.now() })));
   }
 
   /** Calls a service with a JSON request; rejects with the server's message on failure. */
@@ -480,7 +449,9 @@ export class Client {
         reject(new Error(`${name}: no answer within ${CALL_TIMEOUT_MS / 1000} s`));
       }, CALL_TIMEOUT_MS);
       this.pending.set(callId, { resolve: resolve as (v: unknown) => void, reject, timer });
-      if (!this.send(encodeServiceCall(s.id, callId, request))) {
+      const fox = this.connected();
+      fox?.sendServiceCallRequest({ serviceId: s.id, callId, encoding: "json", data: utf8enc.encode(JSON.stringify(request)) });
+      if (!fox) {
         clearTimeout(timer);
         this.pending.delete(callId);
         reject(new Error("not connected"));
@@ -498,13 +469,15 @@ export class Client {
       }, CALL_TIMEOUT_MS);
       this.paramWaiters.set(id, {
         resolve: (ps) => {
-          const p = (ps as Param[]).find((x) => x.name === name);
+          const p = (ps as Parameter[]).find((x) => x.name === name);
           resolve(p ? p.value : value);
         },
         reject,
         timer,
       });
-      if (!this.sendJson({ op: "setParameters", parameters: [{ name, value }], id })) {
+      const fox = this.connected();
+      fox?.setParameters([{ name, value: value as Parameter["value"] }], id);
+      if (!fox) {
         clearTimeout(timer);
         this.paramWaiters.delete(id);
         reject(new Error("not connected"));
@@ -514,13 +487,6 @@ export class Client {
 
   /** Replay only: play or pause, at a speed, optionally seeking to an absolute time (ns). */
   playbackControl(play: boolean, speed: number, seekTimeNs?: number): void {
-    const msg: Record<string, unknown> = {
-      op: "playbackControl",
-      playbackCommand: play ? 0 : 1,
-      playbackSpeed: speed,
-      requestId: `pb-${this.nextReq++}`,
-    };
-    if (seekTimeNs !== undefined) msg.seekTime = Math.round(seekTimeNs);
-    this.sendJson(msg);
+    this.sock?.sendOp(playbackControlOp(play, speed, `pb-${this.nextReq++}`, seekTimeNs));
   }
 }

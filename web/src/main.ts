@@ -12,7 +12,7 @@ import { mountMap } from "./panels/map";
 import { missionControls, mountMission, waypointSync } from "./panels/mission";
 import { mountParams } from "./panels/params";
 import { mountRecordings } from "./panels/recordings";
-import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotState } from "./proto/foxglove";
+import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotState } from "./messages";
 import { Store } from "./store";
 
 const TRACK_MAX = 5000;

@@ -2,7 +2,7 @@
 
 import type { Client } from "./client";
 import type { Datum } from "./geo";
-import type { Diagnostics, Estimate, GridView, LinkStats, MissionState, Plan, RobotState } from "./proto/foxglove";
+import type { Diagnostics, Estimate, GridView, LinkStats, MissionState, Plan, RobotState } from "./messages";
 import type { Waypoint } from "./waypoints/formats";
 
 /** How old a stream may be before the console marks it stale, in milliseconds. */

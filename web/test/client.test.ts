@@ -85,9 +85,13 @@ describe("client", () => {
     expect(c.info?.scenario).toBe("belltower");
     const ops = ws.json().map((m) => m.op);
     expect(ops).toEqual(["clientAdvertise", "getParameters", "subscribeParameterUpdates"]);
+    expect(ws.json()[0].channels).toEqual([{ id: 1, topic: "/console/heartbeat", encoding: "json", schemaName: "wayfaster.Heartbeat", schema: "" }]);
     vi.advanceTimersByTime(1000);
-    const beats = ws.sent.filter((s) => typeof s !== "string" && s[0] === 1);
+    // ClientMessageData on the advertised channel 1, carrying JSON {t_ms}.
+    const beats = ws.sent.filter((s): s is Uint8Array => typeof s !== "string" && s[0] === 1);
     expect(beats.length).toBe(5);
+    expect(Array.from(beats[0].subarray(1, 5))).toEqual([1, 0, 0, 0]);
+    expect(Object.keys(JSON.parse(new TextDecoder().decode(beats[0].subarray(5))))).toEqual(["t_ms"]);
     expect(ws.json().some((m) => m.op === "ping")).toBe(true);
   });
 
@@ -101,13 +105,14 @@ describe("client", () => {
       ],
     });
     const sub = ws.json().find((m) => m.op === "subscribe") as { subscriptions: { id: number; channelId: number }[] };
-    expect(sub.subscriptions).toEqual([{ id: 1, channelId: 10 }]);
+    // FoxgloveClient numbers subscriptions from 0.
+    expect(sub.subscriptions).toEqual([{ id: 0, channelId: 10 }]);
     const got: unknown[] = [];
     c.on("/mission/state", (m) => got.push(m));
     const payload = new TextEncoder().encode('{"state":"running","estop":false}');
     const frame = new Uint8Array(13 + payload.length);
     frame[0] = 1;
-    new DataView(frame.buffer).setUint32(1, 1, true);
+    new DataView(frame.buffer).setUint32(1, 0, true);
     frame.set(payload, 13);
     ws.binary(frame);
     expect(got).toEqual([{ state: "running", estop: false }]);
@@ -151,6 +156,24 @@ describe("client", () => {
     expect([c.info?.mode, c.info?.startNs, c.info?.endNs, c.info?.metadata.recording]).toEqual(["replay", 1e9, 21e9, "a.mcap"]);
     ws.text({ op: "serverInfo", name: "wayfaster", capabilities: ["playbackControl"], metadata: { mode: "replay" }, dataStartTime: { sec: 2, nsec: 0 }, dataEndTime: { sec: 3, nsec: 5 } });
     expect([c.info?.startNs, c.info?.endNs]).toEqual([2e9, 3e9 + 5]);
+  });
+
+  it("follows PlaybackState frames and sends playbackControl", () => {
+    const { c, ws } = connected();
+    ws.text({ op: "serverInfo", name: "wayfaster", capabilities: ["playbackControl"], metadata: { mode: "replay", start_ns: "1000000000", end_ns: "21000000000" } });
+    const id = new TextEncoder().encode("pb-1");
+    const b = new Uint8Array(19 + id.length);
+    const v = new DataView(b.buffer);
+    b[0] = 4;
+    v.setUint8(1, 1);
+    v.setBigUint64(2, 5_000_000_000n, true);
+    v.setFloat32(10, 0.5, true);
+    v.setUint32(15, id.length, true);
+    b.set(id, 19);
+    ws.binary(b);
+    expect(c.playback).toEqual({ status: "paused", currentTimeNs: 5e9, speed: 0.5, startNs: 1e9, endNs: 21e9 });
+    c.playbackControl(true, 2, 11e9);
+    expect(ws.json().at(-1)).toEqual({ op: "playbackControl", playbackCommand: 0, playbackSpeed: 2, seekTime: 11e9, requestId: "pb-1" });
   });
 
   it("measures the round trip from pong", () => {

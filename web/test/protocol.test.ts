@@ -1,139 +1,63 @@
-// Protocol decoding: binary framing, protobuf by advertised descriptors, and the typed views.
+// Protocol decoding: protobuf channels by their advertised FileDescriptorSet (protobufjs), the
+// typed views over the decoded messages, and our additions to the Foxglove protocol.
+import protobuf from "protobufjs";
+import * as descriptor from "protobufjs/ext/descriptor.js";
 import { describe, expect, it } from "vitest";
-import { decoderFor, fixView, gridView, imageView, yawOfQuaternion } from "../src/proto/foxglove";
-import { DescriptorPool, T, Writer } from "../src/proto/pb";
-import { encodeClientMessage, encodeServiceCall, parseBinary, parseText, responseJson, timeNs } from "../src/proto/ws";
+import { fixView, gridView, imageView, yawOfQuaternion } from "../src/messages";
+import { decoderFor } from "../src/proto/decode";
+import { ExtendedSocket, parsePlaybackState, playbackControlOp, type PlaybackState } from "../src/proto/extensions";
 
-type F = [name: string, number: number, type: number, typeName?: string, repeated?: boolean];
-
-function message(name: string, fields: F[]): Writer {
-  const w = new Writer().string(1, name);
-  for (const [fname, no, type, typeName, repeated] of fields) {
-    const f = new Writer().string(1, fname).uint(3, no).uint(4, repeated ? 3 : 1).uint(5, type);
-    if (typeName) f.string(6, typeName);
-    w.message(2, f);
-  }
-  return w;
-}
-
-function file(name: string, pkg: string, msgs: Writer[]): Writer {
-  const w = new Writer().string(1, name).string(2, pkg);
-  for (const m of msgs) w.message(4, m);
-  return w;
-}
-
-/** The foxglove.Grid schema as a FileDescriptorSet, written field by field. */
-function gridSchema(): Uint8Array {
-  const ts = file("google/protobuf/timestamp.proto", "google.protobuf", [
-    message("Timestamp", [
-      ["seconds", 1, T.int64],
-      ["nanos", 2, T.int32],
-    ]),
-  ]);
-  const fox = file("foxglove/Grid.proto", "foxglove", [
-    message("Vector2", [
-      ["x", 1, T.double],
-      ["y", 2, T.double],
-    ]),
-    message("Vector3", [
-      ["x", 1, T.double],
-      ["y", 2, T.double],
-      ["z", 3, T.double],
-    ]),
-    message("Quaternion", [
-      ["x", 1, T.double],
-      ["y", 2, T.double],
-      ["z", 3, T.double],
-      ["w", 4, T.double],
-    ]),
-    message("Pose", [
-      ["position", 1, T.message, ".foxglove.Vector3"],
-      ["orientation", 2, T.message, ".foxglove.Quaternion"],
-    ]),
-    message("PackedElementField", [
-      ["name", 1, T.string],
-      ["offset", 2, T.fixed32],
-      ["type", 3, T.enum, ".foxglove.PackedElementField.NumericType"],
-    ]),
-    message("Grid", [
-      ["timestamp", 1, T.message, ".google.protobuf.Timestamp"],
-      ["frame_id", 2, T.string],
-      ["pose", 3, T.message, ".foxglove.Pose"],
-      ["column_count", 4, T.fixed32],
-      ["cell_size", 5, T.message, ".foxglove.Vector2"],
-      ["row_stride", 6, T.fixed32],
-      ["cell_stride", 7, T.fixed32],
-      ["fields", 8, T.message, ".foxglove.PackedElementField", true],
-      ["data", 9, T.bytes],
-    ]),
-    message("LocationFix", [
-      ["latitude", 1, T.double],
-      ["longitude", 2, T.double],
-      ["altitude", 3, T.double],
-      ["position_covariance", 4, T.double, undefined, true],
-      ["timestamp", 6, T.message, ".google.protobuf.Timestamp"],
-      ["frame_id", 7, T.string],
-    ]),
-    message("CompressedImage", [
-      ["timestamp", 1, T.message, ".google.protobuf.Timestamp"],
-      ["data", 2, T.bytes],
-      ["format", 3, T.string],
-      ["frame_id", 4, T.string],
-    ]),
-  ]);
-  return new Writer().message(1, ts).message(1, fox).finish();
-}
-
-const b64 = (b: Uint8Array) => btoa(String.fromCharCode(...b));
-
-function check<T>(got: T, want: T): void {
-  expect(got).toEqual(want);
-}
-
-describe("protobuf wire", () => {
-  it("decodes varints, negatives, zig-zag, packed and unknown fields", () => {
-    const fd = new Writer()
-      .message(
-        1,
-        file("t.proto", "t", [
-          message("M", [
-            ["a", 1, T.int64],
-            ["b", 2, T.int32],
-            ["c", 3, T.sint32],
-            ["d", 4, T.float, undefined, true],
-            ["e", 5, T.bool],
-          ]),
-        ]),
-      )
-      .finish();
-    const pool = new DescriptorPool();
-    pool.addFileDescriptorSet(fd);
-    const floats = new Uint8Array(8);
-    new DataView(floats.buffer).setFloat32(0, 1.5, true);
-    new DataView(floats.buffer).setFloat32(4, -2, true);
-    const msg = new Writer()
-      .uint(1, 1_700_000_000_123)
-      .uint(2, -5)
-      .uint(3, 9) // zig-zag 9 → −5
-      .bytes(4, floats)
-      .uint(5, 1)
-      .string(99, "ignored")
-      .finish();
-    check(pool.decode("t.M", msg), { a: 1_700_000_000_123, b: -5, c: -5, d: [1.5, -2], e: true });
-  });
-
-  it("names the problem in a truncated message", () => {
-    const pool = new DescriptorPool();
-    pool.addFileDescriptorSet(gridSchema());
-    const msg = new Writer().string(2, "ego").finish();
-    expect(() => pool.decode("foxglove.Grid", msg.subarray(0, 3))).toThrow(/runs past the end/);
-    expect(() => pool.decode("foxglove.Nope", msg)).toThrow(/foxglove\.Nope is not in the advertised descriptors/);
-  });
+/** The parts of the Foxglove schemas the console reads, in protobufjs's JSON form. */
+const SCHEMAS = protobuf.Root.fromJSON({
+  nested: {
+    google: { nested: { protobuf: { nested: { Timestamp: { fields: { seconds: { type: "int64", id: 1 }, nanos: { type: "int32", id: 2 } } } } } } },
+    foxglove: {
+      nested: {
+        Vector2: { fields: { x: { type: "double", id: 1 }, y: { type: "double", id: 2 } } },
+        Vector3: { fields: { x: { type: "double", id: 1 }, y: { type: "double", id: 2 }, z: { type: "double", id: 3 } } },
+        Quaternion: { fields: { x: { type: "double", id: 1 }, y: { type: "double", id: 2 }, z: { type: "double", id: 3 }, w: { type: "double", id: 4 } } },
+        Pose: { fields: { position: { type: "Vector3", id: 1 }, orientation: { type: "Quaternion", id: 2 } } },
+        PackedElementField: {
+          fields: { name: { type: "string", id: 1 }, offset: { type: "fixed32", id: 2 }, type: { type: "NumericType", id: 3 } },
+          nested: { NumericType: { values: { UNKNOWN: 0, UINT8: 1, INT8: 2, UINT16: 3, INT16: 4, UINT32: 5, INT32: 6, FLOAT32: 7, FLOAT64: 8 } } },
+        },
+        Grid: {
+          fields: {
+            timestamp: { type: "google.protobuf.Timestamp", id: 1 },
+            frame_id: { type: "string", id: 2 },
+            pose: { type: "Pose", id: 3 },
+            column_count: { type: "fixed32", id: 4 },
+            cell_size: { type: "Vector2", id: 5 },
+            row_stride: { type: "fixed32", id: 6 },
+            cell_stride: { type: "fixed32", id: 7 },
+            fields: { rule: "repeated", type: "PackedElementField", id: 8 },
+            data: { type: "bytes", id: 9 },
+          },
+        },
+        LocationFix: {
+          fields: {
+            timestamp: { type: "google.protobuf.Timestamp", id: 6 },
+            frame_id: { type: "string", id: 7 },
+            latitude: { type: "double", id: 1 },
+            longitude: { type: "double", id: 2 },
+            altitude: { type: "double", id: 3 },
+            position_covariance: { rule: "repeated", type: "double", id: 4 },
+          },
+        },
+        CompressedImage: {
+          fields: { timestamp: { type: "google.protobuf.Timestamp", id: 1 }, frame_id: { type: "string", id: 4 }, data: { type: "bytes", id: 2 }, format: { type: "string", id: 3 } },
+        },
+      },
+    },
+  },
 });
 
-describe("foxglove messages", () => {
-  const channel = (schemaName: string) => ({ id: 1, topic: "/x", encoding: "protobuf", schemaName, schema: b64(gridSchema()) });
+/** The schemas as a channel advertises them: base64 of a FileDescriptorSet. */
+const SCHEMA_B64 = btoa(String.fromCharCode(...descriptor.FileDescriptorSet.encode(SCHEMAS.toDescriptor("proto3")).finish()));
+const channel = (schemaName: string) => ({ id: 1, topic: "/x", encoding: "protobuf", schemaName, schema: SCHEMA_B64 });
+const encode = (name: string, m: Record<string, unknown>) => SCHEMAS.lookupType(name).encode(m).finish();
 
+describe("protobuf channels", () => {
   it("decodes a 3×2 μ/ν grid with its origin and heading", () => {
     const cols = 3,
       rows = 2;
@@ -144,27 +68,26 @@ describe("foxglove messages", () => {
       dv.setFloat32(i * 8 + 4, 1 - i / 10, true);
     }
     const yaw = 0.3;
-    const grid = new Writer()
-      .message(1, new Writer().uint(1, 12).uint(2, 500))
-      .string(2, "ego")
-      .message(
-        3,
-        new Writer()
-          .message(1, new Writer().double(1, -2).double(2, -5).double(3, 0))
-          .message(2, new Writer().double(3, Math.sin(yaw / 2)).double(4, Math.cos(yaw / 2))),
-      )
-      .fixed32(4, cols)
-      .message(5, new Writer().double(1, 0.1).double(2, 0.1))
-      .fixed32(6, cols * 8)
-      .fixed32(7, 8)
-      .message(8, new Writer().string(1, "mu").fixed32(2, 0).uint(3, 7))
-      .message(8, new Writer().string(1, "nu").fixed32(2, 4).uint(3, 7))
-      .bytes(9, data)
-      .finish();
+    const grid = encode("foxglove.Grid", {
+      timestamp: { seconds: 12, nanos: 500 },
+      frame_id: "ego",
+      pose: { position: { x: -2, y: -5, z: 0 }, orientation: { z: Math.sin(yaw / 2), w: Math.cos(yaw / 2) } },
+      column_count: cols,
+      cell_size: { x: 0.1, y: 0.1 },
+      row_stride: cols * 8,
+      cell_stride: 8,
+      fields: [
+        { name: "mu", offset: 0, type: 7 },
+        { name: "nu", offset: 4, type: 7 },
+      ],
+      data,
+    });
     const m = decoderFor(channel("foxglove.Grid"))(grid) as Record<string, unknown>;
-    check(m.timestamp, { seconds: 12, nanos: 500 });
+    // 64-bit seconds come as a plain number; bytes stay bytes.
+    expect(m.timestamp).toEqual({ seconds: 12, nanos: 500 });
+    expect(m.data).toBeInstanceOf(Uint8Array);
     const g = gridView(m);
-    check([g.columns, g.rows, g.cellX_m, g.originX_m, g.originY_m, g.frameId], [3, 2, 0.1, -2, -5, "ego"]);
+    expect([g.columns, g.rows, g.cellX_m, g.originX_m, g.originY_m, g.frameId]).toEqual([3, 2, 0.1, -2, -5, "ego"]);
     expect(g.originYaw_rad).toBeCloseTo(yaw);
     expect(Array.from(g.fields.get("mu")!)).toEqual(Array.from(Float32Array.from([0, 0.1, 0.2, 0.3, 0.4, 0.5])));
     expect(g.fields.get("nu")![5]).toBeCloseTo(0.5);
@@ -176,17 +99,23 @@ describe("foxglove messages", () => {
     );
   });
 
-  it("decodes a LocationFix and a CompressedImage", () => {
-    const fix = new Writer().double(1, 40.1).double(2, -88.2).double(3, 221).finish();
-    check(fixView(decoderFor(channel("foxglove.LocationFix"))(fix) as never), { lat_deg: 40.1, lon_deg: -88.2, alt_m: 221 });
-    const img = new Writer().bytes(2, Uint8Array.from([0xff, 0xd8])).string(3, "jpeg").finish();
-    const v = imageView(decoderFor(channel("foxglove.CompressedImage"))(img) as never);
-    check([v.format, Array.from(v.data)], ["jpeg", [0xff, 0xd8]]);
+  it("decodes a LocationFix and a CompressedImage, and an empty repeated field as []", () => {
+    const fix = decoderFor(channel("foxglove.LocationFix"))(encode("foxglove.LocationFix", { latitude: 40.1, longitude: -88.2, altitude: 221 })) as Record<string, unknown>;
+    expect(fixView(fix)).toEqual({ lat_deg: 40.1, lon_deg: -88.2, alt_m: 221 });
+    expect(fix.position_covariance).toEqual([]);
+    const img = imageView(decoderFor(channel("foxglove.CompressedImage"))(encode("foxglove.CompressedImage", { data: Uint8Array.from([0xff, 0xd8]), format: "jpeg" })) as never);
+    expect([img.format, Array.from(img.data)]).toEqual(["jpeg", [0xff, 0xd8]]);
+  });
+
+  it("names the problem in a truncated message and in a schema the set lacks", () => {
+    const msg = encode("foxglove.CompressedImage", { format: "jpeg", frame_id: "camera" });
+    expect(() => decoderFor(channel("foxglove.CompressedImage"))(msg.subarray(0, 3))).toThrow(/index out of range/);
+    expect(() => decoderFor(channel("foxglove.Nope"))).toThrow(/schema foxglove\.Nope is not in its descriptor set/);
   });
 
   it("decodes JSON channels and refuses unknown encodings", () => {
     const dec = decoderFor({ id: 2, topic: "/mission/state", encoding: "json", schemaName: "wayfaster.MissionState", schema: "{}" });
-    check(dec(new TextEncoder().encode('{"state":"idle","estop":false}')), { state: "idle", estop: false });
+    expect(dec(new TextEncoder().encode('{"state":"idle","estop":false}'))).toEqual({ state: "idle", estop: false });
     expect(() => decoderFor({ id: 3, topic: "/c", encoding: "cdr", schemaName: "x", schema: "" })).toThrow(/encoding cdr/);
   });
 
@@ -195,60 +124,55 @@ describe("foxglove messages", () => {
   });
 });
 
-describe("framing", () => {
-  function frame(op: number, build: (v: DataView) => void, len: number): Uint8Array {
-    const b = new Uint8Array(len);
-    b[0] = op;
-    build(new DataView(b.buffer));
-    return b;
-  }
+function playbackFrame(op: number, status: number, requestId: string): Uint8Array {
+  const id = new TextEncoder().encode(requestId);
+  const b = new Uint8Array(19 + id.length);
+  const v = new DataView(b.buffer);
+  b[0] = op;
+  v.setUint8(1, status);
+  v.setBigUint64(2, 2_000_000_000n, true);
+  v.setFloat32(10, 2, true);
+  v.setUint8(14, 1);
+  v.setUint32(15, id.length, true);
+  b.set(id, 19);
+  return b;
+}
 
-  it("parses MessageData and Time", () => {
-    const m = frame(1, (v) => (v.setUint32(1, 7, true), v.setBigUint64(5, 123456789012n, true), v.setUint8(13, 42)), 14);
-    check(parseBinary(m), { op: "messageData", subscriptionId: 7, logTimeNs: 123456789012, payload: Uint8Array.from([42]) });
-    check(parseBinary(frame(2, (v) => v.setBigUint64(1, 5n, true), 9)), { op: "time", timestampNs: 5 });
-    expect(() => parseBinary(Uint8Array.from([1, 0, 0]))).toThrow(/MessageData frame is 3 bytes, needs at least 13/);
-    check(parseBinary(Uint8Array.from([0x7f])), null);
-  });
-
-  it("parses a ServiceCallResponse and round-trips a ServiceCallRequest", () => {
-    const req = encodeServiceCall(3, 9, { engaged: true });
-    expect(req[0]).toBe(2);
-    const resp = Uint8Array.from(req);
-    resp[0] = 3;
-    const r = parseBinary(resp);
-    expect(r?.op).toBe("serviceCallResponse");
-    if (r?.op !== "serviceCallResponse") return;
-    check([r.serviceId, r.callId, r.encoding, responseJson(r)], [3, 9, "json", { engaged: true }]);
-  });
-
-  it("parses PlaybackState under either opcode", () => {
+describe("our additions to the Foxglove protocol", () => {
+  it("parses PlaybackState under either opcode and says why a frame is bad", () => {
     for (const op of [4, 5]) {
-      const id = new TextEncoder().encode("seek-1");
-      const b = frame(
-        op,
-        (v) => {
-          v.setUint8(1, 1);
-          v.setBigUint64(2, 2_000_000_000n, true);
-          v.setFloat32(10, 2, true);
-          v.setUint8(14, 1);
-          v.setUint32(15, id.length, true);
-        },
-        19 + id.length,
-      );
-      b.set(id, 19);
-      check(parseBinary(b), { op: "playbackState", status: "paused", currentTimeNs: 2e9, speed: 2, didSeek: true, requestId: "seek-1" });
+      expect(parsePlaybackState(playbackFrame(op, 1, "seek-1"))).toEqual({ status: "paused", currentTimeNs: 2e9, speed: 2, didSeek: true, requestId: "seek-1" });
     }
+    expect(() => parsePlaybackState(Uint8Array.from([4, 0, 0]))).toThrow(/3 bytes, needs at least 19/);
+    expect(() => parsePlaybackState(playbackFrame(4, 9, ""))).toThrow(/unknown status 9/);
   });
 
-  it("encodes ClientMessageData", () => {
-    check(Array.from(encodeClientMessage(258, Uint8Array.from([9]))), [1, 2, 1, 0, 0, 9]);
+  it("writes playbackControl as docs/protocol.md gives it", () => {
+    expect(playbackControlOp(false, 1, "pb-1")).toEqual({ op: "playbackControl", playbackCommand: 1, playbackSpeed: 1, requestId: "pb-1" });
+    expect(playbackControlOp(true, 2, "pb-2", 1.5e9 + 0.4)).toEqual({ op: "playbackControl", playbackCommand: 0, playbackSpeed: 2, requestId: "pb-2", seekTime: 1.5e9 });
   });
 
-  it("parses text ops and says why a frame is bad", () => {
-    check(parseText('{"op":"pong","t":1}'), { op: "pong", t: 1 });
-    expect(() => parseText("{nope")).toThrow(/not JSON/);
-    expect(() => parseText("[1]")).toThrow(/no string op/);
-    check([timeNs({ sec: 2, nsec: 5 }), timeNs(7), timeNs(undefined)], [2_000_000_005, 7, null]);
+  it("takes pong and PlaybackState frames out of the stream and passes every other frame on", () => {
+    const raw = { readyState: 1, binaryType: "blob", protocol: "foxglove.websocket.v1", onmessage: null as ((ev: { data: unknown }) => void) | null };
+    const got = { pong: [] as number[], playback: [] as PlaybackState[], bad: [] as string[], passed: [] as unknown[] };
+    const sock = new ExtendedSocket(raw as unknown as WebSocket, {
+      pong: (t) => got.pong.push(t),
+      playbackState: (s) => got.playback.push(s),
+      badFrame: (m) => got.bad.push(m),
+    });
+    sock.onmessage = (ev) => got.passed.push(ev.data);
+    const deliver = (data: unknown) => raw.onmessage!({ data });
+    deliver('{"op":"pong","t":12.5}');
+    deliver('{"op":"status","level":0,"message":"pong"}');
+    deliver(playbackFrame(4, 0, "").buffer);
+    deliver(Uint8Array.from([5, 1]).buffer);
+    const msg = Uint8Array.from([1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]).buffer;
+    deliver(msg);
+    expect(got.pong).toEqual([12.5]);
+    expect(got.playback.map((s) => s.status)).toEqual(["playing"]);
+    expect(got.bad).toEqual(["binary PlaybackState frame is 2 bytes, needs at least 19"]);
+    expect(got.passed).toEqual(['{"op":"status","level":0,"message":"pong"}', msg]);
+    sock.binaryType = "arraybuffer";
+    expect(raw.binaryType).toBe("arraybuffer");
   });
 });

@@ -3,7 +3,7 @@
 //! one, so a slow device drops frames instead of queueing them.
 
 import { fitCanvas, fmt, h, panel, setBadge } from "../dom";
-import { imageView, mimeOf } from "../proto/foxglove";
+import { imageView, mimeOf } from "../messages";
 import type { Store } from "../store";
 
 interface Stream {

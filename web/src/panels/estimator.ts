@@ -3,7 +3,7 @@
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
 import { fmt, h, panel, setBadge, setText } from "../dom";
-import type { Estimate } from "../proto/foxglove";
+import type { Estimate } from "../messages";
 import type { Store } from "../store";
 
 const WINDOW_S = 60;

@@ -1,30 +1,5 @@
-//! Typed views of the Foxglove and wayfaster messages the console draws, decoded per channel.
-
-import { base64ToBytes, DescriptorPool } from "./pb";
-import type { Channel } from "./ws";
-
-export type Decoder = (payload: Uint8Array) => unknown;
-
-const pools = new Map<string, DescriptorPool>();
-const utf8 = new TextDecoder();
-
-/** A decoder for one advertised channel: JSON channels parse, protobuf channels use the schema. */
-export function decoderFor(ch: Channel): Decoder {
-  if (ch.encoding === "json") return (p) => JSON.parse(utf8.decode(p));
-  if (ch.encoding === "protobuf") {
-    let pool = pools.get(ch.schema);
-    if (!pool) {
-      pool = new DescriptorPool();
-      pool.addFileDescriptorSet(base64ToBytes(ch.schema));
-      pools.set(ch.schema, pool);
-    }
-    const p = pool;
-    const name = ch.schemaName;
-    if (!p.has(name)) throw new Error(`channel ${ch.topic}: schema ${name} is not in its descriptor set`);
-    return (payload) => p.decode(name, payload);
-  }
-  throw new Error(`channel ${ch.topic}: encoding ${ch.encoding} is not supported`);
-}
+//! Typed views of the Foxglove and wayfaster messages the console draws: the decoded foxglove.Grid
+//! as float channels, CompressedImage, LocationFix, and the shapes of our JSON channels.
 
 type Obj = Record<string, unknown>;
 const num = (v: unknown, d = 0): number => (typeof v === "number" ? v : d);
