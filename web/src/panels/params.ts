@@ -1,35 +1,61 @@
-//! Parameters panel: the clearance kernel (odd 1–9, sent as the slider moves), the MPPI weights,
-//! the speed limit and the view settings; each change shows whether the server took it.
+//! Parameters panel: one row per parameter of the server's table (src/protocol.json, which the
+//! server generates), each change showing whether the server took it. Below, the MPPI critics'
+//! weights and costs from /mppi/critics.
 
 import { h, panel, setBadge } from "../dom";
+import protocol from "../protocol.json";
 import type { Store } from "../store";
 
-interface Spec {
+/** One parameter as the server's table gives it. */
+export interface ParamSpec {
   name: string;
-  label: string;
-  kind: "slider" | "number" | "select";
+  type: "integer" | "float" | "string";
   min?: number;
+  /** The value must be above `min`, not equal to it. */
+  min_exclusive?: boolean;
+  /** For floats a magnitude limit, so a row can offer a range. */
   max?: number;
   step?: number;
   options?: string[];
-  integer?: boolean;
-  hint?: string;
+  default: number | string | null;
+  unit: string | null;
+  /** Who may set it: the controller, each client for itself, or anyone. */
+  lease: "required" | "per_client" | "none";
+  label: string;
+  description: string;
 }
 
-const SPECS: Spec[] = [
-  { name: "clearance_k", label: "Clearance kernel k", kind: "slider", min: 1, max: 9, step: 2, integer: true, hint: "odd, cells" },
-  { name: "max_speed_mps", label: "Speed limit", kind: "slider", min: 0.1, max: 2, step: 0.05, hint: "m/s" },
-  { name: "w_mu", label: "W μ", kind: "number", min: 0, step: 0.1, hint: "reward weight" },
-  { name: "w_nu", label: "W ν", kind: "number", min: 0, step: 0.1, hint: "reward weight" },
-  { name: "q_pos", label: "Q position", kind: "number", min: 0, step: 0.1 },
-  { name: "q_yaw", label: "Q yaw", kind: "number", min: 0, step: 0.1 },
-  { name: "qn_pos", label: "Q terminal", kind: "number", min: 0, step: 0.1 },
-  { name: "r_v", label: "R v", kind: "number", min: 0, step: 0.01 },
-  { name: "r_omega", label: "R ω", kind: "number", min: 0, step: 0.01 },
-  { name: "lambda", label: "λ temperature", kind: "number", min: 0, step: 0.01 },
-  { name: "perception_mode", label: "Perception", kind: "select", options: ["geometric", "oracle", "learned"] },
-  { name: "camera_quality", label: "Camera quality", kind: "slider", min: 10, max: 95, step: 5, integer: true, hint: "JPEG, this client" },
-];
+export const PARAMETERS = protocol.parameters as ParamSpec[];
+
+/** How the panel shows one parameter: only presentation is decided here, the rest is the table's. */
+export interface ParamRow {
+  spec: ParamSpec;
+  control: "slider" | "number" | "select";
+  /** The input's bounds; an exclusive minimum starts one step above it. */
+  min?: number;
+  max?: number;
+  step?: number;
+  /** Whether a value goes out while the control moves (else when it is released or left). */
+  live: boolean;
+}
+
+/** A slider for a bounded range of at most this many steps, a number box for a wider one. */
+const MAX_SLIDER_STEPS = 100;
+
+export function rowOf(spec: ParamSpec): ParamRow {
+  if (spec.type === "string") return { spec, control: "select", live: false };
+  const step = spec.step ?? (spec.type === "integer" ? 1 : undefined);
+  const min = spec.min !== undefined && spec.min_exclusive && step !== undefined ? spec.min + step : spec.min;
+  const bounded = min !== undefined && spec.max !== undefined && step !== undefined;
+  const slider = bounded && (spec.max! - min!) / step! <= MAX_SLIDER_STEPS;
+  // An integer slider has few positions, each one a value worth seeing applied as it is passed.
+  return { spec, control: slider ? "slider" : "number", min, max: spec.max, step, live: slider && spec.type === "integer" };
+}
+
+/** The panel's rows: one per parameter of the table, in its order. */
+export function paramRows(): ParamRow[] {
+  return PARAMETERS.map(rowOf);
+}
 
 export function mountParams(store: Store): { root: HTMLElement; render: () => void } {
   const { root, body, badge } = panel("params", "Parameters");
@@ -42,26 +68,27 @@ export function mountParams(store: Store): { root: HTMLElement; render: () => vo
   let criticShown = 0;
   store.client.on("/mppi/critics", (m) => (criticMsg = m as typeof criticMsg));
 
-  for (const s of SPECS) {
+  for (const r of paramRows()) {
+    const s = r.spec;
     const input: HTMLInputElement | HTMLSelectElement =
-      s.kind === "select"
+      r.control === "select"
         ? h("select", { "data-param": s.name }, ...(s.options ?? []).map((o) => h("option", { value: o }, o)))
         : h("input", {
-            type: s.kind === "slider" ? "range" : "number",
-            min: s.min,
-            max: s.max,
-            step: s.step,
+            type: r.control === "slider" ? "range" : "number",
+            min: r.min,
+            max: r.max,
+            step: r.step,
             "data-param": s.name,
           });
     const value = h("span", { class: "pval" });
     const ack = h("span", { class: "ack", "data-ack": s.name });
     const row = { input, value, ack, busy: false, touched: 0 };
     rows.set(s.name, row);
-    table.append(h("label", { class: "prow" }, h("span", { class: "plabel" }, s.label, s.hint ? h("small", {}, ` ${s.hint}`) : null), input, value, ack));
+    table.append(h("label", { class: "prow", title: s.description }, h("span", { class: "plabel" }, s.label, s.unit ? h("small", {}, ` ${s.unit}`) : null), input, value, ack));
 
     const send = () => {
       const raw = input.value;
-      const v = s.kind === "select" ? raw : s.integer ? Math.round(Number(raw)) : Number(raw);
+      const v = s.type === "string" ? raw : s.type === "integer" ? Math.round(Number(raw)) : Number(raw);
       if (typeof v === "number" && !Number.isFinite(v)) {
         ack.textContent = "✗ not a number";
         ack.className = "ack bad";
@@ -92,12 +119,12 @@ export function mountParams(store: Store): { root: HTMLElement; render: () => vo
         },
       );
     };
-    if (s.kind === "slider") {
+    if (r.control === "slider") {
       input.addEventListener("input", () => {
         value.textContent = input.value;
-        if (s.name === "clearance_k") send();
+        if (r.live) send();
       });
-      if (s.name !== "clearance_k") input.addEventListener("change", send);
+      if (!r.live) input.addEventListener("change", send);
     } else input.addEventListener("change", send);
   }
 
