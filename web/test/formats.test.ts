@@ -76,3 +76,20 @@ describe("bad input gets a clear message", () => {
     });
   }
 });
+
+describe("GeoJSON waypoints: the cases the server's parser reads too", () => {
+  // The Point and MultiPoint features are the waypoints; only when there are none are the
+  // vertices of the LineStrings the waypoints.
+  const cases = JSON.parse(fixture("geojson_waypoints_cases.json")) as { name: string; input: unknown; count?: number; error?: boolean }[];
+  it("has cases of both kinds", () => {
+    expect(cases.some((c) => c.error)).toBe(true);
+    expect(cases.some((c) => c.count !== undefined)).toBe(true);
+  });
+  for (const c of cases) {
+    it(c.name, () => {
+      const parse = () => importWaypoints("case.geojson", JSON.stringify(c.input), "geojson");
+      if (c.error) expect(parse).toThrow(ImportError);
+      else expect(parse().length).toBe(c.count);
+    });
+  }
+});

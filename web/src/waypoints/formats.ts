@@ -98,52 +98,75 @@ export function exportWaypoints(list: Waypoint[], format: Format): string {
   }
 }
 
-// GeoJSON (RFC 7946): positions are [lon, lat, alt?].
+// GeoJSON (RFC 7946): positions are [lon, lat, alt?]. One rule, the server's too (its test reads
+// test/fixtures/geojson_waypoints_cases.json as ours does): the Point and MultiPoint features are
+// the waypoints; only when there are none are the vertices of the LineStrings the waypoints. So
+// /mission/geojson, which carries the waypoint Points and the driven track as a LineString, reads
+// back as its waypoints. The service's own `{waypoints: [{lat_deg, lon_deg}]}` is read as well.
 
 function position(p: unknown, what: string): Waypoint {
-  if (!Array.isArray(p) || p.length < 2) throw new ImportError(`${what} is not a [lon, lat] position`);
-  const w: Waypoint = { lon_deg: num(String(p[0]), `${what} longitude`), lat_deg: num(String(p[1]), `${what} latitude`) };
+  if (!Array.isArray(p) || p.length < 2 || typeof p[0] !== "number" || typeof p[1] !== "number") {
+    throw new ImportError(`${what} is not a [lon, lat] position`);
+  }
+  const w: Waypoint = { lon_deg: p[0], lat_deg: p[1] };
   if (p.length > 2 && typeof p[2] === "number") w.alt_m = p[2];
   return w;
 }
 
+type Geometry = { type?: string; coordinates?: unknown };
+type Feature = { geometry?: Geometry | null; properties?: Record<string, unknown> | null };
+
+function fromWaypointList(list: unknown): Waypoint[] {
+  if (!Array.isArray(list)) throw new ImportError("`waypoints` is not a list");
+  return list.map((raw, i) => {
+    const w = raw as { lat_deg?: unknown; lon_deg?: unknown; alt_m?: unknown; name?: unknown } | null;
+    if (typeof w?.lat_deg !== "number" || typeof w.lon_deg !== "number") throw new ImportError(`waypoint ${i + 1} needs numbers lat_deg and lon_deg`);
+    const out: Waypoint = { lat_deg: w.lat_deg, lon_deg: w.lon_deg };
+    if (typeof w.alt_m === "number") out.alt_m = w.alt_m;
+    if (typeof w.name === "string") out.name = w.name;
+    return out;
+  });
+}
+
 function fromGeoJson(doc: unknown): Waypoint[] {
-  const d = doc as { type?: string; features?: unknown[]; geometry?: unknown; coordinates?: unknown };
-  if (!d || typeof d !== "object") throw new ImportError("not a GeoJSON object");
-  const features: { geometry?: { type?: string; coordinates?: unknown }; properties?: Record<string, unknown> }[] =
-    d.type === "FeatureCollection"
-      ? ((d.features ?? []) as never[])
-      : d.type === "Feature"
-        ? [d as never]
-        : d.type
-          ? [{ geometry: d as never }]
-          : [];
-  if (!d.type) throw new ImportError("no GeoJSON type");
-  const points: Waypoint[] = [];
-  let line: Waypoint[] | null = null;
+  if (!doc || typeof doc !== "object" || Array.isArray(doc)) throw new ImportError("not a GeoJSON object");
+  const d = doc as { type?: unknown; features?: unknown; waypoints?: unknown };
+  if (d.type === undefined && "waypoints" in d) return fromWaypointList(d.waypoints);
+  if (typeof d.type !== "string") throw new ImportError("no GeoJSON type");
+  let features: Feature[];
+  if (d.type === "FeatureCollection") {
+    if (!Array.isArray(d.features)) throw new ImportError("FeatureCollection without a features list");
+    features = d.features as Feature[];
+  } else if (d.type === "Feature") features = [d as Feature];
+  else features = [{ geometry: d as Geometry }];
+  const points: (Waypoint & { _index?: number })[] = [];
+  // The LineStrings' positions, read only when there are no points (a track beside them is not
+  // looked at).
+  const lines: [unknown[], string][] = [];
   features.forEach((f, i) => {
-    const g = f.geometry;
+    const g = f?.geometry;
     if (!g) return;
+    const what = `feature ${i + 1}`;
+    const list = (kind: string): unknown[] => {
+      if (!Array.isArray(g.coordinates)) throw new ImportError(`${what}: ${kind} without coordinates`);
+      return g.coordinates;
+    };
     if (g.type === "Point") {
-      const w = position(g.coordinates, `feature ${i + 1}`);
+      const w: Waypoint & { _index?: number } = position(g.coordinates, what);
       const props = f.properties ?? {};
       if (typeof props.name === "string") w.name = props.name;
-      const index = typeof props.index === "number" ? props.index : null;
-      points.push(Object.assign(w, index === null ? {} : { _index: index }));
-    } else if (g.type === "LineString" && line === null) {
-      if (!Array.isArray(g.coordinates)) throw new ImportError(`feature ${i + 1}: LineString without coordinates`);
-      line = g.coordinates.map((p, j) => position(p, `feature ${i + 1} vertex ${j + 1}`));
-    } else if (g.type === "MultiPoint" && Array.isArray(g.coordinates)) {
-      g.coordinates.forEach((p, j) => points.push(position(p, `feature ${i + 1} point ${j + 1}`)));
+      if (typeof props.index === "number") w._index = props.index;
+      points.push(w);
+    } else if (g.type === "MultiPoint") {
+      list("MultiPoint").forEach((p, j) => points.push(position(p, `${what} point ${j + 1}`)));
+    } else if (g.type === "LineString") {
+      lines.push([list("LineString"), what]);
     }
   });
-  if (points.length > 0) {
-    // Points that carry an index (as /mission/geojson does) keep that order.
-    const indexed = points as (Waypoint & { _index?: number })[];
-    if (indexed.every((p) => p._index !== undefined)) indexed.sort((a, b) => (a._index ?? 0) - (b._index ?? 0));
-    return indexed.map(({ _index: _, ...w }) => w);
-  }
-  return line ?? [];
+  if (points.length === 0) return lines.flatMap(([ps, what]) => ps.map((p, j) => position(p, `${what} vertex ${j + 1}`)));
+  // Points that all carry an index (as /mission/geojson's do) keep that order.
+  if (points.every((p) => p._index !== undefined)) points.sort((a, b) => (a._index ?? 0) - (b._index ?? 0));
+  return points.map(({ _index: _, ...w }) => w);
 }
 
 function toGeoJson(list: Waypoint[]): string {
