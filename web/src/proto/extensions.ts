@@ -76,6 +76,7 @@ export class ExtendedSocket implements IWebSocket {
   get protocol(): string {
     return this.raw.protocol;
   }
+  // Handlers are set only: FoxgloveClient assigns them once and never reads them back.
   set onopen(f: ((event: Event) => void) | null | undefined) {
     this.raw.onopen = f ?? null;
   }
