@@ -9,7 +9,8 @@ use std::time::Instant;
 use nav::map::{BevGrid, BevMap};
 use nav::model::Pose2;
 use nav::perceive::BodyPose;
-use nav::perceive::learned::{Learned, LearnedModels, OrtRuntime, RgbdFrame};
+use nav::perceive::learned::{Learned, LearnedModels, RgbdFrame};
+use wayfaster_onnx::OrtRuntime;
 
 use crate::pipeline::PerceptionMode;
 

@@ -1,7 +1,8 @@
 //! Perception: from RGB-D frames to the BEV μ/ν map, in three modes.
 //!
 //! - [`geometric`]: the paper's LiDAR-style baseline from depth (pure Rust);
-//! - `learned` (feature `onnx`): the WayFASTER network through ONNX Runtime;
+//! - [`learned`]: the WayFASTER network through an inference backend ([`network`]'s traits;
+//!   the server's is ONNX Runtime, in the `wayfaster-onnx` crate);
 //! - oracle: the simulator's truth, which lives with the simulator.
 //!
 //! [`camera`] holds the geometry every mode shares (one back-projection) and [`voxels`] the
@@ -10,8 +11,8 @@
 pub mod camera;
 pub mod frames;
 pub mod geometric;
-#[cfg(feature = "onnx")]
 pub mod learned;
+pub mod network;
 pub mod splat;
 pub mod voxels;
 
@@ -47,10 +48,12 @@ pub enum PerceiveError {
     BadConfig { reason: String },
     #[error("no frames yet: push a frame before asking for a map")]
     NoFrames,
+    /// The inference backend could not start (ONNX Runtime's library is missing).
     #[error("ONNX Runtime unavailable: {reason}")]
     Runtime { reason: String },
     #[error("model refused (see models/CONTRACT.md): {reason}")]
     Contract { reason: String },
+    /// The inference backend failed to load or run a model, or the network returned garbage.
     #[error("ONNX Runtime: {reason}")]
     Onnx { reason: String },
     #[error(transparent)]

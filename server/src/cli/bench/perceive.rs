@@ -8,11 +8,11 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use nav::model::Pose2;
 use nav::perceive::camera::forward_camera;
-use nav::perceive::learned::{
-    FrameInputs, Learned, LearnedModels, OnnxModel, OrtRuntime, Part, RgbdFrame,
-};
+use nav::perceive::learned::{FrameInputs, Learned, LearnedModels, RgbdFrame};
+use nav::perceive::network::{NetModel, Part};
 use nav::perceive::splat::{SplatScratch, splat};
 use nav::perceive::{BodyPose, DepthImage, Intrinsics};
+use wayfaster_onnx::OrtRuntime;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -135,9 +135,9 @@ fn parts_ms(
     threads: usize,
     frames: &[RgbdFrame],
 ) -> anyhow::Result<serde_json::Value> {
-    let mut image = OnnxModel::load(rt, models.image, Part::Image, threads)?;
-    let mut compress = OnnxModel::load(rt, models.compress, Part::Compress, threads)?;
-    let mut fusion = OnnxModel::load(rt, models.fusion, Part::Fusion, threads)?;
+    let mut image = NetModel::load(rt, models.image, Part::Image, threads)?;
+    let mut compress = NetModel::load(rt, models.compress, Part::Compress, threads)?;
+    let mut fusion = NetModel::load(rt, models.fusion, Part::Fusion, threads)?;
     let cfg = image.config().clone();
     let grid = cfg.voxel_grid()?;
     let mut inputs = FrameInputs::default();
@@ -282,7 +282,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     println!("parts (median ms, each alone): {parts}");
 
     // The whole network through ONNX Runtime (every frame re-encoded), for comparison.
-    let mut full = OnnxModel::load(&rt, &full_bytes, Part::Full, args.threads)?;
+    let mut full = NetModel::load(&rt, &full_bytes, Part::Full, args.threads)?;
     let inputs: Vec<Vec<f32>> = full
         .inputs()
         .iter()
