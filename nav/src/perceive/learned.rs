@@ -319,3 +319,184 @@ impl Learned {
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Pose2;
+    use crate::perceive::camera::forward_camera;
+    use crate::perceive::fake_backend::{FakeBackend, config, file};
+
+    fn learned(backend: &FakeBackend) -> Learned {
+        let cfg = config();
+        let (image, compress, fusion) = (
+            file(Part::Image, &cfg),
+            file(Part::Compress, &cfg),
+            file(Part::Fusion, &cfg),
+        );
+        let models = LearnedModels {
+            image: &image,
+            compress: &compress,
+            fusion: &fusion,
+        };
+        Learned::new(backend, models, 1).unwrap()
+    }
+
+    fn frame(stamp_ns: u64, w: usize, h: usize) -> RgbdFrame {
+        // A wall 3 m ahead across the lower half of the image, floor-less above it.
+        let depth: Vec<f32> = (0..w * h)
+            .map(|i| if i / w > h / 2 { 3.0 } else { 0.0 })
+            .collect();
+        RgbdFrame {
+            stamp_ns,
+            rgb: (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect(),
+            depth: DepthImage::new(w, h, depth).unwrap(),
+            intrinsics: Intrinsics {
+                fx: w as f64 / 2.0,
+                fy: w as f64 / 2.0,
+                cx: (w as f64 - 1.0) / 2.0,
+                cy: (h as f64 - 1.0) / 2.0,
+            },
+            base_from_camera: forward_camera([0.1, 0.0, 0.5]),
+        }
+    }
+
+    fn at(x_m: f64) -> BodyPose {
+        BodyPose {
+            world_from_body: Pose2::new(x_m, 0.0, 0.0),
+            ..BodyPose::default()
+        }
+    }
+
+    #[test]
+    fn each_frame_is_encoded_once_and_the_last_t_are_fused() {
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
+        assert_eq!(l.map().unwrap_err(), PerceiveError::NoFrames);
+        assert_eq!(l.weights(), "fake weights");
+        let per = 2 * 10 * 10;
+        // The fake's features of the k-th frame are all k; fewer than T frames repeat the
+        // oldest in front.
+        let want = [[1, 1, 1], [1, 1, 2], [1, 2, 3], [2, 3, 4], [3, 4, 5]];
+        for (k, w) in want.iter().enumerate() {
+            // The camera gives twice the model's resolution; the box filter halves it.
+            let m = l
+                .update(&frame(1_000 + k as u64, 64, 32), &at(k as f64))
+                .unwrap();
+            assert_eq!(m.grid(), &l.bev_grid());
+            assert!(m.mu().iter().all(|v| (v - 0.25).abs() < 1e-6));
+            assert!(m.nu().iter().all(|v| (v - 0.75).abs() < 1e-6));
+            assert_eq!(l.cached_frames(), (k + 1).min(3));
+            assert_eq!(l.newest().map(|(s, _)| s), Some(1_000 + k as u64));
+            let shared = backend.shared();
+            assert_eq!(shared.compressed, k + 1, "one compression per frame");
+            let (features, poses) = shared.fusion_inputs.last().unwrap();
+            assert_eq!(features.len(), 3 * per);
+            let got: Vec<usize> = features.chunks(per).map(|c| c[0] as usize).collect();
+            assert_eq!(got, w, "update {k}");
+            assert!(
+                features
+                    .chunks(per)
+                    .all(|c| c.iter().all(|v| (v - c[0]).abs() < 1e-6))
+            );
+            // Each frame's pose in the newest ego frame: 1 m apart on x, the newest at 0.
+            let xs: Vec<f32> = poses.chunks(3).map(|p| p[0]).collect();
+            let oldest = w[0] as f32 - w[2] as f32;
+            assert_eq!(xs, [oldest, w[1] as f32 - w[2] as f32, 0.0]);
+        }
+        // A second map of the same frames encodes nothing again.
+        l.map().unwrap();
+        assert_eq!(backend.shared().compressed, 5);
+        l.reset();
+        assert_eq!(l.cached_frames(), 0);
+        assert_eq!(l.map().unwrap_err(), PerceiveError::NoFrames);
+    }
+
+    #[test]
+    fn bad_frames_are_refused_and_change_nothing() {
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
+        for k in 0..3 {
+            l.update(&frame(1_000 + k, 64, 32), &at(k as f64)).unwrap();
+        }
+        let e = l.push(&frame(5, 64, 32), &BodyPose::default()).unwrap_err();
+        assert!(matches!(e, PerceiveError::OutOfOrder { .. }), "{e}");
+        let nan = BodyPose {
+            pitch_rad: f64::NAN,
+            ..BodyPose::default()
+        };
+        let e = l.push(&frame(9_999, 64, 32), &nan).unwrap_err();
+        assert!(matches!(e, PerceiveError::NonFinitePose { .. }), "{e}");
+        let mut bad = frame(10_000, 64, 32);
+        bad.rgb.pop();
+        assert!(matches!(
+            l.push(&bad, &BodyPose::default()),
+            Err(PerceiveError::ImageSize { .. })
+        ));
+        assert_eq!(l.cached_frames(), 3);
+        assert_eq!(backend.shared().compressed, 3);
+        assert_eq!(l.newest().map(|(s, _)| s), Some(1_002));
+    }
+
+    #[test]
+    fn a_network_that_returns_nan_gives_no_map() {
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
+        backend.shared().mu = f32::NAN;
+        let e = l.update(&frame(1, 64, 32), &at(0.0)).unwrap_err();
+        assert!(matches!(e, PerceiveError::Onnx { .. }), "{e}");
+        assert!(e.to_string().contains("non-finite value"), "{e}");
+    }
+
+    #[test]
+    fn parts_of_different_configs_are_refused() {
+        let backend = FakeBackend::new();
+        let cfg = config();
+        let mut other = cfg.clone();
+        other.name = "other".into();
+        let (image, compress, fusion) = (
+            file(Part::Image, &cfg),
+            file(Part::Compress, &cfg),
+            file(Part::Fusion, &other),
+        );
+        let models = LearnedModels {
+            image: &image,
+            compress: &compress,
+            fusion: &fusion,
+        };
+        let e = Learned::new(&backend, models, 1).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("the image model is config \"fake\" and the fusion model \"other\""),
+            "{e}"
+        );
+        // Files in the wrong slots: the contract check refuses them.
+        let swapped = LearnedModels {
+            image: &compress,
+            compress: &image,
+            fusion: &fusion,
+        };
+        let e = Learned::new(&backend, swapped, 1).unwrap_err();
+        assert!(matches!(e, PerceiveError::Contract { .. }), "{e}");
+    }
+
+    #[test]
+    fn spaced_frames_come_from_a_longer_cache() {
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
+        l.set_frame_spacing_ns(500);
+        // Frames 200 ns apart: the cache holds the last T·500 ns of them.
+        for k in 0..12 {
+            let m = l
+                .update(&frame(200 * k, 64, 32), &at(0.1 * k as f64))
+                .unwrap();
+            assert!(m.mu().iter().all(|v| (0.0..=1.0).contains(v)));
+        }
+        assert_eq!(l.cached_frames(), (3 * 500 / 200) + 1);
+        // The last update (at 2200 ns) fused the frames at 1200, 1800 and 2200 ns: the 7th, 10th
+        // and 12th, the newest at or before each step of 500 ns back plus a quarter of it.
+        let shared = backend.shared();
+        let (features, _) = shared.fusion_inputs.last().unwrap();
+        let got: Vec<f32> = features.chunks(2 * 10 * 10).map(|c| c[0]).collect();
+        assert_eq!(got, [7.0, 10.0, 12.0]);
+    }
+}

@@ -9,6 +9,8 @@
 //! network's voxel grid and occupancy voxels.
 
 pub mod camera;
+#[cfg(test)]
+mod fake_backend;
 pub mod frames;
 pub mod geometric;
 pub mod learned;

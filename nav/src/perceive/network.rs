@@ -445,3 +445,135 @@ fn check_outlets(kind: &str, got: &[Outlet], want: &[TensorSpec]) -> Result<(), 
     Ok(())
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perceive::fake_backend::{FakeBackend, config, file};
+
+    #[test]
+    fn a_file_on_the_contract_loads_and_runs() {
+        let backend = FakeBackend::new();
+        let cfg = config();
+        let mut image = NetModel::load(&backend, &file(Part::Image, &cfg), Part::Image, 1).unwrap();
+        assert_eq!(image.config(), &cfg);
+        assert_eq!(image.part(), Part::Image);
+        assert_eq!(image.weights(), "fake weights");
+        let names: Vec<&str> = image.outputs().iter().map(|s| s.name).collect();
+        assert_eq!(names, ["depth_logits", "context"]);
+        assert_eq!(image.inputs()[0].shape, [1, 3, 16, 32]);
+        let out = image.run(&[&vec![0.5; 3 * 16 * 32]]).unwrap();
+        // Depth logits (1, 8, 2, 4) and context (1, 4, 2, 4) at stride 8.
+        assert_eq!((out[0].len(), out[1].len()), (8 * 2 * 4, 4 * 2 * 4));
+        assert!(out[1].iter().all(|v| (v - 0.5).abs() < 1e-6));
+        assert_eq!(cfg.feature_size_px(), (4, 2));
+    }
+
+    fn refused(backend: &FakeBackend, d: ModelDescription, part: Part) -> String {
+        let mut s = backend.session(part, &config());
+        s.description = d;
+        let e = NetModel::new(Box::new(s), part).unwrap_err();
+        assert!(matches!(e, PerceiveError::Contract { .. }), "{e}");
+        assert!(e.to_string().contains("models/CONTRACT.md"), "{e}");
+        e.to_string()
+    }
+
+    #[test]
+    fn files_off_the_contract_are_refused_with_a_reason() {
+        let backend = FakeBackend::new();
+        let cfg = config();
+        let good = backend.session(Part::Image, &cfg).description;
+
+        let e = NetModel::load(&backend, &file(Part::Image, &cfg), Part::Fusion, 1).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("expected the fusion model, the file says it is \"image\""),
+            "{e}"
+        );
+        let mut d = good.clone();
+        d.metadata.remove(CONFIG_KEY);
+        let e = refused(&backend, d, Part::Image);
+        assert!(e.contains("no `wayfaster_config` metadata"), "{e}");
+        let mut d = good.clone();
+        d.metadata.insert(CONFIG_KEY.into(), "{\"name\": 3}".into());
+        let e = refused(&backend, d, Part::Image);
+        assert!(e.contains("`wayfaster_config` metadata: "), "{e}");
+        let mut d = good.clone();
+        d.inputs[0].name = "rgb".into();
+        let e = refused(&backend, d, Part::Image);
+        assert!(
+            e.contains(r#"model inputs are ["rgb"], the contract says ["image"]"#),
+            "{e}"
+        );
+        let mut d = good.clone();
+        d.outputs.pop();
+        let e = refused(&backend, d, Part::Image);
+        assert!(e.contains("model outputs are [\"depth_logits\"]"), "{e}");
+        let mut d = good.clone();
+        d.outputs[0] = Outlet::float32("depth_logits", &[1, 8, -1, 4]);
+        let e = refused(&backend, d, Part::Image);
+        assert!(
+            e.contains(
+                "output depth_logits has shape [1, 8, -1, 4], the contract says [1, 8, 2, 4]"
+            ),
+            "{e}"
+        );
+        let mut d = good.clone();
+        d.inputs[0].value = ValueInfo::Tensor {
+            element: ElementType::Other("Float64".into()),
+            shape: vec![1, 3, 16, 32],
+        };
+        let e = refused(&backend, d, Part::Image);
+        assert!(
+            e.contains("input image is Float64, the contract says float32"),
+            "{e}"
+        );
+        let mut d = good.clone();
+        d.outputs[1].value = ValueInfo::Other("Sequence".into());
+        let e = refused(&backend, d, Part::Image);
+        assert!(
+            e.contains("output context is Sequence, not a tensor"),
+            "{e}"
+        );
+        // A config whose grid is not a whole number of cells.
+        let mut bad = cfg.clone();
+        bad.xy_cell_m = 0.75;
+        let e = NetModel::load(&backend, &file(Part::Image, &bad), Part::Image, 1).unwrap_err();
+        assert!(e.to_string().contains("config fake"), "{e}");
+
+        // Without the weights' metadata the model still loads; it says so.
+        let mut d = good;
+        d.metadata.remove(WEIGHTS_KEY);
+        let mut s = backend.session(Part::Image, &cfg);
+        s.description = d;
+        assert_eq!(
+            NetModel::new(Box::new(s), Part::Image).unwrap().weights(),
+            "unknown"
+        );
+
+        // The backend's own errors come through as they are.
+        let e = NetModel::load(&backend, b"not a model", Part::Image, 1).unwrap_err();
+        assert!(matches!(e, PerceiveError::Onnx { .. }), "{e}");
+    }
+
+    #[test]
+    fn inputs_off_the_contract_are_refused_before_a_run() {
+        let backend = FakeBackend::new();
+        let cfg = config();
+        let mut compress =
+            NetModel::load(&backend, &file(Part::Compress, &cfg), Part::Compress, 1).unwrap();
+        let e = compress.run(&[&[0.0; 4]]).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("compress model takes 2 inputs, got 1"),
+            "{e}"
+        );
+        let occupancy = vec![0.0; 3 * 10 * 10];
+        let e = compress.run(&[&[0.0; 7], &occupancy]).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("input voxels has 7 values, its shape [1, 12, 10, 10] needs 1200"),
+            "{e}"
+        );
+        assert_eq!(backend.shared().compressed, 0, "no run reached the backend");
+    }
+}
