@@ -1,449 +1,18 @@
-//! The learned perception mode: the WayFASTER network through ONNX Runtime (`ort`, loaded at
-//! run time from `libonnxruntime.so`).
+//! The learned perception mode: the WayFASTER network through an inference backend (the
+//! [`network`](super::network) traits; ONNX Runtime in the server), with every step between the
+//! model files' runs in Rust.
 //!
 //! A map update runs the per-frame model on the newest frame only (its features are cached in
 //! that frame's own ego frame) and then the fusion model over the last T cached frames with
 //! their poses relative to the newest ego frame. See `models/CONTRACT.md`.
 
-use std::path::{Path, PathBuf};
-
-use ort::session::Session;
-use ort::session::builder::GraphOptimizationLevel;
-use ort::value::{TensorRef, ValueType};
-
 use super::PerceiveError;
 use super::camera::{DepthImage, Intrinsics, Rigid3};
 use super::frames::{BodyPose, FrameHistory, ego_from_frames, select_spaced};
-use super::splat::{FrustumSpec, SplatScratch, splat};
+use super::network::{InferenceBackend, NetConfig, NetModel, Part};
+use super::splat::{SplatScratch, splat};
 use super::voxels::{VoxelGrid, occupancy_voxels};
-use crate::map::{BevGrid, BevMap, GridSpec};
-
-/// The fix for a missing ONNX Runtime library, quoted in every such error.
-pub const ORT_FIX: &str = "run `source scripts/setup.sh` (it installs onnxruntime==1.32.0 into the venv and exports ORT_DYLIB_PATH), or set ORT_DYLIB_PATH to a libonnxruntime.so ≥ 1.31";
-
-/// The network's configuration, read from the `wayfaster_config` metadata of every model file.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct NetConfig {
-    pub name: String,
-    pub image_width_px: usize,
-    pub image_height_px: usize,
-    pub frames: usize,
-    pub x_min_m: f64,
-    pub x_max_m: f64,
-    pub y_min_m: f64,
-    pub y_max_m: f64,
-    pub xy_cell_m: f64,
-    pub z_min_m: f64,
-    pub z_max_m: f64,
-    pub z_cell_m: f64,
-    pub depth_min_m: f64,
-    pub depth_cell_m: f64,
-    pub depth_bins: usize,
-    pub context_channels: usize,
-    pub bev_channels: usize,
-    pub map_cell_m: f64,
-}
-
-impl NetConfig {
-    /// The voxel grid, checked.
-    pub fn voxel_grid(&self) -> Result<VoxelGrid, PerceiveError> {
-        let axis = |min, max, cell| {
-            GridSpec::new(min, max, cell).map_err(|e| PerceiveError::Contract {
-                reason: format!("config {}: {e}", self.name),
-            })
-        };
-        Ok(VoxelGrid {
-            x: axis(self.x_min_m, self.x_max_m, self.xy_cell_m)?,
-            y: axis(self.y_min_m, self.y_max_m, self.xy_cell_m)?,
-            z: axis(self.z_min_m, self.z_max_m, self.z_cell_m)?,
-        })
-    }
-
-    /// The output map's grid: the voxel grid's x/y extent at `map_cell_m`.
-    pub fn map_grid(&self) -> Result<BevGrid, PerceiveError> {
-        let axis = |min, max| {
-            GridSpec::new(min, max, self.map_cell_m).map_err(|e| PerceiveError::Contract {
-                reason: format!("config {} map grid: {e}", self.name),
-            })
-        };
-        Ok(BevGrid {
-            x: axis(self.x_min_m, self.x_max_m)?,
-            y: axis(self.y_min_m, self.y_max_m)?,
-        })
-    }
-
-    /// The frustum the image part produces.
-    pub fn frustum(&self) -> FrustumSpec {
-        let (wf, hf) = self.feature_size_px();
-        FrustumSpec {
-            image_width_px: self.image_width_px,
-            image_height_px: self.image_height_px,
-            feature_width_px: wf,
-            feature_height_px: hf,
-            depth_min_m: self.depth_min_m,
-            depth_cell_m: self.depth_cell_m,
-            depth_bins: self.depth_bins,
-        }
-    }
-
-    /// Feature-map size at stride 8 (what the ResNet trunk gives): `ceil(ceil(ceil(n/2)/2)/2)`.
-    pub fn feature_size_px(&self) -> (usize, usize) {
-        let s8 = |n: usize| n.div_ceil(2).div_ceil(2).div_ceil(2);
-        (s8(self.image_width_px), s8(self.image_height_px))
-    }
-}
-
-/// `ORT_DYLIB_PATH`, or an error that says how to set it.
-pub fn dylib_path_from_env() -> Result<PathBuf, PerceiveError> {
-    match std::env::var_os("ORT_DYLIB_PATH") {
-        Some(p) if !p.is_empty() => Ok(PathBuf::from(p)),
-        _ => Err(PerceiveError::Runtime {
-            reason: format!("ORT_DYLIB_PATH is not set; {ORT_FIX}"),
-        }),
-    }
-}
-
-/// A loaded ONNX Runtime: the library and one environment for every session.
-#[derive(Debug)]
-pub struct OrtRuntime {
-    env: ort::environment::Environment,
-    version: String,
-}
-
-impl OrtRuntime {
-    /// Loads ONNX Runtime from a `libonnxruntime.so` (checked first: `ort` would panic).
-    pub fn load(dylib: &Path) -> Result<Self, PerceiveError> {
-        if !dylib.is_file() {
-            return Err(PerceiveError::Runtime {
-                reason: format!(
-                    "ONNX Runtime library {} does not exist; {ORT_FIX}",
-                    dylib.display()
-                ),
-            });
-        }
-        let builder = ort::init_from(dylib).map_err(|e| PerceiveError::Runtime {
-            reason: format!("loading {}: {e}; {ORT_FIX}", dylib.display()),
-        })?;
-        let env = builder
-            .with_name("wayfaster")
-            .build()
-            .map_err(ort_err("environment"))?;
-        // The wheel's library is named libonnxruntime.so.<version>; the build string may not say.
-        let file = dylib
-            .file_name()
-            .map(|f| f.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let version = file
-            .strip_prefix("libonnxruntime.so.")
-            .filter(|v| v.starts_with(|c: char| c.is_ascii_digit()))
-            .map_or_else(|| ort::info().to_string(), str::to_string);
-        Ok(Self { env, version })
-    }
-
-    /// Loads ONNX Runtime from `ORT_DYLIB_PATH`.
-    pub fn from_env() -> Result<Self, PerceiveError> {
-        Self::load(&dylib_path_from_env()?)
-    }
-
-    /// The ONNX Runtime version (e.g. `1.32.0`).
-    pub fn version(&self) -> &str {
-        &self.version
-    }
-}
-
-fn ort_err<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> PerceiveError {
-    move |e| PerceiveError::Onnx {
-        reason: format!("{what}: {e}"),
-    }
-}
-
-/// One tensor of the contract: a name and a static shape.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TensorSpec {
-    pub name: &'static str,
-    pub shape: Vec<i64>,
-}
-
-fn spec(name: &'static str, shape: &[usize]) -> TensorSpec {
-    TensorSpec {
-        name,
-        shape: shape.iter().map(|&d| d as i64).collect(),
-    }
-}
-
-/// Which model file a session holds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Part {
-    /// image → depth logits and context.
-    Image,
-    /// context voxels ⊕ occupancy → frame features.
-    Compress,
-    /// image, occupancy, camera → frame features (image + splat + compress in one graph).
-    Frame,
-    /// T frames' features and poses → μ/ν.
-    Fusion,
-    /// The whole network over a sequence.
-    Full,
-}
-
-impl Part {
-    pub fn name(self) -> &'static str {
-        match self {
-            Part::Image => "image",
-            Part::Compress => "compress",
-            Part::Frame => "frame",
-            Part::Fusion => "fusion",
-            Part::Full => "full",
-        }
-    }
-
-    /// The contract's inputs and outputs of this part for a config.
-    pub fn contract(
-        self,
-        c: &NetConfig,
-    ) -> Result<(Vec<TensorSpec>, Vec<TensorSpec>), PerceiveError> {
-        let g = c.voxel_grid()?;
-        let (nx, ny, nz) = (g.nx(), g.ny(), g.nz());
-        let (w, h) = (c.image_width_px, c.image_height_px);
-        let (wf, hf) = c.feature_size_px();
-        let (t, cb, d) = (c.frames, c.bev_channels, c.depth_bins);
-        let m = c.map_grid()?;
-        let (mx, my) = (m.nx(), m.ny());
-        Ok(match self {
-            Part::Image => (
-                vec![spec("image", &[1, 3, h, w])],
-                vec![
-                    spec("depth_logits", &[1, d, hf, wf]),
-                    spec("context", &[1, c.context_channels, hf, wf]),
-                ],
-            ),
-            Part::Compress => (
-                vec![
-                    spec("voxels", &[1, c.context_channels * nz, ny, nx]),
-                    spec("occupancy", &[1, nz, ny, nx]),
-                ],
-                vec![spec("frame_features", &[1, cb, ny, nx])],
-            ),
-            Part::Frame => (
-                vec![
-                    spec("image", &[1, 3, h, w]),
-                    spec("occupancy", &[1, nz, ny, nx]),
-                    spec("intrinsics", &[1, 4]),
-                    spec("ego_from_camera", &[1, 4, 4]),
-                ],
-                vec![
-                    spec("frame_features", &[1, cb, ny, nx]),
-                    spec("depth_logits", &[1, d, hf, wf]),
-                ],
-            ),
-            Part::Fusion => (
-                vec![
-                    spec("frame_features", &[1, t, cb, ny, nx]),
-                    spec("ego_from_frame", &[1, t, 3]),
-                ],
-                vec![spec("mu_nu", &[1, 2, my, mx])],
-            ),
-            Part::Full => (
-                vec![
-                    spec("images", &[1, t, 3, h, w]),
-                    spec("occupancy", &[1, t, nz, ny, nx]),
-                    spec("intrinsics", &[1, t, 4]),
-                    spec("ego_from_camera", &[1, t, 4, 4]),
-                    spec("ego_from_frame", &[1, t, 3]),
-                ],
-                vec![
-                    spec("mu_nu", &[1, 2, my, mx]),
-                    spec("depth_logits", &[1, t, d, hf, wf]),
-                ],
-            ),
-        })
-    }
-}
-
-/// One model file loaded and checked against the contract.
-#[derive(Debug)]
-pub struct OnnxModel {
-    session: Session,
-    config: NetConfig,
-    part: Part,
-    inputs: Vec<TensorSpec>,
-    outputs: Vec<TensorSpec>,
-    weights: String,
-}
-
-impl OnnxModel {
-    /// Loads a model from its bytes with `threads` intra-op threads, reads its config from the
-    /// metadata and refuses it unless its inputs and outputs are the contract's.
-    pub fn load(
-        rt: &OrtRuntime,
-        bytes: &[u8],
-        part: Part,
-        threads: usize,
-    ) -> Result<Self, PerceiveError> {
-        let mut builder = Session::builder(&rt.env).map_err(ort_err("session builder"))?;
-        builder = builder
-            .with_optimization_level(GraphOptimizationLevel::All)
-            .map_err(ort_err("optimization level"))?
-            .with_intra_threads(threads.max(1))
-            .map_err(ort_err("intra threads"))?
-            .with_inter_threads(1)
-            .map_err(ort_err("inter threads"))?
-            // Spinning workers starve each other on a busy 2-core machine (measured: 2 threads
-            // were 3.8× slower than 1 at load 10 with spinning on).
-            .with_intra_op_spinning(false)
-            .map_err(ort_err("intra-op spinning"))?;
-        let session = builder
-            .commit_from_memory(bytes)
-            .map_err(ort_err("loading the model"))?;
-        let meta = session.metadata().map_err(ort_err("metadata"))?;
-        let json = meta.custom("wayfaster_config").ok_or_else(|| PerceiveError::Contract {
-            reason: "the model has no `wayfaster_config` metadata; export it with `python -m wayfaster_train.export`".into(),
-        })?;
-        let weights = meta
-            .custom("wayfaster_weights")
-            .unwrap_or_else(|| "unknown".into());
-        let file_part = meta.custom("wayfaster_part").unwrap_or_default();
-        drop(meta);
-        if file_part != part.name() {
-            return Err(PerceiveError::Contract {
-                reason: format!(
-                    "expected the {} model, the file says it is {file_part:?}",
-                    part.name()
-                ),
-            });
-        }
-        let config: NetConfig =
-            serde_json::from_str(&json).map_err(|e| PerceiveError::Contract {
-                reason: format!("`wayfaster_config` metadata: {e}"),
-            })?;
-        let (inputs, outputs) = part.contract(&config)?;
-        check_outlets("input", session.inputs(), &inputs)?;
-        check_outlets("output", session.outputs(), &outputs)?;
-        Ok(Self {
-            session,
-            config,
-            part,
-            inputs,
-            outputs,
-            weights,
-        })
-    }
-
-    pub fn config(&self) -> &NetConfig {
-        &self.config
-    }
-
-    pub fn part(&self) -> Part {
-        self.part
-    }
-
-    /// Where the weights came from (the export's `wayfaster_weights` metadata).
-    pub fn weights(&self) -> &str {
-        &self.weights
-    }
-
-    pub fn inputs(&self) -> &[TensorSpec] {
-        &self.inputs
-    }
-
-    pub fn outputs(&self) -> &[TensorSpec] {
-        &self.outputs
-    }
-
-    /// Runs the model on inputs in contract order and returns the outputs in contract order.
-    pub fn run(&mut self, inputs: &[&[f32]]) -> Result<Vec<Vec<f32>>, PerceiveError> {
-        let mut outs = Vec::with_capacity(self.outputs.len());
-        self.run_into(inputs, |_, data| outs.push(data.to_vec()))?;
-        Ok(outs)
-    }
-
-    /// Runs the model and hands each output (index, data) to `sink`, without copying.
-    pub fn run_into(
-        &mut self,
-        inputs: &[&[f32]],
-        mut sink: impl FnMut(usize, &[f32]),
-    ) -> Result<(), PerceiveError> {
-        if inputs.len() != self.inputs.len() {
-            return Err(PerceiveError::Contract {
-                reason: format!(
-                    "{} model takes {} inputs, got {}",
-                    self.part.name(),
-                    self.inputs.len(),
-                    inputs.len()
-                ),
-            });
-        }
-        let mut feeds = Vec::with_capacity(inputs.len());
-        for (s, data) in self.inputs.iter().zip(inputs) {
-            let want: i64 = s.shape.iter().product();
-            if data.len() as i64 != want {
-                return Err(PerceiveError::Contract {
-                    reason: format!(
-                        "input {} has {} values, its shape {:?} needs {want}",
-                        s.name,
-                        data.len(),
-                        s.shape
-                    ),
-                });
-            }
-            let t = TensorRef::from_array_view((s.shape.clone(), *data))
-                .map_err(ort_err("input tensor"))?;
-            feeds.push((s.name, t));
-        }
-        let outs = self.session.run(feeds).map_err(ort_err("inference"))?;
-        for (i, s) in self.outputs.iter().enumerate() {
-            let v = outs.get(s.name).ok_or_else(|| PerceiveError::Onnx {
-                reason: format!("output {} missing", s.name),
-            })?;
-            let (_, data) = v
-                .try_extract_tensor::<f32>()
-                .map_err(ort_err("output tensor"))?;
-            sink(i, data);
-        }
-        Ok(())
-    }
-}
-
-fn check_outlets(
-    kind: &str,
-    got: &[ort::value::Outlet],
-    want: &[TensorSpec],
-) -> Result<(), PerceiveError> {
-    let names: Vec<&str> = got.iter().map(|o| o.name()).collect();
-    let want_names: Vec<&str> = want.iter().map(|s| s.name).collect();
-    if names.len() < want.len() || names[..want.len()] != want_names[..] {
-        return Err(PerceiveError::Contract {
-            reason: format!("model {kind}s are {names:?}, the contract says {want_names:?}"),
-        });
-    }
-    for (o, s) in got.iter().zip(want) {
-        match o.dtype() {
-            ValueType::Tensor { ty, shape, .. } => {
-                if *ty != ort::value::TensorElementType::Float32 {
-                    return Err(PerceiveError::Contract {
-                        reason: format!("{kind} {} is {ty:?}, the contract says float32", s.name),
-                    });
-                }
-                if shape[..] != s.shape[..] {
-                    return Err(PerceiveError::Contract {
-                        reason: format!(
-                            "{kind} {} has shape {:?}, the contract says {:?}",
-                            s.name,
-                            &shape[..],
-                            s.shape
-                        ),
-                    });
-                }
-            }
-            other => {
-                return Err(PerceiveError::Contract {
-                    reason: format!("{kind} {} is {other:?}, not a tensor", s.name),
-                });
-            }
-        }
-    }
-    Ok(())
-}
+use crate::map::{BevGrid, BevMap};
 
 /// One RGB-D frame as a camera gives it.
 #[derive(Debug, Clone, PartialEq)]
@@ -568,9 +137,9 @@ pub struct LearnedModels<'a> {
 /// (once per frame, cached), the fusion model per update, and scratch buffers.
 #[derive(Debug)]
 pub struct Learned {
-    image: OnnxModel,
-    compress: OnnxModel,
-    fusion: OnnxModel,
+    image: NetModel,
+    compress: NetModel,
+    fusion: NetModel,
     grid: VoxelGrid,
     map_grid: BevGrid,
     history: FrameHistory<CachedFrame>,
@@ -585,16 +154,16 @@ pub struct Learned {
 }
 
 impl Learned {
-    /// Loads the three parts and refuses them unless they follow the contract and share one
-    /// config.
+    /// Loads the three parts through `backend` (`threads` threads per run) and refuses them
+    /// unless they follow the contract and share one config.
     pub fn new(
-        rt: &OrtRuntime,
+        backend: &dyn InferenceBackend,
         models: LearnedModels<'_>,
         threads: usize,
     ) -> Result<Self, PerceiveError> {
-        let image = OnnxModel::load(rt, models.image, Part::Image, threads)?;
-        let compress = OnnxModel::load(rt, models.compress, Part::Compress, threads)?;
-        let fusion = OnnxModel::load(rt, models.fusion, Part::Fusion, threads)?;
+        let image = NetModel::load(backend, models.image, Part::Image, threads)?;
+        let compress = NetModel::load(backend, models.compress, Part::Compress, threads)?;
+        let fusion = NetModel::load(backend, models.fusion, Part::Fusion, threads)?;
         for other in [&compress, &fusion] {
             if image.config() != other.config() {
                 return Err(PerceiveError::Contract {
@@ -755,159 +324,21 @@ mod tests {
     use super::*;
     use crate::model::Pose2;
     use crate::perceive::camera::forward_camera;
-    use std::sync::OnceLock;
+    use crate::perceive::fake_backend::{FakeBackend, config, file};
 
-    const FRAME: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.frame.onnx");
-    const IMAGE: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.image.onnx");
-    const COMPRESS: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.compress.onnx");
-    const MODELS: LearnedModels<'static> = LearnedModels {
-        image: IMAGE,
-        compress: COMPRESS,
-        fusion: FUSION,
-    };
-    const FUSION: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.fusion.onnx");
-    const FULL: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.onnx");
-    const TOL: f32 = 1e-4;
-
-    fn runtime() -> &'static OrtRuntime {
-        static RT: OnceLock<OrtRuntime> = OnceLock::new();
-        RT.get_or_init(|| match OrtRuntime::from_env() {
-            Ok(rt) => rt,
-            Err(e) => panic!("this test needs ONNX Runtime: {e}"),
-        })
-    }
-
-    fn fixture(name: &str) -> Vec<f32> {
-        let path = format!(
-            "{}/../models/fixtures/tiny/{name}.bin",
-            env!("CARGO_MANIFEST_DIR")
+    fn learned(backend: &FakeBackend) -> Learned {
+        let cfg = config();
+        let (image, compress, fusion) = (
+            file(Part::Image, &cfg),
+            file(Part::Compress, &cfg),
+            file(Part::Fusion, &cfg),
         );
-        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        bytes
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect()
-    }
-
-    /// The largest absolute difference, asserted within the parity tolerance.
-    fn check(what: &str, got: &[f32], want: &[f32]) {
-        assert_eq!(got.len(), want.len(), "{what}: length");
-        let err = got
-            .iter()
-            .zip(want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0_f32, f32::max);
-        assert!(err <= TOL, "{what}: ort differs from PyTorch by {err:e}");
-    }
-
-    #[test]
-    fn ort_matches_pytorch_on_the_fixture() {
-        let rt = runtime();
-        let mut full = OnnxModel::load(rt, FULL, Part::Full, 1).unwrap();
-        let keys = [
-            "images",
-            "occupancy",
-            "intrinsics",
-            "ego_from_camera",
-            "ego_from_frame",
-        ];
-        let inputs: Vec<Vec<f32>> = keys.iter().map(|k| fixture(k)).collect();
-        let refs: Vec<&[f32]> = inputs.iter().map(Vec::as_slice).collect();
-        let out = full.run(&refs).unwrap();
-        check("full mu_nu", &out[0], &fixture("mu_nu"));
-        check("full depth_logits", &out[1], &fixture("depth_logits"));
-
-        // The two parts: each frame through the frame model, then the fusion model.
-        let mut frame = OnnxModel::load(rt, FRAME, Part::Frame, 1).unwrap();
-        let mut fusion = OnnxModel::load(rt, FUSION, Part::Fusion, 1).unwrap();
-        let t = frame.config().frames;
-        let mut feats = Vec::new();
-        for i in 0..t {
-            let per: Vec<&[f32]> = inputs[..4]
-                .iter()
-                .map(|x| {
-                    let n = x.len() / t;
-                    &x[i * n..(i + 1) * n]
-                })
-                .collect();
-            feats.extend(frame.run(&per).unwrap().swap_remove(0));
-        }
-        check("frame_features", &feats, &fixture("frame_features"));
-
-        // The image part, the Rust splat and the compression part, frame by frame.
-        let mut image = OnnxModel::load(rt, IMAGE, Part::Image, 1).unwrap();
-        let mut compress = OnnxModel::load(rt, COMPRESS, Part::Compress, 1).unwrap();
-        let cfg = image.config().clone();
-        let grid = cfg.voxel_grid().unwrap();
-        let (want_ctx, want_vox) = (fixture("context"), fixture("voxels"));
-        let mut scratch = SplatScratch::default();
-        let (mut ctx_all, mut vox_all, mut feats2) = (vec![], vec![], vec![]);
-        for i in 0..t {
-            let slice = |x: &Vec<f32>| {
-                let n = x.len() / t;
-                x[i * n..(i + 1) * n].to_vec()
-            };
-            let (img, occ, k, e) = (
-                slice(&inputs[0]),
-                slice(&inputs[1]),
-                slice(&inputs[2]),
-                slice(&inputs[3]),
-            );
-            let out = image.run(&[&img]).unwrap();
-            let k = Intrinsics {
-                fx: k[0].into(),
-                fy: k[1].into(),
-                cx: k[2].into(),
-                cy: k[3].into(),
-            };
-            let mut m = [[0.0; 4]; 4];
-            for (j, v) in e.iter().enumerate() {
-                m[j / 4][j % 4] = f64::from(*v);
-            }
-            let e = Rigid3::from_matrix4(&m).unwrap();
-            let mut vox = vec![];
-            splat(
-                &cfg.frustum(),
-                &grid,
-                &out[0],
-                &out[1],
-                &k,
-                &e,
-                &mut scratch,
-                &mut vox,
-            );
-            feats2.extend(compress.run(&[&vox, &occ]).unwrap().swap_remove(0));
-            ctx_all.extend_from_slice(&out[1]);
-            vox_all.extend(vox);
-        }
-        check("context", &ctx_all, &want_ctx);
-        assert!(want_vox.iter().filter(|v| v.abs() > 1e-3).count() > want_vox.len() / 20);
-        check("rust splat voxels", &vox_all, &want_vox);
-        check(
-            "frame_features via the rust splat",
-            &feats2,
-            &fixture("frame_features"),
-        );
-        let out = fusion.run(&[&feats, &inputs[4]]).unwrap();
-        check("fusion mu_nu", &out[0], &fixture("mu_nu"));
-    }
-
-    #[test]
-    fn mismatched_models_are_refused_with_a_reason() {
-        let rt = runtime();
-        let e = OnnxModel::load(rt, FRAME, Part::Fusion, 1).unwrap_err();
-        assert!(e.to_string().contains("expected the fusion model"), "{e}");
-        let swapped = LearnedModels {
-            image: COMPRESS,
-            compress: IMAGE,
-            fusion: FUSION,
+        let models = LearnedModels {
+            image: &image,
+            compress: &compress,
+            fusion: &fusion,
         };
-        let e = Learned::new(rt, swapped, 1).unwrap_err();
-        assert!(matches!(e, PerceiveError::Contract { .. }), "{e}");
-        let e = OnnxModel::load(rt, b"not a model", Part::Frame, 1).unwrap_err();
-        assert!(matches!(e, PerceiveError::Onnx { .. }), "{e}");
-        let e = OrtRuntime::load(Path::new("/nonexistent/libonnxruntime.so")).unwrap_err();
-        assert!(e.to_string().contains("scripts/setup.sh"), "{e}");
+        Learned::new(backend, models, 1).unwrap()
     }
 
     fn frame(stamp_ns: u64, w: usize, h: usize) -> RgbdFrame {
@@ -929,64 +360,143 @@ mod tests {
         }
     }
 
-    #[test]
-    fn learned_updates_cache_frames_and_refuse_bad_ones() {
-        let mut l = Learned::new(runtime(), MODELS, 1).unwrap();
-        assert_eq!(l.map().unwrap_err(), PerceiveError::NoFrames);
-        let t = l.config().frames;
-        for k in 0..t + 2 {
-            let pose = BodyPose {
-                world_from_body: Pose2::new(0.3 * k as f64, 0.0, 0.1 * k as f64),
-                ..BodyPose::default()
-            };
-            // The camera gives twice the model's resolution; the box filter halves it.
-            let m = l.update(&frame(1_000 + k as u64, 128, 72), &pose).unwrap();
-            assert_eq!(m.grid(), &l.bev_grid());
-            assert!(m.mu().iter().chain(m.nu()).all(|v| (0.0..=1.0).contains(v)));
-            assert_eq!(l.cached_frames(), (k + 1).min(t));
+    fn at(x_m: f64) -> BodyPose {
+        BodyPose {
+            world_from_body: Pose2::new(x_m, 0.0, 0.0),
+            ..BodyPose::default()
         }
-        let e = l
-            .push(&frame(5, 128, 72), &BodyPose::default())
-            .unwrap_err();
+    }
+
+    #[test]
+    fn each_frame_is_encoded_once_and_the_last_t_are_fused() {
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
+        assert_eq!(l.map().unwrap_err(), PerceiveError::NoFrames);
+        assert_eq!(l.weights(), "fake weights");
+        let per = 2 * 10 * 10;
+        // The fake's features of the k-th frame are all k; fewer than T frames repeat the
+        // oldest in front.
+        let want = [[1, 1, 1], [1, 1, 2], [1, 2, 3], [2, 3, 4], [3, 4, 5]];
+        for (k, w) in want.iter().enumerate() {
+            // The camera gives twice the model's resolution; the box filter halves it.
+            let m = l
+                .update(&frame(1_000 + k as u64, 64, 32), &at(k as f64))
+                .unwrap();
+            assert_eq!(m.grid(), &l.bev_grid());
+            assert!(m.mu().iter().all(|v| (v - 0.25).abs() < 1e-6));
+            assert!(m.nu().iter().all(|v| (v - 0.75).abs() < 1e-6));
+            assert_eq!(l.cached_frames(), (k + 1).min(3));
+            assert_eq!(l.newest().map(|(s, _)| s), Some(1_000 + k as u64));
+            let shared = backend.shared();
+            assert_eq!(shared.compressed, k + 1, "one compression per frame");
+            let (features, poses) = shared.fusion_inputs.last().unwrap();
+            assert_eq!(features.len(), 3 * per);
+            let got: Vec<usize> = features.chunks(per).map(|c| c[0] as usize).collect();
+            assert_eq!(got, w, "update {k}");
+            assert!(
+                features
+                    .chunks(per)
+                    .all(|c| c.iter().all(|v| (v - c[0]).abs() < 1e-6))
+            );
+            // Each frame's pose in the newest ego frame: 1 m apart on x, the newest at 0.
+            let xs: Vec<f32> = poses.chunks(3).map(|p| p[0]).collect();
+            let oldest = w[0] as f32 - w[2] as f32;
+            assert_eq!(xs, [oldest, w[1] as f32 - w[2] as f32, 0.0]);
+        }
+        // A second map of the same frames encodes nothing again.
+        l.map().unwrap();
+        assert_eq!(backend.shared().compressed, 5);
+        l.reset();
+        assert_eq!(l.cached_frames(), 0);
+        assert_eq!(l.map().unwrap_err(), PerceiveError::NoFrames);
+    }
+
+    #[test]
+    fn bad_frames_are_refused_and_change_nothing() {
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
+        for k in 0..3 {
+            l.update(&frame(1_000 + k, 64, 32), &at(k as f64)).unwrap();
+        }
+        let e = l.push(&frame(5, 64, 32), &BodyPose::default()).unwrap_err();
         assert!(matches!(e, PerceiveError::OutOfOrder { .. }), "{e}");
         let nan = BodyPose {
             pitch_rad: f64::NAN,
             ..BodyPose::default()
         };
-        let e = l.push(&frame(9_999, 128, 72), &nan).unwrap_err();
+        let e = l.push(&frame(9_999, 64, 32), &nan).unwrap_err();
         assert!(matches!(e, PerceiveError::NonFinitePose { .. }), "{e}");
-        assert_eq!(l.cached_frames(), t);
-        let mut bad = frame(10_000, 128, 72);
+        let mut bad = frame(10_000, 64, 32);
         bad.rgb.pop();
         assert!(matches!(
             l.push(&bad, &BodyPose::default()),
             Err(PerceiveError::ImageSize { .. })
         ));
+        assert_eq!(l.cached_frames(), 3);
+        assert_eq!(backend.shared().compressed, 3);
+        assert_eq!(l.newest().map(|(s, _)| s), Some(1_002));
+    }
+
+    #[test]
+    fn a_network_that_returns_nan_gives_no_map() {
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
+        backend.shared().mu = f32::NAN;
+        let e = l.update(&frame(1, 64, 32), &at(0.0)).unwrap_err();
+        assert!(matches!(e, PerceiveError::Onnx { .. }), "{e}");
+        assert!(e.to_string().contains("non-finite value"), "{e}");
+    }
+
+    #[test]
+    fn parts_of_different_configs_are_refused() {
+        let backend = FakeBackend::new();
+        let cfg = config();
+        let mut other = cfg.clone();
+        other.name = "other".into();
+        let (image, compress, fusion) = (
+            file(Part::Image, &cfg),
+            file(Part::Compress, &cfg),
+            file(Part::Fusion, &other),
+        );
+        let models = LearnedModels {
+            image: &image,
+            compress: &compress,
+            fusion: &fusion,
+        };
+        let e = Learned::new(&backend, models, 1).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("the image model is config \"fake\" and the fusion model \"other\""),
+            "{e}"
+        );
+        // Files in the wrong slots: the contract check refuses them.
+        let swapped = LearnedModels {
+            image: &compress,
+            compress: &image,
+            fusion: &fusion,
+        };
+        let e = Learned::new(&backend, swapped, 1).unwrap_err();
+        assert!(matches!(e, PerceiveError::Contract { .. }), "{e}");
     }
 
     #[test]
     fn spaced_frames_come_from_a_longer_cache() {
-        let mut l = Learned::new(runtime(), MODELS, 1).unwrap();
+        let backend = FakeBackend::new();
+        let mut l = learned(&backend);
         l.set_frame_spacing_ns(500);
-        let t = l.config().frames;
         // Frames 200 ns apart: the cache holds the last T·500 ns of them.
-        for k in 0..4 * t as u64 {
-            let pose = BodyPose {
-                world_from_body: Pose2::new(0.1 * k as f64, 0.0, 0.0),
-                ..BodyPose::default()
-            };
-            let m = l.update(&frame(200 * k, 128, 72), &pose).unwrap();
+        for k in 0..12 {
+            let m = l
+                .update(&frame(200 * k, 64, 32), &at(0.1 * k as f64))
+                .unwrap();
             assert!(m.mu().iter().all(|v| (0.0..=1.0).contains(v)));
-            assert_eq!(l.newest().map(|(s, _)| s), Some(200 * k));
         }
-        assert_eq!(l.cached_frames(), (t * 500 / 200) + 1);
-    }
-
-    #[test]
-    fn a_missing_dylib_path_says_how_to_fix_it() {
-        let e = PerceiveError::Runtime {
-            reason: format!("ORT_DYLIB_PATH is not set; {ORT_FIX}"),
-        };
-        assert!(e.to_string().contains("source scripts/setup.sh"), "{e}");
+        assert_eq!(l.cached_frames(), (3 * 500 / 200) + 1);
+        // The last update (at 2200 ns) fused the frames at 1200, 1800 and 2200 ns: the 7th, 10th
+        // and 12th, the newest at or before each step of 500 ns back plus a quarter of it.
+        let shared = backend.shared();
+        let (features, _) = shared.fusion_inputs.last().unwrap();
+        let got: Vec<f32> = features.chunks(2 * 10 * 10).map(|c| c[0]).collect();
+        assert_eq!(got, [7.0, 10.0, 12.0]);
     }
 }
