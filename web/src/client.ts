@@ -5,11 +5,11 @@
 //! drawing happens on animation frames, so a burst of frames is dropped, never queued.
 //!
 //! The Foxglove protocol itself is `@foxglove/ws-protocol`'s FoxgloveClient; what it lacks
-//! (PlaybackState, playbackControl, ping, our clientAdvertise) is in proto/extensions.ts.
+//! (PlaybackState, playbackControl, ping) is in proto/extensions.ts.
 
 import { FoxgloveClient, type Channel, type Parameter, type ServerInfo, type Service, type StatusMessage } from "@foxglove/ws-protocol";
 import { decoderFor, type Decoder } from "./proto/decode";
-import { ExtendedSocket, clientAdvertiseOp, pingOp, playbackControlOp, type PlaybackState, type PlaybackStatus } from "./proto/extensions";
+import { ExtendedSocket, pingOp, playbackControlOp, type PlaybackState, type PlaybackStatus } from "./proto/extensions";
 
 export type Listener = (msg: unknown, logTimeNs: number) => void;
 
@@ -329,11 +329,10 @@ export class Client {
       metadata: md,
     };
     if (this.info.mode !== "replay") this.playback = null;
-    if (this.has("clientPublish")) {
-      this.heartbeatChannel = 1;
-      this.sock?.sendOp(clientAdvertiseOp({ id: 1, topic: "/console/heartbeat", encoding: "json", schemaName: "wayfaster.Heartbeat", schema: "" }));
-    }
     const fox = this.connected();
+    if (this.has("clientPublish") && fox) {
+      this.heartbeatChannel = fox.advertise({ topic: "/console/heartbeat", encoding: "json", schemaName: "wayfaster.Heartbeat" });
+    }
     if (this.has("parameters")) fox?.getParameters([], "init");
     if (this.has("parametersSubscribe")) fox?.subscribeParameterUpdates([]);
     this.emitChange();

@@ -84,8 +84,8 @@ describe("client", () => {
     expect(ws.protocols).toEqual(["foxglove.sdk.v1", "foxglove.websocket.v1"]);
     expect(c.info?.scenario).toBe("belltower");
     const ops = ws.json().map((m) => m.op);
-    expect(ops).toEqual(["clientAdvertise", "getParameters", "subscribeParameterUpdates"]);
-    expect(ws.json()[0].channels).toEqual([{ id: 1, topic: "/console/heartbeat", encoding: "json", schemaName: "wayfaster.Heartbeat", schema: "" }]);
+    expect(ops).toEqual(["advertise", "getParameters", "subscribeParameterUpdates"]);
+    expect(ws.json()[0].channels).toEqual([{ id: 1, topic: "/console/heartbeat", encoding: "json", schemaName: "wayfaster.Heartbeat" }]);
     vi.advanceTimersByTime(1000);
     // ClientMessageData on the advertised channel 1, carrying JSON {t_ms}.
     const beats = ws.sent.filter((s): s is Uint8Array => typeof s !== "string" && s[0] === 1);
@@ -164,7 +164,7 @@ describe("client", () => {
     const id = new TextEncoder().encode("pb-1");
     const b = new Uint8Array(19 + id.length);
     const v = new DataView(b.buffer);
-    b[0] = 4;
+    b[0] = 5;
     v.setUint8(1, 1);
     v.setBigUint64(2, 5_000_000_000n, true);
     v.setFloat32(10, 0.5, true);

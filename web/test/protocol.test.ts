@@ -139,12 +139,10 @@ function playbackFrame(op: number, status: number, requestId: string): Uint8Arra
 }
 
 describe("our additions to the Foxglove protocol", () => {
-  it("parses PlaybackState under either opcode and says why a frame is bad", () => {
-    for (const op of [4, 5]) {
-      expect(parsePlaybackState(playbackFrame(op, 1, "seek-1"))).toEqual({ status: "paused", currentTimeNs: 2e9, speed: 2, didSeek: true, requestId: "seek-1" });
-    }
-    expect(() => parsePlaybackState(Uint8Array.from([4, 0, 0]))).toThrow(/3 bytes, needs at least 19/);
-    expect(() => parsePlaybackState(playbackFrame(4, 9, ""))).toThrow(/unknown status 9/);
+  it("parses PlaybackState and says why a frame is bad", () => {
+    expect(parsePlaybackState(playbackFrame(5, 1, "seek-1"))).toEqual({ status: "paused", currentTimeNs: 2e9, speed: 2, didSeek: true, requestId: "seek-1" });
+    expect(() => parsePlaybackState(Uint8Array.from([5, 0, 0]))).toThrow(/3 bytes, needs at least 19/);
+    expect(() => parsePlaybackState(playbackFrame(5, 9, ""))).toThrow(/unknown status 9/);
   });
 
   it("writes playbackControl as docs/protocol.md gives it", () => {
@@ -164,14 +162,17 @@ describe("our additions to the Foxglove protocol", () => {
     const deliver = (data: unknown) => raw.onmessage!({ data });
     deliver('{"op":"pong","t":12.5}');
     deliver('{"op":"status","level":0,"message":"pong"}');
-    deliver(playbackFrame(4, 0, "").buffer);
+    deliver(playbackFrame(5, 0, "").buffer);
     deliver(Uint8Array.from([5, 1]).buffer);
+    // Opcode 0x04 is the spec's FetchAssetResponse: passed on, not read as PlaybackState.
+    const asset = Uint8Array.from([4, 0, 0, 0, 0, 0]).buffer;
+    deliver(asset);
     const msg = Uint8Array.from([1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]).buffer;
     deliver(msg);
     expect(got.pong).toEqual([12.5]);
     expect(got.playback.map((s) => s.status)).toEqual(["playing"]);
     expect(got.bad).toEqual(["binary PlaybackState frame is 2 bytes, needs at least 19"]);
-    expect(got.passed).toEqual(['{"op":"status","level":0,"message":"pong"}', msg]);
+    expect(got.passed).toEqual(['{"op":"status","level":0,"message":"pong"}', asset, msg]);
     sock.binaryType = "arraybuffer";
     expect(raw.binaryType).toBe("arraybuffer");
   });

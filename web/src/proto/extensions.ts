@@ -1,10 +1,9 @@
 //! The parts of our protocol (docs/protocol.md) that `@foxglove/ws-protocol`'s FoxgloveClient
-//! lacks: replay's PlaybackState frame and playbackControl op, our ping/pong, and the name our
-//! server gives the client's channel advertisement.
+//! lacks: replay's PlaybackState frame and playbackControl op, and our ping/pong.
 //!
 //! FoxgloveClient owns the handlers of the socket it is given and reports every frame it does
-//! not know as an error (it reads binary opcode 0x04 as FetchAssetResponse and has no PlaybackState
-//! or pong), and it offers no way to send an op of our own. So the console hands it an
+//! not know as an error (it has no PlaybackState or pong), and it offers no way to send an op of
+//! our own. So the console hands it an
 //! ExtendedSocket: a wrapper around a WebSocket that the console opens itself, which takes
 //! PlaybackState and pong frames out before FoxgloveClient sees them and sends our ops directly.
 
@@ -25,9 +24,8 @@ const utf8 = new TextDecoder();
 
 /**
  * Binary PlaybackState: `u8 op | u8 status | u64 current_time_ns | f32 speed | u8 didSeek |
- * u32 requestIdLength | requestId`. docs/protocol.md gives it opcode 0x04; upstream Foxglove
- * uses 0x05 (0x04 there is FetchAssetResponse, which the console never asks for), so both are
- * read as PlaybackState.
+ * u32 requestIdLength | requestId`, opcode 0x05 as in the Foxglove spec (0x04 there is
+ * FetchAssetResponse).
  */
 export function parsePlaybackState(buf: Uint8Array): PlaybackState {
   if (buf.length < 19) throw new Error(`binary PlaybackState frame is ${buf.length} bytes, needs at least 19`);
@@ -126,7 +124,7 @@ export class ExtendedSocket implements IWebSocket {
       return true;
     }
     const buf = data instanceof ArrayBuffer ? new Uint8Array(data) : ArrayBuffer.isView(data) ? new Uint8Array(data.buffer, data.byteOffset, data.byteLength) : null;
-    if (!buf || (buf[0] !== 0x04 && buf[0] !== 0x05)) return false;
+    if (!buf || buf[0] !== 0x05) return false;
     try {
       this.extra.playbackState(parsePlaybackState(buf));
     } catch (e) {
@@ -146,14 +144,4 @@ export function playbackControlOp(play: boolean, speed: number, requestId: strin
 /** Our `ping`; the server answers `pong` with the same `t`. */
 export function pingOp(t: number): Record<string, unknown> {
   return { op: "ping", t };
-}
-
-/**
- * The client's channel advertisement as our server reads it: op `clientAdvertise`, as
- * docs/protocol.md names it. FoxgloveClient.advertise sends the spec's op `advertise`, which
- * our server refuses as an unknown op, so the console sends this one itself and publishes its
- * messages with FoxgloveClient.sendMessage.
- */
-export function clientAdvertiseOp(channel: { id: number; topic: string; encoding: string; schemaName: string; schema: string }): Record<string, unknown> {
-  return { op: "clientAdvertise", channels: [channel] };
 }
