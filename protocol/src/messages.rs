@@ -69,6 +69,28 @@ pub struct RheEstimate {
     pub reason: Option<String>,
 }
 
+impl RheEstimate {
+    /// The estimate of a failed solve (or of none yet): no pose, no traction, and why.
+    pub fn failed(t_ns: u64, solve_ms: f64, reason: String) -> Self {
+        Self {
+            t_ns,
+            pose: None,
+            lat_deg: None,
+            lon_deg: None,
+            mu: None,
+            nu: None,
+            dtheta_rad: None,
+            quality: None,
+            std: None,
+            solve_ms,
+            iterations: None,
+            cost: None,
+            ok: false,
+            reason: Some(reason),
+        }
+    }
+}
+
 /// One rollout of `/mppi/plan`: its weight and its path `[[x_m, y_m]]` in the world frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Rollout {
@@ -289,22 +311,7 @@ mod tests {
         let pose = &schema["properties"]["pose"];
         let text = pose.to_string();
         assert!(text.contains("null"), "pose is not nullable: {text}");
-        let failed = RheEstimate {
-            t_ns: 1,
-            pose: None,
-            lat_deg: None,
-            lon_deg: None,
-            mu: None,
-            nu: None,
-            dtheta_rad: None,
-            quality: None,
-            std: None,
-            solve_ms: 0.1,
-            iterations: None,
-            cost: None,
-            ok: false,
-            reason: Some("no fix".into()),
-        };
+        let failed = RheEstimate::failed(1, 0.1, "no fix".into());
         let v = serde_json::to_value(&failed).unwrap_or(Value::Null);
         assert_eq!(v["pose"], Value::Null);
         assert_eq!(v["reason"], json!("no fix"));

@@ -404,7 +404,10 @@ mod python_check {
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/check_recording.py");
         let mut cmd = std::process::Command::new(&py);
         // The payloads here are placeholders (`{}`), so only decoding is checked, not schemas.
-        cmd.arg(&script).arg(&path).arg("--no-schemas").arg("--require");
+        cmd.arg(&script)
+            .arg(&path)
+            .arg("--no-schemas")
+            .arg("--require");
         for c in reg.channels() {
             cmd.arg(&c.topic);
         }

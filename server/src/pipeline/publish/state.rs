@@ -43,22 +43,7 @@ impl Pipeline {
                     reason: e.reason.clone(),
                 }
             }
-            Err(r) => messages::RheEstimate {
-                t_ns: now,
-                pose: None,
-                lat_deg: None,
-                lon_deg: None,
-                mu: None,
-                nu: None,
-                dtheta_rad: None,
-                quality: None,
-                std: None,
-                solve_ms: self.solve_ms,
-                iterations: None,
-                cost: None,
-                ok: false,
-                reason: Some(r.clone()),
-            },
+            Err(r) => messages::RheEstimate::failed(now, self.solve_ms, r.clone()),
         };
         self.emit(self.ch.rhe_estimate, now, schemas::encode_json(&v));
     }
