@@ -12,7 +12,7 @@
 // Reason: the Jacobian loops index several rows at once, as in the formulas.
 #![allow(clippy::needless_range_loop)]
 
-use super::solver::LeastSquares;
+use super::solver::{LeastSquares, Matrix, Vector};
 use crate::model::{Command, Pose2, wrap_angle};
 
 /// Index of the start-of-window east position in the unknowns.
@@ -66,7 +66,7 @@ pub struct Horizon {
     /// of the joint information matrix `P⁻¹ = SᵀS` of `[x_k, m]`, so the cross terms between
     /// the start state and the parameters that a carried-over covariance has are kept. A
     /// diagonal `S` ([`Horizon::diagonal_sqrt_info`]) is the separate `P_x` and `P_m` of eq. (2).
-    pub sqrt_info: [[f64; NZ]; NZ],
+    pub sqrt_info: Matrix<NZ>,
     /// The GNSS antenna in the body frame (x forward, y left), metres.
     pub lever_arm_m: [f64; 2],
     /// Scratch: states and their Jacobians at the knots.
@@ -98,13 +98,10 @@ pub(super) fn advance(
 }
 
 /// The weight of the joint prior with `P_x` and `P_m` diagonal: `S = diag(1/σ)`.
-pub fn diagonal_sqrt_info(arrival_inv_std: [f64; 3], prior_inv_std: [f64; 3]) -> [[f64; NZ]; NZ] {
-    let mut s = [[0.0; NZ]; NZ];
-    for i in 0..3 {
-        s[PX + i][PX + i] = arrival_inv_std[i];
-        s[MU + i][MU + i] = prior_inv_std[i];
-    }
-    s
+pub fn diagonal_sqrt_info(arrival_inv_std: [f64; 3], prior_inv_std: [f64; 3]) -> Matrix<NZ> {
+    let [a, b, c] = arrival_inv_std;
+    let [d, e, f] = prior_inv_std;
+    Matrix::from_diagonal(&Vector::from([a, b, c, d, e, f]))
 }
 
 /// The whitened residuals of one GNSS fix at the state `x` (with `d = ∂x/∂z`), and their rows.
@@ -149,12 +146,9 @@ fn yaw_row(y: &YawTerm, x: [f64; 3], d: &[[f64; NZ]; 3], dth: f64) -> (f64, [f64
 }
 
 /// Adds `row·rowᵀ` to the information matrix `info`.
-fn accumulate(info: &mut [[f64; NZ]; NZ], row: &[f64; NZ]) {
-    for a in 0..NZ {
-        for b in 0..NZ {
-            info[a][b] += row[a] * row[b];
-        }
-    }
+fn accumulate(info: &mut Matrix<NZ>, row: &[f64; NZ]) {
+    let j = Vector::from(*row);
+    info.ger(1.0, &j, &j, 1.0);
 }
 
 impl Horizon {
@@ -165,9 +159,9 @@ impl Horizon {
 
     /// The information `Σ jᵀj` of the measurements taken before `before_s` (from the start of
     /// the horizon), linearised at `z`: what leaves the window when it moves on to `before_s`.
-    pub fn information_before(&mut self, z: &[f64; NZ], before_s: f64) -> [[f64; NZ]; NZ] {
+    pub fn information_before(&mut self, z: &[f64; NZ], before_s: f64) -> Matrix<NZ> {
         self.roll_out(z);
-        let mut info = [[0.0; NZ]; NZ];
+        let mut info = Matrix::zeros();
         // A microsecond of slack, so a sample at the new start stays with the new window.
         let before_s = before_s - 1e-6;
         for g in &self.gnss {
@@ -263,17 +257,18 @@ impl LeastSquares<NZ> for Horizon {
         };
         // Arrival cost and parameter prior ‖z − z̃‖²_P, with the heading and compass offset
         // differences wrapped.
-        let e = [
+        let e = Vector::from([
             z[PX] - self.arrival.x_m,
             z[PY] - self.arrival.y_m,
             wrap_angle(z[TH] - self.arrival.yaw_rad),
             z[MU] - self.prior[0],
             z[NU] - self.prior[1],
             wrap_angle(z[DTH] - self.prior[2]),
-        ];
-        for row in &self.sqrt_info {
-            let value = row.iter().zip(&e).map(|(a, b)| a * b).sum();
-            push(value, *row, &mut rows);
+        ]);
+        let values = self.sqrt_info * e;
+        for (i, value) in values.iter().enumerate() {
+            let row = std::array::from_fn(|k| self.sqrt_info[(i, k)]);
+            push(*value, row, &mut rows);
         }
         // GNSS: the antenna at p + R(θ)·l against the fix, whitened by the fix covariance.
         for g in &self.gnss {

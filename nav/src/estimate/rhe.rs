@@ -1,16 +1,13 @@
 //! The streaming receding-horizon estimator: buffers GNSS, IMU heading and commands, and on
 //! each `update` solves eq. (2) over the last N steps, warm-started from the previous solution.
 
-// Reason: the covariance algebra indexes its 6 × 6 matrices as in the formulas.
-#![allow(clippy::needless_range_loop)]
-
 use std::collections::VecDeque;
 use std::f64::consts::PI;
 
 use super::EstimateError;
 use super::problem::{DTH, GnssTerm, Horizon, MU, NU, NZ, PX, PY, TH, YawTerm, advance};
 use super::solver::{
-    Bounds, SolveReport, SolveStatus, SolverSettings, Workspace, cholesky, solve, spd_inverse,
+    Bounds, Matrix, SolveReport, SolveStatus, SolverSettings, Vector, Workspace, solve, spd_inverse,
 };
 use crate::geo::{Datum, Enu, LatLonAlt};
 use crate::model::{Command, Pose2, Traction, wrap_angle};
@@ -263,44 +260,17 @@ struct Attempt {
 }
 
 /// A 6 × 6 matrix over the unknowns `[px, py, θ, μ, ν, Δθ]`.
-type Mat = [[f64; NZ]; NZ];
-
-/// `a·b`.
-fn mat_mul(a: &Mat, b: &Mat) -> Mat {
-    let mut c = [[0.0; NZ]; NZ];
-    for i in 0..NZ {
-        for k in 0..NZ {
-            for j in 0..NZ {
-                c[i][j] += a[i][k] * b[k][j];
-            }
-        }
-    }
-    c
-}
-
-/// `aᵀ`.
-fn transpose(a: &Mat) -> Mat {
-    let mut t = [[0.0; NZ]; NZ];
-    for i in 0..NZ {
-        for j in 0..NZ {
-            t[i][j] = a[j][i];
-        }
-    }
-    t
-}
+type Mat = Matrix<NZ>;
 
 /// The diagonal covariance `diag(scale·σᵢ²)`.
 fn diagonal(std: &[f64; NZ], scale: f64) -> Mat {
-    let mut p = [[0.0; NZ]; NZ];
-    for i in 0..NZ {
-        p[i][i] = scale * std[i] * std[i];
-    }
-    p
+    Mat::from_diagonal(&Vector::from(std.map(|s| scale * s * s)))
 }
 
 /// `S` with `SᵀS = P⁻¹` (the upper factor `Lᵀ` of the information `P⁻¹ = L·Lᵀ`).
 fn sqrt_information(p: &Mat) -> Option<Mat> {
-    Some(transpose(&cholesky(&spd_inverse(p)?)?))
+    let l = nalgebra::Cholesky::new(spd_inverse(p)?)?.l();
+    l.iter().all(|v| v.is_finite()).then(|| l.transpose())
 }
 
 /// The χ² quantile with `dof` degrees of freedom at the standard-normal score `z`
@@ -545,11 +515,12 @@ impl Rhe {
             (x, d) = advance(x, &d, u, mu, nu, (next - t) as f64 * 1e-9);
             t = next;
         }
-        let mut f = [[0.0; NZ]; NZ];
-        f[..3].copy_from_slice(&d);
-        for i in MU..NZ {
-            f[i][i] = 1.0;
-        }
+        // The start state rows come from the roll-out; the parameters carry over unchanged.
+        let f = Mat::from_fn(|i, j| match i {
+            0..3 => d[i][j],
+            _ if i == j => 1.0,
+            _ => 0.0,
+        });
         (Pose2::new(x[0], x[1], x[2]), f)
     }
 
@@ -601,18 +572,12 @@ impl Rhe {
             sol.m[2],
         ];
         let moved_s = (t0 - sol.t0_ns) as f64 * 1e-9;
-        let mut info = self.solved.information_before(&z, moved_s);
-        let s = &self.solved.sqrt_info;
-        let prior = mat_mul(&transpose(s), s);
-        for i in 0..NZ {
-            for j in 0..NZ {
-                info[i][j] += prior[i][j];
-            }
-        }
+        let s = self.solved.sqrt_info;
+        let info = self.solved.information_before(&z, moved_s) + s.transpose() * s;
         let Some(filtered) = spd_inverse(&info) else {
             return (arrival, self.initial_covariance());
         };
-        let mut p = mat_mul(&mat_mul(&f, &filtered), &transpose(&f));
+        let p = f * filtered * f.transpose();
         let cfg = &self.config;
         let walk = [
             cfg.position_walk_m_per_sqrt_s,
@@ -622,23 +587,17 @@ impl Rhe {
             cfg.nu_walk_per_sqrt_s,
             cfg.compass_walk_rad_per_sqrt_s,
         ];
-        let q = diagonal(&walk, moved_s);
-        for i in 0..NZ {
-            p[i][i] += q[i][i];
-        }
-        (arrival, p)
+        (arrival, p + diagonal(&walk, moved_s))
     }
 
     /// Loosens the traction prior (and the start state) after a detected change.
     fn release(&self, p: &mut Mat) {
         let cfg = &self.config;
         let loosen = |p: &mut Mat, i: usize, std: f64| {
-            let keep = p[i][i].max(std * std);
-            for j in 0..NZ {
-                p[i][j] = 0.0;
-                p[j][i] = 0.0;
-            }
-            p[i][i] = keep;
+            let keep = p[(i, i)].max(std * std);
+            p.row_mut(i).fill(0.0);
+            p.column_mut(i).fill(0.0);
+            p[(i, i)] = keep;
         };
         loosen(p, MU, cfg.released_traction_std);
         loosen(p, NU, cfg.released_traction_std);
@@ -647,7 +606,7 @@ impl Rhe {
             (PY, cfg.released_position_std_m),
             (TH, cfg.released_yaw_std_rad),
         ] {
-            p[i][i] += std * std;
+            p[(i, i)] += std * std;
         }
     }
 
@@ -763,21 +722,16 @@ impl Rhe {
         }
         // Covariance of z is (JᵀJ)⁻¹ = 2·H⁻¹ with H = 2·JᵀJ; that of the end pose is G·Σ·Gᵀ.
         if let Some(inv) = spd_inverse(&report.hessian).filter(|_| ok) {
-            let cov = |a: &[f64; NZ], b: &[f64; NZ]| -> f64 {
-                let mut s = 0.0;
-                for i in 0..NZ {
-                    for j in 0..NZ {
-                        s += a[i] * 2.0 * inv[i][j] * b[j];
-                    }
-                }
-                s.max(0.0).sqrt()
-            };
-            quality.std_east_m = cov(&g[0], &g[0]);
-            quality.std_north_m = cov(&g[1], &g[1]);
-            quality.std_yaw_rad = cov(&g[2], &g[2]);
-            quality.std_mu = (2.0 * inv[MU][MU]).max(0.0).sqrt();
-            quality.std_nu = (2.0 * inv[NU][NU]).max(0.0).sqrt();
-            quality.std_compass_offset_rad = (2.0 * inv[DTH][DTH]).max(0.0).sqrt();
+            let cov = inv * 2.0;
+            let g = nalgebra::SMatrix::<f64, 3, NZ>::from_fn(|i, j| g[i][j]);
+            let pose_cov = g * cov * g.transpose();
+            let std = |c: f64| c.max(0.0).sqrt();
+            quality.std_east_m = std(pose_cov[(0, 0)]);
+            quality.std_north_m = std(pose_cov[(1, 1)]);
+            quality.std_yaw_rad = std(pose_cov[(2, 2)]);
+            quality.std_mu = std(cov[(MU, MU)]);
+            quality.std_nu = std(cov[(NU, NU)]);
+            quality.std_compass_offset_rad = std(cov[(DTH, DTH)]);
         } else {
             quality.std_east_m = cfg.initial_position_std_m;
             quality.std_north_m = cfg.initial_position_std_m;

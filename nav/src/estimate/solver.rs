@@ -1,16 +1,23 @@
 //! A bounded Levenberg–Marquardt solver for small dense least-squares problems.
 //!
-//! The RHE has six unknowns, so dense normal equations and a hand-written Cholesky solve cost
-//! microseconds, and a general-purpose crate (IPOPT through CasADi in the original, or PANOC)
-//! would spend more time on set-up than on the solve. Bounds are kept exactly by an active-set
-//! projection: a variable that sits on a bound with the gradient pushing it outward is held
-//! fixed for the step, the Gauss–Newton step is solved over the others, and the trial point is
-//! clamped back into the box. Increasing the damping turns the step into a diagonally scaled
+//! The RHE has six unknowns, so dense normal equations in nalgebra's stack-allocated static
+//! matrices and their Cholesky solve cost microseconds, and a general-purpose optimiser (IPOPT
+//! through CasADi in the original, or PANOC) would spend more time on set-up than on the solve.
+//! Bounds are kept exactly by an active-set projection: a variable that sits on a bound with the
+//! gradient pushing it outward is held fixed for the step, the Gauss–Newton step is solved over
+//! the others, and the trial point is clamped back into the box. Increasing the damping turns the step into a diagonally scaled
 //! gradient step, whose projection is a descent direction, so every accepted step lowers the
 //! cost and every iterate is feasible.
 
-// Reason: dense matrix code reads best with the indices of its formulas.
+// Reason: the bound and active-set loops index several arrays at once, as in the formulas.
 #![allow(clippy::needless_range_loop)]
+
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+/// A vector over the `N` unknowns, on the stack.
+pub type Vector<const N: usize> = SVector<f64, N>;
+/// An `N × N` matrix over the unknowns, on the stack.
+pub type Matrix<const N: usize> = SMatrix<f64, N, N>;
 
 /// A least-squares problem `min Σ rᵢ(z)²` with `N` unknowns.
 pub trait LeastSquares<const N: usize> {
@@ -102,7 +109,7 @@ pub struct SolveReport<const N: usize> {
     /// Max-norm of the projected gradient of the cost at the returned point.
     pub projected_gradient_norm: f64,
     /// The Gauss–Newton matrix `2·JᵀJ` at the returned point (the cost's Hessian estimate).
-    pub hessian: [[f64; N]; N],
+    pub hessian: Matrix<N>,
 }
 
 impl<const N: usize> SolveReport<N> {
@@ -142,7 +149,7 @@ pub fn solve<const N: usize, P: LeastSquares<N>>(
         iterations: 0,
         cost: f64::NAN,
         projected_gradient_norm: f64::NAN,
-        hessian: [[0.0; N]; N],
+        hessian: Matrix::zeros(),
     };
     problem.residuals(&z, &mut ws.r, Some(&mut ws.jac));
     let mut cost = cost_of(&ws.r);
@@ -152,7 +159,7 @@ pub fn solve<const N: usize, P: LeastSquares<N>>(
     }
     loop {
         let (g, h) = normal_equations(&ws.r, &ws.jac);
-        let pg = bounds.projected_gradient_norm(&z, &g);
+        let pg = bounds.projected_gradient_norm(&z, &g.into());
         report.cost = cost;
         report.projected_gradient_norm = pg;
         report.hessian = h;
@@ -171,21 +178,23 @@ pub fn solve<const N: usize, P: LeastSquares<N>>(
         let mut accepted = false;
         while iterations < settings.max_iterations {
             iterations += 1;
-            let mut a = [[0.0; N]; N];
-            let mut rhs = [0.0; N];
+            // The damped Gauss–Newton system over the free variables, with the identity on the
+            // held ones (whose step is then zero).
+            let mut a = Matrix::<N>::from_fn(|i, j| {
+                if active[i] || active[j] {
+                    0.0
+                } else {
+                    h[(i, j)]
+                }
+            });
             for i in 0..N {
-                if active[i] {
-                    a[i][i] = 1.0;
-                    continue;
-                }
-                rhs[i] = -g[i];
-                for j in 0..N {
-                    if !active[j] {
-                        a[i][j] = h[i][j];
-                    }
-                }
-                a[i][i] += lambda * h[i][i].max(1e-12);
+                a[(i, i)] += if active[i] {
+                    1.0
+                } else {
+                    lambda * h[(i, i)].max(1e-12)
+                };
             }
+            let rhs = Vector::<N>::from_fn(|i, _| if active[i] { 0.0 } else { -g[i] });
             let Some(step) = cholesky_solve(&a, &rhs) else {
                 lambda = (lambda * 10.0).max(1e-9);
                 continue;
@@ -237,26 +246,17 @@ pub fn solve<const N: usize, P: LeastSquares<N>>(
     (z, report)
 }
 
-/// The cost's gradient `2·Jᵀr` and Gauss–Newton matrix `2·JᵀJ`.
-fn normal_equations<const N: usize>(r: &[f64], jac: &[[f64; N]]) -> ([f64; N], [[f64; N]; N]) {
-    let mut g = [0.0; N];
-    let mut h = [[0.0; N]; N];
+/// The cost's gradient `2·Jᵀr` and Gauss–Newton matrix `2·JᵀJ`, one residual row at a time
+/// (a rank-one update of the lower triangle, mirrored at the end).
+fn normal_equations<const N: usize>(r: &[f64], jac: &[[f64; N]]) -> (Vector<N>, Matrix<N>) {
+    let mut g = Vector::<N>::zeros();
+    let mut h = Matrix::<N>::zeros();
     for (row, &ri) in jac.iter().zip(r) {
-        for a in 0..N {
-            if row[a] == 0.0 {
-                continue;
-            }
-            g[a] += 2.0 * row[a] * ri;
-            for b in a..N {
-                h[a][b] += 2.0 * row[a] * row[b];
-            }
-        }
+        let j = Vector::<N>::from(*row);
+        g.axpy(2.0 * ri, &j, 1.0);
+        h.syger(2.0, &j, &j, 1.0);
     }
-    for a in 0..N {
-        for b in 0..a {
-            h[a][b] = h[b][a];
-        }
-    }
+    h.fill_upper_triangle_with_lower_triangle();
     (g, h)
 }
 
@@ -270,66 +270,28 @@ fn finish<const N: usize>(
 ) {
     let (g, h) = normal_equations(r, jac);
     report.cost = cost_of(r);
-    report.projected_gradient_norm = bounds.projected_gradient_norm(z, &g);
+    report.projected_gradient_norm = bounds.projected_gradient_norm(z, &g.into());
     report.hessian = h;
 }
 
-/// Solves `a·x = b` for a symmetric positive-definite `a`; `None` when it is not.
-pub fn cholesky_solve<const N: usize>(a: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
-    let l = cholesky(a)?;
-    let mut y = [0.0; N];
-    for i in 0..N {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= l[i][k] * y[k];
-        }
-        y[i] = s / l[i][i];
+/// Solves `a·x = b` for a symmetric positive-definite `a` by its Cholesky factor; `None` when
+/// `a` is not finite or not positive definite, or the solution is not finite.
+pub fn cholesky_solve<const N: usize>(a: &Matrix<N>, b: &Vector<N>) -> Option<Vector<N>> {
+    if !a.iter().all(|v| v.is_finite()) {
+        return None;
     }
-    let mut x = [0.0; N];
-    for i in (0..N).rev() {
-        let mut s = y[i];
-        for k in i + 1..N {
-            s -= l[k][i] * x[k];
-        }
-        x[i] = s / l[i][i];
-    }
+    let x = Cholesky::new(*a)?.solve(b);
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
-/// The lower Cholesky factor of a symmetric positive-definite matrix.
-pub fn cholesky<const N: usize>(a: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
-    let mut l = [[0.0; N]; N];
-    for i in 0..N {
-        for j in 0..=i {
-            let mut s = a[i][j];
-            for k in 0..j {
-                s -= l[i][k] * l[j][k];
-            }
-            if i == j {
-                if s.is_nan() || s <= 0.0 || s.is_infinite() {
-                    return None;
-                }
-                l[i][i] = s.sqrt();
-            } else {
-                l[i][j] = s / l[j][j];
-            }
-        }
+/// The inverse of a symmetric positive-definite matrix through its Cholesky factor; `None`
+/// when it is not finite or not positive definite, or the inverse is not finite.
+pub fn spd_inverse<const N: usize>(a: &Matrix<N>) -> Option<Matrix<N>> {
+    if !a.iter().all(|v| v.is_finite()) {
+        return None;
     }
-    Some(l)
-}
-
-/// The inverse of a symmetric positive-definite matrix; `None` when it is not.
-pub fn spd_inverse<const N: usize>(a: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
-    let mut inv = [[0.0; N]; N];
-    for c in 0..N {
-        let mut e = [0.0; N];
-        e[c] = 1.0;
-        let col = cholesky_solve(a, &e)?;
-        for r in 0..N {
-            inv[r][c] = col[r];
-        }
-    }
-    Some(inv)
+    let inv = Cholesky::new(*a)?.inverse();
+    inv.iter().all(|v| v.is_finite()).then_some(inv)
 }
 
 #[cfg(test)]
@@ -393,8 +355,9 @@ mod tests {
 
     #[test]
     fn cholesky_refuses_indefinite_matrices() {
-        assert!(cholesky_solve(&[[1.0, 2.0], [2.0, 1.0]], &[1.0, 1.0]).is_none());
-        let inv = spd_inverse(&[[4.0, 2.0], [2.0, 3.0]]).unwrap();
-        assert!((inv[0][0] - 3.0 / 8.0).abs() < 1e-12 && (inv[0][1] + 0.25).abs() < 1e-12);
+        let indefinite = Matrix::<2>::new(1.0, 2.0, 2.0, 1.0);
+        assert!(cholesky_solve(&indefinite, &Vector::<2>::new(1.0, 1.0)).is_none());
+        let inv = spd_inverse(&Matrix::<2>::new(4.0, 2.0, 2.0, 3.0)).unwrap();
+        assert!((inv[(0, 0)] - 3.0 / 8.0).abs() < 1e-12 && (inv[(0, 1)] + 0.25).abs() < 1e-12);
     }
 }

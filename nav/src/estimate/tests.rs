@@ -449,7 +449,7 @@ fn box_bounds() -> Bounds<NZ> {
 fn correlate(h: &mut Horizon) {
     for i in 0..NZ {
         for j in i + 1..NZ {
-            h.sqrt_info[i][j] = 4.0 * (1.0 + (i + 2 * j) as f64 % 3.0) - 6.0;
+            h.sqrt_info[(i, j)] = 4.0 * (1.0 + (i + 2 * j) as f64 % 3.0) - 6.0;
         }
     }
 }
