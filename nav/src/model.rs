@@ -11,6 +11,11 @@ use std::f64::consts::PI;
 /// A planar pose: position in metres and heading in radians, counter-clockwise from +x.
 ///
 /// Used as `world_from_body` (or `world_from_ego`): it maps body coordinates into the world.
+///
+/// This stays its own type rather than nalgebra's `Isometry2`: the heading is a state of eq. (1)
+/// that the estimator and the controller read and integrate as an angle, which `Isometry2` keeps
+/// only as a unit complex number (an `atan2` away), and `{x_m, y_m, yaw_rad}` is the form the
+/// labels, the protocol and the recordings carry.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Pose2 {
     pub x_m: f64,

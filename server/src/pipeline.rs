@@ -1693,27 +1693,7 @@ fn placed_grid(t_ns: u64, world_from_ego: Pose2, map: &BevMap) -> Bytes {
 }
 
 pub(crate) fn rigid_from((t, q): ([f64; 3], [f64; 4])) -> Rigid3 {
-    let [x, y, z, w] = q;
-    Rigid3 {
-        rotation: [
-            [
-                1.0 - 2.0 * (y * y + z * z),
-                2.0 * (x * y - z * w),
-                2.0 * (x * z + y * w),
-            ],
-            [
-                2.0 * (x * y + z * w),
-                1.0 - 2.0 * (x * x + z * z),
-                2.0 * (y * z - x * w),
-            ],
-            [
-                2.0 * (x * z - y * w),
-                2.0 * (y * z + x * w),
-                1.0 - 2.0 * (x * x + y * y),
-            ],
-        ],
-        translation_m: t,
-    }
+    nav::perceive::camera::rigid_from_xyzw(t, q)
 }
 
 fn pose_json(p: Pose2) -> Value {

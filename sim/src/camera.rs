@@ -1,5 +1,8 @@
-//! The camera model: pinhole intrinsics, the cam2base extrinsic, and the rigid-transform
-//! helpers that place the camera in the world.
+//! The camera model: pinhole intrinsics, the cam2base extrinsic, and the poses that place the
+//! camera in the world. Rigid transforms are nav's [`Rigid3`], nalgebra's `Isometry3<f64>`.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nav::perceive::camera::{Rigid3, forward_camera};
 
 /// Pinhole intrinsics in pixels, OpenCV convention: pixel `(u, v)` has its centre at integer
 /// coordinates, so the image centre of a W×H image is `((W−1)/2, (H−1)/2)`.
@@ -29,7 +32,7 @@ pub struct CameraRig {
     pub height: u32,
     pub intrinsics: CameraIntrinsics,
     /// The optical frame (z forward, x right, y down) into base_link (x forward, y left, z up).
-    pub base_from_camera: [[f64; 4]; 4],
+    pub base_from_camera: Rigid3,
 }
 
 /// The camera's downward pitch on the reference robot, radians.
@@ -53,92 +56,47 @@ impl CameraRig {
     }
 }
 
-/// `base_from_camera` for an optical frame at `t_m` on the base, pitched down by `pitch_rad`.
-pub fn base_from_optical(t_m: [f64; 3], pitch_rad: f64) -> [[f64; 4]; 4] {
-    // Optical axes in base coordinates: x_opt = −y_base, y_opt = −z_base, z_opt = x_base.
-    let r0 = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]];
-    let ry = rot_y(pitch_rad);
-    let r = mat3_mul(&ry, &r0);
-    from_rt(&r, t_m)
+/// `base_from_camera` for an optical frame at `t_m` on the base, pitched down by `pitch_rad`:
+/// the forward-looking optical frame (optical z along base x) turned about base y.
+pub fn base_from_optical(t_m: [f64; 3], pitch_rad: f64) -> Rigid3 {
+    let pitch = Isometry3::rotation(Vector3::y() * pitch_rad);
+    Isometry3::translation(t_m[0], t_m[1], t_m[2]) * pitch * forward_camera([0.0; 3])
 }
 
+/// `world_from_base` for a base at `(x, y, z)` with the given yaw, pitch and roll:
 /// `R = Rz(yaw) · Ry(pitch) · Rx(roll)`.
-pub fn rot_zyx(yaw: f64, pitch: f64, roll: f64) -> [[f64; 3]; 3] {
-    mat3_mul(&rot_z(yaw), &mat3_mul(&rot_y(pitch), &rot_x(roll)))
+pub fn world_from_base(x: f64, y: f64, z: f64, yaw: f64, pitch: f64, roll: f64) -> Rigid3 {
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+    )
 }
 
-pub fn rot_x(a: f64) -> [[f64; 3]; 3] {
-    let (s, c) = a.sin_cos();
-    [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, Rotation3};
 
-pub fn rot_y(a: f64) -> [[f64; 3]; 3] {
-    let (s, c) = a.sin_cos();
-    [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
-}
-
-pub fn rot_z(a: f64) -> [[f64; 3]; 3] {
-    let (s, c) = a.sin_cos();
-    [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-}
-
-pub fn mat3_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    let mut m = [[0.0; 3]; 3];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
+    #[test]
+    fn the_base_pose_is_yaw_then_pitch_then_roll() {
+        let (yaw, pitch, roll) = (0.7, -0.2, 0.1);
+        let want = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw)
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), pitch)
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), roll);
+        let got = world_from_base(1.0, 2.0, 3.0, yaw, pitch, roll);
+        let err = (got.rotation.to_rotation_matrix().matrix() - want.matrix()).amax();
+        assert!(err < 1e-12, "{err}");
+        assert!((got * Point3::origin() - Point3::new(1.0, 2.0, 3.0)).norm() < 1e-12);
     }
-    m
-}
 
-/// A 4×4 rigid transform from a rotation and a translation.
-pub fn from_rt(r: &[[f64; 3]; 3], t: [f64; 3]) -> [[f64; 4]; 4] {
-    let mut m = [[0.0; 4]; 4];
-    for i in 0..3 {
-        m[i][..3].copy_from_slice(&r[i]);
-        m[i][3] = t[i];
+    #[test]
+    fn the_optical_axis_points_forward_and_down() {
+        let b = base_from_optical([0.17, 0.06, 0.3], CAMERA_PITCH_DOWN_RAD);
+        let axis = b.rotation * Vector3::z();
+        assert!((axis.x - CAMERA_PITCH_DOWN_RAD.cos()).abs() < 1e-12);
+        assert!(axis.y.abs() < 1e-12);
+        assert!((axis.z + CAMERA_PITCH_DOWN_RAD.sin()).abs() < 1e-12);
+        // Optical x (image right) is base −y whatever the pitch.
+        assert!((b.rotation * Vector3::x() + Vector3::y()).norm() < 1e-12);
     }
-    m[3][3] = 1.0;
-    m
-}
-
-pub fn mat4_mul(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
-    let mut m = [[0.0; 4]; 4];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..4).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    m
-}
-
-/// The inverse of a rigid transform.
-pub fn rigid_inverse(m: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
-    let mut r = [[0.0; 3]; 3];
-    for (i, row) in r.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = m[j][i];
-        }
-    }
-    let t = [m[0][3], m[1][3], m[2][3]];
-    let mut ti = [0.0; 3];
-    for (i, v) in ti.iter_mut().enumerate() {
-        *v = -(0..3).map(|k| r[i][k] * t[k]).sum::<f64>();
-    }
-    from_rt(&r, ti)
-}
-
-/// Applies a rigid transform to a point.
-pub fn transform(m: &[[f64; 4]; 4], p: [f64; 3]) -> [f64; 3] {
-    let mut q = [0.0; 3];
-    for (i, v) in q.iter_mut().enumerate() {
-        *v = m[i][0] * p[0] + m[i][1] * p[1] + m[i][2] * p[2] + m[i][3];
-    }
-    q
-}
-
-/// `world_from_base` for a base at `(x, y, z)` with the given yaw, pitch and roll.
-pub fn world_from_base(x: f64, y: f64, z: f64, yaw: f64, pitch: f64, roll: f64) -> [[f64; 4]; 4] {
-    from_rt(&rot_zyx(yaw, pitch, roll), [x, y, z])
 }

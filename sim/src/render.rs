@@ -2,8 +2,10 @@
 //! z-depth for the terrain, trunks, walls and tall grass, and both images come back in one
 //! submit. Runs on any adapter, Mesa's lavapipe (llvmpipe) included.
 
-use crate::camera::{CameraRig, rigid_inverse};
+use crate::camera::CameraRig;
 use crate::world::World;
+use nalgebra::{Matrix4, Point3, Vector3};
+use nav::perceive::Rigid3;
 use std::sync::{Arc, Mutex};
 use wgpu::util::DeviceExt;
 
@@ -804,29 +806,27 @@ impl Renderer {
 
     /// Renders one frame from `world_from_camera` (the optical frame: z forward, x right, y
     /// down) and reads back colour and z-depth in one submit.
-    pub fn render(&mut self, world_from_camera: &[[f64; 4]; 4]) -> Result<RawFrame, RenderError> {
+    pub fn render(&mut self, world_from_camera: &Rigid3) -> Result<RawFrame, RenderError> {
         let Some(scene) = self.scene.as_ref() else {
             return Err(RenderError::NoWorld);
         };
         let (w, h) = (self.rig.width, self.rig.height);
         let k = self.rig.intrinsics;
         let (wf, hf) = (f64::from(w), f64::from(h));
-        let cam_from_world = rigid_inverse(world_from_camera);
+        let cam_from_world = world_from_camera.inverse();
         let (n, f) = (NEAR_M, FAR_M);
         // The projection of the OpenCV pinhole (pixel centres at integers) into wgpu's clip space.
-        let proj = [
-            [2.0 * k.fx / wf, 0.0, 2.0 * (k.cx + 0.5) / wf - 1.0, 0.0],
-            [0.0, -2.0 * k.fy / hf, 1.0 - 2.0 * (k.cy + 0.5) / hf, 0.0],
-            [0.0, 0.0, f / (f - n), -f * n / (f - n)],
-            [0.0, 0.0, 1.0, 0.0],
-        ];
-        let clip = crate::camera::mat4_mul(&proj, &cam_from_world);
-        let mut clip_cols = [0.0f32; 16];
-        for c in 0..4 {
-            for r in 0..4 {
-                clip_cols[c * 4 + r] = clip[r][c] as f32;
-            }
-        }
+        #[rustfmt::skip]
+        let proj = Matrix4::new(
+            2.0 * k.fx / wf, 0.0, 2.0 * (k.cx + 0.5) / wf - 1.0, 0.0,
+            0.0, -2.0 * k.fy / hf, 1.0 - 2.0 * (k.cy + 0.5) / hf, 0.0,
+            0.0, 0.0, f / (f - n), -f * n / (f - n),
+            0.0, 0.0, 1.0, 0.0,
+        );
+        let view = cam_from_world.to_homogeneous();
+        // nalgebra stores matrices column-major, as the shader's mat4x4 wants them.
+        let clip = (proj * view).cast::<f32>();
+        let clip_cols: [f32; 16] = std::array::from_fn(|i| clip[i]);
         let sun = {
             let l = self.lighting;
             let (az, el) = (l.sun_azimuth_rad, l.sun_elevation_rad);
@@ -839,20 +839,13 @@ impl Renderer {
         };
         let u = Uniforms {
             clip_from_world: clip_cols,
-            view_z: [
-                cam_from_world[2][0] as f32,
-                cam_from_world[2][1] as f32,
-                cam_from_world[2][2] as f32,
-                cam_from_world[2][3] as f32,
-            ],
+            view_z: std::array::from_fn(|c| view[(2, c)] as f32),
             sun,
             grid: self.grid,
-            eye: [
-                world_from_camera[0][3] as f32,
-                world_from_camera[1][3] as f32,
-                world_from_camera[2][3] as f32,
-                0.0,
-            ],
+            eye: {
+                let t = world_from_camera.translation.vector;
+                [t.x as f32, t.y as f32, t.z as f32, 0.0]
+            },
         };
         self.queue
             .write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
@@ -1009,52 +1002,43 @@ impl Renderer {
 /// The camera's view volume as four side planes through the optical centre.
 #[derive(Debug)]
 struct Frustum {
-    cam_from_world: [[f64; 4]; 4],
+    cam_from_world: Rigid3,
     /// Unit normals (camera frame) of the side planes, pointing out of the volume.
-    planes: [[f64; 3]; 4],
+    planes: [Vector3<f64>; 4],
 }
 
 impl Frustum {
-    fn new(cam_from_world: &[[f64; 4]; 4], rig: &CameraRig) -> Self {
+    fn new(cam_from_world: &Rigid3, rig: &CameraRig) -> Self {
         let k = rig.intrinsics;
         let left = (k.cx + 0.5) / k.fx;
         let right = (f64::from(rig.width) - 0.5 - k.cx) / k.fx;
         let top = (k.cy + 0.5) / k.fy;
         let bottom = (f64::from(rig.height) - 0.5 - k.cy) / k.fy;
-        let unit = |v: [f64; 3]| {
-            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-            v.map(|x| x / n)
-        };
         Self {
             cam_from_world: *cam_from_world,
             planes: [
-                unit([1.0, 0.0, -right]),
-                unit([-1.0, 0.0, -left]),
-                unit([0.0, 1.0, -bottom]),
-                unit([0.0, -1.0, -top]),
+                Vector3::new(1.0, 0.0, -right).normalize(),
+                Vector3::new(-1.0, 0.0, -left).normalize(),
+                Vector3::new(0.0, 1.0, -bottom).normalize(),
+                Vector3::new(0.0, -1.0, -top).normalize(),
             ],
         }
     }
 
     /// The distance from the camera to a sphere's centre, or `None` when it is out of view.
     fn distance(&self, centre: [f64; 3], radius: f64) -> Option<f64> {
-        let p = crate::camera::transform(&self.cam_from_world, centre);
-        if p[2] < -radius {
+        let p = (self.cam_from_world * Point3::from(centre)).coords;
+        if p.z < -radius || self.planes.iter().any(|n| n.dot(&p) > radius) {
             return None;
         }
-        for n in &self.planes {
-            if n[0] * p[0] + n[1] * p[1] + n[2] * p[2] > radius {
-                return None;
-            }
-        }
-        Some(((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - radius).max(0.0))
+        Some((p.norm() - radius).max(0.0))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::{mat3_mul, mat4_mul, world_from_base};
+    use crate::camera::world_from_base;
     use crate::surface::SurfaceClass;
 
     const WALL: &str =
@@ -1062,21 +1046,18 @@ mod tests {
 
     /// A renderer loaded with a test scene, and the camera at the origin facing east; fails
     /// with the adapter fix if there is no adapter.
-    fn facing_east(extra: &str) -> (Renderer, CameraRig, [[f64; 4]; 4]) {
+    fn facing_east(extra: &str) -> (Renderer, CameraRig, Rigid3) {
         let s = crate::sim::tests::scene("short_grass", extra);
         let world = World::generate(&s).unwrap();
         let rig = CameraRig::zed2_like();
         let mut r = Renderer::new(&rig).unwrap_or_else(|e| panic!("{e}"));
         r.load_world(&world).unwrap();
-        let wc = mat4_mul(
-            &world_from_base(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-            &rig.base_from_camera,
-        );
+        let wc = world_from_base(0.0, 0.0, 0.0, 0.0, 0.0, 0.0) * rig.base_from_camera;
         (r, rig, wc)
     }
 
     /// Renders a test scene from the origin facing east.
-    fn check(extra: &str) -> (RawFrame, CameraRig, [[f64; 4]; 4]) {
+    fn check(extra: &str) -> (RawFrame, CameraRig, Rigid3) {
         let (mut r, rig, wc) = facing_east(extra);
         let a = r.render(&wc).unwrap();
         let b = r.render(&wc).unwrap();
@@ -1115,28 +1096,14 @@ mod tests {
     }
 
     /// The z-depth of pixel (u, v) on the plane `n·p = d`, analytically.
-    fn analytic_depth(
-        rig: &CameraRig,
-        wc: &[[f64; 4]; 4],
-        u: f64,
-        v: f64,
-        n: [f64; 3],
-        d: f64,
-    ) -> f64 {
+    fn analytic_depth(rig: &CameraRig, wc: &Rigid3, u: f64, v: f64, n: [f64; 3], d: f64) -> f64 {
         let k = rig.intrinsics;
-        let ray = [(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0];
-        let r = [
-            [wc[0][0], wc[0][1], wc[0][2]],
-            [wc[1][0], wc[1][1], wc[1][2]],
-            [wc[2][0], wc[2][1], wc[2][2]],
-        ];
-        let dir: Vec<f64> = (0..3)
-            .map(|i| (0..3).map(|j| r[i][j] * ray[j]).sum())
-            .collect();
-        let c = [wc[0][3], wc[1][3], wc[2][3]];
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let ray = Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+        let dir = wc.rotation * ray;
+        let c = wc.translation.vector;
+        let n = Vector3::from(n);
         // p = c + s·dir with the ray's optical z equal to 1, so s is the z-depth.
-        (d - dot(&n, &c)) / dot(&n, &dir)
+        (d - n.dot(&c)) / n.dot(&dir)
     }
 
     /// The class whose base colour has the nearest chromaticity to the mean of a 3×3 window.
@@ -1231,15 +1198,10 @@ mod tests {
         // Sanity of the extrinsic: the optical axis points forward and 10° down.
         let rig = CameraRig::zed2_like();
         let m = rig.base_from_camera;
-        let axis = [m[0][2], m[1][2], m[2][2]];
-        assert!((axis[0] - crate::camera::CAMERA_PITCH_DOWN_RAD.cos()).abs() < 1e-12);
-        assert!((axis[2] + crate::camera::CAMERA_PITCH_DOWN_RAD.sin()).abs() < 1e-12);
-        let t = [m[0][3], m[1][3], m[2][3]];
-        assert!(
-            (t[0] - 0.17).abs() < 1e-12
-                && (t[1] - 0.06).abs() < 1e-12
-                && (t[2] - 0.3).abs() < 1e-12
-        );
-        let _ = mat3_mul(&crate::camera::rot_x(0.0), &crate::camera::rot_y(0.0));
+        let axis = m.rotation * Vector3::z();
+        assert!((axis.x - crate::camera::CAMERA_PITCH_DOWN_RAD.cos()).abs() < 1e-12);
+        assert!((axis.z + crate::camera::CAMERA_PITCH_DOWN_RAD.sin()).abs() < 1e-12);
+        let t = m.translation.vector;
+        assert!((t - Vector3::new(0.17, 0.06, 0.3)).amax() < 1e-12);
     }
 }

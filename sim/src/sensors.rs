@@ -2,6 +2,7 @@
 
 use crate::camera::{CameraIntrinsics, CameraRig};
 use nav::model::{Command, Pose2, Traction};
+use nav::perceive::Rigid3;
 
 /// One sample of one sensor, stamped on the sim clock.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,7 +71,7 @@ pub struct CameraFrame {
     /// Pinhole intrinsics, OpenCV convention (pixel centres at integers).
     pub intrinsics: CameraIntrinsics,
     /// The camera's optical frame (z forward, x right, y down) into base_link.
-    pub base_from_camera: [[f64; 4]; 4],
+    pub base_from_camera: Rigid3,
     /// The base's roll and pitch at capture (true, gravity-aligned).
     pub roll_rad: f64,
     pub pitch_rad: f64,

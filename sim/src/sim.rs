@@ -2,7 +2,7 @@
 //! μ, ν and slip noise), collisions, and every sensor sampled at its own rate.
 
 use crate::SimError;
-use crate::camera::{mat4_mul, world_from_base};
+use crate::camera::world_from_base;
 use crate::render::Renderer;
 use crate::robot::RobotProfile;
 use crate::scenario::Scenario;
@@ -14,6 +14,7 @@ use crate::world::World;
 use nav::geo::{Datum, Enu};
 use nav::map::{BevGrid, BevMap};
 use nav::model::{Command, Pose2, Traction, TractionField, wrap_angle};
+use nav::perceive::Rigid3;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
@@ -518,7 +519,7 @@ impl Sim {
     }
 
     /// `world_from_camera` (optical frame) at the current true pose.
-    pub fn world_from_camera(&self) -> [[f64; 4]; 4] {
+    pub fn world_from_camera(&self) -> Rigid3 {
         let wb = world_from_base(
             self.pose.x_m,
             self.pose.y_m,
@@ -527,7 +528,7 @@ impl Sim {
             self.pitch_rad,
             self.roll_rad,
         );
-        mat4_mul(&wb, &self.options.camera.rig.base_from_camera)
+        wb * self.options.camera.rig.base_from_camera
     }
 
     fn camera(&mut self) -> Result<Option<CameraFrame>, SimError> {

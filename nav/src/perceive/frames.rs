@@ -4,7 +4,7 @@
 use std::collections::VecDeque;
 
 use super::PerceiveError;
-use super::camera::Rigid3;
+use super::camera::{Rigid3, level_from_body, planar};
 use crate::model::Pose2;
 
 /// Where the robot was when a frame was taken: its planar pose and its attitude.
@@ -18,7 +18,7 @@ pub struct BodyPose {
 impl BodyPose {
     /// The frame's own ego frame (gravity-aligned, with the body's heading) from the camera.
     pub fn ego_from_camera(&self, base_from_camera: &Rigid3) -> Rigid3 {
-        Rigid3::level_from_body(self.roll_rad, self.pitch_rad).compose(base_from_camera)
+        level_from_body(self.roll_rad, self.pitch_rad) * base_from_camera
     }
 
     fn check(&self, stamp_ns: u64) -> Result<(), PerceiveError> {
@@ -56,12 +56,11 @@ pub fn newest_ego_from_camera(
     pose: &BodyPose,
     base_from_camera: &Rigid3,
 ) -> Rigid3 {
-    Rigid3::planar(
+    planar(
         ego_from_frame.x_m,
         ego_from_frame.y_m,
         ego_from_frame.yaw_rad,
-    )
-    .compose(&pose.ego_from_camera(base_from_camera))
+    ) * pose.ego_from_camera(base_from_camera)
 }
 
 /// A bounded, ordered history of per-frame items (features, for the learned mode).
@@ -158,9 +157,10 @@ pub fn select_spaced(stamps_ns: &[u64], t: usize, spacing_ns: u64) -> Vec<usize>
 mod tests {
     use super::*;
     use crate::perceive::camera::forward_camera;
+    use nalgebra::Point3;
     use std::f64::consts::FRAC_PI_2;
 
-    fn check(a: [f64; 3], b: [f64; 3]) {
+    fn check(a: Point3<f64>, b: [f64; 3]) {
         for i in 0..3 {
             assert!((a[i] - b[i]).abs() < 1e-9, "{a:?} vs {b:?}");
         }
@@ -182,9 +182,9 @@ mod tests {
         // frame that point is 1 m behind and 3 m to the right.
         let cam = forward_camera([0.0, 0.0, 0.5]);
         let e = newest_ego_from_camera(&r, &BodyPose::default(), &cam);
-        check(e.transform_point([0.0, 0.5, 3.0]), [-1.0, -3.0, 0.0]);
+        check(e * Point3::new(0.0, 0.5, 3.0), [-1.0, -3.0, 0.0]);
         // The old camera's optical axis points along the new −y.
-        check(e.transform_point([0.0, 0.0, 1.0]), [-1.0, -1.0, 0.5]);
+        check(e * Point3::new(0.0, 0.0, 1.0), [-1.0, -1.0, 0.5]);
     }
 
     #[test]

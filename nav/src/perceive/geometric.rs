@@ -5,7 +5,7 @@
 //! ν = 0.4·μ; both are options here ([`GeometricConfig::PUBLIC_NODE`]). No ONNX is needed.
 
 use super::PerceiveError;
-use super::camera::{DepthImage, Intrinsics, Rigid3, back_project};
+use super::camera::{DepthImage, Intrinsics, Rigid3, back_project, level_from_body};
 use crate::map::{BevGrid, BevMap, Clearance};
 
 /// Settings of the geometric baseline.
@@ -111,8 +111,7 @@ impl Geometric {
             });
         }
         let c = self.config;
-        let ego_from_camera =
-            Rigid3::level_from_body(roll_rad, pitch_rad).compose(base_from_camera);
+        let ego_from_camera = level_from_body(roll_rad, pitch_rad) * base_from_camera;
         let (lo, hi) = (c.ground_z_m + c.min_height_m, c.ground_z_m + c.max_height_m);
         let grid = c.grid;
         let nx = grid.nx();
@@ -145,6 +144,7 @@ impl Geometric {
 mod tests {
     use super::*;
     use crate::perceive::camera::{forward_camera, project};
+    use nalgebra::Point3;
 
     const K: Intrinsics = Intrinsics {
         fx: 160.0,
@@ -159,8 +159,8 @@ mod tests {
         let base_from_camera = forward_camera([0.0, 0.0, 0.5]);
         let mut depth = vec![0.0_f32; 320 * 180];
         for p in points_ego {
-            let pc = base_from_camera.inverse().transform_point(*p);
-            let (u, v, z) = project(&K, pc).unwrap();
+            let pc = base_from_camera.inverse() * Point3::from(*p);
+            let (u, v, z) = project(&K, &pc).unwrap();
             depth[v.round() as usize * 320 + u.round() as usize] = z as f32;
         }
         let img = DepthImage::new(320, 180, depth).unwrap();
@@ -210,13 +210,10 @@ mod tests {
         // Pitching the robot nose-down by 0.2 rad tilts the camera's rays; a point on the
         // ground straight ahead must still read as ground once levelled.
         let base_from_camera = forward_camera([0.0, 0.0, 0.5]);
-        let level = Rigid3::level_from_body(0.0, 0.2);
-        let ground = [3.0, 0.0, 0.0];
-        let pc = level
-            .compose(&base_from_camera)
-            .inverse()
-            .transform_point(ground);
-        let (u, v, z) = project(&K, pc).unwrap();
+        let level = level_from_body(0.0, 0.2);
+        let ground = Point3::new(3.0, 0.0, 0.0);
+        let pc = (level * base_from_camera).inverse() * ground;
+        let (u, v, z) = project(&K, &pc).unwrap();
         let mut depth = vec![0.0_f32; 320 * 180];
         depth[v.round() as usize * 320 + u.round() as usize] = z as f32;
         let img = DepthImage::new(320, 180, depth).unwrap();

@@ -12,7 +12,7 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::value::{TensorRef, ValueType};
 
 use super::PerceiveError;
-use super::camera::{DepthImage, Intrinsics, Rigid3};
+use super::camera::{DepthImage, Intrinsics, Rigid3, rigid_to_rows};
 use super::frames::{BodyPose, FrameHistory, ego_from_frames, select_spaced};
 use super::splat::{FrustumSpec, SplatScratch, splat};
 use super::voxels::{VoxelGrid, occupancy_voxels};
@@ -499,7 +499,7 @@ impl FrameInputs {
             .scaled(mw as f64 / w as f64, mh as f64 / h as f64);
         out.intrinsics = [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32];
         let e = pose.ego_from_camera(&frame.base_from_camera);
-        for (i, v) in e.to_matrix4().iter().flatten().enumerate() {
+        for (i, v) in rigid_to_rows(&e).iter().flatten().enumerate() {
             out.ego_from_camera[i] = *v as f32;
         }
         out.occupancy.resize(grid.cells(), 0.0);
@@ -754,7 +754,7 @@ impl Learned {
 mod tests {
     use super::*;
     use crate::model::Pose2;
-    use crate::perceive::camera::forward_camera;
+    use crate::perceive::camera::{forward_camera, rigid_from_rows};
     use std::sync::OnceLock;
 
     const FRAME: &[u8] = include_bytes!("../../../models/fixtures/tiny/tiny.frame.onnx");
@@ -864,7 +864,7 @@ mod tests {
             for (j, v) in e.iter().enumerate() {
                 m[j / 4][j % 4] = f64::from(*v);
             }
-            let e = Rigid3::from_matrix4(&m).unwrap();
+            let e = rigid_from_rows(&m).unwrap();
             let mut vox = vec![];
             splat(
                 &cfg.frustum(),

@@ -3,6 +3,8 @@
 //! (align_corners = False, zeros outside), but reading only the 4 image corners × 2 depth bins
 //! each visible voxel touches, from channel-last context, and skipping voxels out of view.
 
+use nalgebra::Vector3;
+
 use super::camera::{Intrinsics, Rigid3};
 use super::voxels::VoxelGrid;
 
@@ -96,7 +98,11 @@ pub fn splat(
     out.resize(channels * nz * plane, 0.0);
     let acc = &mut scratch.acc;
     acc.resize(channels, 0.0);
+    // The inverse as a rotation matrix and a translation once, so each voxel costs nine
+    // products rather than a quaternion rotation.
     let camera_from_ego = ego_from_camera.inverse();
+    let r = camera_from_ego.rotation.to_rotation_matrix().into_inner();
+    let t = camera_from_ego.translation.vector;
     let (su, sv) = (
         wf as f64 / spec.image_width_px as f64,
         hf as f64 / spec.image_height_px as f64,
@@ -106,7 +112,7 @@ pub fn splat(
         for iy in 0..ny {
             let y_m = grid.y.centre_m(iy);
             for ix in 0..nx {
-                let pc = camera_from_ego.transform_point([grid.x.centre_m(ix), y_m, z_m]);
+                let pc = r * Vector3::new(grid.x.centre_m(ix), y_m, z_m) + t;
                 if pc[2] <= 1e-3 {
                     continue;
                 }
@@ -190,7 +196,7 @@ mod tests {
         ];
         let depth_m = spec.depth_min_m + jd as f64 * spec.depth_cell_m;
         let body_from_camera = forward_camera([p[0] - depth_m, p[1] - 0.3, p[2] - 0.2]);
-        let pc = body_from_camera.inverse().transform_point(p);
+        let pc = body_from_camera.inverse() * nalgebra::Point3::from(p);
         let f = 160.0;
         let (sx, sy) = (320.0 / 40.0, 180.0 / 23.0);
         let k = Intrinsics {

@@ -71,7 +71,7 @@ pub fn occupancy_voxels(
 ) {
     out.fill(0.0);
     back_project(depth, intrinsics, ego_from_camera, pixel_stride, |p| {
-        if let Some(i) = grid.index_of(p) {
+        if let Some(i) = grid.index_of(p.into()) {
             out[i] = 1.0;
         }
     });
@@ -81,6 +81,7 @@ pub fn occupancy_voxels(
 mod tests {
     use super::*;
     use crate::perceive::camera::{forward_camera, project};
+    use nalgebra::Point3;
 
     #[test]
     fn a_point_lands_in_its_voxel() {
@@ -94,9 +95,9 @@ mod tests {
         };
         let body_from_camera = forward_camera([0.0, 0.0, 0.5]);
         // A point at the centre of voxel (ix 40, iy 55, iz 5) = (2.05, 0.55, 0.1) m.
-        let p_ego = [g.x.centre_m(40), g.y.centre_m(55), g.z.centre_m(5)];
-        let p_cam = body_from_camera.inverse().transform_point(p_ego);
-        let (u, v, z) = project(&k, p_cam).unwrap();
+        let p_ego = Point3::new(g.x.centre_m(40), g.y.centre_m(55), g.z.centre_m(5));
+        let p_cam = body_from_camera.inverse() * p_ego;
+        let (u, v, z) = project(&k, &p_cam).unwrap();
         let (u, v) = (u.round() as usize, v.round() as usize);
         let mut depth = vec![0.0_f32; 320 * 180];
         depth[v * 320 + u] = z as f32;

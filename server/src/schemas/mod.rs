@@ -117,13 +117,14 @@ pub fn stamp(t_ns: u64) -> fg::Timestamp {
     fg::Timestamp::new_checked(sec, (t_ns % 1_000_000_000) as u32).unwrap_or(fg::Timestamp::MAX)
 }
 
-/// A rotation about z as a quaternion.
+/// A rotation about z as a Foxglove quaternion (fields x, y, z, w).
 pub fn yaw_quaternion(yaw_rad: f64) -> fg::Quaternion {
+    let q = nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), yaw_rad);
     fg::Quaternion {
-        x: 0.0,
-        y: 0.0,
-        z: (yaw_rad / 2.0).sin(),
-        w: (yaw_rad / 2.0).cos(),
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
     }
 }
 

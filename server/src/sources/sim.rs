@@ -6,6 +6,7 @@ use ::sim::{RobotProfile, Scenario, SensorEvent, Sim, SimOptions};
 use nav::geo::{Datum, LatLonAlt};
 use nav::map::{BevGrid, BevMap};
 use nav::model::{Command, Pose2};
+use nav::perceive::camera::rigid_to_xyzw;
 
 use super::{Frame, Sensor, Source, Truth};
 
@@ -118,7 +119,6 @@ impl SimSource {
                 command: c.cmd,
             },
             SensorEvent::Camera(f) => {
-                let m = f.base_from_camera;
                 let k = f.intrinsics;
                 Sensor::Camera(Box::new(Frame {
                     t_ns: f.t_ns,
@@ -127,7 +127,7 @@ impl SimSource {
                     rgb: f.rgb,
                     depth_m: f.depth_m,
                     intrinsics: [k.fx, k.fy, k.cx, k.cy],
-                    base_from_camera: ([m[0][3], m[1][3], m[2][3]], quaternion_from_rotation(&m)),
+                    base_from_camera: rigid_to_xyzw(&f.base_from_camera),
                 }))
             }
             SensorEvent::Truth(t) => {
@@ -152,52 +152,6 @@ impl SimSource {
                 })
             }
         })
-    }
-}
-
-/// The unit quaternion `[x, y, z, w]` of the rotation block of a row-major rigid 4×4 matrix
-/// (the largest of the four candidate divisors keeps it well conditioned).
-fn quaternion_from_rotation(m: &[[f64; 4]; 4]) -> [f64; 4] {
-    let (r00, r11, r22) = (m[0][0], m[1][1], m[2][2]);
-    let trace = r00 + r11 + r22;
-    let q = if trace > 0.0 {
-        let s = 2.0 * (1.0 + trace).sqrt();
-        [
-            (m[2][1] - m[1][2]) / s,
-            (m[0][2] - m[2][0]) / s,
-            (m[1][0] - m[0][1]) / s,
-            s / 4.0,
-        ]
-    } else if r00 > r11 && r00 > r22 {
-        let s = 2.0 * (1.0 + r00 - r11 - r22).sqrt();
-        [
-            s / 4.0,
-            (m[0][1] + m[1][0]) / s,
-            (m[0][2] + m[2][0]) / s,
-            (m[2][1] - m[1][2]) / s,
-        ]
-    } else if r11 > r22 {
-        let s = 2.0 * (1.0 + r11 - r00 - r22).sqrt();
-        [
-            (m[0][1] + m[1][0]) / s,
-            s / 4.0,
-            (m[1][2] + m[2][1]) / s,
-            (m[0][2] - m[2][0]) / s,
-        ]
-    } else {
-        let s = 2.0 * (1.0 + r22 - r00 - r11).sqrt();
-        [
-            (m[0][2] + m[2][0]) / s,
-            (m[1][2] + m[2][1]) / s,
-            s / 4.0,
-            (m[1][0] - m[0][1]) / s,
-        ]
-    };
-    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-    if n > 0.0 && n.is_finite() {
-        q.map(|c| c / n)
-    } else {
-        [0.0, 0.0, 0.0, 1.0]
     }
 }
 
@@ -339,20 +293,13 @@ mod tests {
     }
 
     #[test]
-    fn the_camera_rotation_round_trips() {
-        // A body-to-optical rotation: the pipeline's quaternion-to-matrix gives the matrix back.
-        let m = [
-            [0.0, 0.0, 1.0, 0.1],
-            [-1.0, 0.0, 0.0, 0.0],
-            [0.0, -1.0, 0.0, 0.5],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
-        let r = crate::pipeline::rigid_from(([0.0; 3], quaternion_from_rotation(&m))).rotation;
-        for i in 0..3 {
-            for j in 0..3 {
-                assert!((r[i][j] - m[i][j]).abs() < 1e-12, "{i}{j}: {r:?}");
-            }
-        }
+    fn the_camera_extrinsic_round_trips() {
+        // The rig's extrinsic, sent as a translation and an [x, y, z, w] quaternion, is what the
+        // pipeline reads back.
+        let b = ::sim::CameraRig::zed2_like().base_from_camera;
+        let back = crate::pipeline::rigid_from(rigid_to_xyzw(&b));
+        let err = (back.to_homogeneous() - b.to_homogeneous()).amax();
+        assert!(err < 1e-12, "{err}");
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! `wayfaster bench render`: colour + depth frames per second of the simulator's camera.
 
-use sim::camera::{mat4_mul, world_from_base};
+use sim::camera::world_from_base;
 use sim::{CameraRig, Renderer, Scenario, World};
 use std::time::Instant;
 
@@ -35,10 +35,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         let x = start.x_m + s * yaw.cos();
         let y = start.y_m + s * yaw.sin();
         let z = world.height_at(x, y);
-        mat4_mul(
-            &world_from_base(x, y, z, yaw, 0.0, 0.0),
-            &rig.base_from_camera,
-        )
+        world_from_base(x, y, z, yaw, 0.0, 0.0) * rig.base_from_camera
     };
     for i in 0..5 {
         renderer.render(&pose_at(i))?;
