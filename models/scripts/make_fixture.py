@@ -7,7 +7,8 @@ sinusoidal turn; states at 10 Hz carry the ground truth μ/ν under the robot (p
 "experienced" traversability, images come at 2 Hz. Layout:
 
     ROOT/rosbags.csv                 one folder name per line
-    ROOT/<rec>/states.csv            timestamp, position "[x y z]", quaternion "[w x y z]",
+    ROOT/<rec>/states.csv            timestamp, position "[x y z]", quaternion "[w x y z]" (the
+                                     original's order; everywhere else it is x, y, z, w),
                                      action "[v ω]", traversability "[μ ν]"
     ROOT/<rec>/images.csv            timestamp, image, depth, intrinsics "[[3×3]]", cam2base "[[4×4]]"
     ROOT/<rec>/rgb/*.png, depth/*.png
@@ -80,6 +81,25 @@ def render(pose, k: np.ndarray, b_from_c: np.ndarray, w: int, h: int, rng) -> tu
     return rgb.astype(np.uint8), depth_mm
 
 
+def quat_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
+    """The unit quaternion (x, y, z, w) of a rotation matrix, from its largest component."""
+    r = np.asarray(r, dtype=np.float64)
+    # 4·q_i² for i = w, x, y, z, from the trace and the diagonal.
+    sq = [1 + r[0, 0] + r[1, 1] + r[2, 2], 1 + r[0, 0] - r[1, 1] - r[2, 2], 1 - r[0, 0] + r[1, 1] - r[2, 2], 1 - r[0, 0] - r[1, 1] + r[2, 2]]
+    k = int(np.argmax(sq))
+    s = 2.0 * math.sqrt(sq[k])  # 4·|q_k|
+    if k == 0:
+        q = (r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1], s * s / 4)
+    elif k == 1:
+        q = (s * s / 4, r[0, 1] + r[1, 0], r[0, 2] + r[2, 0], r[2, 1] - r[1, 2])
+    elif k == 2:
+        q = (r[0, 1] + r[1, 0], s * s / 4, r[1, 2] + r[2, 1], r[0, 2] - r[2, 0])
+    else:
+        q = (r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], s * s / 4, r[1, 0] - r[0, 1])
+    x, y, z, w = (float(v) / s for v in q)
+    return x, y, z, w
+
+
 def fmt(a) -> str:
     return "[" + " ".join(f"{v:.6f}" for v in np.ravel(a)) + "]"
 
@@ -106,9 +126,10 @@ def make_recording(folder: Path, seed: int, seconds: float, w: int, h: int, labe
         mu = float(mu_field(np.array(x), np.array(y)))
         mu_l = float(np.clip(mu + rng.normal(0, 0.03), 0, 1))
         nu_l = float(np.clip(0.8 * mu + 0.1 + rng.normal(0, 0.03), 0, 1))
-        q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        qx, qy, qz, qw = 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
         trav = fmt([mu_l, nu_l]) if labelled else ""
-        states.append([f"{t0 + t:.3f}", fmt([x, y, 0.0]), fmt(q), fmt([v, om]), trav])
+        # The original layout's column order, [w x y z].
+        states.append([f"{t0 + t:.3f}", fmt([x, y, 0.0]), fmt([qw, qx, qy, qz]), fmt([v, om]), trav])
         if i % 5 == 0:
             rgb, dep = render((x, y, yaw), k, b_from_c, w, h, rng)
             name = f"{i:05d}.png"
@@ -252,9 +273,8 @@ def make_mcap_recording(path: Path, seed: int, seconds: float, w: int, h: int, l
         if (i - camera_phase) % 5 == 0:
             if i == camera_phase:
                 put("calib", cls["CameraCalibration"](frame_id="camera", width=w, height=h, distortion_model="plumb_bob", D=[0.0] * 5, K=k.ravel().tolist()))
-                r = b_from_c[:3, :3]
-                qw = math.sqrt(max(1e-12, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
-                quat = cls["Quaternion"](w=qw, x=(r[2, 1] - r[1, 2]) / (4 * qw), y=(r[0, 2] - r[2, 0]) / (4 * qw), z=(r[1, 0] - r[0, 1]) / (4 * qw))
+                qx, qy, qz, qw = quat_xyzw(b_from_c[:3, :3])
+                quat = cls["Quaternion"](x=qx, y=qy, z=qz, w=qw)
                 tr = cls["Vector3"](x=b_from_c[0, 3], y=b_from_c[1, 3], z=b_from_c[2, 3])
                 put("extr", cls["FrameTransform"](parent_frame_id="base_link", child_frame_id="camera", translation=tr, rotation=quat))
             rgb, dep = render((x, y, yaw), k, b_from_c, w, h, rng)

@@ -131,8 +131,10 @@ def homogeneous(r: np.ndarray, t) -> np.ndarray:
     return m
 
 
-def quat_wxyz_to_matrix(q) -> np.ndarray:
-    w, x, y, z = (float(v) for v in q)
+def quat_xyzw_to_matrix(q) -> np.ndarray:
+    """The rotation matrix of a quaternion given as (x, y, z, w), the one order of the repository
+    (ROS, Foxglove, nav's rigid_from_xyzw); it is normalised first."""
+    x, y, z, w = (float(v) for v in q)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not math.isfinite(n) or n < 1e-9:
         raise ValueError(f"quaternion {list(q)} has no direction")
@@ -340,10 +342,11 @@ def read_wayfaster_folder(folder: Path, problems: list[str]) -> Recording | None
         try:
             ts = _seconds(float(_col(row, "timestamp", "time", "stamp")))
             pos = parse_array(_col(row, "position"), 3, f"{states_csv}:{i} position")
-            q = parse_array(_col(row, "quaternion", "orientation"), 4, f"{states_csv}:{i} quaternion")
+            # The original layout stores the quaternion as [w x y z]; reordered here, once.
+            qw, qx, qy, qz = parse_array(_col(row, "quaternion", "orientation"), 4, f"{states_csv}:{i} quaternion")
             trav_text = row.get("traversability", "")
             trav = parse_array(trav_text, 2, f"{states_csv}:{i} traversability") if trav_text.strip() else np.full(2, np.nan)
-            r, p_, y_ = matrix_to_rpy(quat_wxyz_to_matrix(q))
+            r, p_, y_ = matrix_to_rpy(quat_xyzw_to_matrix((qx, qy, qz, qw)))
         except (ValueError, KeyError) as e:
             bad_rows += 1
             if bad_rows <= 3:
@@ -452,7 +455,7 @@ def _raw_image(msg) -> np.ndarray:
 
 def _frame_transform_matrix(msg) -> tuple[np.ndarray, str, str]:
     t, q = msg.translation, msg.rotation
-    m = homogeneous(quat_wxyz_to_matrix((q.w, q.x, q.y, q.z)), (t.x, t.y, t.z))
+    m = homogeneous(quat_xyzw_to_matrix((q.x, q.y, q.z, q.w)), (t.x, t.y, t.z))
     return m, msg.parent_frame_id, msg.child_frame_id
 
 
@@ -497,7 +500,7 @@ def _grid_sampler(msg) -> tuple[str, np.ndarray, np.ndarray]:
         b = np.stack([raw[:, idx + j] for j in range(4)], axis=-1)
         out[ci] = np.ascontiguousarray(b).view("<f4")[..., 0]
     o, q = msg.pose.position, msg.pose.orientation
-    yaw = matrix_to_rpy(quat_wxyz_to_matrix((q.w, q.x, q.y, q.z)))[2] if (q.w or q.x or q.y or q.z) else 0.0
+    yaw = matrix_to_rpy(quat_xyzw_to_matrix((q.x, q.y, q.z, q.w)))[2] if (q.w or q.x or q.y or q.z) else 0.0
     return msg.frame_id, np.array([o.x, o.y, yaw, cell.x, cell.y]), out
 
 
