@@ -379,7 +379,7 @@ fn a_robot_on_untraversable_ground_stops_with_a_reason() {
             matches!(reason, StopReason::Untraversable { mu, .. } if mu == 0.0),
             "{reason:?}"
         );
-        assert!(reason.message().contains("untraversable"), "{reason}");
+        assert!(reason.to_string().contains("untraversable"), "{reason}");
         assert!(out.rollouts_world.is_empty() && out.best_path_world.is_empty());
         cmd = out.command;
         let (mu, nu) = pit_field(pose.x_m, pose.y_m);

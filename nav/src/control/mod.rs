@@ -44,8 +44,6 @@ pub enum ControlError {
         value: f64,
         rule: &'static str,
     },
-    #[error("no critic named {name:?} (known: {known})")]
-    UnknownCritic { name: String, known: String },
 }
 
 /// Why the controller commanded zero instead of optimizing.
@@ -73,13 +71,6 @@ pub enum StopReason {
          {limit:.3}, so no command can move it"
     )]
     Untraversable { mu: f64, limit: f64 },
-}
-
-impl StopReason {
-    /// The human-readable message (the same as `Display`).
-    pub fn message(&self) -> String {
-        self.to_string()
-    }
 }
 
 /// The tunable parameters, settable at run time (protocol names: `clearance_k`, `q_pos`, …).
@@ -511,20 +502,6 @@ impl Mppi {
     /// The critics' names, in evaluation order.
     pub fn critic_names(&self) -> Vec<&'static str> {
         self.critics.iter().map(|c| c.critic.name()).collect()
-    }
-
-    /// Enables or disables one critic by name.
-    pub fn set_critic_enabled(&mut self, name: &str, enabled: bool) -> Result<(), ControlError> {
-        match self.critics.iter_mut().find(|c| c.critic.name() == name) {
-            Some(slot) => {
-                slot.enabled = enabled;
-                Ok(())
-            }
-            None => Err(ControlError::UnknownCritic {
-                name: name.to_owned(),
-                known: self.critic_names().join(", "),
-            }),
-        }
     }
 
     /// Forgets the warm start (the next call starts from a zero sequence).

@@ -193,19 +193,6 @@ fn outputs_are_consistent() {
     let cfg = MppiConfig::default();
     assert!((out.command.v_mps - 0.4).abs() <= cfg.max_accel_mps2 * cfg.dt_s + 1e-6);
     assert!(out.command.v_mps <= MppiParams::default().max_speed_mps + 1e-9);
-    // A disabled critic reports zero cost and its flag.
-    mppi.set_critic_enabled("traction_nu", false).unwrap();
-    let out = mppi.optimize(&input(&placed, &reference, 100_000_000));
-    let nu = out
-        .critics
-        .iter()
-        .find(|c| c.name == "traction_nu")
-        .unwrap();
-    assert!(!nu.enabled && nu.cost == 0.0);
-    assert!(matches!(
-        mppi.set_critic_enabled("nope", true),
-        Err(ControlError::UnknownCritic { .. })
-    ));
 }
 
 /// Runs one call and expects a zero command with the given kind of reason.
@@ -222,7 +209,7 @@ fn check_stop(mutate: impl Fn(&mut ControlInput<'_>), want: fn(&StopReason) -> b
     assert_eq!(out.command, Command::STOP);
     let reason = out.stop_reason.expect("a stop reason");
     assert!(want(&reason), "{reason:?}");
-    assert!(!reason.message().is_empty());
+    assert!(!reason.to_string().is_empty());
     assert!(out.rollouts_world.is_empty() && out.best_path_world.is_empty());
 }
 
