@@ -21,6 +21,8 @@ from wayfaster_train.dataset import (
     label_positions,
     load_recordings,
     parse_array,
+    quat_xyzw_to_matrix,
+    rot_z,
     scale_intrinsics,
     split_by_recording,
 )
@@ -167,6 +169,9 @@ def test_parsers_and_helpers():
     spec = SampleSpec(replace(PAPER, image_width_px=24, image_height_px=16))  # features 3 × 2
     assert (spec.feature_width_px, spec.feature_height_px, spec.depth_bins) == (3, 2, 38)
     assert depth_bin_targets(d, spec).tolist() == [[-1, 0, 1], [1, -1, -1]]
+    # Quaternions are (x, y, z, w): a turn about z has its sine in z and its cosine last.
+    a = 0.7
+    assert np.allclose(quat_xyzw_to_matrix((0.0, 0.0, math.sin(a / 2), math.cos(a / 2))), rot_z(a))
 
 
 def stalled_recording(heading_rad: float, vel_mps: tuple[float, float]) -> Recording:
