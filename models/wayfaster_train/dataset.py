@@ -157,7 +157,7 @@ def matrix_to_rpy(r: np.ndarray) -> tuple[float, float, float]:
 
 
 def level_from_body(roll: float, pitch: float) -> np.ndarray:
-    """The gravity-aligned frame from the body frame (nav's Rigid3::level_from_body)."""
+    """The gravity-aligned frame from the body frame (nav::perceive::camera::level_from_body)."""
     return rot_y(pitch) @ rot_x(roll)
 
 
