@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 
 use nav::model::Pose2;
 use nav::perceive::PerceiveError;
-use nav::perceive::camera::{DepthImage, Intrinsics, Rigid3, forward_camera};
+use nav::perceive::camera::{DepthImage, Intrinsics, forward_camera, rigid_from_rows};
 use nav::perceive::frames::BodyPose;
 use nav::perceive::learned::{Learned, LearnedModels, RgbdFrame};
 use nav::perceive::network::{NetModel, Part};
@@ -121,7 +121,7 @@ fn ort_matches_pytorch_on_the_fixture() {
         for (j, v) in e.iter().enumerate() {
             m[j / 4][j % 4] = f64::from(*v);
         }
-        let e = Rigid3::from_matrix4(&m).unwrap();
+        let e = rigid_from_rows(&m).unwrap();
         let mut vox = vec![];
         splat(
             &cfg.frustum(),

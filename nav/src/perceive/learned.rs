@@ -7,7 +7,7 @@
 //! their poses relative to the newest ego frame. See `models/CONTRACT.md`.
 
 use super::PerceiveError;
-use super::camera::{DepthImage, Intrinsics, Rigid3};
+use super::camera::{DepthImage, Intrinsics, Rigid3, rigid_to_rows};
 use super::frames::{BodyPose, FrameHistory, ego_from_frames, select_spaced};
 use super::network::{InferenceBackend, NetConfig, NetModel, Part};
 use super::splat::{SplatScratch, splat};
@@ -68,7 +68,7 @@ impl FrameInputs {
             .scaled(mw as f64 / w as f64, mh as f64 / h as f64);
         out.intrinsics = [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32];
         let e = pose.ego_from_camera(&frame.base_from_camera);
-        for (i, v) in e.to_matrix4().iter().flatten().enumerate() {
+        for (i, v) in rigid_to_rows(&e).iter().flatten().enumerate() {
             out.ego_from_camera[i] = *v as f32;
         }
         out.occupancy.resize(grid.cells(), 0.0);

@@ -38,27 +38,7 @@ impl Frame {
 
 /// A rigid transform from a translation (m) and a unit quaternion `[x, y, z, w]`.
 pub fn rigid_from((t, q): ([f64; 3], [f64; 4])) -> Rigid3 {
-    let [x, y, z, w] = q;
-    Rigid3 {
-        rotation: [
-            [
-                1.0 - 2.0 * (y * y + z * z),
-                2.0 * (x * y - z * w),
-                2.0 * (x * z + y * w),
-            ],
-            [
-                2.0 * (x * y + z * w),
-                1.0 - 2.0 * (x * x + z * z),
-                2.0 * (y * z - x * w),
-            ],
-            [
-                2.0 * (x * z - y * w),
-                2.0 * (y * z + x * w),
-                1.0 - 2.0 * (x * x + y * y),
-            ],
-        ],
-        translation_m: t,
-    }
+    nav::perceive::camera::rigid_from_xyzw(t, q)
 }
 
 /// What the sim knows and the robot does not.
