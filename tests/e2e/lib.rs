@@ -72,6 +72,25 @@ impl Drop for Server {
 }
 
 impl Server {
+    /// Sends SIGTERM (what `docker stop` sends) and waits up to `within` for the server to exit;
+    /// returns whether it exited with success.
+    pub fn terminate(&mut self, within: Duration) -> anyhow::Result<bool> {
+        let pid = self.child.id().to_string();
+        let sent = Command::new("kill").args(["-TERM", &pid]).status()?;
+        anyhow::ensure!(sent.success(), "kill -TERM {pid} failed");
+        let started = std::time::Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                return Ok(status.success());
+            }
+            anyhow::ensure!(
+                started.elapsed() < within,
+                "the server did not exit within {within:?} of SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     /// Starts `wayfaster run` on port 0 with these extra arguments and waits for its address.
     pub fn start(extra: &[&str]) -> anyhow::Result<Self> {
         // One folder per server: tests start servers in the same second, and the file names

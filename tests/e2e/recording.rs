@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail, ensure};
-use e2e::{binary, python};
+use e2e::{Server, binary, python};
 use serde_json::Value;
 
 /// Runs scripts/check_recording.py on `file` and returns its JSON line.
@@ -127,5 +127,49 @@ fn kill_9_while_recording_then_recover_loses_at_most_2_s() -> anyhow::Result<()>
         channels.len()
     );
     let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+/// `docker stop` sends SIGTERM: the server must stop as it does on Ctrl-C, finishing its
+/// recording (summary written, nothing left for recovery), and exit with success.
+#[test]
+fn sigterm_finishes_the_recording() -> anyhow::Result<()> {
+    let mut server = Server::start(&["--scenario", "open-field", "--speed", "2"])?;
+    let dir = server.recordings.clone();
+    let started = Instant::now();
+    let file = loop {
+        let found = std::fs::read_dir(&dir)
+            .ok()
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .find(|p| p.extension().is_some_and(|x| x == "mcap"));
+        if let Some(f) = found
+            && std::fs::metadata(&f).is_ok_and(|m| m.len() > 100_000)
+        {
+            break f;
+        }
+        ensure!(
+            started.elapsed() < Duration::from_secs(60),
+            "no recording grew in {}",
+            dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    ensure!(
+        server.terminate(Duration::from_secs(20))?,
+        "the server did not exit with success on SIGTERM"
+    );
+    // The official reader finds the summary a finished recording has (and decodes every
+    // message against its schema).
+    let v = python_check(&file)?;
+    ensure!(v["messages"].as_u64().is_some_and(|n| n > 0), "{v}");
+    ensure!(
+        v["metadata"]
+            .as_array()
+            .is_some_and(|m| m.iter().any(|n| n == "wayfaster.summary")),
+        "no summary record: {v}"
+    );
     Ok(())
 }

@@ -43,6 +43,22 @@ enum Cmd {
     Plan(plan::Args),
 }
 
+/// Waits for SIGINT (Ctrl-C) or SIGTERM (`docker stop`, systemd, `kill`) and names the one that
+/// came; a server stops the same way for both, so its recording is finished, not left for
+/// recovery.
+pub async fn stop_signal() -> &'static str {
+    use tokio::signal::unix::{SignalKind, signal};
+    let Ok(mut term) = signal(SignalKind::terminate()) else {
+        // Without a SIGTERM handler, Ctrl-C still stops the server cleanly.
+        let _ = tokio::signal::ctrl_c().await;
+        return "SIGINT";
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => "SIGINT",
+        _ = term.recv() => "SIGTERM",
+    }
+}
+
 pub fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Run(args) => run::main(&args),

@@ -103,11 +103,10 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     {
         let (stop, handle) = (Arc::clone(&stop), handle.clone());
         rt.spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                eprintln!("stopping");
-                stop.store(true, std::sync::atomic::Ordering::Relaxed);
-                handle.stop();
-            }
+            let which = crate::cli::stop_signal().await;
+            eprintln!("stopping ({which})");
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            handle.stop();
         });
     }
     let result = http::switch::play(&player, &hub, &cmd_rx, &stop, args.speed, true);

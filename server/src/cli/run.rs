@@ -229,10 +229,9 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         );
         let stop = session.handle.clone();
         tokio::spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                eprintln!("stopping");
-                stop.stop();
-            }
+            let which = crate::cli::stop_signal().await;
+            eprintln!("stopping ({which})");
+            stop.stop();
         });
         let pipeline = session.pipeline;
         let result = tokio::task::spawn_blocking(move || pipeline.join())
