@@ -44,7 +44,8 @@ pub(crate) struct CopyOutcome {
 impl Copier {
     /// Creates `path` (overwriting it).
     pub(crate) fn create(path: &Path) -> Result<Self, RecordingError> {
-        let file = File::create(path).map_err(|e| RecordingError::io(path, e))?;
+        // A fresh file only: a temporary name is unique, so an existing file is someone else's.
+        let file = File::create_new(path).map_err(|e| RecordingError::io(path, e))?;
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_threads(0)
@@ -242,7 +243,10 @@ pub fn copy_adding_channels(
     })();
     match result {
         Ok(stats) => {
-            std::fs::rename(&tmp, output).map_err(|e| RecordingError::io(output, e))?;
+            if let Err(e) = replace_durably(&tmp, output) {
+                let _ = std::fs::remove_file(&tmp);
+                return Err(e);
+            }
             Ok(stats)
         }
         Err(e) => {
@@ -252,11 +256,32 @@ pub fn copy_adding_channels(
     }
 }
 
-/// The temporary file a copy or repair is written to before it is renamed into place.
+/// The temporary file a copy or repair is written to before it is renamed into place: beside
+/// `path`, unique to this process and call (two repairs of one file never share it), and never
+/// a valid recording name (it ends in `.tmp`), so the listing skips it.
 pub(crate) fn temp_path(path: &Path) -> PathBuf {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".tmp");
+    name.push(format!(".{}-{n}.tmp", std::process::id()));
     path.with_file_name(name)
+}
+
+/// Moves a finished temporary file over `output` so that a crash at any moment leaves either
+/// the old file or the whole new one: the data is synced before the rename, and the folder
+/// (which holds the name) after it.
+pub(crate) fn replace_durably(tmp: &Path, output: &Path) -> Result<(), RecordingError> {
+    File::open(tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(|e| RecordingError::io(tmp, e))?;
+    std::fs::rename(tmp, output).map_err(|e| RecordingError::io(output, e))?;
+    let dir = match output.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| RecordingError::io(dir, e))
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use super::copy::{Copier, temp_path};
+use super::copy::{Copier, replace_durably, temp_path};
 use super::reader::Recording;
 use super::{RecordingError, is_valid_name};
 
@@ -91,7 +91,10 @@ pub fn recover_file(input: &Path, output: Option<&Path>) -> Result<RecoverReport
             return Err(e);
         }
     };
-    std::fs::rename(&tmp, &output).map_err(|e| RecordingError::io(&output, e))?;
+    if let Err(e) = replace_durably(&tmp, &output) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
     Ok(RecoverReport {
         input: input.to_path_buf(),
         output,
@@ -322,5 +325,34 @@ mod tests {
         std::fs::write(&p, &junk).expect("w");
         let r = recover_file(&p, None).expect("junk after magic is an empty recording");
         assert_eq!(r.messages_kept, 0);
+    }
+
+    #[test]
+    fn repairs_use_their_own_temp_file_and_leave_none_behind() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (_, bytes, _) = write_sample(dir.path(), 100, 4096);
+        let broken = dir.path().join("broken.mcap");
+        std::fs::write(&broken, &bytes[..bytes.len() / 2]).expect("w");
+        // A temp file left by an earlier repair that crashed is neither used nor clobbered.
+        let stale = dir.path().join("broken.mcap.tmp");
+        std::fs::write(&stale, b"stale").expect("w");
+        let (a, b) = (temp_path(&broken), temp_path(&broken));
+        assert_ne!(a, b);
+        assert!(!is_valid_name(
+            &a.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        ));
+        let r = recover_file(&broken, None).expect("repair");
+        assert!(!r.was_complete);
+        assert!(Recording::open(&broken).expect("open").is_complete());
+        assert_eq!(std::fs::read(&stale).expect("stale"), b"stale");
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .expect("list")
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".tmp") && n != "broken.mcap.tmp")
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
     }
 }
