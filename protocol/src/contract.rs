@@ -68,27 +68,10 @@ pub fn contract_text() -> String {
     s
 }
 
+/// The range as the docs show it: the words of the validation error, without "must be".
 fn range_cell(p: &ParamSpec) -> String {
-    match p.kind {
-        ParamKind::Integer { min, max, step } if step == 2 && min % 2 == 1 => {
-            format!("odd, {min}–{max}")
-        }
-        ParamKind::Integer { min, max, .. } => format!("{min}–{max}"),
-        ParamKind::Float {
-            min,
-            min_exclusive,
-            max,
-            ..
-        } => {
-            let open = if min_exclusive { '(' } else { '[' };
-            format!("{open}{min}, {max}], finite")
-        }
-        ParamKind::Choice(options) => options
-            .iter()
-            .map(|o| format!("`{o}`"))
-            .collect::<Vec<_>>()
-            .join(" \\| "),
-    }
+    let text = p.range_text();
+    text.strip_prefix("must be ").unwrap_or(&text).to_owned()
 }
 
 fn default_cell(p: &ParamSpec) -> String {
