@@ -7,13 +7,17 @@
 //! - [`estimate`]: the receding-horizon estimator (eq. 2) and the labeller;
 //! - [`perceive`]: RGB-D frames to BEV maps;
 //! - [`map`]: BEV grids, bilinear sampling, clearance;
+//! - [`memory`]: the world-frame traversability memory the controller and planner read;
+//! - [`distance`]: the distance to the nearest obstacle (the footprint check and route costs);
 //! - [`control`]: MPPI and its critics;
 //! - [`mission`]: GNSS waypoints and progress.
 
 pub mod control;
+pub mod distance;
 pub mod estimate;
 pub mod geo;
 pub mod map;
+pub mod memory;
 pub mod mission;
 pub mod model;
 pub mod perceive;

@@ -10,6 +10,11 @@ use crate::model::{Pose2, Traction, TractionField};
 /// The value sampled outside the map: untraversable.
 pub const OUT_OF_MAP: f32 = 0.0;
 
+/// The largest ν a map may hold. μ is at most 1 (no ground makes the robot faster than
+/// commanded), but a robot may turn better than the wheeled reference: the quadruped's ν is 2.5
+/// times the wheeled robot's, and its controller's map carries that.
+pub const NU_MAX: f32 = 4.0;
+
 /// Why a grid or map was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MapError {
@@ -27,11 +32,12 @@ pub enum MapError {
         got: usize,
         want: usize,
     },
-    #[error("map channel {channel} cell {index} is {value}, outside [0, 1]")]
+    #[error("map channel {channel} cell {index} is {value}, outside [0, {max}]")]
     BadValue {
         channel: &'static str,
         index: usize,
         value: f32,
+        max: f32,
     },
     #[error("clearance kernel {k} must be odd and at least 1")]
     KernelNotOdd { k: usize },
@@ -145,7 +151,7 @@ impl BevGrid {
     }
 }
 
-/// A two-channel traversability map (μ, ν ∈ [0, 1]) in the ego frame.
+/// A two-channel traversability map (μ ∈ [0, 1], ν ∈ [0, [`NU_MAX`]]) in the ego frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BevMap {
     grid: BevGrid,
@@ -159,15 +165,15 @@ impl BevMap {
         let n = grid.cells();
         Self {
             grid,
-            mu: vec![mu.clamp(0.0, 1.0); n],
-            nu: vec![nu.clamp(0.0, 1.0); n],
+            mu: vec![sanitize(mu, 1.0); n],
+            nu: vec![sanitize(nu, NU_MAX); n],
         }
     }
 
     /// A map from its channels, checked for size and range (NaN is refused).
     pub fn from_channels(grid: BevGrid, mu: Vec<f32>, nu: Vec<f32>) -> Result<Self, MapError> {
         let want = grid.cells();
-        for (channel, data) in [("mu", &mu), ("nu", &nu)] {
+        for (channel, data, max) in [("mu", &mu, 1.0), ("nu", &nu, NU_MAX)] {
             if data.len() != want {
                 return Err(MapError::WrongSize {
                     channel,
@@ -178,12 +184,13 @@ impl BevMap {
             if let Some((index, &value)) = data
                 .iter()
                 .enumerate()
-                .find(|(_, v)| !(0.0..=1.0).contains(*v))
+                .find(|(_, v)| !(0.0..=max).contains(*v))
             {
                 return Err(MapError::BadValue {
                     channel,
                     index,
                     value,
+                    max,
                 });
             }
         }
@@ -202,11 +209,12 @@ impl BevMap {
         &self.nu
     }
 
-    /// Sets one cell; values are clamped to [0, 1] and NaN becomes 0 (untraversable).
+    /// Sets one cell; μ is clamped to [0, 1], ν to [0, [`NU_MAX`]], and NaN becomes 0
+    /// (untraversable).
     pub fn set(&mut self, ix: usize, iy: usize, mu: f32, nu: f32) {
         let i = iy * self.grid.nx() + ix;
-        self.mu[i] = sanitize(mu);
-        self.nu[i] = sanitize(nu);
+        self.mu[i] = sanitize(mu, 1.0);
+        self.nu[i] = sanitize(nu, NU_MAX);
     }
 
     /// The (μ, ν) of cell `(ix, iy)`.
@@ -408,8 +416,9 @@ fn lerp_index(u: f64, n: usize) -> (usize, usize, f32) {
     (i0, i1, (u - i0 as f64) as f32)
 }
 
-fn sanitize(v: f32) -> f32 {
-    if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) }
+/// A value clamped into `[0, max]`, NaN as 0 (untraversable).
+fn sanitize(v: f32, max: f32) -> f32 {
+    if v.is_nan() { 0.0 } else { v.clamp(0.0, max) }
 }
 
 #[cfg(test)]

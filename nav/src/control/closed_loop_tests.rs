@@ -85,13 +85,24 @@ fn drive(
     params: MppiParams,
     max_s: f64,
 ) -> Run {
-    let wps: Vec<_> = waypoints.iter().map(|&(x, y)| geodetic(x, y)).collect();
-    let mut mission = Mission::new(&wps, datum(), MissionConfig::WHEELED).unwrap();
-    mission.start().unwrap();
     let cfg = MppiConfig {
         params,
         ..MppiConfig::default()
     };
+    drive_with(truth, seen, waypoints, cfg, max_s)
+}
+
+/// [`drive`] with a whole controller configuration.
+fn drive_with(
+    truth: &Field,
+    seen: &Field,
+    waypoints: &[(f64, f64)],
+    cfg: MppiConfig,
+    max_s: f64,
+) -> Run {
+    let wps: Vec<_> = waypoints.iter().map(|&(x, y)| geodetic(x, y)).collect();
+    let mut mission = Mission::new(&wps, datum(), MissionConfig::WHEELED).unwrap();
+    mission.start().unwrap();
     let steps = cfg.steps;
     let mut mppi = Mppi::new(cfg).unwrap();
     let mut pose = Pose2::default();
@@ -164,19 +175,20 @@ fn wall_field(x: f64, y: f64) -> (f64, f64) {
 }
 
 #[test]
-fn a_wall_in_the_centre_band_is_driven_round() {
+fn a_wall_across_the_way_is_never_touched() {
+    // The README's example: the goal straight beyond a wall 3 m wide. The controller alone
+    // sees the wall and stops short of it instead of pushing into it; going round a wall wider
+    // than the rollouts reach is the route planner's work (its closed-loop test is in `route`).
     let run = drive(
         &wall_field,
         &wall_field,
         &[(10.0, 0.0)],
         MppiParams::default(),
-        40.0,
+        20.0,
     );
-    assert_eq!(run.status, MissionStatus::Reached, "{}", describe(&run));
-    let max_abs_y = run.path.iter().map(|p| p.y_m.abs()).fold(0.0, f64::max);
-    assert!(max_abs_y > WALL.y1, "{}", describe(&run));
+    // The footprint (a disc of 0.3 m) never touches the wall.
     assert!(
-        run.path.iter().all(|p| WALL.distance(p.x_m, p.y_m) > 0.05),
+        run.path.iter().all(|p| WALL.distance(p.x_m, p.y_m) > 0.3),
         "{}",
         describe(&run)
     );
@@ -282,12 +294,19 @@ fn post_field(x: f64, y: f64) -> (f64, f64) {
 
 #[test]
 fn a_larger_clearance_kernel_keeps_the_path_farther_from_an_obstacle() {
+    // The footprint rule alone keeps the path 0.9 m from the post; without it (a point robot)
+    // the kernel's own effect shows.
     let clearance = |k: usize| {
-        let params = MppiParams {
-            clearance_k: k,
-            ..MppiParams::default()
+        let cfg = MppiConfig {
+            params: MppiParams {
+                clearance_k: k,
+                ..MppiParams::default()
+            },
+            footprint_radius_m: 0.0,
+            collision_margin_m: 0.0,
+            ..MppiConfig::default()
         };
-        let run = drive(&post_field, &post_field, &[(10.0, 0.0)], params, 30.0);
+        let run = drive_with(&post_field, &post_field, &[(10.0, 0.0)], cfg, 30.0);
         assert_eq!(
             run.status,
             MissionStatus::Reached,
@@ -417,4 +436,48 @@ fn a_robot_on_untraversable_ground_stops_with_a_reason() {
     assert_eq!(used[0], 1);
     assert_eq!(used.last(), Some(&3), "{used:?}");
     assert!(pose.x_m > PIT.x1 + 0.2, "{pose:?}");
+}
+
+/// A wall across the way with a doorway 1.8 m wide, centred 0.4 m off the straight line.
+fn door_field(x: f64, y: f64) -> (f64, f64) {
+    let in_wall = (4.0..=4.4).contains(&x) && y.abs() <= 6.0;
+    let in_door = (y - 0.4).abs() < 0.9;
+    if in_wall && !in_door {
+        (0.0, 0.0)
+    } else {
+        (1.0, 1.0)
+    }
+}
+
+/// The distance from a point to the door's wall (two slabs).
+fn door_wall_distance(x: f64, y: f64) -> f64 {
+    let slab = |y0: f64, y1: f64| {
+        let dx = (4.0 - x).max(x - 4.4).max(0.0);
+        let dy = (y0 - y).max(y - y1).max(0.0);
+        dx.hypot(dy)
+    };
+    slab(-6.0, 0.4 - 0.9).min(slab(0.4 + 0.9, 6.0))
+}
+
+#[test]
+fn a_doorway_1_8_m_wide_is_entered_without_touching_its_frame() {
+    let run = drive(
+        &door_field,
+        &door_field,
+        &[(9.0, 0.4)],
+        MppiParams::default(),
+        40.0,
+    );
+    assert_eq!(run.status, MissionStatus::Reached, "{}", describe(&run));
+    let closest = run
+        .path
+        .iter()
+        .map(|p| door_wall_distance(p.x_m, p.y_m))
+        .fold(f64::INFINITY, f64::min);
+    // The footprint is a disc of 0.3 m.
+    assert!(
+        closest > 0.3,
+        "the footprint came within {closest:.3} m of the frame\n{}",
+        describe(&run)
+    );
 }

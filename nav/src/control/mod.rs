@@ -11,6 +11,7 @@
 //! the thread count. The clock is the caller's: `now_ns` comes in, and timing is measured outside.
 
 pub mod critics;
+mod footprint;
 mod noise;
 mod rollout;
 
@@ -22,9 +23,10 @@ mod reference_tests;
 use crate::map::{BevMap, Clearance, PlacedMap};
 use crate::model::{Command, Pose2, wrap_angle};
 use critics::{
-    CriticCost, CriticSlot, LANES, PathHeading, PathPosition, RefView, Speed, Terminal, TractionMu,
-    TractionNu, TurnRate,
+    Collision, CriticCost, CriticSlot, LANES, PathHeading, PathPosition, RefView, Speed, Terminal,
+    TractionMu, TractionNu, TurnRate,
 };
+use footprint::Footprint;
 use noise::{NoisePool, POOL_ROWS};
 use rayon::prelude::*;
 use rollout::{Cell, ChunkBuf, ChunkNoise, Limits, MapView, Problem, clampf};
@@ -214,6 +216,19 @@ pub struct MppiConfig {
     /// stand still, so no command could move it. (Below it only after the clearance kernel, the
     /// call plans without the kernel instead.)
     pub stuck_below_mu: f64,
+    /// The robot's footprint: a disc of this radius about its centre.
+    pub footprint_radius_m: f64,
+    /// The least clearance the footprint keeps from what the map shows, beyond the radius and
+    /// the cells' quantization: no rollout goes closer.
+    pub contact_margin_m: f64,
+    /// The band beyond that in which rollouts may drive along or away from an obstacle but
+    /// not toward it.
+    pub collision_margin_m: f64,
+    /// A cell whose μ (before the clearance kernel) is below this is an obstacle.
+    pub obstacle_below_mu: f64,
+    /// The weight of the collision critic, far above the tunable weights: it orders rollouts
+    /// only when none keeps clear (otherwise touching rollouts weigh nothing).
+    pub collision_weight: f64,
     /// Work blocks for rayon (fixed, so results do not depend on the thread count).
     pub blocks: usize,
     /// Seed of the noise pools and offsets.
@@ -240,6 +255,11 @@ impl Default for MppiConfig {
             map_stale_after_ns: 500_000_000,
             reference_margin_m: 0.5,
             stuck_below_mu: 0.01,
+            footprint_radius_m: 0.3,
+            contact_margin_m: 0.05,
+            collision_margin_m: 0.1,
+            obstacle_below_mu: 0.15,
+            collision_weight: 1000.0,
             blocks: 16,
             seed: 0x5eed,
             params: MppiParams::default(),
@@ -274,10 +294,17 @@ impl MppiConfig {
             ("max_angular_accel_radps2", self.max_angular_accel_radps2),
             ("speed_ceiling_mps", self.speed_ceiling_mps),
             ("reference_margin_m", self.reference_margin_m),
+            ("footprint_radius_m", self.footprint_radius_m),
+            ("contact_margin_m", self.contact_margin_m),
+            ("collision_margin_m", self.collision_margin_m),
+            ("collision_weight", self.collision_weight),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(name, value, "finite and >= 0");
             }
+        }
+        if !(0.0..=1.0).contains(&self.obstacle_below_mu) {
+            return bad("obstacle_below_mu", self.obstacle_below_mu, "in [0, 1]");
         }
         if !(0.0..=1.0).contains(&self.stuck_below_mu) {
             return bad("stuck_below_mu", self.stuck_below_mu, "in [0, 1]");
@@ -348,6 +375,24 @@ pub struct ControlOutput {
     /// The clearance kernel this call planned with: `clearance_k`, or 1 while the robot stands
     /// within the kernel's margin of an obstacle (so it can leave it).
     pub clearance_k_used: usize,
+    /// How many rollouts kept the footprint clear of every obstacle the map shows.
+    pub clear_samples: usize,
+    /// What the footprint check did to the command.
+    pub footprint: FootprintOutcome,
+}
+
+/// What the footprint check did to this call's command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FootprintOutcome {
+    /// The optimized sequence keeps clear: it is the command.
+    #[default]
+    Clear,
+    /// The optimized (mean) sequence touched an obstacle, so the cheapest rollout that keeps
+    /// clear is the command instead.
+    CheapestClear,
+    /// No rollout keeps clear: the command only turns (a disc can always turn in place).
+    TurnOnly,
 }
 
 /// A fixed slice of the samples, processed by one rayon task, with its own scratch.
@@ -361,6 +406,8 @@ struct Block {
     critic_costs: Vec<f32>,
     /// Weighted totals per local sample.
     totals: Vec<f32>,
+    /// Whether each local sample kept its footprint clear.
+    clear: Vec<bool>,
     /// The weighted sums of the block's controls per step and lane, `[t][lane]`.
     acc_v: Vec<[f32; LANES]>,
     acc_omega: Vec<[f32; LANES]>,
@@ -375,6 +422,7 @@ pub struct Mppi {
     noise: NoisePool,
     clearance: Clearance,
     filtered: BevMap,
+    footprint: Footprint,
     blocks: Vec<Block>,
     /// One noise-pool row per chunk of eight samples.
     offsets: Vec<u32>,
@@ -382,6 +430,9 @@ pub struct Mppi {
     /// The filtered map's bilinear coefficients, one load per lookup.
     cells: Vec<Cell>,
     totals: Vec<f32>,
+    /// Whether each sample kept its footprint clear.
+    clear: Vec<bool>,
+    clear_count: usize,
     weights: Vec<f32>,
     order: Vec<u32>,
     /// The nominal sequence the samples were drawn around (after the warm-start shift).
@@ -419,6 +470,7 @@ impl Mppi {
             Box::new(Terminal),
             Box::new(TractionMu),
             Box::new(TractionNu),
+            Box::new(Collision),
         ]
         .into_iter()
         .map(|critic| CriticSlot {
@@ -428,7 +480,7 @@ impl Mppi {
         })
         .collect();
         for slot in &mut critics {
-            slot.weight = cfg.params.weight_of(slot.critic.name()) as f32;
+            slot.weight = weight_of(&cfg, &cfg.params, slot.critic.name()) as f32;
         }
         let nc = critics.len();
         let blocks = (0..nblocks)
@@ -442,6 +494,7 @@ impl Mppi {
                     bufs: vec![ChunkBuf::new(n); rollout::GROUP],
                     critic_costs: vec![0.0; nc * local],
                     totals: vec![0.0; local],
+                    clear: vec![true; local],
                     acc_v: vec![[0.0; LANES]; n],
                     acc_omega: vec![[0.0; LANES]; n],
                 }
@@ -455,12 +508,15 @@ impl Mppi {
             noise: NoisePool::new(cfg.seed, cfg.noise_smoothing),
             clearance: Clearance::default(),
             filtered: BevMap::filled(crate::map::BevGrid::PAPER, 0.0, 0.0),
+            footprint: Footprint::default(),
             blocks,
             critics,
             offsets: vec![0; k / LANES],
             cells: Vec::with_capacity(crate::map::BevGrid::PAPER.cells()),
             scales,
             totals: vec![0.0; k],
+            clear: vec![true; k],
+            clear_count: k,
             weights: vec![0.0; k],
             order: (0..k as u32).collect(),
             nominal_v: vec![0.0; n],
@@ -494,7 +550,7 @@ impl Mppi {
         params.validate(self.cfg.speed_ceiling_mps)?;
         self.params = params;
         for slot in &mut self.critics {
-            slot.weight = params.weight_of(slot.critic.name()) as f32;
+            slot.weight = weight_of(&self.cfg, &params, slot.critic.name()) as f32;
         }
         Ok(())
     }
@@ -527,6 +583,8 @@ impl Mppi {
         out.effective_samples = 0.0;
         out.temperature = 0.0;
         out.clearance_k_used = 0;
+        out.clear_samples = 0;
+        out.footprint = FootprintOutcome::Clear;
         self.fill_critic_names(out);
         if let Err(reason) = self.run(input, out) {
             out.command = Command::STOP;
@@ -596,6 +654,17 @@ impl Mppi {
         let ego_from_world = world_from_ego.inverse();
         self.start_ego = ego_from_world.compose(&input.pose_in_world);
         self.filter_map(&input.map.map, out)?;
+        let sizes = footprint::Sizes {
+            radius_m: self.cfg.footprint_radius_m,
+            contact_margin_m: self.cfg.contact_margin_m,
+            band_m: self.cfg.collision_margin_m,
+            obstacle_below_mu: self.cfg.obstacle_below_mu as f32,
+        };
+        self.footprint.update(
+            &input.map.map,
+            &sizes,
+            (self.start_ego.x_m, self.start_ego.y_m),
+        );
         rollout::build_cells(&self.filtered, &mut self.cells);
         let cmd = input.current_command;
         self.start_cmd = [
@@ -713,7 +782,12 @@ impl Mppi {
 
     fn problem(&self) -> Problem<'_> {
         Problem {
-            map: MapView::new(&self.filtered, &self.cells),
+            map: MapView::new(
+                &self.filtered,
+                &self.cells,
+                &self.footprint.dist_m,
+                self.footprint.rule,
+            ),
             start: [
                 self.start_ego.x_m as f32,
                 self.start_ego.y_m as f32,
@@ -780,6 +854,10 @@ impl Mppi {
                         }
                     }
                     b.totals[c * LANES..(c + 1) * LANES].copy_from_slice(&total);
+                    let last = &lanes.hit[(steps - 1) * LANES..steps * LANES];
+                    for (dst, &h) in b.clear[c * LANES..(c + 1) * LANES].iter_mut().zip(last) {
+                        *dst = h == 0.0;
+                    }
                 }
                 c0 += group.len();
             }
@@ -788,11 +866,16 @@ impl Mppi {
     }
 
     /// Phase 2: gathers the totals and turns them into normalized importance weights.
+    ///
+    /// The footprint is a hard constraint: when some rollouts keep clear, the others weigh
+    /// nothing, and the temperature and the best cost are those of the clear ones.
     fn update_weights(&mut self) -> Result<(), StopReason> {
         for b in &self.blocks {
             let first = b.first_chunk * LANES;
             self.totals[first..first + b.totals.len()].copy_from_slice(&b.totals);
+            self.clear[first..first + b.clear.len()].copy_from_slice(&b.clear);
         }
+        self.clear_count = self.clear.iter().filter(|&&c| c).count();
         if let Some((sample, &cost)) = self.totals.iter().enumerate().find(|(_, c)| !c.is_finite())
         {
             return Err(StopReason::CostNotFinite {
@@ -802,10 +885,21 @@ impl Mppi {
         }
         let lambda = self.temperature();
         self.lambda_used = lambda;
-        let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
+        let only_clear = self.clear_count > 0;
+        let min = self
+            .totals
+            .iter()
+            .zip(&self.clear)
+            .filter(|(_, ok)| **ok || !only_clear)
+            .map(|(&c, _)| c)
+            .fold(f32::INFINITY, f32::min);
         let inv_lambda = (1.0 / lambda) as f32;
         let mut sum = 0.0f64;
-        for (w, &c) in self.weights.iter_mut().zip(&self.totals) {
+        for ((w, &c), &ok) in self.weights.iter_mut().zip(&self.totals).zip(&self.clear) {
+            if only_clear && !ok {
+                *w = 0.0;
+                continue;
+            }
             let x = (c - min) * inv_lambda;
             // Past e^-60 a weight is 0: it could not change the mean, and denormal weights would
             // make every product with them dozens of times slower.
@@ -831,9 +925,19 @@ impl Mppi {
     /// sample as costly as the average weighs `e^(−1/lambda)` of the best one. A spread of 0
     /// (every sample equal) gives equal weights.
     fn temperature(&self) -> f64 {
-        let min = self.totals.iter().copied().fold(f32::INFINITY, f32::min);
-        let sum: f64 = self.totals.iter().map(|&c| f64::from(c - min)).sum();
-        let spread = sum / self.totals.len() as f64;
+        let only_clear = self.clear_count > 0;
+        let counted = || {
+            self.totals
+                .iter()
+                .zip(&self.clear)
+                .filter(move |(_, ok)| **ok || !only_clear)
+                .map(|(&c, _)| c)
+        };
+        let min = counted().fold(f32::INFINITY, f32::min);
+        let (sum, n) = counted().fold((0.0f64, 0usize), |(s, n), c| {
+            (s + f64::from(c - min), n + 1)
+        });
+        let spread = sum / n.max(1) as f64;
         (self.params.lambda * spread).max(MIN_TEMPERATURE)
     }
 
@@ -893,6 +997,8 @@ impl Mppi {
         );
         best.propagate(&problem);
         self.best = best;
+        out.clear_samples = self.clear_count;
+        out.footprint = self.check_footprint();
         let lanes = self.best.lanes(steps);
         let reference = self.ref_view();
         let mut total = 0.0;
@@ -926,6 +1032,56 @@ impl Mppi {
                 .sum::<f64>();
         out.temperature = self.lambda_used;
         self.top_k(world_from_ego, out);
+    }
+
+    /// The footprint check of the command: when the optimized sequence (the weighted mean, in
+    /// `best`) touches an obstacle, the cheapest rollout that keeps clear replaces it, as the
+    /// command and as the next call's warm start; when none keeps clear, the sequence keeps
+    /// only its turning (speed 0), which a disc footprint always allows.
+    fn check_footprint(&mut self) -> FootprintOutcome {
+        let steps = self.cfg.steps;
+        let touched = |b: &ChunkBuf| b.states.hit[(steps - 1) * LANES] != 0.0;
+        if !touched(&self.best) {
+            return FootprintOutcome::Clear;
+        }
+        let cheapest = (0..self.totals.len())
+            .filter(|&i| self.clear[i])
+            .min_by(|&a, &b| self.totals[a].total_cmp(&self.totals[b]));
+        let mut best = std::mem::take(&mut self.best);
+        let outcome = match cheapest {
+            Some(idx) => {
+                let problem = self.problem();
+                let mut o = [0usize; LANES];
+                let mut sc = [0.0f32; LANES];
+                for lane in 0..LANES {
+                    o[lane] = self.offsets[idx / LANES] as usize * LANES + idx % LANES;
+                    sc[lane] = self.scales[idx];
+                }
+                rollout::sample_lanes(
+                    &problem,
+                    &self.nominal_v,
+                    &self.nominal_omega,
+                    &o,
+                    &sc,
+                    &mut best,
+                );
+                best.propagate(&problem);
+                FootprintOutcome::CheapestClear
+            }
+            None => {
+                best.v.fill(0.0);
+                FootprintOutcome::TurnOnly
+            }
+        };
+        if outcome == FootprintOutcome::TurnOnly {
+            best.propagate(&self.problem());
+        }
+        for t in 0..steps {
+            self.next_v[t] = best.v[t * LANES];
+            self.next_omega[t] = best.omega[t * LANES];
+        }
+        self.best = best;
+        outcome
     }
 
     /// The `top_k` cheapest rollouts, re-rolled in chunks of up to eight for display.
@@ -977,6 +1133,15 @@ impl Mppi {
             }
         }
         self.best = buf;
+    }
+}
+
+/// A critic's weight: the operator's parameter, or the fixed collision weight.
+fn weight_of(cfg: &MppiConfig, params: &MppiParams, name: &str) -> f64 {
+    if name == critics::Critic::name(&Collision) {
+        cfg.collision_weight
+    } else {
+        params.weight_of(name)
     }
 }
 

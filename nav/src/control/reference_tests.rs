@@ -6,19 +6,51 @@ use super::*;
 use crate::map::{BevGrid, BevMap, PlacedMap};
 use crate::model::{Traction, step};
 
-/// The straightforward rollout and the seven cost terms of eq. (3), unweighted, in f64.
+/// The footprint rule by brute force: the distance from a point's cell centre to the nearest
+/// obstacle cell centre of `raw` (μ below the config's threshold), `None` off the map.
+fn obstacle_distance(raw: &BevMap, cfg: &MppiConfig, x: f64, y: f64) -> Option<f64> {
+    let g = raw.grid();
+    let (ix, iy) = (g.x.index_of(x)?, g.y.index_of(y)?);
+    let c = g.centre_m(ix, iy);
+    let mut best = f64::INFINITY;
+    for oy in 0..g.ny() {
+        for ox in 0..g.nx() {
+            if f64::from(raw.cell(ox, oy).0) < cfg.obstacle_below_mu {
+                let o = g.centre_m(ox, oy);
+                best = best.min((c[0] - o[0]).hypot(c[1] - o[1]));
+            }
+        }
+    }
+    Some(best)
+}
+
+/// The straightforward rollout and the eight cost terms (eq. 3 and the collision term),
+/// unweighted, in f64: `map` is the filtered map the dynamics read, `raw` the map before the
+/// kernel that the footprint rule reads.
+#[allow(clippy::too_many_arguments)] // The two maps, the start, the controls and the reference.
 fn reference_costs(
     map: &BevMap,
+    raw: &BevMap,
+    cfg: &MppiConfig,
     start: Pose2,
     dt_s: f64,
     v: &[f32],
     w: &[f32],
     r: &RefView<'_>,
-) -> [f64; 7] {
+) -> [f64; 8] {
     let n = v.len();
+    let g = raw.grid();
+    let diagonal = g.x.cell_m.hypot(g.y.cell_m);
+    let floor = cfg.footprint_radius_m + diagonal + cfg.contact_margin_m;
+    let band = floor + cfg.collision_margin_m;
+    let far = |d: Option<f64>| d.unwrap_or(f64::INFINITY);
+    let mut prev_d = far(obstacle_distance(raw, cfg, start.x_m, start.y_m));
+    let escape = prev_d < floor;
     let mut pose = start;
+    let mut alive = true;
+    let mut hits = 0usize;
     let (mut mu, mut nu) = map.sample(pose.x_m, pose.y_m);
-    let mut c = [0.0f64; 7];
+    let mut c = [0.0f64; 8];
     for t in 0..n {
         let cmd = Command {
             v_mps: f64::from(v[t]),
@@ -28,8 +60,35 @@ fn reference_costs(
             mu: f64::from(mu),
             nu: f64::from(nu),
         };
-        pose = step(pose, cmd, traction, dt_s);
+        let next = step(pose, cmd, traction, dt_s);
+        let full = Traction {
+            mu: 1.0,
+            ..traction
+        };
+        let reach = step(pose, cmd, full, dt_s);
+        let d = far(obstacle_distance(raw, cfg, reach.x_m, reach.y_m));
+        let closer = d < prev_d - 1e-6;
+        // The start of this test is clear of the obstacles, so a move below the floor is
+        // always refused (the escape rule has its own test in `footprint`).
+        assert!(!escape, "the test's start is below the floor");
+        let refused = d < floor - 1e-6 || (closer && d < band - 1e-6);
+        alive &= !refused;
+        if alive {
+            prev_d = d;
+        }
+        pose = if alive {
+            next
+        } else {
+            Pose2 {
+                yaw_rad: next.yaw_rad,
+                ..pose
+            }
+        };
         (mu, nu) = map.sample(pose.x_m, pose.y_m);
+        if !alive {
+            mu = 0.0;
+            hits += 1;
+        }
         let dx = pose.x_m - f64::from(r.x[t]);
         let dy = pose.y_m - f64::from(r.y[t]);
         let dyaw = wrap_angle(pose.yaw_rad - f64::from(r.yaw[t]));
@@ -43,6 +102,9 @@ fn reference_costs(
         c[3] += (cmd.omega_radps - f64::from(r.omega[t])).powi(2);
         c[5] -= f64::from(mu);
         c[6] -= f64::from(nu);
+    }
+    if hits > 0 {
+        c[7] = 1.0 + hits as f64 / n as f64;
     }
     c
 }
@@ -99,6 +161,7 @@ fn check(cfg: MppiConfig, calls: usize) {
     };
     let reference = curve(cfg.steps, cfg.dt_s);
     let (samples, dt_s) = (cfg.samples, cfg.dt_s);
+    let cfg_copy = cfg.clone();
     let mut mppi = Mppi::new(cfg).unwrap();
     let mut out = ControlOutput::default();
     for i in 0..calls {
@@ -112,7 +175,7 @@ fn check(cfg: MppiConfig, calls: usize) {
     for k in 0..samples {
         let (v, w, fast) = mppi.debug_sample(k);
         let (map, start, _, r) = mppi.debug_state();
-        let want = reference_costs(map, start, dt_s, &v, &w, &r);
+        let want = reference_costs(map, &placed.map, &cfg_copy, start, dt_s, &v, &w, &r);
         for (c, (&f, &s)) in fast.iter().zip(&want).enumerate() {
             let err = (f64::from(f) - s).abs() / s.abs().max(1.0);
             worst = worst.max(err);
@@ -184,7 +247,7 @@ fn outputs_are_consistent() {
     assert!(out.rollouts_world.iter().all(|r| r.path_world.len() == 57));
     let sum: f64 = out.critics.iter().map(|c| c.cost).sum();
     assert!((sum - out.total_cost).abs() < 1e-9);
-    assert_eq!(out.critics.len(), 7);
+    assert_eq!(out.critics.len(), 8);
     assert!(out.effective_samples >= 1.0 && out.effective_samples <= 2000.0);
     // The first pose of every path is the robot.
     let p0 = out.best_path_world[0];

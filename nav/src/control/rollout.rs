@@ -8,6 +8,7 @@
 //! `sin`/`cos` call in the loop; `yaw` is kept alongside for the heading cost.
 
 use super::critics::{LANES, Lanes};
+use super::footprint::Rule;
 use crate::map::{BevMap, OUT_OF_MAP};
 
 /// One cell's bilinear polynomial for μ then ν: `f(fx, fy) = a + b·fx + c·fy + d·fx·fy`, stored
@@ -41,6 +42,10 @@ pub(crate) fn build_cells(map: &BevMap, cells: &mut Vec<Cell>) {
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct MapView<'a> {
     cells: &'a [Cell],
+    /// Each cell's distance to the nearest obstacle cell (the footprint check); empty for none.
+    dist: &'a [f32],
+    /// The footprint rule over those distances.
+    pub rule: Rule,
     nx: usize,
     x_min: f32,
     x_max: f32,
@@ -56,12 +61,16 @@ pub(crate) struct MapView<'a> {
 }
 
 impl<'a> MapView<'a> {
-    /// A view of `map` through its cells (made by [`build_cells`] from the same map).
-    pub(crate) fn new(map: &BevMap, cells: &'a [Cell]) -> Self {
+    /// A view of `map` through its cells (made by [`build_cells`] from the same map) and the
+    /// footprint check: `dist` (one distance per cell, or empty for no check) under `rule`.
+    pub(crate) fn new(map: &BevMap, cells: &'a [Cell], dist: &'a [f32], rule: Rule) -> Self {
         let g = map.grid();
         let (nx, ny) = (g.nx(), g.ny());
+        let dist = if dist.len() == cells.len() { dist } else { &[] };
         Self {
             cells,
+            dist,
+            rule,
             nx,
             x_min: g.x.min_m as f32,
             x_max: g.x.max_m as f32,
@@ -133,6 +142,37 @@ impl<'a> MapView<'a> {
             nu[l] = if inside[l] { n } else { OUT_OF_MAP };
         }
     }
+
+    /// The footprint check's distance to the nearest obstacle at eight ego points at once (at
+    /// each point's nearest cell). Off the map (and for NaN) it is infinite: the map shows
+    /// nothing there, and μ is 0 there so nothing moves anyway.
+    #[inline(always)]
+    pub(crate) fn distance_lanes(&self, x: &[f32; LANES], y: &[f32; LANES]) -> [f32; LANES] {
+        let dist = self.dist;
+        if dist.is_empty() {
+            return [f32::INFINITY; LANES];
+        }
+        let mut inside = [false; LANES];
+        let mut index = [0u32; LANES];
+        let nx = self.nx as f32;
+        for l in 0..LANES {
+            inside[l] = x[l] >= self.x_min
+                && x[l] <= self.x_max
+                && y[l] >= self.y_min
+                && y[l] <= self.y_max;
+            // The nearest centre: the grid coordinate rounded (centres are whole numbers).
+            let ux = clampf(x[l] * self.scale_x + self.offset_x + 0.5, 0.0, self.ux_max);
+            let uy = clampf(y[l] * self.scale_y + self.offset_y + 0.5, 0.0, self.uy_max);
+            index[l] = small_to_u32(floor_small(uy) * nx + floor_small(ux));
+        }
+        let last = dist.len() - 1;
+        let mut out = [f32::INFINITY; LANES];
+        for l in 0..LANES {
+            let d = dist[(index[l] as usize).min(last)];
+            out[l] = if inside[l] { d } else { f32::INFINITY };
+        }
+        out
+    }
 }
 
 /// 2²³: adding it to a float in [0, 2²³) rounds that float to an integer held in the mantissa.
@@ -202,6 +242,9 @@ pub(crate) struct States {
     pub yaw: Vec<f32>,
     pub mu: Vec<f32>,
     pub nu: Vec<f32>,
+    /// 1 from the step on which the rollout's footprint check refused a move (it ends there),
+    /// 0 before.
+    pub hit: Vec<f32>,
 }
 
 impl States {
@@ -213,6 +256,7 @@ impl States {
             yaw: vec![0.0; n],
             mu: vec![0.0; n],
             nu: vec![0.0; n],
+            hit: vec![0.0; n],
         }
     }
 
@@ -227,6 +271,7 @@ impl States {
             omega,
             mu: &self.mu,
             nu: &self.nu,
+            hit: &self.hit,
         }
     }
 }
@@ -522,6 +567,11 @@ fn propagate_n<const G: usize>(
     let (mut x, mut y, mut yaw) = ([[x0; LANES]; G], [[y0; LANES]; G], [[yaw0; LANES]; G]);
     let (mut c, mut s) = ([[c0 as f32; LANES]; G], [[s0 as f32; LANES]; G]);
     let (mut mu, mut nu) = ([[mu0; LANES]; G], [[nu0; LANES]; G]);
+    // 1 while a rollout's footprint has touched nothing, 0 from its first refused move on.
+    let mut alive = [[1.0f32; LANES]; G];
+    let d0 = p.map.distance_lanes(&[x0; LANES], &[y0; LANES])[0];
+    let mut prev_d = [[d0; LANES]; G];
+    let rule = p.map.rule;
     let dt = p.dt_s;
     let steps = bufs
         .iter()
@@ -534,7 +584,7 @@ fn propagate_n<const G: usize>(
                 st.y.len(),
                 st.yaw.len(),
             ];
-            let m = [st.mu.len(), st.nu.len()];
+            let m = [st.mu.len(), st.nu.len(), st.hit.len()];
             n.into_iter().chain(m).min().unwrap_or(0) / LANES
         })
         .min()
@@ -577,19 +627,45 @@ fn propagate_n<const G: usize>(
                 bufs[g].omega[row.clone()].copy_from_slice(&prev_w[g]);
             }
         }
+        let (mut nx_, mut ny_) = ([[0.0f32; LANES]; G], [[0.0f32; LANES]; G]);
+        // Where the command would take the robot on full traction: the footprint check asks
+        // about that point, since the map's μ may be lower than the ground's (the kernel lowers
+        // it beside every obstacle, where a rollout would otherwise think it cannot move).
+        let (mut cx_, mut cy_) = ([[0.0f32; LANES]; G], [[0.0f32; LANES]; G]);
         for g in 0..G {
             let (rv, rw) = (&bufs[g].v[row.clone()], &bufs[g].omega[row.clone()]);
             for lane in 0..LANES {
-                let ds = mu[g][lane] * rv[lane] * dt;
-                x[g][lane] += ds * c[g][lane];
-                y[g][lane] += ds * s[g][lane];
+                let reach = rv[lane] * dt;
+                cx_[g][lane] = x[g][lane] + reach * c[g][lane];
+                cy_[g][lane] = y[g][lane] + reach * s[g][lane];
+                let ds = mu[g][lane] * reach;
+                nx_[g][lane] = x[g][lane] + ds * c[g][lane];
+                ny_[g][lane] = y[g][lane] + ds * s[g][lane];
                 let d = nu[g][lane] * rw[lane] * dt;
                 yaw[g][lane] += d;
                 (c[g][lane], s[g][lane]) = rotate(c[g][lane], s[g][lane], d);
             }
         }
         for g in 0..G {
+            // A move the footprint check refuses does not happen, and the rollout ends there:
+            // it keeps its last free position (and may only turn, which a disc allows).
+            let d = p.map.distance_lanes(&cx_[g], &cy_[g]);
+            for lane in 0..LANES {
+                let (px, py) = (cx_[g][lane], cy_[g][lane]);
+                let refused = rule.refuses(prev_d[g][lane], d[lane], px, py);
+                alive[g][lane] = if refused { 0.0 } else { alive[g][lane] };
+                let keep = alive[g][lane] > 0.5;
+                x[g][lane] = if keep { nx_[g][lane] } else { x[g][lane] };
+                y[g][lane] = if keep { ny_[g][lane] } else { y[g][lane] };
+                prev_d[g][lane] = if keep { d[lane] } else { prev_d[g][lane] };
+            }
+        }
+        for g in 0..G {
             p.map.sample_lanes(&x[g], &y[g], &mut mu[g], &mut nu[g]);
+            for lane in 0..LANES {
+                // A rollout that has ended stands still.
+                mu[g][lane] *= alive[g][lane];
+            }
         }
         for g in 0..G {
             let st = &mut bufs[g].states;
@@ -598,6 +674,9 @@ fn propagate_n<const G: usize>(
             st.yaw[row.clone()].copy_from_slice(&yaw[g]);
             st.mu[row.clone()].copy_from_slice(&mu[g]);
             st.nu[row.clone()].copy_from_slice(&nu[g]);
+            for (h, &a) in st.hit[row.clone()].iter_mut().zip(&alive[g]) {
+                *h = 1.0 - a;
+            }
         }
     }
 }
@@ -611,7 +690,7 @@ mod tests {
     fn check(map: &BevMap, pts: [(f64, f64); LANES]) {
         let mut cells = Vec::new();
         build_cells(map, &mut cells);
-        let view = MapView::new(map, &cells);
+        let view = MapView::new(map, &cells, &[], Rule::default());
         let (mut x, mut y) = ([0.0f32; LANES], [0.0f32; LANES]);
         for (l, &(px, py)) in pts.iter().enumerate() {
             (x[l], y[l]) = (px as f32, py as f32);
@@ -668,7 +747,10 @@ mod tests {
         );
         let mut cells = Vec::new();
         build_cells(&map, &mut cells);
-        assert_eq!(MapView::new(&map, &cells).sample(f32::NAN, 0.0), (0.0, 0.0));
+        assert_eq!(
+            MapView::new(&map, &cells, &[], Rule::default()).sample(f32::NAN, 0.0),
+            (0.0, 0.0)
+        );
     }
 
     #[test]

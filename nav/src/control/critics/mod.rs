@@ -4,6 +4,7 @@
 //! and adds its unweighted cost for each lane. The optimizer multiplies by the critic's weight
 //! and skips disabled critics. Loops run over lanes innermost, so they vectorize.
 
+mod collision;
 mod path_heading;
 mod path_position;
 mod speed;
@@ -12,6 +13,7 @@ mod traction_mu;
 mod traction_nu;
 mod turn_rate;
 
+pub use collision::Collision;
 pub use path_heading::PathHeading;
 pub use path_position::PathPosition;
 pub use speed::Speed;
@@ -37,6 +39,8 @@ pub struct Lanes<'a> {
     pub omega: &'a [f32],
     pub mu: &'a [f32],
     pub nu: &'a [f32],
+    /// 1 from the step whose move the footprint check refused on (the rollout ended there).
+    pub hit: &'a [f32],
 }
 
 /// The reference over the horizon, one entry per step, in the map's ego frame.
@@ -121,6 +125,7 @@ pub(crate) mod test_support {
         pub omega: Vec<f32>,
         pub mu: Vec<f32>,
         pub nu: Vec<f32>,
+        pub hit: Vec<f32>,
         pub rx: Vec<f32>,
         pub ry: Vec<f32>,
         pub ryaw: Vec<f32>,
@@ -141,6 +146,7 @@ pub(crate) mod test_support {
                 omega: vec![0.0; n],
                 mu: vec![1.0; n],
                 nu: vec![1.0; n],
+                hit: vec![0.0; n],
                 rx: vec![0.0; steps],
                 ry: vec![0.0; steps],
                 ryaw: vec![0.0; steps],
@@ -166,6 +172,7 @@ pub(crate) mod test_support {
             omega: &chunk.omega,
             mu: &chunk.mu,
             nu: &chunk.nu,
+            hit: &chunk.hit,
         };
         let reference = RefView {
             x: &chunk.rx,

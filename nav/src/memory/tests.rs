@@ -1,0 +1,165 @@
+use super::*;
+use crate::perceive::camera::forward_camera;
+
+fn small() -> MemoryConfig {
+    MemoryConfig {
+        size_m: 40.0,
+        cell_m: 0.2,
+        recentre_after_m: 10.0,
+        ..MemoryConfig::DEFAULT
+    }
+}
+
+/// A free map with one obstacle cell at the ego point `at`.
+fn map_with_obstacle(at: [f64; 2]) -> BevMap {
+    let g = BevGrid::PAPER;
+    let mut m = BevMap::filled(g, 1.0, 1.0);
+    let (ix, iy) = (g.x.index_of(at[0]).unwrap(), g.y.index_of(at[1]).unwrap());
+    m.set(ix, iy, 0.0, 0.0);
+    m
+}
+
+/// The forward camera of the simulated robot (0.6 m up, looking along +x, 90° wide).
+fn visibility() -> Vec<f32> {
+    let k = Intrinsics {
+        fx: 160.0,
+        fy: 160.0,
+        cx: 159.5,
+        cy: 89.5,
+    };
+    ground_visibility(
+        &BevGrid::PAPER,
+        &k,
+        320,
+        180,
+        &forward_camera([0.0, 0.0, 0.6]),
+        12.0,
+    )
+}
+
+#[test]
+fn the_camera_sees_ahead_and_not_behind_or_beside() {
+    let v = visibility();
+    let g = BevGrid::PAPER;
+    let at = |x: f64, y: f64| v[g.y.index_of(y).unwrap() * g.nx() + g.x.index_of(x).unwrap()];
+    assert_eq!(at(4.0, 0.0), 1.0);
+    assert_eq!(at(-1.0, 0.0), 0.0);
+    assert_eq!(at(1.0, 4.0), 0.0);
+}
+
+#[test]
+fn a_tree_that_left_the_view_stays_in_the_controllers_map() {
+    // The paper's figure 5: a tree seen 3 m ahead, then passed; beside and behind the robot it
+    // is out of the camera's view, but the controller's map still holds it.
+    let v = visibility();
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let start = Pose2::new(0.0, 0.0, 0.0);
+    let tree_world = [3.1, 1.1];
+    mem.fuse(&map_with_obstacle(tree_world), start, Some(&v))
+        .unwrap();
+    // Driven 4 m on: the tree is 1 m behind and 1 m to the left, and the fresh map shows only
+    // free ground (it cannot see the tree).
+    let later = Pose2::new(4.0, 0.0, 0.0);
+    let fresh = BevMap::filled(BevGrid::PAPER, 1.0, 1.0);
+    mem.fuse(&fresh, later, Some(&v)).unwrap();
+    let mut local = BevMap::filled(BevGrid::PAPER, 0.0, 0.0);
+    mem.compose_local(&BevGrid::PAPER, later, Some((&fresh, Some(&v))), &mut local)
+        .unwrap();
+    let ego = later.inverse().transform_point(tree_world);
+    let (mu, _) = local.sample(ego[0], ego[1]);
+    assert!(mu < 0.05, "the tree at ego {ego:?} reads mu = {mu}");
+    // Without the memory the fresh map alone would have forgotten it.
+    assert_eq!(fresh.sample(ego[0], ego[1]).0, 1.0);
+    // Where the camera sees, the fresh map wins.
+    assert_eq!(local.sample(4.0, 0.0).0, 1.0);
+}
+
+#[test]
+fn unseen_cells_read_as_the_policy_says() {
+    let mut cfg = small();
+    let mem = WorldMemory::new(cfg, [0.0, 0.0]).unwrap();
+    assert_eq!(mem.at([5.0, 5.0]), Some((1.0, 1.0, 0.0)));
+    cfg.unseen = Unseen::Cautious;
+    let mem = WorldMemory::new(cfg, [0.0, 0.0]).unwrap();
+    assert_eq!(mem.at([5.0, 5.0]), Some((0.4, 0.4, 0.0)));
+    assert_eq!(mem.at([500.0, 5.0]), None);
+}
+
+#[test]
+fn new_observations_replace_old_ones_at_the_blend_rate() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let pose = Pose2::new(0.0, 0.0, 0.0);
+    let g = BevGrid::PAPER;
+    mem.fuse(&BevMap::filled(g, 0.0, 0.0), pose, None).unwrap();
+    assert_eq!(mem.at([1.0, 0.0]).unwrap().0, 0.0);
+    // The tree was cut down: a few maps of free ground and it is gone.
+    for _ in 0..6 {
+        mem.fuse(&BevMap::filled(g, 1.0, 1.0), pose, None).unwrap();
+    }
+    let (mu, _, conf) = mem.at([1.0, 0.0]).unwrap();
+    assert!(mu > 0.95, "mu = {mu}");
+    assert_eq!(conf, 1.0);
+}
+
+#[test]
+fn the_driven_path_corrects_the_memory() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let pose = Pose2::new(0.0, 0.0, 0.0);
+    mem.fuse(&BevMap::filled(BevGrid::PAPER, 0.9, 0.9), pose, None)
+        .unwrap();
+    mem.take_changes();
+    // The robot crossed mud the map thought was good ground.
+    for _ in 0..10 {
+        mem.correct_driven([2.0, 0.0], 0.3, 0.4, 0.4);
+    }
+    let (mu, nu, _) = mem.at([2.0, 0.0]).unwrap();
+    assert!(
+        (mu - 0.3).abs() < 0.02 && (nu - 0.4).abs() < 0.02,
+        "{mu} {nu}"
+    );
+    assert!(mem.at([3.0, 0.0]).unwrap().0 > 0.85);
+    assert!(mem.take_changes().is_some());
+}
+
+#[test]
+fn the_grid_follows_the_robot_and_keeps_what_stays_inside() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let pose = Pose2::new(0.0, 0.0, 0.0);
+    mem.fuse(&map_with_obstacle([5.0, 0.0]), pose, None)
+        .unwrap();
+    mem.take_changes();
+    assert!(!mem.follow([5.0, 0.0]).unwrap());
+    assert!(mem.follow([12.0, 3.0]).unwrap());
+    assert_eq!(mem.generation(), 1);
+    assert!(mem.x().contains(30.0) && !mem.x().contains(-10.0));
+    assert_eq!(mem.at([5.0, 0.0]).unwrap().0, 0.0);
+    assert_eq!(mem.take_changes(), Some(mem.whole()));
+}
+
+#[test]
+fn bad_input_is_refused_and_changes_nothing() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let m = BevMap::filled(BevGrid::PAPER, 0.0, 0.0);
+    let nan = Pose2::new(f64::NAN, 0.0, 0.0);
+    assert!(matches!(
+        mem.fuse(&m, nan, None),
+        Err(MemoryError::NonFinitePose)
+    ));
+    let short = vec![1.0; 3];
+    let pose = Pose2::new(0.0, 0.0, 0.0);
+    assert!(matches!(
+        mem.fuse(&m, pose, Some(&short)),
+        Err(MemoryError::WrongVisibility { got: 3, .. })
+    ));
+    assert_eq!(mem.at([1.0, 0.0]), Some((1.0, 1.0, 0.0)));
+    assert!(mem.take_changes().is_none());
+    assert!(mem.follow([f64::NAN, 0.0]).is_err());
+    let bad = MemoryConfig {
+        blend: 0.0,
+        ..small()
+    };
+    assert!(matches!(
+        WorldMemory::new(bad, [0.0, 0.0]),
+        Err(MemoryError::BadConfig { name: "blend", .. })
+    ));
+}
