@@ -293,6 +293,22 @@ impl Mission {
         cruise_mps: f64,
         out: &mut Vec<Pose2>,
     ) {
+        self.reference_via(pose, &[], steps, dt_s, cruise_mps, out);
+    }
+
+    /// The reference along a route to the active waypoint (the planner's, world frame, from
+    /// near the robot to the waypoint) and then on through the remaining waypoints. The route
+    /// is joined at its point nearest the robot, so a route planned a moment ago still fits;
+    /// an empty route is the straight line.
+    pub fn reference_via(
+        &self,
+        pose: Pose2,
+        route_world: &[[f64; 2]],
+        steps: usize,
+        dt_s: f64,
+        cruise_mps: f64,
+        out: &mut Vec<Pose2>,
+    ) {
         out.clear();
         if self.state.status != MissionStatus::Running || !pose.is_finite() {
             return;
@@ -301,14 +317,23 @@ impl Mission {
         if rest.is_empty() {
             return;
         }
+        let here = [pose.x_m, pose.y_m];
+        let join = nearest_vertex(route_world, here).map_or(route_world.len(), |i| i + 1);
+        let via = &route_world[join.min(route_world.len())..];
+        let point = |i: usize| -> Option<[f64; 2]> {
+            match via.get(i) {
+                Some(p) => Some(*p),
+                None => rest.get(i - via.len()).map(|w| [w.x_m, w.y_m]),
+            }
+        };
         let step_m = (cruise_mps * dt_s).max(0.0);
-        // Walk the polyline robot → rest[0] → rest[1] … carrying the arc length left to go.
+        // Walk the polyline robot → via … → rest[0] → rest[1] … carrying the arc length left.
         let mut seg = 0;
-        let mut a = [pose.x_m, pose.y_m];
+        let mut a = here;
         let mut yaw = pose.yaw_rad;
         let mut left_m = step_m;
         while out.len() < steps {
-            let Some(b) = rest.get(seg).map(|w| [w.x_m, w.y_m]) else {
+            let Some(b) = point(seg) else {
                 // Past the last waypoint: hold it.
                 out.push(Pose2::new(a[0], a[1], yaw));
                 continue;
@@ -329,6 +354,12 @@ impl Mission {
                 seg += 1;
             }
         }
+    }
+
+    /// The active waypoint in the world frame, with its index; `None` when none is left.
+    pub fn active_waypoint(&self) -> Option<(usize, [f64; 2])> {
+        let i = self.state.active_index;
+        self.state.waypoints.get(i).map(|w| (i, [w.x_m, w.y_m]))
     }
 
     fn distance_to_active(&self, pose: Pose2) -> Option<f64> {
@@ -427,6 +458,16 @@ fn validate(
         });
     }
     Ok(out)
+}
+
+/// The index of the route vertex nearest to `p`, `None` for an empty route.
+fn nearest_vertex(route: &[[f64; 2]], p: [f64; 2]) -> Option<usize> {
+    route
+        .iter()
+        .enumerate()
+        .map(|(i, q)| (i, (q[0] - p[0]).hypot(q[1] - p[1])))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
 }
 
 #[cfg(test)]
@@ -606,5 +647,35 @@ mod tests {
             assert!((d - 0.05).abs() < 1e-3 || w[0].x_m > 0.97, "{d}");
         }
         assert_eq!(m.reference(Pose2::new(0.0, 0.0, 0.0), 4, 0.1, 0.0).len(), 4);
+    }
+
+    #[test]
+    fn the_reference_follows_the_route_from_its_point_nearest_the_robot() {
+        let mut m = check(&[(4.0, 0.0)], MissionConfig::QUADRUPED);
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        m.update(pose, 0);
+        // Round an obstacle on the straight line: up to y = 1, along, and down to the goal.
+        let route = [[-1.0, 0.0], [0.0, 1.0], [4.0, 1.0], [4.0, 0.0]];
+        let mut r = Vec::new();
+        m.reference_via(pose, &route, 200, 0.1, 0.5, &mut r);
+        // The route is joined after its vertex nearest the robot ((0, 1) ties (-1, 0) at 1 m;
+        // the first is taken), so the first leg heads up to (0, 1).
+        assert!(
+            r[0].x_m.abs() < 1e-9 && (r[0].y_m - 0.05).abs() < 1e-9,
+            "{:?}",
+            r[0]
+        );
+        assert!(r.iter().all(|p| p.y_m >= -1e-9 && p.x_m <= 4.0 + 1e-9));
+        let last = r.last().unwrap();
+        assert!(
+            (last.x_m - 4.0).abs() < 1e-9 && last.y_m.abs() < 1e-9,
+            "{last:?}"
+        );
+        // 1 m up, 4 m along and 1 m down at 5 cm a step, then it holds at the waypoint.
+        assert!((r[99].x_m - 4.0).abs() < 1e-6 && (r[99].y_m - 1.0).abs() < 1e-6);
+        assert!(r.iter().any(|p| (p.y_m - 1.0).abs() < 1e-9 && p.x_m > 1.0));
+        let mut straight = Vec::new();
+        m.reference_via(pose, &[], 10, 0.1, 0.5, &mut straight);
+        assert_eq!(straight, m.reference(pose, 10, 0.1, 0.5));
     }
 }
