@@ -21,6 +21,7 @@
 //! the memory elsewhere. The grid convention is the crate's one: cell centres at
 //! `min + (i + ½)·cell`, row-major with x fastest.
 
+use crate::distance::DistanceField;
 use crate::map::{BevGrid, BevMap, GridSpec, MapError, NU_MAX};
 use crate::model::Pose2;
 use crate::perceive::camera::{Intrinsics, Rigid3, project};
@@ -497,6 +498,125 @@ impl WorldMemory {
     /// The raw channels and confidence (row-major, x fastest), for the planner's costs.
     pub fn channels(&self) -> (&[f32], &[f32], &[f32]) {
         (&self.mu, &self.nu, &self.confidence)
+    }
+}
+
+/// How the memory's cells become the route planner's costs (seconds per metre).
+///
+/// A cell's cost is the time to cross a metre of it: `1 / (cruise · μ)` (so mud is slow, not
+/// forbidden), times `1 + nu_weight · (1 − ν)` (turning is slower where ν is low), times a
+/// clearance factor that rises from 1 at `clearance_reach_m` beyond the floor to
+/// `1 + clearance_penalty` at the floor. A cell is blocked when it is an obstacle
+/// (μ < `obstacle_below_mu`) or its centre is closer to one than the floor: the footprint's
+/// radius, the contact margin and half a cell diagonal (a point reads its nearest cell).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RouteCosts {
+    pub cruise_mps: f64,
+    pub obstacle_below_mu: f32,
+    pub footprint_radius_m: f64,
+    pub contact_margin_m: f64,
+    pub clearance_reach_m: f64,
+    pub clearance_penalty: f64,
+    /// The lowest μ the time is computed with (slower ground is as slow as this).
+    pub min_mu: f32,
+    pub nu_weight: f64,
+    /// The robot's ν relative to the maps' (the quadruped turns 2.5 times as well).
+    pub nu_scale: f64,
+}
+
+impl RouteCosts {
+    /// The wheeled robot at 0.7 m/s, with the controller's footprint (0.3 m) and obstacles.
+    pub const DEFAULT: Self = Self {
+        cruise_mps: 0.7,
+        obstacle_below_mu: 0.15,
+        footprint_radius_m: 0.3,
+        contact_margin_m: 0.1,
+        clearance_reach_m: 1.0,
+        clearance_penalty: 1.0,
+        min_mu: 0.05,
+        nu_weight: 0.25,
+        nu_scale: 1.0,
+    };
+
+    /// The least cost any cell can have: full traction, far from obstacles.
+    pub fn floor_s_per_m(&self) -> f32 {
+        (1.0 / self.cruise_mps.max(1e-3)) as f32
+    }
+
+    fn blocked_within_m(&self, cell_m: f64) -> f64 {
+        self.footprint_radius_m + self.contact_margin_m + 0.5 * cell_m * std::f64::consts::SQRT_2
+    }
+
+    /// The cost of a cell of traction (μ, ν) whose centre is `d_m` from the nearest obstacle.
+    pub fn cost_s_per_m(&self, mu: f32, nu: f32, d_m: f32, cell_m: f64) -> f32 {
+        let floor = self.blocked_within_m(cell_m);
+        if mu < self.obstacle_below_mu || f64::from(d_m) < floor {
+            return f32::INFINITY;
+        }
+        let time = 1.0 / (self.cruise_mps.max(1e-3) * f64::from(mu.max(self.min_mu)));
+        let nu_rel = (f64::from(nu) * self.nu_scale).clamp(0.0, 1.0);
+        let turning = 1.0 + self.nu_weight * (1.0 - nu_rel);
+        let near = if self.clearance_reach_m > 0.0 {
+            (1.0 - (f64::from(d_m) - floor) / self.clearance_reach_m).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (time * turning * (1.0 + self.clearance_penalty * near)) as f32
+    }
+}
+
+impl Default for RouteCosts {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// The scratch of [`WorldMemory::route_costs`], kept between calls.
+#[derive(Debug, Clone, Default)]
+pub struct RouteCostScratch {
+    field: DistanceField,
+    dist_m: Vec<f32>,
+}
+
+impl WorldMemory {
+    /// The planner's cost of every cell whose cost the change `rect` can affect (the rectangle
+    /// grown by the reach of the clearance rules), handed to `set(ix, iy, cost_s_per_m)`.
+    /// Returns the rectangle that was set.
+    pub fn route_costs(
+        &self,
+        rect: CellRect,
+        costs: &RouteCosts,
+        scratch: &mut RouteCostScratch,
+        mut set: impl FnMut(usize, usize, f32),
+    ) -> CellRect {
+        let cell = self.cfg.cell_m;
+        let reach_m = costs.blocked_within_m(cell) + costs.clearance_reach_m.max(0.0);
+        let reach = (reach_m / cell).ceil() as usize + 1;
+        let (nx, ny) = (self.nx(), self.ny());
+        let grow = |r: CellRect, by: usize| CellRect {
+            x0: r.x0.saturating_sub(by),
+            y0: r.y0.saturating_sub(by),
+            x1: (r.x1 + by).min(nx),
+            y1: (r.y1 + by).min(ny),
+        };
+        let update = grow(rect, reach);
+        let window = grow(update, reach);
+        let (wx, wy) = (window.x1 - window.x0, window.y1 - window.y0);
+        let obstacle = |i: usize| {
+            let (ix, iy) = (window.x0 + i % wx, window.y0 + i / wx);
+            self.cell(ix, iy).0 < costs.obstacle_below_mu
+        };
+        scratch
+            .field
+            .compute(wx, wy, cell, cell, obstacle, &mut scratch.dist_m);
+        for iy in update.y0..update.y1 {
+            for ix in update.x0..update.x1 {
+                let (mu, nu, _) = self.cell(ix, iy);
+                let d = scratch.dist_m[(iy - window.y0) * wx + (ix - window.x0)];
+                set(ix, iy, costs.cost_s_per_m(mu, nu, d, cell));
+            }
+        }
+        update
     }
 }
 

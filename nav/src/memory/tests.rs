@@ -163,3 +163,53 @@ fn bad_input_is_refused_and_changes_nothing() {
         Err(MemoryError::BadConfig { name: "blend", .. })
     ));
 }
+
+#[test]
+fn route_costs_block_obstacles_and_their_margin_and_make_mud_slow() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let g = BevGrid::PAPER;
+    let mut m = BevMap::filled(g, 1.0, 1.0);
+    for iy in 0..g.ny() {
+        for ix in 0..g.nx() {
+            let [x, y] = g.centre_m(ix, iy);
+            if (3.0..3.4).contains(&x) && y.abs() < 2.0 {
+                m.set(ix, iy, 0.0, 0.0);
+            }
+            if (6.0..7.0).contains(&x) && y.abs() < 1.0 {
+                m.set(ix, iy, 0.3, 0.4);
+            }
+        }
+    }
+    mem.fuse(&m, Pose2::new(0.0, 0.0, 0.0), None).unwrap();
+    let rect = mem.take_changes().unwrap();
+    let mut costs = vec![f32::NAN; mem.nx() * mem.ny()];
+    let nx = mem.nx();
+    let set = mem.route_costs(
+        rect,
+        &RouteCosts::DEFAULT,
+        &mut RouteCostScratch::default(),
+        |ix, iy, c| {
+            costs[iy * nx + ix] = c;
+        },
+    );
+    assert!(set.x0 <= rect.x0 && set.x1 >= rect.x1);
+    let at = |x: f64, y: f64| {
+        let (ix, iy) = mem.cell_of([x, y]).unwrap();
+        costs[iy * nx + ix]
+    };
+    let free = RouteCosts::DEFAULT.floor_s_per_m();
+    assert_eq!(at(3.1, 0.0), f32::INFINITY);
+    // 0.3 m from the wall the footprint would touch it.
+    assert_eq!(at(2.75, 0.0), f32::INFINITY);
+    // Near the wall it costs more, far from it the least.
+    assert!(at(2.3, 0.0) > free * 1.1 && at(2.3, 0.0).is_finite());
+    assert!(
+        (at(0.0, 0.0) - free).abs() < 1e-4,
+        "{} vs {free}",
+        at(0.0, 0.0)
+    );
+    // Mud (μ 0.3) takes more than three times as long, but is not blocked.
+    assert!(at(6.5, 0.0) > 3.0 * free && at(6.5, 0.0).is_finite());
+    // Unseen cells beyond the map are optimistic (the floor cost).
+    assert!(at(-5.0, 8.0).is_nan() || (at(-5.0, 8.0) - free).abs() < 1e-4);
+}
