@@ -8,7 +8,8 @@
 //! - [`perceive`]: RGB-D frames to BEV maps;
 //! - [`map`]: BEV grids, bilinear sampling, clearance;
 //! - [`control`]: MPPI and its critics;
-//! - [`mission`]: GNSS waypoints and progress.
+//! - [`mission`]: GNSS waypoints and progress;
+//! - [`route`]: the global route planner over a world-frame cost grid (D* Lite).
 
 pub mod control;
 pub mod estimate;
@@ -17,3 +18,4 @@ pub mod map;
 pub mod mission;
 pub mod model;
 pub mod perceive;
+pub mod route;
