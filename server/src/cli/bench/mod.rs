@@ -6,6 +6,7 @@
 mod clearance;
 mod mppi;
 mod perceive;
+mod plan_route;
 mod render;
 mod rhe;
 mod sim;
@@ -33,6 +34,8 @@ enum Which {
     Sim(sim::Args),
     /// One MPPI optimize call (2000 samples × 56 steps by default).
     Mppi(mppi::Args),
+    /// The global route planner on a 1000×1000 grid: from scratch and a replan after a change.
+    PlanRoute(plan_route::Args),
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
@@ -44,6 +47,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         Which::Render(a) => render::main(a),
         Which::Sim(a) => sim::main(a),
         Which::Mppi(a) => mppi::main(a),
+        Which::PlanRoute(a) => plan_route::main(a),
     }
 }
 
