@@ -129,8 +129,11 @@ fn key_less(a: [f64; 2], b: [f64; 2]) -> bool {
 #[derive(Debug, Clone, Copy)]
 struct Search {
     goal: usize,
-    /// The start cell of the last call, from which `km` is advanced.
+    /// The start cell of the last call, from which `km` is advanced, and its column and row
+    /// (the heuristic measures from them).
     last_start: usize,
+    start_ix: usize,
+    start_iy: usize,
     /// D* Lite's key offset: the heuristic distance the start has moved since the search began.
     km_s: f64,
     /// The heuristic's cost per metre: a lower bound of every cell's cost.
@@ -396,12 +399,12 @@ impl Planner {
         Some((node, cost_s))
     }
 
-    /// The admissible, consistent heuristic between two cells: the octile distance (the
-    /// shortest 8-connected path on an empty grid) times the search's lowest cost per metre.
+    /// The admissible, consistent heuristic between two cells `dx` columns and `dy` rows apart:
+    /// the octile distance (the shortest 8-connected path on an empty grid) times the search's
+    /// lowest cost per metre.
     #[inline]
-    fn heuristic_s(&self, a: usize, b: usize, h_s_per_m: f64) -> f64 {
-        let dx = (a % self.nx).abs_diff(b % self.nx) as f64;
-        let dy = (a / self.nx).abs_diff(b / self.nx) as f64;
+    fn heuristic_s(&self, dx: usize, dy: usize, h_s_per_m: f64) -> f64 {
+        let (dx, dy) = (dx as f64, dy as f64);
         let diagonals = dx.min(dy);
         let straight_m = if dx > dy {
             (dx - dy) * self.x.cell_m
@@ -411,17 +414,20 @@ impl Planner {
         (diagonals * self.move_m[4] + straight_m) * h_s_per_m * HEURISTIC_MARGIN
     }
 
-    /// D* Lite's key of a cell for the current start.
+    /// D* Lite's key of a cell for the search's current start.
     #[inline]
-    fn key(&self, node: usize, start: usize, search: &Search) -> [f64; 2] {
+    fn key(&self, node: usize, search: &Search) -> [f64; 2] {
         let best_s = self.g_s[node].min(self.rhs_s[node]);
         if best_s.is_infinite() {
             return [f64::INFINITY, f64::INFINITY];
         }
-        [
-            best_s + self.heuristic_s(start, node, search.h_s_per_m) + search.km_s,
-            best_s,
-        ]
+        let (ix, iy) = (node % self.nx, node / self.nx);
+        let h_s = self.heuristic_s(
+            ix.abs_diff(search.start_ix),
+            iy.abs_diff(search.start_iy),
+            search.h_s_per_m,
+        );
+        [best_s + h_s + search.km_s, best_s]
     }
 
     /// The lookahead of a cell: the best move plus the neighbour's cost to go.
@@ -478,9 +484,9 @@ impl Planner {
 
     /// D* Lite's UpdateVertex, given that the cell's lookahead is already up to date: queues the
     /// cell when it is inconsistent and takes it out when it is consistent.
-    fn update_vertex(&mut self, node: usize, start: usize, search: &Search) {
+    fn update_vertex(&mut self, node: usize, search: &Search) {
         if self.g_s[node] != self.rhs_s[node] {
-            let key = self.key(node, start, search);
+            let key = self.key(node, search);
             self.push(node, key);
         } else {
             self.unqueue(node);
@@ -509,6 +515,8 @@ impl Planner {
         let search = Search {
             goal,
             last_start: start,
+            start_ix: start % self.nx,
+            start_iy: start / self.nx,
             km_s: 0.0,
             // An all-blocked grid has no finite cost; the start or goal check refuses it first,
             // but the heuristic stays finite regardless.
@@ -520,7 +528,7 @@ impl Planner {
         };
         self.search = Some(search);
         self.rhs_s[goal] = 0.0;
-        let key = self.key(goal, start, &search);
+        let key = self.key(goal, &search);
         self.push(goal, key);
     }
 
@@ -529,8 +537,13 @@ impl Planner {
         let Some(mut search) = self.search else {
             return;
         };
-        search.km_s += self.heuristic_s(search.last_start, start, search.h_s_per_m);
-        search.last_start = start;
+        let (ix, iy) = (start % self.nx, start / self.nx);
+        search.km_s += self.heuristic_s(
+            ix.abs_diff(search.start_ix),
+            iy.abs_diff(search.start_iy),
+            search.h_s_per_m,
+        );
+        (search.last_start, search.start_ix, search.start_iy) = (start, ix, iy);
         self.search = Some(search);
         let changed = std::mem::take(&mut self.changed);
         for &cell in &changed {
@@ -546,7 +559,7 @@ impl Planner {
                 let node = jy * self.nx + jx;
                 if node != search.goal {
                     self.rhs_s[node] = self.lookahead_s(node);
-                    self.update_vertex(node, start, &search);
+                    self.update_vertex(node, &search);
                 }
             }
         }
@@ -562,15 +575,13 @@ impl Planner {
         let mut expansions = 0;
         while let Some(top) = self.top() {
             let k_old = [top.k1_s, top.k2_s];
-            if !key_less(k_old, self.key(start, start, &search))
-                && self.rhs_s[start] <= self.g_s[start]
-            {
+            if !key_less(k_old, self.key(start, &search)) && self.rhs_s[start] <= self.g_s[start] {
                 break;
             }
             let u = top.node;
             self.heap.pop();
             self.unqueue(u);
-            let k_new = self.key(u, start, &search);
+            let k_new = self.key(u, &search);
             if key_less(k_old, k_new) {
                 self.push(u, k_new);
                 continue;
@@ -588,7 +599,7 @@ impl Planner {
                     let via_u_s = move_s + g_u;
                     if s != search.goal && via_u_s < self.rhs_s[s] {
                         self.rhs_s[s] = via_u_s;
-                        self.update_vertex(s, start, &search);
+                        self.update_vertex(s, &search);
                     }
                 }
             } else {
@@ -602,10 +613,10 @@ impl Planner {
                     };
                     if s != search.goal && move_s.is_finite() && self.rhs_s[s] == move_s + g_old {
                         self.rhs_s[s] = self.lookahead_s(s);
-                        self.update_vertex(s, start, &search);
+                        self.update_vertex(s, &search);
                     }
                 }
-                self.update_vertex(u, start, &search);
+                self.update_vertex(u, &search);
             }
         }
         expansions

@@ -505,3 +505,64 @@ fn cost_below_the_heuristic_scale_keeps_routes_optimal() {
     }
     check_repair(&mut p, (5, 25), goal, "after a second road");
 }
+
+#[test]
+fn a_1000_by_1000_grid_plans_and_repairs() {
+    let n = 1000;
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+    let mut p = open(n);
+    // Blocked discs and mud rectangles, away from the start and the goal.
+    for k in 0..600 {
+        let (cx, cy) = (rng.random_range(0..n), rng.random_range(0..n));
+        let r = rng.random_range(2..25usize);
+        let cost = if k % 2 == 0 {
+            f32::INFINITY
+        } else {
+            rng.random_range(3.0..5.0)
+        };
+        for iy in cy.saturating_sub(r)..(cy + r).min(n) {
+            for ix in cx.saturating_sub(r)..(cx + r).min(n) {
+                let near_ends = [(125, 450), (875, 550)]
+                    .iter()
+                    .any(|&(ex, ey)| ix.abs_diff(ex) < 15 && iy.abs_diff(ey) < 15);
+                let inside =
+                    k % 2 == 1 || (ix.abs_diff(cx).pow(2) + iy.abs_diff(cy).pow(2) < r * r);
+                if inside && !near_ends {
+                    p.set_cost(ix, iy, cost);
+                }
+            }
+        }
+    }
+    let (start, goal) = ((125, 450), (875, 550));
+    let t0 = std::time::Instant::now();
+    let route = p.plan(at(start.0, start.1), at(goal.0, goal.1)).unwrap();
+    let scratch_s = t0.elapsed().as_secs_f64();
+    let cells = check_route(&p, &route);
+    // Block a 10 × 10 block on the route 30 cells ahead and move the start 3 cells on.
+    let (bx, by) = cells[30];
+    for iy in by - 5..by + 5 {
+        for ix in bx - 5..bx + 5 {
+            p.set_cost(ix, iy, f32::INFINITY);
+        }
+    }
+    let start = cells[3];
+    let t0 = std::time::Instant::now();
+    let repaired = p.plan(at(start.0, start.1), at(goal.0, goal.1)).unwrap();
+    let repair_s = t0.elapsed().as_secs_f64();
+    check_route(&p, &repaired);
+    let fresh = fresh_copy(&p)
+        .plan(at(start.0, start.1), at(goal.0, goal.1))
+        .unwrap();
+    assert_close(repaired.expected_time_s, fresh.expected_time_s, "repair");
+    println!(
+        "1000×1000: {:.1} m route, scratch {:.1} ms ({} expansions), repair {:.2} ms ({} \
+         expansions), fresh after the change {} expansions",
+        route.length_m,
+        scratch_s * 1e3,
+        route.expansions,
+        repair_s * 1e3,
+        repaired.expansions,
+        fresh.expansions
+    );
+    assert!(repaired.expansions < fresh.expansions);
+}
