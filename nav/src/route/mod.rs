@@ -122,7 +122,7 @@ impl Ord for Entry {
 
 /// Whether key `a` sorts before key `b` (lexicographic order).
 fn key_less(a: [f64; 2], b: [f64; 2]) -> bool {
-    a[0] < b[0] || (a[0] == b[0] && a[1] < b[1])
+    a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])) == Ordering::Less
 }
 
 /// The state of the search towards one goal.
@@ -484,6 +484,8 @@ impl Planner {
 
     /// D* Lite's UpdateVertex, given that the cell's lookahead is already up to date: queues the
     /// cell when it is inconsistent and takes it out when it is consistent.
+    // Reason: consistency is exact equality in D* Lite; both values come from the same sums.
+    #[allow(clippy::float_cmp)]
     fn update_vertex(&mut self, node: usize, search: &Search) {
         if self.g_s[node] != self.rhs_s[node] {
             let key = self.key(node, search);
@@ -568,6 +570,9 @@ impl Planner {
     }
 
     /// D* Lite's ComputeShortestPath; returns the number of cells expanded.
+    // Reason: whether a neighbour's lookahead came through the expanded cell is an exact test in
+    // D* Lite; the lookahead was computed by the same sum.
+    #[allow(clippy::float_cmp)]
     fn compute(&mut self, start: usize) -> usize {
         let Some(search) = self.search else {
             return 0;

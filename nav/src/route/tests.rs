@@ -1,6 +1,9 @@
 //! Tests of the route planner: geometry of the routes it finds, its errors, and the incremental
 //! repair checked against fresh searches and an independent Dijkstra search.
 
+// Reason: costs and points are compared exactly where they were set or computed exactly.
+#![allow(clippy::float_cmp)]
+
 use super::*;
 use rand::{Rng, SeedableRng};
 use std::cmp::Reverse;
