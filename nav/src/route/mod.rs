@@ -125,6 +125,29 @@ fn key_less(a: [f64; 2], b: [f64; 2]) -> bool {
     a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])) == Ordering::Less
 }
 
+/// The search's state of one cell.
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    /// The cost of the best route found from the cell to the goal, in seconds.
+    g_s: f64,
+    /// The one-step lookahead of `g_s`: the best over the cell's neighbours of move plus `g_s`.
+    rhs_s: f64,
+    /// The stamp of the cell's current heap entry.
+    stamp: u32,
+    /// Whether the cell is in the queue (then its valid entry is the one with its stamp).
+    queued: bool,
+}
+
+impl Node {
+    /// A cell the search has not reached.
+    const UNSEEN: Self = Self {
+        g_s: f64::INFINITY,
+        rhs_s: f64::INFINITY,
+        stamp: 0,
+        queued: false,
+    };
+}
+
 /// The state of the search towards one goal.
 #[derive(Debug, Clone, Copy)]
 struct Search {
@@ -149,14 +172,8 @@ pub struct Planner {
     /// The length of each move in [`MOVES`], in metres.
     move_m: [f64; 8],
     cost_s_per_m: Vec<f32>,
-    /// The cost of the best route found from each cell to the goal, in seconds.
-    g_s: Vec<f64>,
-    /// The one-step lookahead of `g_s`: the best over the cell's neighbours of move plus `g_s`.
-    rhs_s: Vec<f64>,
-    /// The stamp of each cell's current heap entry.
-    stamp: Vec<u32>,
-    /// Whether each cell is in the queue (then its valid entry is the one with its stamp).
-    queued: Vec<bool>,
+    /// The search's state of each cell, kept together so that a visit touches one cache line.
+    nodes: Vec<Node>,
     queued_count: usize,
     heap: BinaryHeap<Entry>,
     search: Option<Search>,
@@ -212,10 +229,7 @@ impl Planner {
             ny,
             move_m,
             cost_s_per_m: vec![normalized(initial_s_per_m); n],
-            g_s: vec![f64::INFINITY; n],
-            rhs_s: vec![f64::INFINITY; n],
-            stamp: vec![0; n],
-            queued: vec![false; n],
+            nodes: vec![Node::UNSEEN; n],
             queued_count: 0,
             heap: BinaryHeap::new(),
             search: None,
@@ -336,7 +350,7 @@ impl Planner {
                 self.compute(start)
             }
         };
-        if !self.rhs_s[start].is_finite() {
+        if !self.nodes[start].rhs_s.is_finite() {
             return Err(RouteError::NoRoute {
                 goal: goal_world,
                 nearest_m: self.nearest_reachable(start, goal),
@@ -417,7 +431,7 @@ impl Planner {
     /// D* Lite's key of a cell for the search's current start.
     #[inline]
     fn key(&self, node: usize, search: &Search) -> [f64; 2] {
-        let best_s = self.g_s[node].min(self.rhs_s[node]);
+        let best_s = self.nodes[node].g_s.min(self.nodes[node].rhs_s);
         if best_s.is_infinite() {
             return [f64::INFINITY, f64::INFINITY];
         }
@@ -436,7 +450,7 @@ impl Planner {
         let mut best_s = f64::INFINITY;
         for m in 0..MOVES.len() {
             if let Some((next, move_s)) = self.step(ix, iy, m) {
-                best_s = best_s.min(move_s + self.g_s[next]);
+                best_s = best_s.min(move_s + self.nodes[next].g_s);
             }
         }
         best_s
@@ -444,29 +458,29 @@ impl Planner {
 
     /// Queues a cell with its key, replacing any entry it had.
     fn push(&mut self, node: usize, key: [f64; 2]) {
-        if !self.queued[node] {
-            self.queued[node] = true;
+        if !self.nodes[node].queued {
+            self.nodes[node].queued = true;
             self.queued_count += 1;
         }
-        self.stamp[node] = self.stamp[node].wrapping_add(1);
+        self.nodes[node].stamp = self.nodes[node].stamp.wrapping_add(1);
         self.heap.push(Entry {
             k1_s: key[0],
             k2_s: key[1],
             node,
-            stamp: self.stamp[node],
+            stamp: self.nodes[node].stamp,
         });
         if self.heap.len() > 4 * self.queued_count + 4096 {
             // Drop the stale entries so the heap stays proportional to the queue.
-            let (queued, stamp) = (&self.queued, &self.stamp);
+            let nodes = &self.nodes;
             self.heap
-                .retain(|e| queued[e.node] && stamp[e.node] == e.stamp);
+                .retain(|e| nodes[e.node].queued && nodes[e.node].stamp == e.stamp);
         }
     }
 
     /// Takes a cell out of the queue (its entries become stale).
     fn unqueue(&mut self, node: usize) {
-        if self.queued[node] {
-            self.queued[node] = false;
+        if self.nodes[node].queued {
+            self.nodes[node].queued = false;
             self.queued_count -= 1;
         }
     }
@@ -474,7 +488,7 @@ impl Planner {
     /// The valid entry at the top of the queue, dropping stale ones on the way.
     fn top(&mut self) -> Option<Entry> {
         while let Some(&e) = self.heap.peek() {
-            if self.queued[e.node] && self.stamp[e.node] == e.stamp {
+            if self.nodes[e.node].queued && self.nodes[e.node].stamp == e.stamp {
                 return Some(e);
             }
             self.heap.pop();
@@ -487,7 +501,7 @@ impl Planner {
     // Reason: consistency is exact equality in D* Lite; both values come from the same sums.
     #[allow(clippy::float_cmp)]
     fn update_vertex(&mut self, node: usize, search: &Search) {
-        if self.g_s[node] != self.rhs_s[node] {
+        if self.nodes[node].g_s != self.nodes[node].rhs_s {
             let key = self.key(node, search);
             self.push(node, key);
         } else {
@@ -497,9 +511,10 @@ impl Planner {
 
     /// Starts a fresh search towards `goal`.
     fn begin(&mut self, goal: usize, start: usize) {
-        self.g_s.fill(f64::INFINITY);
-        self.rhs_s.fill(f64::INFINITY);
-        self.queued.fill(false);
+        // The heap is emptied below, so the stamps need no reset.
+        for node in &mut self.nodes {
+            (node.g_s, node.rhs_s, node.queued) = (f64::INFINITY, f64::INFINITY, false);
+        }
         self.queued_count = 0;
         self.heap.clear();
         self.changed.clear();
@@ -529,7 +544,7 @@ impl Planner {
             },
         };
         self.search = Some(search);
-        self.rhs_s[goal] = 0.0;
+        self.nodes[goal].rhs_s = 0.0;
         let key = self.key(goal, &search);
         self.push(goal, key);
     }
@@ -560,7 +575,7 @@ impl Planner {
                 };
                 let node = jy * self.nx + jx;
                 if node != search.goal {
-                    self.rhs_s[node] = self.lookahead_s(node);
+                    self.nodes[node].rhs_s = self.lookahead_s(node);
                     self.update_vertex(node, &search);
                 }
             }
@@ -580,7 +595,9 @@ impl Planner {
         let mut expansions = 0;
         while let Some(top) = self.top() {
             let k_old = [top.k1_s, top.k2_s];
-            if !key_less(k_old, self.key(start, &search)) && self.rhs_s[start] <= self.g_s[start] {
+            if !key_less(k_old, self.key(start, &search))
+                && self.nodes[start].rhs_s <= self.nodes[start].g_s
+            {
                 break;
             }
             let u = top.node;
@@ -593,31 +610,34 @@ impl Planner {
             }
             expansions += 1;
             let (ix, iy) = (u % self.nx, u / self.nx);
-            if self.g_s[u] > self.rhs_s[u] {
+            if self.nodes[u].g_s > self.nodes[u].rhs_s {
                 // Overconsistent: the cell's cost to go is now known; its neighbours may improve.
-                let g_u = self.rhs_s[u];
-                self.g_s[u] = g_u;
+                let g_u = self.nodes[u].rhs_s;
+                self.nodes[u].g_s = g_u;
                 for m in 0..MOVES.len() {
                     let Some((s, move_s)) = self.step(ix, iy, m) else {
                         continue;
                     };
                     let via_u_s = move_s + g_u;
-                    if s != search.goal && via_u_s < self.rhs_s[s] {
-                        self.rhs_s[s] = via_u_s;
+                    if s != search.goal && via_u_s < self.nodes[s].rhs_s {
+                        self.nodes[s].rhs_s = via_u_s;
                         self.update_vertex(s, &search);
                     }
                 }
             } else {
                 // Underconsistent: the cell's cost to go rose; the neighbours that relied on it
                 // look again, and so does the cell itself.
-                let g_old = self.g_s[u];
-                self.g_s[u] = f64::INFINITY;
+                let g_old = self.nodes[u].g_s;
+                self.nodes[u].g_s = f64::INFINITY;
                 for m in 0..MOVES.len() {
                     let Some((s, move_s)) = self.step(ix, iy, m) else {
                         continue;
                     };
-                    if s != search.goal && move_s.is_finite() && self.rhs_s[s] == move_s + g_old {
-                        self.rhs_s[s] = self.lookahead_s(s);
+                    if s != search.goal
+                        && move_s.is_finite()
+                        && self.nodes[s].rhs_s == move_s + g_old
+                    {
+                        self.nodes[s].rhs_s = self.lookahead_s(s);
                         self.update_vertex(s, &search);
                     }
                 }
@@ -648,7 +668,7 @@ impl Planner {
                 let Some((next, move_s)) = self.step(ix, iy, m) else {
                     continue;
                 };
-                let total_s = move_s + self.g_s[next];
+                let total_s = move_s + self.nodes[next].g_s;
                 if total_s.is_finite() && best.is_none_or(|(_, _, _, t)| total_s < t) {
                     best = Some((m, next, move_s, total_s));
                 }

@@ -40,18 +40,17 @@ fn world(args: &Args, start_m: [f64; 2], goal_m: [f64; 2]) -> Vec<f32> {
     let side_m = n as f64 * cell_m;
     let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed);
     let mut costs = vec![OPEN_S_PER_M; n * n];
-    let mut paint =
-        |costs: &mut [f32], inside: &dyn Fn(f64, f64) -> bool, bounds: [f64; 4], cost| {
-            let [x0, y0, x1, y1] = bounds.map(|m| (m / cell_m).clamp(0.0, n as f64) as usize);
-            for iy in y0..y1 {
-                for ix in x0..x1 {
-                    let (x, y) = ((ix as f64 + 0.5) * cell_m, (iy as f64 + 0.5) * cell_m);
-                    if inside(x, y) {
-                        costs[iy * n + ix] = cost;
-                    }
+    let paint = |costs: &mut [f32], inside: &dyn Fn(f64, f64) -> bool, bounds: [f64; 4], cost| {
+        let [x0, y0, x1, y1] = bounds.map(|m| (m / cell_m).clamp(0.0, n as f64) as usize);
+        for iy in y0..y1 {
+            for ix in x0..x1 {
+                let (x, y) = ((ix as f64 + 0.5) * cell_m, (iy as f64 + 0.5) * cell_m);
+                if inside(x, y) {
+                    costs[iy * n + ix] = cost;
                 }
             }
-        };
+        }
+    };
     for k in 0..2 * args.obstacles {
         let (cx, cy) = (rng.random_range(0.0..side_m), rng.random_range(0.0..side_m));
         let is_mud = k % 2 == 0;
@@ -61,9 +60,9 @@ fn world(args: &Args, start_m: [f64; 2], goal_m: [f64; 2]) -> Vec<f32> {
             f32::INFINITY
         };
         let size_m = if is_mud {
-            rng.random_range(2.0..12.0)
+            rng.random_range(1.0..5.0)
         } else {
-            rng.random_range(0.5..6.0)
+            rng.random_range(0.5..4.0)
         };
         if rng.random_bool(0.5) {
             let (hw, hh) = (size_m, rng.random_range(0.2..1.0) * size_m);
