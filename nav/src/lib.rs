@@ -10,7 +10,8 @@
 //! - [`memory`]: the world-frame traversability memory the controller and planner read;
 //! - [`distance`]: the distance to the nearest obstacle (the footprint check and route costs);
 //! - [`control`]: MPPI and its critics;
-//! - [`mission`]: GNSS waypoints and progress.
+//! - [`mission`]: GNSS waypoints and progress;
+//! - [`route`]: the global route planner over a world-frame cost grid (D* Lite).
 
 pub mod control;
 pub mod distance;
@@ -21,3 +22,4 @@ pub mod memory;
 pub mod mission;
 pub mod model;
 pub mod perceive;
+pub mod route;
