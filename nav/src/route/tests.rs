@@ -569,3 +569,28 @@ fn a_1000_by_1000_grid_plans_and_repairs() {
     );
     assert!(repaired.expansions < fresh.expansions);
 }
+
+#[test]
+fn goal_blocked_after_a_search_is_refused_then_repaired_when_cleared() {
+    let mut p = open(30);
+    let (start, goal) = (at(2, 2), at(25, 20));
+    let first = p.plan(start, goal).unwrap();
+    p.set_cost(25, 20, f32::INFINITY);
+    assert!(matches!(
+        p.plan(start, goal),
+        Err(RouteError::Blocked { what: "goal", .. })
+    ));
+    // Mud round the goal while it is blocked, then the goal cleared: the repair sees both.
+    for (ix, iy) in [(24, 20), (26, 20), (25, 19), (25, 21), (24, 19)] {
+        p.set_cost(ix, iy, 3.0);
+    }
+    p.set_cost(25, 20, 1.0);
+    let repaired = p.plan(start, goal).unwrap();
+    check_route(&p, &repaired);
+    assert!(repaired.expected_time_s > first.expected_time_s);
+    assert_close(
+        repaired.expected_time_s,
+        dijkstra_s(&p, (2, 2), (25, 20)).unwrap(),
+        "against Dijkstra",
+    );
+}

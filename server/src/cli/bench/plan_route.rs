@@ -22,6 +22,9 @@ pub struct Args {
     /// Number of timed runs of each kind.
     #[arg(long, default_value_t = 21)]
     runs: usize,
+    /// How far ahead along the route the changed 2 m × 2 m block lies, in metres.
+    #[arg(long, default_value_t = 6.0)]
+    change_ahead_m: f64,
     /// Seed of the random world.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -119,6 +122,10 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         args.route_m > 0.0 && args.route_m < side_m - 10.0,
         "--route-m must fit in the {side_m} m grid with 5 m to spare each side"
     );
+    anyhow::ensure!(
+        args.change_ahead_m.is_finite() && args.change_ahead_m >= 2.0,
+        "--change-ahead-m must be at least 2 m, so the changed block misses the robot"
+    );
     let axis = GridSpec::new(0.0, side_m, 0.2)?;
     // The route runs mostly along x with a slight slant, centred in the grid.
     let (dx_m, dy_m) = (
@@ -177,8 +184,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         args.runs
     );
 
-    // Replan: the robot moves 0.5 m along its route, then a 2 m × 2 m block 6 m ahead on the
-    // route changes (alternately blocked and turned back to open ground, so the world stays
+    // Replan: the robot moves 0.5 m along its route, then a 2 m × 2 m block `--change-ahead-m`
+    // ahead on the route changes (alternately blocked and turned back to open ground, so the world stays
     // solvable), and the planner repairs the search for the same goal.
     let mut replan_ms = Vec::with_capacity(args.runs);
     let mut replan_expansions = Vec::with_capacity(args.runs);
@@ -190,7 +197,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         let (ix0, iy0) = match last_block.take() {
             Some(block) if run % 2 == 1 => block,
             _ => {
-                let [x, y] = along(&current, 6.0);
+                let [x, y] = along(&current, args.change_ahead_m);
                 let ix = axis.index_of(x).context("block outside the grid")?;
                 let iy = axis.index_of(y).context("block outside the grid")?;
                 let block = (
@@ -222,10 +229,10 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let (replan_median_ms, replan_p99_ms) = super::median_p99(&mut replan_ms);
     let replan_expansions = median_count(&mut replan_expansions);
     println!(
-        "replan after a 2 m × 2 m change 6 m ahead, start moved 0.5 m: median \
+        "replan after a 2 m × 2 m change {} m ahead, start moved 0.5 m: median \
          {replan_median_ms:.2} ms, p99 {replan_p99_ms:.2} ms, {replan_expansions} expansions \
          (median of {}); robot now at ({:.1}, {:.1})",
-        args.runs, start[0], start[1]
+        args.change_ahead_m, args.runs, start[0], start[1]
     );
     super::print_summary(&serde_json::json!({
         "bench": "plan_route",
@@ -233,6 +240,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         "route_m": args.route_m,
         "runs": args.runs,
         "seed": args.seed,
+        "change_ahead_m": args.change_ahead_m,
         "blocked_fraction": blocked as f64 / costs.len() as f64,
         "mud_fraction": mud as f64 / costs.len() as f64,
         "route_length_m": current.length_m,
