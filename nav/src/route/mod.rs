@@ -11,9 +11,9 @@
 //! goal towards the robot, so the start may move between calls: the heuristic's offset `km` grows
 //! by the distance the start moved, and only the cells whose costs changed, and what their change
 //! affects, are searched again. A different goal starts a fresh search. The heuristic is the
-//! octile distance times the lowest cost in the grid when the search started (or the floor set
-//! with [`Planner::set_cost_floor`]); setting a cell below it restarts the search on the next
-//! call, so the heuristic never overestimates.
+//! octile distance times the lowest cost in the grid when the search started, or the floor set
+//! with [`Planner::set_cost_floor`] when that is lower; setting a cell below it restarts the
+//! search on the next call, so the heuristic never overestimates.
 //!
 //! The priority queue is a binary heap with lazy deletion: each queued cell carries a stamp, and a
 //! heap entry whose stamp is no longer its cell's is skipped when it reaches the top. Nothing is
@@ -250,9 +250,9 @@ impl Planner {
     }
 
     /// Sets a fixed lower bound of every cost the caller will set, in seconds per metre. The
-    /// heuristic then uses it instead of the grid's lowest cost, so lowering a cell to any value
-    /// at or above it never restarts the search. A value that is not positive and finite removes
-    /// the floor. Takes effect at the next fresh search (this call forces one).
+    /// heuristic then uses it (or the grid's lowest cost, when that is lower), so lowering a cell
+    /// to any value at or above it never restarts the search. A value that is not positive and
+    /// finite removes the floor. It takes effect at the next fresh search, which this forces.
     pub fn set_cost_floor(&mut self, floor_s_per_m: f32) {
         self.floor_s_per_m =
             (floor_s_per_m.is_finite() && floor_s_per_m > 0.0).then_some(floor_s_per_m);
