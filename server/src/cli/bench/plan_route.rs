@@ -185,8 +185,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     );
 
     // Replan: the robot moves 0.5 m along its route, then a 2 m × 2 m block `--change-ahead-m`
-    // ahead on the route changes (alternately blocked and turned back to open ground, so the world stays
-    // solvable), and the planner repairs the search for the same goal.
+    // ahead on the route changes (alternately blocked and turned back to open ground, so the
+    // world stays solvable), and the planner repairs the search for the same goal.
     let mut replan_ms = Vec::with_capacity(args.runs);
     let mut replan_expansions = Vec::with_capacity(args.runs);
     let mut current = route;
