@@ -115,6 +115,28 @@ pub struct Plan {
     pub rollouts: Vec<Rollout>,
 }
 
+/// `/plan/route` (`wayfaster.Route`): the route planner's route to the active waypoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Route {
+    pub t_ns: u64,
+    /// `planned`, `no_route` (the mission pauses; `reason` says where), `unavailable` (the
+    /// planner could not run; the controller drives the straight line) or `idle` (no mission).
+    pub status: String,
+    pub reason: Option<String>,
+    /// The waypoint the route leads to (its index in the mission).
+    pub waypoint_index: Option<usize>,
+    /// The route `[[x_m, y_m]]`, world frame, from near the robot to the waypoint.
+    pub points: Vec<[f64; 2]>,
+    /// The time the route takes at the cruise speed over the memory's μ and ν.
+    pub expected_time_s: Option<f64>,
+    pub length_m: Option<f64>,
+    /// Where the robot can get closest to the waypoint, when there is no route.
+    pub nearest_reachable: Option<[f64; 2]>,
+    /// How long the replan took, and how many cells it expanded.
+    pub replan_ms: f64,
+    pub expansions: u64,
+}
+
 /// One critic's part of the cost.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CriticCost {
@@ -280,6 +302,7 @@ pub fn json_schema(schema_name: &str) -> Option<String> {
     let schema = match schema_name {
         "wayfaster.RheEstimate" => schemars::schema_for!(RheEstimate),
         "wayfaster.Plan" => schemars::schema_for!(Plan),
+        "wayfaster.Route" => schemars::schema_for!(Route),
         "wayfaster.CriticCosts" => schemars::schema_for!(CriticCosts),
         "wayfaster.MissionState" => schemars::schema_for!(MissionState),
         "wayfaster.RobotState" => schemars::schema_for!(RobotState),

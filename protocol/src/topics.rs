@@ -72,7 +72,7 @@ const fn topic(
 use Priority::{Image, Map, Raw, State};
 
 /// Every topic of a live session, in registration (channel id) order.
-pub const TOPICS: [Topic; 25] = [
+pub const TOPICS: [Topic; 27] = [
     topic(
         "/bev/grid",
         "foxglove.Grid",
@@ -264,6 +264,24 @@ pub const TOPICS: [Topic; 25] = [
         "5 Hz, sim only",
         "the true μ/ν in the ego grid at the true pose, same layout as `/bev/grid` (before \
          clearance)",
+    ),
+    topic(
+        "/plan/route",
+        "wayfaster.Route",
+        Map,
+        "1 Hz (each replan)",
+        "the route planner's route to the active waypoint over the world memory (world frame), \
+         its expected time and length; `status` `no_route` pauses the mission and names the \
+         nearest reachable place",
+    ),
+    topic(
+        "/world/grid",
+        "foxglove.Grid",
+        Map,
+        "0.2 Hz",
+        "the world-frame traversability memory decimated to 1 m cells (200×200): fields `mu` \
+         (the least μ of each block's seen cells) and `confidence` (0 = never seen), float32, \
+         frame `world`, `pose` = the grid's lower corner",
     ),
 ];
 

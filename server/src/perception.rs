@@ -267,6 +267,15 @@ impl LearnedPerception {
         }
     }
 
+    /// Runs the network as the vision-only ablation (the WayFAST baseline): each map from the
+    /// newest frame alone. Only an inline runner can switch; a worker keeps the full model.
+    pub fn set_single_frame(&mut self, on: bool) {
+        if let Runner::Inline(l) = &mut self.runner {
+            l.set_single_frame(on);
+            self.describe = format!("{} (single frame)", self.describe);
+        }
+    }
+
     /// The newest map, and whether it arrived since the last call.
     pub fn latest(&mut self) -> Option<(&LearnedMap, bool)> {
         if let Runner::Worker { results, .. } = &self.runner {

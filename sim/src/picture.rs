@@ -48,7 +48,7 @@ impl RgbImage {
         out
     }
 
-    fn disc(&mut self, cx: f64, cy: f64, r: f64, c: [u8; 3]) {
+    pub fn disc(&mut self, cx: f64, cy: f64, r: f64, c: [u8; 3]) {
         let r = r.max(0.5);
         let (x0, x1) = ((cx - r).floor() as i64, (cx + r).ceil() as i64);
         let (y0, y1) = ((cy - r).floor() as i64, (cy + r).ceil() as i64);
@@ -62,7 +62,7 @@ impl RgbImage {
         }
     }
 
-    fn line(&mut self, a: [f64; 2], b: [f64; 2], half_width: f64, c: [u8; 3]) {
+    pub fn line(&mut self, a: [f64; 2], b: [f64; 2], half_width: f64, c: [u8; 3]) {
         let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
         let n = (len * 2.0).ceil().max(1.0) as usize;
         for i in 0..=n {

@@ -151,6 +151,9 @@ pub struct Learned {
     voxels: Vec<f32>,
     splat_scratch: SplatScratch,
     stacked: Vec<f32>,
+    /// The vision-only ablation (the WayFAST baseline): no occupancy, and the newest frame
+    /// repeated at zero motion instead of the history.
+    single_frame: bool,
 }
 
 impl Learned {
@@ -193,7 +196,14 @@ impl Learned {
             voxels: Vec::new(),
             splat_scratch: SplatScratch::default(),
             stacked: Vec::new(),
+            single_frame: false,
         })
+    }
+
+    /// Runs as the vision-only ablation (the paper's WayFAST baseline): each map from the
+    /// newest frame alone, repeated at zero motion, without the occupancy input.
+    pub fn set_single_frame(&mut self, on: bool) {
+        self.single_frame = on;
     }
 
     pub fn config(&self) -> &NetConfig {
@@ -240,6 +250,9 @@ impl Learned {
         self.history.admit(frame.stamp_ns, pose)?;
         let cfg = self.image.config().clone();
         FrameInputs::build(&cfg, &self.grid, frame, pose, &mut self.inputs)?;
+        if self.single_frame {
+            self.inputs.occupancy.fill(0.0);
+        }
         let (depth, context) = (&mut self.depth_logits, &mut self.context);
         self.image.run_into(&[&self.inputs.image], |i, data| {
             let dst = if i == 0 { &mut *depth } else { &mut *context };
@@ -281,7 +294,11 @@ impl Learned {
             return Err(PerceiveError::NoFrames);
         }
         let stamps: Vec<u64> = self.history.iter().map(|(s, _, _)| s).collect();
-        let picked = select_spaced(&stamps, t, self.spacing_ns);
+        let picked = if self.single_frame {
+            vec![stamps.len() - 1; t]
+        } else {
+            select_spaced(&stamps, t, self.spacing_ns)
+        };
         let frames: Vec<(&BodyPose, &CachedFrame)> =
             self.history.iter().map(|(_, p, f)| (p, f)).collect();
         let poses: Vec<_> = picked

@@ -92,7 +92,7 @@ pub struct Args {
 }
 
 /// Client id the headless run controls the pipeline under (the WebSocket hub counts from 1).
-const HEADLESS_CLIENT: u64 = u64::MAX - 1;
+pub(crate) const HEADLESS_CLIENT: u64 = u64::MAX - 1;
 
 /// Random waypoints within `radius_m` of `centre` (ENU), as lat/lon.
 fn random_route(
@@ -175,7 +175,7 @@ fn detour(datum: &nav::geo::Datum, pose: [f64; 3]) -> Option<Value> {
 }
 
 /// A service request from the headless client.
-fn service(name: &str, req: Value) -> Op {
+pub(crate) fn service(name: &str, req: Value) -> Op {
     Op::Service(name.to_owned(), req)
 }
 
@@ -184,24 +184,24 @@ fn service(name: &str, req: Value) -> Op {
 /// time the failure is logged and lands on the next step, whatever the machine's speed: a
 /// recording is repeatable.
 #[derive(Debug)]
-struct Driver {
-    handle: Handle,
-    datum: nav::geo::Datum,
+pub(crate) struct Driver {
+    pub(crate) handle: Handle,
+    pub(crate) datum: nav::geo::Datum,
     /// The waypoints not yet reached or given up on, the active one first.
-    remaining: Vec<Value>,
+    pub(crate) remaining: Vec<Value>,
     /// Whether a stall first backs off (exploring drives).
-    explore: bool,
+    pub(crate) explore: bool,
     /// Whether the first remaining waypoint is a detour.
-    first_is_detour: bool,
+    pub(crate) first_is_detour: bool,
     /// A restart is queued: failed states until the mission runs again are the old mission's.
-    restarting: bool,
+    pub(crate) restarting: bool,
     /// Detours taken, for the summary line.
-    detours: Arc<AtomicU64>,
+    pub(crate) detours: Arc<AtomicU64>,
 }
 
 impl Driver {
     /// Sends the remaining route and starts it.
-    fn start(&self) {
+    pub(crate) fn start(&self) {
         let wps = json!({"waypoints": self.remaining});
         self.handle
             .tell(HEADLESS_CLIENT, service("/mission/set_waypoints", wps));
@@ -212,7 +212,7 @@ impl Driver {
     /// A mission-state message: a failed mission (a stall) goes on from the waypoint after the
     /// one it failed on; an exploring one first backs off from what stopped it, unless it
     /// stalled on the detour itself.
-    fn on_state(&mut self, state: &Value, pose: Option<[f64; 3]>) {
+    pub(crate) fn on_state(&mut self, state: &Value, pose: Option<[f64; 3]>) {
         if state["state"] != "failed" {
             self.restarting = false;
             return;

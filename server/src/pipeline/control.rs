@@ -76,7 +76,21 @@ impl Pipeline {
             self.command = Command::STOP;
             return None;
         }
-        let reference = mission.reference(est.pose, mppi_cfg.steps, mppi_cfg.dt_s, cruise);
+        let route = mission.active_waypoint().and_then(|(i, _)| {
+            self.world
+                .as_ref()
+                .and_then(|w| w.route_to(i))
+                .map(|r| r.points_world.clone())
+        });
+        let mut reference = Vec::with_capacity(mppi_cfg.steps);
+        mission.reference_via(
+            est.pose,
+            route.as_deref().unwrap_or(&[]),
+            mppi_cfg.steps,
+            mppi_cfg.dt_s,
+            cruise,
+            &mut reference,
+        );
         let input = ControlInput {
             now_ns: now,
             pose_in_world: est.pose,

@@ -19,6 +19,7 @@ mod requests;
 mod safety;
 mod services;
 pub mod waypoints;
+mod world;
 
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -73,12 +74,14 @@ enum Tick {
     State,
     Mission,
     Diagnostics,
+    Route,
+    World,
 }
 
 /// The loop's step on the source clock.
 const STEP_NS: u64 = 10_000_000;
 /// Tick periods on the source clock.
-const TICKS: [(Tick, u64); 7] = [
+const TICKS: [(Tick, u64); 9] = [
     (Tick::Estimate, 100_000_000),
     (Tick::Map, 200_000_000),
     (Tick::Control, 50_000_000),
@@ -86,6 +89,8 @@ const TICKS: [(Tick, u64); 7] = [
     (Tick::State, 100_000_000),
     (Tick::Mission, 500_000_000),
     (Tick::Diagnostics, 1_000_000_000),
+    (Tick::Route, 1_000_000_000),
+    (Tick::World, 5_000_000_000),
 ];
 
 /// MPPI samples per call: fewer than nav's default so that 20 Hz control fits a 2-core
@@ -133,7 +138,13 @@ pub struct Pipeline {
     clients: std::collections::BTreeMap<ClientId, String>,
     collisions: u32,
     speed_mps: f64,
-    next_tick: [u64; 7],
+    next_tick: [u64; 9],
+    /// The world memory and the route planner; `None` until the first estimate places it.
+    world: Option<world::World>,
+    /// Why the route planner could not run, when it could not (the straight line is driven).
+    route_note: Option<String>,
+    /// The robot's ν relative to the maps' (2.5 for the quadruped).
+    nu_scale: f64,
     started: Instant,
     mission_dirty: bool,
     /// While a recording is replayed (`POST /api/replay`): where playbackControl goes, and
@@ -149,7 +160,8 @@ impl Pipeline {
         let ch = Channels::register(&mut registry);
         let (handle, rx) = Handle::new();
         let datum = source.datum();
-        let mission_cfg = if source.robot() == "go1" {
+        let source_is_go1 = source.robot() == "go1";
+        let mission_cfg = if source_is_go1 {
             MissionConfig::QUADRUPED
         } else {
             MissionConfig::WHEELED
@@ -195,7 +207,10 @@ impl Pipeline {
             clients: std::collections::BTreeMap::new(),
             collisions: 0,
             speed_mps: 0.0,
-            next_tick: [0; 7],
+            next_tick: [0; 9],
+            world: None,
+            route_note: None,
+            nu_scale: if source_is_go1 { 2.5 } else { 1.0 },
             started: Instant::now(),
             mission_dirty: true,
             replay: None,
@@ -337,6 +352,8 @@ impl Pipeline {
             Tick::State => self.tick_state(now),
             Tick::Mission => self.publish_mission(now),
             Tick::Diagnostics => self.tick_diagnostics(now),
+            Tick::Route => self.tick_route(now),
+            Tick::World => self.tick_world(now),
         }
     }
 

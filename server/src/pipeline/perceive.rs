@@ -116,6 +116,13 @@ impl Pipeline {
             }
         };
         self.perception_error = None;
+        let raw = match self.remember(&raw, pose, &grid) {
+            Ok(m) => m,
+            Err(e) => {
+                self.stop_reason = Some(format!("world memory: {e}"));
+                return;
+            }
+        };
         let mut cleared = BevMap::filled(grid, 0.0, 0.0);
         if let Err(e) = self
             .clearance
@@ -135,10 +142,46 @@ impl Pipeline {
         ));
     }
 
+    /// Fuses a fresh map into the world memory and returns the controller's map: the fresh
+    /// map where the camera sees, the memory elsewhere (the sim's truth is seen everywhere).
+    fn remember(&mut self, raw: &BevMap, pose: Pose2, grid: &BevGrid) -> Result<BevMap, String> {
+        if self.world.is_none() {
+            let cruise = self.params.mppi.max_speed_mps;
+            let w = super::world::World::new([pose.x_m, pose.y_m], self.nu_scale, cruise)
+                .map_err(|e| e.to_string())?;
+            self.world = Some(w);
+        }
+        let oracle = self.params.perception == PerceptionMode::Oracle;
+        let frame = if oracle { None } else { self.last_frame.take() };
+        let Some(world) = self.world.as_mut() else {
+            return Ok(raw.clone());
+        };
+        let out = match frame.as_deref() {
+            Some(f) => {
+                let vis = world.visibility(f, grid).to_vec();
+                world.fuse(raw, pose, Some(&vis))
+            }
+            None => world.fuse(raw, pose, None),
+        };
+        if frame.is_some() {
+            self.last_frame = frame;
+        }
+        out
+    }
+
     pub(super) fn tick_estimate(&mut self, now: u64) {
         let t0 = std::time::Instant::now();
         self.estimate = self.rhe.update(now).map_err(|e| e.to_string());
         self.solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+        // The ground the robot crossed corrects the memory (while it moves, with a good fit).
+        if let (Ok(e), Some(w)) = (&self.estimate, self.world.as_mut())
+            && e.ok
+            && e.quality.mu_observable
+            && e.quality.nu_observable
+            && self.command.v_mps > 0.2
+        {
+            w.correct(e.pose, e.traction.mu, e.traction.nu);
+        }
         self.publish_estimate(now);
     }
 }

@@ -165,6 +165,9 @@ impl Pipeline {
             .map_err(|e| format!("/mission/set_waypoints: {e}"))?;
         let n = m.state().waypoints.len();
         self.mission = Some(m);
+        if let Some(w) = self.world.as_mut() {
+            w.clear_route();
+        }
         self.pause_reason = None;
         self.mission_dirty = true;
         let now = self.source.now_ns();

@@ -42,6 +42,8 @@ pub struct Channels {
     pub raw_command: u32,
     pub truth_state: u32,
     pub truth_bev: u32,
+    pub plan_route: u32,
+    pub world_grid: u32,
 }
 
 /// The protocol table's entry of a topic. Every topic registered here is in the table; a
@@ -118,6 +120,8 @@ impl Channels {
             raw_command: json_channel(r, "/raw/command"),
             truth_state: json_channel(r, "/truth/state"),
             truth_bev: proto::<fg::Grid>(r, "/truth/bev"),
+            plan_route: json_channel(r, "/plan/route"),
+            world_grid: proto::<fg::Grid>(r, "/world/grid"),
         }
     }
 }

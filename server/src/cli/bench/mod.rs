@@ -5,6 +5,7 @@
 
 mod clearance;
 mod mppi;
+mod navigation;
 mod perceive;
 mod plan_route;
 mod render;
@@ -34,6 +35,8 @@ enum Which {
     Sim(sim::Args),
     /// One MPPI optimize call (2000 samples × 56 steps by default).
     Mppi(mppi::Args),
+    /// The paper's Table II: every perception mode on the whole course, N trials each.
+    Nav(navigation::Args),
     /// The global route planner on a 1000×1000 grid: from scratch and a replan after a change.
     PlanRoute(plan_route::Args),
 }
@@ -47,6 +50,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         Which::Render(a) => render::main(a),
         Which::Sim(a) => sim::main(a),
         Which::Mppi(a) => mppi::main(a),
+        Which::Nav(a) => navigation::main(a),
         Which::PlanRoute(a) => plan_route::main(a),
     }
 }

@@ -199,6 +199,25 @@ impl Pipeline {
                 format!("{} dropped", s.dropped()),
             ));
         }
+        let route = self.world.as_ref().and_then(|w| w.last_replan.as_ref());
+        match (route, &self.route_note) {
+            (_, Some(note)) => items.push(item("route", 1, note.clone())),
+            (Some(r), None) if r.status == "no_route" => {
+                items.push(item("route", 2, r.reason.clone().unwrap_or_default()));
+            }
+            (Some(r), None) => items.push(item(
+                "route",
+                0,
+                format!(
+                    "{} m to waypoint {}, {:.0} s expected (replan {:.1} ms)",
+                    r.length_m.map_or("?".into(), |l| format!("{l:.0}")),
+                    r.waypoint_index.unwrap_or_default(),
+                    r.expected_time_s.unwrap_or(f64::NAN),
+                    r.replan_ms
+                ),
+            )),
+            (None, None) => {}
+        }
         match &self.estimate {
             Err(r) => items.push(item("estimate", 2, r.clone())),
             Ok(e) if !e.ok => items.push(item("estimate", 1, e.reason.clone().unwrap_or_default())),

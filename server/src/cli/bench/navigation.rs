@@ -1,0 +1,420 @@
+//! `wayfaster bench nav`: the paper's Table II on the simulator. Each perception mode drives the
+//! scenario's whole course (every waypoint, once) for a number of trials, headless and faster
+//! than real time, and the table reports per mode the successes, the mean time of the
+//! successful runs, the distance, the interventions (a waypoint the mission gave up on, which an
+//! operator would have had to rescue), the collisions and the time spent in tall grass. A run
+//! succeeds when it reaches every waypoint with no intervention (and, in `oracle` mode, with no
+//! collision: the true map shows every obstacle). Every run's track is drawn over the top-down
+//! map to a PNG.
+//!
+//! `single-frame` is the WayFAST baseline: the learned network without temporal fusion or
+//! occupancy (the newest frame repeated at zero motion), the closest to it we ship.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use nav::geo::Enu;
+use serde_json::{Value, json};
+
+use protocol::Op;
+
+use crate::cli::sim_record::{Driver, HEADLESS_CLIENT, service};
+use crate::inbox::Handle;
+use crate::pipeline::{Config, Pipeline};
+use crate::sinks::{Message, Note, Registry, Sink};
+use crate::sources::Source;
+use crate::sources::sim::SimSource;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[arg(long, default_value = "belltower")]
+    scenario: String,
+    /// Runs per mode (seeds `--seed`, `--seed` + 1, …).
+    #[arg(long, default_value_t = 5)]
+    trials: u64,
+    /// Modes, comma-separated: learned, geometric, single-frame, oracle.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "learned,geometric,single-frame,oracle"
+    )]
+    modes: Vec<String>,
+    /// Robot profile: terrasentia or go1.
+    #[arg(long, default_value = "terrasentia")]
+    robot: String,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// A run that has not finished after this much sim time fails.
+    #[arg(long, default_value_t = 900.0)]
+    max_s: f64,
+    /// The learned modes' model.
+    #[arg(long, default_value_os_t = crate::perception::default_model())]
+    model: PathBuf,
+    /// The picture of every run's track.
+    #[arg(long, default_value = "nav-bench.png")]
+    out: PathBuf,
+}
+
+/// One run's figures.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+struct RunResult {
+    mode: String,
+    seed: u64,
+    success: bool,
+    finished: bool,
+    time_s: f64,
+    distance_m: f64,
+    interventions: u32,
+    collisions: u32,
+    tall_grass_s: f64,
+    waypoints_reached: usize,
+    wall_s: f64,
+    #[serde(skip)]
+    track: Vec<[f64; 2]>,
+}
+
+/// The sink that scores a run and ends it when the mission is over.
+#[derive(Debug)]
+struct Scorer {
+    driver: Driver,
+    handle: Handle,
+    mission_channel: Option<u32>,
+    truth_channel: Option<u32>,
+    result: Arc<std::sync::Mutex<RunResult>>,
+    last_truth: Option<(u64, [f64; 2])>,
+    last_status: String,
+    t_ns: Arc<AtomicU64>,
+}
+
+/// The wheeled robot's traction on tall grass (sim/surface.rs), by which the truth says where
+/// the robot is.
+const TALL_GRASS: (f64, f64) = (0.75, 0.65);
+
+impl Sink for Scorer {
+    fn name(&self) -> &str {
+        "bench-nav"
+    }
+    fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
+        self.mission_channel = registry.by_topic("/mission/state").map(|c| c.id);
+        self.truth_channel = registry.by_topic("/truth/state").map(|c| c.id);
+        Ok(())
+    }
+    fn push(&mut self, msg: &Message) {
+        self.t_ns.fetch_max(msg.log_time_ns, Ordering::Relaxed);
+        let Ok(v) = serde_json::from_slice::<Value>(&msg.data) else {
+            return;
+        };
+        let mut r = match self.result.lock() {
+            Ok(r) => r,
+            Err(p) => p.into_inner(),
+        };
+        if Some(msg.channel) == self.truth_channel {
+            let (Some(x), Some(y)) = (v["pose"]["x_m"].as_f64(), v["pose"]["y_m"].as_f64()) else {
+                return;
+            };
+            let t = v["t_ns"].as_u64().unwrap_or(msg.log_time_ns);
+            if let Some((t0, p0)) = self.last_truth {
+                r.distance_m += (x - p0[0]).hypot(y - p0[1]);
+                let (mu, nu) = (v["mu"].as_f64(), v["nu"].as_f64());
+                let grass = mu.zip(nu).is_some_and(|(mu, nu)| {
+                    (mu - TALL_GRASS.0).abs() < 0.02 && (nu - TALL_GRASS.1).abs() < 0.02
+                });
+                if grass {
+                    r.tall_grass_s += t.saturating_sub(t0) as f64 * 1e-9;
+                }
+            }
+            r.collisions = v["collisions"].as_u64().unwrap_or(0) as u32;
+            if r.track
+                .last()
+                .is_none_or(|q| (q[0] - x).hypot(q[1] - y) > 0.2)
+            {
+                r.track.push([x, y]);
+            }
+            self.last_truth = Some((t, [x, y]));
+        }
+        if Some(msg.channel) == self.mission_channel {
+            let status = v["state"].as_str().unwrap_or_default().to_owned();
+            let reached_now = v["waypoints"]
+                .as_array()
+                .map_or(0, |w| w.iter().filter(|w| w["reached"] == true).count());
+            if status == "failed" && self.last_status != "failed" {
+                r.interventions += 1;
+            }
+            if status == "reached" && !r.finished {
+                r.finished = true;
+                r.time_s = msg.log_time_ns as f64 * 1e-9;
+                r.waypoints_reached += reached_now;
+                self.handle.stop();
+            }
+            if status == "failed" {
+                // The driver goes on from the next waypoint; count what this mission reached.
+                r.waypoints_reached += reached_now;
+                if self.driver.remaining.len() <= 1 {
+                    r.finished = true;
+                    r.time_s = msg.log_time_ns as f64 * 1e-9;
+                    self.handle.stop();
+                }
+            }
+            drop(r);
+            let pose = self.last_truth.map(|(_, p)| [p[0], p[1], 0.0]);
+            self.driver.on_state(&v, pose);
+            self.last_status = status;
+        }
+    }
+    fn note(&mut self, _note: &Note) {}
+    fn dropped(&self) -> u64 {
+        0
+    }
+    fn close(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
+}
+
+/// Runs one trial.
+fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
+    let perception = if mode == "single-frame" {
+        "learned"
+    } else {
+        mode
+    };
+    let (perception, mut learned) =
+        crate::perception::start_up(Some(perception), &args.model, false, false)?;
+    if mode == "single-frame"
+        && let Ok(l) = learned.as_mut()
+    {
+        l.set_single_frame(true);
+    }
+    if perception.as_str() != perception_name(mode) {
+        anyhow::bail!("mode {mode}: perception {perception:?} is not available here");
+    }
+    let camera = mode != "oracle";
+    let source = SimSource::new(&args.scenario, &args.robot, seed, camera)
+        .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    let datum = source.datum();
+    let waypoints: Vec<Value> = source
+        .default_waypoints()
+        .iter()
+        .map(|w| json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg}))
+        .collect();
+    let n_waypoints = waypoints.len();
+    let cfg = Config {
+        speed: 0.0,
+        perception,
+        deadman: Duration::from_secs(30),
+        seed,
+        duration_ns: Some((args.max_s * 1e9) as u64),
+    };
+    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
+    pipeline.set_learned(learned);
+    let driver = Driver {
+        handle: handle.clone(),
+        datum,
+        remaining: waypoints,
+        explore: false,
+        first_is_detour: false,
+        restarting: false,
+        detours: Arc::new(AtomicU64::new(0)),
+    };
+    handle.tell(HEADLESS_CLIENT, Op::Connected("bench-nav".into()));
+    handle.tell(
+        HEADLESS_CLIENT,
+        service("/control/acquire", json!({"name": "bench-nav"})),
+    );
+    driver.start();
+    let result = Arc::new(std::sync::Mutex::new(RunResult {
+        mode: mode.to_owned(),
+        seed,
+        ..RunResult::default()
+    }));
+    let t_ns = Arc::new(AtomicU64::new(0));
+    pipeline.add_sink(Box::new(Scorer {
+        driver,
+        handle: handle.clone(),
+        mission_channel: None,
+        truth_channel: None,
+        result: Arc::clone(&result),
+        last_truth: None,
+        last_status: String::new(),
+        t_ns: Arc::clone(&t_ns),
+    }));
+    let done = Arc::new(AtomicBool::new(false));
+    let started = Instant::now();
+    let beat = {
+        let (handle, done, t_ns) = (handle.clone(), Arc::clone(&done), Arc::clone(&t_ns));
+        let max_s = args.max_s;
+        let label = format!("{mode} seed {seed}");
+        std::thread::spawn(move || {
+            let mut last = Instant::now();
+            while !done.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(100));
+                handle.tell(HEADLESS_CLIENT, Op::Activity);
+                if last.elapsed() >= Duration::from_secs(2) {
+                    last = Instant::now();
+                    let t = t_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+                    let n = ((t / max_s).clamp(0.0, 1.0) * 30.0).round() as usize;
+                    eprint!(
+                        "\r  {label}: [{}{}] {t:.0} s",
+                        "#".repeat(n),
+                        "-".repeat(30 - n)
+                    );
+                }
+            }
+        })
+    };
+    let outcome = pipeline.run(&registry);
+    done.store(true, Ordering::Relaxed);
+    let _ = beat.join();
+    eprintln!();
+    outcome?;
+    let mut r = match result.lock() {
+        Ok(r) => r.clone(),
+        Err(p) => p.into_inner().clone(),
+    };
+    r.wall_s = started.elapsed().as_secs_f64();
+    r.waypoints_reached = r.waypoints_reached.min(n_waypoints);
+    r.success = r.finished
+        && r.interventions == 0
+        && r.waypoints_reached == n_waypoints
+        && !(mode == "oracle" && r.collisions > 0);
+    if !r.finished {
+        r.time_s = args.max_s;
+    }
+    Ok(r)
+}
+
+/// The pipeline's perception mode behind a bench mode.
+fn perception_name(mode: &str) -> &str {
+    if mode == "single-frame" {
+        "learned"
+    } else {
+        mode
+    }
+}
+
+/// A mode's colour in the picture.
+fn colour(mode: &str) -> [u8; 3] {
+    match mode {
+        "learned" => [31, 111, 224],
+        "geometric" => [224, 66, 31],
+        "single-frame" => [240, 160, 20],
+        "oracle" => [150, 50, 230],
+        _ => [0, 0, 0],
+    }
+}
+
+/// Every run's track over the scenario's top-down map.
+fn draw(args: &Args, results: &[RunResult]) -> anyhow::Result<()> {
+    let scn = sim::Scenario::by_name_or_path(&args.scenario)?;
+    let profile = sim::RobotProfile::from_name(&args.robot)?;
+    let options = sim::SimOptions {
+        render: false,
+        ..sim::SimOptions::default()
+    };
+    let s = sim::Sim::new(&scn, profile, args.seed, options)?;
+    let source = SimSource::new(&args.scenario, &args.robot, args.seed, false)?;
+    let datum = source.datum();
+    let wps: Vec<[f64; 2]> = source
+        .default_waypoints()
+        .iter()
+        .filter_map(|w| datum.to_enu(*w).ok())
+        .map(|e: Enu| [e.east_m, e.north_m])
+        .collect();
+    let world = s.world();
+    let height_px = 900;
+    let mut img = sim::picture::top_down(world, nav::model::Pose2::default(), &wps, height_px);
+    let (min_m, max_m) = world.bounds();
+    let m_per_px = (max_m[1] - min_m[1]) / f64::from(height_px);
+    let to_px = |p: [f64; 2]| [(p[0] - min_m[0]) / m_per_px, (max_m[1] - p[1]) / m_per_px];
+    for r in results {
+        for w in r.track.windows(2) {
+            img.line(to_px(w[0]), to_px(w[1]), 0.9, colour(&r.mode));
+        }
+    }
+    let png = crate::schemas::images::png_rgb(&img.rgb, img.width, img.height);
+    std::fs::write(&args.out, png).with_context(|| format!("writing {}", args.out.display()))?;
+    Ok(())
+}
+
+pub fn main(args: &Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.max_s.is_finite() && args.max_s > 0.0,
+        "--max-s {}: must be a positive number",
+        args.max_s
+    );
+    anyhow::ensure!(args.trials >= 1, "--trials must be at least 1");
+    for m in &args.modes {
+        anyhow::ensure!(
+            ["learned", "geometric", "single-frame", "oracle"].contains(&m.as_str()),
+            "--modes: {m:?} is not one of learned, geometric, single-frame, oracle"
+        );
+    }
+    let mut results = Vec::new();
+    for mode in &args.modes {
+        for k in 0..args.trials {
+            let seed = args.seed + k;
+            let r = run_one(args, mode, seed)?;
+            eprintln!(
+                "  {mode} seed {seed}: {} in {:.0} s, {:.0} m, {} interventions, {} collisions, \
+                 {:.0} s in tall grass ({:.0} s wall)",
+                if r.success { "success" } else { "failure" },
+                r.time_s,
+                r.distance_m,
+                r.interventions,
+                r.collisions,
+                r.tall_grass_s,
+                r.wall_s
+            );
+            results.push(r);
+        }
+    }
+    draw(args, &results)?;
+    println!(
+        "| mode | success | mean time of successes (s) | distance (m) | interventions | \
+         collisions | tall grass (s) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let mut summary = Vec::new();
+    for mode in &args.modes {
+        let runs: Vec<&RunResult> = results.iter().filter(|r| &r.mode == mode).collect();
+        let ok: Vec<&&RunResult> = runs.iter().filter(|r| r.success).collect();
+        let mean = |f: &dyn Fn(&RunResult) -> f64, set: &[&RunResult]| {
+            if set.is_empty() {
+                f64::NAN
+            } else {
+                set.iter().map(|r| f(r)).sum::<f64>() / set.len() as f64
+            }
+        };
+        let ok_runs: Vec<&RunResult> = ok.iter().map(|r| **r).collect();
+        let time = mean(&|r| r.time_s, &ok_runs);
+        let dist = mean(&|r| r.distance_m, &runs);
+        let interventions: u32 = runs.iter().map(|r| r.interventions).sum();
+        let collisions: u32 = runs.iter().map(|r| r.collisions).sum();
+        let grass = mean(&|r| r.tall_grass_s, &runs);
+        println!(
+            "| {mode} | {}/{} | {} | {dist:.0} | {interventions} | {collisions} | {grass:.0} |",
+            ok.len(),
+            runs.len(),
+            if time.is_finite() {
+                format!("{time:.0}")
+            } else {
+                "–".into()
+            }
+        );
+        summary.push(json!({
+            "mode": mode, "success": ok.len(), "trials": runs.len(),
+            "mean_time_s": time.is_finite().then_some(time), "mean_distance_m": dist,
+            "interventions": interventions, "collisions": collisions,
+            "mean_tall_grass_s": grass,
+            "collisions_per_run": runs.iter().map(|r| r.collisions).collect::<Vec<_>>(),
+        }));
+    }
+    eprintln!("tracks drawn to {}", args.out.display());
+    super::print_summary(&json!({
+        "bench": "nav", "scenario": args.scenario, "robot": args.robot,
+        "modes": summary, "runs": results,
+    }));
+    Ok(())
+}

@@ -1,0 +1,427 @@
+//! The world around the map: the traversability memory every map is fused into, and the route
+//! planner over it.
+//!
+//! - The controller's map is the fresh map where the camera sees and the memory elsewhere, so a
+//!   tree that has left the view is still avoided; its ν is the robot's (the quadruped's is 2.5
+//!   times the wheeled robot's, whose terms the maps are in).
+//! - Once a second the memory's changes become planner costs and the route to the active
+//!   waypoint is repaired (a new waypoint is a fresh search); the controller follows the route
+//!   instead of the straight line. No route pauses the mission with the place named.
+//! - `/plan/route` carries each replan, `/world/grid` the memory decimated for light clients.
+
+use std::time::Instant;
+
+use nav::map::{BevGrid, BevMap, GridSpec, NU_MAX};
+use nav::memory::{MemoryConfig, RouteCostScratch, RouteCosts, WorldMemory, ground_visibility};
+use nav::model::Pose2;
+use nav::route::{Planner, Route, RouteError};
+use protocol::messages;
+
+use super::Pipeline;
+use crate::schemas;
+use crate::sources::Frame;
+
+/// How far the camera's view counts for the memory.
+const VIEW_RANGE_M: f64 = 9.0;
+/// Cost steps of the planner (relative): memory updates smaller than this do not reach it.
+const COST_STEP: f32 = 0.05;
+/// How far from a blocked start or goal the planner looks for a free cell.
+const FREE_SEARCH_M: f64 = 1.5;
+/// The decimation of `/world/grid`: 5 memory cells of 0.2 m to a block of 1 m.
+const WORLD_GRID_FACTOR: usize = 5;
+
+/// The camera geometry a visibility mask was made for.
+#[derive(Debug, Clone, PartialEq)]
+struct CameraKey {
+    width: u32,
+    height: u32,
+    intrinsics: [f64; 4],
+    extrinsic: [f64; 7],
+}
+
+/// The latest route and what it leads to.
+#[derive(Debug, Clone)]
+pub(super) struct PlannedRoute {
+    pub waypoint: usize,
+    pub route: Route,
+}
+
+/// What one replan found.
+#[derive(Debug, Clone)]
+pub(super) enum Replan {
+    Planned,
+    /// No route exists: the message names the waypoint and the nearest reachable place.
+    NoRoute(String),
+    /// The planner could not run (the robot or waypoint is off the memory's grid): the
+    /// controller drives the straight line.
+    Unavailable(String),
+}
+
+/// The memory, the planner and their scratch.
+#[allow(missing_debug_implementations)] // Megabytes of grids.
+pub(super) struct World {
+    memory: WorldMemory,
+    costs: RouteCosts,
+    scratch: RouteCostScratch,
+    planner: Planner,
+    /// The memory generation (grid position) the planner's grid matches.
+    generation: u64,
+    visibility: Option<(CameraKey, Vec<f32>)>,
+    composed: BevMap,
+    nu_scale: f32,
+    pub route: Option<PlannedRoute>,
+    pub last_replan: Option<messages::Route>,
+}
+
+impl World {
+    /// An empty world centred on `centre` for a robot whose ν is `nu_scale` times the maps'.
+    pub fn new(centre: [f64; 2], nu_scale: f64, cruise_mps: f64) -> anyhow::Result<Self> {
+        let memory = WorldMemory::new(MemoryConfig::DEFAULT, centre)?;
+        let costs = RouteCosts {
+            cruise_mps,
+            nu_scale,
+            ..RouteCosts::DEFAULT
+        };
+        let planner = fresh_planner(&memory, &costs);
+        Ok(Self {
+            memory,
+            costs,
+            scratch: RouteCostScratch::default(),
+            planner,
+            generation: u64::MAX,
+            visibility: None,
+            composed: BevMap::filled(BevGrid::PAPER, 0.0, 0.0),
+            nu_scale: nu_scale as f32,
+            route: None,
+            last_replan: None,
+        })
+    }
+
+    /// The camera's view of the ground in the BEV grid (cached per camera geometry).
+    pub fn visibility(&mut self, f: &Frame, grid: &BevGrid) -> &[f32] {
+        let (t, q) = f.base_from_camera;
+        let key = CameraKey {
+            width: f.width,
+            height: f.height,
+            intrinsics: f.intrinsics,
+            extrinsic: [t[0], t[1], t[2], q[0], q[1], q[2], q[3]],
+        };
+        let stale = self.visibility.as_ref().is_none_or(|(k, _)| *k != key);
+        if stale {
+            let [fx, fy, cx, cy] = f.intrinsics;
+            let k = nav::perceive::Intrinsics { fx, fy, cx, cy };
+            let mask = ground_visibility(
+                grid,
+                &k,
+                f.width as usize,
+                f.height as usize,
+                &f.rigid_base_from_camera(),
+                VIEW_RANGE_M,
+            );
+            self.visibility = Some((key, mask));
+        }
+        self.visibility.as_ref().map_or(&[], |(_, m)| m.as_slice())
+    }
+
+    /// Fuses a map taken at `pose` (seen where `visibility` says, all of it for `None`) and
+    /// returns the controller's map: the fresh map where the camera sees, the memory elsewhere,
+    /// ν in the robot's terms.
+    pub fn fuse(
+        &mut self,
+        raw: &BevMap,
+        pose: Pose2,
+        visibility: Option<&[f32]>,
+    ) -> Result<BevMap, String> {
+        self.memory
+            .follow([pose.x_m, pose.y_m])
+            .map_err(|e| e.to_string())?;
+        self.memory
+            .fuse(raw, pose, visibility)
+            .map_err(|e| e.to_string())?;
+        let grid = *raw.grid();
+        self.memory
+            .compose_local(&grid, pose, Some((raw, visibility)), &mut self.composed)
+            .map_err(|e| e.to_string())?;
+        let mut out = self.composed.clone();
+        if self.nu_scale != 1.0 {
+            let nu: Vec<f32> = out
+                .nu()
+                .iter()
+                .map(|v| (v * self.nu_scale).min(NU_MAX))
+                .collect();
+            out = BevMap::from_channels(grid, out.mu().to_vec(), nu).map_err(|e| e.to_string())?;
+        }
+        Ok(out)
+    }
+
+    /// Corrects the memory under the robot with the traction it measured (the RHE's μ, ν in
+    /// the robot's terms).
+    pub fn correct(&mut self, pose: Pose2, mu: f64, nu: f64) {
+        let nu_map = nu / f64::from(self.nu_scale);
+        self.memory
+            .correct_driven([pose.x_m, pose.y_m], mu, nu_map, 0.3);
+    }
+
+    /// Brings the planner's costs up to date with the memory.
+    fn sync_costs(&mut self) {
+        if self.generation != self.memory.generation() {
+            self.planner = fresh_planner(&self.memory, &self.costs);
+            self.generation = self.memory.generation();
+            self.memory.take_changes();
+            let planner = &mut self.planner;
+            let floor = self.costs.floor_s_per_m();
+            let whole = self.memory.whole();
+            self.memory
+                .route_costs(whole, &self.costs, &mut self.scratch, |ix, iy, c| {
+                    planner.set_cost(ix, iy, quantize(c, floor));
+                });
+            return;
+        }
+        if let Some(rect) = self.memory.take_changes() {
+            let planner = &mut self.planner;
+            let floor = self.costs.floor_s_per_m();
+            self.memory
+                .route_costs(rect, &self.costs, &mut self.scratch, |ix, iy, c| {
+                    planner.set_cost(ix, iy, quantize(c, floor));
+                });
+        }
+    }
+
+    /// Replans the route from `pose` to waypoint `index` at `goal`.
+    pub fn replan(&mut self, now_ns: u64, pose: Pose2, index: usize, goal: [f64; 2]) -> Replan {
+        let started = Instant::now();
+        self.sync_costs();
+        let start = self.free_near([pose.x_m, pose.y_m]);
+        // A waypoint beyond the memory's grid is planned to the grid's edge toward it; the
+        // grid follows the robot, so the rest of the way is planned as it comes in.
+        let goal_free = self.free_near(self.within_grid(goal));
+        let result = match (start, goal_free) {
+            (Some(s), Some(g)) => self.planner.plan(s, g),
+            (None, _) => Err(RouteError::Blocked {
+                what: "start",
+                x_m: pose.x_m,
+                y_m: pose.y_m,
+            }),
+            (_, None) => Err(RouteError::Blocked {
+                what: "goal",
+                x_m: goal[0],
+                y_m: goal[1],
+            }),
+        };
+        let replan_ms = started.elapsed().as_secs_f64() * 1e3;
+        let mut msg = messages::Route {
+            t_ns: now_ns,
+            status: "planned".into(),
+            reason: None,
+            waypoint_index: Some(index),
+            points: Vec::new(),
+            expected_time_s: None,
+            length_m: None,
+            nearest_reachable: None,
+            replan_ms,
+            expansions: 0,
+        };
+        let outcome = match result {
+            Ok(route) => {
+                msg.points = route.points_world.clone();
+                msg.expected_time_s = Some(route.expected_time_s);
+                msg.length_m = Some(route.length_m);
+                msg.expansions = route.expansions as u64;
+                self.route = Some(PlannedRoute {
+                    waypoint: index,
+                    route,
+                });
+                Replan::Planned
+            }
+            Err(RouteError::NoRoute { nearest_m, .. }) => {
+                let message = format!(
+                    "no route to waypoint {index} at ({:.1}, {:.1}) m: the nearest reachable \
+                     place is ({:.1}, {:.1}) m",
+                    goal[0], goal[1], nearest_m[0], nearest_m[1]
+                );
+                msg.status = "no_route".into();
+                msg.reason = Some(message.clone());
+                msg.nearest_reachable = Some(nearest_m);
+                self.route = None;
+                Replan::NoRoute(message)
+            }
+            Err(e) => {
+                let message = format!("route planner: {e}");
+                msg.status = "unavailable".into();
+                msg.reason = Some(message.clone());
+                self.route = None;
+                Replan::Unavailable(message)
+            }
+        };
+        self.last_replan = Some(msg);
+        outcome
+    }
+
+    /// The route to waypoint `index`, if the last replan found one.
+    pub fn route_to(&self, index: usize) -> Option<&Route> {
+        self.route
+            .as_ref()
+            .filter(|r| r.waypoint == index)
+            .map(|r| &r.route)
+    }
+
+    /// Forgets the route (the mission ended or changed).
+    pub fn clear_route(&mut self) {
+        self.route = None;
+    }
+
+    /// `p` moved into the planner's grid (1 m inside its edge) along the line from the grid's
+    /// centre, when it lies outside.
+    fn within_grid(&self, p: [f64; 2]) -> [f64; 2] {
+        let (x, y) = (self.planner.x(), self.planner.y());
+        let c = [0.5 * (x.min_m + x.max_m), 0.5 * (y.min_m + y.max_m)];
+        let half = [
+            0.5 * (x.max_m - x.min_m) - 1.0,
+            0.5 * (y.max_m - y.min_m) - 1.0,
+        ];
+        let d = [p[0] - c[0], p[1] - c[1]];
+        let over = (d[0].abs() / half[0]).max(d[1].abs() / half[1]);
+        if over <= 1.0 || !over.is_finite() {
+            return p;
+        }
+        [c[0] + d[0] / over, c[1] + d[1] / over]
+    }
+
+    /// The cell centre nearest to `p` whose cost is finite, within [`FREE_SEARCH_M`].
+    fn free_near(&self, p: [f64; 2]) -> Option<[f64; 2]> {
+        let (x, y) = (self.planner.x(), self.planner.y());
+        let (cx, cy) = (x.index_of(p[0])?, y.index_of(p[1])?);
+        if self.planner.cost(cx, cy).is_finite() {
+            return Some(p);
+        }
+        let reach = (FREE_SEARCH_M / x.cell_m).ceil() as i64;
+        let mut best: Option<(f64, [f64; 2])> = None;
+        for dy in -reach..=reach {
+            for dx in -reach..=reach {
+                let (ix, iy) = (cx as i64 + dx, cy as i64 + dy);
+                if ix < 0 || iy < 0 || ix >= x.len() as i64 || iy >= y.len() as i64 {
+                    continue;
+                }
+                let (ix, iy) = (ix as usize, iy as usize);
+                if !self.planner.cost(ix, iy).is_finite() {
+                    continue;
+                }
+                let c = [x.centre_m(ix), y.centre_m(iy)];
+                let d = (c[0] - p[0]).hypot(c[1] - p[1]);
+                if d <= FREE_SEARCH_M && best.is_none_or(|(b, _)| d < b) {
+                    best = Some((d, c));
+                }
+            }
+        }
+        best.map(|(_, c)| c)
+    }
+
+    /// `/world/grid`: the memory decimated for light clients.
+    pub fn grid_message(&self, now_ns: u64) -> bytes::Bytes {
+        let (cx, cy, mu, conf) = self.memory.decimated(WORLD_GRID_FACTOR);
+        let (x, y) = (self.memory.x(), self.memory.y());
+        let block = x.cell_m * WORLD_GRID_FACTOR as f64;
+        let axis = |a: &GridSpec, n: usize| GridSpec {
+            min_m: a.min_m,
+            max_m: a.min_m + n as f64 * block,
+            cell_m: block,
+        };
+        let grid = BevGrid {
+            x: axis(x, cx),
+            y: axis(y, cy),
+        };
+        let to_f32 = |b: &[u8]| b.iter().map(|&v| f32::from(v) / 255.0).collect::<Vec<_>>();
+        let g = schemas::float_grid(
+            now_ns,
+            "world",
+            schemas::pose(x.min_m, y.min_m, 0.0),
+            &grid,
+            &[("mu", &to_f32(&mu)), ("confidence", &to_f32(&conf))],
+        );
+        schemas::encode_proto(&g)
+    }
+}
+
+/// A planner over the memory's grid, every cell at the unseen cost, with the cost floor as the
+/// heuristic's scale.
+fn fresh_planner(memory: &WorldMemory, costs: &RouteCosts) -> Planner {
+    let (mu, nu) = memory.config().unseen.traction();
+    let unseen = quantize(
+        costs.cost_s_per_m(mu, nu, f32::INFINITY, memory.config().cell_m),
+        costs.floor_s_per_m(),
+    );
+    let mut p = Planner::new(*memory.x(), *memory.y(), unseen);
+    p.set_cost_floor(costs.floor_s_per_m());
+    p
+}
+
+/// A cost rounded up to the next of the planner's relative steps above `floor` (so it never
+/// falls below the heuristic's floor), infinite staying infinite.
+fn quantize(cost: f32, floor: f32) -> f32 {
+    if !cost.is_finite() {
+        return f32::INFINITY;
+    }
+    let ratio = (cost / floor).max(1.0);
+    let steps = (ratio.ln() / COST_STEP.ln_1p()).ceil();
+    floor * (steps * COST_STEP.ln_1p()).exp()
+}
+
+impl Pipeline {
+    /// Replans the route to the active waypoint (1 Hz while a mission runs) and publishes it;
+    /// no route pauses the mission.
+    pub(super) fn tick_route(&mut self, now: u64) {
+        use nav::mission::MissionStatus;
+        if self.status() != MissionStatus::Running {
+            return;
+        }
+        let Some(pose) = self.pose() else {
+            return;
+        };
+        let Some((index, goal)) = self.mission.as_ref().and_then(|m| m.active_waypoint()) else {
+            return;
+        };
+        let Some(world) = self.world.as_mut() else {
+            return;
+        };
+        let outcome = world.replan(now, pose, index, goal);
+        if let Some(msg) = world.last_replan.clone() {
+            self.emit(self.ch.plan_route, now, schemas::encode_json(&msg));
+        }
+        match outcome {
+            Replan::Planned => self.route_note = None,
+            Replan::NoRoute(message) => self.pause(&message),
+            Replan::Unavailable(message) => self.route_note = Some(message),
+        }
+    }
+
+    /// Publishes `/world/grid` (every 5 s).
+    pub(super) fn tick_world(&mut self, now: u64) {
+        if let Some(w) = self.world.as_ref() {
+            let bytes = w.grid_message(now);
+            self.emit(self.ch.world_grid, now, bytes);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantized_costs_never_fall_below_the_floor_and_keep_their_order() {
+        let floor = 1.0 / 0.7;
+        let mut last = 0.0;
+        for i in 0..200 {
+            let c = floor * (1.0 + i as f32 * 0.037);
+            let q = quantize(c, floor);
+            assert!(
+                q >= c * 0.9999 && q <= c * (1.0 + COST_STEP) * 1.0001,
+                "{c} -> {q}"
+            );
+            assert!(q >= last);
+            last = q;
+        }
+        assert!(quantize(floor, floor) >= floor);
+        assert_eq!(quantize(f32::INFINITY, floor), f32::INFINITY);
+    }
+}
