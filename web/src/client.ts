@@ -65,6 +65,8 @@ export const TOPICS = [
   "/diagnostics",
   "/link",
   "/mppi/critics",
+  "/plan/route",
+  "/world/grid",
 ];
 
 /** A nanosecond time sent as a decimal string (or number) in serverInfo metadata. */

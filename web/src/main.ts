@@ -12,7 +12,7 @@ import { mountMap } from "./panels/map";
 import { missionControls, mountMission, waypointSync } from "./panels/mission";
 import { mountParams } from "./panels/params";
 import { mountRecordings } from "./panels/recordings";
-import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotState } from "./messages";
+import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotState, type RoutePlan } from "./messages";
 import { Store } from "./store";
 
 const TRACK_MAX = 5000;
@@ -71,6 +71,23 @@ function start(): void {
       bump();
     } catch (e) {
       const st = client.stats.get("/bev/grid");
+      if (st) {
+        st.errors++;
+        st.lastError = (e as Error).message;
+      }
+    }
+  });
+  client.on("/plan/route", (m) => {
+    store.route = m as RoutePlan;
+    bump();
+  });
+  client.on("/world/grid", (m) => {
+    try {
+      store.world = gridView(m as Record<string, unknown>);
+      store.worldSeq++;
+      bump();
+    } catch (e) {
+      const st = client.stats.get("/world/grid");
       if (st) {
         st.errors++;
         st.lastError = (e as Error).message;

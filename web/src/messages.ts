@@ -139,6 +139,20 @@ export interface Plan {
   stop_reason?: string | null;
 }
 
+/** `/plan/route`: the route planner's route to the active waypoint (world frame). */
+export interface RoutePlan {
+  t_ns: number;
+  status: "planned" | "no_route" | "unavailable" | "idle" | string;
+  reason?: string | null;
+  waypoint_index?: number | null;
+  points: [number, number][];
+  expected_time_s?: number | null;
+  length_m?: number | null;
+  nearest_reachable?: [number, number] | null;
+  replan_ms: number;
+  expansions: number;
+}
+
 export interface Estimate {
   t_ns: number;
   pose: XY;

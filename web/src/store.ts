@@ -2,7 +2,7 @@
 
 import type { Client } from "./client";
 import type { Datum } from "./geo";
-import type { Diagnostics, Estimate, GridView, LinkStats, MissionState, Plan, RobotState } from "./messages";
+import type { Diagnostics, Estimate, GridView, LinkStats, MissionState, Plan, RobotState, RoutePlan } from "./messages";
 import type { Waypoint } from "./waypoints/formats";
 
 /** How old a stream may be before the console marks it stale, in milliseconds. */
@@ -18,6 +18,8 @@ export const STALE_MS: Record<string, number> = {
   "/diagnostics": 3000,
   "/link": 3000,
   "/mppi/critics": 1000,
+  "/plan/route": 2500,
+  "/world/grid": 12000,
 };
 
 export interface Toast {
@@ -31,6 +33,10 @@ export class Store {
   grid: GridView | null = null;
   gridSeq = 0;
   plan: Plan | null = null;
+  route: RoutePlan | null = null;
+  /** The world memory decimated (`/world/grid`) and a canvas of its μ, redrawn when it comes. */
+  world: GridView | null = null;
+  worldSeq = 0;
   estimate: Estimate | null = null;
   mission: MissionState | null = null;
   diagnostics: Diagnostics | null = null;

@@ -1,6 +1,7 @@
 //! Map panel: the robot with its heading, the GNSS track, the waypoints (click to add, drag to
-//! move, right-click to delete) and the chosen path, on an ENU grid with a scale bar, or over
-//! offline raster tiles when the operator picks a PMTiles file or a tile folder.
+//! move, right-click to delete), the planned route and the chosen path over the world memory's
+//! μ, on an ENU grid with a scale bar, or over offline raster tiles when the operator picks a
+//! PMTiles file or a tile folder.
 
 import { fitCanvas, fmt, h, panel, setBadge, setText } from "../dom";
 import { fromEnu, toEnu } from "../geo";
@@ -20,8 +21,43 @@ export function mountMap(store: Store): { root: HTMLElement; render: () => void 
   const canvas = h("canvas", { "data-testid": "map-canvas" });
   const hint = h("div", { class: "hint" }, "Click to add a waypoint · drag to move · right-click to delete · wheel to zoom");
   const readout = h("div", { class: "readout", "data-testid": "map-readout" });
+  const routeLine = h("div", { class: "readout", "data-testid": "map-route" });
   const cursor = h("div", { class: "readout dim" });
-  body.append(h("div", { class: "canvas-wrap map-wrap" }, canvas, hint), readout, cursor);
+  body.append(h("div", { class: "canvas-wrap map-wrap" }, canvas, hint), readout, routeLine, cursor);
+
+  // The world memory as an image of μ (dark = slow or blocked), redrawn when a new one comes.
+  let worldSeq = -1;
+  let worldImg: HTMLCanvasElement | null = null;
+  function worldLayer(): HTMLCanvasElement | null {
+    const g = store.world;
+    if (!g) return null;
+    if (worldSeq === store.worldSeq && worldImg) return worldImg;
+    worldSeq = store.worldSeq;
+    const mu = g.fields.get("mu");
+    const conf = g.fields.get("confidence");
+    if (!mu || !conf) return null;
+    const c = document.createElement("canvas");
+    c.width = g.columns;
+    c.height = g.rows;
+    const ctx = c.getContext("2d");
+    if (!ctx) return null;
+    const img = ctx.createImageData(g.columns, g.rows);
+    for (let iy = 0; iy < g.rows; iy++) {
+      for (let ix = 0; ix < g.columns; ix++) {
+        const i = iy * g.columns + ix;
+        // Image rows go north (high y) first.
+        const o = ((g.rows - 1 - iy) * g.columns + ix) * 4;
+        const m = mu[i];
+        img.data[o] = Math.round(40 + 60 * m);
+        img.data[o + 1] = Math.round(30 + 150 * m);
+        img.data[o + 2] = Math.round(60 + 40 * m);
+        img.data[o + 3] = conf[i] > 0 ? 150 : 0;
+      }
+    }
+    ctx.putImageData(img, 0, 0);
+    worldImg = c;
+    return c;
+  }
 
   let centerE = 0,
     centerN = 0,
@@ -280,6 +316,14 @@ export function mountMap(store: Store): { root: HTMLElement; render: () => void 
       centerN = r.pose.y_m;
     }
     drawTiles(ctx, w, hh);
+    const layer = worldLayer();
+    const g = store.world;
+    if (layer && g) {
+      const [x0, y0] = toScreen(g.originX_m, g.originY_m + g.rows * g.cellY_m);
+      const [x1, y1] = toScreen(g.originX_m + g.columns * g.cellX_m, g.originY_m);
+      ctx.imageSmoothingEnabled = false;
+      ctx.drawImage(layer, x0, y0, x1 - x0, y1 - y0);
+    }
     drawGrid(ctx, w, hh);
 
     const d = store.datum;
@@ -296,6 +340,41 @@ export function mountMap(store: Store): { root: HTMLElement; render: () => void 
       });
       ctx.stroke();
     }
+    // The planned route to the active waypoint, and where a missing route ends.
+    // A route not replanned for a while belongs to a mission that stopped.
+    const route = store.stale("/plan/route") ? null : store.route;
+    if (route && route.status === "planned" && route.points.length > 1) {
+      ctx.strokeStyle = "rgba(72, 202, 228, 0.9)";
+      ctx.lineWidth = 3;
+      ctx.setLineDash([10, 6]);
+      ctx.beginPath();
+      route.points.forEach(([e, n], i) => {
+        const [x, y] = toScreen(e, n);
+        if (i === 0) ctx.moveTo(x, y);
+        else ctx.lineTo(x, y);
+      });
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
+    if (route?.status === "no_route" && route.nearest_reachable) {
+      const [x, y] = toScreen(route.nearest_reachable[0], route.nearest_reachable[1]);
+      ctx.strokeStyle = "#ef476f";
+      ctx.lineWidth = 3;
+      ctx.beginPath();
+      ctx.moveTo(x - 9, y - 9);
+      ctx.lineTo(x + 9, y + 9);
+      ctx.moveTo(x + 9, y - 9);
+      ctx.lineTo(x - 9, y + 9);
+      ctx.stroke();
+    }
+    if (!route) setText(routeLine, "");
+    else if (route.status === "planned")
+      setText(
+        routeLine,
+        `route to waypoint ${(route.waypoint_index ?? 0) + 1}: ${fmt(route.length_m ?? NaN, 0, " m")}, ${fmt(route.expected_time_s ?? NaN, 0, " s")} expected (replan ${route.replan_ms.toFixed(1)} ms)`,
+      );
+    else setText(routeLine, `route: ${route.reason ?? route.status}`);
+    routeLine.className = `readout ${route && route.status !== "planned" ? "bad" : "dim"}`;
     // Chosen path.
     const plan = store.plan;
     if (plan && plan.best?.length > 1) {
