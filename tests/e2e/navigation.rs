@@ -1,12 +1,11 @@
 //! The paper's navigation finding on the simulator: on `belltower`, the shipped learned model
 //! drives straight through the tall grass on the way to the first waypoint, while the
-//! geometric (LiDAR-style) map treats the grass as an obstacle.
+//! geometric (LiDAR-style) map treats the grass as an obstacle and goes round it, as the
+//! paper's LiDAR baseline did.
 //!
-//! The paper's geometric baseline went around the patch. Ours has no global planner: MPPI
-//! sees 8 m ahead, and the patch is 16 m deep and 22 m wide, so on this map it enters the
-//! patch's edge, finds grass "walls" on every side and stops there without reaching the
-//! waypoint. The test therefore asks that geometric does not reach waypoint 1 in the time
-//! learned needs to cross the grass and reach it.
+//! The patch is 16 m deep and 22 m wide, beyond the 8 m MPPI sees; the world memory keeps what
+//! the camera saw of it and the route planner finds the way round, so geometric reaches the
+//! waypoint too, later and without entering the grass.
 //!
 //! It runs `models/scripts/nav_compare.py` (two `wayfaster sim record` drives, same seed and
 //! sun) and checks its JSON line. It needs the venv (`WAYFASTER_VENV`), ONNX Runtime
@@ -46,8 +45,8 @@ fn check(duration_s: f64) -> anyhow::Result<Value> {
 }
 
 #[test]
-fn learned_crosses_the_tall_grass_where_geometric_stops() -> anyhow::Result<()> {
-    let v = check(90.0)?;
+fn learned_crosses_the_tall_grass_where_geometric_goes_round() -> anyhow::Result<()> {
+    let v = check(150.0)?;
     let learned = &v["modes"]["learned"];
     let geometric = &v["modes"]["geometric"];
     let grass = |m: &Value| m["tall_grass_s"].as_f64().unwrap_or(f64::NAN);
@@ -62,8 +61,20 @@ fn learned_crosses_the_tall_grass_where_geometric_stops() -> anyhow::Result<()> 
         grass(learned)
     );
     ensure!(
-        geometric["reached_waypoint_1"] == false,
-        "geometric reached waypoint 1, so the grass did not stop it: {geometric}"
+        geometric["reached_waypoint_1"] == true,
+        "geometric did not reach waypoint 1 (it did not find the way round): {geometric}"
+    );
+    ensure!(
+        grass(geometric) < 2.0,
+        "geometric spent {} s in the tall grass it sees as an obstacle: {geometric}",
+        grass(geometric)
+    );
+    let at = |m: &Value| m["reached_at_s"].as_f64().unwrap_or(f64::NAN);
+    ensure!(
+        at(learned) < at(geometric),
+        "learned ({} s) was not quicker to waypoint 1 than geometric ({} s)",
+        at(learned),
+        at(geometric)
     );
     Ok(())
 }

@@ -27,6 +27,13 @@ const VIEW_RANGE_M: f64 = 9.0;
 const COST_STEP: f32 = 0.05;
 /// How far from a blocked start or goal the planner looks for a free cell.
 const FREE_SEARCH_M: f64 = 1.5;
+/// A new route replaces the one being followed only when it is quicker by this share (and
+/// [`ROUTE_SWITCH_S`]); otherwise two nearly equal ways round an obstacle would flap at each
+/// replan and the robot would dither between them.
+const ROUTE_SWITCH_SHARE: f64 = 0.15;
+const ROUTE_SWITCH_S: f64 = 3.0;
+/// The step along a route at which its remaining cost is summed.
+const ROUTE_STEP_M: f64 = 0.1;
 /// The decimation of `/world/grid`: 5 memory cells of 0.2 m to a block of 1 m.
 const WORLD_GRID_FACTOR: usize = 5;
 
@@ -221,6 +228,26 @@ impl World {
             replan_ms,
             expansions: 0,
         };
+        // Keep following the old route while it is still open and nearly as quick.
+        let result = match (result, self.route.as_ref()) {
+            (Ok(new), Some(old)) if old.waypoint == index => {
+                match self.remaining_cost_s(&old.route.points_world, [pose.x_m, pose.y_m]) {
+                    Some(old_s)
+                        if old_s
+                            <= new.expected_time_s * (1.0 + ROUTE_SWITCH_SHARE)
+                                + ROUTE_SWITCH_S =>
+                    {
+                        Ok(Route {
+                            expected_time_s: old_s,
+                            expansions: new.expansions,
+                            ..old.route.clone()
+                        })
+                    }
+                    _ => Ok(new),
+                }
+            }
+            (r, _) => r,
+        };
         let outcome = match result {
             Ok(route) => {
                 msg.points = route.points_world.clone();
@@ -268,6 +295,34 @@ impl World {
     /// Forgets the route (the mission ended or changed).
     pub fn clear_route(&mut self) {
         self.route = None;
+    }
+
+    /// The time along `route` from its point nearest `from` to its end under the planner's
+    /// current costs; `None` when it now crosses a blocked cell or leaves the grid.
+    fn remaining_cost_s(&self, route: &[[f64; 2]], from: [f64; 2]) -> Option<f64> {
+        let nearest = route
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i, (p[0] - from[0]).hypot(p[1] - from[1])))
+            .min_by(|a, b| a.1.total_cmp(&b.1))?
+            .0;
+        let (x, y) = (self.planner.x(), self.planner.y());
+        let mut total = 0.0;
+        for w in route[nearest..].windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+            let n = (len / ROUTE_STEP_M).ceil().max(1.0) as usize;
+            for k in 0..n {
+                let f = (k as f64 + 0.5) / n as f64;
+                let p = [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
+                let c = self.planner.cost(x.index_of(p[0])?, y.index_of(p[1])?);
+                if !c.is_finite() {
+                    return None;
+                }
+                total += f64::from(c) * len / n as f64;
+            }
+        }
+        Some(total)
     }
 
     /// `p` moved into the planner's grid (1 m inside its edge) along the line from the grid's
