@@ -545,6 +545,20 @@ impl Mppi {
         &self.params
     }
 
+    /// Sets what μ counts as an obstacle for the footprint (a learned map's noise dips lower
+    /// than a geometric map's zeros are far from its grass); outside [0, 1] it is refused.
+    pub fn set_obstacle_below_mu(&mut self, mu: f64) -> Result<(), ControlError> {
+        if !(0.0..=1.0).contains(&mu) {
+            return Err(ControlError::BadConfig {
+                name: "obstacle_below_mu",
+                value: mu,
+                rule: "in [0, 1]",
+            });
+        }
+        self.cfg.obstacle_below_mu = mu;
+        Ok(())
+    }
+
     /// Replaces the parameters after checking them; on error nothing changes.
     pub fn set_params(&mut self, params: MppiParams) -> Result<(), ControlError> {
         params.validate(self.cfg.speed_ceiling_mps)?;

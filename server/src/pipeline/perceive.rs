@@ -11,6 +11,18 @@ use protocol::PerceptionMode;
 use super::Pipeline;
 use crate::sources::Frame;
 
+/// What μ counts as an obstacle for the footprint and the route planner, by perception mode.
+/// The geometric map and the sim's truth mark obstacles with 0 and everything else far above;
+/// the learned map's values are continuous, and inside tall grass 4 % of its cells dip below
+/// 0.08 and 2 % below 0.05 (measured on belltower after the clearance kernel), so it takes the
+/// lower line: a learned obstacle must be near 0 to be a wall rather than slow ground.
+fn obstacle_below_mu(mode: PerceptionMode) -> f32 {
+    match mode {
+        PerceptionMode::Learned => 0.05,
+        PerceptionMode::Geometric | PerceptionMode::Oracle => 0.15,
+    }
+}
+
 impl Pipeline {
     /// Hands a camera frame to the learned mode with the pose and attitude it was taken at.
     pub(super) fn submit_learned(&mut self, f: &Frame) {
@@ -153,9 +165,13 @@ impl Pipeline {
         }
         let oracle = self.params.perception == PerceptionMode::Oracle;
         let frame = if oracle { None } else { self.last_frame.take() };
+        let threshold = obstacle_below_mu(self.params.perception);
+        // The threshold is in [0, 1], which is all the controller checks.
+        let _ = self.mppi.set_obstacle_below_mu(f64::from(threshold));
         let Some(world) = self.world.as_mut() else {
             return Ok(raw.clone());
         };
+        world.set_obstacle_below_mu(threshold);
         let out = match frame.as_deref() {
             Some(f) => {
                 let vis = world.visibility(f, grid).to_vec();

@@ -169,6 +169,14 @@ impl World {
             .correct_driven([pose.x_m, pose.y_m], mu, nu_map, 0.3);
     }
 
+    /// Sets what μ counts as an obstacle (by perception mode); a change re-costs the grid.
+    pub fn set_obstacle_below_mu(&mut self, mu: f32) {
+        if self.costs.obstacle_below_mu != mu {
+            self.costs.obstacle_below_mu = mu;
+            self.generation = u64::MAX;
+        }
+    }
+
     /// Brings the planner's costs up to date with the memory.
     fn sync_costs(&mut self) {
         if self.generation != self.memory.generation() {
