@@ -116,6 +116,7 @@ impl DistanceField {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // An obstacle's own distance is exactly 0.
 mod tests {
     use super::*;
 
@@ -149,7 +150,7 @@ mod tests {
                 (0.2, 0.2)
             };
             let obstacles: Vec<bool> = (0..nx * ny)
-                .map(|i| (i as u64 * 2_654_435_761 + seed * 97) % 13 == 0)
+                .map(|i| (i as u64 * 2_654_435_761 + seed * 97).is_multiple_of(13))
                 .collect();
             field.compute(nx, ny, cx, cy, |i| obstacles[i], &mut out);
             let want = brute(nx, ny, cx, cy, &obstacles);

@@ -301,7 +301,8 @@ impl WorldMemory {
             for ix in 0..g.nx() {
                 let i = iy * g.nx() + ix;
                 let w = visibility.map_or(1.0, |v| v[i]);
-                if !(w > 0.0) {
+                // NaN and non-positive weights are unseen.
+                if w.is_nan() || w <= 0.0 {
                     continue;
                 }
                 let p = world_from_ego.transform_point(g.centre_m(ix, iy));

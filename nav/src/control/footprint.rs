@@ -154,6 +154,7 @@ fn nearest_cell(map: &BevMap, x_m: f64, y_m: f64) -> Option<usize> {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // The thresholds are the same computation, so exactly equal.
 mod tests {
     use super::*;
     use crate::map::BevGrid;

@@ -1,3 +1,6 @@
+//! The memory's tests: values set exactly (0, 1, a cell's own value) are compared exactly.
+#![allow(clippy::float_cmp)]
+
 use super::*;
 use crate::perceive::camera::forward_camera;
 

@@ -150,7 +150,7 @@ impl World {
             .compose_local(&grid, pose, Some((raw, visibility)), &mut self.composed)
             .map_err(|e| e.to_string())?;
         let mut out = self.composed.clone();
-        if self.nu_scale != 1.0 {
+        if (self.nu_scale - 1.0).abs() > f32::EPSILON {
             let nu: Vec<f32> = out
                 .nu()
                 .iter()
@@ -171,7 +171,7 @@ impl World {
 
     /// Sets what μ counts as an obstacle (by perception mode); a change re-costs the grid.
     pub fn set_obstacle_below_mu(&mut self, mu: f32) {
-        if self.costs.obstacle_below_mu != mu {
+        if (self.costs.obstacle_below_mu - mu).abs() > f32::EPSILON {
             self.costs.obstacle_below_mu = mu;
             self.generation = u64::MAX;
         }
@@ -485,6 +485,6 @@ mod tests {
             last = q;
         }
         assert!(quantize(floor, floor) >= floor);
-        assert_eq!(quantize(f32::INFINITY, floor), f32::INFINITY);
+        assert!(quantize(f32::INFINITY, floor).is_infinite());
     }
 }
