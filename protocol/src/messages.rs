@@ -228,6 +228,48 @@ pub struct Link {
     pub camera_fps: f64,
 }
 
+/// `/robot/link` (`wayfaster.RobotLink`): a live robot's link, one row per topic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RobotLink {
+    pub t_ns: u64,
+    /// What the source is (robot, profile, DDS domain).
+    pub source: String,
+    /// Whether a mission may start: every required sensor is there and usable.
+    pub ready: bool,
+    /// Each missing kind of data (GNSS, heading, camera) with its topic and why.
+    pub missing: Vec<String>,
+    /// Why the commands are held at zero now, if they are.
+    pub hold: Option<String>,
+    pub topics: Vec<LinkTopic>,
+}
+
+/// One topic of [`RobotLink`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LinkTopic {
+    /// `gnss`, `imu`, `color`, `camera_info`, `depth`, `odometry`, `tf_static` or `command`.
+    pub role: String,
+    /// The ROS topic name.
+    pub topic: String,
+    /// The DDS type expected on it (`sensor_msgs::msg::dds_::NavSatFix_`).
+    pub type_name: String,
+    /// Whether a mission needs it.
+    pub required: bool,
+    /// Usable messages per second (sent, for the command).
+    pub rate_hz: f64,
+    /// Seconds since the latest usable message; null before the first.
+    pub age_s: Option<f64>,
+    /// Messages read (sent, for the command).
+    pub received: u64,
+    /// Messages the publisher sent that never arrived (sequence gaps).
+    pub dropped: u64,
+    /// Messages read but not used (stale, from the future, bad content).
+    pub refused: u64,
+    /// `ok`, `silent`, `stale` or `error`.
+    pub status: String,
+    /// What is wrong, in words.
+    pub problem: Option<String>,
+}
+
 /// `/raw/gnss` (`wayfaster.RawGnss`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RawGnss {
@@ -285,6 +327,7 @@ pub fn json_schema(schema_name: &str) -> Option<String> {
         "wayfaster.RobotState" => schemars::schema_for!(RobotState),
         "wayfaster.Diagnostics" => schemars::schema_for!(Diagnostics),
         "wayfaster.Link" => schemars::schema_for!(Link),
+        "wayfaster.RobotLink" => schemars::schema_for!(RobotLink),
         "wayfaster.RawGnss" => schemars::schema_for!(RawGnss),
         "wayfaster.RawImu" => schemars::schema_for!(RawImu),
         "wayfaster.RawCommand" => schemars::schema_for!(RawCommand),

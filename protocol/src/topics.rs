@@ -72,7 +72,7 @@ const fn topic(
 use Priority::{Image, Map, Raw, State};
 
 /// Every topic of a live session, in registration (channel id) order.
-pub const TOPICS: [Topic; 25] = [
+pub const TOPICS: [Topic; 26] = [
     topic(
         "/bev/grid",
         "foxglove.Grid",
@@ -264,6 +264,14 @@ pub const TOPICS: [Topic; 25] = [
         "5 Hz, sim only",
         "the true μ/ν in the ego grid at the true pose, same layout as `/bev/grid` (before \
          clearance)",
+    ),
+    topic(
+        "/robot/link",
+        "wayfaster.RobotLink",
+        State,
+        "1 Hz, live robot only",
+        "the robot link (ROS 2): per topic its rate, age, drops, refusals and problem; whether \
+         a mission may start and, if not, which of GNSS, heading and camera is missing",
     ),
 ];
 

@@ -105,10 +105,31 @@ impl Server {
 
     /// Starts `wayfaster run` with `recordings` as its recordings folder.
     pub fn start_in(recordings: &std::path::Path, extra: &[&str]) -> anyhow::Result<Self> {
+        Self::start_in_env(recordings, extra, &[])
+    }
+
+    /// Starts `wayfaster run` with these extra arguments and environment variables (e.g. the
+    /// `ROS_DOMAIN_ID` of a test's own DDS domain).
+    pub fn start_env(extra: &[&str], env: &[(&str, &str)]) -> anyhow::Result<Self> {
+        let recordings = std::env::temp_dir().join(format!(
+            "wayfaster-e2e-{}-{}",
+            std::process::id(),
+            NEXT_SERVER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+        ));
+        Self::start_in_env(&recordings, extra, env)
+    }
+
+    /// Starts `wayfaster run` with a recordings folder and environment variables.
+    pub fn start_in_env(
+        recordings: &std::path::Path,
+        extra: &[&str],
+        env: &[(&str, &str)],
+    ) -> anyhow::Result<Self> {
         let token = format!("e2e-{}", std::process::id());
         let mut child = Command::new(binary()?)
             .args(["run", "--bind", "127.0.0.1:0", "--token", &token])
             .args(extra)
+            .envs(env.iter().copied())
             .env("WAYFASTER_WEB_DIR", "/nonexistent")
             // wgpu (the sim's camera) wants a runtime folder.
             .env(
@@ -140,6 +161,64 @@ impl Server {
             recordings: recordings.to_path_buf(),
         })
     }
+}
+
+/// Another `wayfaster` process (e.g. `wayfaster sim serve`), stopped with SIGTERM and killed
+/// on drop if it lingers.
+#[derive(Debug)]
+pub struct Process {
+    child: Child,
+}
+
+impl Process {
+    /// Starts `wayfaster ARGS` with these environment variables; its stdout is drained.
+    pub fn start(args: &[&str], env: &[(&str, &str)]) -> anyhow::Result<Self> {
+        let mut child = Command::new(binary()?)
+            .args(args)
+            .envs(env.iter().copied())
+            .env(
+                "XDG_RUNTIME_DIR",
+                std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
+            )
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting wayfaster {}", args.join(" ")))?;
+        if let Some(out) = child.stdout.take() {
+            std::thread::spawn(move || for _ in BufReader::new(out).lines() {});
+        }
+        Ok(Self { child })
+    }
+
+    /// Whether it is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let pid = self.child.id().to_string();
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        for _ in 0..50 {
+            if !self.running() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The repository's root (where `robots/` is).
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A DDS domain for one test process, so tests running at once do not hear each other.
+pub fn test_domain_id(offset: u32) -> String {
+    (100 + (std::process::id() * 7 + offset) % 120).to_string()
 }
 
 /// A Foxglove WebSocket client.

@@ -12,7 +12,7 @@ import { mountMap } from "./panels/map";
 import { missionControls, mountMission, waypointSync } from "./panels/mission";
 import { mountParams } from "./panels/params";
 import { mountRecordings } from "./panels/recordings";
-import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotState } from "./messages";
+import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type RobotLink, type Plan, type RobotState } from "./messages";
 import { Store } from "./store";
 
 const TRACK_MAX = 5000;
@@ -112,6 +112,10 @@ function start(): void {
     store.link = m as LinkStats;
     bump();
   });
+  client.on("/robot/link", (m) => {
+    store.robotLink = m as RobotLink;
+    bump();
+  });
   let connections = 0;
 
   const sync = waypointSync(store);
@@ -128,8 +132,11 @@ function start(): void {
   const recordings = mountRecordings(store);
   const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn), controls.root, controls.estop, recordings.timeline);
   const toasts = h("div", { class: "toasts", "data-testid": "toasts", "aria-live": "polite" });
+  // Shown while a live robot's required sensor is missing (a mission cannot start).
+  const banner = h("div", { class: "banner", "data-testid": "robot-banner", role: "alert" });
+  banner.hidden = true;
   const grid = h("main", { class: "grid" }, map.root, bev.root, camera.root, mission.root, params.root, estimator.root, link.root, recordings.root);
-  app.replaceChildren(header, grid, toasts);
+  app.replaceChildren(header, banner, grid, toasts);
 
   store.onToast((t) => {
     const el = h("div", { class: `toast l${t.level}` }, t.message);
@@ -155,6 +162,9 @@ function start(): void {
   const panels = [controls, map, bev, camera, mission, estimator, params, link, recordings];
   const frame = () => {
     const info = client.info;
+    const rl = store.robotLink;
+    banner.hidden = !rl || rl.ready;
+    if (rl && !rl.ready) setText(banner, `Robot stopped — a mission cannot start: ${rl.missing.join("; ")}`);
     setText(conn, client.state === "open" ? "● connected" : client.state === "connecting" ? "○ connecting…" : "✕ disconnected");
     conn.className = `conn ${client.state}`;
     setText(mode, info ? `${info.mode === "replay" ? "REPLAY" : "LIVE"}${info.scenario ? ` · ${info.scenario}` : ""}${info.robot ? ` · ${info.robot}` : ""}` : "");

@@ -180,6 +180,31 @@ export interface Diagnostics {
   estimate_ok: boolean;
 }
 
+/** One topic of the robot link (`/robot/link`, wayfaster.RobotLink). */
+export interface LinkTopic {
+  role: string;
+  topic: string;
+  type_name: string;
+  required: boolean;
+  rate_hz: number;
+  age_s: number | null;
+  received: number;
+  dropped: number;
+  refused: number;
+  status: "ok" | "silent" | "stale" | "error";
+  problem: string | null;
+}
+
+/** A live robot's link: per topic figures, and whether a mission may start. */
+export interface RobotLink {
+  t_ns: number;
+  source: string;
+  ready: boolean;
+  missing: string[];
+  hold: string | null;
+  topics: LinkTopic[];
+}
+
 export interface LinkStats {
   you: string;
   controller: string | null;

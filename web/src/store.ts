@@ -2,7 +2,7 @@
 
 import type { Client } from "./client";
 import type { Datum } from "./geo";
-import type { Diagnostics, Estimate, GridView, LinkStats, MissionState, Plan, RobotState } from "./messages";
+import type { Diagnostics, Estimate, GridView, LinkStats, MissionState, Plan, RobotLink, RobotState } from "./messages";
 import type { Waypoint } from "./waypoints/formats";
 
 /** How old a stream may be before the console marks it stale, in milliseconds. */
@@ -35,6 +35,8 @@ export class Store {
   mission: MissionState | null = null;
   diagnostics: Diagnostics | null = null;
   link: LinkStats | null = null;
+  /** The live robot's link (ROS 2), null with the simulator. */
+  robotLink: RobotLink | null = null;
   /** GNSS fixes as [lat, lon], newest last. */
   track: [number, number][] = [];
   /** The waypoints being edited; the server's list when nothing is pending. */

@@ -11,6 +11,7 @@ pub mod rhe;
 pub mod run;
 pub mod sim;
 pub mod sim_record;
+pub mod sim_serve;
 
 /// WayFASTER: traversability-based navigation with a browser operator console.
 #[derive(Debug, Parser)]
@@ -22,7 +23,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
-    /// Run the navigation stack on the simulator and serve the operator console.
+    /// Run the navigation stack on the simulator (or a ROS 2 robot, `--robot ros2`) and serve
+    /// the operator console.
     Run(run::Args),
     /// Speed benchmarks; each prints a JSON summary as its last line.
     Bench(bench::Args),

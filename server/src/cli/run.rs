@@ -1,5 +1,5 @@
-//! `wayfaster run`: the main job, the pipeline on the simulator with the console served over
-//! HTTP and WebSocket.
+//! `wayfaster run`: the main job, the pipeline on the simulator (or, with `--robot ros2`, on a
+//! live robot over ROS 2) with the console served over HTTP and WebSocket.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -13,6 +13,8 @@ use crate::inbox::Handle;
 use crate::pipeline::{Config, Pipeline};
 use crate::sinks::Sink;
 use crate::sinks::ws::{Hub, WsSink};
+use crate::sources::Source;
+use crate::sources::ros2::Ros2Source;
 use crate::sources::sim::SimSource;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -23,9 +25,14 @@ pub struct Args {
     /// Scenario to simulate.
     #[arg(long, default_value = "belltower")]
     pub scenario: String,
-    /// Robot profile (terrasentia or go1).
+    /// Robot profile of the simulator (terrasentia or go1), or `ros2` for a live robot over
+    /// ROS 2 described by `--robot-config`.
     #[arg(long, default_value = "terrasentia")]
     pub robot: String,
+    /// The robot file of `--robot ros2` (topics, frames, profile, extrinsics, command limits;
+    /// see robots/).
+    #[arg(long)]
+    pub robot_config: Option<std::path::PathBuf>,
     /// Access token; else the environment's WAYFASTER_TOKEN; else a fresh random one.
     #[arg(long)]
     pub token: Option<String>,
@@ -97,19 +104,21 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
         args.speed > 0.0,
         true,
     )?;
-    let source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
-        .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    let source = make_source(args)?;
+    let (scenario, robot) = (source.scenario().to_owned(), source.robot().to_owned());
+    // A live source's clock is the wall clock, so its duration counts from now.
+    let start_ns = if source.live() { source.now_ns() } else { 0 };
     let cfg = Config {
-        speed: args.speed,
+        speed: if source.live() { 1.0 } else { args.speed },
         perception,
         deadman: Duration::from_secs_f64(args.deadman_s.clamp(0.1, 60.0)),
         seed: args.seed,
-        duration_ns: args.duration_s.map(|s| (s * 1e9) as u64),
+        duration_ns: args.duration_s.map(|s| start_ns + (s * 1e9) as u64),
     };
-    let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
+    let (mut pipeline, registry, handle) = Pipeline::new(source, cfg)?;
     pipeline.set_learned(learned);
     let token = choose_token(args.token.as_deref());
-    let metadata = json!({"mode": "live", "scenario": args.scenario, "robot": args.robot,
+    let metadata = json!({"mode": "live", "scenario": scenario, "robot": robot,
         "perception": perception.as_str(), "speed": args.speed.to_string(),
         "seed": args.seed.to_string()});
     let hub = Hub::new(registry.clone(), handle.clone(), metadata);
@@ -157,6 +166,40 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
     })
 }
 
+/// The source `--robot` names: a live ROS 2 robot from its robot file, else the simulator.
+fn make_source(args: &Args) -> anyhow::Result<Box<dyn Source>> {
+    if args.robot == "ros2" {
+        let path = args
+            .robot_config
+            .as_deref()
+            .context("--robot ros2 needs --robot-config robot.toml (examples in robots/)")?;
+        let source = Ros2Source::from_path(path)
+            .with_context(|| format!("starting the ROS 2 link of {}", path.display()))?;
+        eprintln!("{}", source.describe());
+        return Ok(Box::new(source));
+    }
+    if args.robot_config.is_some() {
+        anyhow::bail!(
+            "--robot-config is for --robot ros2 (the simulator takes --robot terrasentia or go1)"
+        );
+    }
+    let source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
+        .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    Ok(Box::new(source))
+}
+
+/// The scenario and robot names of the session `--robot` starts (the robot file's name and
+/// profile for a live robot).
+pub fn session_names(args: &Args) -> anyhow::Result<(String, String)> {
+    match (&args.robot_config, args.robot.as_str()) {
+        (Some(path), "ros2") => {
+            let cfg = crate::sources::ros2::RobotConfig::from_path(path)?;
+            Ok((cfg.robot.name, cfg.robot.profile))
+        }
+        _ => Ok((args.scenario.clone(), args.robot.clone())),
+    }
+}
+
 /// What `wayfaster run` adds for recording: it repairs the folder's unfinished recordings and
 /// starts this run's recorder (when `record`).
 pub fn recorder_sinks(
@@ -195,10 +238,11 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async {
+        let (scenario, robot) = session_names(args)?;
         let sinks = recorder_sinks(
             &crate::recording::recordings_dir(args.recordings.as_deref()),
-            &args.scenario,
-            &args.robot,
+            &scenario,
+            &robot,
             args.seed,
             !args.no_record,
         )?;
@@ -211,8 +255,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         println!(
             "wayfaster {}: scenario {}, robot {}, perception {}, speed {}",
             env!("CARGO_PKG_VERSION"),
-            args.scenario,
-            args.robot,
+            scenario,
+            robot,
             session.perception.as_str(),
             args.speed
         );

@@ -1,5 +1,6 @@
 //! `wayfaster sim …`: simulator tools. `sim snapshot` writes colour | depth | top-down as a PNG;
-//! `sim record` records a headless drive to MCAP (see `sim_record`).
+//! `sim record` records a headless drive to MCAP (see `sim_record`); `sim serve` puts the sim
+//! behind the ROS 2 link (see `sim_serve`).
 
 use anyhow::Context;
 use sim::picture::{RgbImage, depth_to_rgb, side_by_side, top_down};
@@ -18,6 +19,9 @@ enum Which {
     Snapshot(SnapshotArgs),
     /// Record the pipeline on the simulator headless, faster than real time (a dataset run).
     Record(super::sim_record::Args),
+    /// Serve the simulator as a ROS 2 robot: its sensors on the robot file's topics, driven
+    /// from its command topic (run `wayfaster run --robot ros2` against it).
+    Serve(super::sim_serve::Args),
 }
 
 #[derive(Debug, clap::Args)]
@@ -43,6 +47,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Snapshot(a) => snapshot(a),
         Which::Record(a) => super::sim_record::main(a),
+        Which::Serve(a) => super::sim_serve::main(a),
     }
 }
 

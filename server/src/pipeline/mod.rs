@@ -284,11 +284,31 @@ impl Pipeline {
                 self.handle_event(ev);
             }
             self.check_deadman();
+            self.check_source_ready();
         }
         for s in &mut self.sinks {
             s.close()?;
         }
         Ok(())
+    }
+
+    /// Pauses a running mission when the source says a required sensor is missing (a live
+    /// robot's GNSS, heading or camera went silent or bad), saying which.
+    fn check_source_ready(&mut self) {
+        if self.status() != MissionStatus::Running {
+            return;
+        }
+        if let Err(why) = self.source.ready() {
+            self.pause(&format!("robot stopped, mission paused: {why}"));
+        }
+    }
+
+    /// The live robot's link figures (`/robot/link`), when the source has a link.
+    fn publish_robot_link(&mut self, now: u64) {
+        if let Some(link) = self.source.link(now) {
+            let data = crate::schemas::encode_json(&link);
+            self.emit(self.ch.robot_link, now, data);
+        }
     }
 
     fn status(&self) -> MissionStatus {
@@ -298,6 +318,11 @@ impl Pipeline {
     }
 
     fn pace(&self, sim_ns: u64) {
+        if self.source.live() {
+            // A live source's time is the wall clock: one step's worth of it passes.
+            std::thread::sleep(Duration::from_nanos(STEP_NS));
+            return;
+        }
         if self.cfg.speed <= 0.0 {
             return;
         }
@@ -336,7 +361,10 @@ impl Pipeline {
             Tick::Pose => self.tick_pose(now),
             Tick::State => self.tick_state(now),
             Tick::Mission => self.publish_mission(now),
-            Tick::Diagnostics => self.tick_diagnostics(now),
+            Tick::Diagnostics => {
+                self.tick_diagnostics(now);
+                self.publish_robot_link(now);
+            }
         }
     }
 

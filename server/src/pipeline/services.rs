@@ -114,6 +114,9 @@ impl Pipeline {
                 if self.safety.estop {
                     return Err("/mission/start: the e-stop is engaged; release it first".into());
                 }
+                self.source
+                    .ready()
+                    .map_err(|why| format!("{name}: cannot start: {why}"))?;
                 self.mission_mut(name)?
                     .start()
                     .map_err(|e| format!("{name}: {e}"))?;
@@ -135,6 +138,9 @@ impl Pipeline {
                 if self.safety.estop {
                     return Err("/mission/resume: the e-stop is engaged; release it first".into());
                 }
+                self.source
+                    .ready()
+                    .map_err(|why| format!("{name}: cannot resume: {why}"))?;
                 self.mission_mut(name)?
                     .resume()
                     .map_err(|e| format!("{name}: {e}"))?;

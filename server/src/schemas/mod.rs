@@ -42,6 +42,7 @@ pub struct Channels {
     pub raw_command: u32,
     pub truth_state: u32,
     pub truth_bev: u32,
+    pub robot_link: u32,
 }
 
 /// The protocol table's entry of a topic. Every topic registered here is in the table; a
@@ -118,6 +119,7 @@ impl Channels {
             raw_command: json_channel(r, "/raw/command"),
             truth_state: json_channel(r, "/truth/state"),
             truth_bev: proto::<fg::Grid>(r, "/truth/bev"),
+            robot_link: json_channel(r, "/robot/link"),
         }
     }
 }
@@ -240,7 +242,7 @@ mod tests {
         let mut r = Registry::default();
         let ch = Channels::register(&mut r);
         assert_eq!(r.channels().len(), protocol::TOPICS.len());
-        assert_eq!(r.channels().len() as u32, ch.truth_bev + 1);
+        assert_eq!(r.channels().len() as u32, ch.robot_link + 1);
         for (c, t) in r.channels().iter().zip(&protocol::TOPICS) {
             assert_eq!(c.topic, t.topic);
             assert_eq!(c.priority, t.priority, "{}", t.topic);

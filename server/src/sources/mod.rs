@@ -1,7 +1,9 @@
-//! Sources: where sensor data comes from (the simulator, or a recording in replay), behind one
-//! [`Source`] trait that the pipeline steps on the source's own clock.
+//! Sources: where sensor data comes from (the simulator, a recording in replay, or a live robot
+//! over ROS 2), behind one [`Source`] trait that the pipeline steps on the source's own clock
+//! (a live source's clock is the wall clock).
 
 pub mod replay;
+pub mod ros2;
 pub mod sim;
 
 use nav::geo::{Datum, LatLonAlt};
@@ -119,4 +121,18 @@ pub trait Source: Send {
     }
     /// A short description of what produces the data (shown in diagnostics).
     fn describe(&self) -> String;
+    /// Whether the source runs on the wall clock (a robot): the pipeline then paces its steps
+    /// by the wall clock instead of the source's time over the speed.
+    fn live(&self) -> bool {
+        false
+    }
+    /// Whether a mission may run now; the error names each missing kind of data (GNSS,
+    /// heading, camera) and why. A stepped source is always ready.
+    fn ready(&self) -> Result<(), String> {
+        Ok(())
+    }
+    /// The link's figures per topic (a live robot); `None` for a source without a link.
+    fn link(&mut self, _t_ns: u64) -> Option<protocol::messages::RobotLink> {
+        None
+    }
 }

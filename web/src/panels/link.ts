@@ -1,5 +1,6 @@
 //! Link panel: round-trip time, frames/s and staleness per stream, dropped frames, and who holds
-//! control, with take and release.
+//! control, with take and release; with a live robot, one row per robot topic (rate, age, drops,
+//! status, the problem as the row's title) from `/robot/link`.
 
 import { fmt, h, panel, setBadge, setText } from "../dom";
 import { STALE_MS, type Store } from "../store";
@@ -12,7 +13,11 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
   const control = h("div", { class: "readout", "data-testid": "control-holder" });
   const tbody = h("tbody");
   const table = h("table", { class: "streams" }, h("thead", {}, h("tr", {}, h("th", {}, "stream"), h("th", {}, "fps"), h("th", {}, "age"), h("th", {}, "dropped"))), tbody);
-  body.append(summary, control, table);
+  // The live robot's topics (ROS 2): one row per sensor, from /robot/link.
+  const robotBody = h("tbody");
+  const robotTable = h("table", { class: "streams", "data-testid": "robot-link" }, h("thead", {}, h("tr", {}, h("th", {}, "robot topic"), h("th", {}, "Hz"), h("th", {}, "age"), h("th", {}, "dropped"), h("th", {}, "status"))), robotBody);
+  robotTable.hidden = true;
+  body.append(summary, control, table, robotTable);
 
   take.addEventListener("click", async () => {
     const held = store.link?.controller;
@@ -36,6 +41,27 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
   });
 
   const rowsByTopic = new Map<string, HTMLTableRowElement>();
+  const robotRows = new Map<string, HTMLTableRowElement>();
+  function renderRobot(): void {
+    const rl = store.robotLink;
+    robotTable.hidden = !rl;
+    if (!rl) return;
+    for (const t of rl.topics) {
+      let tr = robotRows.get(t.topic);
+      if (!tr) {
+        tr = h("tr", { "data-role": t.role }, h("td", {}, `${t.role} ${t.topic}${t.required ? "" : " (optional)"}`), h("td"), h("td"), h("td"), h("td"));
+        robotRows.set(t.topic, tr);
+        robotBody.append(tr);
+      }
+      const cells = tr.children as HTMLCollectionOf<HTMLElement>;
+      setText(cells[1], fmt(t.rate_hz, 1));
+      setText(cells[2], t.age_s === null ? "never" : t.age_s < 1 ? `${(t.age_s * 1000).toFixed(0)} ms` : `${t.age_s.toFixed(1)} s`);
+      setText(cells[3], `${t.dropped}${t.refused ? ` · ${t.refused} refused` : ""}`);
+      setText(cells[4], t.status);
+      tr.className = t.status === "ok" ? "" : "stale";
+      tr.title = t.problem ?? t.type_name;
+    }
+  }
   let last = 0;
   function render(): void {
     const now = performance.now();
@@ -55,6 +81,7 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
     control.dataset.you = String(ctl === true);
     release.disabled = ctl !== true;
     take.disabled = ctl === true;
+    renderRobot();
     const topics = [...new Set([...Object.keys(STALE_MS), ...c.stats.keys()])].filter((t) => c.stats.has(t) || [...c.channels.values()].some((ch) => ch.topic === t));
     for (const t of topics) {
       let tr = rowsByTopic.get(t);

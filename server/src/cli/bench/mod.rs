@@ -4,6 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod link;
 mod mppi;
 mod perceive;
 mod render;
@@ -21,6 +22,8 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// The live ROS 2 link over loopback DDS: RGB-D, GNSS and IMU into the map stage.
+    Link(link::Args),
     /// One receding-horizon estimator update on a synthetic drive.
     Rhe(rhe::Args),
     /// The live stream to N WebSocket clients: latency, bandwidth, one throttled client.
@@ -38,6 +41,7 @@ enum Which {
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::Link(a) => link::main(a),
         Which::Rhe(a) => rhe::main(a),
         Which::Stream(a) => stream::main(a),
         Which::Perceive(a) => perceive::main(a),

@@ -68,6 +68,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         bind: "127.0.0.1:0".parse()?,
         scenario: args.scenario.clone(),
         robot: "terrasentia".into(),
+        robot_config: None,
         token: Some("bench".into()),
         perception: Some("geometric".into()),
         model: crate::perception::default_model(),

@@ -1,0 +1,119 @@
+//! The live robot link over ROS 2 (DDS, through `ros2-client` on RustDDS: no ROS installation).
+//! `config` is `robot.toml`; `msgs` the ROS message types as serde structs; `link` the
+//! per-topic statistics (rate, age, drops, the latest problem); `source` the [`Ros2Source`]
+//! (sensors in, commands out) behind the pipeline's `Source` trait.
+
+pub mod config;
+pub mod link;
+pub mod msgs;
+pub mod source;
+
+pub use config::RobotConfig;
+pub use source::Ros2Source;
+
+use ros2_client::qos::{Durability, History, Reliability, WhenFull};
+use ros2_client::{Context, ContextOptions, Name, Node, NodeName, NodeOptions, QosProfile};
+
+/// Why the link could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// `ROS_DOMAIN_ID` is set to something that is not a domain.
+    #[error("ROS_DOMAIN_ID={0:?} is not a domain id (0 to 232)")]
+    DomainId(String),
+    /// DDS refused something (a participant, topic, reader or writer).
+    #[error("ROS 2: {what}: {reason}")]
+    Dds {
+        /// What was being created.
+        what: String,
+        /// The middleware's reason.
+        reason: String,
+    },
+    /// The datum is not a position.
+    #[error("the datum: {0}")]
+    Datum(String),
+    /// No usable fix came within the start-up time, so there is no datum.
+    #[error(
+        "no usable GNSS fix on {topic} within {timeout_s} s ({why}); give robot.toml a [datum] \
+         or check the topic"
+    )]
+    NoDatum {
+        /// The GNSS topic.
+        topic: String,
+        /// How long it waited.
+        timeout_s: f64,
+        /// The last problem seen on the topic.
+        why: String,
+    },
+}
+
+/// The DDS domain: `ROS_DOMAIN_ID` when it is set, else 0 (as every ROS 2 node does).
+pub fn domain_id() -> Result<u16, LinkError> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(s) if s.trim().is_empty() => Ok(0),
+        Ok(s) => s
+            .trim()
+            .parse::<u16>()
+            .ok()
+            .filter(|d| *d <= 232)
+            .ok_or(LinkError::DomainId(s)),
+    }
+}
+
+/// A DDS participant on the environment's domain with one node named `name`.
+pub fn open_node(name: &str) -> Result<(Context, Node), LinkError> {
+    open_node_on(name, domain_id()?)
+}
+
+/// A DDS participant on `domain` with one node named `name`.
+pub fn open_node_on(name: &str, domain: u16) -> Result<(Context, Node), LinkError> {
+    let dds = |what: &str, reason: String| LinkError::Dds {
+        what: what.to_owned(),
+        reason,
+    };
+    let ctx = Context::with_options(ContextOptions::new().domain_id(domain))
+        .map_err(|e| dds(&format!("joining DDS domain {domain}"), format!("{e:?}")))?;
+    let node_name = NodeName::new("/", name)
+        .map_err(|e| dds(&format!("node name {name}"), format!("{e:?}")))?;
+    let node = ctx
+        .new_node(node_name, NodeOptions::new().enable_rosout(false))
+        .map_err(|e| dds(&format!("creating node {name}"), format!("{e:?}")))?;
+    Ok((ctx, node))
+}
+
+/// Sensor data as ROS 2 drivers publish it (`rclcpp::SensorDataQoS`): best effort, keep last.
+pub const fn sensor_qos(depth: usize) -> QosProfile {
+    QosProfile::subscription_default()
+        .reliability(Reliability::BestEffort)
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth })
+}
+
+/// Commands: reliable, keep last 10 (the ROS 2 default profile). A full send window fails at
+/// once rather than stalling the control loop.
+pub const fn command_qos() -> QosProfile {
+    QosProfile::subscription_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::Fail,
+        })
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 10 })
+}
+
+/// `/tf_static`: reliable and transient local, so a late subscriber gets the transforms.
+pub const fn tf_static_qos() -> QosProfile {
+    QosProfile::subscription_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::Fail,
+        })
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 100 })
+}
+
+/// A ROS topic name as ros2-client takes it (the config has checked the syntax).
+pub fn topic_name(name: &str) -> Result<Name, LinkError> {
+    Name::parse(name).map_err(|e| LinkError::Dds {
+        what: format!("topic name {name}"),
+        reason: format!("{e:?}"),
+    })
+}

@@ -1,0 +1,1364 @@
+//! [`Ros2Source`]: a robot on ROS 2 behind the pipeline's [`Source`] trait. Each step it takes
+//! what has arrived on the configured topics (never waiting), checks it (types, stamps,
+//! encodings, fixes), turns it into [`Sensor`]s on the wall clock (ns since the Unix epoch,
+//! header stamps kept), pairs colour and depth with the `CameraInfo` and the extrinsics into
+//! frames, and sends the pipeline's command on the command topic at the configured rate. The
+//! command is held at zero while a required sensor is silent or refused, and zeros are sent
+//! several times on every stop and when the source is dropped (shutdown).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant, SystemTime};
+
+use nav::geo::{Datum, LatLonAlt};
+use nav::map::{BevGrid, BevMap};
+use nav::model::{Command, Pose2};
+use nav::perceive::Rigid3;
+use nav::perceive::camera::{rigid_from_xyzw, rigid_to_xyzw};
+use ros2_client::{Context, MessageInfo, Node, Publisher, Subscription};
+
+use super::config::{CommandType, RobotConfig};
+use super::link::{Role, TopicSnapshot, TopicStats, check_stamp};
+use super::msgs::{
+    self, CameraInfo, CompressedImage, Header, Image, Imu, NavSatFix, Odometry, RosType, TfMessage,
+    Twist, TwistStamped,
+};
+use super::{LinkError, command_qos, sensor_qos, tf_static_qos, topic_name};
+use crate::sources::{Frame, Sensor, Source};
+
+/// Applied commands go to the estimator at this period (the sim's 50 Hz).
+const APPLIED_PERIOD_NS: u64 = 20_000_000;
+/// Discovered types are compared with the expected ones this often.
+const TYPE_CHECK_PERIOD: Duration = Duration::from_secs(1);
+/// At most this many messages are taken from one topic per step (a flood cannot stall the
+/// loop; the rest wait for the next step or are replaced, keep-last).
+const MAX_TAKE_PER_STEP: usize = 64;
+
+/// Nanoseconds since the Unix epoch now.
+pub fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+enum ColorSub {
+    Raw(Subscription<Image>),
+    Jpeg(Subscription<CompressedImage>),
+}
+
+enum CommandPub {
+    Twist(Publisher<Twist>),
+    Stamped(Publisher<TwistStamped>),
+}
+
+/// A colour or depth image waiting for its partner.
+struct Pending<T> {
+    t_ns: u64,
+    width: u32,
+    height: u32,
+    frame_id: String,
+    pixels: Vec<T>,
+    received: Instant,
+}
+
+/// The live ROS 2 robot.
+#[allow(missing_debug_implementations)] // It holds DDS entities, which have no Debug.
+pub struct Ros2Source {
+    cfg: RobotConfig,
+    datum: Datum,
+    _ctx: Context,
+    _node: Node,
+    gnss: Subscription<NavSatFix>,
+    imu: Subscription<Imu>,
+    color: ColorSub,
+    info: Subscription<CameraInfo>,
+    depth: Subscription<Image>,
+    odometry: Option<Subscription<Odometry>>,
+    tf_static: Subscription<TfMessage>,
+    command: CommandPub,
+    /// Statistics in [`Role`] order; the odometry row only when configured.
+    stats: Vec<TopicStats>,
+    /// Width, height and `[fx, fy, cx, cy]` of the latest usable `CameraInfo`.
+    intrinsics: Option<(u32, u32, [f64; 4])>,
+    /// child frame → (parent frame, parent_from_child) from `/tf_static`.
+    tf: BTreeMap<String, (String, Rigid3)>,
+    color_pending: Option<Pending<u8>>,
+    depth_pending: Option<Pending<f32>>,
+    last_sent: Option<(Instant, Command)>,
+    zeros_owed: u32,
+    last_applied_ns: u64,
+    applied: Command,
+    last_type_check: Option<Instant>,
+    /// Why commands are held at zero now, if they are.
+    hold: Option<String>,
+    /// When each of the latest frames was received (colour receipt), for `wayfaster bench link`.
+    frame_receipts: Vec<(u64, Instant)>,
+}
+
+impl Ros2Source {
+    /// Joins the DDS domain, subscribes to the robot's topics and advertises the command topic;
+    /// without a `[datum]` in the file it waits for the first usable fix (up to the file's
+    /// `time.startup_timeout_s`).
+    pub fn new(cfg: RobotConfig) -> Result<Self, LinkError> {
+        Self::on_domain(cfg, super::domain_id()?)
+    }
+
+    /// As [`Ros2Source::new`], on a given DDS domain instead of `ROS_DOMAIN_ID`'s.
+    pub fn on_domain(cfg: RobotConfig, domain: u16) -> Result<Self, LinkError> {
+        let (ctx, mut node) = super::open_node_on("wayfaster", domain)?;
+        let dds = |what: String| {
+            move |e: ros2_client::CreateError| LinkError::Dds {
+                what,
+                reason: format!("{e:?}"),
+            }
+        };
+        macro_rules! sub {
+            ($t:ty, $topic:expr, $qos:expr) => {{
+                let name = topic_name($topic)?;
+                let topic = node
+                    .create_topic(&name, <$t>::type_name(), &$qos)
+                    .map_err(dds(format!("topic {}", $topic)))?;
+                node.create_subscription::<$t>(&topic, Some($qos))
+                    .map_err(dds(format!("subscribing to {}", $topic)))?
+            }};
+        }
+        let t = cfg.topics.clone();
+        let gnss = sub!(NavSatFix, &t.gnss, sensor_qos(10));
+        let imu = sub!(Imu, &t.imu, sensor_qos(20));
+        let color = if t.color_compressed {
+            ColorSub::Jpeg(sub!(CompressedImage, &t.color, sensor_qos(2)))
+        } else {
+            ColorSub::Raw(sub!(Image, &t.color, sensor_qos(2)))
+        };
+        let info = sub!(CameraInfo, &t.camera_info, sensor_qos(2));
+        let depth = sub!(Image, &t.depth, sensor_qos(2));
+        let odometry = match &t.odometry {
+            Some(o) => Some(sub!(Odometry, o, sensor_qos(10))),
+            None => None,
+        };
+        let tf_static = sub!(TfMessage, &t.tf_static, tf_static_qos());
+        let cmd_name = topic_name(&t.command)?;
+        let command = match cfg.command.kind {
+            CommandType::Twist => {
+                let topic = node
+                    .create_topic(&cmd_name, Twist::type_name(), &command_qos())
+                    .map_err(dds(format!("topic {}", t.command)))?;
+                CommandPub::Twist(
+                    node.create_publisher(&topic, Some(command_qos()))
+                        .map_err(dds(format!("publishing on {}", t.command)))?,
+                )
+            }
+            CommandType::TwistStamped => {
+                let topic = node
+                    .create_topic(&cmd_name, TwistStamped::type_name(), &command_qos())
+                    .map_err(dds(format!("topic {}", t.command)))?;
+                CommandPub::Stamped(
+                    node.create_publisher(&topic, Some(command_qos()))
+                        .map_err(dds(format!("publishing on {}", t.command)))?,
+                )
+            }
+        };
+        let color_type = if t.color_compressed {
+            CompressedImage::dds_name()
+        } else {
+            Image::dds_name()
+        };
+        let command_type = match cfg.command.kind {
+            CommandType::Twist => Twist::dds_name(),
+            CommandType::TwistStamped => TwistStamped::dds_name(),
+        };
+        let mut stats = vec![
+            TopicStats::new(Role::Gnss, &t.gnss, NavSatFix::dds_name()),
+            TopicStats::new(Role::Imu, &t.imu, Imu::dds_name()),
+            TopicStats::new(Role::Color, &t.color, color_type),
+            TopicStats::new(Role::CameraInfo, &t.camera_info, CameraInfo::dds_name()),
+            TopicStats::new(Role::Depth, &t.depth, Image::dds_name()),
+            TopicStats::new(Role::TfStatic, &t.tf_static, TfMessage::dds_name()),
+            TopicStats::new(Role::Command, &t.command, command_type),
+        ];
+        if let Some(o) = &t.odometry {
+            stats.push(TopicStats::new(Role::Odometry, o, Odometry::dds_name()));
+        }
+        // Replaced below, before the source is handed out.
+        let placeholder = LatLonAlt::new(0.0, 0.0, 0.0)
+            .and_then(Datum::new)
+            .map_err(|e| LinkError::Datum(e.to_string()))?;
+        let mut src = Self {
+            datum: placeholder,
+            _ctx: ctx,
+            _node: node,
+            gnss,
+            imu,
+            color,
+            info,
+            depth,
+            odometry,
+            tf_static,
+            command,
+            stats,
+            intrinsics: None,
+            tf: BTreeMap::new(),
+            color_pending: None,
+            depth_pending: None,
+            last_sent: None,
+            zeros_owed: 0,
+            last_applied_ns: 0,
+            applied: Command::STOP,
+            last_type_check: None,
+            hold: None,
+            frame_receipts: Vec::new(),
+            cfg,
+        };
+        src.datum = match src.cfg.datum {
+            Some(d) => LatLonAlt::new(d.lat_deg, d.lon_deg, d.alt_m)
+                .and_then(Datum::new)
+                .map_err(|e| LinkError::Datum(e.to_string()))?,
+            None => src.wait_for_datum()?,
+        };
+        Ok(src)
+    }
+
+    /// Reads the robot file and builds the source.
+    pub fn from_path(path: &Path) -> anyhow::Result<Self> {
+        let cfg = RobotConfig::from_path(path)?;
+        Ok(Self::new(cfg)?)
+    }
+
+    fn wait_for_datum(&mut self) -> Result<Datum, LinkError> {
+        let timeout_s = self.cfg.time.startup_timeout_s;
+        let started = Instant::now();
+        while started.elapsed().as_secs_f64() < timeout_s {
+            for s in self.take_gnss() {
+                if let Sensor::Gnss { fix, .. } = s {
+                    return Datum::new(fix).map_err(|e| LinkError::Datum(e.to_string()));
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Err(LinkError::NoDatum {
+            topic: self.cfg.topics.gnss.clone(),
+            timeout_s,
+            why: self.stats[0]
+                .problem
+                .clone()
+                .unwrap_or_else(|| "no message arrived".into()),
+        })
+    }
+
+    fn stat(&mut self, role: Role) -> &mut TopicStats {
+        let i = self.stats.iter().position(|s| s.role == role).unwrap_or(0);
+        &mut self.stats[i]
+    }
+
+    fn silent_after(&self) -> Duration {
+        Duration::from_secs_f64(self.cfg.time.silent_after_ms * 1e-3)
+    }
+
+    /// Checks the header of a message just read on `role`'s topic; `None` (and a refusal)
+    /// when it is not usable. `ordered` also refuses a stamp older than the last one.
+    fn stamp(&mut self, role: Role, header: &Header, ordered: bool) -> Option<u64> {
+        let max_lag = Duration::from_secs_f64(self.cfg.time.max_lag_ms * 1e-3);
+        let max_future = Duration::from_secs_f64(self.cfg.time.max_future_ms * 1e-3);
+        let now = wall_ns();
+        let st = self.stat(role);
+        let previous = if ordered { st.last_stamp_ns } else { None };
+        match check_stamp(header.stamp.to_ns(), now, previous, max_lag, max_future) {
+            Ok(t) => Some(t),
+            Err(why) => {
+                st.refused(why);
+                None
+            }
+        }
+    }
+
+    /// Takes from a subscription: each message with its info, or the decode error recorded.
+    fn take_all<M: RosType>(sub: &Subscription<M>, st: &mut TopicStats) -> Vec<(M, MessageInfo)> {
+        let mut out = Vec::new();
+        for _ in 0..MAX_TAKE_PER_STEP {
+            match sub.take() {
+                Ok(Some((m, info))) => {
+                    st.read(info.sequence_number());
+                    out.push((m, info));
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    st.received += 1;
+                    st.refused(format!(
+                        "could not decode a message as {}: {e:?}",
+                        st.type_name
+                    ));
+                }
+            }
+        }
+        out
+    }
+
+    fn take_gnss(&mut self) -> Vec<Sensor> {
+        let i = self
+            .stats
+            .iter()
+            .position(|s| s.role == Role::Gnss)
+            .unwrap_or(0);
+        let msgs = Self::take_all(&self.gnss, &mut self.stats[i]);
+        let mut out = Vec::new();
+        for (m, _) in msgs {
+            let Some(t_ns) = self.stamp(Role::Gnss, &m.header, true) else {
+                continue;
+            };
+            let sigma = self.cfg.gnss.unknown_sigma_m;
+            match gnss_from(&m, sigma) {
+                Ok((fix, covariance_m2)) => {
+                    self.stat(Role::Gnss).used(Instant::now(), Some(t_ns));
+                    out.push(Sensor::Gnss {
+                        t_ns,
+                        fix,
+                        covariance_m2,
+                    });
+                }
+                Err(why) => self.stat(Role::Gnss).refused(why),
+            }
+        }
+        out
+    }
+
+    fn take_imu(&mut self, out: &mut Vec<Sensor>) {
+        let i = self
+            .stats
+            .iter()
+            .position(|s| s.role == Role::Imu)
+            .unwrap_or(0);
+        for (m, _) in Self::take_all(&self.imu, &mut self.stats[i]) {
+            let Some(t_ns) = self.stamp(Role::Imu, &m.header, true) else {
+                continue;
+            };
+            match attitude_from(&m) {
+                Ok((roll_rad, pitch_rad, yaw_rad)) => {
+                    self.stat(Role::Imu).used(Instant::now(), Some(t_ns));
+                    out.push(Sensor::Imu {
+                        t_ns,
+                        roll_rad,
+                        pitch_rad,
+                        yaw_rad,
+                    });
+                }
+                Err(why) => self.stat(Role::Imu).refused(why),
+            }
+        }
+    }
+
+    fn take_camera(&mut self) {
+        let received = Instant::now();
+        let i = self
+            .stats
+            .iter()
+            .position(|s| s.role == Role::CameraInfo)
+            .unwrap_or(0);
+        for (m, _) in Self::take_all(&self.info, &mut self.stats[i]) {
+            // Some drivers latch one CameraInfo, so its stamp only has to be a time.
+            if m.header.stamp.to_ns().is_none() {
+                self.stat(Role::CameraInfo)
+                    .refused("the header stamp is not a valid time".into());
+                continue;
+            }
+            match intrinsics_from(&m) {
+                Ok(k) => {
+                    self.intrinsics = Some((m.width, m.height, k));
+                    self.stat(Role::CameraInfo).used(received, None);
+                }
+                Err(why) => self.stat(Role::CameraInfo).refused(why),
+            }
+        }
+        let i = self
+            .stats
+            .iter()
+            .position(|s| s.role == Role::Color)
+            .unwrap_or(0);
+        let colour: Vec<(Header, Result<(u32, u32, Vec<u8>), String>)> = match &self.color {
+            ColorSub::Raw(sub) => Self::take_all(sub, &mut self.stats[i])
+                .into_iter()
+                .map(|(m, _)| {
+                    let rgb = rgb_from_image(&m);
+                    (m.header, rgb)
+                })
+                .collect(),
+            ColorSub::Jpeg(sub) => Self::take_all(sub, &mut self.stats[i])
+                .into_iter()
+                .map(|(m, _)| {
+                    let rgb = rgb_from_compressed(&m);
+                    (m.header, rgb)
+                })
+                .collect(),
+        };
+        for (header, rgb) in colour {
+            let Some(t_ns) = self.stamp(Role::Color, &header, true) else {
+                continue;
+            };
+            match rgb {
+                Ok((width, height, pixels)) => {
+                    self.stat(Role::Color).used(received, Some(t_ns));
+                    self.color_pending = Some(Pending {
+                        t_ns,
+                        width,
+                        height,
+                        frame_id: header.frame_id,
+                        pixels,
+                        received,
+                    });
+                }
+                Err(why) => self.stat(Role::Color).refused(why),
+            }
+        }
+        let i = self
+            .stats
+            .iter()
+            .position(|s| s.role == Role::Depth)
+            .unwrap_or(0);
+        for (m, _) in Self::take_all(&self.depth, &mut self.stats[i]) {
+            let Some(t_ns) = self.stamp(Role::Depth, &m.header, true) else {
+                continue;
+            };
+            match depth_from_image(&m) {
+                Ok(depth) => {
+                    self.stat(Role::Depth).used(received, Some(t_ns));
+                    self.depth_pending = Some(Pending {
+                        t_ns,
+                        width: m.width,
+                        height: m.height,
+                        frame_id: m.header.frame_id,
+                        pixels: depth,
+                        received,
+                    });
+                }
+                Err(why) => self.stat(Role::Depth).refused(why),
+            }
+        }
+        let i = self
+            .stats
+            .iter()
+            .position(|s| s.role == Role::TfStatic)
+            .unwrap_or(0);
+        for (m, _) in Self::take_all(&self.tf_static, &mut self.stats[i]) {
+            for t in &m.transforms {
+                let tr = t.transform.translation;
+                let q = t.transform.rotation;
+                let ok = [tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w]
+                    .iter()
+                    .all(|v| v.is_finite());
+                if ok && !t.child_frame_id.is_empty() {
+                    let rigid = rigid_from_xyzw([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w]);
+                    self.tf.insert(
+                        t.child_frame_id.trim_start_matches('/').to_owned(),
+                        (t.header.frame_id.trim_start_matches('/').to_owned(), rigid),
+                    );
+                }
+            }
+            self.stat(Role::TfStatic).used(received, None);
+        }
+        if let Some(o) = &self.odometry {
+            let i = self
+                .stats
+                .iter()
+                .position(|s| s.role == Role::Odometry)
+                .unwrap_or(0);
+            for (m, _) in Self::take_all(o, &mut self.stats[i]) {
+                if self.stamp(Role::Odometry, &m.header, true).is_some() {
+                    let t = m.header.stamp.to_ns();
+                    self.stat(Role::Odometry).used(received, t);
+                }
+            }
+        }
+    }
+
+    /// The optical frame's pose on the body: from `/tf_static` when it links the two frames,
+    /// else the file's `[camera]`.
+    fn base_from_camera(&self, image_frame: &str) -> Result<([f64; 3], [f64; 4]), String> {
+        let camera = self
+            .cfg
+            .frames
+            .camera
+            .clone()
+            .unwrap_or_else(|| image_frame.trim_start_matches('/').to_owned());
+        let base = self.cfg.frames.base.trim_start_matches('/');
+        if let Some(t) = chain(&self.tf, base, &camera) {
+            return Ok(rigid_to_xyzw(&t));
+        }
+        self.cfg.base_from_camera().ok_or_else(|| {
+            format!(
+                "no extrinsics: {} has no chain {base} → {camera} and the robot file has no \
+                 [camera]",
+                self.cfg.topics.tf_static
+            )
+        })
+    }
+
+    /// A frame when colour and depth of the same moment are both here, with the calibration.
+    fn pair(&mut self) -> Option<Frame> {
+        let (c, d) = (self.color_pending.as_ref()?, self.depth_pending.as_ref()?);
+        let tol_ns = (self.cfg.time.pair_tolerance_ms * 1e6) as u64;
+        if c.t_ns.abs_diff(d.t_ns) > tol_ns {
+            // The older one waits no longer: its partner is gone.
+            if c.t_ns < d.t_ns {
+                self.color_pending = None;
+            } else {
+                self.depth_pending = None;
+            }
+            return None;
+        }
+        let (c, d) = (self.color_pending.take()?, self.depth_pending.take()?);
+        let Some((w, h, k)) = self.intrinsics else {
+            let why = format!(
+                "camera without CameraInfo: nothing usable on {}, frames dropped",
+                self.cfg.topics.camera_info
+            );
+            self.stat(Role::Color).refused(why);
+            return None;
+        };
+        if (c.width, c.height) != (d.width, d.height) || (c.width, c.height) != (w, h) {
+            let why = format!(
+                "sizes differ: colour {}×{}, depth {}×{} ({}), CameraInfo {w}×{h}: depth must be \
+                 registered to the colour image",
+                c.width, c.height, d.width, d.height, d.frame_id
+            );
+            self.stat(Role::Depth).refused(why);
+            return None;
+        }
+        let base_from_camera = match self.base_from_camera(&c.frame_id) {
+            Ok(b) => b,
+            Err(why) => {
+                self.stat(Role::Color).refused(why);
+                return None;
+            }
+        };
+        self.frame_receipts
+            .push((c.t_ns, c.received.min(d.received)));
+        if self.frame_receipts.len() > 64 {
+            self.frame_receipts.remove(0);
+        }
+        Some(Frame {
+            t_ns: c.t_ns,
+            width: c.width,
+            height: c.height,
+            rgb: c.pixels,
+            depth_m: d.pixels,
+            intrinsics: k,
+            base_from_camera,
+        })
+    }
+
+    /// Compares the endpoints DDS discovery found on our topics with what we expect: a
+    /// writer (or, on the command topic, a reader) of another type is a fault of the topic
+    /// until it goes away, and a sensor topic nobody publishes is said to be so.
+    fn check_types(&mut self) {
+        let now = Instant::now();
+        if self
+            .last_type_check
+            .is_some_and(|t| now.duration_since(t) < TYPE_CHECK_PERIOD)
+        {
+            return;
+        }
+        self.last_type_check = Some(now);
+        let dp = self._ctx.domain_participant();
+        // (DDS topic name, type name) of every remote writer and reader.
+        let writers: Vec<(String, String)> = dp
+            .discovered_writers()
+            .into_iter()
+            .map(|w| {
+                (
+                    w.publication_topic_data.topic_name,
+                    w.publication_topic_data.type_name,
+                )
+            })
+            .collect();
+        let readers: Vec<(String, String)> = dp
+            .discovered_readers()
+            .into_iter()
+            .map(|r| {
+                let t = r.subscription_topic_data;
+                (t.topic_name().clone(), t.type_name().clone())
+            })
+            .collect();
+        for st in &mut self.stats {
+            let dds_name = format!("rt/{}", st.topic.trim_start_matches('/'));
+            let ends = if st.role == Role::Command {
+                &readers
+            } else {
+                &writers
+            };
+            let on_topic: Vec<&(String, String)> =
+                ends.iter().filter(|(t, _)| *t == dds_name).collect();
+            let mut others: Vec<&str> = on_topic
+                .iter()
+                .filter(|(_, ty)| *ty != st.type_name)
+                .map(|(_, ty)| ty.as_str())
+                .collect();
+            others.dedup();
+            st.fault = (!others.is_empty()).then(|| {
+                format!(
+                    "wrong message type: a {} on this topic has {}, expected {}",
+                    if st.role == Role::Command {
+                        "subscriber"
+                    } else {
+                        "publisher"
+                    },
+                    others.join(", "),
+                    st.type_name
+                )
+            });
+            st.peers = Some(on_topic.len());
+        }
+    }
+
+    /// Why a mission may not run now: each missing kind of data with its topic's reason.
+    fn missing(&self) -> Vec<String> {
+        let now = Instant::now();
+        let silent = self.silent_after();
+        let mut out: Vec<String> = Vec::new();
+        for st in &self.stats {
+            let Some(what) = st.role.needed_for() else {
+                continue;
+            };
+            if let Some(why) = st.unusable(now, silent) {
+                out.push(format!("{what} missing ({why})"));
+            }
+        }
+        if self.intrinsics.is_none() && !out.iter().any(|m| m.starts_with("camera")) {
+            out.push(format!(
+                "camera missing ({}: no usable CameraInfo)",
+                self.cfg.topics.camera_info
+            ));
+        }
+        out
+    }
+
+    /// Sends `cmd` (clamped to the file's limits) when the period has passed or it just
+    /// became zero; owes `zero_repeats` zeros after every stop.
+    fn send(&mut self, cmd: Command) {
+        let c = &self.cfg.command;
+        let mut cmd = Command {
+            v_mps: cmd.v_mps.clamp(-c.max_speed_mps, c.max_speed_mps),
+            omega_radps: cmd
+                .omega_radps
+                .clamp(-c.max_yaw_rate_radps, c.max_yaw_rate_radps),
+        };
+        if !(cmd.v_mps.is_finite() && cmd.omega_radps.is_finite()) {
+            cmd = Command::STOP;
+        }
+        let now = Instant::now();
+        let period = Duration::from_secs_f64(1.0 / c.rate_hz);
+        let is_zero = cmd.v_mps == 0.0 && cmd.omega_radps == 0.0;
+        let was_moving = self
+            .last_sent
+            .is_some_and(|(_, p)| p.v_mps != 0.0 || p.omega_radps != 0.0);
+        if is_zero && was_moving {
+            self.zeros_owed = c.zero_repeats;
+        }
+        let due = self
+            .last_sent
+            .is_none_or(|(t, _)| now.duration_since(t) >= period);
+        let owed = is_zero && self.zeros_owed > 0;
+        if !(due || owed) {
+            return;
+        }
+        if owed {
+            self.zeros_owed -= 1;
+        }
+        self.publish(cmd);
+        self.last_sent = Some((now, cmd));
+        self.applied = cmd;
+    }
+
+    fn publish(&mut self, cmd: Command) {
+        let twist = Twist {
+            linear: msgs::Vector3 {
+                x: cmd.v_mps,
+                y: 0.0,
+                z: 0.0,
+            },
+            angular: msgs::Vector3 {
+                x: 0.0,
+                y: 0.0,
+                z: cmd.omega_radps,
+            },
+        };
+        let result = match &self.command {
+            CommandPub::Twist(p) => p.publish(twist).map_err(|e| format!("{e:?}")),
+            CommandPub::Stamped(p) => p
+                .publish(TwistStamped {
+                    header: Header {
+                        stamp: msgs::Time::from_ns(wall_ns()),
+                        frame_id: self.cfg.frames.base.clone(),
+                    },
+                    twist,
+                })
+                .map_err(|e| format!("{e:?}")),
+        };
+        let st = self.stat(Role::Command);
+        st.read(st.received as i64 + 1);
+        match result {
+            Ok(()) => st.used(Instant::now(), None),
+            Err(e) => st.refused(format!("sending failed: {e}")),
+        }
+    }
+
+    /// The link's figures per topic now (the console's link panel).
+    pub fn snapshot(&mut self) -> Vec<TopicSnapshot> {
+        let now = Instant::now();
+        let silent = self.silent_after();
+        self.stats
+            .iter_mut()
+            .map(|s| s.snapshot(now, silent))
+            .collect()
+    }
+
+    /// Why the commands are held at zero now, if they are.
+    pub fn hold_reason(&self) -> Option<&str> {
+        self.hold.as_deref()
+    }
+
+    /// Receipt instants of the latest frames by their stamp (for `wayfaster bench link`).
+    pub fn frame_receipt(&self, t_ns: u64) -> Option<Instant> {
+        self.frame_receipts
+            .iter()
+            .find(|(t, _)| *t == t_ns)
+            .map(|(_, i)| *i)
+    }
+}
+
+impl Drop for Ros2Source {
+    /// Shutdown: the robot is told to stop, several times, so one lost packet cannot leave it
+    /// moving.
+    fn drop(&mut self) {
+        for _ in 0..self.cfg.command.zero_repeats {
+            self.publish(Command::STOP);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Source for Ros2Source {
+    fn scenario(&self) -> &str {
+        &self.cfg.robot.name
+    }
+
+    fn robot(&self) -> &str {
+        &self.cfg.robot.profile
+    }
+
+    fn datum(&self) -> Datum {
+        self.datum
+    }
+
+    fn default_waypoints(&self) -> Vec<LatLonAlt> {
+        Vec::new()
+    }
+
+    fn now_ns(&self) -> u64 {
+        wall_ns()
+    }
+
+    fn step(&mut self, command: Command, _dt_ns: u64) -> Vec<Sensor> {
+        self.check_types();
+        let mut out = self.take_gnss();
+        self.take_imu(&mut out);
+        self.take_camera();
+        if let Some(f) = self.pair() {
+            out.push(Sensor::Camera(Box::new(f)));
+        }
+        let missing = self.missing();
+        self.hold = (!missing.is_empty()).then(|| missing.join("; "));
+        let cmd = if self.hold.is_some() {
+            Command::STOP
+        } else {
+            command
+        };
+        self.send(cmd);
+        let now = wall_ns();
+        if now >= self.last_applied_ns + APPLIED_PERIOD_NS {
+            self.last_applied_ns = now;
+            out.push(Sensor::Applied {
+                t_ns: now,
+                command: self.applied,
+            });
+        }
+        // Sensors of one step go to the pipeline in time order.
+        out.sort_by_key(sensor_time);
+        out
+    }
+
+    fn truth_map(&self, _pose: Pose2, _ego: &BevGrid) -> Option<BevMap> {
+        None
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "ROS 2 robot {} ({}) on DDS domain {}",
+            self.cfg.robot.name,
+            self.cfg.robot.profile,
+            self._ctx.domain_id()
+        )
+    }
+
+    fn live(&self) -> bool {
+        true
+    }
+
+    fn link(&mut self, t_ns: u64) -> Option<protocol::messages::RobotLink> {
+        let missing = self.missing();
+        let topics = self
+            .snapshot()
+            .into_iter()
+            .map(|t| protocol::messages::LinkTopic {
+                role: t.role.to_owned(),
+                topic: t.topic,
+                type_name: t.type_name,
+                required: t.required,
+                rate_hz: t.rate_hz,
+                age_s: t.age_s,
+                received: t.received,
+                dropped: t.dropped,
+                refused: t.refused,
+                status: t.status.to_owned(),
+                problem: t.problem,
+            })
+            .collect();
+        Some(protocol::messages::RobotLink {
+            t_ns,
+            source: self.describe(),
+            ready: missing.is_empty(),
+            missing,
+            hold: self.hold.clone(),
+            topics,
+        })
+    }
+
+    fn ready(&self) -> Result<(), String> {
+        let missing = self.missing();
+        if missing.is_empty() {
+            Ok(())
+        } else {
+            Err(missing.join("; "))
+        }
+    }
+}
+
+fn sensor_time(s: &Sensor) -> u64 {
+    match s {
+        Sensor::Gnss { t_ns, .. } | Sensor::Imu { t_ns, .. } | Sensor::Applied { t_ns, .. } => {
+            *t_ns
+        }
+        Sensor::Camera(f) => f.t_ns,
+        Sensor::Truth(t) => t.t_ns,
+    }
+}
+
+/// The transform `base_from_camera` by walking `/tf_static` from the camera up to the base.
+fn chain(tf: &BTreeMap<String, (String, Rigid3)>, base: &str, camera: &str) -> Option<Rigid3> {
+    let mut frame = camera.to_owned();
+    let mut acc = Rigid3::identity();
+    for _ in 0..32 {
+        if frame == base {
+            return Some(acc);
+        }
+        let (parent, parent_from_child) = tf.get(&frame)?;
+        acc = parent_from_child * acc;
+        frame.clone_from(parent);
+    }
+    None
+}
+
+/// The fix and its ENU covariance, or why the message is not a usable fix.
+pub fn gnss_from(m: &NavSatFix, unknown_sigma_m: f64) -> Result<(LatLonAlt, [f64; 9]), String> {
+    if m.status.status <= msgs::STATUS_NO_FIX {
+        return Err(format!("no fix (status {})", m.status.status));
+    }
+    if !(m.latitude.is_finite() && m.longitude.is_finite() && m.altitude.is_finite()) {
+        return Err(format!(
+            "non-finite fix ({}, {}, {})",
+            m.latitude, m.longitude, m.altitude
+        ));
+    }
+    let fix = LatLonAlt::new(m.latitude, m.longitude, m.altitude)
+        .map_err(|e| format!("not a position: {e}"))?;
+    let c = m.position_covariance;
+    let known = m.position_covariance_type != msgs::COVARIANCE_TYPE_UNKNOWN
+        && c.iter().all(|v| v.is_finite())
+        && c[0] > 0.0
+        && c[4] > 0.0
+        && c[8] > 0.0;
+    let cov = if known {
+        c
+    } else {
+        let s2 = unknown_sigma_m * unknown_sigma_m;
+        [s2, 0.0, 0.0, 0.0, s2, 0.0, 0.0, 0.0, 4.0 * s2]
+    };
+    Ok((fix, cov))
+}
+
+/// Roll, pitch and yaw from the IMU's orientation, or why there is none.
+pub fn attitude_from(m: &Imu) -> Result<(f64, f64, f64), String> {
+    if m.orientation_covariance[0] == -1.0 {
+        return Err("the IMU has no orientation (orientation_covariance[0] = -1)".into());
+    }
+    msgs::roll_pitch_yaw(m.orientation).ok_or_else(|| {
+        let q = m.orientation;
+        format!(
+            "orientation ({}, {}, {}, {}) is not a unit quaternion",
+            q.x, q.y, q.z, q.w
+        )
+    })
+}
+
+/// `[fx, fy, cx, cy]` from a `CameraInfo`, or why it is not usable.
+pub fn intrinsics_from(m: &CameraInfo) -> Result<[f64; 4], String> {
+    let k = m.k;
+    let v = [k[0], k[4], k[2], k[5]];
+    if m.width == 0 || m.height == 0 {
+        return Err(format!("CameraInfo of {}×{} pixels", m.width, m.height));
+    }
+    if !v.iter().all(|x| x.is_finite()) || v[0] <= 0.0 || v[1] <= 0.0 {
+        return Err(format!("CameraInfo k has no focal length ({:?})", m.k));
+    }
+    Ok(v)
+}
+
+fn check_size(m: &Image, bytes_per_pixel: u32) -> Result<(), String> {
+    let row = m
+        .width
+        .checked_mul(bytes_per_pixel)
+        .ok_or("width overflows")?;
+    let need = u64::from(m.step) * u64::from(m.height);
+    if m.width == 0 || m.height == 0 || m.step < row || (m.data.len() as u64) < need {
+        return Err(format!(
+            "{} image {}×{} with step {} has {} bytes (needs {need})",
+            m.encoding,
+            m.width,
+            m.height,
+            m.step,
+            m.data.len()
+        ));
+    }
+    Ok(())
+}
+
+/// Packed RGB8 from an `rgb8` or `bgr8` image.
+pub fn rgb_from_image(m: &Image) -> Result<(u32, u32, Vec<u8>), String> {
+    let bgr = match m.encoding.as_str() {
+        "rgb8" => false,
+        "bgr8" => true,
+        other => {
+            return Err(format!(
+                "colour encoding `{other}` is not taken (rgb8 or bgr8)"
+            ));
+        }
+    };
+    check_size(m, 3)?;
+    let (w, h, step) = (m.width as usize, m.height as usize, m.step as usize);
+    let mut out = Vec::with_capacity(w * h * 3);
+    for row in m.data.chunks(step).take(h) {
+        for px in row[..w * 3].chunks_exact(3) {
+            if bgr {
+                out.extend_from_slice(&[px[2], px[1], px[0]]);
+            } else {
+                out.extend_from_slice(px);
+            }
+        }
+    }
+    Ok((m.width, m.height, out))
+}
+
+/// Packed RGB8 from a JPEG `CompressedImage`.
+pub fn rgb_from_compressed(m: &CompressedImage) -> Result<(u32, u32, Vec<u8>), String> {
+    let f = m.format.to_ascii_lowercase();
+    if !(f.contains("jpeg") || f.contains("jpg")) {
+        return Err(format!(
+            "compressed format `{}` is not taken (JPEG)",
+            m.format
+        ));
+    }
+    let mut d = jpeg_decoder::Decoder::new(m.data.as_slice());
+    let pixels = d
+        .decode()
+        .map_err(|e| format!("JPEG does not decode: {e}"))?;
+    let info = d.info().ok_or("JPEG without a header")?;
+    let (w, h) = (u32::from(info.width), u32::from(info.height));
+    let rgb = match info.pixel_format {
+        jpeg_decoder::PixelFormat::RGB24 => pixels,
+        jpeg_decoder::PixelFormat::L8 => pixels.iter().flat_map(|&l| [l, l, l]).collect(),
+        other => {
+            return Err(format!(
+                "JPEG pixel format {other:?} is not taken (RGB or grey)"
+            ));
+        }
+    };
+    Ok((w, h, rgb))
+}
+
+/// Depth in metres (0 where invalid) from a `16UC1` (mm) or `32FC1` (m) image.
+pub fn depth_from_image(m: &Image) -> Result<Vec<f32>, String> {
+    let (bpp, mm) = match m.encoding.as_str() {
+        "16UC1" | "mono16" => (2, true),
+        "32FC1" => (4, false),
+        other => {
+            return Err(format!(
+                "depth encoding `{other}` is not taken (16UC1 in mm or 32FC1 in m)"
+            ));
+        }
+    };
+    check_size(m, bpp)?;
+    let (w, h, step) = (m.width as usize, m.height as usize, m.step as usize);
+    let big = m.is_bigendian != 0;
+    let mut out = Vec::with_capacity(w * h);
+    for row in m.data.chunks(step).take(h) {
+        if mm {
+            for b in row[..w * 2].chunks_exact(2) {
+                let v = if big {
+                    u16::from_be_bytes([b[0], b[1]])
+                } else {
+                    u16::from_le_bytes([b[0], b[1]])
+                };
+                out.push(f32::from(v) / 1000.0);
+            }
+        } else {
+            for b in row[..w * 4].chunks_exact(4) {
+                let a = [b[0], b[1], b[2], b[3]];
+                let v = if big {
+                    f32::from_be_bytes(a)
+                } else {
+                    f32::from_le_bytes(a)
+                };
+                out.push(if v.is_finite() && v > 0.0 { v } else { 0.0 });
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sources::ros2::msgs::{NavSatStatus, Quaternion, Time};
+    use crate::sources::ros2::open_node_on;
+
+    fn fix(status: i8, lat: f64) -> NavSatFix {
+        NavSatFix {
+            status: NavSatStatus { status, service: 1 },
+            latitude: lat,
+            longitude: -88.2,
+            altitude: 200.0,
+            position_covariance: [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.04],
+            position_covariance_type: msgs::COVARIANCE_TYPE_KNOWN,
+            ..NavSatFix::default()
+        }
+    }
+
+    #[test]
+    fn no_fix_and_a_nan_fix_are_refused_and_unknown_covariance_takes_the_default() {
+        assert!(gnss_from(&fix(-1, 40.0), 1.0).is_err_and(|e| e.contains("no fix")));
+        assert!(gnss_from(&fix(0, f64::NAN), 1.0).is_err_and(|e| e.contains("non-finite")));
+        let Ok((_, cov)) = gnss_from(&fix(2, 40.0), 1.0) else {
+            panic!("a good fix was refused");
+        };
+        assert!((cov[0] - 0.01).abs() < 1e-12);
+        let mut unknown = fix(0, 40.0);
+        unknown.position_covariance_type = msgs::COVARIANCE_TYPE_UNKNOWN;
+        let Ok((_, cov)) = gnss_from(&unknown, 2.0) else {
+            panic!("a fix of unknown covariance was refused");
+        };
+        assert!((cov[0] - 4.0).abs() < 1e-12 && (cov[8] - 16.0).abs() < 1e-12);
+    }
+
+    fn image(encoding: &str, w: u32, h: u32, bpp: u32, data: Vec<u8>) -> Image {
+        Image {
+            height: h,
+            width: w,
+            encoding: encoding.into(),
+            step: w * bpp,
+            data: serde_bytes::ByteBuf::from(data),
+            ..Image::default()
+        }
+    }
+
+    #[test]
+    fn colour_and_depth_encodings_convert_and_others_are_refused_by_name() {
+        let bgr = image("bgr8", 2, 1, 3, vec![1, 2, 3, 4, 5, 6]);
+        assert_eq!(
+            rgb_from_image(&bgr).map(|r| r.2),
+            Ok(vec![3, 2, 1, 6, 5, 4])
+        );
+        let mono = image("mono8", 2, 1, 1, vec![1, 2]);
+        assert!(rgb_from_image(&mono).is_err_and(|e| e.contains("`mono8`")));
+        let short = image("rgb8", 2, 2, 3, vec![0; 6]);
+        assert!(rgb_from_image(&short).is_err_and(|e| e.contains("bytes")));
+        let mm = image(
+            "16UC1",
+            2,
+            1,
+            2,
+            [1500_u16, 0].iter().flat_map(|v| v.to_le_bytes()).collect(),
+        );
+        assert_eq!(depth_from_image(&mm), Ok(vec![1.5, 0.0]));
+        let m = image(
+            "32FC1",
+            2,
+            1,
+            4,
+            [2.5_f32, f32::NAN]
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
+        );
+        assert_eq!(depth_from_image(&m), Ok(vec![2.5, 0.0]));
+        let bad = image("8UC3", 1, 1, 3, vec![0; 3]);
+        assert!(depth_from_image(&bad).is_err_and(|e| e.contains("`8UC3`")));
+        let png = CompressedImage {
+            format: "png".into(),
+            ..CompressedImage::default()
+        };
+        assert!(rgb_from_compressed(&png).is_err_and(|e| e.contains("`png`")));
+    }
+
+    #[test]
+    fn a_jpeg_decodes_to_rgb() {
+        let (w, h) = (16_u16, 8_u16);
+        let rgb: Vec<u8> = (0..u32::from(w) * u32::from(h))
+            .flat_map(|_| [200, 40, 40])
+            .collect();
+        let mut jpeg = Vec::new();
+        let enc = jpeg_encoder::Encoder::new(&mut jpeg, 95);
+        assert!(enc.encode(&rgb, w, h, jpeg_encoder::ColorType::Rgb).is_ok());
+        let m = CompressedImage {
+            format: "rgb8; jpeg compressed bgr8".into(),
+            data: serde_bytes::ByteBuf::from(jpeg),
+            ..CompressedImage::default()
+        };
+        let Ok((dw, dh, px)) = rgb_from_compressed(&m) else {
+            panic!("a JPEG did not decode");
+        };
+        assert_eq!((dw, dh, px.len()), (16, 8, 16 * 8 * 3));
+        assert!(px[0] > 150 && px[1] < 90, "{:?}", &px[..3]);
+    }
+
+    #[test]
+    fn the_static_transforms_chain_from_the_camera_to_the_base() {
+        let mut tf = BTreeMap::new();
+        tf.insert(
+            "camera_link".to_owned(),
+            (
+                "base_link".to_owned(),
+                rigid_from_xyzw([0.2, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0]),
+            ),
+        );
+        tf.insert(
+            "optical".to_owned(),
+            (
+                "camera_link".to_owned(),
+                rigid_from_xyzw([0.0, 0.05, 0.0], [-0.5, 0.5, -0.5, 0.5]),
+            ),
+        );
+        let Some(t) = chain(&tf, "base_link", "optical") else {
+            panic!("no chain");
+        };
+        let v = t.translation.vector;
+        assert!(
+            (v.x - 0.2).abs() < 1e-12 && (v.y - 0.05).abs() < 1e-12 && (v.z - 0.3).abs() < 1e-12
+        );
+        // The optical z axis looks along the base's x axis.
+        let z = t.rotation * nalgebra::Vector3::z();
+        assert!((z.x - 1.0).abs() < 1e-9, "{z:?}");
+        assert!(chain(&tf, "base_link", "nowhere").is_none());
+    }
+
+    /// The robot's side of the bad-input test: publishers on the test's own domain.
+    struct Robot {
+        _ctx: Context,
+        _node: Node,
+        gnss: Publisher<NavSatFix>,
+        /// An `Imu` on the colour topic: the wrong type.
+        wrong: Publisher<Imu>,
+        imu: Publisher<Imu>,
+        depth: Publisher<Image>,
+        commands: Subscription<Twist>,
+    }
+
+    fn robot(domain: u16, cfg: &RobotConfig) -> Robot {
+        let Ok((ctx, mut node)) = open_node_on("test_robot", domain) else {
+            panic!("no DDS participant");
+        };
+        macro_rules! publisher {
+            ($t:ty, $topic:expr) => {{
+                let Ok(name) = topic_name($topic) else {
+                    panic!("topic name")
+                };
+                let Ok(topic) = node.create_topic(&name, <$t>::type_name(), &sensor_qos(5)) else {
+                    panic!("topic")
+                };
+                let Ok(p) = node.create_publisher::<$t>(&topic, Some(sensor_qos(5))) else {
+                    panic!("publisher")
+                };
+                p
+            }};
+        }
+        let t = &cfg.topics;
+        let gnss = publisher!(NavSatFix, &t.gnss);
+        let wrong = publisher!(Imu, &t.color);
+        let imu = publisher!(Imu, &t.imu);
+        let depth = publisher!(Image, &t.depth);
+        let Ok(name) = topic_name(&t.command) else {
+            panic!("topic name")
+        };
+        let Ok(topic) = node.create_topic(&name, Twist::type_name(), &command_qos()) else {
+            panic!("topic")
+        };
+        let Ok(commands) = node.create_subscription::<Twist>(&topic, Some(command_qos())) else {
+            panic!("subscription")
+        };
+        Robot {
+            _ctx: ctx,
+            _node: node,
+            gnss,
+            wrong,
+            imu,
+            depth,
+            commands,
+        }
+    }
+
+    fn header_at(t_ns: u64) -> Header {
+        Header {
+            stamp: Time::from_ns(t_ns),
+            frame_id: "x".into(),
+        }
+    }
+
+    #[test]
+    fn bad_input_is_named_by_topic_and_the_robot_stays_stopped() {
+        let text = r#"
+            [robot]
+            name = "bad"
+            profile = "terrasentia"
+            [topics]
+            gnss = "/bad/fix"
+            imu = "/bad/imu"
+            color = "/bad/color"
+            camera_info = "/bad/nobody_publishes_this"
+            depth = "/bad/depth"
+            command = "/bad/cmd_vel"
+            [camera]
+            translation_m = [0.0, 0.0, 0.3]
+            rotation_xyzw = [-0.5, 0.5, -0.5, 0.5]
+            [datum]
+            lat_deg = 40.0
+            lon_deg = -88.0
+        "#;
+        let Ok(cfg) = RobotConfig::from_str(Path::new("bad.toml"), text) else {
+            panic!("config refused");
+        };
+        let domain = 200 + (std::process::id() % 30) as u16;
+        let r = robot(domain, &cfg);
+        let Ok(mut src) = Ros2Source::on_domain(cfg, domain) else {
+            panic!("no source");
+        };
+        let mut sensors = Vec::new();
+        let mut commands = Vec::new();
+        let started = Instant::now();
+        let mut i = 0_u64;
+        while started.elapsed() < Duration::from_secs(4) {
+            let now = wall_ns();
+            // A NaN fix, then fixes stamped 5 s in the future.
+            let mut f = fix(2, f64::NAN);
+            f.header = header_at(now);
+            let _ = r.gnss.publish(f);
+            let mut f = fix(2, 40.0);
+            f.header = header_at(now + 5_000_000_000);
+            let _ = r.gnss.publish(f);
+            // A good IMU, an Imu on the colour topic, and depth in an encoding we do not take.
+            let _ = r.imu.publish(Imu {
+                header: header_at(now),
+                orientation: Quaternion::default(),
+                ..Imu::default()
+            });
+            let _ = r.wrong.publish(Imu::default());
+            let mut d = image("8UC3", 1, 1, 3, vec![0; 3]);
+            d.header = header_at(now);
+            let _ = r.depth.publish(d);
+            // The pipeline asks for motion all along: the source must not send it.
+            sensors.extend(src.step(
+                Command {
+                    v_mps: 0.5,
+                    omega_radps: 0.1,
+                },
+                10_000_000,
+            ));
+            while let Ok(Some((c, _))) = r.commands.take() {
+                commands.push(c);
+            }
+            i += 1;
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert!(i > 100);
+        let Err(why) = src.ready() else {
+            panic!("ready with bad input");
+        };
+        assert!(why.contains("GNSS missing (/bad/fix"), "{why}");
+        assert!(why.contains("camera missing"), "{why}");
+        let Some(link) = src.link(wall_ns()) else {
+            panic!("no link figures");
+        };
+        let row = |topic: &str| {
+            link.topics
+                .iter()
+                .find(|t| t.topic == topic)
+                .cloned()
+                .unwrap_or_else(|| panic!("no row for {topic}"))
+        };
+        let gnss = row("/bad/fix");
+        assert!(gnss.refused > 0, "{gnss:?}");
+        let p = gnss.problem.clone().unwrap_or_default();
+        assert!(p.contains("future") || p.contains("non-finite"), "{p}");
+        let imu = row("/bad/imu");
+        assert_eq!(imu.status, "ok", "{imu:?}");
+        let color = row("/bad/color");
+        assert_eq!(color.status, "error", "{color:?}");
+        assert!(
+            color
+                .problem
+                .as_deref()
+                .is_some_and(|p| p.contains("wrong message type") && p.contains("Imu_")),
+            "{color:?}"
+        );
+        let depth = row("/bad/depth");
+        assert!(
+            depth
+                .problem
+                .as_deref()
+                .is_some_and(|p| p.contains("`8UC3`")),
+            "{depth:?}"
+        );
+        let info = row("/bad/nobody_publishes_this");
+        assert_eq!(info.status, "silent", "{info:?}");
+        assert!(
+            info.problem
+                .as_deref()
+                .is_some_and(|p| p.contains("no publisher")),
+            "{info:?}"
+        );
+        assert!(
+            why.contains("/bad/nobody_publishes_this") || why.contains("/bad/color"),
+            "{why}"
+        );
+        // Nothing usable from the GNSS, the colour or the depth reached the pipeline.
+        assert!(
+            sensors
+                .iter()
+                .all(|s| matches!(s, Sensor::Imu { .. } | Sensor::Applied { .. })),
+            "bad data passed"
+        );
+        assert!(!commands.is_empty(), "the robot heard no command at all");
+        assert!(
+            commands
+                .iter()
+                .all(|c| c.linear.x == 0.0 && c.angular.z == 0.0),
+            "a motion command was sent with bad input"
+        );
+    }
+}
