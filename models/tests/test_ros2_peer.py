@@ -9,8 +9,7 @@ It needs the `wayfaster` binary (`cargo build -p server`, or the one `cargo test
 target/debug; `WAYFASTER_BIN` overrides) and is skipped, saying so, when there is none.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: Cyclone's IDL types are read from real annotations.
 import base64
 import json
 import math
@@ -275,8 +274,15 @@ class Peer:
     publishing: bool = True
     stop: bool = False
     commands: list = field(default_factory=list)
+    error: Exception | None = None
 
     def run(self):
+        try:
+            self._run()
+        except Exception as e:  # noqa: BLE001 - the test reports it
+            self.error = e
+
+    def _run(self):
         dp = DomainParticipant(self.domain)
         sensor = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
         reliable = Qos(Policy.Reliability.Reliable(0), Policy.History.KeepLast(10))
@@ -333,7 +339,7 @@ def test_a_cyclone_dds_peer_drives_and_is_driven(tmp_path):
             if line.startswith("listening on "):
                 addr = line.split()[-1]
                 break
-        assert addr, "the server never said where it listens"
+        assert addr, f"the server never said where it listens (peer: {peer.error!r})"
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
         ws = Ws(addr, "peer")
         ok, r = ws.call("/control/acquire", {"name": "peer"})
@@ -348,23 +354,27 @@ def test_a_cyclone_dds_peer_drives_and_is_driven(tmp_path):
             assert "cannot start" in r, r
             assert time.monotonic() < deadline, f"never startable: {r}"
             time.sleep(0.5)
+        assert peer.error is None, repr(peer.error)
         started = time.monotonic()
         # Commands keep coming at the controller's rate, decoded with Cyclone's own Twist.
-        while time.monotonic() < started + 3:
-            ws.recv()
+        time.sleep(3)
         seen = [c for c in peer.commands if c[0] >= started]
         assert seen and seen[0][0] - started < 1.0, f"no command within 1 s of the start: {peer.commands[-3:]}"
         assert any(abs(v) > 1e-3 or abs(w) > 1e-3 for _, v, w in seen), f"only zero commands: {seen[-5:]}"
         # The robot goes quiet: a zero command within the silence limit (1 s) and a margin.
         peer.publishing = False
         quiet = time.monotonic()
-        while time.monotonic() < quiet + 2.5:
-            ws.recv()
+        time.sleep(2.5)
         late = [c for c in peer.commands if c[0] >= quiet]
         zero = [c for c in late if c[1] == 0.0 and c[2] == 0.0]
         assert zero, f"no zero command after the sensors stopped: {late[-5:]}"
         assert zero[0][0] - quiet < 1.5, f"the first zero came {zero[0][0] - quiet:.2f} s after silence"
         assert all(c[1] == 0.0 and c[2] == 0.0 for c in late if c[0] > zero[0][0]), "moved again while silent"
+        print(
+            f"peer: first command {seen[0][0] - started:.3f} s after the start, "
+            f"{len(seen)} commands in 3 s (max v {max(v for _, v, _ in seen):.2f} m/s), "
+            f"first zero {zero[0][0] - quiet:.3f} s after the sensors stopped"
+        )
     finally:
         peer.stop = True
         proc.terminate()
