@@ -88,20 +88,20 @@ fn publish(
 ) -> anyhow::Result<Vec<u64>> {
     let (_ctx, mut node) = open_node("wayfaster_bench_robot")?;
     macro_rules! publisher {
-        ($t:ty, $topic:expr) => {{
+        ($t:ty, $topic:expr, $depth:expr) => {{
             let topic = node
-                .create_topic(&topic_name($topic)?, <$t>::type_name(), &sensor_qos(2))
+                .create_topic(&topic_name($topic)?, <$t>::type_name(), &sensor_qos($depth))
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            node.create_publisher::<$t>(&topic, Some(sensor_qos(2)))
+            node.create_publisher::<$t>(&topic, Some(sensor_qos($depth)))
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?
         }};
     }
     let t = &cfg.topics;
-    let gnss = publisher!(NavSatFix, &t.gnss);
-    let imu = publisher!(Imu, &t.imu);
-    let color = publisher!(Image, &t.color);
-    let info = publisher!(CameraInfo, &t.camera_info);
-    let depth = publisher!(Image, &t.depth);
+    let gnss = publisher!(NavSatFix, &t.gnss, 10);
+    let imu = publisher!(Imu, &t.imu, 20);
+    let color = publisher!(Image, &t.color, 2);
+    let info = publisher!(CameraInfo, &t.camera_info, 2);
+    let depth = publisher!(Image, &t.depth, 2);
     let (w, h) = (args_w, args_h);
     let fx = f64::from(w) * 0.4125;
     let (cx, cy) = (f64::from(w) / 2.0 - 0.5, f64::from(h) / 2.0 - 0.5);

@@ -85,6 +85,8 @@ pub struct Ros2Source {
     color_pending: Option<Pending<u8>>,
     depth_pending: Option<Pending<f32>>,
     last_sent: Option<(Instant, Command)>,
+    /// When the next command is due (a fixed schedule at the file's rate).
+    next_due: Option<Instant>,
     zeros_owed: u32,
     last_applied_ns: u64,
     applied: Command,
@@ -201,6 +203,7 @@ impl Ros2Source {
             color_pending: None,
             depth_pending: None,
             last_sent: None,
+            next_due: None,
             zeros_owed: 0,
             last_applied_ns: 0,
             applied: Command::STOP,
@@ -652,12 +655,18 @@ impl Ros2Source {
         if is_zero && was_moving {
             self.zeros_owed = c.zero_repeats;
         }
-        let due = self
-            .last_sent
-            .is_none_or(|(t, _)| now.duration_since(t) >= period);
+        let due = self.next_due.is_none_or(|t| now >= t);
         let owed = is_zero && self.zeros_owed > 0;
         if !(due || owed) {
             return;
+        }
+        if due {
+            // On schedule, unless the loop fell a whole period behind: then from now.
+            let base = self
+                .next_due
+                .filter(|t| now.saturating_duration_since(*t) < period)
+                .unwrap_or(now);
+            self.next_due = Some(base + period);
         }
         if owed {
             self.zeros_owed -= 1;
