@@ -171,6 +171,40 @@ pub struct Process {
 }
 
 impl Process {
+    /// Starts `wayfaster ARGS` with these environment variables; returns it with the rest of
+    /// the first stdout line that starts with `prefix` (waiting for it), and drains the rest.
+    pub fn start_until(
+        args: &[&str],
+        env: &[(&str, &str)],
+        prefix: &str,
+    ) -> anyhow::Result<(Self, String)> {
+        let mut child = Command::new(binary()?)
+            .args(args)
+            .envs(env.iter().copied())
+            .env(
+                "XDG_RUNTIME_DIR",
+                std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
+            )
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting wayfaster {}", args.join(" ")))?;
+        let out = child.stdout.take().context("no stdout")?;
+        let mut lines = BufReader::new(out).lines();
+        let mut found = None;
+        for line in lines.by_ref() {
+            if let Some(rest) = line?.strip_prefix(prefix) {
+                found = Some(rest.to_owned());
+                break;
+            }
+        }
+        std::thread::spawn(move || for _ in lines {});
+        let p = Self { child };
+        let found = found
+            .with_context(|| format!("wayfaster {} never printed {prefix}", args.join(" ")))?;
+        Ok((p, found))
+    }
+
     /// Starts `wayfaster ARGS` with these environment variables; its stdout is drained.
     pub fn start(args: &[&str], env: &[(&str, &str)]) -> anyhow::Result<Self> {
         let mut child = Command::new(binary()?)
@@ -549,6 +583,30 @@ pub fn offset(lat_deg: f64, lon_deg: f64, east_m: f64, north_m: f64) -> (f64, f6
 }
 
 /// The Python of the project's venv (`$WAYFASTER_VENV/bin/python`), else `python3`.
+/// Runs scripts/check_recording.py (the official Python `mcap` reader) on `file` and returns its
+/// JSON line: the channels with their message counts, the metadata names.
+pub fn check_recording(file: &std::path::Path) -> anyhow::Result<Value> {
+    let script = repo_root().join("scripts/check_recording.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .arg(file)
+        .output()
+        .with_context(|| format!("running {} (set WAYFASTER_VENV)", python().display()))?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if stderr.contains("No module named") {
+        bail!(
+            "{} lacks the mcap packages: pip install mcap mcap-protobuf-support, or set \
+             WAYFASTER_VENV ({stderr})",
+            python().display()
+        );
+    }
+    let v: Value = serde_json::from_str(stdout.trim())
+        .with_context(|| format!("check_recording.py said: {stdout}{stderr}"))?;
+    anyhow::ensure!(out.status.success(), "check_recording.py failed: {v}");
+    Ok(v)
+}
+
 pub fn python() -> PathBuf {
     std::env::var_os("WAYFASTER_VENV").map_or_else(
         || PathBuf::from("python3"),

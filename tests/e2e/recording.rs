@@ -8,31 +8,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail, ensure};
-use e2e::{Server, binary, python};
+use e2e::{Server, binary, check_recording as python_check};
 use serde_json::Value;
-
-/// Runs scripts/check_recording.py on `file` and returns its JSON line.
-fn python_check(file: &Path) -> anyhow::Result<Value> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/check_recording.py");
-    let out = Command::new(python())
-        .arg(&script)
-        .arg(file)
-        .output()
-        .with_context(|| format!("running {} (set WAYFASTER_VENV)", python().display()))?;
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    if stderr.contains("No module named") {
-        bail!(
-            "{} lacks the mcap packages: pip install mcap mcap-protobuf-support, or set \
-             WAYFASTER_VENV ({stderr})",
-            python().display()
-        );
-    }
-    let v: Value = serde_json::from_str(stdout.trim())
-        .with_context(|| format!("check_recording.py said: {stdout}{stderr}"))?;
-    ensure!(out.status.success(), "check_recording.py failed: {v}");
-    Ok(v)
-}
 
 /// Starts a real-time headless recording, kills it with SIGKILL once it has recorded `kill_at_s`
 /// of sim time, repairs the file and returns (sim time at the kill, the check's JSON).

@@ -197,6 +197,13 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             .unwrap_or_default(),
         t.tf_static
     );
+    // The scenario's own waypoints, for whoever drives the robot (the console or a test).
+    let waypoints: Vec<serde_json::Value> = sim
+        .default_waypoints()
+        .iter()
+        .map(|w| serde_json::json!({"lat_deg": w.lat_deg, "lon_deg": w.lon_deg}))
+        .collect();
+    println!("waypoints: {}", serde_json::Value::Array(waypoints));
     let started = Instant::now();
     let timeout = Duration::from_millis(args.command_timeout_ms);
     let mut command = Command::STOP;

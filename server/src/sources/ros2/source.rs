@@ -51,6 +51,9 @@ enum CommandPub {
     Stamped(Publisher<TwistStamped>),
 }
 
+/// A decoded colour image (width, height, packed RGB8) or why it could not be.
+type Decoded = Result<(u32, u32, Vec<u8>), String>;
+
 /// A colour or depth image waiting for its partner.
 struct Pending<T> {
     t_ns: u64,
@@ -376,7 +379,7 @@ impl Ros2Source {
             .iter()
             .position(|s| s.role == Role::Color)
             .unwrap_or(0);
-        let colour: Vec<(Header, Result<(u32, u32, Vec<u8>), String>)> = match &self.color {
+        let colour: Vec<(Header, Decoded)> = match &self.color {
             ColorSub::Raw(sub) => Self::take_all(sub, &mut self.stats[i])
                 .into_iter()
                 .map(|(m, _)| {
@@ -561,15 +564,22 @@ impl Ros2Source {
         }
         self.last_type_check = Some(now);
         let dp = self._ctx.domain_participant();
-        // (DDS topic name, type name) of every remote writer and reader.
+        // (DDS topic name, type name) of every remote writer and reader, and the writers whose
+        // QoS cannot serve our reliable, transient-local `/tf_static` reader.
+        let mut weak_writers: Vec<(String, String)> = Vec::new();
         let writers: Vec<(String, String)> = dp
             .discovered_writers()
             .into_iter()
             .map(|w| {
-                (
-                    w.publication_topic_data.topic_name,
-                    w.publication_topic_data.type_name,
-                )
+                let t = w.publication_topic_data;
+                // The policies are read through their names, which is all we need of them.
+                let reliability = format!("{:?}", t.reliability);
+                let durability = format!("{:?}", t.durability);
+                if reliability.contains("BestEffort") || durability.contains("Volatile") {
+                    weak_writers
+                        .push((t.topic_name.clone(), format!("{reliability}, {durability}")));
+                }
+                (t.topic_name, t.type_name)
             })
             .collect();
         let readers: Vec<(String, String)> = dp
@@ -607,6 +617,17 @@ impl Ros2Source {
                     st.type_name
                 )
             });
+            if st.fault.is_none() && st.role == Role::TfStatic {
+                st.fault = weak_writers
+                    .iter()
+                    .find(|(t, _)| *t == dds_name)
+                    .map(|(_, qos)| {
+                        format!(
+                            "QoS mismatch: a publisher offers {qos}; this topic is read \
+                             reliable and transient local, so nothing it sends is heard"
+                        )
+                    });
+            }
             st.peers = Some(on_topic.len());
         }
     }
@@ -905,7 +926,7 @@ pub fn gnss_from(m: &NavSatFix, unknown_sigma_m: f64) -> Result<(LatLonAlt, [f64
 
 /// Roll, pitch and yaw from the IMU's orientation, or why there is none.
 pub fn attitude_from(m: &Imu) -> Result<(f64, f64, f64), String> {
-    if m.orientation_covariance[0] == -1.0 {
+    if (m.orientation_covariance[0] + 1.0).abs() < 1e-9 {
         return Err("the IMU has no orientation (orientation_covariance[0] = -1)".into());
     }
     msgs::roll_pitch_yaw(m.orientation).ok_or_else(|| {
@@ -1186,6 +1207,8 @@ mod tests {
         wrong: Publisher<Imu>,
         imu: Publisher<Imu>,
         depth: Publisher<Image>,
+        /// `/tf_static` offered best effort and volatile: a QoS our reader cannot take.
+        tf: Publisher<TfMessage>,
         commands: Subscription<Twist>,
     }
 
@@ -1212,6 +1235,7 @@ mod tests {
         let wrong = publisher!(Imu, &t.color);
         let imu = publisher!(Imu, &t.imu);
         let depth = publisher!(Image, &t.depth);
+        let tf = publisher!(TfMessage, &t.tf_static);
         let Ok(name) = topic_name(&t.command) else {
             panic!("topic name")
         };
@@ -1228,6 +1252,7 @@ mod tests {
             wrong,
             imu,
             depth,
+            tf,
             commands,
         }
     }
@@ -1290,6 +1315,7 @@ mod tests {
             let mut d = image("8UC3", 1, 1, 3, vec![0; 3]);
             d.header = header_at(now);
             let _ = r.depth.publish(d);
+            let _ = r.tf.publish(TfMessage::default());
             // The pipeline asks for motion all along: the source must not send it.
             sensors.extend(src.step(
                 Command {
@@ -1342,6 +1368,13 @@ mod tests {
                 .as_deref()
                 .is_some_and(|p| p.contains("`8UC3`")),
             "{depth:?}"
+        );
+        let tf = row("/tf_static");
+        assert!(
+            tf.problem
+                .as_deref()
+                .is_some_and(|p| p.contains("QoS mismatch")),
+            "{tf:?}"
         );
         let info = row("/bad/nobody_publishes_this");
         assert_eq!(info.status, "silent", "{info:?}");
