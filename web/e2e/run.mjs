@@ -360,6 +360,50 @@ try {
   });
   await page.screenshot({ path: join(artifacts, "11-laptop-full.png"), fullPage: true });
 
+  await step("a ROS 2 robot whose sensors are silent: the banner names what is missing", async () => {
+    // `wayfaster run --robot ros2` on a DDS domain of its own where nobody publishes: the console
+    // must say that GNSS, heading and camera are missing, and show one silent row per topic.
+    const robotPort = await freePort();
+    const robotFile = join(work, "silent-robot.toml");
+    writeFileSync(robotFile, [
+      '[robot]', 'name = "silent"', 'profile = "terrasentia"',
+      '[topics]', 'gnss = "/silent/fix"', 'imu = "/silent/imu"', 'color = "/silent/color"',
+      'camera_info = "/silent/camera_info"', 'depth = "/silent/depth"', 'command = "/silent/cmd_vel"',
+      '[datum]', 'lat_deg = 40.1106', 'lon_deg = -88.2073', '',
+    ].join("\n"));
+    const domain = String(180 + (process.pid % 40));
+    const p = spawn(bin, ["run", "--robot", "ros2", "--robot-config", robotFile, "--perception", "geometric", "--no-record", "--bind", `127.0.0.1:${robotPort}`, "--token", token], { cwd: work, stdio: ["ignore", "pipe", "pipe"], env: { ...env, ROS_DOMAIN_ID: domain } });
+    const robot = { p, log: "", exit: null };
+    p.stdout.on("data", (d) => (robot.log += d));
+    p.stderr.on("data", (d) => (robot.log += d));
+    p.on("exit", (code, sig) => (robot.exit = `${code ?? sig}`));
+    const rpage = await ctx.newPage();
+    try {
+      await waitFor("the ROS 2 console to listen", async () => {
+        if (robot.exit !== null) throw new Error(`it exited: ${robot.log.slice(-800)}`);
+        return robot.log.includes("listening on");
+      }, 30000);
+      await rpage.goto(`http://127.0.0.1:${robotPort}/?token=${token}`);
+      const banner = rpage.locator('[data-testid="robot-banner"]');
+      const text = await waitFor("the robot banner", async () => {
+        if (!(await banner.isVisible())) return false;
+        const t = await banner.textContent();
+        return t.includes("GNSS missing") && t.includes("heading missing") && t.includes("camera missing") && t;
+      }, 20000);
+      const rows = await waitFor("one robot-link row per topic", async () => {
+        const n = await rpage.locator('[data-testid="robot-link"] tbody tr').count();
+        return n >= 7 && n;
+      }, 10000);
+      const silent = await rpage.locator('[data-testid="robot-link"] tbody tr.stale').count();
+      if (silent < 5) throw new Error(`only ${silent} of ${rows} rows marked silent`);
+      await rpage.screenshot({ path: join(artifacts, "11b-robot-link-silent.png"), fullPage: true });
+      return `banner: ${text.slice(0, 160)}…; ${rows} rows, ${silent} silent`;
+    } finally {
+      await rpage.close();
+      await stopServer(robot);
+    }
+  });
+
   await step("stop the server and see the console mark its data stale", async () => {
     await stopServer(live);
     const badge = page.locator("#map .badge");
