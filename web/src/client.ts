@@ -65,6 +65,7 @@ export const TOPICS = [
   "/diagnostics",
   "/link",
   "/mppi/critics",
+  "/robot/link",
 ];
 
 /** A nanosecond time sent as a decimal string (or number) in serverInfo metadata. */
