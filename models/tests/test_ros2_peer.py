@@ -3,7 +3,8 @@ plays the robot for `wayfaster run --robot ros2`. It publishes sensor_msgs/NavSa
 Image (colour rgb8 and depth 32FC1) and CameraInfo with the standard ROS 2 type names on `rt/...`
 topics, defined here from the .msg files with its own IDL types, and subscribes to the command
 topic. It checks that commands come within 1 s of a mission start, that a zero command comes
-within the silence limit after it stops publishing, and that our commands decode with its types.
+within the silence limit after it stops publishing (and the robot stays stopped), that our
+commands decode with its types, and that SIGTERM ends with zero commands after motion.
 
 It needs the `wayfaster` binary (`cargo build -p server`, or the one `cargo test` builds in
 target/debug; `WAYFASTER_BIN` overrides) and is skipped, saying so, when there is none.
@@ -370,6 +371,27 @@ def test_a_cyclone_dds_peer_drives_and_is_driven(tmp_path):
         assert zero, f"no zero command after the sensors stopped: {late[-5:]}"
         assert zero[0][0] - quiet < 1.5, f"the first zero came {zero[0][0] - quiet:.2f} s after silence"
         assert all(c[1] == 0.0 and c[2] == 0.0 for c in late if c[0] > zero[0][0]), "moved again while silent"
+        # The sensors come back and the operator resumes: the robot moves again. Then the
+        # server is stopped with SIGTERM (as systemd or docker stop does): its last words to
+        # the robot are zeros.
+        peer.publishing = True
+        time.sleep(1.5)
+        ok, r = ws.call("/mission/resume", {})
+        assert ok, r
+        resumed = time.monotonic()
+        time.sleep(2.0)
+        moving = [c for c in peer.commands if c[0] >= resumed and (c[1] != 0.0 or c[2] != 0.0)]
+        assert moving, f"no motion after the resume: {peer.commands[-5:]}"
+        stopped_at = time.monotonic()
+        proc.terminate()
+        proc.wait(timeout=15)
+        time.sleep(0.5)
+        tail = [c for c in peer.commands if c[0] >= stopped_at]
+        assert tail and tail[-1][1] == 0.0 and tail[-1][2] == 0.0, f"the last command was not zero: {tail[-5:]}"
+        zeros_at_exit = sum(1 for c in tail if c[1] == 0.0 and c[2] == 0.0)
+        print(
+            f"peer: {len(moving)} moving commands after the resume, {zeros_at_exit} zeros at SIGTERM"
+        )
         print(
             f"peer: first command {seen[0][0] - started:.3f} s after the start, "
             f"{len(seen)} commands in 3 s (max v {max(v for _, v, _ in seen):.2f} m/s), "
