@@ -269,9 +269,10 @@ pub const TOPICS: [Topic; 26] = [
         "/robot/link",
         "wayfaster.RobotLink",
         State,
-        "1 Hz, live robot only",
+        "1 Hz",
         "the robot link (ROS 2): per topic its rate, age, drops, refusals and problem; whether \
-         a mission may start and, if not, which of GNSS, heading and camera is missing",
+         a mission may start and, if not, which of GNSS, heading and camera is missing (no \
+         topics with the simulator)",
     ),
 ];
 

@@ -131,8 +131,17 @@ pub trait Source: Send {
     fn ready(&self) -> Result<(), String> {
         Ok(())
     }
-    /// The link's figures per topic (a live robot); `None` for a source without a link.
-    fn link(&mut self, _t_ns: u64) -> Option<protocol::messages::RobotLink> {
-        None
+    /// The link's figures per topic (a live robot); a source without a link has no topics and
+    /// is as ready as [`Source::ready`] says. `None` publishes nothing.
+    fn link(&mut self, t_ns: u64) -> Option<protocol::messages::RobotLink> {
+        let ready = self.ready();
+        Some(protocol::messages::RobotLink {
+            t_ns,
+            source: self.describe(),
+            ready: ready.is_ok(),
+            missing: ready.err().into_iter().collect(),
+            hold: None,
+            topics: Vec::new(),
+        })
     }
 }

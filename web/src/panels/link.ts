@@ -44,7 +44,7 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
   const robotRows = new Map<string, HTMLTableRowElement>();
   function renderRobot(): void {
     const rl = store.robotLink;
-    robotTable.hidden = !rl;
+    robotTable.hidden = !rl || rl.topics.length === 0;
     if (!rl) return;
     for (const t of rl.topics) {
       let tr = robotRows.get(t.topic);
