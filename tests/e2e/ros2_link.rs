@@ -195,6 +195,12 @@ async fn a_mission_over_ros2_against_sim_serve_reaches_its_waypoints() -> anyhow
 
 #[tokio::test]
 async fn on_belltower_the_learned_model_reaches_waypoint_1_over_ros2() -> anyhow::Result<()> {
+    // The geometric map stops at the tall grass (see navigation.rs), so without ONNX Runtime
+    // this test could only time out: say why instead.
+    anyhow::ensure!(
+        std::env::var_os("ORT_DYLIB_PATH").is_some(),
+        "this test drives with the learned model: set ORT_DYLIB_PATH (source scripts/setup.sh)"
+    );
     let domain = test_domain_id(1);
     let env = [("ROS_DOMAIN_ID", domain.as_str())];
     let robot = repo_root().join("robots/sim.toml");
