@@ -241,12 +241,18 @@ async fn on_belltower_the_learned_model_reaches_waypoint_1_over_ros2() -> anyhow
     ctl.call("/control/acquire", &json!({"name": "operator"}))
         .await?
         .map_err(anyhow::Error::msg)?;
-    ctl.call(
-        "/mission/set_waypoints",
-        &json!({"waypoints": [waypoints[0]]}),
-    )
-    .await?
-    .map_err(anyhow::Error::msg)?;
+    // The whole mission takes minutes of wall time; by default the test drives to the first
+    // waypoint, through the grass, and WAYFASTER_BELLTOWER_ALL=1 asks for all four.
+    let all = std::env::var_os("WAYFASTER_BELLTOWER_ALL").is_some();
+    let route: Vec<Value> = if all {
+        waypoints.clone()
+    } else {
+        waypoints[..1].to_vec()
+    };
+    let limit = Duration::from_secs(180 * route.len() as u64);
+    ctl.call("/mission/set_waypoints", &json!({"waypoints": route}))
+        .await?
+        .map_err(anyhow::Error::msg)?;
     let t0 = Instant::now();
     loop {
         match ctl.call("/mission/start", &json!({})).await? {
@@ -267,8 +273,8 @@ async fn on_belltower_the_learned_model_reaches_waypoint_1_over_ros2() -> anyhow
     let t0 = Instant::now();
     while mission_state(&ctl) != "reached" {
         assert!(
-            t0.elapsed() < Duration::from_secs(180),
-            "belltower waypoint 1 not reached over ROS 2 in 180 s: {:?}",
+            t0.elapsed() < limit,
+            "belltower not reached over ROS 2 in {limit:?}: {:?}",
             ctl.latest.get("/mission/state")
         );
         if last_beat.elapsed() > Duration::from_millis(200) {
@@ -286,8 +292,9 @@ async fn on_belltower_the_learned_model_reaches_waypoint_1_over_ros2() -> anyhow
             ctl.latest.get("/mission/state")
         );
     }
-    eprintln!(
-        "belltower waypoint 1 over ROS 2 in {:.1} s",
+    println!(
+        "belltower over ROS 2: {} waypoint(s) reached in {:.1} s",
+        route.len(),
         t0.elapsed().as_secs_f64()
     );
     ctl.close().await;
