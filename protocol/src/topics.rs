@@ -72,7 +72,7 @@ const fn topic(
 use Priority::{Image, Map, Raw, State};
 
 /// Every topic of a live session, in registration (channel id) order.
-pub const TOPICS: [Topic; 27] = [
+pub const TOPICS: [Topic; 28] = [
     topic(
         "/bev/grid",
         "foxglove.Grid",
@@ -282,6 +282,15 @@ pub const TOPICS: [Topic; 27] = [
         "the world-frame traversability memory decimated to 1 m cells (200×200): fields `mu` \
          (the least μ of each block's seen cells) and `confidence` (0 = never seen), float32, \
          frame `world`, `pose` = the grid's lower corner",
+    ),
+    topic(
+        "/robot/link",
+        "wayfaster.RobotLink",
+        State,
+        "1 Hz",
+        "the robot link (ROS 2): per topic its rate, age, drops, refusals and problem; whether \
+         a mission may start and, if not, which of GNSS, heading and camera is missing (no \
+         topics with the simulator)",
     ),
 ];
 

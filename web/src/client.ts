@@ -67,6 +67,7 @@ export const TOPICS = [
   "/mppi/critics",
   "/plan/route",
   "/world/grid",
+  "/robot/link",
 ];
 
 /** A nanosecond time sent as a decimal string (or number) in serverInfo metadata. */

@@ -44,6 +44,7 @@ pub struct Channels {
     pub truth_bev: u32,
     pub plan_route: u32,
     pub world_grid: u32,
+    pub robot_link: u32,
 }
 
 /// The protocol table's entry of a topic. Every topic registered here is in the table; a
@@ -122,6 +123,7 @@ impl Channels {
             truth_bev: proto::<fg::Grid>(r, "/truth/bev"),
             plan_route: json_channel(r, "/plan/route"),
             world_grid: proto::<fg::Grid>(r, "/world/grid"),
+            robot_link: json_channel(r, "/robot/link"),
         }
     }
 }
@@ -244,7 +246,7 @@ mod tests {
         let mut r = Registry::default();
         let ch = Channels::register(&mut r);
         assert_eq!(r.channels().len(), protocol::TOPICS.len());
-        assert_eq!(r.channels().len() as u32, ch.truth_bev + 1);
+        assert_eq!(r.channels().len() as u32, ch.robot_link + 1);
         for (c, t) in r.channels().iter().zip(&protocol::TOPICS) {
             assert_eq!(c.topic, t.topic);
             assert_eq!(c.priority, t.priority, "{}", t.topic);
