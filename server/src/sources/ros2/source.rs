@@ -69,7 +69,7 @@ struct Pending<T> {
 pub struct Ros2Source {
     cfg: RobotConfig,
     datum: Datum,
-    _ctx: Context,
+    ctx: Context,
     _node: Node,
     gnss: Subscription<NavSatFix>,
     imu: Subscription<Imu>,
@@ -190,7 +190,7 @@ impl Ros2Source {
             .map_err(|e| LinkError::Datum(e.to_string()))?;
         let mut src = Self {
             datum: placeholder,
-            _ctx: ctx,
+            ctx,
             _node: node,
             gnss,
             imu,
@@ -563,7 +563,7 @@ impl Ros2Source {
             return;
         }
         self.last_type_check = Some(now);
-        let dp = self._ctx.domain_participant();
+        let dp = self.ctx.domain_participant();
         // (DDS topic name, type name) of every remote writer and reader, and the writers whose
         // QoS cannot serve our reliable, transient-local `/tf_static` reader.
         let mut weak_writers: Vec<(String, String)> = Vec::new();
@@ -824,7 +824,7 @@ impl Source for Ros2Source {
             "ROS 2 robot {} ({}) on DDS domain {}",
             self.cfg.robot.name,
             self.cfg.robot.profile,
-            self._ctx.domain_id()
+            self.ctx.domain_id()
         )
     }
 
