@@ -1403,4 +1403,117 @@ mod tests {
             "a motion command was sent with bad input"
         );
     }
+
+    #[test]
+    fn a_camera_without_camera_info_gives_no_frames_until_its_info_comes() {
+        let text = r#"
+            [robot]
+            name = "cam"
+            profile = "terrasentia"
+            [topics]
+            gnss = "/cam/fix"
+            imu = "/cam/imu"
+            color = "/cam/color"
+            camera_info = "/cam/info"
+            depth = "/cam/depth"
+            command = "/cam/cmd_vel"
+            [camera]
+            translation_m = [0.1, 0.0, 0.3]
+            rotation_xyzw = [-0.5, 0.5, -0.5, 0.5]
+            [datum]
+            lat_deg = 40.0
+            lon_deg = -88.0
+        "#;
+        let Ok(cfg) = RobotConfig::from_str(Path::new("cam.toml"), text) else {
+            panic!("config refused");
+        };
+        let domain = 170 + (std::process::id() % 10) as u16;
+        let Ok((_ctx, mut node)) = open_node_on("test_camera", domain) else {
+            panic!("no DDS participant");
+        };
+        macro_rules! publisher {
+            ($t:ty, $topic:expr) => {{
+                let Ok(name) = topic_name($topic) else {
+                    panic!("topic name")
+                };
+                let Ok(topic) = node.create_topic(&name, <$t>::type_name(), &sensor_qos(5)) else {
+                    panic!("topic")
+                };
+                let Ok(p) = node.create_publisher::<$t>(&topic, Some(sensor_qos(5))) else {
+                    panic!("publisher")
+                };
+                p
+            }};
+        }
+        let color = publisher!(Image, "/cam/color");
+        let depth = publisher!(Image, "/cam/depth");
+        let info = publisher!(CameraInfo, "/cam/info");
+        let Ok(mut src) = Ros2Source::on_domain(cfg, domain) else {
+            panic!("no source");
+        };
+        let (w, h) = (8_u32, 4_u32);
+        let mut frames = Vec::new();
+        let started = Instant::now();
+        let mut with_info = false;
+        let mut problem_before_info = None;
+        while started.elapsed() < Duration::from_secs(5) && frames.is_empty() {
+            if !with_info && started.elapsed() > Duration::from_millis(2500) {
+                problem_before_info = src
+                    .snapshot()
+                    .into_iter()
+                    .find(|t| t.topic == "/cam/color")
+                    .and_then(|t| t.problem);
+                with_info = true;
+            }
+            let stamp = header_at(wall_ns());
+            let mut c = image("rgb8", w, h, 3, vec![100; (w * h * 3) as usize]);
+            c.header = stamp.clone();
+            let mut d = image(
+                "16UC1",
+                w,
+                h,
+                2,
+                [2000_u16]
+                    .repeat((w * h) as usize)
+                    .iter()
+                    .flat_map(|v| v.to_le_bytes())
+                    .collect(),
+            );
+            d.header = stamp.clone();
+            if with_info {
+                let _ = info.publish(CameraInfo {
+                    header: stamp,
+                    width: w,
+                    height: h,
+                    k: [5.0, 0.0, 3.5, 0.0, 5.0, 1.5, 0.0, 0.0, 1.0],
+                    ..CameraInfo::default()
+                });
+            }
+            let _ = color.publish(c);
+            let _ = depth.publish(d);
+            for s in src.step(Command::STOP, 10_000_000) {
+                if let Sensor::Camera(f) = s {
+                    assert!(with_info, "a frame came without CameraInfo");
+                    frames.push(f);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(30));
+        }
+        assert!(
+            problem_before_info
+                .as_deref()
+                .is_some_and(|p| p.contains("camera without CameraInfo") && p.contains("/cam/info")),
+            "{problem_before_info:?}"
+        );
+        let Some(f) = frames.first() else {
+            panic!("no frame once the CameraInfo came");
+        };
+        assert_eq!((f.width, f.height), (w, h));
+        assert_eq!(f.intrinsics, [5.0, 5.0, 3.5, 1.5]);
+        assert!(f.depth_m.iter().all(|d| (d - 2.0).abs() < 1e-6));
+        assert!(
+            (f.base_from_camera.0[0] - 0.1).abs() < 1e-12,
+            "the file's extrinsics"
+        );
+    }
 }
