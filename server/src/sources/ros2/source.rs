@@ -1509,7 +1509,15 @@ mod tests {
             panic!("no frame once the CameraInfo came");
         };
         assert_eq!((f.width, f.height), (w, h));
-        assert_eq!(f.intrinsics, [5.0, 5.0, 3.5, 1.5]);
+        let k = [5.0, 5.0, 3.5, 1.5];
+        assert!(
+            f.intrinsics
+                .iter()
+                .zip(k)
+                .all(|(a, b)| (a - b).abs() < 1e-12),
+            "{:?}",
+            f.intrinsics
+        );
         assert!(f.depth_m.iter().all(|d| (d - 2.0).abs() < 1e-6));
         assert!(
             (f.base_from_camera.0[0] - 0.1).abs() < 1e-12,
