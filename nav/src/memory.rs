@@ -198,6 +198,15 @@ impl WorldMemory {
         self.y.len()
     }
 
+    /// Changes how unseen cells read (the planner's costs of every unseen cell change with it:
+    /// [`WorldMemory::take_changes`] reports the whole grid).
+    pub fn set_unseen(&mut self, unseen: Unseen) {
+        if self.cfg.unseen != unseen {
+            self.cfg.unseen = unseen;
+            self.changed = Some(self.whole());
+        }
+    }
+
     /// How many times the grid has moved.
     pub fn generation(&self) -> u64 {
         self.generation

@@ -139,7 +139,7 @@ const fn described(mut p: ParamSpec, description: &'static str) -> ParamSpec {
 }
 
 /// Every parameter, in docs/protocol.md order.
-pub const PARAMETERS: [ParamSpec; 13] = [
+pub const PARAMETERS: [ParamSpec; 14] = [
     ParamSpec {
         name: "clearance_k",
         kind: ParamKind::Integer {
@@ -233,6 +233,18 @@ pub const PARAMETERS: [ParamSpec; 13] = [
         description: "map source; `learned` is refused with the reason (also in \
                       `/robot/state.perception_note`) when the model or ONNX Runtime did not \
                       load",
+    },
+    ParamSpec {
+        name: "unseen_ground",
+        kind: ParamKind::Choice(&["optimistic", "cautious"]),
+        default: ParamDefault::Text("optimistic"),
+        unit: None,
+        lease: LeaseRule::Required,
+        label: "Unseen ground",
+        description: "how the world memory reads ground the robot has never seen: \
+                      `optimistic` as traversable (μ = ν = 1: routes go through the unknown and \
+                      find out), `cautious` as slow ground (μ = ν = 0.4: routes prefer ground \
+                      already seen)",
     },
     ParamSpec {
         name: "bev_channel",

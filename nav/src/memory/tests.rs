@@ -83,8 +83,12 @@ fn unseen_cells_read_as_the_policy_says() {
     let mem = WorldMemory::new(cfg, [0.0, 0.0]).unwrap();
     assert_eq!(mem.at([5.0, 5.0]), Some((1.0, 1.0, 0.0)));
     cfg.unseen = Unseen::Cautious;
-    let mem = WorldMemory::new(cfg, [0.0, 0.0]).unwrap();
+    let mut mem = WorldMemory::new(cfg, [0.0, 0.0]).unwrap();
     assert_eq!(mem.at([5.0, 5.0]), Some((0.4, 0.4, 0.0)));
+    // Switching the policy changes every unseen cell's reading, so the whole grid changed.
+    mem.set_unseen(Unseen::Optimistic);
+    assert_eq!(mem.at([5.0, 5.0]), Some((1.0, 1.0, 0.0)));
+    assert_eq!(mem.take_changes(), Some(mem.whole()));
     assert_eq!(mem.at([500.0, 5.0]), None);
 }
 

@@ -22,6 +22,8 @@ pub struct Params {
     pub perception: PerceptionMode,
     /// Which channel `/bev/image` shows: `mu` or `nu`.
     pub bev_channel: &'static str,
+    /// How the world memory reads ground never seen.
+    pub unseen: nav::memory::Unseen,
 }
 
 impl Params {
@@ -32,6 +34,7 @@ impl Params {
             camera_quality: 70,
             perception,
             bev_channel: "mu",
+            unseen: nav::memory::Unseen::Optimistic,
         };
         for spec in &PARAMETERS {
             let v = match spec.default {
@@ -64,6 +67,10 @@ impl Params {
             "camera_quality" => json!(self.camera_quality),
             "perception_mode" => json!(self.perception.as_str()),
             "bev_channel" => json!(self.bev_channel),
+            "unseen_ground" => json!(match self.unseen {
+                nav::memory::Unseen::Optimistic => "optimistic",
+                nav::memory::Unseen::Cautious => "cautious",
+            }),
             _ => return None,
         })
     }
@@ -89,6 +96,13 @@ impl Params {
                 }
             }
             ("bev_channel", ParamValue::Text(s)) => self.bev_channel = s,
+            ("unseen_ground", ParamValue::Text(s)) => {
+                self.unseen = if *s == "cautious" {
+                    nav::memory::Unseen::Cautious
+                } else {
+                    nav::memory::Unseen::Optimistic
+                };
+            }
             _ => {}
         }
     }

@@ -172,6 +172,7 @@ impl Pipeline {
             return Ok(raw.clone());
         };
         world.set_obstacle_below_mu(threshold);
+        world.set_unseen(self.params.unseen);
         let out = match frame.as_deref() {
             Some(f) => {
                 let vis = world.visibility(f, grid).to_vec();

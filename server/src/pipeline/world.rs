@@ -169,6 +169,15 @@ impl World {
             .correct_driven([pose.x_m, pose.y_m], mu, nu_map, 0.3);
     }
 
+    /// Sets how unseen ground reads; a change re-costs the grid (and the planner starts afresh,
+    /// as unseen cells may become cheaper).
+    pub fn set_unseen(&mut self, unseen: nav::memory::Unseen) {
+        if self.memory.config().unseen != unseen {
+            self.memory.set_unseen(unseen);
+            self.generation = u64::MAX;
+        }
+    }
+
     /// Sets what μ counts as an obstacle (by perception mode); a change re-costs the grid.
     pub fn set_obstacle_below_mu(&mut self, mu: f32) {
         if (self.costs.obstacle_below_mu - mu).abs() > f32::EPSILON {
