@@ -938,7 +938,8 @@ pub(crate) mod tests {
             (mu - 0.3).abs() < 1e-6 && (nu - 1.0).abs() < 1e-6,
             "{mu} {nu}"
         );
-        assert_eq!(cell(1.0, 1.0), (0.95, 1.0));
+        // The map is in the robot's terms: the quadruped's ν on short grass is 2.5 × 0.9.
+        assert_eq!(cell(1.0, 1.0), (0.95, 2.25));
         // The trunk at world (1, −4) is behind-right... in ego: x = −4, y = −1: outside x ∈ [−2, 8].
         sim.set_pose(Pose2::new(1.0, -6.0, std::f64::consts::FRAC_PI_2));
         let map = sim.truth_map(&BevGrid::PAPER);

@@ -173,6 +173,9 @@ impl Pipeline {
         };
         world.set_obstacle_below_mu(threshold);
         world.set_unseen(self.params.unseen);
+        // The learned and geometric maps are in the wheeled robot's terms; the truth is in this
+        // robot's own.
+        world.set_nu_scale(if oracle { 1.0 } else { self.nu_scale });
         let out = match frame.as_deref() {
             Some(f) => {
                 let vis = world.visibility(f, grid).to_vec();

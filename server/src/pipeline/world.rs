@@ -178,6 +178,16 @@ impl World {
         }
     }
 
+    /// Sets the robot's ν relative to the maps' (1 for the sim's truth, which is already in
+    /// the robot's terms).
+    pub fn set_nu_scale(&mut self, nu_scale: f64) {
+        if (f64::from(self.nu_scale) - nu_scale).abs() > f64::EPSILON {
+            self.nu_scale = nu_scale as f32;
+            self.costs.nu_scale = nu_scale;
+            self.generation = u64::MAX;
+        }
+    }
+
     /// Sets what μ counts as an obstacle (by perception mode); a change re-costs the grid.
     pub fn set_obstacle_below_mu(&mut self, mu: f32) {
         if (self.costs.obstacle_below_mu - mu).abs() > f32::EPSILON {

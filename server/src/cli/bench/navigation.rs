@@ -89,9 +89,9 @@ struct Scorer {
     t_ns: Arc<AtomicU64>,
 }
 
-/// The wheeled robot's traction on tall grass (sim/surface.rs), by which the truth says where
-/// the robot is.
-const TALL_GRASS: (f64, f64) = (0.75, 0.65);
+/// Tall grass's μ (sim/surface.rs), by which the truth says where the robot is: no other
+/// class has it (ν differs by robot, so it is not compared).
+const TALL_GRASS_MU: f64 = 0.75;
 
 impl Sink for Scorer {
     fn name(&self) -> &str {
@@ -118,10 +118,9 @@ impl Sink for Scorer {
             let t = v["t_ns"].as_u64().unwrap_or(msg.log_time_ns);
             if let Some((t0, p0)) = self.last_truth {
                 r.distance_m += (x - p0[0]).hypot(y - p0[1]);
-                let (mu, nu) = (v["mu"].as_f64(), v["nu"].as_f64());
-                let grass = mu.zip(nu).is_some_and(|(mu, nu)| {
-                    (mu - TALL_GRASS.0).abs() < 0.02 && (nu - TALL_GRASS.1).abs() < 0.02
-                });
+                let grass = v["mu"]
+                    .as_f64()
+                    .is_some_and(|mu| (mu - TALL_GRASS_MU).abs() < 0.02);
                 if grass {
                     r.tall_grass_s += t.saturating_sub(t0) as f64 * 1e-9;
                 }
