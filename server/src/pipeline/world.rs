@@ -21,6 +21,9 @@ use super::Pipeline;
 use crate::schemas;
 use crate::sources::Frame;
 
+/// The ground within this distance of the robot is where it stands: the memory's word there
+/// gives way to the fresh map's.
+const UNDER_ROBOT_M: f64 = 0.4;
 /// How far the camera's view counts for the memory.
 const VIEW_RANGE_M: f64 = 9.0;
 /// Cost steps of the planner (relative): memory updates smaller than this do not reach it.
@@ -149,6 +152,26 @@ impl World {
         self.memory
             .compose_local(&grid, pose, Some((raw, visibility)), &mut self.composed)
             .map_err(|e| e.to_string())?;
+        // The robot stands where it is, so the ground under it is passable whatever the memory
+        // says: an obstacle remembered there was fused at a wrong pose (an estimate that ran on
+        // while GNSS was silent, say). The fresh map's value replaces it here, and the memory is
+        // corrected toward that value.
+        let (mu0, nu0) = raw.sample(0.0, 0.0);
+        for iy in 0..grid.ny() {
+            for ix in 0..grid.nx() {
+                let [x, y] = grid.centre_m(ix, iy);
+                if x.hypot(y) <= UNDER_ROBOT_M {
+                    let (m, n) = raw.cell(ix, iy);
+                    self.composed.set(ix, iy, m, n);
+                }
+            }
+        }
+        self.memory.correct_driven(
+            [pose.x_m, pose.y_m],
+            f64::from(mu0),
+            f64::from(nu0),
+            UNDER_ROBOT_M,
+        );
         let mut out = self.composed.clone();
         if (self.nu_scale - 1.0).abs() > f32::EPSILON {
             let nu: Vec<f32> = out
