@@ -410,6 +410,41 @@ impl WorldMemory {
         }
     }
 
+    /// Forgets (marks unseen) the cells within `radius_m` of `world` whose μ is below
+    /// `below_mu`: the robot stands there, so an obstacle remembered there is wrong.
+    pub fn forget_obstacles_near(&mut self, world: [f64; 2], radius_m: f64, below_mu: f32) {
+        let Some((cx, cy)) = self.cell_of(world) else {
+            return;
+        };
+        if !radius_m.is_finite() {
+            return;
+        }
+        let reach = (radius_m / self.cfg.cell_m).ceil() as i64;
+        let (nx, ny) = (self.nx() as i64, self.ny() as i64);
+        for dy in -reach..=reach {
+            for dx in -reach..=reach {
+                let (ix, iy) = (cx as i64 + dx, cy as i64 + dy);
+                if ix < 0 || iy < 0 || ix >= nx || iy >= ny {
+                    continue;
+                }
+                let (ix, iy) = (ix as usize, iy as usize);
+                let c = [self.x.centre_m(ix), self.y.centre_m(iy)];
+                let j = iy * self.nx() + ix;
+                let near = (c[0] - world[0]).hypot(c[1] - world[1]) <= radius_m;
+                if near && self.confidence[j] > 0.0 && self.mu[j] < below_mu {
+                    self.confidence[j] = 0.0;
+                    let r = CellRect {
+                        x0: ix,
+                        y0: iy,
+                        x1: ix + 1,
+                        y1: iy + 1,
+                    };
+                    self.changed = Some(self.changed.map_or(r, |t| t.union(r)));
+                }
+            }
+        }
+    }
+
     /// The cells changed since the last call (the whole grid after it moved), `None` when none.
     pub fn take_changes(&mut self) -> Option<CellRect> {
         self.changed.take()

@@ -220,3 +220,21 @@ fn route_costs_block_obstacles_and_their_margin_and_make_mud_slow() {
     // Unseen cells beyond the map are optimistic (the floor cost).
     assert!(at(-5.0, 8.0).is_nan() || (at(-5.0, 8.0) - free).abs() < 1e-4);
 }
+
+#[test]
+fn an_obstacle_remembered_under_the_robot_is_forgotten() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    mem.fuse(
+        &map_with_obstacle([2.0, 0.0]),
+        Pose2::new(0.0, 0.0, 0.0),
+        None,
+    )
+    .unwrap();
+    mem.take_changes();
+    assert_eq!(mem.at([2.0, 0.0]).unwrap().0, 0.0);
+    mem.forget_obstacles_near([2.0, 0.0], 0.4, 0.15);
+    assert_eq!(mem.at([2.0, 0.0]), Some((1.0, 1.0, 0.0)));
+    // Free ground nearby is kept as seen.
+    assert_eq!(mem.at([2.2, 0.2]).unwrap().2, 0.25);
+    assert!(mem.take_changes().is_some());
+}

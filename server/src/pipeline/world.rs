@@ -152,26 +152,21 @@ impl World {
         self.memory
             .compose_local(&grid, pose, Some((raw, visibility)), &mut self.composed)
             .map_err(|e| e.to_string())?;
-        // The robot stands where it is, so the ground under it is passable whatever the memory
-        // says: an obstacle remembered there was fused at a wrong pose (an estimate that ran on
-        // while GNSS was silent, say). The fresh map's value replaces it here, and the memory is
-        // corrected toward that value.
-        let (mu0, nu0) = raw.sample(0.0, 0.0);
+        // The robot stands where it is, so there is no obstacle under it, whatever the memory
+        // says: one remembered there was fused at a wrong pose (an estimate that ran on while
+        // GNSS was silent, say). Such cells read as unseen ground here and are forgotten.
+        let below = self.costs.obstacle_below_mu;
+        let (unseen_mu, unseen_nu) = self.memory.config().unseen.traction();
         for iy in 0..grid.ny() {
             for ix in 0..grid.nx() {
                 let [x, y] = grid.centre_m(ix, iy);
-                if x.hypot(y) <= UNDER_ROBOT_M {
-                    let (m, n) = raw.cell(ix, iy);
-                    self.composed.set(ix, iy, m, n);
+                if x.hypot(y) <= UNDER_ROBOT_M && self.composed.cell(ix, iy).0 < below {
+                    self.composed.set(ix, iy, unseen_mu, unseen_nu);
                 }
             }
         }
-        self.memory.correct_driven(
-            [pose.x_m, pose.y_m],
-            f64::from(mu0),
-            f64::from(nu0),
-            UNDER_ROBOT_M,
-        );
+        self.memory
+            .forget_obstacles_near([pose.x_m, pose.y_m], UNDER_ROBOT_M, below);
         let mut out = self.composed.clone();
         if (self.nu_scale - 1.0).abs() > f32::EPSILON {
             let nu: Vec<f32> = out
