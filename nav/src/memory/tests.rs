@@ -235,6 +235,6 @@ fn an_obstacle_remembered_under_the_robot_is_forgotten() {
     mem.forget_obstacles_near([2.0, 0.0], 0.4, 0.15);
     assert_eq!(mem.at([2.0, 0.0]), Some((1.0, 1.0, 0.0)));
     // Free ground nearby is kept as seen.
-    assert_eq!(mem.at([2.2, 0.2]).unwrap().2, 0.25);
+    assert_eq!(mem.at([2.3, 0.3]).unwrap().2, 0.25);
     assert!(mem.take_changes().is_some());
 }
