@@ -8,7 +8,7 @@ import protocol from "../src/protocol.json";
 const KEYS = ["name", "type", "options", "min", "min_exclusive", "max", "step", "default", "unit", "lease", "label", "description"];
 
 describe("protocol table", () => {
-  it("has the 13 parameters of docs/protocol.md, each with only the known keys", () => {
+  it("has the 14 parameters of docs/protocol.md, each with only the known keys", () => {
     expect(PARAMETERS.map((p) => p.name)).toEqual([
       "clearance_k",
       "w_mu",
@@ -22,6 +22,7 @@ describe("protocol table", () => {
       "max_speed_mps",
       "camera_quality",
       "perception_mode",
+      "unseen_ground",
       "bev_channel",
     ]);
     for (const p of protocol.parameters) {
