@@ -71,6 +71,8 @@ struct RunResult {
     collisions: u32,
     tall_grass_s: f64,
     waypoints_reached: usize,
+    /// When each waypoint was reached (sim time), in the order they were reached.
+    waypoint_times_s: Vec<f64>,
     wall_s: f64,
     #[serde(skip)]
     track: Vec<[f64; 2]>,
@@ -139,6 +141,10 @@ impl Sink for Scorer {
             let reached_now = v["waypoints"]
                 .as_array()
                 .map_or(0, |w| w.iter().filter(|w| w["reached"] == true).count());
+            let t_s = msg.log_time_ns as f64 * 1e-9;
+            while r.waypoint_times_s.len() < r.waypoints_reached + reached_now {
+                r.waypoint_times_s.push(t_s);
+            }
             if status == "failed" && self.last_status != "failed" {
                 r.interventions += 1;
             }
@@ -284,6 +290,15 @@ fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
     Ok(r)
 }
 
+/// A table cell of whole seconds, or a dash when there is no figure.
+fn seconds(s: f64) -> String {
+    if s.is_finite() {
+        format!("{s:.0}")
+    } else {
+        "–".into()
+    }
+}
+
 /// The pipeline's perception mode behind a bench mode.
 fn perception_name(mode: &str) -> &str {
     if mode == "single-frame" {
@@ -371,10 +386,10 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     }
     draw(args, &results)?;
     println!(
-        "| mode | success | mean time of successes (s) | distance (m) | interventions | \
-         collisions | tall grass (s) |"
+        "| mode | success | mean time of successes (s) | to waypoint 1 (s) | distance (m) | \
+         interventions | collisions | tall grass (s) |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     let mut summary = Vec::new();
     for mode in &args.modes {
         let runs: Vec<&RunResult> = results.iter().filter(|r| &r.mode == mode).collect();
@@ -388,23 +403,28 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         };
         let ok_runs: Vec<&RunResult> = ok.iter().map(|r| **r).collect();
         let time = mean(&|r| r.time_s, &ok_runs);
+        // The first leg is the one through (or round) the tall grass on belltower.
+        let first_leg = mean(
+            &|r| r.waypoint_times_s.first().copied().unwrap_or(f64::NAN),
+            &ok_runs,
+        );
         let dist = mean(&|r| r.distance_m, &runs);
         let interventions: u32 = runs.iter().map(|r| r.interventions).sum();
         let collisions: u32 = runs.iter().map(|r| r.collisions).sum();
         let grass = mean(&|r| r.tall_grass_s, &runs);
         println!(
-            "| {mode} | {}/{} | {} | {dist:.0} | {interventions} | {collisions} | {grass:.0} |",
+            "| {mode} | {}/{} | {} | {} | {dist:.0} | {interventions} | {collisions} | \
+             {grass:.0} |",
             ok.len(),
             runs.len(),
-            if time.is_finite() {
-                format!("{time:.0}")
-            } else {
-                "–".into()
-            }
+            seconds(time),
+            seconds(first_leg),
         );
         summary.push(json!({
             "mode": mode, "success": ok.len(), "trials": runs.len(),
-            "mean_time_s": time.is_finite().then_some(time), "mean_distance_m": dist,
+            "mean_time_s": time.is_finite().then_some(time),
+            "mean_first_leg_s": first_leg.is_finite().then_some(first_leg),
+            "mean_distance_m": dist,
             "interventions": interventions, "collisions": collisions,
             "mean_tall_grass_s": grass,
             "collisions_per_run": runs.iter().map(|r| r.collisions).collect::<Vec<_>>(),
