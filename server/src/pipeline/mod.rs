@@ -152,6 +152,22 @@ pub struct Pipeline {
     replay: Option<(mpsc::Sender<PlaybackCommand>, Instant)>,
 }
 
+/// The controller's configuration with the robot profile's limits and footprint, so the
+/// rollouts turn and accelerate as the robot can (a recording of an unknown robot gets the
+/// wheeled profile's).
+fn controller_limits(robot: &str) -> MppiConfig {
+    let profile = ::sim::RobotProfile::from_name(robot).unwrap_or(::sim::RobotProfile::TERRASENTIA);
+    let d = MppiConfig::default();
+    MppiConfig {
+        // The rollout's heading step is accurate up to 0.5 rad (MppiConfig's own rule).
+        max_omega_radps: profile.max_yaw_rate_radps.min(0.5 / d.dt_s),
+        max_accel_mps2: profile.max_accel_mps2,
+        max_angular_accel_radps2: profile.max_yaw_accel_radps2,
+        footprint_radius_m: profile.footprint_radius_m,
+        ..d
+    }
+}
+
 impl Pipeline {
     /// Builds a pipeline over a source; returns it with the channel registry (for the sinks)
     /// and the handle (for the network).
@@ -171,7 +187,7 @@ impl Pipeline {
             samples: MPPI_SAMPLES,
             seed: cfg.seed,
             params: params.mppi,
-            ..MppiConfig::default()
+            ..controller_limits(source.robot())
         };
         let p = Self {
             rhe: Rhe::new(RheConfig::default(), datum)?,
