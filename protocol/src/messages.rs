@@ -111,6 +111,10 @@ pub struct Plan {
     pub effective_samples: f64,
     pub temperature: f64,
     pub clearance_k_used: usize,
+    /// The radius of the disc the controller keeps clear of obstacles (the robot profile's).
+    pub footprint_radius_m: f64,
+    /// What the footprint check did: `clear`, `cheapest_clear` or `turn_only`.
+    pub footprint: String,
     /// The top 20 rollouts.
     pub rollouts: Vec<Rollout>,
 }

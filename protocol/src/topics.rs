@@ -115,7 +115,9 @@ pub const TOPICS: [Topic; 28] = [
         "light form for the console, world frame: the applied command (zero when stopped), \
          the chosen path, the top 20 rollouts; `temperature` is the λ the weights used \
          (`lambda` × the cost spread); `clearance_k_used` is 1 while the robot stands within \
-         the clearance margin of an obstacle, else `clearance_k`",
+         the clearance margin of an obstacle, else `clearance_k`; `footprint_radius_m` is the \
+         disc kept clear, and `footprint` what its check did (`clear`, `cheapest_clear`, \
+         `turn_only`)",
     ),
     topic(
         "/rhe/estimate",

@@ -137,6 +137,9 @@ export interface Plan {
   rollouts: { w: number; xy: [number, number][] }[];
   timing_ms: number;
   stop_reason?: string | null;
+  /** The disc the controller keeps clear of obstacles (the robot profile's radius). */
+  footprint_radius_m?: number;
+  footprint?: "clear" | "cheapest_clear" | "turn_only" | string;
 }
 
 /** `/plan/route`: the route planner's route to the active waypoint (world frame). */

@@ -6,8 +6,8 @@ import { fitCanvas, fmt, h, panel, ramp, rampCss, setBadge, setText } from "../d
 import { fromEnu } from "../geo";
 import type { Store } from "../store";
 
-/** TerraSentia's footprint, metres (length along x, width along y). */
-const FOOTPRINT_M = { length: 0.54, width: 0.36 };
+/** The footprint drawn before the first plan names the controller's (metres). */
+const DEFAULT_FOOTPRINT_RADIUS_M = 0.3;
 
 export function mountBev(store: Store): { root: HTMLElement; render: () => void } {
   const channel = h("select", { title: "Channel shown" }, h("option", { value: "mu" }, "μ"), h("option", { value: "nu" }, "ν"));
@@ -185,14 +185,18 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
         line(plan.best);
       }
     }
-    // Footprint at the ego origin.
-    const [fx, fy] = toS(FOOTPRINT_M.length / 2, FOOTPRINT_M.width / 2);
-    ctx.strokeStyle = "#fff";
+    // The footprint the controller keeps clear (a disc at the ego origin), red while no
+    // rollout keeps clear and the command only turns.
+    const radius_m = plan?.footprint_radius_m ?? DEFAULT_FOOTPRINT_RADIUS_M;
+    const [ox, oy] = toS(0, 0);
+    ctx.strokeStyle = plan?.footprint === "turn_only" ? "#ef476f" : "#fff";
     ctx.lineWidth = 2;
-    ctx.strokeRect(fx, fy, FOOTPRINT_M.width * L.s, FOOTPRINT_M.length * L.s);
     ctx.beginPath();
-    const [ax, ay] = toS(FOOTPRINT_M.length / 2 + 0.25, 0);
-    const [bx, by] = toS(FOOTPRINT_M.length / 2, 0);
+    ctx.arc(ox, oy, radius_m * L.s, 0, 2 * Math.PI);
+    ctx.stroke();
+    ctx.beginPath();
+    const [ax, ay] = toS(radius_m + 0.25, 0);
+    const [bx, by] = toS(radius_m, 0);
     ctx.moveTo(bx, by);
     ctx.lineTo(ax, ay);
     ctx.stroke();

@@ -2,7 +2,7 @@
 //! cost) and `/mppi/rollouts` (a `foxglove.SceneUpdate` of the top rollouts and the chosen
 //! path).
 
-use nav::control::ControlOutput;
+use nav::control::{ControlOutput, FootprintOutcome};
 use protocol::messages;
 
 use super::command_msg;
@@ -30,6 +30,13 @@ impl Pipeline {
             effective_samples: p.effective_samples,
             temperature: p.temperature,
             clearance_k_used: p.clearance_k_used,
+            footprint_radius_m: self.mppi.config().footprint_radius_m,
+            footprint: match p.footprint {
+                FootprintOutcome::Clear => "clear",
+                FootprintOutcome::CheapestClear => "cheapest_clear",
+                FootprintOutcome::TurnOnly => "turn_only",
+            }
+            .to_owned(),
             rollouts: p
                 .rollouts_world
                 .iter()
