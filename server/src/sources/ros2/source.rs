@@ -15,6 +15,7 @@ use nav::map::{BevGrid, BevMap};
 use nav::model::{Command, Pose2};
 use nav::perceive::Rigid3;
 use nav::perceive::camera::{rigid_from_xyzw, rigid_to_xyzw};
+use ros2_client::ros2::QosPolicies;
 use ros2_client::{Context, MessageInfo, Node, Publisher, Subscription};
 
 use super::config::{CommandType, RobotConfig};
@@ -564,69 +565,46 @@ impl Ros2Source {
         }
         self.last_type_check = Some(now);
         let dp = self.ctx.domain_participant();
-        // (DDS topic name, type name) of every remote writer and reader, and the writers whose
-        // QoS cannot serve our reliable, transient-local `/tf_static` reader.
-        let mut weak_writers: Vec<(String, String)> = Vec::new();
-        let writers: Vec<(String, String)> = dp
+        // (DDS topic name, type name, QoS) of every remote writer and reader.
+        let writers: Vec<(String, String, QosPolicies)> = dp
             .discovered_writers()
             .into_iter()
             .map(|w| {
                 let t = w.publication_topic_data;
-                // The policies are read through their names, which is all we need of them.
-                let reliability = format!("{:?}", t.reliability);
-                let durability = format!("{:?}", t.durability);
-                if reliability.contains("BestEffort") || durability.contains("Volatile") {
-                    weak_writers
-                        .push((t.topic_name.clone(), format!("{reliability}, {durability}")));
-                }
-                (t.topic_name, t.type_name)
+                let qos = t.qos();
+                (t.topic_name, t.type_name, qos)
             })
             .collect();
-        let readers: Vec<(String, String)> = dp
+        let readers: Vec<(String, String, QosPolicies)> = dp
             .discovered_readers()
             .into_iter()
             .map(|r| {
                 let t = r.subscription_topic_data;
-                (t.topic_name().clone(), t.type_name().clone())
+                (t.topic_name().clone(), t.type_name().clone(), t.qos())
             })
             .collect();
         for st in &mut self.stats {
             let dds_name = format!("rt/{}", st.topic.trim_start_matches('/'));
-            let ends = if st.role == Role::Command {
-                &readers
-            } else {
-                &writers
-            };
-            let on_topic: Vec<&(String, String)> =
-                ends.iter().filter(|(t, _)| *t == dds_name).collect();
+            let command = st.role == Role::Command;
+            let ends = if command { &readers } else { &writers };
+            let on_topic: Vec<&(String, String, QosPolicies)> =
+                ends.iter().filter(|(t, _, _)| *t == dds_name).collect();
             let mut others: Vec<&str> = on_topic
                 .iter()
-                .filter(|(_, ty)| *ty != st.type_name)
-                .map(|(_, ty)| ty.as_str())
+                .filter(|(_, ty, _)| *ty != st.type_name)
+                .map(|(_, ty, _)| ty.as_str())
                 .collect();
             others.dedup();
             st.fault = (!others.is_empty()).then(|| {
                 format!(
                     "wrong message type: a {} on this topic has {}, expected {}",
-                    if st.role == Role::Command {
-                        "subscriber"
-                    } else {
-                        "publisher"
-                    },
+                    if command { "subscriber" } else { "publisher" },
                     others.join(", "),
                     st.type_name
                 )
             });
-            if st.fault.is_none() && st.role == Role::TfStatic {
-                st.fault = weak_writers
-                    .iter()
-                    .find(|(t, _)| *t == dds_name)
-                    .map(|(_, qos)| {
-                        format!(
-                            "QoS mismatch: a publisher offers {qos}; this topic is read \
-                             reliable and transient local, so nothing it sends is heard"
-                        )
-                    });
+            if st.fault.is_none() {
+                st.fault = qos_mismatch(st.role, &on_topic);
             }
             st.peers = Some(on_topic.len());
         }
@@ -1063,6 +1041,62 @@ pub fn depth_from_image(m: &Image) -> Result<Vec<f32>, String> {
     Ok(out)
 }
 
+/// The QoS this node asks for (a sensor or `/tf_static`) or offers (the command) on a topic.
+fn our_qos(role: Role) -> QosPolicies {
+    match role {
+        Role::Command => command_qos().into(),
+        Role::TfStatic => tf_static_qos().into(),
+        _ => sensor_qos(1).into(),
+    }
+}
+
+/// Why a remote end on this topic and this node cannot be matched, by DDS's own rule
+/// (request-versus-offer), naming the policy; `None` when every end matches.
+fn qos_mismatch(role: Role, ends: &[&(String, String, QosPolicies)]) -> Option<String> {
+    let ours = our_qos(role);
+    ends.iter().find_map(|(_, _, theirs)| {
+        let (offered, requested) = if role == Role::Command {
+            (&ours, theirs)
+        } else {
+            (theirs, &ours)
+        };
+        offered.compliance_failure_wrt(requested).map(|policy| {
+            let side = if role == Role::Command {
+                "a subscriber asks for"
+            } else {
+                "a publisher offers"
+            };
+            format!(
+                "QoS mismatch on {policy:?}: {side} {}, and this node {} {}, so nothing \
+                 passes between them",
+                describe_qos(theirs),
+                if role == Role::Command {
+                    "offers"
+                } else {
+                    "asks for"
+                },
+                describe_qos(&ours)
+            )
+        })
+    })
+}
+
+/// Reliability and durability in the words ROS 2 tools use.
+fn describe_qos(q: &QosPolicies) -> String {
+    let reliability = match q.reliability() {
+        Some(ros2_client::ros2::policy::Reliability::Reliable { .. }) => "reliable",
+        Some(ros2_client::ros2::policy::Reliability::BestEffort) => "best effort",
+        None => "default reliability",
+    };
+    let durability = match q.durability() {
+        Some(ros2_client::ros2::policy::Durability::TransientLocal) => "transient local",
+        Some(ros2_client::ros2::policy::Durability::Volatile) => "volatile",
+        Some(other) => return format!("{reliability}, {other:?}"),
+        None => "default durability",
+    };
+    format!("{reliability}, {durability}")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1210,6 +1244,9 @@ mod tests {
         /// `/tf_static` offered best effort and volatile: a QoS our reader cannot take.
         tf: Publisher<TfMessage>,
         commands: Subscription<Twist>,
+        /// A second command subscriber asking for transient local: a QoS our volatile command
+        /// writer cannot serve.
+        _latched: Subscription<Twist>,
     }
 
     fn robot(domain: u16, cfg: &RobotConfig) -> Robot {
@@ -1245,6 +1282,10 @@ mod tests {
         let Ok(commands) = node.create_subscription::<Twist>(&topic, Some(command_qos())) else {
             panic!("subscription")
         };
+        let latched_qos = command_qos().durability(ros2_client::qos::Durability::TransientLocal);
+        let Ok(latched) = node.create_subscription::<Twist>(&topic, Some(latched_qos)) else {
+            panic!("subscription")
+        };
         Robot {
             _ctx: ctx,
             _node: node,
@@ -1254,6 +1295,7 @@ mod tests {
             depth,
             tf,
             commands,
+            _latched: latched,
         }
     }
 
@@ -1373,8 +1415,17 @@ mod tests {
         assert!(
             tf.problem
                 .as_deref()
-                .is_some_and(|p| p.contains("QoS mismatch")),
+                .is_some_and(|p| p.contains("QoS mismatch on Durability")
+                    && p.contains("a publisher offers best effort, volatile")),
             "{tf:?}"
+        );
+        let cmd = row("/bad/cmd_vel");
+        assert!(
+            cmd.problem.as_deref().is_some_and(|p| {
+                p.contains("QoS mismatch on Durability")
+                    && p.contains("a subscriber asks for reliable, transient local")
+            }),
+            "{cmd:?}"
         );
         let info = row("/bad/nobody_publishes_this");
         assert_eq!(info.status, "silent", "{info:?}");
