@@ -92,6 +92,17 @@ impl<'a> MapView<'a> {
         (mu[0], nu[0])
     }
 
+    /// Whether the ego point (x, y) lies on the map (false for NaN), and its grid coordinates
+    /// plus `shift`, clamped to the grid: `shift` 0 gives the bilinear cell's corner, 0.5 lets
+    /// a floor find the nearest centre.
+    #[inline(always)]
+    fn grid_uv(&self, x: f32, y: f32, shift: f32) -> (bool, f32, f32) {
+        let on_map = x >= self.x_min && x <= self.x_max && y >= self.y_min && y <= self.y_max;
+        let ux = clampf(x * self.scale_x + self.offset_x + shift, 0.0, self.ux_max);
+        let uy = clampf(y * self.scale_y + self.offset_y + shift, 0.0, self.uy_max);
+        (on_map, ux, uy)
+    }
+
     /// Bilinear (μ, ν) at eight ego points at once; [`OUT_OF_MAP`] outside (and for NaN).
     #[inline(always)]
     pub(crate) fn sample_lanes(
@@ -112,12 +123,8 @@ impl<'a> MapView<'a> {
         let (mut fx, mut fy) = ([0.0f32; LANES], [0.0f32; LANES]);
         let nx = self.nx as f32;
         for l in 0..LANES {
-            inside[l] = x[l] >= self.x_min
-                && x[l] <= self.x_max
-                && y[l] >= self.y_min
-                && y[l] <= self.y_max;
-            let ux = clampf(x[l] * self.scale_x + self.offset_x, 0.0, self.ux_max);
-            let uy = clampf(y[l] * self.scale_y + self.offset_y, 0.0, self.uy_max);
+            let (on_map, ux, uy) = self.grid_uv(x[l], y[l], 0.0);
+            inside[l] = on_map;
             let (cx, cy) = (floor_small(ux), floor_small(uy));
             fx[l] = ux - cx;
             fy[l] = uy - cy;
@@ -156,13 +163,9 @@ impl<'a> MapView<'a> {
         let mut index = [0u32; LANES];
         let nx = self.nx as f32;
         for l in 0..LANES {
-            inside[l] = x[l] >= self.x_min
-                && x[l] <= self.x_max
-                && y[l] >= self.y_min
-                && y[l] <= self.y_max;
             // The nearest centre: the grid coordinate rounded (centres are whole numbers).
-            let ux = clampf(x[l] * self.scale_x + self.offset_x + 0.5, 0.0, self.ux_max);
-            let uy = clampf(y[l] * self.scale_y + self.offset_y + 0.5, 0.0, self.uy_max);
+            let (on_map, ux, uy) = self.grid_uv(x[l], y[l], 0.5);
+            inside[l] = on_map;
             index[l] = small_to_u32(floor_small(uy) * nx + floor_small(ux));
         }
         let last = dist.len() - 1;
