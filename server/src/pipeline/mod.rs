@@ -164,11 +164,6 @@ fn controller_limits(robot: &str) -> MppiConfig {
         max_accel_mps2: profile.max_accel_mps2,
         max_angular_accel_radps2: profile.max_yaw_accel_radps2,
         footprint_radius_m: profile.footprint_radius_m,
-        // The robot turns ν times the command, and the quadruped's ν is 2.5 times the wheeled
-        // robot's: the command's noise is scaled down by that, so the rollouts explore the same
-        // spread of yaw rates (at the wheeled noise the quadruped's rollouts spun, and it wove
-        // and flailed at walls).
-        noise_omega_radps: d.noise_omega_radps / profile.nu_scale.max(1.0),
         ..d
     }
 }
