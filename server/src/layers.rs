@@ -16,7 +16,7 @@ const LAYERS: [&[&str]; 8] = [
     &["recording"],
     &["sources", "perception"],
     &["pipeline"],
-    &["http"],
+    &["http", "import"],
     &["cli"],
 ];
 

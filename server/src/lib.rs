@@ -3,10 +3,11 @@
 //!
 //! Dependencies point one way (checked by the `layers` test): `protocol` (the wire contract,
 //! a crate of its own) ← `inbox` ← `sinks` ← `schemas` ← `recording` ← `sources`,
-//! `perception` ← `pipeline` ← `http` ← `cli`.
+//! `perception` ← `pipeline` ← `http`, `import` ← `cli`.
 
 pub mod cli;
 pub mod http;
+pub mod import;
 pub mod inbox;
 pub mod perception;
 pub mod pipeline;

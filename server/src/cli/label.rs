@@ -26,6 +26,8 @@ pub struct Args {
 /// The labels channel.
 pub const LABEL_TOPIC: &str = "/labels/traction";
 pub const LABEL_SCHEMA: &str = "wayfaster.TractionLabel";
+/// The reason every label of a recording without commands carries.
+pub const NO_COMMANDS: &str = "no commands in the recording: mu and nu are not estimated";
 /// The raw channels the labeller reads.
 pub const RAW_TOPICS: [&str; 3] = ["/raw/gnss", "/raw/imu", "/raw/command"];
 
@@ -169,8 +171,24 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             bar.set_position(i as u64);
         }
     }
-    let labels = labeller.finish()?;
+    let mut labels = labeller.finish()?;
     bar.finish_and_clear();
+    let commands = raw
+        .iter()
+        .filter(|m| m.channel.topic == "/raw/command")
+        .count();
+    if commands == 0 {
+        // Pose and heading come from GNSS and the IMU alone; traction needs the commanded
+        // speeds, so the labels say they carry none rather than the estimator's prior.
+        eprintln!(
+            "warning: {}: no messages on /raw/command (the drive recorded no commands, say only              /joy): the labels place the drive (pose, Δθ) but carry no traction; every label is              marked ok = false",
+            args.input.display()
+        );
+        for e in &mut labels {
+            e.ok = false;
+            e.reason = Some(NO_COMMANDS.to_owned());
+        }
+    }
     let messages = labels
         .iter()
         .map(|e| (e.t_ns, label_json(e).to_string().into_bytes()))

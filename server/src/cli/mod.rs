@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod import;
 pub mod label;
 pub mod plan;
 pub mod recover;
@@ -39,6 +40,8 @@ enum Cmd {
     Rhe(rhe::Args),
     /// Label a recording: run the estimator and write a copy with a /labels/traction channel.
     Label(label::Args),
+    /// Import a drive: a ROS 2 bag (MCAP or .db3) or the WayFASTER layout into a recording.
+    Import(import::Args),
     /// Simulator tools: `sim snapshot` renders the world to a PNG.
     Sim(sim::Args),
     /// Plan once with MPPI on a map PNG and draw the rollouts and the chosen path.
@@ -70,6 +73,7 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::SimRecord(args) => sim_record::main(&args),
         Cmd::Rhe(args) => rhe::main(&args),
         Cmd::Label(args) => label::main(&args),
+        Cmd::Import(args) => import::main(&args),
         Cmd::Sim(args) => sim::main(&args),
         Cmd::Plan(args) => plan::main(&args),
     }

@@ -15,6 +15,8 @@ mod control;
 mod params;
 mod perceive;
 mod publish;
+
+pub use publish::raw_messages;
 mod requests;
 mod safety;
 mod services;

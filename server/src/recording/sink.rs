@@ -96,7 +96,7 @@ impl RecorderSink {
     }
 }
 
-fn spec_of(c: &crate::sinks::ChannelSpec) -> ChannelSpec {
+pub(crate) fn spec_of(c: &crate::sinks::ChannelSpec) -> ChannelSpec {
     ChannelSpec {
         topic: c.topic.clone(),
         message_encoding: c.message_encoding.clone(),

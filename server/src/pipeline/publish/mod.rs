@@ -6,6 +6,8 @@
 mod map;
 mod plan;
 mod sensors;
+
+pub use sensors::raw_messages;
 mod state;
 
 use nav::mission::MissionStatus;

@@ -8,6 +8,7 @@ use protocol::{PerceptionMode, messages};
 
 use super::pose_msg;
 use crate::pipeline::{Pipeline, STEP_NS};
+use crate::schemas::Channels;
 use crate::schemas::{self, fg, images};
 use crate::sinks::Message;
 use crate::sources::{Frame, Sensor};
@@ -43,14 +44,7 @@ impl Pipeline {
                     ..Default::default()
                 };
                 self.emit(self.ch.gnss_fix, t_ns, schemas::encode_proto(&msg));
-                let raw = messages::RawGnss {
-                    t_ns,
-                    lat_deg: fix.lat_deg,
-                    lon_deg: fix.lon_deg,
-                    alt_m: fix.alt_m,
-                    covariance_enu_m2: covariance_m2,
-                };
-                self.emit(self.ch.raw_gnss, t_ns, schemas::encode_json(&raw));
+                self.emit_raw(&s);
             }
             Sensor::Imu {
                 t_ns,
@@ -62,13 +56,7 @@ impl Pipeline {
                 if let Err(e) = self.rhe.push_yaw(t_ns, yaw_rad) {
                     self.stop_reason = Some(format!("IMU yaw refused: {e}"));
                 }
-                let raw = messages::RawImu {
-                    t_ns,
-                    roll_rad,
-                    pitch_rad,
-                    yaw_rad,
-                };
-                self.emit(self.ch.raw_imu, t_ns, schemas::encode_json(&raw));
+                self.emit_raw(&s);
             }
             Sensor::Applied { t_ns, command } => {
                 // The RHE takes the command signal zero-order held: push it when it changes
@@ -85,20 +73,18 @@ impl Pipeline {
                 // Recorded at the control rate's resolution is enough for labelling; the
                 // applied command changes only when the controller runs.
                 if t_ns % 50_000_000 < STEP_NS {
-                    let raw = messages::RawCommand {
-                        t_ns,
-                        v_mps: command.v_mps,
-                        omega_radps: command.omega_radps,
-                    };
-                    self.emit(self.ch.raw_command, t_ns, schemas::encode_json(&raw));
+                    self.emit_raw(&s);
                 }
             }
-            Sensor::Camera(frame) => {
-                self.on_frame(&frame);
+            Sensor::Camera(ref frame) => {
+                self.on_frame(frame);
+                self.emit_raw(&s);
                 if self.params.perception == PerceptionMode::Learned {
                     self.submit_learned(&frame);
                 }
-                self.last_frame = Some(frame);
+                if let Sensor::Camera(frame) = s {
+                    self.last_frame = Some(frame);
+                }
             }
             Sensor::Truth(t) => {
                 self.truth_pose = Some(t.pose);
@@ -118,8 +104,8 @@ impl Pipeline {
         }
     }
 
-    /// A camera frame out: JPEG for viewers (re-encoded per client on demand), the depth as a
-    /// colour map, and the raw channels (RGB8, depth in mm, calibration, extrinsic).
+    /// A camera frame out: JPEG for viewers (re-encoded per client on demand) and the depth as
+    /// a colour map.
     fn on_frame(&mut self, f: &Frame) {
         let t = f.t_ns;
         let rgb = Arc::new(f.rgb.clone());
@@ -144,61 +130,121 @@ impl Pipeline {
             t,
             images::compressed(t, "camera", "png", png),
         );
-        let raw = fg::RawImage {
-            timestamp: Some(schemas::stamp(t)),
-            frame_id: "camera".into(),
-            width: f.width,
-            height: f.height,
-            encoding: "rgb8".into(),
-            step: 3 * f.width,
-            data: Bytes::from(f.rgb.clone()),
-        };
-        self.emit(self.ch.raw_color, t, schemas::encode_proto(&raw));
-        let mm: Vec<u8> = f
-            .depth_m
-            .iter()
-            .flat_map(|d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes())
-            .collect();
-        let raw = fg::RawImage {
-            timestamp: Some(schemas::stamp(t)),
-            frame_id: "camera".into(),
-            width: f.width,
-            height: f.height,
-            encoding: "16UC1".into(),
-            step: 2 * f.width,
-            data: Bytes::from(mm),
-        };
-        self.emit(self.ch.raw_depth, t, schemas::encode_proto(&raw));
-        let [fx, fy, cx, cy] = f.intrinsics;
-        let cal = fg::CameraCalibration {
-            timestamp: Some(schemas::stamp(t)),
-            frame_id: "camera".into(),
-            width: f.width,
-            height: f.height,
-            distortion_model: "plumb_bob".into(),
-            d: vec![0.0; 5],
-            k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        };
-        self.emit(self.ch.raw_calibration, t, schemas::encode_proto(&cal));
-        let (tr, q) = f.base_from_camera;
-        let ext = fg::FrameTransform {
-            timestamp: Some(schemas::stamp(t)),
-            parent_frame_id: "base_link".into(),
-            child_frame_id: "camera".into(),
-            translation: Some(fg::Vector3 {
-                x: tr[0],
-                y: tr[1],
-                z: tr[2],
-            }),
-            rotation: Some(fg::Quaternion {
-                x: q[0],
-                y: q[1],
-                z: q[2],
-                w: q[3],
-            }),
-        };
-        self.emit(self.ch.raw_extrinsic, t, schemas::encode_proto(&ext));
     }
+
+    /// The raw channels of a reading (what `wayfaster label` and training read back).
+    fn emit_raw(&mut self, s: &Sensor) {
+        for (channel, t_ns, data) in raw_messages(&self.ch, s) {
+            self.emit(channel, t_ns, data);
+        }
+    }
+}
+
+/// The raw-channel messages of one reading, as (channel, log time ns, payload): `/raw/gnss`,
+/// `/raw/imu`, `/raw/command` (JSON) and, for a frame, `/raw/camera/{color,depth,calibration,
+/// extrinsic}` (RGB8, depth in mm, calibration, extrinsic). A live or simulated run and
+/// `wayfaster import` both write these, so every recording labels and trains the same way.
+pub fn raw_messages(ch: &Channels, s: &Sensor) -> Vec<(u32, u64, Bytes)> {
+    match s {
+        Sensor::Gnss {
+            t_ns,
+            fix,
+            covariance_m2,
+        } => {
+            let raw = messages::RawGnss {
+                t_ns: *t_ns,
+                lat_deg: fix.lat_deg,
+                lon_deg: fix.lon_deg,
+                alt_m: fix.alt_m,
+                covariance_enu_m2: *covariance_m2,
+            };
+            vec![(ch.raw_gnss, *t_ns, schemas::encode_json(&raw))]
+        }
+        Sensor::Imu {
+            t_ns,
+            roll_rad,
+            pitch_rad,
+            yaw_rad,
+        } => {
+            let raw = messages::RawImu {
+                t_ns: *t_ns,
+                roll_rad: *roll_rad,
+                pitch_rad: *pitch_rad,
+                yaw_rad: *yaw_rad,
+            };
+            vec![(ch.raw_imu, *t_ns, schemas::encode_json(&raw))]
+        }
+        Sensor::Applied { t_ns, command } => {
+            let raw = messages::RawCommand {
+                t_ns: *t_ns,
+                v_mps: command.v_mps,
+                omega_radps: command.omega_radps,
+            };
+            vec![(ch.raw_command, *t_ns, schemas::encode_json(&raw))]
+        }
+        Sensor::Camera(f) => raw_frame(ch, f),
+        Sensor::Truth(_) => Vec::new(),
+    }
+}
+
+fn raw_frame(ch: &Channels, f: &Frame) -> Vec<(u32, u64, Bytes)> {
+    let t = f.t_ns;
+    let mut out = Vec::with_capacity(4);
+    let raw = fg::RawImage {
+        timestamp: Some(schemas::stamp(t)),
+        frame_id: "camera".into(),
+        width: f.width,
+        height: f.height,
+        encoding: "rgb8".into(),
+        step: 3 * f.width,
+        data: Bytes::from(f.rgb.clone()),
+    };
+    out.push((ch.raw_color, t, schemas::encode_proto(&raw)));
+    let mm: Vec<u8> = f
+        .depth_m
+        .iter()
+        .flat_map(|d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes())
+        .collect();
+    let raw = fg::RawImage {
+        timestamp: Some(schemas::stamp(t)),
+        frame_id: "camera".into(),
+        width: f.width,
+        height: f.height,
+        encoding: "16UC1".into(),
+        step: 2 * f.width,
+        data: Bytes::from(mm),
+    };
+    out.push((ch.raw_depth, t, schemas::encode_proto(&raw)));
+    let [fx, fy, cx, cy] = f.intrinsics;
+    let cal = fg::CameraCalibration {
+        timestamp: Some(schemas::stamp(t)),
+        frame_id: "camera".into(),
+        width: f.width,
+        height: f.height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    };
+    out.push((ch.raw_calibration, t, schemas::encode_proto(&cal)));
+    let (tr, q) = f.base_from_camera;
+    let ext = fg::FrameTransform {
+        timestamp: Some(schemas::stamp(t)),
+        parent_frame_id: "base_link".into(),
+        child_frame_id: "camera".into(),
+        translation: Some(fg::Vector3 {
+            x: tr[0],
+            y: tr[1],
+            z: tr[2],
+        }),
+        rotation: Some(fg::Quaternion {
+            x: q[0],
+            y: q[1],
+            z: q[2],
+            w: q[3],
+        }),
+    };
+    out.push((ch.raw_extrinsic, t, schemas::encode_proto(&ext)));
+    out
 }

@@ -882,7 +882,7 @@ fn sensor_time(s: &Sensor) -> u64 {
 }
 
 /// The transform `base_from_camera` by walking `/tf_static` from the camera up to the base.
-fn chain(tf: &BTreeMap<String, (String, Rigid3)>, base: &str, camera: &str) -> Option<Rigid3> {
+pub fn chain(tf: &BTreeMap<String, (String, Rigid3)>, base: &str, camera: &str) -> Option<Rigid3> {
     let mut frame = camera.to_owned();
     let mut acc = Rigid3::identity();
     for _ in 0..32 {

@@ -1,0 +1,386 @@
+//! Reading ROS 2 bags message by message, never whole: the MCAP storage (through the `mcap`
+//! crate's streaming reader) and the older SQLite `.db3` storage (through `rusqlite`), with the
+//! `metadata.yaml` of a bag folder checked against what the files hold.
+
+use std::cell::Cell;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use anyhow::{Context, anyhow, bail};
+use serde::Deserialize;
+
+/// One message of a bag: its topic, its ROS type (`sensor_msgs/msg/NavSatFix`), its
+/// serialisation (`cdr`), the time the recorder received it and its bytes.
+#[derive(Debug, Clone, Copy)]
+pub struct BagMessage<'a> {
+    pub topic: &'a str,
+    pub type_name: &'a str,
+    pub encoding: &'a str,
+    pub log_time_ns: u64,
+    pub data: &'a [u8],
+}
+
+/// The storage of one bag file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Storage {
+    Mcap,
+    Sqlite3,
+}
+
+impl Storage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mcap => "mcap",
+            Self::Sqlite3 => "sqlite3",
+        }
+    }
+}
+
+const SQLITE_MAGIC: &[u8] = b"SQLite format 3\0";
+
+/// The storage of a file by its first bytes, or why it is none we read.
+pub fn sniff(path: &Path) -> anyhow::Result<Storage> {
+    let mut head = [0u8; 16];
+    let mut f = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let n = read_up_to(&mut f, &mut head).with_context(|| format!("{}", path.display()))?;
+    let head = &head[..n];
+    if head.starts_with(mcap::MAGIC) {
+        Ok(Storage::Mcap)
+    } else if head.starts_with(SQLITE_MAGIC) {
+        Ok(Storage::Sqlite3)
+    } else {
+        bail!(
+            "{}: unknown storage format (neither MCAP nor SQLite 3: the file starts with {:02x?}); \
+             a ROS 2 bag is a folder with metadata.yaml and .mcap or .db3 files",
+            path.display(),
+            head
+        )
+    }
+}
+
+fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..])? {
+            0 => break,
+            k => n += k,
+        }
+    }
+    Ok(n)
+}
+
+/// `metadata.yaml` of a rosbag2 folder (the fields the importer checks).
+#[derive(Debug, Clone, Deserialize)]
+pub struct BagMetadata {
+    pub rosbag2_bagfile_information: BagInfo,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct BagInfo {
+    #[serde(default)]
+    pub version: u32,
+    pub storage_identifier: String,
+    #[serde(default)]
+    pub relative_file_paths: Vec<String>,
+    #[serde(default)]
+    pub message_count: u64,
+    #[serde(default)]
+    pub topics_with_message_count: Vec<TopicCount>,
+    #[serde(default)]
+    pub compression_format: String,
+    #[serde(default)]
+    pub compression_mode: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct TopicCount {
+    pub topic_metadata: TopicMetadata,
+    pub message_count: u64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct TopicMetadata {
+    pub name: String,
+    #[serde(rename = "type")]
+    pub type_name: String,
+    #[serde(default)]
+    pub serialization_format: String,
+}
+
+/// A bag: its files in order and what its metadata says (none for a lone file).
+#[derive(Debug, Clone)]
+pub struct Bag {
+    pub files: Vec<(PathBuf, Storage)>,
+    pub metadata: Option<(PathBuf, BagInfo)>,
+}
+
+impl Bag {
+    /// A rosbag2 folder (with `metadata.yaml`) or a lone `.mcap` / `.db3` file.
+    pub fn open(src: &Path) -> anyhow::Result<Self> {
+        if src.is_file() {
+            let storage = sniff(src)?;
+            return Ok(Self {
+                files: vec![(src.to_path_buf(), storage)],
+                metadata: None,
+            });
+        }
+        let meta_path = src.join("metadata.yaml");
+        let text = std::fs::read_to_string(&meta_path)
+            .with_context(|| format!("{}: cannot read", meta_path.display()))?;
+        let meta: BagMetadata = serde_yaml_ng::from_str(&text)
+            .map_err(|e| anyhow!("{}: not a rosbag2 metadata file: {e}", meta_path.display()))?;
+        let info = meta.rosbag2_bagfile_information;
+        let declared = match info.storage_identifier.as_str() {
+            "mcap" => Storage::Mcap,
+            "sqlite3" => Storage::Sqlite3,
+            other => bail!(
+                "{}: unknown storage format `{other}` (mcap and sqlite3 are read)",
+                meta_path.display()
+            ),
+        };
+        if !info.compression_mode.is_empty() && info.compression_mode.to_lowercase() != "none" {
+            bail!(
+                "{}: the bag is compressed ({} {}); decompress it with `ros2 bag convert` first",
+                meta_path.display(),
+                info.compression_mode,
+                info.compression_format
+            );
+        }
+        if info.relative_file_paths.is_empty() {
+            bail!("{}: lists no bag files", meta_path.display());
+        }
+        let mut files = Vec::new();
+        for rel in &info.relative_file_paths {
+            let p = src.join(rel);
+            if !p.is_file() {
+                bail!(
+                    "{}: lists {rel}, which is not in {} (the metadata does not match the folder)",
+                    meta_path.display(),
+                    src.display()
+                );
+            }
+            let found = sniff(&p)?;
+            if found != declared {
+                bail!(
+                    "{}: says the storage is {}, but {rel} is {}",
+                    meta_path.display(),
+                    declared.name(),
+                    found.name()
+                );
+            }
+            files.push((p, found));
+        }
+        Ok(Self {
+            files,
+            metadata: Some((meta_path, info)),
+        })
+    }
+
+    /// Total bytes of the bag's files (for progress and throughput).
+    pub fn bytes(&self) -> u64 {
+        self.files
+            .iter()
+            .filter_map(|(p, _)| std::fs::metadata(p).ok())
+            .map(|m| m.len())
+            .sum()
+    }
+
+    /// The storage of the first file.
+    pub fn storage(&self) -> Storage {
+        self.files.first().map_or(Storage::Mcap, |f| f.1)
+    }
+
+    /// Calls `f` for each message of every file in order. `progress` gets the bytes read so far.
+    pub fn for_each(
+        &self,
+        mut f: impl FnMut(&BagMessage<'_>) -> anyhow::Result<()>,
+        mut progress: impl FnMut(u64),
+    ) -> anyhow::Result<BTreeMap<String, (String, u64)>> {
+        let mut counts: BTreeMap<String, (String, u64)> = BTreeMap::new();
+        let mut done = 0u64;
+        for (path, storage) in &self.files {
+            let mut each = |m: &BagMessage<'_>| {
+                let e = counts
+                    .entry(m.topic.to_owned())
+                    .or_insert_with(|| (m.type_name.to_owned(), 0));
+                e.1 += 1;
+                f(m)
+            };
+            let read = match storage {
+                Storage::Mcap => read_mcap(path, &mut each, &mut |n| progress(done + n)),
+                Storage::Sqlite3 => read_db3(path, &mut each, &mut |n| progress(done + n)),
+            };
+            read?;
+            done += std::fs::metadata(path).map_or(0, |m| m.len());
+        }
+        if let Some((meta_path, info)) = &self.metadata {
+            check_counts(meta_path, info, &counts)?;
+        }
+        Ok(counts)
+    }
+}
+
+/// The per-topic counts and types in `metadata.yaml` against those read.
+fn check_counts(
+    meta_path: &Path,
+    info: &BagInfo,
+    read: &BTreeMap<String, (String, u64)>,
+) -> anyhow::Result<()> {
+    for t in &info.topics_with_message_count {
+        let name = &t.topic_metadata.name;
+        let (found_type, found) = read.get(name).map_or(("", 0), |(ty, n)| (ty.as_str(), *n));
+        if found != t.message_count {
+            bail!(
+                "{}: says {name} has {} messages, the bag files hold {found} (the metadata lies \
+                 or a file is missing or cut short)",
+                meta_path.display(),
+                t.message_count
+            );
+        }
+        if found > 0 && found_type != t.topic_metadata.type_name {
+            bail!(
+                "{}: says {name} is {}, the bag files say {found_type}",
+                meta_path.display(),
+                t.topic_metadata.type_name
+            );
+        }
+    }
+    let total: u64 = read.values().map(|(_, n)| n).sum();
+    if info.message_count != 0 && info.message_count != total {
+        bail!(
+            "{}: says the bag has {} messages, its files hold {total}",
+            meta_path.display(),
+            info.message_count
+        );
+    }
+    Ok(())
+}
+
+/// A reader that counts the bytes through it into a cell the caller keeps.
+struct Counting<R> {
+    inner: R,
+    bytes: Rc<Cell<u64>>,
+}
+
+impl<R: Read> Read for Counting<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.bytes.set(self.bytes.get() + n as u64);
+        Ok(n)
+    }
+}
+
+type Each<'f> = dyn FnMut(&BagMessage<'_>) -> anyhow::Result<()> + 'f;
+
+/// Streams an MCAP bag file: memory holds one chunk at a time.
+fn read_mcap(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> anyhow::Result<()> {
+    let file = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let bytes = Rc::new(Cell::new(0));
+    let counting = Counting {
+        inner: BufReader::with_capacity(1 << 20, file),
+        bytes: Rc::clone(&bytes),
+    };
+    let mut reader = mcap::io::MessageReader::new(counting);
+    let mut n = 0u64;
+    for m in reader.by_ref() {
+        let m = m.map_err(|e| {
+            anyhow!(
+                "{}: the MCAP file is damaged or cut short after {n} messages: {e}",
+                path.display()
+            )
+        })?;
+        let type_name = m
+            .channel
+            .schema
+            .as_ref()
+            .map_or("", |s| s.name.as_str())
+            .to_owned();
+        f(&BagMessage {
+            topic: &m.channel.topic,
+            type_name: &type_name,
+            encoding: &m.channel.message_encoding,
+            log_time_ns: m.log_time,
+            data: &m.data,
+        })?;
+        n += 1;
+        if n % 256 == 0 {
+            progress(bytes.get());
+        }
+    }
+    progress(bytes.get());
+    Ok(())
+}
+
+/// Streams a SQLite bag file in insertion order (rosbag2 inserts as it receives).
+fn read_db3(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> anyhow::Result<()> {
+    use rusqlite::{Connection, OpenFlags};
+    let db_err =
+        |e: rusqlite::Error| anyhow!("{}: the SQLite bag is unreadable: {e}", path.display());
+    let conn = Connection::open_with_flags(
+        path,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(db_err)?;
+    let mut topics: BTreeMap<i64, (String, String, String)> = BTreeMap::new();
+    {
+        let mut st = conn
+            .prepare("SELECT id, name, type, serialization_format FROM topics")
+            .map_err(db_err)?;
+        let rows = st
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, i64>(0)?,
+                    (
+                        r.get::<_, String>(1)?,
+                        r.get::<_, String>(2)?,
+                        r.get::<_, String>(3)?,
+                    ),
+                ))
+            })
+            .map_err(db_err)?;
+        for row in rows {
+            let (id, t) = row.map_err(db_err)?;
+            topics.insert(id, t);
+        }
+    }
+    let mut st = conn
+        .prepare("SELECT topic_id, timestamp, data FROM messages ORDER BY id")
+        .map_err(db_err)?;
+    let mut rows = st.query([]).map_err(db_err)?;
+    let mut bytes = 0u64;
+    let mut n = 0u64;
+    while let Some(row) = rows.next().map_err(db_err)? {
+        let topic_id: i64 = row.get(0).map_err(db_err)?;
+        let t: i64 = row.get(1).map_err(db_err)?;
+        let data = row
+            .get_ref(2)
+            .map_err(db_err)?
+            .as_blob()
+            .map_err(|e| anyhow!("{}: message {n}: data is not a blob: {e}", path.display()))?;
+        let Some((topic, type_name, encoding)) = topics.get(&topic_id) else {
+            bail!(
+                "{}: message {n} is on topic id {topic_id}, which the topics table lacks",
+                path.display()
+            );
+        };
+        let log_time_ns = u64::try_from(t)
+            .map_err(|_| anyhow!("{}: message {n} has a negative time {t}", path.display()))?;
+        f(&BagMessage {
+            topic,
+            type_name,
+            encoding,
+            log_time_ns,
+            data,
+        })?;
+        bytes += data.len() as u64 + 32;
+        n += 1;
+        if n % 256 == 0 {
+            progress(bytes);
+        }
+    }
+    progress(bytes);
+    Ok(())
+}
