@@ -116,6 +116,7 @@ pub fn import(
             // The source is still there if the machine dies: syncing each second would only
             // slow the import.
             sync_on_flush: false,
+            compression_level: 1,
             ..RecorderConfig::default()
         };
         let rec = Recorder::create(&tmp, &session, config)?;
@@ -227,4 +228,126 @@ fn check_drive(src: &Path, conv: &Converter) -> anyhow::Result<Vec<String>> {
         ));
     }
     Ok(warnings)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::bench::import::{write_db3_bag, write_mcap_bag};
+    use crate::recording::Recording;
+
+    fn robot() -> RobotConfig {
+        crate::cli::import::robot_config(None).unwrap()
+    }
+
+    fn leftovers(dir: &Path) -> Vec<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".tmp"))
+            .collect()
+    }
+
+    fn import_err(src: &Path, out: &Path) -> String {
+        match import(src, &robot(), out, &mut |_, _| {}) {
+            Ok(r) => panic!("imported: {}", r.summary()),
+            Err(e) => format!("{e:#}"),
+        }
+    }
+
+    #[test]
+    fn both_storages_import_to_the_same_raw_channels() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut counts = Vec::new();
+        for (name, write) in [
+            (
+                "mcap",
+                write_mcap_bag as fn(&Path, u32, u64) -> anyhow::Result<()>,
+            ),
+            ("db3", write_db3_bag),
+        ] {
+            let bag = dir.path().join(name);
+            write(&bag, 64, 1_000_000).unwrap();
+            let out = dir.path().join(format!("{name}.mcap"));
+            let report = import(&bag, &robot(), &out, &mut |_, _| {}).unwrap();
+            assert!(report.warnings.is_empty(), "{:?}", report.warnings);
+            assert!(report.frames > 10, "{}", report.summary());
+            let rec = Recording::open(&out).unwrap();
+            assert!(rec.is_complete());
+            let c: Vec<(String, usize)> = rec
+                .channels()
+                .keys()
+                .map(|t| (t.clone(), rec.messages_in_time_order(&[t]).len()))
+                .collect();
+            assert_eq!(c.len(), 7, "{c:?}");
+            counts.push(c);
+        }
+        assert_eq!(counts[0], counts[1]);
+        assert!(leftovers(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn a_cut_bag_a_lying_metadata_file_and_an_unknown_file_are_refused_with_nothing_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let bag = dir.path().join("bag");
+        write_mcap_bag(&bag, 64, 1_000_000).unwrap();
+        let file = bag.join("bag_0.mcap");
+        let whole = std::fs::read(&file).unwrap();
+        let out = dir.path().join("out.mcap");
+
+        std::fs::write(&file, &whole[..whole.len() * 2 / 3]).unwrap();
+        let e = import_err(&bag, &out);
+        assert!(e.contains("cut short"), "{e}");
+        assert!(!out.exists() && leftovers(dir.path()).is_empty());
+
+        std::fs::write(&file, &whole).unwrap();
+        let meta = bag.join("metadata.yaml");
+        let text = std::fs::read_to_string(&meta).unwrap();
+        std::fs::write(&meta, text.replace("bag_0.mcap", "bag_1.mcap")).unwrap();
+        let e = import_err(&bag, &out);
+        assert!(e.contains("lists bag_1.mcap, which is not in"), "{e}");
+        std::fs::write(
+            &meta,
+            text.replace("storage_identifier: mcap", "storage_identifier: sqlite3"),
+        )
+        .unwrap();
+        let e = import_err(&bag, &out);
+        assert!(
+            e.contains("says the storage is sqlite3, but bag_0.mcap is mcap"),
+            "{e}"
+        );
+        std::fs::write(&meta, &text).unwrap();
+
+        let junk = dir.path().join("drive.bag");
+        std::fs::write(&junk, b"#ROSBAG V2.0\n").unwrap();
+        let e = import_err(&junk, &out);
+        assert!(e.contains("unknown storage format"), "{e}");
+        assert!(!out.exists() && leftovers(dir.path()).is_empty());
+
+        std::fs::write(&out, b"mine").unwrap();
+        let e = import_err(&bag, &out);
+        assert!(e.contains("exists"), "{e}");
+        assert_eq!(std::fs::read(&out).unwrap(), b"mine");
+    }
+
+    #[test]
+    fn cdr_decodes_in_either_byte_order() {
+        use crate::sources::ros2::msgs::{Twist, Vector3};
+        let t = Twist {
+            linear: Vector3 {
+                x: 1.5,
+                ..Vector3::default()
+            },
+            ..Twist::default()
+        };
+        let mut le = vec![0, 1, 0, 0];
+        le.extend(cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&t).unwrap());
+        let mut be = vec![0, 0, 0, 0];
+        be.extend(cdr_encoding::to_vec::<_, byteorder::BigEndian>(&t).unwrap());
+        assert_eq!(convert::decode_cdr::<Twist>(&le).unwrap(), t);
+        assert_eq!(convert::decode_cdr::<Twist>(&be).unwrap(), t);
+        assert!(convert::decode_cdr::<Twist>(&le[..10]).is_err());
+        assert!(convert::decode_cdr::<Twist>(&[0, 1]).is_err());
+    }
 }

@@ -31,6 +31,9 @@ pub struct RecorderConfig {
     /// time, whichever comes first.
     pub flush_interval: Duration,
     pub compression: Option<mcap::Compression>,
+    /// The compressor's level; 0 is its default (zstd's 3). The importer takes 1, which
+    /// compresses about twice as fast.
+    pub compression_level: u32,
     /// `fsync` the data on every flush, so a power cut loses no more than a process crash.
     pub sync_on_flush: bool,
 }
@@ -41,6 +44,7 @@ impl Default for RecorderConfig {
             max_chunk_bytes: 1024 * 1024,
             flush_interval: Duration::from_secs(1),
             compression: Some(mcap::Compression::Zstd),
+            compression_level: 0,
             sync_on_flush: true,
         }
     }
@@ -122,6 +126,7 @@ impl Recorder {
         };
         let writer = mcap::WriteOptions::new()
             .compression(config.compression)
+            .compression_level(config.compression_level)
             .compression_threads(0)
             .chunk_size(None)
             .profile("")

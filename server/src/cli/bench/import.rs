@@ -230,7 +230,7 @@ fn metadata_yaml(storage: &str, file: &str, counts: &BTreeMap<String, (String, u
     s
 }
 
-fn write_mcap_bag(dir: &Path, width: u32, bytes: u64) -> anyhow::Result<()> {
+pub(crate) fn write_mcap_bag(dir: &Path, width: u32, bytes: u64) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)?;
     let file = dir.join("bag_0.mcap");
     let mut w = mcap::WriteOptions::new()
@@ -275,7 +275,7 @@ fn write_mcap_bag(dir: &Path, width: u32, bytes: u64) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn write_db3_bag(dir: &Path, width: u32, bytes: u64) -> anyhow::Result<()> {
+pub(crate) fn write_db3_bag(dir: &Path, width: u32, bytes: u64) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)?;
     let mut conn = rusqlite::Connection::open(dir.join("bag_0.db3"))?;
     conn.execute_batch(
@@ -326,6 +326,13 @@ fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// CPU time this thread has run, s (`/proc/thread-self/schedstat`; the import runs on it).
+fn thread_cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
+
 /// Resets the peak resident memory to the current one (Linux: `5` to `clear_refs`).
 fn reset_peak_rss() -> bool {
     std::fs::write("/proc/self/clear_refs", "5").is_ok()
@@ -351,14 +358,18 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         let out = tmp.path().join(format!("imported-{storage}.mcap"));
         let reset = reset_peak_rss();
         let before_mb = peak_rss_mb().unwrap_or(f64::NAN);
+        let cpu0 = thread_cpu_s().unwrap_or(f64::NAN);
         let report = import::import(&bag, &cfg, &out, &mut |_, _| {})?;
+        let cpu_s = thread_cpu_s().unwrap_or(f64::NAN) - cpu0;
         let peak_mb = peak_rss_mb().unwrap_or(f64::NAN);
+        let cpu_mbps = report.source_bytes as f64 / 1e6 / cpu_s;
         let messages: u64 = report.tallies.values().map(|t| t.messages).sum();
         let msgs_per_s = messages as f64 / report.elapsed_s;
         println!(
             "{storage}: generated {:.0} MB in {gen_s:.1} s; imported {messages} messages ({} \
              frames, {:.0} s of drive) in {:.1} s: {:.0} MB/s of bag read, {msgs_per_s:.0} \
-             messages/s; peak RSS {peak_mb:.0} MB{} (output {:.0} MB)",
+             messages/s ({cpu_s:.1} s on the CPU: {cpu_mbps:.0} MB/s per CPU second); peak \
+             RSS {peak_mb:.0} MB{} (output {:.0} MB)",
             report.source_bytes as f64 / 1e6,
             report.frames,
             report.duration_s,
@@ -377,6 +388,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
                 "bag_mb": report.source_bytes as f64 / 1e6,
                 "seconds": report.elapsed_s,
                 "read_mbps": report.read_mbps(),
+                "cpu_s": cpu_s,
+                "read_mbps_per_cpu_s": cpu_mbps,
                 "messages_per_s": msgs_per_s,
                 "frames": report.frames,
                 "peak_rss_mb": peak_mb,

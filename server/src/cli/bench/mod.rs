@@ -4,7 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
-mod import;
+pub(crate) mod import;
 mod link;
 mod mppi;
 mod navigation;

@@ -200,11 +200,12 @@ fn raw_frame(ch: &Channels, f: &Frame) -> Vec<(u32, u64, Bytes)> {
         data: Bytes::from(f.rgb.clone()),
     };
     out.push((ch.raw_color, t, schemas::encode_proto(&raw)));
-    let mm: Vec<u8> = f
-        .depth_m
-        .iter()
-        .flat_map(|d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes())
-        .collect();
+    // Rounded to the millimetre: depth is never negative, so adding a half and truncating is
+    // rounding (and a NaN becomes 0).
+    let mut mm = Vec::with_capacity(2 * f.depth_m.len());
+    for d in &f.depth_m {
+        mm.extend_from_slice(&((d * 1000.0 + 0.5).clamp(0.0, 65535.0) as u16).to_le_bytes());
+    }
     let raw = fg::RawImage {
         timestamp: Some(schemas::stamp(t)),
         frame_id: "camera".into(),

@@ -985,12 +985,12 @@ pub fn rgb_from_image(m: &Image) -> Result<(u32, u32, Vec<u8>), String> {
     let (w, h, step) = (m.width as usize, m.height as usize, m.step as usize);
     let mut out = Vec::with_capacity(w * h * 3);
     for row in m.data.chunks(step).take(h) {
-        for px in row[..w * 3].chunks_exact(3) {
-            if bgr {
+        if bgr {
+            for px in row[..w * 3].chunks_exact(3) {
                 out.extend_from_slice(&[px[2], px[1], px[0]]);
-            } else {
-                out.extend_from_slice(px);
             }
+        } else {
+            out.extend_from_slice(&row[..w * 3]);
         }
     }
     Ok((m.width, m.height, out))
@@ -1040,13 +1040,11 @@ pub fn depth_from_image(m: &Image) -> Result<Vec<f32>, String> {
     let mut out = Vec::with_capacity(w * h);
     for row in m.data.chunks(step).take(h) {
         if mm {
-            for b in row[..w * 2].chunks_exact(2) {
-                let v = if big {
-                    u16::from_be_bytes([b[0], b[1]])
-                } else {
-                    u16::from_le_bytes([b[0], b[1]])
-                };
-                out.push(f32::from(v) / 1000.0);
+            let row = row[..w * 2].chunks_exact(2);
+            if big {
+                out.extend(row.map(|b| f32::from(u16::from_be_bytes([b[0], b[1]])) / 1000.0));
+            } else {
+                out.extend(row.map(|b| f32::from(u16::from_le_bytes([b[0], b[1]])) / 1000.0));
             }
         } else {
             for b in row[..w * 4].chunks_exact(4) {
