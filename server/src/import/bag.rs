@@ -306,7 +306,7 @@ fn read_mcap(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> an
             data: &m.data,
         })?;
         n += 1;
-        if n % 256 == 0 {
+        if n.is_multiple_of(256) {
             progress(bytes.get());
         }
     }
@@ -377,7 +377,7 @@ fn read_db3(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> any
         })?;
         bytes += data.len() as u64 + 32;
         n += 1;
-        if n % 256 == 0 {
+        if n.is_multiple_of(256) {
             progress(bytes);
         }
     }

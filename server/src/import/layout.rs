@@ -208,7 +208,7 @@ pub fn import(
                 },
             })?;
         }
-        if done % 256 == 0 {
+        if done.is_multiple_of(256) {
             progress(done as u64, total);
         }
     }
@@ -258,7 +258,7 @@ pub fn import(
             intrinsics: [k[0], k[4], k[2], k[5]],
             base_from_camera,
         })))?;
-        if done % 16 == 0 {
+        if done.is_multiple_of(16) {
             progress((state_rows.len() + done) as u64, total);
         }
     }

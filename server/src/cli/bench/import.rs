@@ -121,7 +121,7 @@ fn drive(
         let b = cdr(&imu)?;
         produced += b.len() as u64;
         put("/imu/data", "sensor_msgs/msg/Imu", t_ns, &b)?;
-        if step % 5 == 0 {
+        if step.is_multiple_of(5) {
             let b = cdr(&TwistStamped {
                 header: header(t_ns, "base_link"),
                 twist: Twist {
@@ -138,7 +138,7 @@ fn drive(
             produced += b.len() as u64;
             put("/cmd_vel", "geometry_msgs/msg/TwistStamped", t_ns, &b)?;
         }
-        if step % 10 == 0 {
+        if step.is_multiple_of(10) {
             let fix = NavSatFix {
                 header: header(t_ns, "gnss_link"),
                 status: NavSatStatus {

@@ -80,7 +80,7 @@ impl Pipeline {
                 self.on_frame(frame);
                 self.emit_raw(&s);
                 if self.params.perception == PerceptionMode::Learned {
-                    self.submit_learned(&frame);
+                    self.submit_learned(frame);
                 }
                 if let Sensor::Camera(frame) = s {
                     self.last_frame = Some(frame);
