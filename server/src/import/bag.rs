@@ -64,9 +64,11 @@ pub fn sniff(path: &Path) -> anyhow::Result<Storage> {
 fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut n = 0;
     while n < buf.len() {
-        match r.read(&mut buf[n..])? {
-            0 => break,
-            k => n += k,
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
         }
     }
     Ok(n)
@@ -266,8 +268,10 @@ struct Counting<R> {
 }
 
 impl<R: Read> Read for Counting<R> {
+    /// Fills `buf` as far as the source goes: the MCAP reader asks for what it needs next (a
+    /// record or a chunk), and each short read would cost it another round of buffer work.
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
+        let n = read_up_to(&mut self.inner, buf)?;
         self.bytes.set(self.bytes.get() + n as u64);
         Ok(n)
     }
@@ -280,7 +284,7 @@ fn read_mcap(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> an
     let file = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
     let bytes = Rc::new(Cell::new(0));
     let counting = Counting {
-        inner: BufReader::with_capacity(1 << 20, file),
+        inner: BufReader::with_capacity(256 << 10, file),
         bytes: Rc::clone(&bytes),
     };
     let mut reader = mcap::io::MessageReader::new(counting);
