@@ -21,9 +21,9 @@ use super::convert::Converter;
 use crate::sources::ros2::msgs::{Quaternion, roll_pitch_yaw};
 use crate::sources::{Frame, Sensor};
 
-/// Where the layout's local frame is placed without a `[datum]`: the University of Illinois'
-/// South Farms, where the paper's drives were recorded (any point would do; labels depend on
-/// the track, not its place).
+/// Where the layout's local frame is placed without a `[datum]`: a point at the University of
+/// Illinois at Urbana-Champaign, the paper's authors' home (any point would do; the labels
+/// depend on the track, not on where it lies).
 pub const DEFAULT_DATUM: (f64, f64) = (40.0631, -88.2075);
 /// The standard deviation given to the layout's positions (filtered, centimetre-level).
 pub const POSITION_SIGMA_M: f64 = 0.05;
