@@ -144,6 +144,15 @@ pub fn topics_markdown() -> String {
     s
 }
 
+/// The limits table of docs/protocol.md.
+pub fn limits_markdown() -> String {
+    let mut s = String::from("| bound | value | unit | at the bound |\n|---|---|---|---|\n");
+    for l in &crate::limits::LIMITS {
+        s += &format!("| {} | {} | {} | {} |\n", l.name, l.value, l.unit, l.meaning);
+    }
+    s
+}
+
 /// Replaces the text between `<!-- BEGIN name -->` and `<!-- END name -->` in `doc`; `None`
 /// when the markers are missing.
 pub fn splice(doc: &str, name: &str, body: &str) -> Option<String> {
@@ -158,7 +167,8 @@ pub fn splice(doc: &str, name: &str, body: &str) -> Option<String> {
 pub fn protocol_doc(doc: &str) -> Option<String> {
     let doc = splice(doc, "channels", &topics_markdown())?;
     let doc = splice(&doc, "parameters", &parameters_markdown())?;
-    splice(&doc, "services", &services_markdown())
+    let doc = splice(&doc, "services", &services_markdown())?;
+    splice(&doc, "limits", &limits_markdown())
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@
 //! the derived copies are current.
 
 pub mod contract;
+pub mod limits;
 pub mod messages;
 pub mod ops;
 pub mod params;

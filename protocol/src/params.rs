@@ -251,9 +251,10 @@ pub const PARAMETERS: [ParamSpec; 14] = [
         kind: ParamKind::Choice(&["mu", "nu"]),
         default: ParamDefault::Text("mu"),
         unit: None,
-        lease: LeaseRule::None,
+        lease: LeaseRule::Required,
         label: "BEV channel",
-        description: "the channel `/bev/image` shows",
+        description: "the channel `/bev/image` shows (every client sees it, so the controller \
+                      chooses)",
     },
 ];
 

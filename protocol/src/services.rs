@@ -60,9 +60,12 @@ pub const SERVICES: [ServiceSpec; 9] = [
     ServiceSpec {
         name: "/control/acquire",
         lease: LeaseRule::None,
-        request: "`{name?, force?}`",
-        response: "`{ok, controller, lease_token}`",
-        description: "takes the control lease (`force` takes it from another client)",
+        request: "`{name?, force?, confirm?}`",
+        response: "`{ok, controller, lease_token, taken_from}`",
+        description: "takes the control lease; `force` takes it from another client only when \
+                      that client has been silent past the deadman, or with `confirm`, the \
+                      takeover code the server printed on its terminal. A takeover pauses a \
+                      running mission and tells the old holder who took it",
     },
     ServiceSpec {
         name: "/control/release",

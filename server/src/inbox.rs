@@ -62,6 +62,7 @@ pub struct Handle {
     stop: Arc<AtomicBool>,
     epoch: Arc<OnceLock<SystemTime>>,
     lease: Arc<Mutex<Option<Lease>>>,
+    takeover_code: Arc<str>,
 }
 
 impl Handle {
@@ -73,8 +74,15 @@ impl Handle {
             stop: Arc::new(AtomicBool::new(false)),
             epoch: Arc::new(OnceLock::new()),
             lease: Arc::new(Mutex::new(None)),
+            takeover_code: format!("{:06}", rand::random::<u32>() % 1_000_000).into(),
         };
         (h, rx)
+    }
+
+    /// The confirm code of a forced takeover while the controller is still heard from: the
+    /// server prints it on its terminal, so only someone there (at the robot) can give it.
+    pub fn takeover_code(&self) -> &str {
+        &self.takeover_code
     }
 
     /// Sends a request that needs no answer.
@@ -143,6 +151,17 @@ impl Handle {
     }
 }
 
+impl Handle {
+    /// Whether a request carrying `token` may do a global action (switch every client to a
+    /// replay or back to live): it carries the controller's lease token, or nobody controls.
+    pub fn check_lease_if_held(&self, token: Option<&str>) -> Result<(), LeaseError> {
+        match self.check_lease(token) {
+            Err(LeaseError::Nobody) => Ok(()),
+            other => other,
+        }
+    }
+}
+
 /// Compares two secrets in constant time (for equal lengths).
 pub fn secrets_equal(a: &str, b: &str) -> bool {
     use subtle::ConstantTimeEq as _;
@@ -171,5 +190,9 @@ mod tests {
             Err(LeaseError::WrongToken { .. })
         ));
         assert!(!secrets_equal("a", "b") && secrets_equal("ab", "ab"));
+        assert_eq!(h.check_lease_if_held(Some("s3cret")), Ok(()));
+        assert!(h.check_lease_if_held(None).is_err());
+        h.publish_lease(None);
+        assert_eq!(h.check_lease_if_held(None), Ok(()));
     }
 }

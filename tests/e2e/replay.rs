@@ -117,7 +117,20 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
     );
     let (lat, lon) = offset(lat0, lon0, 0.0, -20.0);
     let acquired = ctl.start_mission_to(lat, lon).await?;
+    let lease = acquired["lease_token"].as_str().context("lease_token")?;
+    let holder = [auth[0], ("X-Lease-Token", lease)];
+    // While someone controls, switching everyone to a replay is the controller's alone.
     let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("fixture.mcap"))?;
+    assert_eq!(code, 403, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("needs the control lease")),
+        "{v}"
+    );
+    let (code, v) = http(&addr, "POST", "/api/live", &auth, "{}")?;
+    assert_eq!(code, 403, "{v}");
+    let (code, v) = http(&addr, "POST", "/api/replay", &holder, &replay("fixture.mcap"))?;
     assert_eq!(code, 409, "{v}");
     assert!(
         v["error"]
@@ -131,7 +144,7 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
 
     // Into the replay: the same connection gets the recording's channels and playback.
     let live_t = robot_t_ns(&ctl).unwrap_or(0);
-    let (code, v) = http(&addr, "POST", "/api/replay", &auth, &replay("fixture.mcap"))?;
+    let (code, v) = http(&addr, "POST", "/api/replay", &holder, &replay("fixture.mcap"))?;
     assert_eq!(code, 200, "{v}");
     let end_ns = v["end_ns"].as_u64().context("end_ns")?;
     let info = until_mode(&mut ctl, "replay").await?;
@@ -153,6 +166,21 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
     // A service other than the lease and the e-stop is refused while replaying.
     let r = ctl.call("/mission/resume", &json!({})).await?;
     assert!(r.as_ref().is_err_and(|m| m.contains("replays")), "{r:?}");
+    // A viewer may not move the controller's replay.
+    let mut viewer = Client::connect(&addr, Some(&server.token), "viewer").await?;
+    viewer
+        .send_json(&json!({"op": "playbackControl", "playbackCommand": 1,
+            "playbackSpeed": 1.0, "seekTime": 0, "requestId": "viewer-seek"}))
+        .await?;
+    until(&mut viewer, "the refusal of a viewer's playbackControl", |c| {
+        c.statuses.iter().any(|m| {
+            m["message"]
+                .as_str()
+                .is_some_and(|m| m.contains("playbackControl: not the controller"))
+        })
+    })
+    .await?;
+    drop(viewer);
     // Pause and seek to the middle.
     let mid = end_ns / 2;
     ctl.send_json(&json!({"op": "playbackControl", "playbackCommand": 1,
@@ -165,7 +193,7 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
     .await?;
 
     // Back to live on the same connection; the sim carries on where it stood.
-    let (code, v) = http(&addr, "POST", "/api/live", &auth, "{}")?;
+    let (code, v) = http(&addr, "POST", "/api/live", &holder, "{}")?;
     assert_eq!(code, 200, "{v}");
     until_mode(&mut ctl, "live").await?;
     ctl.latest.clear();
@@ -189,8 +217,6 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
     let (code, _) = http(&addr, "DELETE", target, &wrong, "")?;
     assert_eq!(code, 403);
     assert!(dir.join("fixture.mcap").exists());
-    let token = acquired["lease_token"].as_str().context("lease_token")?;
-    let holder = [auth[0], ("X-Lease-Token", token)];
     let (code, v) = http(&addr, "DELETE", target, &holder, "")?;
     assert_eq!(code, 200, "{v}");
     assert!(!dir.join("fixture.mcap").exists());

@@ -119,6 +119,8 @@ export class Client {
   private reconnectTimer: ReturnType<typeof setTimeout> | null = null;
   private recvTimes = new Map<string, number[]>();
   private stopped = false;
+  /** The lease token `/control/acquire` gave this connection; global HTTP actions send it. */
+  leaseToken: string | null = null;
   private changeListeners = new Set<() => void>();
   private statusListeners = new Set<(level: number, message: string) => void>();
 
@@ -251,6 +253,8 @@ export class Client {
   }
 
   private resetSession(): void {
+    // The server drops a connection's lease when it closes.
+    this.leaseToken = null;
     this.subs.clear();
     this.byTopic.clear();
     this.channels.clear();
@@ -273,7 +277,9 @@ export class Client {
   }
 
   authHeaders(): Record<string, string> {
-    return { Authorization: `Bearer ${this.token}` };
+    const h: Record<string, string> = { Authorization: `Bearer ${this.token}` };
+    if (this.leaseToken) h["X-Lease-Token"] = this.leaseToken;
+    return h;
   }
 
   /** The FoxgloveClient of the open connection, or null while there is none. */
@@ -441,7 +447,14 @@ export class Client {
   }
 
   /** Calls a service with a JSON request; rejects with the server's message on failure. */
-  call(name: string, request: unknown): Promise<Record<string, unknown>> {
+  async call(name: string, request: unknown): Promise<Record<string, unknown>> {
+    const r = await this.rawCall(name, request);
+    if (name === "/control/acquire" && typeof r.lease_token === "string") this.leaseToken = r.lease_token;
+    if (name === "/control/release") this.leaseToken = null;
+    return r;
+  }
+
+  private rawCall(name: string, request: unknown): Promise<Record<string, unknown>> {
     const s = this.services.get(name);
     if (!s) return Promise.reject(new Error(`service ${name} is not offered by the server`));
     const callId = this.nextCall++;

@@ -271,6 +271,11 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             session.addr.port(),
             session.token
         );
+        println!(
+            "takeover code: {} (give it as \"confirm\" to take control from an active \
+             controller; only someone who sees this terminal can)",
+            session.handle.takeover_code()
+        );
         let stop = session.handle.clone();
         tokio::spawn(async move {
             let which = crate::cli::stop_signal().await;

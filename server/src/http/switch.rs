@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Receiver;
 
 use axum::extract::State;
+use axum::http::{HeaderMap, Uri};
 use axum::routing::post;
 use axum::{Json, Router};
 use bytes::Bytes;
@@ -151,7 +152,21 @@ fn is_locked(e: &anyhow::Error) -> bool {
     })
 }
 
-async fn replay(State(s): State<Arc<Switcher>>, body: Bytes) -> Result<Json<Value>, ApiError> {
+/// Refuses a switch by anyone but the controller while someone controls: a replay or a return
+/// to live moves every client, the controller's console too.
+fn need_lease(s: &Switcher, uri: &Uri, headers: &HeaderMap, what: &str) -> Result<(), ApiError> {
+    s.handle
+        .check_lease_if_held(super::auth::lease_token(uri, headers).as_deref())
+        .map_err(|why| ApiError::Forbidden(format!("{why}: {what} needs the control lease")))
+}
+
+async fn replay(
+    State(s): State<Arc<Switcher>>,
+    uri: Uri,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Json<Value>, ApiError> {
+    need_lease(&s, &uri, &headers, "opening a recording for replay")?;
     let req: Value = serde_json::from_slice(&body).map_err(|e| {
         ApiError::BadRequest(format!(
             "expected a JSON body {{\"name\": \"NAME.mcap\"}}: {e}"
@@ -231,13 +246,20 @@ async fn back_to_live(s: &Switcher) {
     let _ = s.handle.ask(0, Op::Live).await;
 }
 
-async fn live(State(s): State<Arc<Switcher>>) -> Json<Value> {
+async fn live(
+    State(s): State<Arc<Switcher>>,
+    uri: Uri,
+    headers: HeaderMap,
+) -> Result<Json<Value>, ApiError> {
+    need_lease(&s, &uri, &headers, "going back to live")?;
     let mut playing = s.playing.lock().await;
     let Some(p) = playing.take() else {
-        return Json(json!({"ok": true, "mode": "live", "message": "already live"}));
+        return Ok(Json(
+            json!({"ok": true, "mode": "live", "message": "already live"}),
+        ));
     };
     let name = p.name.clone();
     p.finish().await;
     back_to_live(&s).await;
-    Json(json!({"ok": true, "mode": "live", "left": name}))
+    Ok(Json(json!({"ok": true, "mode": "live", "left": name})))
 }

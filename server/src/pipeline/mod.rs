@@ -186,7 +186,7 @@ impl Pipeline {
             rx,
             handle: handle.clone(),
             params,
-            safety: Safety::new(cfg.deadman, cfg.speed),
+            safety: Safety::new(cfg.deadman, cfg.speed, handle.takeover_code()),
             estimate: Err("starting".into()),
             solve_ms: 0.0,
             attitude: (0.0, 0.0),

@@ -44,6 +44,12 @@ impl Pipeline {
         if let Some((player, _)) = &self.replay
             && !Self::live_during_replay(&op)
         {
+            // Playback moves every client's view: while someone controls, only they may.
+            if matches!(&op, Op::Service(name, _) if name == protocol::ops::PLAYBACK_SERVICE)
+                && let Err(e) = self.safety.need_lease_if_held(client)
+            {
+                return Reply::Error(format!("playbackControl: {e}"));
+            }
             return crate::sources::replay::answer(op, player);
         }
         match op {

@@ -9,12 +9,15 @@
 //!   still stops the robot in time.
 //! - Past half the deadman the command is scaled down linearly, to zero at the deadman.
 //! - The e-stop holds the command at zero until the controller releases it.
+//! - A forced takeover is allowed only when the holder has been silent past the deadman, or
+//!   with the confirm code the server printed on its terminal (presence at the robot); the
+//!   caller pauses a running mission and tells the old holder who took the lease.
 
 use std::time::{Duration, Instant};
 
 use protocol::ClientId;
 
-use crate::inbox::Lease;
+use crate::inbox::{Lease, secrets_equal};
 
 /// Why a client may not do what it asked; each message says what to do instead.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -34,6 +37,29 @@ pub enum SafetyError {
         /// The controller's name.
         holder: String,
     },
+    /// A forced acquire while the holder is still heard from, without the right confirm code.
+    #[error(
+        "control is held by {holder}, who was heard {silent_s} s ago: a forced takeover needs \
+         the holder silent for more than the deadman ({deadman_s} s), or the confirm code \
+         printed on the server's terminal (\"confirm\": \"CODE\")"
+    )]
+    TakeoverNeedsConfirm {
+        /// The controller's name.
+        holder: String,
+        /// How long the holder has been silent, in seconds (one decimal).
+        silent_s: String,
+        /// The deadman time, in seconds (one decimal).
+        deadman_s: String,
+    },
+}
+
+/// What an acquire did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Acquired {
+    /// The new lease token.
+    pub lease_token: String,
+    /// The client the lease was taken from, with its name (a forced takeover).
+    pub taken_from: Option<(ClientId, String)>,
 }
 
 /// The client that holds the lease.
@@ -62,19 +88,23 @@ pub struct Safety {
     pub deadman: Duration,
     /// Source seconds per wall second (0: as fast as possible).
     speed: f64,
+    /// The code that proves presence at the server's terminal for a forced takeover.
+    takeover_code: String,
 }
 
 /// The longest display name a client may give itself; longer names are cut.
-pub const MAX_NAME_CHARS: usize = 64;
+pub const MAX_NAME_CHARS: usize = protocol::limits::MAX_NAME_CHARS;
 
 impl Safety {
-    /// Nobody in control, e-stop released.
-    pub fn new(deadman: Duration, speed: f64) -> Self {
+    /// Nobody in control, e-stop released; `takeover_code` is the confirm code of a forced
+    /// takeover (the server prints it on its terminal).
+    pub fn new(deadman: Duration, speed: f64, takeover_code: &str) -> Self {
         Self {
             controller: None,
             estop: false,
             deadman,
             speed,
+            takeover_code: takeover_code.to_owned(),
         }
     }
 
@@ -136,23 +166,38 @@ impl Safety {
         }
     }
 
-    /// Gives the lease to `client` under `name` (cut to [`MAX_NAME_CHARS`]); another
-    /// client's lease is taken only with `force`. Returns the new lease token.
+    /// Gives the lease to `client` under `name` (cut to [`MAX_NAME_CHARS`]). Another client's
+    /// lease is taken only with `force`, and then only when that client has been silent past
+    /// the deadman or `confirm` is the takeover code.
     pub fn acquire(
         &mut self,
         client: ClientId,
         name: &str,
         force: bool,
+        confirm: Option<&str>,
         now: Instant,
         now_ns: u64,
-    ) -> Result<String, SafetyError> {
+    ) -> Result<Acquired, SafetyError> {
+        let mut taken_from = None;
         if let Some(c) = &self.controller
             && c.id != client
-            && !force
         {
-            return Err(SafetyError::TakeoverNeedsForce {
-                holder: c.name.clone(),
-            });
+            if !force {
+                return Err(SafetyError::TakeoverNeedsForce {
+                    holder: c.name.clone(),
+                });
+            }
+            let silent = self.silence(now, now_ns).unwrap_or_default();
+            let confirmed = !self.takeover_code.is_empty()
+                && confirm.is_some_and(|code| secrets_equal(code.trim(), &self.takeover_code));
+            if silent <= self.deadman && !confirmed {
+                return Err(SafetyError::TakeoverNeedsConfirm {
+                    holder: c.name.clone(),
+                    silent_s: format!("{:.1}", silent.as_secs_f64()),
+                    deadman_s: format!("{:.1}", self.deadman.as_secs_f64()),
+                });
+            }
+            taken_from = Some((c.id, c.name.clone()));
         }
         let lease_token = format!("{:032x}", rand::random::<u128>());
         self.controller = Some(Controller {
@@ -162,7 +207,19 @@ impl Safety {
             last_seen_ns: now_ns,
             lease_token: lease_token.clone(),
         });
-        Ok(lease_token)
+        Ok(Acquired {
+            lease_token,
+            taken_from,
+        })
+    }
+
+    /// Whether `client` may do a global action (a replay, back to live, playback): it holds
+    /// the lease, or nobody does (then no controller's view is taken away).
+    pub fn need_lease_if_held(&self, client: ClientId) -> Result<(), SafetyError> {
+        match &self.controller {
+            None => Ok(()),
+            Some(_) => self.need_lease(client),
+        }
     }
 
     /// Gives a headless run a controller that never goes silent.
@@ -205,6 +262,7 @@ mod tests {
     use super::*;
 
     const S: Duration = Duration::from_secs(1);
+    const CODE: &str = "123456";
 
     fn check_scale(safety: &Safety, t0: Instant, wall_s: f64, source_s: f64, want: f64) {
         let now = t0 + Duration::from_secs_f64(wall_s);
@@ -215,13 +273,13 @@ mod tests {
     #[test]
     fn silence_slows_then_stops_the_robot() {
         let t0 = Instant::now();
-        let mut s = Safety::new(S, 1.0);
+        let mut s = Safety::new(S, 1.0, CODE);
         check_scale(&s, t0, 0.0, 0.0, 1.0);
         assert_eq!(
             s.deadman_reason(t0, 0).as_deref(),
             Some("no controller holds the lease")
         );
-        assert!(s.acquire(1, "ann", false, t0, 0).is_ok());
+        assert!(s.acquire(1, "ann", false, None, t0, 0).is_ok());
         check_scale(&s, t0, 0.25, 0.25, 1.0);
         check_scale(&s, t0, 0.75, 0.75, 0.5);
         check_scale(&s, t0, 1.5, 1.5, 0.0);
@@ -240,21 +298,31 @@ mod tests {
     #[test]
     fn the_lease_has_one_holder() {
         let t0 = Instant::now();
-        let mut s = Safety::new(S, 1.0);
+        let mut s = Safety::new(S, 1.0, CODE);
         assert!(
             s.need_lease(1)
                 .is_err_and(|e| e.to_string().starts_with("not the controller:"))
         );
-        let token = s.acquire(1, "ann", false, t0, 0);
-        assert!(token.as_ref().is_ok_and(|t| t.len() == 32));
+        let token = s.acquire(1, "ann", false, None, t0, 0);
+        assert!(token.as_ref().is_ok_and(|a| a.lease_token.len() == 32));
         assert!(s.need_lease(1).is_ok());
-        let refused = s.acquire(2, "bob", false, t0, 0);
+        let refused = s.acquire(2, "bob", false, None, t0, 0);
         assert!(refused.is_err_and(|e| e.to_string().contains("held by ann")));
         assert!(
             s.need_lease(2)
                 .is_err_and(|e| e.to_string().contains("ann holds control"))
         );
-        assert!(s.acquire(2, "bob", true, t0, 0).is_ok());
+        // Ann was just heard from: force alone does not take her lease, the terminal's code does.
+        let forced = s.acquire(2, "bob", true, None, t0, 0);
+        assert!(forced.is_err_and(|e| e.to_string().contains("confirm code")));
+        let wrong = s.acquire(2, "bob", true, Some("654321"), t0, 0);
+        assert!(matches!(wrong, Err(SafetyError::TakeoverNeedsConfirm { .. })));
+        assert_eq!(s.controller_name().as_deref(), Some("ann"));
+        let confirmed = s.acquire(2, "bob", true, Some(CODE), t0, 0);
+        assert_eq!(
+            confirmed.map(|a| a.taken_from),
+            Ok(Some((1, "ann".to_owned())))
+        );
         assert_eq!(s.controller_name().as_deref(), Some("bob"));
         assert_eq!(s.drop_lease_of(1), None);
         assert_eq!(s.drop_lease_of(2).as_deref(), Some("bob"));
@@ -262,10 +330,39 @@ mod tests {
     }
 
     #[test]
+    fn a_silent_holder_loses_the_lease_to_force_alone() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(S, 1.0, CODE);
+        assert!(s.acquire(1, "ann", false, None, t0, 0).is_ok());
+        // Silent for half the deadman: still hers.
+        let early = s.acquire(2, "bob", true, None, t0 + S / 2, 500_000_000);
+        assert!(early.is_err());
+        // Silent past the deadman: force suffices, and the old holder is named.
+        let late = s.acquire(2, "bob", true, None, t0 + 2 * S, 2_000_000_000);
+        assert_eq!(
+            late.map(|a| a.taken_from),
+            Ok(Some((1, "ann".to_owned())))
+        );
+        // Global actions: anyone while nobody holds the lease, else only the holder.
+        assert!(s.need_lease_if_held(1).is_err());
+        assert!(s.need_lease_if_held(2).is_ok());
+        let _ = s.drop_lease_of(2);
+        assert!(s.need_lease_if_held(1).is_ok());
+    }
+
+    #[test]
+    fn an_empty_code_confirms_nothing() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(S, 1.0, "");
+        assert!(s.acquire(1, "ann", false, None, t0, 0).is_ok());
+        assert!(s.acquire(2, "bob", true, Some(""), t0, 0).is_err());
+    }
+
+    #[test]
     fn long_names_are_cut() {
-        let mut s = Safety::new(S, 1.0);
+        let mut s = Safety::new(S, 1.0, CODE);
         let long = "x".repeat(10_000);
-        assert!(s.acquire(1, &long, false, Instant::now(), 0).is_ok());
+        assert!(s.acquire(1, &long, false, None, Instant::now(), 0).is_ok());
         assert_eq!(
             s.controller_name().map(|n| n.chars().count()),
             Some(MAX_NAME_CHARS)
@@ -275,7 +372,7 @@ mod tests {
     #[test]
     fn a_headless_run_never_times_out() {
         let t0 = Instant::now();
-        let mut s = Safety::new(S, 1.0);
+        let mut s = Safety::new(S, 1.0, CODE);
         s.headless(t0, 0);
         assert!(s.deadman_reason(t0 + 1000 * S, 10u64.pow(12)).is_none());
     }

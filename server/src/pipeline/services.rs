@@ -61,12 +61,29 @@ impl Pipeline {
                     .or_else(|| self.clients.get(&client).cloned())
                     .unwrap_or_else(|| format!("client-{client}"));
                 let force = req.get("force").and_then(Value::as_bool).unwrap_or(false);
-                let lease_token = self
-                    .safety
-                    .acquire(client, &who, force, Instant::now(), now)?;
+                let confirm = req.get("confirm").and_then(Value::as_str);
+                let acquired =
+                    self.safety
+                        .acquire(client, &who, force, confirm, Instant::now(), now)?;
+                if let Some((old_client, old_name)) = &acquired.taken_from {
+                    let by = self.safety.controller_name().unwrap_or_default();
+                    if self.status() == MissionStatus::Running {
+                        self.pause(&format!(
+                            "control taken over by {by} from {old_name}: robot stopped, mission \
+                             paused"
+                        ));
+                    }
+                    self.note(&Note::Takeover {
+                        t_ns: now,
+                        from_client: *old_client,
+                        from: old_name.clone(),
+                        by,
+                    });
+                }
                 self.mission_dirty = true;
                 json!({"ok": true, "controller": self.safety.controller_name(),
-                    "lease_token": lease_token})
+                    "lease_token": acquired.lease_token,
+                    "taken_from": acquired.taken_from.map(|(_, n)| n)})
             }
             "/control/release" => {
                 self.safety.need_lease(client)?;
@@ -280,5 +297,40 @@ mod tests {
         // The controller's disconnect pauses the running mission.
         let _ = p.on_request(1, Op::Disconnected);
         assert_eq!(p.status(), nav::mission::MissionStatus::Paused);
+    }
+
+    #[test]
+    fn a_forced_takeover_needs_the_terminal_code_and_pauses_the_mission() {
+        use serde_json::json;
+        let mut p = pipeline();
+        assert!(call(&mut p, 1, "/control/acquire", json!({"name": "ann"})).is_ok());
+        assert!(call(&mut p, 1, "/mission/use_scenario_waypoints", json!({})).is_ok());
+        assert!(call(&mut p, 1, "/mission/start", json!({})).is_ok());
+        // Ann is driving and heard from: force alone is refused, the mission runs on.
+        let forced = call(&mut p, 2, "/control/acquire", json!({"name": "bob", "force": true}));
+        assert!(forced.is_err_and(|e| e.contains("confirm code")));
+        assert_eq!(p.status(), nav::mission::MissionStatus::Running);
+        let wrong = json!({"name": "bob", "force": true, "confirm": "not-the-code"});
+        assert!(call(&mut p, 2, "/control/acquire", wrong).is_err());
+        // With the code the server printed, Bob takes it; the mission pauses and says why.
+        let code = p.handle.takeover_code().to_owned();
+        let taken = call(
+            &mut p,
+            2,
+            "/control/acquire",
+            json!({"name": "bob", "force": true, "confirm": code}),
+        );
+        assert!(taken.as_ref().is_ok_and(|r| r.contains("\"taken_from\":\"ann\"")), "{taken:?}");
+        assert_eq!(p.status(), nav::mission::MissionStatus::Paused);
+        assert!(
+            p.pause_reason
+                .as_deref()
+                .is_some_and(|r| r.contains("taken over by bob from ann")),
+            "{:?}",
+            p.pause_reason
+        );
+        // Ann is a viewer now.
+        let resume = call(&mut p, 1, "/mission/resume", json!({}));
+        assert!(resume.is_err_and(|e| e.contains("bob holds control")));
     }
 }

@@ -31,6 +31,8 @@ pub use writer::{Recorder, RecorderConfig};
 pub const META_SESSION: &str = "wayfaster.session";
 /// Metadata record written on every accepted parameter change (`t_ns` plus `name` → JSON value).
 pub const META_PARAMETERS: &str = "wayfaster.parameters";
+/// Metadata record of a forced takeover of the control lease (t_ns, from, by).
+pub const META_TAKEOVER: &str = "wayfaster.takeover";
 /// Metadata record closing a recording: `duration_s`, `distance_m`, message count.
 pub const META_SUMMARY: &str = "wayfaster.summary";
 /// Attachment name of a mission plan (JSON: the waypoints as set).

@@ -192,6 +192,51 @@ pub fn read_info(path: &Path) -> Result<RecordingInfo, RecordingError> {
     Ok(Recording::open(path)?.info())
 }
 
+/// The listing line of `path` at a bounded cost per call: the summary when the file has one;
+/// for a file a running recorder holds, only its name and size (it is growing, reading it would
+/// cost its whole length on every call); for any other unfinished file, one full read, whose
+/// result is kept while the file's size and modification time stay the same.
+pub fn read_info_bounded(path: &Path) -> Result<RecordingInfo, RecordingError> {
+    use std::collections::HashMap;
+    use std::sync::Mutex;
+    type Key = (u64, Option<std::time::SystemTime>);
+    static CACHE: Mutex<Option<HashMap<PathBuf, (Key, RecordingInfo)>>> = Mutex::new(None);
+    if let Some(info) = info_from_summary(path).map_err(|e| RecordingError::io(path, e))? {
+        return Ok(info);
+    }
+    let file = File::open(path).map_err(|e| RecordingError::io(path, e))?;
+    let meta = file.metadata().map_err(|e| RecordingError::io(path, e))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    if file.try_lock_shared().is_err() {
+        return Ok(RecordingInfo {
+            name,
+            size_bytes: meta.len(),
+            duration_s: 0.0,
+            distance_m: 0.0,
+            scenario: String::new(),
+            start_utc: String::new(),
+            complete: false,
+        });
+    }
+    let key: Key = (meta.len(), meta.modified().ok());
+    if let Ok(cache) = CACHE.lock()
+        && let Some((k, info)) = cache.as_ref().and_then(|c| c.get(path))
+        && *k == key
+    {
+        return Ok(info.clone());
+    }
+    let info = Recording::open(path)?.info();
+    if let Ok(mut cache) = CACHE.lock() {
+        cache
+            .get_or_insert_with(HashMap::new)
+            .insert(path.to_path_buf(), (key, info.clone()));
+    }
+    Ok(info)
+}
+
 /// The listing line from the footer and the indexed metadata, or `None` when the file has no
 /// usable summary (unfinished, or written without one).
 fn info_from_summary(path: &Path) -> std::io::Result<Option<RecordingInfo>> {
@@ -292,7 +337,7 @@ pub fn list_recordings(dir: &Path) -> Result<Vec<RecordingInfo>, RecordingError>
             continue;
         }
         let path = entry.path();
-        match read_info(&path) {
+        match read_info_bounded(&path) {
             Ok(info) => out.push(info),
             Err(_) => out.push(RecordingInfo {
                 name,

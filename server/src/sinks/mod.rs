@@ -134,6 +134,17 @@ pub enum Note {
         /// GeoJSON FeatureCollection text.
         geojson: String,
     },
+    /// A forced takeover of the control lease: the WebSocket sink tells the old holder.
+    Takeover {
+        /// Sim time of the takeover.
+        t_ns: u64,
+        /// The old holder's connection.
+        from_client: u64,
+        /// The old holder's name.
+        from: String,
+        /// The new holder's name.
+        by: String,
+    },
 }
 
 /// A consumer of the pipeline's messages. Every method must return quickly: a slow sink

@@ -34,8 +34,9 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
 
   channel.addEventListener("change", () => {
     offSeq = -1;
-    // /bev/image follows this too; it is a per-client view setting, so a refusal does not matter.
-    store.client.setParam("bev_channel", channel.value).catch(() => undefined);
+    // /bev/image follows this too; it is shared by every client, so only the controller moves
+    // it. A viewer's own canvas still changes (it draws from /bev/grid).
+    if (store.inControl()) store.client.setParam("bev_channel", channel.value).catch((e: Error) => store.toast(1, e.message));
   });
 
   // Screen ← ego: forward (x) is up, left (y) is left. Returns the scale and centre.

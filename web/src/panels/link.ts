@@ -22,13 +22,29 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
   take.addEventListener("click", async () => {
     const held = store.link?.controller;
     const force = held !== null && held !== undefined && held !== store.link?.you;
-    if (force && !confirm(`Take control from ${held}?`)) return;
-    try {
-      const r = await store.client.call("/control/acquire", { name: store.client.clientName, force });
+    if (force && !confirm(`Take control from ${held}? A running mission is paused.`)) return;
+    const acquire = async (confirmCode?: string) => {
+      const req: Record<string, unknown> = { name: store.client.clientName, force };
+      if (confirmCode) req.confirm = confirmCode;
+      const r = await store.client.call("/control/acquire", req);
       if (r.ok === false) throw new Error(String(r.message ?? "refused"));
       store.toast(0, "you have control");
+    };
+    try {
+      await acquire();
     } catch (e) {
-      store.toast(2, `take control: ${(e as Error).message}`);
+      const why = (e as Error).message;
+      // The holder is still heard from: the server wants the code it printed on its terminal.
+      const code = /confirm code/.test(why) ? prompt(`${why}\n\nConfirm code:`) : null;
+      if (!code) {
+        store.toast(2, `take control: ${why}`);
+        return;
+      }
+      try {
+        await acquire(code.trim());
+      } catch (e2) {
+        store.toast(2, `take control: ${(e2 as Error).message}`);
+      }
     }
   });
   release.addEventListener("click", async () => {

@@ -17,14 +17,14 @@ use crate::sinks::{Message, Priority};
 use protocol::{Op, Reply};
 
 /// Largest client frame we accept.
-pub const MAX_CLIENT_FRAME: usize = 1 << 20;
+pub const MAX_CLIENT_FRAME: usize = protocol::limits::MAX_CLIENT_FRAME_BYTES;
 
 /// Serves one upgraded connection until it closes.
 pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
-    let (shared, ctrl_rx) = hub.join();
+    let (shared, ctrl_rx, membership) = hub.join();
     let id = shared.id;
     let name = name
-        .filter(|n| !n.is_empty() && n.len() <= 64)
+        .filter(|n| !n.is_empty() && n.chars().count() <= protocol::limits::MAX_NAME_CHARS)
         .unwrap_or_else(|| format!("client-{id}"));
     hub.handle.tell(id, Op::Connected(name.clone()));
     let quality = Arc::new(AtomicU8::new(hub.camera_quality));
@@ -38,7 +38,7 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
     let _ = ctrl.try_send(WsMsg::text(frames::advertise(&view.registry)));
     drop(view);
     let _ = ctrl.try_send(WsMsg::text(frames::advertise_services()));
-    let writer = tokio::spawn(write_loop(
+    let mut writer = tokio::spawn(write_loop(
         hub.clone(),
         shared.clone(),
         tx,
@@ -53,8 +53,27 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
         client_channels: std::collections::HashSet::new(),
         last_activity: Instant::now() - Duration::from_secs(1),
     };
-    while let Some(frame) = rx.next().await {
-        reader.activity();
+    loop {
+        // A writer that ended (its link failed, or it panicked) ends the connection too.
+        let read_timeout = Duration::from_millis(protocol::limits::READ_TIMEOUT_MS);
+        let frame = tokio::select! {
+            f = tokio::time::timeout(read_timeout, rx.next()) => f,
+            _ = &mut writer => break,
+        };
+        let Ok(frame) = frame else {
+            // Nothing at all (not even a pong to our pings) for the read timeout: a half-open
+            // link. Closing it drops the client's lease, so no ghost keeps control.
+            let _ = ctrl.try_send(WsMsg::Close(Some(CloseFrame {
+                code: 1001,
+                reason: "no frame from the client within the read timeout".into(),
+            })));
+            break;
+        };
+        let Some(frame) = frame else { break };
+        // Pings and pongs prove the socket, not the operator: only ops count for the deadman.
+        if matches!(frame, Ok(WsMsg::Text(_) | WsMsg::Binary(_))) {
+            reader.activity();
+        }
         match frame {
             Ok(WsMsg::Text(t)) => reader.on_text(t.as_str()).await,
             Ok(WsMsg::Binary(b)) => reader.on_binary(&b).await,
@@ -75,10 +94,11 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
             }
         }
     }
-    hub.leave(id);
-    hub.handle.tell(id, Op::Disconnected);
+    drop(membership);
     // Give the writer a moment to flush a close frame, then stop it.
-    let _ = tokio::time::timeout(Duration::from_millis(500), writer).await;
+    if !writer.is_finished() {
+        let _ = tokio::time::timeout(Duration::from_millis(500), writer).await;
+    }
 }
 
 struct Reader {
@@ -99,6 +119,13 @@ impl Reader {
 
     fn send(&self, text: String) {
         let _ = self.shared.ctrl.try_send(WsMsg::text(text));
+    }
+
+    /// Sends an answer the client waits for (a service reply, parameter values): it waits for
+    /// room in a full control queue, and past [`protocol::limits::REPLY_WAIT_MS`] closes the
+    /// connection instead of dropping the answer silently.
+    async fn answer(&self, frame: WsMsg) {
+        deliver(&self.shared, frame).await;
     }
 
     fn error(&self, message: &str) {
@@ -147,7 +174,8 @@ impl Reader {
                                 *val = json!(self.quality.load(Ordering::Relaxed));
                             }
                         }
-                        self.send(frames::parameter_values(&ps, v.get("id")));
+                        self.answer(WsMsg::text(frames::parameter_values(&ps, v.get("id"))))
+                            .await;
                     }
                     other => self.error(&reply_error(&other)),
                 }
@@ -161,14 +189,25 @@ impl Reader {
                         .map(|p| p.name.to_owned())
                         .collect();
                 }
+                // Only the table's names are kept, so the set stays bounded by the table.
+                let unknown: Vec<String> = names
+                    .iter()
+                    .filter(|n| protocol::params::spec(n).is_err())
+                    .cloned()
+                    .collect();
                 if let Ok(mut s) = self.shared.param_subs.lock() {
                     for n in names {
                         if op == "subscribeParameterUpdates" {
-                            s.insert(n);
+                            if protocol::params::spec(&n).is_ok() {
+                                s.insert(n);
+                            }
                         } else {
                             s.remove(&n);
                         }
                     }
+                }
+                if !unknown.is_empty() {
+                    self.error(&format!("{op}: unknown parameters {unknown:?}"));
                 }
             }
             // The spec names the client's op `advertise`; older consoles sent `clientAdvertise`.
@@ -179,6 +218,16 @@ impl Reader {
                 };
                 for c in chans {
                     match c.get("id").and_then(Value::as_u64) {
+                        Some(id)
+                            if self.client_channels.len()
+                                >= protocol::limits::MAX_CLIENT_CHANNELS
+                                && !self.client_channels.contains(&id) =>
+                        {
+                            return self.error(&format!(
+                                "advertise: at most {} client channels per connection",
+                                protocol::limits::MAX_CLIENT_CHANNELS
+                            ));
+                        }
                         Some(id) => {
                             self.client_channels.insert(id);
                         }
@@ -228,7 +277,12 @@ impl Reader {
                 .and_then(|i| u32::try_from(i).ok());
             match (id, ch) {
                 (Some(id), Some(ch)) if self.hub.view().registry.get(ch).is_some() => {
-                    self.shared.subscribe(id, ch);
+                    if !self.shared.subscribe(id, ch) {
+                        return self.error(&format!(
+                            "subscribe: at most {} subscriptions per connection",
+                            protocol::limits::MAX_SUBSCRIPTIONS
+                        ));
+                    }
                 }
                 (Some(_), Some(ch)) => {
                     self.error(&format!("subscribe: unknown channel {ch}"));
@@ -278,7 +332,8 @@ impl Reader {
             self.quality.store(q, Ordering::Relaxed);
             accepted.push(("camera_quality".into(), json!(q)));
         }
-        self.send(frames::parameter_values(&accepted, v.get("id")));
+        self.answer(WsMsg::text(frames::parameter_values(&accepted, v.get("id"))))
+            .await;
         let others: Vec<(String, Value)> = accepted
             .into_iter()
             .filter(|(n, _)| n != "camera_quality")
@@ -299,46 +354,66 @@ impl Reader {
                 }
             }
             Ok(ClientBinary::ServiceCall(sid, cid, enc, payload)) => {
-                let fail = |m: &str| {
-                    let _ = self
-                        .shared
-                        .ctrl
-                        .try_send(WsMsg::text(frames::service_failure(sid, cid, m)));
-                };
-                let Some(name) = frames::service_name(sid) else {
-                    return fail(&format!("unknown service id {sid}"));
-                };
-                if enc != "json" {
-                    return fail(&format!(
-                        "{name}: request encoding must be json, got {enc:?}"
-                    ));
-                }
-                let req: Value = if payload.iter().all(u8::is_ascii_whitespace) {
-                    json!({})
-                } else {
-                    match serde_json::from_slice(payload) {
-                        Ok(v) => v,
-                        Err(e) => return fail(&format!("{name}: malformed JSON request: {e}")),
+                let fail = |m: &str| WsMsg::text(frames::service_failure(sid, cid, m));
+                let answer = match service_request(sid, enc, payload) {
+                    Err(m) => fail(&m),
+                    Ok((name, req)) => {
+                        let reply = self
+                            .hub
+                            .handle
+                            .ask(self.shared.id, Op::Service(name.to_owned(), req))
+                            .await;
+                        match reply {
+                            Reply::Service(Ok(resp)) => {
+                                WsMsg::Binary(frames::service_response(sid, cid, &resp))
+                            }
+                            Reply::Service(Err(m)) => fail(&m),
+                            other => fail(&reply_error(&other)),
+                        }
                     }
                 };
-                let reply = self
-                    .hub
-                    .handle
-                    .ask(self.shared.id, Op::Service(name.to_owned(), req))
-                    .await;
-                match reply {
-                    Reply::Service(Ok(resp)) => {
-                        let _ = self
-                            .shared
-                            .ctrl
-                            .try_send(WsMsg::Binary(frames::service_response(sid, cid, &resp)));
-                    }
-                    Reply::Service(Err(m)) => fail(&m),
-                    other => fail(&reply_error(&other)),
-                }
+                self.answer(answer).await;
             }
         }
     }
+}
+
+/// The service name and JSON request of a ServiceCallRequest, or why it is refused.
+fn service_request(
+    sid: u32,
+    enc: &str,
+    payload: &[u8],
+) -> Result<(&'static str, Value), String> {
+    let Some(name) = frames::service_name(sid) else {
+        return Err(format!("unknown service id {sid}"));
+    };
+    if enc != "json" {
+        return Err(format!(
+            "{name}: request encoding must be json, got {enc:?}"
+        ));
+    }
+    if payload.iter().all(u8::is_ascii_whitespace) {
+        return Ok((name, json!({})));
+    }
+    serde_json::from_slice(payload)
+        .map(|v| (name, v))
+        .map_err(|e| format!("{name}: malformed JSON request: {e}"))
+}
+
+/// Queues an answer the client waits for, waiting up to [`protocol::limits::REPLY_WAIT_MS`]
+/// for room; a client whose queue stays full that long is closed, so its answer is never lost
+/// without a trace. Returns whether the answer was queued.
+async fn deliver(shared: &ClientShared, frame: WsMsg) -> bool {
+    let wait = Duration::from_millis(protocol::limits::REPLY_WAIT_MS);
+    let queued = matches!(
+        tokio::time::timeout(wait, shared.ctrl.send(frame)).await,
+        Ok(Ok(()))
+    );
+    if !queued {
+        shared.closed.store(true, Ordering::SeqCst);
+        shared.notify.notify_one();
+    }
+    queued
 }
 
 fn string_list(v: Option<&Value>) -> Vec<String> {
@@ -388,6 +463,7 @@ async fn write_loop(
         camera_fps: 0.0,
     };
     let mut last_time_sent = 0_u64;
+    let mut ticks = 0_u64;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
@@ -437,6 +513,15 @@ async fn write_loop(
                 }
             },
             _ = tick.tick() => {
+                ticks += 1;
+                // A ping every third of the read timeout: a live browser answers with a pong
+                // (which keeps the reader's timeout from firing); a half-open link does not.
+                let ping_every = (protocol::limits::READ_TIMEOUT_MS / 3000).max(1);
+                if ticks % ping_every == 0
+                    && tx.send(WsMsg::Ping(bytes::Bytes::new())).await.is_err()
+                {
+                    return;
+                }
                 adapt(&hub, &shared, &mut stats, &ceiling);
                 let link_channel = hub.view().link_channel;
                 let subscribed = shared.subs.lock().ok()

@@ -82,11 +82,17 @@ impl ClientShared {
         }
     }
 
-    /// Subscribes `sub` to `channel`.
-    fn subscribe(&self, sub: u32, channel: u32) {
-        if let Ok(mut s) = self.subs.lock() {
-            s.insert(channel, sub);
+    /// Subscribes `sub` to `channel`; false when this client already holds
+    /// [`protocol::limits::MAX_SUBSCRIPTIONS`] subscriptions.
+    fn subscribe(&self, sub: u32, channel: u32) -> bool {
+        let Ok(mut s) = self.subs.lock() else {
+            return false;
+        };
+        if s.len() >= protocol::limits::MAX_SUBSCRIPTIONS && !s.contains_key(&channel) {
+            return false;
         }
+        s.insert(channel, sub);
+        true
     }
 
     /// Removes a subscription id; returns whether it existed.
@@ -218,19 +224,26 @@ impl Hub {
         }
     }
 
+    /// Adds a client; the returned [`Membership`] removes it again when dropped, however its
+    /// connection task ends (a panic included), so no lease is left to a ghost.
     fn join(
-        &self,
+        self: &Arc<Self>,
     ) -> (
         Arc<ClientShared>,
         tokio::sync::mpsc::Receiver<axum::extract::ws::Message>,
+        Membership,
     ) {
         let id = self.next_id.fetch_add(1, Ordering::SeqCst);
-        let (tx, rx) = tokio::sync::mpsc::channel(256);
+        let (tx, rx) = tokio::sync::mpsc::channel(protocol::limits::CONTROL_QUEUE_FRAMES);
         let c = Arc::new(ClientShared::new(id, tx));
         if let Ok(mut cs) = self.clients.lock() {
             cs.push(c.clone());
         }
-        (c, rx)
+        let membership = Membership {
+            hub: self.clone(),
+            id,
+        };
+        (c, rx, membership)
     }
 
     /// Sends `parameterValues` to every client subscribed to one of these parameters.
@@ -256,6 +269,21 @@ impl Hub {
                         )));
             }
         }
+    }
+
+    /// Sends a text frame to one client, ahead of its data; false when it is gone or its
+    /// control queue is full.
+    pub fn tell_client(&self, id: u64, text: String) -> bool {
+        let client = self
+            .clients
+            .lock()
+            .ok()
+            .and_then(|cs| cs.iter().find(|c| c.id == id).cloned());
+        client.is_some_and(|c| {
+            c.ctrl
+                .try_send(axum::extract::ws::Message::text(text))
+                .is_ok()
+        })
     }
 
     fn leave(&self, id: u64) {
@@ -311,6 +339,22 @@ impl Hub {
     }
 }
 
+/// A client's place in the hub: dropping it (at the end of its connection task, or while a
+/// panic unwinds it) removes the client and tells the pipeline it disconnected, which drops
+/// its lease and pauses a running mission it controlled.
+#[derive(Debug)]
+pub struct Membership {
+    hub: Arc<Hub>,
+    id: u64,
+}
+
+impl Drop for Membership {
+    fn drop(&mut self) {
+        self.hub.leave(self.id);
+        self.hub.handle.tell(self.id, protocol::Op::Disconnected);
+    }
+}
+
 /// The [`Sink`] face of the hub, owned by the pipeline.
 #[derive(Debug)]
 pub struct WsSink {
@@ -337,7 +381,17 @@ impl Sink for WsSink {
         self.hub.fanout(msg);
     }
 
-    fn note(&mut self, _note: &Note) {}
+    fn note(&mut self, note: &Note) {
+        if let Note::Takeover {
+            from_client, by, ..
+        } = note
+        {
+            let text = format!(
+                "control taken over by {by}: you are a viewer now (a running mission was paused)"
+            );
+            self.hub.tell_client(*from_client, frames::status(1, &text));
+        }
+    }
 
     fn dropped(&self) -> u64 {
         let live: u64 = self
@@ -365,5 +419,29 @@ impl Sink for WsSink {
             c.notify.notify_one();
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_panicking_connection_task_still_leaves() {
+        let (handle, rx) = Handle::new();
+        let hub = Hub::new(Registry::default(), handle, serde_json::json!({"mode": "live"}));
+        let h = hub.clone();
+        let task = tokio::spawn(async move {
+            let (_shared, _ctrl, _membership) = h.join();
+            assert_eq!(h.client_count(), 1);
+            panic!("a bug in a connection task");
+        });
+        assert!(task.await.is_err_and(|e| e.is_panic()));
+        assert_eq!(hub.client_count(), 0);
+        let ops: Vec<protocol::Op> = rx.try_iter().map(|r| r.op).collect();
+        assert!(
+            ops.iter().any(|op| matches!(op, protocol::Op::Disconnected)),
+            "{ops:?}"
+        );
     }
 }
