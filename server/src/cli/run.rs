@@ -63,6 +63,10 @@ pub struct Args {
     /// Do not record this run.
     #[arg(long)]
     pub no_record: bool,
+    /// Free space (MiB) on the recordings' file system below which the run's recording is
+    /// finished cleanly and stops; the run goes on and `/diagnostics` says why.
+    #[arg(long, default_value_t = crate::recording::writer::MIN_FREE_BYTES_DEFAULT / (1024 * 1024))]
+    pub min_free_mib: u64,
 }
 
 /// A running live session: the pipeline thread and the server's address and token.
@@ -208,6 +212,7 @@ pub fn recorder_sinks(
     robot: &str,
     seed: u64,
     record: bool,
+    min_free_mib: u64,
 ) -> anyhow::Result<Vec<Box<dyn Sink>>> {
     for r in crate::recording::recover_unfinished(dir) {
         match r {
@@ -223,7 +228,11 @@ pub fn recorder_sinks(
             seed: Some(seed),
             mode: "live".into(),
         };
-        let rec = crate::recording::RecorderSink::in_dir(dir, &session)?;
+        let config = crate::recording::RecorderConfig {
+            min_free_bytes: min_free_mib.saturating_mul(1024 * 1024),
+            ..crate::recording::RecorderConfig::default()
+        };
+        let rec = crate::recording::RecorderSink::in_dir_with(dir, &session, config)?;
         println!("recording: {}", rec.path().display());
         sinks.push(Box::new(rec));
     }
@@ -245,6 +254,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             &robot,
             args.seed,
             !args.no_record,
+            args.min_free_mib,
         )?;
         let session = start(args, sinks).await?;
         let host = if session.addr.ip().is_unspecified() {

@@ -292,6 +292,9 @@ impl Sink for Progress {
     fn dropped(&self) -> u64 {
         self.inner.dropped()
     }
+    fn problem(&self) -> Option<String> {
+        self.inner.problem()
+    }
     fn close(&mut self) -> anyhow::Result<()> {
         self.inner.close()?;
         if let Some(s) = self.inner.stats() {

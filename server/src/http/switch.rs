@@ -187,6 +187,13 @@ async fn replay(
     if !path.is_file() {
         return Err(ApiError::NotFound(format!("no recording {name}")));
     }
+    // One switch at a time, taken before the file is read (a replay reads its whole file and
+    // may repair it), so concurrent requests cannot each hold a recording in memory.
+    let Ok(mut playing) = s.playing.try_lock() else {
+        return Err(ApiError::Conflict(
+            "another switch between live and replay is in progress; try again".into(),
+        ));
+    };
     let player = match tokio::task::spawn_blocking(move || Player::open(&path)).await? {
         Ok(p) => p,
         Err(e) if is_locked(&e) => {
@@ -200,7 +207,6 @@ async fn replay(
             )));
         }
     };
-    let mut playing = s.playing.lock().await;
     // The pipeline first: it refuses while a mission runs, else freezes the live source (and
     // drops the previous player's commands, which ends that player).
     let (tx, rx) = std::sync::mpsc::channel();

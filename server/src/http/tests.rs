@@ -203,3 +203,34 @@ async fn the_console_is_served_without_leaving_its_folder() {
         assert_ne!(body, b"secret".to_vec(), "{bad}: {code}");
     }
 }
+
+#[tokio::test]
+async fn listing_never_reads_the_file_being_recorded() {
+    use crate::recording::ChannelSpec;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("live.mcap");
+    let mut rec = Recorder::create(&path, &SessionInfo::default(), RecorderConfig::default())
+        .expect("create");
+    let ch = rec
+        .add_channel(&ChannelSpec::json("/robot/state", "x", "{}"))
+        .expect("channel");
+    let t0 = Instant::now();
+    for i in 0..200_u64 {
+        rec.write(ch, i * 100_000_000, b"{}", t0).expect("write");
+    }
+    let (app, _h) = app_over(dir.path(), dir.path());
+    let uri = format!("/api/recordings?token={TOKEN}");
+    let (code, body) = check(&app, Method::GET, &uri, &[]).await;
+    assert_eq!(code, 200);
+    let list: serde_json::Value = serde_json::from_slice(&body).expect("json");
+    // The recorder holds the file: its name and size are listed, its messages are not scanned
+    // (a scan would find 20 s of them on every call while it grows).
+    assert_eq!(list[0]["name"], "live.mcap");
+    assert_eq!(list[0]["complete"], false);
+    assert_eq!(list[0]["duration_s"].as_f64(), Some(0.0));
+    drop(rec);
+    // Left unfinished (the recorder gone), it is read once and its duration shown.
+    let (_, body) = check(&app, Method::GET, &uri, &[]).await;
+    let list: serde_json::Value = serde_json::from_slice(&body).expect("json");
+    assert!(list[0]["duration_s"].as_f64().is_some_and(|d| d > 19.0), "{list}");
+}

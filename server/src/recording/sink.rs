@@ -37,6 +37,8 @@ pub struct RecorderSink {
     failed: Arc<AtomicBool>,
     thread: Option<JoinHandle<Result<RecorderStats, String>>>,
     stats: Arc<Mutex<Option<RecorderStats>>>,
+    /// Why recording stopped before the end of the run, if it did.
+    problem: Arc<Mutex<Option<String>>>,
 }
 
 impl RecorderSink {
@@ -46,17 +48,23 @@ impl RecorderSink {
         session: &SessionInfo,
         config: RecorderConfig,
     ) -> anyhow::Result<Self> {
+        let min_free_bytes = config.min_free_bytes;
         let recorder = Recorder::create(path, session, config)
             .with_context(|| format!("starting the recording {}", path.display()))?;
         let (tx, rx) = channel();
         let queued_bytes = Arc::new(AtomicU64::new(0));
         let failed = Arc::new(AtomicBool::new(false));
+        let problem = Arc::new(Mutex::new(None));
         let thread = {
-            let queued_bytes = Arc::clone(&queued_bytes);
-            let failed = Arc::clone(&failed);
+            let shared = Shared {
+                queued_bytes: Arc::clone(&queued_bytes),
+                failed: Arc::clone(&failed),
+                problem: Arc::clone(&problem),
+                min_free_bytes,
+            };
             std::thread::Builder::new()
                 .name("recorder".into())
-                .spawn(move || writer_loop(recorder, &rx, &queued_bytes, &failed))
+                .spawn(move || writer_loop(recorder, &rx, &shared))
                 .context("spawning the recorder thread")?
         };
         Ok(Self {
@@ -67,13 +75,23 @@ impl RecorderSink {
             failed,
             thread: Some(thread),
             stats: Arc::new(Mutex::new(None)),
+            problem,
         })
     }
 
     /// Starts a new recording `<dir>/<UTC time>-<scenario>.mcap` with the default config.
     pub fn in_dir(dir: &Path, session: &SessionInfo) -> anyhow::Result<Self> {
+        Self::in_dir_with(dir, session, RecorderConfig::default())
+    }
+
+    /// Starts a new recording `<dir>/<UTC time>-<scenario>.mcap` with `config`.
+    pub fn in_dir_with(
+        dir: &Path,
+        session: &SessionInfo,
+        config: RecorderConfig,
+    ) -> anyhow::Result<Self> {
         let path = dir.join(recording_file_name(SystemTime::now(), &session.scenario));
-        Self::create(&path, session, RecorderConfig::default())
+        Self::create(&path, session, config)
     }
 
     pub fn path(&self) -> &Path {
@@ -140,6 +158,10 @@ impl Sink for RecorderSink {
         self.dropped.load(Ordering::Relaxed)
     }
 
+    fn problem(&self) -> Option<String> {
+        self.problem.lock().ok().and_then(|p| p.clone())
+    }
+
     fn close(&mut self) -> anyhow::Result<()> {
         self.tx = None;
         let Some(thread) = self.thread.take() else {
@@ -167,14 +189,50 @@ impl Drop for RecorderSink {
 /// How often the writer thread wakes to close an idle chunk.
 const TICK: Duration = Duration::from_millis(100);
 
-fn writer_loop(
-    mut rec: Recorder,
-    rx: &Receiver<Item>,
-    queued_bytes: &AtomicU64,
-    failed: &AtomicBool,
-) -> Result<RecorderStats, String> {
+/// What the writer thread shares with the sink.
+struct Shared {
+    queued_bytes: Arc<AtomicU64>,
+    failed: Arc<AtomicBool>,
+    problem: Arc<Mutex<Option<String>>>,
+    min_free_bytes: u64,
+}
+
+/// How often the writer thread measures the free space.
+const FREE_SPACE_EVERY: Duration = Duration::from_secs(1);
+
+/// Free bytes for unprivileged writers on the file system of `path`.
+fn free_bytes(path: &Path) -> std::io::Result<u64> {
+    let s = rustix::fs::statvfs(path)?;
+    Ok(s.f_bavail.saturating_mul(s.f_frsize))
+}
+
+/// Why recording must stop now for lack of space, if it must.
+fn below_floor(path: &Path, floor: u64) -> Option<String> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty())?;
+    let free = free_bytes(dir).ok()?;
+    (free < floor).then(|| {
+        format!(
+            "recording stopped: {} MiB free on {}, below the floor of {} MiB; the file was \
+             finished cleanly and the run goes on",
+            free / (1024 * 1024),
+            dir.display(),
+            floor / (1024 * 1024)
+        )
+    })
+}
+
+fn writer_loop(mut rec: Recorder, rx: &Receiver<Item>, shared: &Shared) -> Result<RecorderStats, String> {
     let mut ids: Vec<Option<u16>> = Vec::new();
+    let mut next_space_check = Instant::now();
+    let mut low_space = None;
     let result = loop {
+        if Instant::now() >= next_space_check {
+            next_space_check = Instant::now() + FREE_SPACE_EVERY;
+            low_space = below_floor(rec.path(), shared.min_free_bytes);
+            if low_space.is_some() {
+                break Ok(());
+            }
+        }
         let item = match rx.recv_timeout(TICK) {
             Ok(item) => item,
             Err(RecvTimeoutError::Timeout) => {
@@ -188,7 +246,9 @@ fn writer_loop(
         let step = match item {
             Item::Open(specs) => open_channels(&mut rec, &specs, &mut ids),
             Item::Message(m) => {
-                queued_bytes.fetch_sub(m.data.len() as u64, Ordering::Relaxed);
+                shared
+                    .queued_bytes
+                    .fetch_sub(m.data.len() as u64, Ordering::Relaxed);
                 match ids.get(m.channel as usize).copied().flatten() {
                     Some(id) => rec.write(id, m.log_time_ns, &m.data, Instant::now()),
                     None => Ok(()),
@@ -201,13 +261,24 @@ fn writer_loop(
         }
     };
     let path = rec.path().to_path_buf();
+    if low_space.is_some() {
+        // Nothing more is queued: the sink drops what comes, counted.
+        shared.failed.store(true, Ordering::Relaxed);
+    }
     let out = match result {
         Ok(()) => rec.finish().map_err(|e| e.to_string()),
         Err(e) => Err(e.to_string()),
     };
-    if let Err(e) = &out {
-        failed.store(true, Ordering::Relaxed);
-        eprintln!("recorder: {} stopped: {e}", path.display());
+    let problem = match &out {
+        Err(e) => Some(format!("recording stopped: {e}")),
+        Ok(_) => low_space,
+    };
+    if let Some(why) = problem {
+        shared.failed.store(true, Ordering::Relaxed);
+        eprintln!("recorder: {}: {why}", path.display());
+        if let Ok(mut p) = shared.problem.lock() {
+            *p = Some(why);
+        }
     }
     out
 }
@@ -428,5 +499,35 @@ mod python_check {
         );
         let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("json line");
         assert_eq!(v["messages"], reg.channels().len());
+    }
+
+    #[test]
+    fn below_the_free_space_floor_the_recording_is_finished_and_says_why() {
+        use crate::sinks::Priority;
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("full.mcap");
+        // A floor no disk meets: the writer finds it at once, as on a full disk.
+        let config = RecorderConfig {
+            min_free_bytes: u64::MAX,
+            ..RecorderConfig::default()
+        };
+        let mut sink = RecorderSink::create(&path, &SessionInfo::default(), config).expect("sink");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while sink.problem().is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let why = sink.problem().expect("a reason");
+        assert!(why.contains("below the floor"), "{why}");
+        let mut registry = Registry::default();
+        let ch = registry.add("/a", "A", "jsonschema", Bytes::new(), "json", Priority::State);
+        sink.push(&Message {
+            channel: ch,
+            log_time_ns: 1,
+            data: Bytes::from_static(b"{}"),
+            variants: None,
+        });
+        assert_eq!(sink.dropped(), 1);
+        assert!(sink.close().is_ok());
+        assert!(Recording::open(&path).expect("open").is_complete());
     }
 }

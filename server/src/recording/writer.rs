@@ -33,7 +33,13 @@ pub struct RecorderConfig {
     pub compression: Option<mcap::Compression>,
     /// `fsync` the data on every flush, so a power cut loses no more than a process crash.
     pub sync_on_flush: bool,
+    /// Free bytes on the recording's file system below which the recorder sink finishes the
+    /// file cleanly and stops recording (the run goes on, the reason in `/diagnostics`).
+    pub min_free_bytes: u64,
 }
+
+/// The default free-space floor: room for the summary and what the rest of the system needs.
+pub const MIN_FREE_BYTES_DEFAULT: u64 = 256 * 1024 * 1024;
 
 impl Default for RecorderConfig {
     fn default() -> Self {
@@ -42,6 +48,7 @@ impl Default for RecorderConfig {
             flush_interval: Duration::from_secs(1),
             compression: Some(mcap::Compression::Zstd),
             sync_on_flush: true,
+            min_free_bytes: MIN_FREE_BYTES_DEFAULT,
         }
     }
 }

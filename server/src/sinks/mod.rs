@@ -160,6 +160,11 @@ pub trait Sink: Send {
     fn note(&mut self, note: &Note);
     /// Messages this sink has dropped so far because it was too slow.
     fn dropped(&self) -> u64;
+    /// Why this sink stopped taking messages before the end of the session (a full disk), if
+    /// it did; `/diagnostics` shows it as an error.
+    fn problem(&self) -> Option<String> {
+        None
+    }
     /// Flushes and closes at the end of the session.
     fn close(&mut self) -> anyhow::Result<()>;
 }

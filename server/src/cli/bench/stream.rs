@@ -78,6 +78,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         duration_s: None,
         recordings: None,
         no_record: true,
+        min_free_mib: 0,
     };
     let session = run::start(&run_args, Vec::new()).await?;
     let addr = session.addr;

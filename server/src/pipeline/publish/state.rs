@@ -193,11 +193,11 @@ impl Pipeline {
             ),
         ];
         for s in &self.sinks {
-            items.push(item(
-                &format!("sink {}", s.name()),
-                0,
-                format!("{} dropped", s.dropped()),
-            ));
+            let (level, text) = match s.problem() {
+                Some(why) => (2, format!("{why} ({} dropped)", s.dropped())),
+                None => (0, format!("{} dropped", s.dropped())),
+            };
+            items.push(item(&format!("sink {}", s.name()), level, text));
         }
         let route = self.world.as_ref().and_then(|w| w.last_replan.as_ref());
         match (route, &self.route_note) {
