@@ -14,6 +14,7 @@ import { mountParams } from "./panels/params";
 import { mountRecordings } from "./panels/recordings";
 import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotLink, type RobotState, type RoutePlan } from "./messages";
 import { Store } from "./store";
+import { wsEndpoint } from "./endpoint";
 
 const TRACK_MAX = 5000;
 
@@ -22,6 +23,9 @@ function token(): string | null {
   const t = u.searchParams.get("token");
   if (t) {
     sessionStorage.setItem("wayfaster-token", t);
+    // The token leaves the address bar (history, screenshots, a shared link), not the tab.
+    u.searchParams.delete("token");
+    history.replaceState(history.state, "", u.toString());
     return t;
   }
   return sessionStorage.getItem("wayfaster-token");
@@ -39,8 +43,11 @@ function askToken(app: HTMLElement, why: string): void {
   );
   form.addEventListener("submit", (ev) => {
     ev.preventDefault();
+    sessionStorage.setItem("wayfaster-token", input.value.trim());
     const u = new URL(location.href);
-    u.searchParams.set("token", input.value.trim());
+    u.searchParams.delete("token");
+    // A foreign ?ws= is not carried into the session the token opens.
+    if (wsEndpoint(u.searchParams.get("ws"), location.href) === null) u.searchParams.delete("ws");
     location.href = u.toString();
   });
   app.replaceChildren(form);
@@ -53,7 +60,8 @@ function start(): void {
     askToken(app, "The server printed a URL with a token when it started; open that URL, or paste the token here.");
     return;
   }
-  const wsUrl = new URL(location.href).searchParams.get("ws") ?? "/ws";
+  const asked = new URL(location.href).searchParams.get("ws");
+  const wsUrl = wsEndpoint(asked, location.href) ?? "/ws";
   const client = new Client(wsUrl, tok, `console-${Math.random().toString(36).slice(2, 6)}`);
   const store = new Store(client);
 
@@ -155,6 +163,9 @@ function start(): void {
   const grid = h("main", { class: "grid" }, map.root, bev.root, camera.root, mission.root, params.root, estimator.root, link.root, recordings.root);
   app.replaceChildren(header, banner, grid, toasts);
 
+  if (asked !== null && wsEndpoint(asked, location.href) === null) {
+    store.toast(2, `ignored ?ws=${asked}: the console connects only to the server that served it (the token would go there)`);
+  }
   store.onToast((t) => {
     const el = h("div", { class: `toast l${t.level}` }, t.message);
     toasts.append(el);

@@ -19,7 +19,8 @@ use crate::sources::sim::SimSource;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
-    /// Address and port to serve the console on.
+    /// Address and port to serve the console on (plain HTTP: on a shared network bind to
+    /// 127.0.0.1 behind a TLS reverse proxy, see the README).
     #[arg(long, default_value = "0.0.0.0:8080")]
     pub bind: SocketAddr,
     /// Scenario to simulate.

@@ -54,6 +54,35 @@ pub async fn require_token(State(state): State<AppState>, req: Request, next: Ne
     }
 }
 
+/// Whether a WebSocket upgrade's `Origin` may connect: no `Origin` (a native client such as
+/// Foxglove desktop or a script; browsers always send one), the server's own origin (the
+/// `Host` it was reached at, over http or https), or one of `allowed` (scheme://host:port, from
+/// `WAYFASTER_ALLOWED_ORIGINS`). A page on another site cannot open the socket with a token it
+/// got hold of, nor ride on a browser that has one.
+pub fn origin_allowed(origin: Option<&str>, host: Option<&str>, allowed: &[String]) -> bool {
+    let Some(origin) = origin.map(str::trim) else {
+        return true;
+    };
+    let same_host = host.is_some_and(|h| {
+        let h = h.trim();
+        origin.strip_prefix("http://") == Some(h) || origin.strip_prefix("https://") == Some(h)
+    });
+    same_host || allowed.iter().any(|a| a.trim_end_matches('/') == origin)
+}
+
+/// The extra origins of `WAYFASTER_ALLOWED_ORIGINS` (comma separated), read once.
+pub fn allowed_origins() -> &'static [String] {
+    static ORIGINS: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
+    ORIGINS.get_or_init(|| {
+        std::env::var("WAYFASTER_ALLOWED_ORIGINS")
+            .unwrap_or_default()
+            .split(',')
+            .map(|o| o.trim().trim_end_matches('/').to_owned())
+            .filter(|o| !o.is_empty())
+            .collect()
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use axum::http::HeaderValue;
@@ -77,5 +106,20 @@ mod tests {
         assert_eq!(check("abc", &bare, &h), Ok(()));
         let lease: Uri = "/api/x?lease=L".parse().unwrap_or_default();
         assert_eq!(lease_token(&lease, &h), Some("L".into()));
+    }
+
+    #[test]
+    fn only_the_servers_own_origin_or_an_allowed_one_opens_the_socket() {
+        let host = Some("robot:8080");
+        let allowed = vec!["https://studio.example".to_owned()];
+        assert!(origin_allowed(None, host, &[]));
+        assert!(origin_allowed(Some("http://robot:8080"), host, &[]));
+        assert!(origin_allowed(Some("https://robot:8080"), host, &[]));
+        assert!(!origin_allowed(Some("http://evil.example"), host, &[]));
+        assert!(!origin_allowed(Some("http://robot:8081"), host, &[]));
+        assert!(!origin_allowed(Some("http://robot:8080.evil"), host, &[]));
+        assert!(!origin_allowed(Some("null"), host, &[]));
+        assert!(origin_allowed(Some("https://studio.example"), host, &allowed));
+        assert!(!origin_allowed(Some("https://studio.example"), None, &[]));
     }
 }

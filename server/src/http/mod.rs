@@ -83,8 +83,19 @@ struct WsQuery {
 async fn ws_upgrade(
     State(state): State<AppState>,
     Query(q): Query<WsQuery>,
+    headers: axum::http::HeaderMap,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
+    let header = |name: axum::http::HeaderName| headers.get(name).and_then(|v| v.to_str().ok());
+    let origin = header(axum::http::header::ORIGIN);
+    if !auth::origin_allowed(origin, header(axum::http::header::HOST), auth::allowed_origins()) {
+        return ApiError::Forbidden(format!(
+            "the WebSocket is not open to pages of {}: only the server's own console, or an \
+             origin listed in WAYFASTER_ALLOWED_ORIGINS",
+            origin.unwrap_or_default()
+        ))
+        .into_response();
+    }
     let ws = match ws {
         Ok(ws) => ws,
         Err(e) => return e.into_response(),

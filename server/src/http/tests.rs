@@ -234,3 +234,16 @@ async fn listing_never_reads_the_file_being_recorded() {
     let list: serde_json::Value = serde_json::from_slice(&body).expect("json");
     assert!(list[0]["duration_s"].as_f64().is_some_and(|d| d > 19.0), "{list}");
 }
+
+#[tokio::test]
+async fn a_page_of_another_site_cannot_open_the_socket() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (app, _h) = app_over(dir.path(), dir.path());
+    let uri = format!("/ws?token={TOKEN}");
+    let evil = [("Origin", "http://evil.example"), ("Host", "robot:8080")];
+    let (code, body) = check(&app, Method::GET, &uri, &evil).await;
+    assert_eq!(code, 403, "{}", String::from_utf8_lossy(&body));
+    // The server's own page passes the origin check (and fails only as no real upgrade).
+    let own = [("Origin", "http://robot:8080"), ("Host", "robot:8080")];
+    assert_ne!(check(&app, Method::GET, &uri, &own).await.0, 403);
+}
