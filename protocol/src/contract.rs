@@ -148,7 +148,10 @@ pub fn topics_markdown() -> String {
 pub fn limits_markdown() -> String {
     let mut s = String::from("| bound | value | unit | at the bound |\n|---|---|---|---|\n");
     for l in &crate::limits::LIMITS {
-        s += &format!("| {} | {} | {} | {} |\n", l.name, l.value, l.unit, l.meaning);
+        s += &format!(
+            "| {} | {} | {} | {} |\n",
+            l.name, l.value, l.unit, l.meaning
+        );
     }
     s
 }

@@ -248,6 +248,12 @@ pub struct Link {
     pub dropped: std::collections::BTreeMap<String, u64>,
     pub camera_quality: u8,
     pub camera_fps: f64,
+    /// Milliseconds since this client's last op frame reached the server.
+    pub uplink_age_ms: Option<f64>,
+    /// How far (ms of session time) the newest stamp this client's heartbeat echoed lies
+    /// behind the newest one sent: the downlink's lag as the robot sees it (`None` before the
+    /// first echo).
+    pub echo_lag_ms: Option<f64>,
 }
 
 /// `/robot/link` (`wayfaster.RobotLink`): a live robot's link, one row per topic.

@@ -52,6 +52,10 @@ pub enum Op {
     Disconnected,
     /// The client sent something (any frame counts for the deadman).
     Activity,
+    /// The newest server log time (ns) the client has received and shown, from its heartbeat:
+    /// the end-to-end deadman compares it with the source clock, so a stalled downlink stops
+    /// the robot even while heartbeats still arrive.
+    Seen(u64),
     /// Current values of these parameters (all when empty).
     GetParameters(Vec<String>),
     /// New parameter values, all or none.

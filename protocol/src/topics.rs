@@ -197,7 +197,8 @@ pub const TOPICS: [Topic; 28] = [
         "wayfaster.Link",
         State,
         "1 Hz per client",
-        "that client's own link statistics (not recorded); who controls is in \
+        "that client's own link statistics (not recorded), with the link as the robot sees it \
+         (`uplink_age_ms`, `echo_lag_ms`: what the deadman acts on); who controls is in \
          `/mission/state.controller`",
     ),
     topic(

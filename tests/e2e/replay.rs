@@ -130,7 +130,13 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
     );
     let (code, v) = http(&addr, "POST", "/api/live", &auth, "{}")?;
     assert_eq!(code, 403, "{v}");
-    let (code, v) = http(&addr, "POST", "/api/replay", &holder, &replay("fixture.mcap"))?;
+    let (code, v) = http(
+        &addr,
+        "POST",
+        "/api/replay",
+        &holder,
+        &replay("fixture.mcap"),
+    )?;
     assert_eq!(code, 409, "{v}");
     assert!(
         v["error"]
@@ -144,7 +150,13 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
 
     // Into the replay: the same connection gets the recording's channels and playback.
     let live_t = robot_t_ns(&ctl).unwrap_or(0);
-    let (code, v) = http(&addr, "POST", "/api/replay", &holder, &replay("fixture.mcap"))?;
+    let (code, v) = http(
+        &addr,
+        "POST",
+        "/api/replay",
+        &holder,
+        &replay("fixture.mcap"),
+    )?;
     assert_eq!(code, 200, "{v}");
     let end_ns = v["end_ns"].as_u64().context("end_ns")?;
     let info = until_mode(&mut ctl, "replay").await?;
@@ -172,13 +184,17 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
         .send_json(&json!({"op": "playbackControl", "playbackCommand": 1,
             "playbackSpeed": 1.0, "seekTime": 0, "requestId": "viewer-seek"}))
         .await?;
-    until(&mut viewer, "the refusal of a viewer's playbackControl", |c| {
-        c.statuses.iter().any(|m| {
-            m["message"]
-                .as_str()
-                .is_some_and(|m| m.contains("playbackControl: not the controller"))
-        })
-    })
+    until(
+        &mut viewer,
+        "the refusal of a viewer's playbackControl",
+        |c| {
+            c.statuses.iter().any(|m| {
+                m["message"]
+                    .as_str()
+                    .is_some_and(|m| m.contains("playbackControl: not the controller"))
+            })
+        },
+    )
     .await?;
     drop(viewer);
     // Pause and seek to the middle.

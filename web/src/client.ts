@@ -119,6 +119,9 @@ export class Client {
   private reconnectTimer: ReturnType<typeof setTimeout> | null = null;
   private recvTimes = new Map<string, number[]>();
   private stopped = false;
+  /** The newest log time (ns) of a message decoded and handed to the panels. */
+  private newestShownNs = 0;
+  private heartbeatWorker: Worker | null = null;
   /** The lease token `/control/acquire` gave this connection; global HTTP actions send it. */
   leaseToken: string | null = null;
   private changeListeners = new Set<() => void>();
@@ -197,11 +200,13 @@ export class Client {
       this.state = "open";
       this.emitChange();
       this.timers.push(setInterval(() => this.ping(), PING_MS));
-      this.timers.push(setInterval(() => this.heartbeat(), HEARTBEAT_MS));
+      this.startHeartbeat();
     });
     fox.on("close", async () => {
       for (const t of this.timers) clearInterval(t);
       this.timers = [];
+      this.heartbeatWorker?.terminate();
+      this.heartbeatWorker = null;
       this.resetSession();
       if (!opened) {
         // A refused upgrade (401) looks like any failed connection in the browser; ask the API.
@@ -301,6 +306,8 @@ export class Client {
       return;
     }
     for (const f of this.listeners.get(sub.topic) ?? []) f(msg, logTimeNs);
+    // The newest server stamp shown so far, echoed by the heartbeat (the end-to-end deadman).
+    if (logTimeNs > this.newestShownNs) this.newestShownNs = logTimeNs;
   }
 
   private onPlaybackState(b: PlaybackState): void {
@@ -324,6 +331,8 @@ export class Client {
   }
 
   private onServerInfo(m: ServerInfoMsg): void {
+    // A new view (live or a replay) has its own clock: echo only what this one showed.
+    this.newestShownNs = 0;
     const md = m.metadata ?? {};
     this.info = {
       name: m.name,
@@ -441,9 +450,31 @@ export class Client {
     this.sock?.sendOp(pingOp(performance.now()));
   }
 
+  /** Beats from a Web Worker where there is one: a hidden tab throttles its own timers to about
+   * 1 Hz, a dedicated worker's are not, so a backgrounded console keeps the robot's deadman
+   * fed. Without workers (tests, old browsers) a timer does it. */
+  private startHeartbeat(): void {
+    if (typeof Worker !== "undefined" && typeof Blob !== "undefined" && typeof URL.createObjectURL === "function") {
+      try {
+        const src = `setInterval(() => postMessage(0), ${HEARTBEAT_MS});`;
+        const url = URL.createObjectURL(new Blob([src], { type: "text/javascript" }));
+        const w = new Worker(url);
+        URL.revokeObjectURL(url);
+        w.onmessage = () => this.heartbeat();
+        this.heartbeatWorker = w;
+        return;
+      } catch {
+        // Fall through to a timer (a Content-Security-Policy may forbid blob: workers).
+      }
+    }
+    this.timers.push(setInterval(() => this.heartbeat(), HEARTBEAT_MS));
+  }
+
   private heartbeat(): void {
     if (this.heartbeatChannel === null) return;
-    this.connected()?.sendMessage(this.heartbeatChannel, utf8enc.encode(JSON.stringify({ t_ms: Date.now() })));
+    const beat: Record<string, unknown> = { t_ms: Date.now() };
+    if (this.newestShownNs > 0) beat.seen_ns = String(this.newestShownNs);
+    this.connected()?.sendMessage(this.heartbeatChannel, utf8enc.encode(JSON.stringify(beat)));
   }
 
   /** Calls a service with a JSON request; rejects with the server's message on failure. */

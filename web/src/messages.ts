@@ -226,4 +226,8 @@ export interface LinkStats {
   dropped: Record<string, number>;
   camera_quality: number;
   camera_fps: number;
+  /** ms since this client's last op reached the server (the uplink as the robot sees it). */
+  uplink_age_ms?: number | null;
+  /** How far the newest stamp this console echoed lies behind the server's (the downlink). */
+  echo_lag_ms?: number | null;
 }

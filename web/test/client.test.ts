@@ -119,6 +119,22 @@ describe("client", () => {
     expect(c.stats.get("/mission/state")?.count).toBe(1);
   });
 
+  it("echoes the newest stamp it has shown in the heartbeat (the end-to-end deadman)", () => {
+    const { ws } = connected();
+    ws.text({ op: "advertise", channels: [{ id: 10, topic: "/mission/state", encoding: "json", schemaName: "wayfaster.MissionState", schema: "{}" }] });
+    const payload = new TextEncoder().encode('{"state":"running"}');
+    const frame = new Uint8Array(13 + payload.length);
+    frame[0] = 1;
+    new DataView(frame.buffer).setUint32(1, 0, true);
+    new DataView(frame.buffer).setBigUint64(5, 1_500_000_000n, true);
+    frame.set(payload, 13);
+    ws.binary(frame);
+    ws.sent.length = 0;
+    vi.advanceTimersByTime(250);
+    const beats = ws.sent.filter((s): s is Uint8Array => typeof s !== "string" && s[0] === 1);
+    expect(JSON.parse(new TextDecoder().decode(beats[0].subarray(5))).seen_ns).toBe("1500000000");
+  });
+
   it("resolves a service call from its response and rejects on serviceCallFailure", async () => {
     const { c, ws } = connected();
     const ok = c.call("/estop", { engaged: true });

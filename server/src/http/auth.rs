@@ -119,7 +119,11 @@ mod tests {
         assert!(!origin_allowed(Some("http://robot:8081"), host, &[]));
         assert!(!origin_allowed(Some("http://robot:8080.evil"), host, &[]));
         assert!(!origin_allowed(Some("null"), host, &[]));
-        assert!(origin_allowed(Some("https://studio.example"), host, &allowed));
+        assert!(origin_allowed(
+            Some("https://studio.example"),
+            host,
+            &allowed
+        ));
         assert!(!origin_allowed(Some("https://studio.example"), None, &[]));
     }
 }

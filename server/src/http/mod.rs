@@ -88,7 +88,11 @@ async fn ws_upgrade(
 ) -> Response {
     let header = |name: axum::http::HeaderName| headers.get(name).and_then(|v| v.to_str().ok());
     let origin = header(axum::http::header::ORIGIN);
-    if !auth::origin_allowed(origin, header(axum::http::header::HOST), auth::allowed_origins()) {
+    if !auth::origin_allowed(
+        origin,
+        header(axum::http::header::HOST),
+        auth::allowed_origins(),
+    ) {
         return ApiError::Forbidden(format!(
             "the WebSocket is not open to pages of {}: only the server's own console, or an \
              origin listed in WAYFASTER_ALLOWED_ORIGINS",

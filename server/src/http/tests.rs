@@ -232,7 +232,10 @@ async fn listing_never_reads_the_file_being_recorded() {
     // Left unfinished (the recorder gone), it is read once and its duration shown.
     let (_, body) = check(&app, Method::GET, &uri, &[]).await;
     let list: serde_json::Value = serde_json::from_slice(&body).expect("json");
-    assert!(list[0]["duration_s"].as_f64().is_some_and(|d| d > 19.0), "{list}");
+    assert!(
+        list[0]["duration_s"].as_f64().is_some_and(|d| d > 19.0),
+        "{list}"
+    );
 }
 
 #[tokio::test]

@@ -34,7 +34,8 @@ impl Pipeline {
             | Op::GetParameters(_)
             | Op::Replay(_)
             | Op::Live => true,
-            Op::SetParameters(_) => false,
+            // A replay's stamps are not the live clock's.
+            Op::SetParameters(_) | Op::Seen(_) => false,
         }
     }
 
@@ -67,6 +68,8 @@ impl Pipeline {
                 Reply::Done
             }
             Op::Live => {
+                // Echoes from before (of the replay's clock) say nothing of the live link.
+                self.safety.forget_echo();
                 if let Some((_, since)) = self.replay.take() {
                     // The sim stood still meanwhile: shift the pacing anchor so that it does
                     // not race to catch up with the wall clock.
@@ -93,6 +96,10 @@ impl Pipeline {
                 Reply::Done
             }
             Op::Activity => Reply::Done,
+            Op::Seen(t_ns) => {
+                self.safety.seen(client, t_ns);
+                Reply::Done
+            }
             Op::GetParameters(names) => self.get_parameters(names),
             Op::SetParameters(list) => self.set_parameters(client, list),
             Op::Service(name, req) => {

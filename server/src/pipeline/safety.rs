@@ -7,6 +7,9 @@
 //! - The controller's silence counts on both clocks, whichever is longer: wall time for a
 //!   stalled link, and source time over the speed, so that a sim catching up after a slow step
 //!   still stops the robot in time.
+//! - End to end: a console echoes the newest server stamp it has shown (`Op::Seen`); once it
+//!   has, the age of that stamp on the source clock counts as silence too, so a stalled
+//!   downlink (frozen video and state) stops the robot although heartbeats still arrive.
 //! - Past half the deadman the command is scaled down linearly, to zero at the deadman.
 //! - The e-stop holds the command at zero until the controller releases it.
 //! - A forced takeover is allowed only when the holder has been silent past the deadman, or
@@ -75,6 +78,8 @@ pub struct Controller {
     pub last_seen_ns: u64,
     /// The secret that lets its HTTP requests act with the lease (deleting recordings).
     pub lease_token: String,
+    /// The newest server stamp (source ns) it says it has shown, once it has said so.
+    pub seen_ns: Option<u64>,
 }
 
 /// The lease, the deadman and the e-stop.
@@ -118,8 +123,41 @@ impl Safety {
         }
     }
 
-    /// How long the controller has been silent (`None` without a controller).
+    /// The controller echoed `t_ns`, the newest server stamp it has shown. The latest echo
+    /// counts, not the largest: after a switch from a replay the stamps start over.
+    pub fn seen(&mut self, client: ClientId, t_ns: u64) {
+        if let Some(c) = self.controller.as_mut()
+            && c.id == client
+        {
+            c.seen_ns = Some(t_ns);
+        }
+    }
+
+    /// Forgets the controller's echo (the stamps changed clock: back from a replay).
+    pub fn forget_echo(&mut self) {
+        if let Some(c) = self.controller.as_mut() {
+            c.seen_ns = None;
+        }
+    }
+
+    /// How old the newest stamp the controller has shown is, in wall time (`None` without a
+    /// controller, an echo, or a paced clock).
+    pub fn echo_lag(&self, now_ns: u64) -> Option<Duration> {
+        let seen = self.controller.as_ref()?.seen_ns?;
+        (self.speed > 0.0).then(|| {
+            Duration::from_secs_f64(now_ns.saturating_sub(seen) as f64 * 1e-9 / self.speed)
+        })
+    }
+
+    /// How long the controller has been silent, or has shown nothing new, whichever is longer
+    /// (`None` without a controller).
     pub fn silence(&self, now: Instant, now_ns: u64) -> Option<Duration> {
+        let link = self.link_silence(now, now_ns)?;
+        Some(self.echo_lag(now_ns).map_or(link, |lag| link.max(lag)))
+    }
+
+    /// How long the controller's uplink has been silent (`None` without a controller).
+    fn link_silence(&self, now: Instant, now_ns: u64) -> Option<Duration> {
         self.controller.as_ref().map(|c| {
             let wall = now.saturating_duration_since(c.last_seen);
             if self.speed > 0.0 {
@@ -143,6 +181,19 @@ impl Safety {
     /// Why a running mission must pause now, if it must: nobody controls, or the controller
     /// has been silent past the deadman.
     pub fn deadman_reason(&self, now: Instant, now_ns: u64) -> Option<String> {
+        if let Some(lag) = self.echo_lag(now_ns)
+            && lag > self.deadman
+            && self
+                .link_silence(now, now_ns)
+                .is_some_and(|s| s <= self.deadman)
+        {
+            return Some(format!(
+                "deadman: the controller's console has shown nothing newer than {:.1} s ago \
+                 (limit {:.1} s), its downlink stalled: robot stopped, mission paused",
+                lag.as_secs_f64(),
+                self.deadman.as_secs_f64()
+            ));
+        }
         match self.silence(now, now_ns) {
             None => Some("no controller holds the lease".to_owned()),
             Some(s) if s > self.deadman => Some(format!(
@@ -206,6 +257,7 @@ impl Safety {
             last_seen: now,
             last_seen_ns: now_ns,
             lease_token: lease_token.clone(),
+            seen_ns: None,
         });
         Ok(Acquired {
             lease_token,
@@ -231,6 +283,7 @@ impl Safety {
             last_seen: now,
             last_seen_ns: now_ns,
             lease_token: String::new(),
+            seen_ns: None,
         });
     }
 
@@ -316,7 +369,10 @@ mod tests {
         let forced = s.acquire(2, "bob", true, None, t0, 0);
         assert!(forced.is_err_and(|e| e.to_string().contains("confirm code")));
         let wrong = s.acquire(2, "bob", true, Some("654321"), t0, 0);
-        assert!(matches!(wrong, Err(SafetyError::TakeoverNeedsConfirm { .. })));
+        assert!(matches!(
+            wrong,
+            Err(SafetyError::TakeoverNeedsConfirm { .. })
+        ));
         assert_eq!(s.controller_name().as_deref(), Some("ann"));
         let confirmed = s.acquire(2, "bob", true, Some(CODE), t0, 0);
         assert_eq!(
@@ -339,10 +395,7 @@ mod tests {
         assert!(early.is_err());
         // Silent past the deadman: force suffices, and the old holder is named.
         let late = s.acquire(2, "bob", true, None, t0 + 2 * S, 2_000_000_000);
-        assert_eq!(
-            late.map(|a| a.taken_from),
-            Ok(Some((1, "ann".to_owned())))
-        );
+        assert_eq!(late.map(|a| a.taken_from), Ok(Some((1, "ann".to_owned()))));
         // Global actions: anyone while nobody holds the lease, else only the holder.
         assert!(s.need_lease_if_held(1).is_err());
         assert!(s.need_lease_if_held(2).is_ok());
@@ -367,6 +420,28 @@ mod tests {
             s.controller_name().map(|n| n.chars().count()),
             Some(MAX_NAME_CHARS)
         );
+    }
+
+    #[test]
+    fn a_stalled_downlink_stops_the_robot_while_heartbeats_arrive() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(S, 1.0, CODE);
+        assert!(s.acquire(1, "ann", false, None, t0, 0).is_ok());
+        // Heartbeats keep coming (the uplink is fresh) but the console shows only t = 0.5 s.
+        s.seen(1, 500_000_000);
+        s.heard(1, t0 + 2 * S, 2_000_000_000);
+        let why = s.deadman_reason(t0 + 2 * S, 2_000_000_000);
+        assert!(why.is_some_and(|w| w.contains("downlink stalled")));
+        check_scale(&s, t0, 2.0, 2.0, 0.0);
+        // A fresh echo brings the robot back; a viewer's echo counts for nothing.
+        s.seen(2, 2_000_000_000);
+        assert!(s.deadman_reason(t0 + 2 * S, 2_000_000_000).is_some());
+        s.seen(1, 1_900_000_000);
+        assert!(s.deadman_reason(t0 + 2 * S, 2_000_000_000).is_none());
+        check_scale(&s, t0, 2.0, 2.0, 1.0);
+        // Back from a replay the echo is forgotten until the next one.
+        s.forget_echo();
+        assert_eq!(s.echo_lag(10_000_000_000), None);
     }
 
     #[test]

@@ -307,7 +307,12 @@ mod tests {
         assert!(call(&mut p, 1, "/mission/use_scenario_waypoints", json!({})).is_ok());
         assert!(call(&mut p, 1, "/mission/start", json!({})).is_ok());
         // Ann is driving and heard from: force alone is refused, the mission runs on.
-        let forced = call(&mut p, 2, "/control/acquire", json!({"name": "bob", "force": true}));
+        let forced = call(
+            &mut p,
+            2,
+            "/control/acquire",
+            json!({"name": "bob", "force": true}),
+        );
         assert!(forced.is_err_and(|e| e.contains("confirm code")));
         assert_eq!(p.status(), nav::mission::MissionStatus::Running);
         let wrong = json!({"name": "bob", "force": true, "confirm": "not-the-code"});
@@ -320,7 +325,12 @@ mod tests {
             "/control/acquire",
             json!({"name": "bob", "force": true, "confirm": code}),
         );
-        assert!(taken.as_ref().is_ok_and(|r| r.contains("\"taken_from\":\"ann\"")), "{taken:?}");
+        assert!(
+            taken
+                .as_ref()
+                .is_ok_and(|r| r.contains("\"taken_from\":\"ann\"")),
+            "{taken:?}"
+        );
         assert_eq!(p.status(), nav::mission::MissionStatus::Paused);
         assert!(
             p.pause_reason

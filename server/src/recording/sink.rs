@@ -221,7 +221,11 @@ fn below_floor(path: &Path, floor: u64) -> Option<String> {
     })
 }
 
-fn writer_loop(mut rec: Recorder, rx: &Receiver<Item>, shared: &Shared) -> Result<RecorderStats, String> {
+fn writer_loop(
+    mut rec: Recorder,
+    rx: &Receiver<Item>,
+    shared: &Shared,
+) -> Result<RecorderStats, String> {
     let mut ids: Vec<Option<u16>> = Vec::new();
     let mut next_space_check = Instant::now();
     let mut low_space = None;
@@ -519,7 +523,14 @@ mod python_check {
         let why = sink.problem().expect("a reason");
         assert!(why.contains("below the floor"), "{why}");
         let mut registry = Registry::default();
-        let ch = registry.add("/a", "A", "jsonschema", Bytes::new(), "json", Priority::State);
+        let ch = registry.add(
+            "/a",
+            "A",
+            "jsonschema",
+            Bytes::new(),
+            "json",
+            Priority::State,
+        );
         sink.push(&Message {
             channel: ch,
             log_time_ns: 1,

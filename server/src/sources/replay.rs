@@ -84,7 +84,7 @@ pub fn answer(op: Op, player: &std::sync::mpsc::Sender<PlaybackCommand>) -> Repl
         Op::Replay(_) | Op::Live => {
             Reply::Error("this server replays a single recording; it has no live session".into())
         }
-        Op::Connected(_) | Op::Disconnected | Op::Activity => Reply::Done,
+        Op::Connected(_) | Op::Disconnected | Op::Activity | Op::Seen(_) => Reply::Done,
     }
 }
 

@@ -11,13 +11,15 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
   const { root, body, badge } = panel("link", "Link", take, release);
   const summary = h("div", { class: "readout", "data-testid": "link-summary" });
   const control = h("div", { class: "readout", "data-testid": "control-holder" });
+  // The link as the robot sees it: the deadman acts on these two numbers.
+  const robotSees = h("div", { class: "readout", "data-testid": "robot-sees" });
   const tbody = h("tbody");
   const table = h("table", { class: "streams" }, h("thead", {}, h("tr", {}, h("th", {}, "stream"), h("th", {}, "fps"), h("th", {}, "age"), h("th", {}, "dropped"))), tbody);
   // The live robot's topics (ROS 2): one row per sensor, from /robot/link.
   const robotBody = h("tbody");
   const robotTable = h("table", { class: "streams", "data-testid": "robot-link" }, h("thead", {}, h("tr", {}, h("th", {}, "robot topic"), h("th", {}, "Hz"), h("th", {}, "age"), h("th", {}, "dropped"), h("th", {}, "status"))), robotBody);
   robotTable.hidden = true;
-  body.append(summary, control, table, robotTable);
+  body.append(summary, control, robotSees, table, robotTable);
 
   take.addEventListener("click", async () => {
     const held = store.link?.controller;
@@ -91,6 +93,10 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
       summary,
       `${st}${c.info ? ` · ${c.info.mode}` : ""} · RTT ${fmt(c.rttMs, 0, " ms")} · ${l ? `${fmt(l.sent_bytes_per_s / 1024, 0, " KiB/s")} · camera q${l.camera_quality} @ ${fmt(l.camera_fps, 1, " fps")}` : "no /link stats"}`,
     );
+    const ms = (v: number | null | undefined) => (v === null || v === undefined ? "—" : v < 1000 ? `${v.toFixed(0)} ms` : `${(v / 1000).toFixed(1)} s`);
+    const worst = Math.max(l?.uplink_age_ms ?? 0, l?.echo_lag_ms ?? 0);
+    setText(robotSees, l ? `robot sees: last op ${ms(l.uplink_age_ms)} ago · shown data ${ms(l.echo_lag_ms)} behind` : "robot sees: —");
+    robotSees.className = `readout ${worst > 500 ? "stale" : ""}`;
     const ctl = store.inControl();
     const holder = l?.controller ?? store.mission?.controller ?? null;
     setText(control, ctl ? `control: you (${l?.you})` : holder ? `control: ${holder} — you are a viewer` : "control: nobody");

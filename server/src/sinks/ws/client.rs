@@ -50,7 +50,7 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
         hub: hub.clone(),
         shared: shared.clone(),
         quality,
-        client_channels: std::collections::HashSet::new(),
+        client_channels: std::collections::HashMap::new(),
         last_activity: Instant::now() - Duration::from_secs(1),
     };
     loop {
@@ -105,12 +105,14 @@ struct Reader {
     hub: Arc<Hub>,
     shared: Arc<ClientShared>,
     quality: Arc<AtomicU8>,
-    client_channels: std::collections::HashSet<u64>,
+    /// The client's advertised channels: id → topic.
+    client_channels: std::collections::HashMap<u64, String>,
     last_activity: Instant,
 }
 
 impl Reader {
     fn activity(&mut self) {
+        self.shared.mark_heard();
         if self.last_activity.elapsed() > Duration::from_millis(100) {
             self.last_activity = Instant::now();
             self.hub.handle.tell(self.shared.id, Op::Activity);
@@ -221,7 +223,7 @@ impl Reader {
                         Some(id)
                             if self.client_channels.len()
                                 >= protocol::limits::MAX_CLIENT_CHANNELS
-                                && !self.client_channels.contains(&id) =>
+                                && !self.client_channels.contains_key(&id) =>
                         {
                             return self.error(&format!(
                                 "advertise: at most {} client channels per connection",
@@ -229,7 +231,8 @@ impl Reader {
                             ));
                         }
                         Some(id) => {
-                            self.client_channels.insert(id);
+                            let topic = c.get("topic").and_then(Value::as_str).unwrap_or("");
+                            self.client_channels.insert(id, topic.to_owned());
                         }
                         None => self.error("clientAdvertise: a channel needs a numeric `id`"),
                     }
@@ -332,8 +335,11 @@ impl Reader {
             self.quality.store(q, Ordering::Relaxed);
             accepted.push(("camera_quality".into(), json!(q)));
         }
-        self.answer(WsMsg::text(frames::parameter_values(&accepted, v.get("id"))))
-            .await;
+        self.answer(WsMsg::text(frames::parameter_values(
+            &accepted,
+            v.get("id"),
+        )))
+        .await;
         let others: Vec<(String, Value)> = accepted
             .into_iter()
             .filter(|(n, _)| n != "camera_quality")
@@ -346,11 +352,18 @@ impl Reader {
     async fn on_binary(&mut self, b: &[u8]) {
         match frames::parse_client_binary(b) {
             Err(e) => self.error(&e),
-            Ok(ClientBinary::Message(ch, _)) => {
-                if !self.client_channels.contains(&u64::from(ch)) {
-                    self.error(&format!(
+            Ok(ClientBinary::Message(ch, payload)) => {
+                match self.client_channels.get(&u64::from(ch)) {
+                    None => self.error(&format!(
                         "ClientMessageData on channel {ch}, which this client has not advertised"
-                    ));
+                    )),
+                    Some(topic) if topic == HEARTBEAT_TOPIC => {
+                        if let Some(t_ns) = heartbeat_seen_ns(payload) {
+                            self.shared.seen_ns.store(t_ns, Ordering::Relaxed);
+                            self.hub.handle.tell(self.shared.id, Op::Seen(t_ns));
+                        }
+                    }
+                    Some(_) => {}
                 }
             }
             Ok(ClientBinary::ServiceCall(sid, cid, enc, payload)) => {
@@ -378,12 +391,25 @@ impl Reader {
     }
 }
 
+/// The console's heartbeat topic: JSON `{t_ms, seen_ns?}`.
+pub const HEARTBEAT_TOPIC: &str = "/console/heartbeat";
+
+/// The `seen_ns` of a heartbeat (a number or a decimal string): the newest server stamp the
+/// console has shown.
+fn heartbeat_seen_ns(payload: &[u8]) -> Option<u64> {
+    let v: Value = serde_json::from_slice(payload).ok()?;
+    let seen = v.get("seen_ns")?;
+    seen.as_u64()
+        .or_else(|| seen.as_str().and_then(|s| s.parse().ok()))
+        .or_else(|| {
+            seen.as_f64()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .map(|x| x as u64)
+        })
+}
+
 /// The service name and JSON request of a ServiceCallRequest, or why it is refused.
-fn service_request(
-    sid: u32,
-    enc: &str,
-    payload: &[u8],
-) -> Result<(&'static str, Value), String> {
+fn service_request(sid: u32, enc: &str, payload: &[u8]) -> Result<(&'static str, Value), String> {
     let Some(name) = frames::service_name(sid) else {
         return Err(format!("unknown service id {sid}"));
     };
@@ -611,6 +637,33 @@ fn link_json(hub: &Hub, shared: &ClientShared, stats: &LinkStats, name: &str) ->
                 .map(|c| (c.topic.clone(), json!(n)))
         })
         .collect();
+    // The link as the robot sees it: how long ago this client's last op came, and how far
+    // behind the session's clock the newest stamp it echoed is (source time).
+    let seen = shared.seen_ns.load(Ordering::Relaxed);
+    let echo_lag_ms = (seen > 0).then(|| {
+        hub.latest_time_ns
+            .load(Ordering::Relaxed)
+            .saturating_sub(seen) as f64
+            * 1e-6
+    });
     json!({"you": name, "client_id": shared.id, "sent_bytes_per_s": stats.sent_bytes_per_s,
-           "dropped": dropped, "camera_quality": stats.quality, "camera_fps": stats.camera_fps})
+           "dropped": dropped, "camera_quality": stats.quality, "camera_fps": stats.camera_fps,
+           "uplink_age_ms": shared.heard_ago_ms(), "echo_lag_ms": echo_lag_ms})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_heartbeat_echo_is_read_as_a_number_or_a_string() {
+        assert_eq!(
+            heartbeat_seen_ns(br#"{"t_ms": 1, "seen_ns": "1500000000"}"#),
+            Some(1_500_000_000)
+        );
+        assert_eq!(heartbeat_seen_ns(br#"{"seen_ns": 42}"#), Some(42));
+        assert_eq!(heartbeat_seen_ns(br#"{"t_ms": 1}"#), None);
+        assert_eq!(heartbeat_seen_ns(br#"{"seen_ns": -1}"#), None);
+        assert_eq!(heartbeat_seen_ns(b"not json"), None);
+    }
 }

@@ -33,6 +33,10 @@ pub struct ClientShared {
     ctrl: tokio::sync::mpsc::Sender<axum::extract::ws::Message>,
     /// Parameter names this client wants updates of.
     param_subs: Mutex<std::collections::HashSet<String>>,
+    /// The newest server stamp its heartbeat echoed (0: none yet).
+    seen_ns: AtomicU64,
+    /// When its last op frame came.
+    heard: Mutex<std::time::Instant>,
 }
 
 impl ClientShared {
@@ -46,7 +50,22 @@ impl ClientShared {
             dropped: Mutex::new(HashMap::new()),
             notify: tokio::sync::Notify::new(),
             closed: AtomicBool::new(false),
+            seen_ns: AtomicU64::new(0),
+            heard: Mutex::new(std::time::Instant::now()),
         }
+    }
+
+    fn mark_heard(&self) {
+        if let Ok(mut h) = self.heard.lock() {
+            *h = std::time::Instant::now();
+        }
+    }
+
+    fn heard_ago_ms(&self) -> Option<f64> {
+        self.heard
+            .lock()
+            .ok()
+            .map(|h| h.elapsed().as_secs_f64() * 1e3)
     }
 
     fn offer(&self, priority: Priority, msg: &Message) {
@@ -429,7 +448,11 @@ mod tests {
     #[tokio::test]
     async fn a_panicking_connection_task_still_leaves() {
         let (handle, rx) = Handle::new();
-        let hub = Hub::new(Registry::default(), handle, serde_json::json!({"mode": "live"}));
+        let hub = Hub::new(
+            Registry::default(),
+            handle,
+            serde_json::json!({"mode": "live"}),
+        );
         let h = hub.clone();
         let task = tokio::spawn(async move {
             let (_shared, _ctrl, _membership) = h.join();
@@ -440,7 +463,8 @@ mod tests {
         assert_eq!(hub.client_count(), 0);
         let ops: Vec<protocol::Op> = rx.try_iter().map(|r| r.op).collect();
         assert!(
-            ops.iter().any(|op| matches!(op, protocol::Op::Disconnected)),
+            ops.iter()
+                .any(|op| matches!(op, protocol::Op::Disconnected)),
             "{ops:?}"
         );
     }
