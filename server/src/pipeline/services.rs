@@ -343,4 +343,38 @@ mod tests {
         let resume = call(&mut p, 1, "/mission/resume", json!({}));
         assert!(resume.is_err_and(|e| e.contains("bob holds control")));
     }
+
+    #[test]
+    fn what_every_client_sees_is_the_controllers_to_change() {
+        use serde_json::json;
+        let mut p = pipeline();
+        let bev = || Op::SetParameters(vec![("bev_channel".into(), json!("nu"))]);
+        // Nobody controls yet: the lease rule of the table still asks for the lease.
+        assert!(matches!(p.on_request(2, bev()), Reply::Error(_)));
+        assert!(call(&mut p, 1, "/control/acquire", json!({"name": "ann"})).is_ok());
+        let viewer = p.on_request(2, bev());
+        assert!(
+            matches!(&viewer, Reply::Error(e) if e.contains("ann holds control")),
+            "{viewer:?}"
+        );
+        assert!(matches!(p.on_request(1, bev()), Reply::Parameters(_)));
+        // In a replay, playback moves every client's view: the controller's alone.
+        let (tx, rx) = std::sync::mpsc::channel();
+        assert!(matches!(p.on_request(1, Op::Replay(tx)), Reply::Done));
+        let seek = || {
+            Op::Service(
+                protocol::ops::PLAYBACK_SERVICE.into(),
+                json!({"op": "playbackControl", "playbackCommand": 1, "playbackSpeed": 1.0,
+                    "requestId": "r"}),
+            )
+        };
+        let refused = p.on_request(2, seek());
+        assert!(
+            matches!(&refused, Reply::Error(e) if e.starts_with("playbackControl: not the controller")),
+            "{refused:?}"
+        );
+        assert!(rx.try_recv().is_err());
+        assert!(matches!(p.on_request(1, seek()), Reply::Done));
+        assert!(rx.try_recv().is_ok());
+    }
 }

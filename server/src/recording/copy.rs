@@ -89,12 +89,10 @@ impl Copier {
                 Record::Chunk { header, data } => {
                     // Open the chunk completely before writing any of it, so a damaged chunk
                     // adds nothing.
-                    let inner = match mcap::read::ChunkReader::new(header, &data)
-                        .and_then(|r| r.collect::<Result<Vec<_>, _>>())
-                    {
+                    let inner = match super::reader::chunk_records(&header, &data) {
                         Ok(v) => v,
                         Err(e) => {
-                            outcome.stopped_by = Some(e.to_string());
+                            outcome.stopped_by = Some(e);
                             break;
                         }
                     };

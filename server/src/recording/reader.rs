@@ -192,6 +192,47 @@ pub fn read_info(path: &Path) -> Result<RecordingInfo, RecordingError> {
     Ok(Recording::open(path)?.info())
 }
 
+/// The largest uncompressed chunk a reader of a possibly damaged file opens.
+pub const MAX_CHUNK_BYTES: u64 = 256 * 1024 * 1024;
+
+/// The records of one chunk of a possibly damaged file. The mcap crate's chunk reader trusts
+/// the record lengths it finds inside a chunk, so a damaged chunk could make it ask for
+/// terabytes (an abort, not an error); here the chunk's declared size is bounded, it is
+/// decompressed whole and checked against its CRC, and only then are its records parsed, each
+/// bounded by the chunk.
+pub(crate) fn chunk_records(
+    header: &mcap::records::ChunkHeader,
+    data: &[u8],
+) -> Result<Vec<mcap::records::Record<'static>>, String> {
+    if header.uncompressed_size > MAX_CHUNK_BYTES {
+        return Err(format!(
+            "a chunk declares {} bytes, more than the {MAX_CHUNK_BYTES} a chunk may hold",
+            header.uncompressed_size
+        ));
+    }
+    let size = usize::try_from(header.uncompressed_size).map_err(|e| e.to_string())?;
+    let raw: std::borrow::Cow<'_, [u8]> = match header.compression.as_str() {
+        "" => data.into(),
+        "zstd" => zstd::bulk::decompress(data, size)
+            .map_err(|e| format!("a chunk does not decompress: {e}"))?
+            .into(),
+        other => return Err(format!("unsupported chunk compression {other:?}")),
+    };
+    if raw.len() != size {
+        return Err(format!(
+            "a chunk holds {} bytes, its header says {size}",
+            raw.len()
+        ));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&raw) != header.uncompressed_crc {
+        return Err("a chunk fails its CRC".into());
+    }
+    mcap::read::LinearReader::sans_magic(&raw)
+        .map(|r| r.map(mcap::records::Record::into_owned))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| e.to_string())
+}
+
 /// The listing line of `path` at a bounded cost per call: the summary when the file has one;
 /// for a file a running recorder holds, only its name and size (it is growing, reading it would
 /// cost its whole length on every call); for any other unfinished file, one full read, whose
@@ -352,4 +393,35 @@ pub fn list_recordings(dir: &Path) -> Result<Vec<RecordingInfo>, RecordingError>
     }
     out.sort_by(|a, b| b.name.cmp(&a.name));
     Ok(out)
+}
+
+#[cfg(test)]
+mod chunk_tests {
+    use super::*;
+
+    /// The case the recovery property found: a damaged chunk whose records claimed 870 GB made
+    /// the mcap crate's chunk reader abort the process on allocation.
+    #[test]
+    fn a_chunk_that_claims_terabytes_is_refused_not_allocated() {
+        let header = mcap::records::ChunkHeader {
+            message_start_time: 0,
+            message_end_time: 0,
+            uncompressed_size: 870_400_000_267,
+            uncompressed_crc: 0,
+            compression: "zstd".into(),
+            compressed_size: 4,
+        };
+        let e = chunk_records(&header, b"junk").expect_err("refused");
+        assert!(e.contains("more than"), "{e}");
+        // A record inside an uncompressed chunk that claims more than the chunk holds.
+        let mut body = vec![0x05_u8];
+        body.extend_from_slice(&u64::MAX.to_le_bytes());
+        let header = mcap::records::ChunkHeader {
+            uncompressed_size: body.len() as u64,
+            compression: String::new(),
+            compressed_size: body.len() as u64,
+            ..header
+        };
+        assert!(chunk_records(&header, &body).is_err());
+    }
 }

@@ -355,4 +355,35 @@ mod tests {
             .collect();
         assert!(left.is_empty(), "{left:?}");
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: 48,
+            ..proptest::prelude::ProptestConfig::default()
+        })]
+
+        /// A recording cut anywhere and with bytes flipped anywhere is repaired into a file that
+        /// opens as complete, or refused with an error; recovery never panics or hangs.
+        #[test]
+        fn any_damaged_recording_recovers_or_is_refused(
+            cut in 0.0..=1.0_f64,
+            flips in proptest::collection::vec((0.0..1.0_f64, proptest::prelude::any::<u8>()), 0..6),
+        ) {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let (_, bytes, _) = write_sample(dir.path(), 60, 2048);
+            let mut damaged = bytes[..(bytes.len() as f64 * cut) as usize].to_vec();
+            for (at, byte) in flips {
+                if !damaged.is_empty() {
+                    let i = ((damaged.len() - 1) as f64 * at) as usize;
+                    damaged[i] ^= byte;
+                }
+            }
+            let p = dir.path().join("damaged.mcap");
+            std::fs::write(&p, &damaged).expect("write");
+            if recover_file(&p, None).is_ok() {
+                let rec = Recording::open(&p).expect("the repaired file opens");
+                proptest::prop_assert!(rec.is_complete());
+            }
+        }
+    }
 }

@@ -101,13 +101,13 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
     }
 }
 
-struct Reader {
-    hub: Arc<Hub>,
-    shared: Arc<ClientShared>,
-    quality: Arc<AtomicU8>,
+pub(super) struct Reader {
+    pub(super) hub: Arc<Hub>,
+    pub(super) shared: Arc<ClientShared>,
+    pub(super) quality: Arc<AtomicU8>,
     /// The client's advertised channels: id → topic.
-    client_channels: std::collections::HashMap<u64, String>,
-    last_activity: Instant,
+    pub(super) client_channels: std::collections::HashMap<u64, String>,
+    pub(super) last_activity: Instant,
 }
 
 impl Reader {
@@ -134,7 +134,7 @@ impl Reader {
         self.send(frames::status(2, message));
     }
 
-    async fn on_text(&mut self, text: &str) {
+    pub(super) async fn on_text(&mut self, text: &str) {
         let v: Value = match serde_json::from_str(text) {
             Ok(v) => v,
             Err(e) => return self.error(&format!("malformed JSON: {e}")),
@@ -349,7 +349,7 @@ impl Reader {
         }
     }
 
-    async fn on_binary(&mut self, b: &[u8]) {
+    pub(super) async fn on_binary(&mut self, b: &[u8]) {
         match frames::parse_client_binary(b) {
             Err(e) => self.error(&e),
             Ok(ClientBinary::Message(ch, payload)) => {
@@ -543,7 +543,7 @@ async fn write_loop(
                 // A ping every third of the read timeout: a live browser answers with a pong
                 // (which keeps the reader's timeout from firing); a half-open link does not.
                 let ping_every = (protocol::limits::READ_TIMEOUT_MS / 3000).max(1);
-                if ticks % ping_every == 0
+                if ticks.is_multiple_of(ping_every)
                     && tx.send(WsMsg::Ping(bytes::Bytes::new())).await.is_err()
                 {
                     return;

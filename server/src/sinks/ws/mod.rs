@@ -5,6 +5,8 @@
 
 pub mod client;
 pub mod frames;
+#[cfg(test)]
+mod fuzz;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

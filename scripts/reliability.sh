@@ -1,0 +1,78 @@
+#!/usr/bin/env bash
+# The reliability suite: runs one check per row and prints one table; exits non-zero when a row
+# fails. Every row is a test that CI runs too (`cargo test`, vitest); `--long` adds the slower
+# end-to-end rows. Rows the suite does not have yet are listed as "not built" with the reason
+# (see docs/reliability.md); `--strict` counts them as failures.
+set -uo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+long=0
+strict=0
+for a in "$@"; do
+  case "$a" in
+    --long) long=1 ;;
+    --strict) strict=1 ;;
+    *) echo "usage: scripts/reliability.sh [--long] [--strict]" >&2; exit 2 ;;
+  esac
+done
+log="$(mktemp -d)"
+rows=()
+failed=0
+
+# row NAME EXPECTED COMMAND...: runs COMMAND, records pass/fail, its time and the test count.
+row() {
+  local name="$1" expect="$2"
+  shift 2
+  local start end status out="$log/${#rows[@]}.log"
+  start=$(date +%s)
+  if nice -n 5 "$@" >"$out" 2>&1; then status=pass; else status=FAIL; failed=$((failed + 1)); fi
+  end=$(date +%s)
+  local tests
+  tests=$(grep -Eo '[0-9]+ passed' "$out" | awk '{s += $1} END {print s + 0}')
+  rows+=("$(printf '| %-34s | %-4s | %5s | %4ss | %s |' "$name" "$status" "$tests" "$((end - start))" "$expect")")
+}
+
+missing() {
+  rows+=("$(printf '| %-34s | %-4s | %5s | %5s | %s |' "$1" "n/a" "-" "-" "not built: $2")")
+  if [[ $strict == 1 ]]; then failed=$((failed + 1)); fi
+}
+
+lib() { cargo test -q -p server --lib -- "$@"; }
+
+row "forced takeover (finding 1)" "refused unless silent past the deadman or the terminal code; mission paused" \
+  lib pipeline::safety::tests pipeline::services::tests
+row "panicking connection task (7)" "the hub still sees Disconnected; no ghost lease" \
+  lib sinks::ws::tests
+row "end-to-end deadman (4)" "a stalled downlink stops the robot while heartbeats arrive" \
+  lib pipeline::safety::tests::a_stalled_downlink_stops_the_robot_while_heartbeats_arrive
+row "bounds per request (5)" "listing never reads the live file; limits in the contract" \
+  cargo test -q -p protocol
+row "HTTP: token, origin, listing (2, 5)" "foreign Origin 403; live file not scanned" \
+  lib http::
+row "disk below the floor (6)" "recording finished cleanly, reason in /diagnostics, run goes on" \
+  lib recording::sink
+row "recovery (6)" "every prefix of a recording recovers; unique temp, fsync around rename" \
+  lib recording::recover recording::copy
+row "console: ?ws= origin, heartbeat echo (2, 4)" "foreign ?ws= ignored; seen_ns echoed" \
+  bash -c 'cd web && npx vitest run test/endpoint.test.ts test/client.test.ts'
+row "Dockerfile facts (8)" "trixie base, ORT path, volume, non-root, healthcheck" \
+  cargo test -q -p e2e --test dockerfile
+if [[ $long == 1 ]]; then
+  row "replay needs the lease (3, e2e)" "viewer 403 / playbackControl refused; controller switches" \
+    cargo test -q -p e2e --test replay
+fi
+missing "fault injection (--fault ...)" "no --fault flag yet"
+missing "bad network (netem 300 ms, 5 %, 1 Mbit/s)" "no shaping harness yet"
+missing "fuzzing (proptest)" "no fuzz targets yet"
+missing "kill -9 while recording x20" "recovery of every prefix is tested instead (recording::recover)"
+missing "soak 30 min, 10 clients" "not built"
+
+printf '| %-34s | %-4s | %5s | %5s | %s |\n' "row" "ok" "tests" "time" "what it shows"
+printf '|%s|%s|%s|%s|%s|\n' "------------------------------------" "------" "-------" "-------" "---"
+for r in "${rows[@]}"; do echo "$r"; done
+echo
+if [[ $failed -gt 0 ]]; then
+  echo "$failed row(s) failed; logs in $log" >&2
+  exit 1
+fi
+echo "all rows passed (logs in $log)"
