@@ -55,6 +55,8 @@ row "recovery (6)" "every prefix of a recording recovers; unique temp, fsync aro
   lib recording::recover recording::copy
 row "console: ?ws= origin, heartbeat echo (2, 4)" "foreign ?ws= ignored; seen_ns echoed" \
   bash -c 'cd web && npx vitest run test/endpoint.test.ts test/client.test.ts'
+row "fuzzing: client ops, MCAP recovery" "0 crashes, 0 hangs in ${PROPTEST_CASES:-256/48} cases per property" \
+  lib sinks::ws::fuzz recording::recover::tests::any_damaged recording::reader::chunk_tests
 row "Dockerfile facts (8)" "trixie base, ORT path, volume, non-root, healthcheck" \
   cargo test -q -p e2e --test dockerfile
 if [[ $long == 1 ]]; then
@@ -63,7 +65,6 @@ if [[ $long == 1 ]]; then
 fi
 missing "fault injection (--fault ...)" "no --fault flag yet"
 missing "bad network (netem 300 ms, 5 %, 1 Mbit/s)" "no shaping harness yet"
-missing "fuzzing (proptest)" "no fuzz targets yet"
 missing "kill -9 while recording x20" "recovery of every prefix is tested instead (recording::recover)"
 missing "soak 30 min, 10 clients" "not built"
 
