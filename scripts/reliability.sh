@@ -6,6 +6,10 @@
 set -uo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
+# The Python mcap reader (kill rows) and ONNX Runtime (perception) come from the set-up.
+# shellcheck source=/dev/null
+source scripts/setup.sh >/dev/null
+set +e
 long=0
 strict=0
 for a in "$@"; do
@@ -25,19 +29,19 @@ row() {
   shift 2
   local start end status out="$log/${#rows[@]}.log"
   start=$(date +%s)
-  if nice -n 5 "$@" >"$out" 2>&1; then status=pass; else status=FAIL; failed=$((failed + 1)); fi
+  if "$@" >"$out" 2>&1; then status=pass; else status=FAIL; failed=$((failed + 1)); fi
   end=$(date +%s)
   local tests
   tests=$(grep -Eo '[0-9]+ passed' "$out" | awk '{s += $1} END {print s + 0}')
-  rows+=("$(printf '| %-34s | %-4s | %5s | %4ss | %s |' "$name" "$status" "$tests" "$((end - start))" "$expect")")
+  rows+=("$(printf '| %-44s | %-4s | %5s | %4ss | %s |' "$name" "$status" "$tests" "$((end - start))" "$expect")")
 }
 
 missing() {
-  rows+=("$(printf '| %-34s | %-4s | %5s | %5s | %s |' "$1" "n/a" "-" "-" "not built: $2")")
+  rows+=("$(printf '| %-44s | %-4s | %5s | %5s | %s |' "$1" "n/a" "-" "-" "not built: $2")")
   if [[ $strict == 1 ]]; then failed=$((failed + 1)); fi
 }
 
-lib() { cargo test -q -p server --lib -- "$@"; }
+lib() { nice -n 5 cargo test -q -p server --lib -- "$@"; }
 
 row "forced takeover (finding 1)" "refused unless silent past the deadman or the terminal code; mission paused" \
   lib pipeline::safety::tests pipeline::services::tests
@@ -65,11 +69,16 @@ if [[ $long == 1 ]]; then
 fi
 missing "fault injection (--fault ...)" "no --fault flag yet"
 missing "bad network (netem 300 ms, 5 %, 1 Mbit/s)" "no shaping harness yet"
-missing "kill -9 while recording x20" "recovery of every prefix is tested instead (recording::recover)"
+if [[ $long == 1 ]]; then
+  row "kill -9 while recording x20 (6)" "every file recovers, at most 2 s lost each time" \
+    env WAYFASTER_KILLS=20 cargo test -q -p e2e --test recording repeated_kill_9_each_recovers -- --nocapture
+else
+  missing "kill -9 while recording x20" "run with --long (one kill runs in CI: e2e --test recording)"
+fi
 missing "soak 30 min, 10 clients" "not built"
 
-printf '| %-34s | %-4s | %5s | %5s | %s |\n' "row" "ok" "tests" "time" "what it shows"
-printf '|%s|%s|%s|%s|%s|\n' "------------------------------------" "------" "-------" "-------" "---"
+printf '| %-44s | %-4s | %5s | %5s | %s |\n' "row" "ok" "tests" "time" "what it shows"
+printf '|%s|%s|%s|%s|%s|\n' "----------------------------------------------" "------" "-------" "-------" "---"
 for r in "${rows[@]}"; do echo "$r"; done
 echo
 if [[ $failed -gt 0 ]]; then

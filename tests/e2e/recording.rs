@@ -150,3 +150,29 @@ fn sigterm_finishes_the_recording() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// The reliability suite's row: `WAYFASTER_KILLS=N` kills N recordings at spread-out moments
+/// (1–6 s of sim time, a golden-ratio sequence) and checks that each recovers with at most 2 s
+/// lost. Without the variable it does nothing (the single kill above runs in CI).
+#[test]
+fn repeated_kill_9_each_recovers() -> anyhow::Result<()> {
+    let n: u32 = std::env::var("WAYFASTER_KILLS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let base = std::env::temp_dir().join(format!("wayfaster-kills-{}", std::process::id()));
+    let mut worst = 0.0_f64;
+    for i in 0..n {
+        let dir = base.join(i.to_string());
+        std::fs::create_dir_all(&dir)?;
+        let at = 1.0 + (f64::from(i) * 0.618_033_988_7).fract() * 5.0;
+        let (t_kill, v) = check(&dir, at)?;
+        let last = v["last_log_s"].as_f64().context("no messages survived")?;
+        let lost = t_kill - last;
+        worst = worst.max(lost);
+        ensure!(lost <= 2.0, "kill {i} at {t_kill:.2} s lost {lost:.3} s");
+    }
+    eprintln!("kills recovered: {n} of {n}, worst loss {worst:.3} s");
+    let _ = std::fs::remove_dir_all(&base);
+    Ok(())
+}
