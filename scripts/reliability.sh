@@ -41,6 +41,10 @@ missing() {
   if [[ $strict == 1 ]]; then failed=$((failed + 1)); fi
 }
 
+skipped() {
+  rows+=("$(printf '| %-44s | %-4s | %5s | %5s | %s |' "$1" "skip" "-" "-" "$2")")
+}
+
 lib() { nice -n 5 cargo test -q -p server --lib -- "$@"; }
 
 row "forced takeover (finding 1)" "refused unless silent past the deadman or the terminal code; mission paused" \
@@ -73,9 +77,9 @@ if [[ $long == 1 ]]; then
   row "kill -9 while recording x20 (6)" "every file recovers, at most 2 s lost each time" \
     env WAYFASTER_KILLS=20 cargo test -q -p e2e --test recording repeated_kill_9_each_recovers -- --nocapture
 else
-  missing "kill -9 while recording x20" "run with --long (one kill runs in CI: e2e --test recording)"
+  skipped "kill -9 while recording x20" "runs with --long (one kill runs in CI: e2e --test recording)"
 fi
-missing "soak 30 min, 10 clients" "not built"
+missing "soak 30 min, 10 clients" "no soak harness yet"
 
 printf '| %-44s | %-4s | %5s | %5s | %s |\n' "row" "ok" "tests" "time" "what it shows"
 printf '|%s|%s|%s|%s|%s|\n' "----------------------------------------------" "------" "-------" "-------" "---"
