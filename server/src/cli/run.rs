@@ -19,7 +19,8 @@ use crate::sources::sim::SimSource;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
-    /// Address and port to serve the console on.
+    /// Address and port to serve the console on (plain HTTP: on a shared network bind to
+    /// 127.0.0.1 behind a TLS reverse proxy, see the README).
     #[arg(long, default_value = "0.0.0.0:8080")]
     pub bind: SocketAddr,
     /// Scenario to simulate.
@@ -63,6 +64,10 @@ pub struct Args {
     /// Do not record this run.
     #[arg(long)]
     pub no_record: bool,
+    /// Free space (MiB) on the recordings' file system below which the run's recording is
+    /// finished cleanly and stops; the run goes on and `/diagnostics` says why.
+    #[arg(long, default_value_t = crate::recording::writer::MIN_FREE_BYTES_DEFAULT / (1024 * 1024))]
+    pub min_free_mib: u64,
 }
 
 /// A running live session: the pipeline thread and the server's address and token.
@@ -208,6 +213,7 @@ pub fn recorder_sinks(
     robot: &str,
     seed: u64,
     record: bool,
+    min_free_mib: u64,
 ) -> anyhow::Result<Vec<Box<dyn Sink>>> {
     for r in crate::recording::recover_unfinished(dir) {
         match r {
@@ -223,7 +229,11 @@ pub fn recorder_sinks(
             seed: Some(seed),
             mode: "live".into(),
         };
-        let rec = crate::recording::RecorderSink::in_dir(dir, &session)?;
+        let config = crate::recording::RecorderConfig {
+            min_free_bytes: min_free_mib.saturating_mul(1024 * 1024),
+            ..crate::recording::RecorderConfig::default()
+        };
+        let rec = crate::recording::RecorderSink::in_dir_with(dir, &session, config)?;
         println!("recording: {}", rec.path().display());
         sinks.push(Box::new(rec));
     }
@@ -245,6 +255,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             &robot,
             args.seed,
             !args.no_record,
+            args.min_free_mib,
         )?;
         let session = start(args, sinks).await?;
         let host = if session.addr.ip().is_unspecified() {
@@ -270,6 +281,11 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             "websocket: ws://{host}:{}/ws?token={}",
             session.addr.port(),
             session.token
+        );
+        println!(
+            "takeover code: {} (give it as \"confirm\" to take control from an active \
+             controller; only someone who sees this terminal can)",
+            session.handle.takeover_code()
         );
         let stop = session.handle.clone();
         tokio::spawn(async move {

@@ -34,7 +34,8 @@ impl Pipeline {
             | Op::GetParameters(_)
             | Op::Replay(_)
             | Op::Live => true,
-            Op::SetParameters(_) => false,
+            // A replay's stamps are not the live clock's.
+            Op::SetParameters(_) | Op::Seen(_) => false,
         }
     }
 
@@ -44,6 +45,12 @@ impl Pipeline {
         if let Some((player, _)) = &self.replay
             && !Self::live_during_replay(&op)
         {
+            // Playback moves every client's view: while someone controls, only they may.
+            if matches!(&op, Op::Service(name, _) if name == protocol::ops::PLAYBACK_SERVICE)
+                && let Err(e) = self.safety.need_lease_if_held(client)
+            {
+                return Reply::Error(format!("playbackControl: {e}"));
+            }
             return crate::sources::replay::answer(op, player);
         }
         match op {
@@ -61,6 +68,8 @@ impl Pipeline {
                 Reply::Done
             }
             Op::Live => {
+                // Echoes from before (of the replay's clock) say nothing of the live link.
+                self.safety.forget_echo();
                 if let Some((_, since)) = self.replay.take() {
                     // The sim stood still meanwhile: shift the pacing anchor so that it does
                     // not race to catch up with the wall clock.
@@ -87,6 +96,10 @@ impl Pipeline {
                 Reply::Done
             }
             Op::Activity => Reply::Done,
+            Op::Seen(t_ns) => {
+                self.safety.seen(client, t_ns);
+                Reply::Done
+            }
             Op::GetParameters(names) => self.get_parameters(names),
             Op::SetParameters(list) => self.set_parameters(client, list),
             Op::Service(name, req) => {

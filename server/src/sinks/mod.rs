@@ -134,6 +134,17 @@ pub enum Note {
         /// GeoJSON FeatureCollection text.
         geojson: String,
     },
+    /// A forced takeover of the control lease: the WebSocket sink tells the old holder.
+    Takeover {
+        /// Sim time of the takeover.
+        t_ns: u64,
+        /// The old holder's connection.
+        from_client: u64,
+        /// The old holder's name.
+        from: String,
+        /// The new holder's name.
+        by: String,
+    },
 }
 
 /// A consumer of the pipeline's messages. Every method must return quickly: a slow sink
@@ -149,6 +160,11 @@ pub trait Sink: Send {
     fn note(&mut self, note: &Note);
     /// Messages this sink has dropped so far because it was too slow.
     fn dropped(&self) -> u64;
+    /// Why this sink stopped taking messages before the end of the session (a full disk), if
+    /// it did; `/diagnostics` shows it as an error.
+    fn problem(&self) -> Option<String> {
+        None
+    }
     /// Flushes and closes at the end of the session.
     fn close(&mut self) -> anyhow::Result<()>;
 }

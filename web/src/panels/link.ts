@@ -11,24 +11,42 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
   const { root, body, badge } = panel("link", "Link", take, release);
   const summary = h("div", { class: "readout", "data-testid": "link-summary" });
   const control = h("div", { class: "readout", "data-testid": "control-holder" });
+  // The link as the robot sees it: the deadman acts on these two numbers.
+  const robotSees = h("div", { class: "readout", "data-testid": "robot-sees" });
   const tbody = h("tbody");
   const table = h("table", { class: "streams" }, h("thead", {}, h("tr", {}, h("th", {}, "stream"), h("th", {}, "fps"), h("th", {}, "age"), h("th", {}, "dropped"))), tbody);
   // The live robot's topics (ROS 2): one row per sensor, from /robot/link.
   const robotBody = h("tbody");
   const robotTable = h("table", { class: "streams", "data-testid": "robot-link" }, h("thead", {}, h("tr", {}, h("th", {}, "robot topic"), h("th", {}, "Hz"), h("th", {}, "age"), h("th", {}, "dropped"), h("th", {}, "status"))), robotBody);
   robotTable.hidden = true;
-  body.append(summary, control, table, robotTable);
+  body.append(summary, control, robotSees, table, robotTable);
 
   take.addEventListener("click", async () => {
     const held = store.link?.controller;
     const force = held !== null && held !== undefined && held !== store.link?.you;
-    if (force && !confirm(`Take control from ${held}?`)) return;
-    try {
-      const r = await store.client.call("/control/acquire", { name: store.client.clientName, force });
+    if (force && !confirm(`Take control from ${held}? A running mission is paused.`)) return;
+    const acquire = async (confirmCode?: string) => {
+      const req: Record<string, unknown> = { name: store.client.clientName, force };
+      if (confirmCode) req.confirm = confirmCode;
+      const r = await store.client.call("/control/acquire", req);
       if (r.ok === false) throw new Error(String(r.message ?? "refused"));
       store.toast(0, "you have control");
+    };
+    try {
+      await acquire();
     } catch (e) {
-      store.toast(2, `take control: ${(e as Error).message}`);
+      const why = (e as Error).message;
+      // The holder is still heard from: the server wants the code it printed on its terminal.
+      const code = /confirm code/.test(why) ? prompt(`${why}\n\nConfirm code:`) : null;
+      if (!code) {
+        store.toast(2, `take control: ${why}`);
+        return;
+      }
+      try {
+        await acquire(code.trim());
+      } catch (e2) {
+        store.toast(2, `take control: ${(e2 as Error).message}`);
+      }
     }
   });
   release.addEventListener("click", async () => {
@@ -75,6 +93,10 @@ export function mountLink(store: Store): { root: HTMLElement; render: () => void
       summary,
       `${st}${c.info ? ` · ${c.info.mode}` : ""} · RTT ${fmt(c.rttMs, 0, " ms")} · ${l ? `${fmt(l.sent_bytes_per_s / 1024, 0, " KiB/s")} · camera q${l.camera_quality} @ ${fmt(l.camera_fps, 1, " fps")}` : "no /link stats"}`,
     );
+    const ms = (v: number | null | undefined) => (v === null || v === undefined ? "—" : v < 1000 ? `${v.toFixed(0)} ms` : `${(v / 1000).toFixed(1)} s`);
+    const worst = Math.max(l?.uplink_age_ms ?? 0, l?.echo_lag_ms ?? 0);
+    setText(robotSees, l ? `robot sees: last op ${ms(l.uplink_age_ms)} ago · shown data ${ms(l.echo_lag_ms)} behind` : "robot sees: —");
+    robotSees.className = `readout ${worst > 500 ? "stale" : ""}`;
     const ctl = store.inControl();
     const holder = l?.controller ?? store.mission?.controller ?? null;
     setText(control, ctl ? `control: you (${l?.you})` : holder ? `control: ${holder} — you are a viewer` : "control: nobody");

@@ -17,14 +17,14 @@ use crate::sinks::{Message, Priority};
 use protocol::{Op, Reply};
 
 /// Largest client frame we accept.
-pub const MAX_CLIENT_FRAME: usize = 1 << 20;
+pub const MAX_CLIENT_FRAME: usize = protocol::limits::MAX_CLIENT_FRAME_BYTES;
 
 /// Serves one upgraded connection until it closes.
 pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
-    let (shared, ctrl_rx) = hub.join();
+    let (shared, ctrl_rx, membership) = hub.join();
     let id = shared.id;
     let name = name
-        .filter(|n| !n.is_empty() && n.len() <= 64)
+        .filter(|n| !n.is_empty() && n.chars().count() <= protocol::limits::MAX_NAME_CHARS)
         .unwrap_or_else(|| format!("client-{id}"));
     hub.handle.tell(id, Op::Connected(name.clone()));
     let quality = Arc::new(AtomicU8::new(hub.camera_quality));
@@ -38,7 +38,7 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
     let _ = ctrl.try_send(WsMsg::text(frames::advertise(&view.registry)));
     drop(view);
     let _ = ctrl.try_send(WsMsg::text(frames::advertise_services()));
-    let writer = tokio::spawn(write_loop(
+    let mut writer = tokio::spawn(write_loop(
         hub.clone(),
         shared.clone(),
         tx,
@@ -50,11 +50,30 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
         hub: hub.clone(),
         shared: shared.clone(),
         quality,
-        client_channels: std::collections::HashSet::new(),
+        client_channels: std::collections::HashMap::new(),
         last_activity: Instant::now() - Duration::from_secs(1),
     };
-    while let Some(frame) = rx.next().await {
-        reader.activity();
+    loop {
+        // A writer that ended (its link failed, or it panicked) ends the connection too.
+        let read_timeout = Duration::from_millis(protocol::limits::READ_TIMEOUT_MS);
+        let frame = tokio::select! {
+            f = tokio::time::timeout(read_timeout, rx.next()) => f,
+            _ = &mut writer => break,
+        };
+        let Ok(frame) = frame else {
+            // Nothing at all (not even a pong to our pings) for the read timeout: a half-open
+            // link. Closing it drops the client's lease, so no ghost keeps control.
+            let _ = ctrl.try_send(WsMsg::Close(Some(CloseFrame {
+                code: 1001,
+                reason: "no frame from the client within the read timeout".into(),
+            })));
+            break;
+        };
+        let Some(frame) = frame else { break };
+        // Pings and pongs prove the socket, not the operator: only ops count for the deadman.
+        if matches!(frame, Ok(WsMsg::Text(_) | WsMsg::Binary(_))) {
+            reader.activity();
+        }
         match frame {
             Ok(WsMsg::Text(t)) => reader.on_text(t.as_str()).await,
             Ok(WsMsg::Binary(b)) => reader.on_binary(&b).await,
@@ -75,22 +94,25 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
             }
         }
     }
-    hub.leave(id);
-    hub.handle.tell(id, Op::Disconnected);
+    drop(membership);
     // Give the writer a moment to flush a close frame, then stop it.
-    let _ = tokio::time::timeout(Duration::from_millis(500), writer).await;
+    if !writer.is_finished() {
+        let _ = tokio::time::timeout(Duration::from_millis(500), writer).await;
+    }
 }
 
-struct Reader {
-    hub: Arc<Hub>,
-    shared: Arc<ClientShared>,
-    quality: Arc<AtomicU8>,
-    client_channels: std::collections::HashSet<u64>,
-    last_activity: Instant,
+pub(super) struct Reader {
+    pub(super) hub: Arc<Hub>,
+    pub(super) shared: Arc<ClientShared>,
+    pub(super) quality: Arc<AtomicU8>,
+    /// The client's advertised channels: id → topic.
+    pub(super) client_channels: std::collections::HashMap<u64, String>,
+    pub(super) last_activity: Instant,
 }
 
 impl Reader {
     fn activity(&mut self) {
+        self.shared.mark_heard();
         if self.last_activity.elapsed() > Duration::from_millis(100) {
             self.last_activity = Instant::now();
             self.hub.handle.tell(self.shared.id, Op::Activity);
@@ -101,11 +123,18 @@ impl Reader {
         let _ = self.shared.ctrl.try_send(WsMsg::text(text));
     }
 
+    /// Sends an answer the client waits for (a service reply, parameter values): it waits for
+    /// room in a full control queue, and past [`protocol::limits::REPLY_WAIT_MS`] closes the
+    /// connection instead of dropping the answer silently.
+    async fn answer(&self, frame: WsMsg) {
+        deliver(&self.shared, frame).await;
+    }
+
     fn error(&self, message: &str) {
         self.send(frames::status(2, message));
     }
 
-    async fn on_text(&mut self, text: &str) {
+    pub(super) async fn on_text(&mut self, text: &str) {
         let v: Value = match serde_json::from_str(text) {
             Ok(v) => v,
             Err(e) => return self.error(&format!("malformed JSON: {e}")),
@@ -147,7 +176,8 @@ impl Reader {
                                 *val = json!(self.quality.load(Ordering::Relaxed));
                             }
                         }
-                        self.send(frames::parameter_values(&ps, v.get("id")));
+                        self.answer(WsMsg::text(frames::parameter_values(&ps, v.get("id"))))
+                            .await;
                     }
                     other => self.error(&reply_error(&other)),
                 }
@@ -161,14 +191,25 @@ impl Reader {
                         .map(|p| p.name.to_owned())
                         .collect();
                 }
+                // Only the table's names are kept, so the set stays bounded by the table.
+                let unknown: Vec<String> = names
+                    .iter()
+                    .filter(|n| protocol::params::spec(n).is_err())
+                    .cloned()
+                    .collect();
                 if let Ok(mut s) = self.shared.param_subs.lock() {
                     for n in names {
                         if op == "subscribeParameterUpdates" {
-                            s.insert(n);
+                            if protocol::params::spec(&n).is_ok() {
+                                s.insert(n);
+                            }
                         } else {
                             s.remove(&n);
                         }
                     }
+                }
+                if !unknown.is_empty() {
+                    self.error(&format!("{op}: unknown parameters {unknown:?}"));
                 }
             }
             // The spec names the client's op `advertise`; older consoles sent `clientAdvertise`.
@@ -179,8 +220,19 @@ impl Reader {
                 };
                 for c in chans {
                     match c.get("id").and_then(Value::as_u64) {
+                        Some(id)
+                            if self.client_channels.len()
+                                >= protocol::limits::MAX_CLIENT_CHANNELS
+                                && !self.client_channels.contains_key(&id) =>
+                        {
+                            return self.error(&format!(
+                                "advertise: at most {} client channels per connection",
+                                protocol::limits::MAX_CLIENT_CHANNELS
+                            ));
+                        }
                         Some(id) => {
-                            self.client_channels.insert(id);
+                            let topic = c.get("topic").and_then(Value::as_str).unwrap_or("");
+                            self.client_channels.insert(id, topic.to_owned());
                         }
                         None => self.error("clientAdvertise: a channel needs a numeric `id`"),
                     }
@@ -228,7 +280,12 @@ impl Reader {
                 .and_then(|i| u32::try_from(i).ok());
             match (id, ch) {
                 (Some(id), Some(ch)) if self.hub.view().registry.get(ch).is_some() => {
-                    self.shared.subscribe(id, ch);
+                    if !self.shared.subscribe(id, ch) {
+                        return self.error(&format!(
+                            "subscribe: at most {} subscriptions per connection",
+                            protocol::limits::MAX_SUBSCRIPTIONS
+                        ));
+                    }
                 }
                 (Some(_), Some(ch)) => {
                     self.error(&format!("subscribe: unknown channel {ch}"));
@@ -278,7 +335,11 @@ impl Reader {
             self.quality.store(q, Ordering::Relaxed);
             accepted.push(("camera_quality".into(), json!(q)));
         }
-        self.send(frames::parameter_values(&accepted, v.get("id")));
+        self.answer(WsMsg::text(frames::parameter_values(
+            &accepted,
+            v.get("id"),
+        )))
+        .await;
         let others: Vec<(String, Value)> = accepted
             .into_iter()
             .filter(|(n, _)| n != "camera_quality")
@@ -288,57 +349,97 @@ impl Reader {
         }
     }
 
-    async fn on_binary(&mut self, b: &[u8]) {
+    pub(super) async fn on_binary(&mut self, b: &[u8]) {
         match frames::parse_client_binary(b) {
             Err(e) => self.error(&e),
-            Ok(ClientBinary::Message(ch, _)) => {
-                if !self.client_channels.contains(&u64::from(ch)) {
-                    self.error(&format!(
+            Ok(ClientBinary::Message(ch, payload)) => {
+                match self.client_channels.get(&u64::from(ch)) {
+                    None => self.error(&format!(
                         "ClientMessageData on channel {ch}, which this client has not advertised"
-                    ));
+                    )),
+                    Some(topic) if topic == HEARTBEAT_TOPIC => {
+                        if let Some(t_ns) = heartbeat_seen_ns(payload) {
+                            self.shared.seen_ns.store(t_ns, Ordering::Relaxed);
+                            self.hub.handle.tell(self.shared.id, Op::Seen(t_ns));
+                        }
+                    }
+                    Some(_) => {}
                 }
             }
             Ok(ClientBinary::ServiceCall(sid, cid, enc, payload)) => {
-                let fail = |m: &str| {
-                    let _ = self
-                        .shared
-                        .ctrl
-                        .try_send(WsMsg::text(frames::service_failure(sid, cid, m)));
-                };
-                let Some(name) = frames::service_name(sid) else {
-                    return fail(&format!("unknown service id {sid}"));
-                };
-                if enc != "json" {
-                    return fail(&format!(
-                        "{name}: request encoding must be json, got {enc:?}"
-                    ));
-                }
-                let req: Value = if payload.iter().all(u8::is_ascii_whitespace) {
-                    json!({})
-                } else {
-                    match serde_json::from_slice(payload) {
-                        Ok(v) => v,
-                        Err(e) => return fail(&format!("{name}: malformed JSON request: {e}")),
+                let fail = |m: &str| WsMsg::text(frames::service_failure(sid, cid, m));
+                let answer = match service_request(sid, enc, payload) {
+                    Err(m) => fail(&m),
+                    Ok((name, req)) => {
+                        let reply = self
+                            .hub
+                            .handle
+                            .ask(self.shared.id, Op::Service(name.to_owned(), req))
+                            .await;
+                        match reply {
+                            Reply::Service(Ok(resp)) => {
+                                WsMsg::Binary(frames::service_response(sid, cid, &resp))
+                            }
+                            Reply::Service(Err(m)) => fail(&m),
+                            other => fail(&reply_error(&other)),
+                        }
                     }
                 };
-                let reply = self
-                    .hub
-                    .handle
-                    .ask(self.shared.id, Op::Service(name.to_owned(), req))
-                    .await;
-                match reply {
-                    Reply::Service(Ok(resp)) => {
-                        let _ = self
-                            .shared
-                            .ctrl
-                            .try_send(WsMsg::Binary(frames::service_response(sid, cid, &resp)));
-                    }
-                    Reply::Service(Err(m)) => fail(&m),
-                    other => fail(&reply_error(&other)),
-                }
+                self.answer(answer).await;
             }
         }
     }
+}
+
+/// The console's heartbeat topic: JSON `{t_ms, seen_ns?}`.
+pub const HEARTBEAT_TOPIC: &str = "/console/heartbeat";
+
+/// The `seen_ns` of a heartbeat (a number or a decimal string): the newest server stamp the
+/// console has shown.
+fn heartbeat_seen_ns(payload: &[u8]) -> Option<u64> {
+    let v: Value = serde_json::from_slice(payload).ok()?;
+    let seen = v.get("seen_ns")?;
+    seen.as_u64()
+        .or_else(|| seen.as_str().and_then(|s| s.parse().ok()))
+        .or_else(|| {
+            seen.as_f64()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .map(|x| x as u64)
+        })
+}
+
+/// The service name and JSON request of a ServiceCallRequest, or why it is refused.
+fn service_request(sid: u32, enc: &str, payload: &[u8]) -> Result<(&'static str, Value), String> {
+    let Some(name) = frames::service_name(sid) else {
+        return Err(format!("unknown service id {sid}"));
+    };
+    if enc != "json" {
+        return Err(format!(
+            "{name}: request encoding must be json, got {enc:?}"
+        ));
+    }
+    if payload.iter().all(u8::is_ascii_whitespace) {
+        return Ok((name, json!({})));
+    }
+    serde_json::from_slice(payload)
+        .map(|v| (name, v))
+        .map_err(|e| format!("{name}: malformed JSON request: {e}"))
+}
+
+/// Queues an answer the client waits for, waiting up to [`protocol::limits::REPLY_WAIT_MS`]
+/// for room; a client whose queue stays full that long is closed, so its answer is never lost
+/// without a trace. Returns whether the answer was queued.
+async fn deliver(shared: &ClientShared, frame: WsMsg) -> bool {
+    let wait = Duration::from_millis(protocol::limits::REPLY_WAIT_MS);
+    let queued = matches!(
+        tokio::time::timeout(wait, shared.ctrl.send(frame)).await,
+        Ok(Ok(()))
+    );
+    if !queued {
+        shared.closed.store(true, Ordering::SeqCst);
+        shared.notify.notify_one();
+    }
+    queued
 }
 
 fn string_list(v: Option<&Value>) -> Vec<String> {
@@ -388,6 +489,7 @@ async fn write_loop(
         camera_fps: 0.0,
     };
     let mut last_time_sent = 0_u64;
+    let mut ticks = 0_u64;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
@@ -437,6 +539,15 @@ async fn write_loop(
                 }
             },
             _ = tick.tick() => {
+                ticks += 1;
+                // A ping every third of the read timeout: a live browser answers with a pong
+                // (which keeps the reader's timeout from firing); a half-open link does not.
+                let ping_every = (protocol::limits::READ_TIMEOUT_MS / 3000).max(1);
+                if ticks.is_multiple_of(ping_every)
+                    && tx.send(WsMsg::Ping(bytes::Bytes::new())).await.is_err()
+                {
+                    return;
+                }
                 adapt(&hub, &shared, &mut stats, &ceiling);
                 let link_channel = hub.view().link_channel;
                 let subscribed = shared.subs.lock().ok()
@@ -526,6 +637,33 @@ fn link_json(hub: &Hub, shared: &ClientShared, stats: &LinkStats, name: &str) ->
                 .map(|c| (c.topic.clone(), json!(n)))
         })
         .collect();
+    // The link as the robot sees it: how long ago this client's last op came, and how far
+    // behind the session's clock the newest stamp it echoed is (source time).
+    let seen = shared.seen_ns.load(Ordering::Relaxed);
+    let echo_lag_ms = (seen > 0).then(|| {
+        hub.latest_time_ns
+            .load(Ordering::Relaxed)
+            .saturating_sub(seen) as f64
+            * 1e-6
+    });
     json!({"you": name, "client_id": shared.id, "sent_bytes_per_s": stats.sent_bytes_per_s,
-           "dropped": dropped, "camera_quality": stats.quality, "camera_fps": stats.camera_fps})
+           "dropped": dropped, "camera_quality": stats.quality, "camera_fps": stats.camera_fps,
+           "uplink_age_ms": shared.heard_ago_ms(), "echo_lag_ms": echo_lag_ms})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_heartbeat_echo_is_read_as_a_number_or_a_string() {
+        assert_eq!(
+            heartbeat_seen_ns(br#"{"t_ms": 1, "seen_ns": "1500000000"}"#),
+            Some(1_500_000_000)
+        );
+        assert_eq!(heartbeat_seen_ns(br#"{"seen_ns": 42}"#), Some(42));
+        assert_eq!(heartbeat_seen_ns(br#"{"t_ms": 1}"#), None);
+        assert_eq!(heartbeat_seen_ns(br#"{"seen_ns": -1}"#), None);
+        assert_eq!(heartbeat_seen_ns(b"not json"), None);
+    }
 }
