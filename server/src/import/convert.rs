@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{anyhow, bail};
 use nav::model::Command;
-use nav::perceive::camera::{Rigid3, rigid_from_xyzw, rigid_to_xyzw};
+use nav::perceive::camera::{Rigid3, rigid_to_xyzw};
 use serde::de::DeserializeOwned;
 
 use super::bag::BagMessage;
@@ -21,8 +21,8 @@ use crate::sources::ros2::msgs::{
     TwistStamped,
 };
 use crate::sources::ros2::source::{
-    attitude_from, chain, depth_from_image, gnss_from, intrinsics_from, rgb_from_compressed,
-    rgb_from_image,
+    add_transforms, attitude_from, chain, depth_from_image, gnss_from, intrinsics_from,
+    rgb_from_compressed, rgb_from_image,
 };
 use crate::sources::{Frame, Sensor};
 
@@ -368,22 +368,7 @@ impl Converter {
             }
             Role::Tf => {
                 let tf: TfMessage = decode_cdr(m.data).map_err(at)?;
-                for t in &tf.transforms {
-                    let tr = t.transform.translation;
-                    let q = t.transform.rotation;
-                    let ok = [tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w]
-                        .iter()
-                        .all(|v| v.is_finite());
-                    if ok && !t.child_frame_id.is_empty() {
-                        self.tf.insert(
-                            t.child_frame_id.trim_start_matches('/').to_owned(),
-                            (
-                                t.header.frame_id.trim_start_matches('/').to_owned(),
-                                rigid_from_xyzw([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w]),
-                            ),
-                        );
-                    }
-                }
+                add_transforms(&mut self.tf, &tf);
                 self.used(m.topic);
             }
             Role::Odometry => {

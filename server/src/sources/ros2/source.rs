@@ -445,20 +445,7 @@ impl Ros2Source {
             .position(|s| s.role == Role::TfStatic)
             .unwrap_or(0);
         for (m, _) in Self::take_all(&self.tf_static, &mut self.stats[i]) {
-            for t in &m.transforms {
-                let tr = t.transform.translation;
-                let q = t.transform.rotation;
-                let ok = [tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w]
-                    .iter()
-                    .all(|v| v.is_finite());
-                if ok && !t.child_frame_id.is_empty() {
-                    let rigid = rigid_from_xyzw([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w]);
-                    self.tf.insert(
-                        t.child_frame_id.trim_start_matches('/').to_owned(),
-                        (t.header.frame_id.trim_start_matches('/').to_owned(), rigid),
-                    );
-                }
-            }
+            add_transforms(&mut self.tf, &m);
             self.stat(Role::TfStatic).used(received, None);
         }
         if let Some(o) = &self.odometry {
@@ -860,6 +847,26 @@ fn sensor_time(s: &Sensor) -> u64 {
 }
 
 /// The transform `base_from_camera` by walking `/tf_static` from the camera up to the base.
+/// Adds a `/tf` or `/tf_static` message's transforms to `tf` (child frame → (parent frame,
+/// parent_from_child)), frame names without a leading slash; a transform with a non-finite
+/// value or no child frame is passed over.
+pub fn add_transforms(tf: &mut BTreeMap<String, (String, Rigid3)>, m: &TfMessage) {
+    for t in &m.transforms {
+        let tr = t.transform.translation;
+        let q = t.transform.rotation;
+        let ok = [tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w]
+            .iter()
+            .all(|v| v.is_finite());
+        if ok && !t.child_frame_id.is_empty() {
+            let rigid = rigid_from_xyzw([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w]);
+            tf.insert(
+                t.child_frame_id.trim_start_matches('/').to_owned(),
+                (t.header.frame_id.trim_start_matches('/').to_owned(), rigid),
+            );
+        }
+    }
+}
+
 pub fn chain(tf: &BTreeMap<String, (String, Rigid3)>, base: &str, camera: &str) -> Option<Rigid3> {
     let mut frame = camera.to_owned();
     let mut acc = Rigid3::identity();
