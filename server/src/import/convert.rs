@@ -16,13 +16,13 @@ use crate::recording::{ChannelSpec, Recorder};
 use crate::schemas::Channels;
 use crate::sinks::Registry;
 use crate::sources::ros2::RobotConfig;
+use crate::sources::ros2::convert::{
+    add_transforms, attitude_from, chain, depth_from_image, gnss_from, intrinsics_from,
+    rgb_from_compressed, rgb_from_image,
+};
 use crate::sources::ros2::msgs::{
     CameraInfo, CompressedImage, Header, Image, Imu, NavSatFix, Odometry, TfMessage, Twist,
     TwistStamped,
-};
-use crate::sources::ros2::source::{
-    add_transforms, attitude_from, chain, depth_from_image, gnss_from, intrinsics_from,
-    rgb_from_compressed, rgb_from_image,
 };
 use crate::sources::{Frame, Sensor};
 

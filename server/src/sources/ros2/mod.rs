@@ -4,6 +4,7 @@
 //! (sensors in, commands out) behind the pipeline's `Source` trait.
 
 pub mod config;
+pub mod convert;
 pub mod link;
 pub mod msgs;
 pub mod source;
@@ -12,7 +13,10 @@ pub use config::RobotConfig;
 pub use source::Ros2Source;
 
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
+use ros2_client::ros2::QosPolicies;
 use ros2_client::{Context, ContextOptions, Name, Node, NodeName, NodeOptions, QosProfile};
+
+use link::Role;
 
 /// Why the link could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -108,6 +112,62 @@ pub const fn tf_static_qos() -> QosProfile {
         })
         .durability(Durability::TransientLocal)
         .history(History::KeepLast { depth: 100 })
+}
+
+/// The QoS this node asks for (a sensor or `/tf_static`) or offers (the command) on a topic.
+fn our_qos(role: Role) -> QosPolicies {
+    match role {
+        Role::Command => command_qos().into(),
+        Role::TfStatic => tf_static_qos().into(),
+        _ => sensor_qos(1).into(),
+    }
+}
+
+/// Why a remote end on this topic and this node cannot be matched, by DDS's own rule
+/// (request-versus-offer), naming the policy; `None` when every end matches.
+pub(crate) fn qos_mismatch(role: Role, ends: &[&(String, String, QosPolicies)]) -> Option<String> {
+    let ours = our_qos(role);
+    ends.iter().find_map(|(_, _, theirs)| {
+        let (offered, requested) = if role == Role::Command {
+            (&ours, theirs)
+        } else {
+            (theirs, &ours)
+        };
+        offered.compliance_failure_wrt(requested).map(|policy| {
+            let side = if role == Role::Command {
+                "a subscriber asks for"
+            } else {
+                "a publisher offers"
+            };
+            format!(
+                "QoS mismatch on {policy:?}: {side} {}, and this node {} {}, so nothing \
+                 passes between them",
+                describe_qos(theirs),
+                if role == Role::Command {
+                    "offers"
+                } else {
+                    "asks for"
+                },
+                describe_qos(&ours)
+            )
+        })
+    })
+}
+
+/// Reliability and durability in the words ROS 2 tools use.
+fn describe_qos(q: &QosPolicies) -> String {
+    let reliability = match q.reliability() {
+        Some(ros2_client::ros2::policy::Reliability::Reliable { .. }) => "reliable",
+        Some(ros2_client::ros2::policy::Reliability::BestEffort) => "best effort",
+        None => "default reliability",
+    };
+    let durability = match q.durability() {
+        Some(ros2_client::ros2::policy::Durability::TransientLocal) => "transient local",
+        Some(ros2_client::ros2::policy::Durability::Volatile) => "volatile",
+        Some(other) => return format!("{reliability}, {other:?}"),
+        None => "default durability",
+    };
+    format!("{reliability}, {durability}")
 }
 
 /// A ROS topic name as ros2-client takes it (the config has checked the syntax).
