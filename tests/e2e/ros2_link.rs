@@ -26,7 +26,10 @@ fn datum(c: &Client) -> Option<(f64, f64)> {
 async fn a_mission_over_ros2_against_sim_serve_reaches_its_waypoints() -> anyhow::Result<()> {
     let domain = test_domain_id(0);
     let env = [("ROS_DOMAIN_ID", domain.as_str())];
-    let robot = repo_root().join("robots/sim.toml");
+    // The shipped quadruped file, as a RealSense robot sends it: JPEG colour on a
+    // CompressedImage topic, 16UC1 depth in millimetres and the camera on /tf_static. (The
+    // belltower test below takes raw rgb8 and 32FC1 through robots/sim.toml.)
+    let robot = repo_root().join("robots/go1.toml");
     let robot = robot.to_string_lossy().into_owned();
     let mut sim = Process::start(
         &[
@@ -36,6 +39,8 @@ async fn a_mission_over_ros2_against_sim_serve_reaches_its_waypoints() -> anyhow
             &robot,
             "--scenario",
             "open-field",
+            "--depth-encoding",
+            "16UC1",
         ],
         &env,
     )?;

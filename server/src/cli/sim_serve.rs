@@ -1,6 +1,8 @@
 //! `wayfaster sim serve`: the built-in simulator as a ROS 2 robot. It steps the sim on the wall
-//! clock and publishes its sensors on the topics of a robot file (NavSatFix, Imu, rgb8 Image,
-//! 32FC1 depth Image, CameraInfo, Odometry of the true pose, and `/tf_static`), and drives the
+//! clock and publishes its sensors on the topics of a robot file (NavSatFix, Imu, the colour
+//! image as rgb8 `Image` or, with `topics.color_compressed`, a JPEG `CompressedImage`, the depth
+//! `Image` as 32FC1 in metres or 16UC1 in millimetres (`--depth-encoding`), CameraInfo, Odometry
+//! of the true pose, and `/tf_static`), and drives the
 //! sim from the command topic. Like a robot's base driver it stops when commands stop coming
 //! for `--command-timeout-ms`. So `wayfaster run --robot ros2` can drive it in another process.
 
@@ -17,8 +19,8 @@ use crate::sources::Sensor;
 use crate::sources::Source;
 use crate::sources::ros2::config::{CommandType, RobotConfig};
 use crate::sources::ros2::msgs::{
-    self, CameraInfo, Header, Image, Imu, NavSatFix, NavSatStatus, Odometry, RosType, TfMessage,
-    TransformStamped, Twist, TwistStamped,
+    self, CameraInfo, CompressedImage, Header, Image, Imu, NavSatFix, NavSatStatus, Odometry,
+    RosType, TfMessage, TransformStamped, Twist, TwistStamped,
 };
 use crate::sources::ros2::{command_qos, open_node, sensor_qos, tf_static_qos, topic_name};
 use crate::sources::sim::SimSource;
@@ -43,6 +45,58 @@ pub struct Args {
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// The depth image's encoding: 32FC1 (metres) or 16UC1 (millimetres, as RealSense sends).
+    #[arg(long, value_enum, default_value_t = DepthEncoding::Float32M)]
+    pub depth_encoding: DepthEncoding,
+    /// JPEG quality (10–95) of the colour image when the robot file asks for compressed images.
+    #[arg(long, default_value_t = 90)]
+    pub jpeg_quality: u8,
+}
+
+/// The depth encodings sim serve can publish.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DepthEncoding {
+    /// `32FC1`: metres as 32-bit floats.
+    #[value(name = "32FC1")]
+    Float32M,
+    /// `16UC1`: millimetres as 16-bit integers (0 where there is no depth or beyond 65.535 m).
+    #[value(name = "16UC1")]
+    U16Mm,
+}
+
+impl DepthEncoding {
+    /// The ROS encoding name, the bytes per pixel and the little-endian payload of `depth_m`.
+    fn encode(self, depth_m: &[f32]) -> (&'static str, u32, Vec<u8>) {
+        match self {
+            Self::Float32M => (
+                "32FC1",
+                4,
+                depth_m.iter().flat_map(|d| d.to_le_bytes()).collect(),
+            ),
+            Self::U16Mm => (
+                "16UC1",
+                2,
+                depth_m
+                    .iter()
+                    .flat_map(|&d| {
+                        let mm = f64::from(d) * 1e3;
+                        let mm = if mm.is_finite() && mm > 0.0 && mm < 65535.5 {
+                            mm.round() as u16
+                        } else {
+                            0
+                        };
+                        mm.to_le_bytes()
+                    })
+                    .collect(),
+            ),
+        }
+    }
+}
+
+/// The colour image as the robot file asks for it.
+enum ColorPub {
+    Raw(Publisher<Image>),
+    Jpeg(Publisher<CompressedImage>, u8),
 }
 
 /// The sim's step on the wall clock.
@@ -56,9 +110,10 @@ enum CommandSub {
 struct Pubs {
     gnss: Publisher<NavSatFix>,
     imu: Publisher<Imu>,
-    color: Publisher<Image>,
+    color: ColorPub,
     info: Publisher<CameraInfo>,
     depth: Publisher<Image>,
+    depth_encoding: DepthEncoding,
     odometry: Option<Publisher<Odometry>>,
     tf_static: Publisher<TfMessage>,
 }
@@ -91,18 +146,20 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
                 .map_err(|e| anyhow::anyhow!("publishing on {}: {e:?}", $topic))?
         }};
     }
-    if t.color_compressed {
-        anyhow::bail!(
-            "{}: sim serve publishes raw rgb8 images; set topics.color_compressed = false",
-            args.robot_config.display()
-        );
-    }
     let pubs = Pubs {
         gnss: publisher!(NavSatFix, &t.gnss, sensor_qos(10)),
         imu: publisher!(Imu, &t.imu, sensor_qos(20)),
-        color: publisher!(Image, &t.color, sensor_qos(2)),
+        color: if t.color_compressed {
+            ColorPub::Jpeg(
+                publisher!(CompressedImage, &t.color, sensor_qos(2)),
+                args.jpeg_quality,
+            )
+        } else {
+            ColorPub::Raw(publisher!(Image, &t.color, sensor_qos(2)))
+        },
         info: publisher!(CameraInfo, &t.camera_info, sensor_qos(2)),
         depth: publisher!(Image, &t.depth, sensor_qos(2)),
+        depth_encoding: args.depth_encoding,
         odometry: match &t.odometry {
             Some(o) => Some(publisher!(Odometry, o, sensor_qos(10))),
             None => None,
@@ -319,23 +376,35 @@ fn publish(p: &Pubs, s: &Sensor, t0: u64, base: &str, camera_frame: &str) {
                 p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
                 ..CameraInfo::default()
             });
-            let _ = p.color.publish(Image {
-                header: h.clone(),
-                height: f.height,
-                width: f.width,
-                encoding: "rgb8".into(),
-                is_bigendian: 0,
-                step: f.width * 3,
-                data: serde_bytes::ByteBuf::from(f.rgb.clone()),
-            });
-            let depth: Vec<u8> = f.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
+            match &p.color {
+                ColorPub::Raw(color) => {
+                    let _ = color.publish(Image {
+                        header: h.clone(),
+                        height: f.height,
+                        width: f.width,
+                        encoding: "rgb8".into(),
+                        is_bigendian: 0,
+                        step: f.width * 3,
+                        data: serde_bytes::ByteBuf::from(f.rgb.clone()),
+                    });
+                }
+                ColorPub::Jpeg(color, quality) => {
+                    let jpeg = crate::schemas::images::jpeg(&f.rgb, f.width, f.height, *quality);
+                    let _ = color.publish(CompressedImage {
+                        header: h.clone(),
+                        format: "jpeg".into(),
+                        data: serde_bytes::ByteBuf::from(jpeg),
+                    });
+                }
+            }
+            let (encoding, bytes_per_pixel, depth) = p.depth_encoding.encode(&f.depth_m);
             let _ = p.depth.publish(Image {
                 header: h,
                 height: f.height,
                 width: f.width,
-                encoding: "32FC1".into(),
+                encoding: encoding.into(),
                 is_bigendian: 0,
-                step: f.width * 4,
+                step: f.width * bytes_per_pixel,
                 data: serde_bytes::ByteBuf::from(depth),
             });
         }
