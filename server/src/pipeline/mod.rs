@@ -157,8 +157,7 @@ pub struct Pipeline {
 /// The controller's configuration with the robot profile's limits and footprint, so the
 /// rollouts turn and accelerate as the robot can (a recording of an unknown robot gets the
 /// wheeled profile's).
-fn controller_limits(robot: &str) -> MppiConfig {
-    let profile = ::sim::RobotProfile::from_name(robot).unwrap_or(::sim::RobotProfile::TERRASENTIA);
+fn controller_limits(profile: &::sim::RobotProfile) -> MppiConfig {
     let d = MppiConfig::default();
     MppiConfig {
         // The rollout's heading step is accurate up to 0.5 rad (MppiConfig's own rule).
@@ -178,18 +177,17 @@ impl Pipeline {
         let ch = Channels::register(&mut registry);
         let (handle, rx) = Handle::new();
         let datum = source.datum();
-        let source_is_go1 = source.robot() == "go1";
-        let mission_cfg = if source_is_go1 {
-            MissionConfig::QUADRUPED
-        } else {
-            MissionConfig::WHEELED
+        let profile = source.profile();
+        let mission_cfg = MissionConfig {
+            goal_radius_m: profile.goal_radius_m,
+            ..MissionConfig::WHEELED
         };
         let params = Params::initial(cfg.perception);
         let mppi_cfg = MppiConfig {
             samples: MPPI_SAMPLES,
             seed: cfg.seed,
             params: params.mppi,
-            ..controller_limits(source.robot())
+            ..controller_limits(&profile)
         };
         let p = Self {
             rhe: Rhe::new(RheConfig::default(), datum)?,
@@ -228,7 +226,7 @@ impl Pipeline {
             next_tick: [0; 9],
             world: None,
             route_note: None,
-            nu_scale: if source_is_go1 { 2.5 } else { 1.0 },
+            nu_scale: profile.nu_scale,
             started: Instant::now(),
             mission_dirty: true,
             replay: None,

@@ -102,8 +102,11 @@ pub enum Sensor {
 pub trait Source: Send {
     /// Scenario name.
     fn scenario(&self) -> &str;
-    /// Robot profile.
+    /// The robot profile's name.
     fn robot(&self) -> &str;
+    /// The robot's limits, footprint, goal radius and traction scaling, which the controller,
+    /// the mission and the world memory take.
+    fn profile(&self) -> ::sim::RobotProfile;
     /// The GNSS datum of the world frame.
     fn datum(&self) -> Datum;
     /// The scenario's waypoints, if it ships some.

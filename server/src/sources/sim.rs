@@ -21,6 +21,8 @@ pub struct SimSource {
     speed_mps: f64,
     /// The first step error, reported once (the sim keeps stepping without the failed sample).
     step_error_reported: bool,
+    /// The simulated robot's profile.
+    profile: RobotProfile,
     /// Whether the oracle map hides trunks and walls (data collection).
     obstacles_hidden: bool,
     /// Where the robot has hit something (world x, y): hidden obstacles near these are shown.
@@ -54,6 +56,7 @@ impl SimSource {
             sim,
             scenario: scn,
             robot: profile.name.to_owned(),
+            profile,
             adapter,
             last_truth: None,
             speed_mps: 0.0,
@@ -162,6 +165,10 @@ impl Source for SimSource {
 
     fn robot(&self) -> &str {
         &self.robot
+    }
+
+    fn profile(&self) -> RobotProfile {
+        self.profile
     }
 
     fn datum(&self) -> Datum {

@@ -44,6 +44,9 @@ pub enum ConfigError {
 pub struct RobotConfig {
     /// Who the robot is.
     pub robot: RobotSection,
+    /// The robot's own limits where they differ from its profile's.
+    #[serde(default)]
+    pub limits: Limits,
     /// Where its data comes from and its commands go.
     pub topics: Topics,
     /// Its frame names.
@@ -74,6 +77,42 @@ pub struct RobotSection {
     pub name: String,
     /// The robot profile (`terrasentia` or `go1`): goal radius, limits and traction scaling.
     pub profile: String,
+}
+
+/// `[limits]`: a robot that is neither of the paper's takes the nearer profile and sets its own
+/// figures here; each one left out is the profile's.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// The radius of a disc round the body that must stay clear of obstacles.
+    pub footprint_radius_m: Option<f64>,
+    /// How close counts as reaching a waypoint.
+    pub goal_radius_m: Option<f64>,
+    /// The fastest turn the controller plans.
+    pub max_yaw_rate_radps: Option<f64>,
+    /// The largest change of speed per second the controller plans.
+    pub max_accel_mps2: Option<f64>,
+    /// The largest change of yaw rate per second the controller plans.
+    pub max_yaw_accel_radps2: Option<f64>,
+    /// The robot's turning traction relative to a wheeled robot's on the same ground (ν scale:
+    /// 1 for skid-steer wheels, 2.5 for the Go1's legs).
+    pub nu_scale: Option<f64>,
+}
+
+impl Limits {
+    /// Each set figure with its dotted field name.
+    fn set(&self) -> impl Iterator<Item = (&'static str, f64)> {
+        [
+            ("limits.footprint_radius_m", self.footprint_radius_m),
+            ("limits.goal_radius_m", self.goal_radius_m),
+            ("limits.max_yaw_rate_radps", self.max_yaw_rate_radps),
+            ("limits.max_accel_mps2", self.max_accel_mps2),
+            ("limits.max_yaw_accel_radps2", self.max_yaw_accel_radps2),
+            ("limits.nu_scale", self.nu_scale),
+        ]
+        .into_iter()
+        .filter_map(|(f, v)| v.map(|v| (f, v)))
+    }
 }
 
 /// `[topics]`: ROS names (absolute, as `ros2 topic list` prints them).
@@ -305,6 +344,22 @@ impl RobotConfig {
         Ok(cfg)
     }
 
+    /// The robot's profile: the named one with the `[limits]` this file sets.
+    pub fn profile(&self) -> ::sim::RobotProfile {
+        let base = ::sim::RobotProfile::from_name(&self.robot.profile)
+            .unwrap_or(::sim::RobotProfile::TERRASENTIA);
+        let l = &self.limits;
+        ::sim::RobotProfile {
+            footprint_radius_m: l.footprint_radius_m.unwrap_or(base.footprint_radius_m),
+            goal_radius_m: l.goal_radius_m.unwrap_or(base.goal_radius_m),
+            max_yaw_rate_radps: l.max_yaw_rate_radps.unwrap_or(base.max_yaw_rate_radps),
+            max_accel_mps2: l.max_accel_mps2.unwrap_or(base.max_accel_mps2),
+            max_yaw_accel_radps2: l.max_yaw_accel_radps2.unwrap_or(base.max_yaw_accel_radps2),
+            nu_scale: l.nu_scale.unwrap_or(base.nu_scale),
+            ..base
+        }
+    }
+
     fn check(&self, path: &Path) -> Result<(), ConfigError> {
         let bad = |field: &str, reason: String| ConfigError::Invalid {
             path: path.to_owned(),
@@ -319,6 +374,11 @@ impl RobotConfig {
                     self.robot.profile
                 ),
             ));
+        }
+        for (field, v) in self.limits.set() {
+            if !(v.is_finite() && v > 0.0 && v <= 100.0) {
+                return Err(bad(field, format!("{v} must be a number in (0, 100]")));
+            }
         }
         let t = &self.topics;
         let mut topics = vec![
@@ -469,6 +529,26 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::float_cmp)]
+    fn a_robot_of_its_own_sets_its_limits_over_the_nearer_profile() {
+        let text =
+            format!("{MINIMAL}\n[limits]\nfootprint_radius_m = 0.45\nmax_yaw_rate_radps = 0.8\n");
+        let Ok(c) = check(&text) else {
+            panic!("limits refused");
+        };
+        let p = c.profile();
+        let base = ::sim::RobotProfile::TERRASENTIA;
+        assert_eq!(p.footprint_radius_m, 0.45);
+        assert_eq!(p.max_yaw_rate_radps, 0.8);
+        assert_eq!(p.goal_radius_m, base.goal_radius_m);
+        assert_eq!(p.nu_scale, base.nu_scale);
+        let Ok(plain) = check(MINIMAL) else {
+            panic!("minimal file refused");
+        };
+        assert_eq!(plain.profile(), base);
+    }
+
+    #[test]
     fn the_shipped_examples_parse() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../robots");
         for name in ["terrasentia.toml", "go1.toml", "sim.toml"] {
@@ -497,6 +577,14 @@ mod tests {
                 "command.rate_hz",
             ),
             (format!("{MINIMAL}\n[command]\ntype = \"joy\""), "joy"),
+            (
+                format!("{MINIMAL}\n[limits]\nfootprint_radius_m = 0"),
+                "limits.footprint_radius_m",
+            ),
+            (
+                format!("{MINIMAL}\n[limits]\nwheelbase_m = 0.5"),
+                "wheelbase_m",
+            ),
             (
                 format!(
                     "{MINIMAL}\n[camera]\ntranslation_m = [0, 0, 0]\nrotation_xyzw = [0, 0, 0, 2]"

@@ -743,6 +743,10 @@ impl Source for Ros2Source {
         &self.cfg.robot.profile
     }
 
+    fn profile(&self) -> ::sim::RobotProfile {
+        self.cfg.profile()
+    }
+
     fn datum(&self) -> Datum {
         self.datum
     }
