@@ -20,9 +20,11 @@ use crate::sources::Source;
 use crate::sources::ros2::config::{CommandType, RobotConfig};
 use crate::sources::ros2::msgs::{
     self, CameraInfo, CompressedImage, Header, Image, Imu, NavSatFix, NavSatStatus, Odometry,
-    RosType, TfMessage, TransformStamped, Twist, TwistStamped,
+    TfMessage, TransformStamped, Twist, TwistStamped,
 };
-use crate::sources::ros2::{command_qos, open_node, sensor_qos, tf_static_qos, topic_name};
+use crate::sources::ros2::{
+    command_qos, open_node, publisher, sensor_qos, subscription, tf_static_qos,
+};
 use crate::sources::sim::SimSource;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -136,55 +138,32 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let (ctx, mut node) = open_node("wayfaster_sim")?;
     let t = &cfg.topics;
-    macro_rules! publisher {
-        ($t:ty, $topic:expr, $qos:expr) => {{
-            let name = topic_name($topic)?;
-            let topic = node
-                .create_topic(&name, <$t>::type_name(), &$qos)
-                .map_err(|e| anyhow::anyhow!("topic {}: {e:?}", $topic))?;
-            node.create_publisher::<$t>(&topic, Some($qos))
-                .map_err(|e| anyhow::anyhow!("publishing on {}: {e:?}", $topic))?
-        }};
-    }
     let pubs = Pubs {
-        gnss: publisher!(NavSatFix, &t.gnss, sensor_qos(10)),
-        imu: publisher!(Imu, &t.imu, sensor_qos(20)),
+        gnss: publisher::<NavSatFix>(&mut node, &t.gnss, sensor_qos(10))?,
+        imu: publisher::<Imu>(&mut node, &t.imu, sensor_qos(20))?,
         color: if t.color_compressed {
             ColorPub::Jpeg(
-                publisher!(CompressedImage, &t.color, sensor_qos(2)),
+                publisher::<CompressedImage>(&mut node, &t.color, sensor_qos(2))?,
                 args.jpeg_quality,
             )
         } else {
-            ColorPub::Raw(publisher!(Image, &t.color, sensor_qos(2)))
+            ColorPub::Raw(publisher::<Image>(&mut node, &t.color, sensor_qos(2))?)
         },
-        info: publisher!(CameraInfo, &t.camera_info, sensor_qos(2)),
-        depth: publisher!(Image, &t.depth, sensor_qos(2)),
+        info: publisher::<CameraInfo>(&mut node, &t.camera_info, sensor_qos(2))?,
+        depth: publisher::<Image>(&mut node, &t.depth, sensor_qos(2))?,
         depth_encoding: args.depth_encoding,
         odometry: match &t.odometry {
-            Some(o) => Some(publisher!(Odometry, o, sensor_qos(10))),
+            Some(o) => Some(publisher::<Odometry>(&mut node, o, sensor_qos(10))?),
             None => None,
         },
-        tf_static: publisher!(TfMessage, &t.tf_static, tf_static_qos()),
+        tf_static: publisher::<TfMessage>(&mut node, &t.tf_static, tf_static_qos())?,
     };
-    let cmd_name = topic_name(&t.command)?;
     let cmd_sub = match cfg.command.kind {
         CommandType::Twist => {
-            let topic = node
-                .create_topic(&cmd_name, Twist::type_name(), &command_qos())
-                .map_err(|e| anyhow::anyhow!("topic {}: {e:?}", t.command))?;
-            CommandSub::Twist(
-                node.create_subscription(&topic, Some(command_qos()))
-                    .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", t.command))?,
-            )
+            CommandSub::Twist(subscription(&mut node, &t.command, command_qos())?)
         }
         CommandType::TwistStamped => {
-            let topic = node
-                .create_topic(&cmd_name, TwistStamped::type_name(), &command_qos())
-                .map_err(|e| anyhow::anyhow!("topic {}: {e:?}", t.command))?;
-            CommandSub::Stamped(
-                node.create_subscription(&topic, Some(command_qos()))
-                    .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", t.command))?,
-            )
+            CommandSub::Stamped(subscription(&mut node, &t.command, command_qos())?)
         }
     };
     let base = cfg.frames.base.clone();

@@ -15,11 +15,9 @@ use serde_json::json;
 
 use super::{median_p99, print_summary};
 use crate::sources::ros2::config::RobotConfig;
-use crate::sources::ros2::msgs::{
-    self, CameraInfo, Header, Image, Imu, NavSatFix, NavSatStatus, RosType,
-};
+use crate::sources::ros2::msgs::{self, CameraInfo, Header, Image, Imu, NavSatFix, NavSatStatus};
 use crate::sources::ros2::source::wall_ns;
-use crate::sources::ros2::{Ros2Source, open_node, sensor_qos, topic_name};
+use crate::sources::ros2::{Ros2Source, open_node, publisher, sensor_qos};
 use crate::sources::{Sensor, Source};
 
 #[derive(Debug, clap::Args)]
@@ -87,21 +85,12 @@ fn publish(
     stop: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<Vec<u64>> {
     let (_ctx, mut node) = open_node("wayfaster_bench_robot")?;
-    macro_rules! publisher {
-        ($t:ty, $topic:expr, $depth:expr) => {{
-            let topic = node
-                .create_topic(&topic_name($topic)?, <$t>::type_name(), &sensor_qos($depth))
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            node.create_publisher::<$t>(&topic, Some(sensor_qos($depth)))
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?
-        }};
-    }
     let t = &cfg.topics;
-    let gnss = publisher!(NavSatFix, &t.gnss, 10);
-    let imu = publisher!(Imu, &t.imu, 20);
-    let color = publisher!(Image, &t.color, 2);
-    let info = publisher!(CameraInfo, &t.camera_info, 2);
-    let depth = publisher!(Image, &t.depth, 2);
+    let gnss = publisher::<NavSatFix>(&mut node, &t.gnss, sensor_qos(10))?;
+    let imu = publisher::<Imu>(&mut node, &t.imu, sensor_qos(20))?;
+    let color = publisher::<Image>(&mut node, &t.color, sensor_qos(2))?;
+    let info = publisher::<CameraInfo>(&mut node, &t.camera_info, sensor_qos(2))?;
+    let depth = publisher::<Image>(&mut node, &t.depth, sensor_qos(2))?;
     let (w, h) = (args_w, args_h);
     let fx = f64::from(w) * 0.4125;
     let (cx, cy) = (f64::from(w) / 2.0 - 0.5, f64::from(h) / 2.0 - 0.5);

@@ -170,6 +170,47 @@ fn describe_qos(q: &QosPolicies) -> String {
     format!("{reliability}, {durability}")
 }
 
+/// A topic of message type `M` on `node`, with `qos` for the topic and the end.
+fn topic_of<M: msgs::RosType>(
+    node: &mut Node,
+    topic: &str,
+    qos: &QosProfile,
+) -> Result<ros2_client::dds::rustdds::Topic, LinkError> {
+    node.create_topic(&topic_name(topic)?, M::type_name(), qos)
+        .map_err(|e| LinkError::Dds {
+            what: format!("topic {topic}"),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// A writer of `M` on `topic` (a ROS name) with `qos`.
+pub fn publisher<M: msgs::RosType>(
+    node: &mut Node,
+    topic: &str,
+    qos: QosProfile,
+) -> Result<ros2_client::Publisher<M>, LinkError> {
+    let t = topic_of::<M>(node, topic, &qos)?;
+    node.create_publisher(&t, Some(qos))
+        .map_err(|e| LinkError::Dds {
+            what: format!("publishing on {topic}"),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// A reader of `M` on `topic` (a ROS name) with `qos`.
+pub fn subscription<M: msgs::RosType>(
+    node: &mut Node,
+    topic: &str,
+    qos: QosProfile,
+) -> Result<ros2_client::Subscription<M>, LinkError> {
+    let t = topic_of::<M>(node, topic, &qos)?;
+    node.create_subscription(&t, Some(qos))
+        .map_err(|e| LinkError::Dds {
+            what: format!("subscribing to {topic}"),
+            reason: format!("{e:?}"),
+        })
+}
+
 /// A ROS topic name as ros2-client takes it (the config has checked the syntax).
 pub fn topic_name(name: &str) -> Result<Name, LinkError> {
     Name::parse(name).map_err(|e| LinkError::Dds {

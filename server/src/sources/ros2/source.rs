@@ -28,7 +28,7 @@ use super::msgs::{
     self, CameraInfo, CompressedImage, Header, Image, Imu, NavSatFix, Odometry, RosType, TfMessage,
     Twist, TwistStamped,
 };
-use super::{LinkError, command_qos, qos_mismatch, sensor_qos, tf_static_qos, topic_name};
+use super::{LinkError, command_qos, qos_mismatch, sensor_qos, tf_static_qos};
 use crate::sources::{Frame, Sensor, Source};
 
 /// Applied commands go to the estimator at this period (the sim's 50 Hz).
@@ -116,56 +116,39 @@ impl Ros2Source {
     /// As [`Ros2Source::new`], on a given DDS domain instead of `ROS_DOMAIN_ID`'s.
     pub fn on_domain(cfg: RobotConfig, domain: u16) -> Result<Self, LinkError> {
         let (ctx, mut node) = super::open_node_on("wayfaster", domain)?;
-        let dds = |what: String| {
-            move |e: ros2_client::CreateError| LinkError::Dds {
-                what,
-                reason: format!("{e:?}"),
-            }
-        };
-        macro_rules! sub {
-            ($t:ty, $topic:expr, $qos:expr) => {{
-                let name = topic_name($topic)?;
-                let topic = node
-                    .create_topic(&name, <$t>::type_name(), &$qos)
-                    .map_err(dds(format!("topic {}", $topic)))?;
-                node.create_subscription::<$t>(&topic, Some($qos))
-                    .map_err(dds(format!("subscribing to {}", $topic)))?
-            }};
-        }
         let t = cfg.topics.clone();
-        let gnss = sub!(NavSatFix, &t.gnss, sensor_qos(10));
-        let imu = sub!(Imu, &t.imu, sensor_qos(20));
+        let gnss = super::subscription::<NavSatFix>(&mut node, &t.gnss, sensor_qos(10))?;
+        let imu = super::subscription::<Imu>(&mut node, &t.imu, sensor_qos(20))?;
         let color = if t.color_compressed {
-            ColorSub::Jpeg(sub!(CompressedImage, &t.color, sensor_qos(2)))
+            ColorSub::Jpeg(super::subscription::<CompressedImage>(
+                &mut node,
+                &t.color,
+                sensor_qos(2),
+            )?)
         } else {
-            ColorSub::Raw(sub!(Image, &t.color, sensor_qos(2)))
+            ColorSub::Raw(super::subscription::<Image>(
+                &mut node,
+                &t.color,
+                sensor_qos(2),
+            )?)
         };
-        let info = sub!(CameraInfo, &t.camera_info, sensor_qos(2));
-        let depth = sub!(Image, &t.depth, sensor_qos(2));
+        let info = super::subscription::<CameraInfo>(&mut node, &t.camera_info, sensor_qos(2))?;
+        let depth = super::subscription::<Image>(&mut node, &t.depth, sensor_qos(2))?;
         let odometry = match &t.odometry {
-            Some(o) => Some(sub!(Odometry, o, sensor_qos(10))),
+            Some(o) => Some(super::subscription::<Odometry>(
+                &mut node,
+                o,
+                sensor_qos(10),
+            )?),
             None => None,
         };
-        let tf_static = sub!(TfMessage, &t.tf_static, tf_static_qos());
-        let cmd_name = topic_name(&t.command)?;
+        let tf_static = super::subscription::<TfMessage>(&mut node, &t.tf_static, tf_static_qos())?;
         let command = match cfg.command.kind {
             CommandType::Twist => {
-                let topic = node
-                    .create_topic(&cmd_name, Twist::type_name(), &command_qos())
-                    .map_err(dds(format!("topic {}", t.command)))?;
-                CommandPub::Twist(
-                    node.create_publisher(&topic, Some(command_qos()))
-                        .map_err(dds(format!("publishing on {}", t.command)))?,
-                )
+                CommandPub::Twist(super::publisher(&mut node, &t.command, command_qos())?)
             }
             CommandType::TwistStamped => {
-                let topic = node
-                    .create_topic(&cmd_name, TwistStamped::type_name(), &command_qos())
-                    .map_err(dds(format!("topic {}", t.command)))?;
-                CommandPub::Stamped(
-                    node.create_publisher(&topic, Some(command_qos()))
-                        .map_err(dds(format!("publishing on {}", t.command)))?,
-                )
+                CommandPub::Stamped(super::publisher(&mut node, &t.command, command_qos())?)
             }
         };
         let color_type = if t.color_compressed {

@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::sources::ros2::msgs::{NavSatStatus, Quaternion, Time};
-use crate::sources::ros2::open_node_on;
+use crate::sources::ros2::{open_node_on, publisher, subscription};
 use nav::perceive::camera::rigid_from_xyzw;
 
 fn fix(status: i8, lat: f64) -> NavSatFix {
@@ -133,6 +133,14 @@ fn the_static_transforms_chain_from_the_camera_to_the_base() {
     assert!(chain(&tf, "base_link", "nowhere").is_none());
 }
 
+/// A best-effort writer of `M` on `topic`, as a sensor driver has.
+fn test_publisher<M: RosType>(node: &mut Node, topic: &str) -> Publisher<M> {
+    match publisher::<M>(node, topic, sensor_qos(5)) {
+        Ok(p) => p,
+        Err(e) => panic!("{e}"),
+    }
+}
+
 /// The robot's side of the bad-input test: publishers on the test's own domain.
 struct Robot {
     _ctx: Context,
@@ -154,37 +162,17 @@ fn robot(domain: u16, cfg: &RobotConfig) -> Robot {
     let Ok((ctx, mut node)) = open_node_on("test_robot", domain) else {
         panic!("no DDS participant");
     };
-    macro_rules! publisher {
-        ($t:ty, $topic:expr) => {{
-            let Ok(name) = topic_name($topic) else {
-                panic!("topic name")
-            };
-            let Ok(topic) = node.create_topic(&name, <$t>::type_name(), &sensor_qos(5)) else {
-                panic!("topic")
-            };
-            let Ok(p) = node.create_publisher::<$t>(&topic, Some(sensor_qos(5))) else {
-                panic!("publisher")
-            };
-            p
-        }};
-    }
     let t = &cfg.topics;
-    let gnss = publisher!(NavSatFix, &t.gnss);
-    let wrong = publisher!(Imu, &t.color);
-    let imu = publisher!(Imu, &t.imu);
-    let depth = publisher!(Image, &t.depth);
-    let tf = publisher!(TfMessage, &t.tf_static);
-    let Ok(name) = topic_name(&t.command) else {
-        panic!("topic name")
-    };
-    let Ok(topic) = node.create_topic(&name, Twist::type_name(), &command_qos()) else {
-        panic!("topic")
-    };
-    let Ok(commands) = node.create_subscription::<Twist>(&topic, Some(command_qos())) else {
+    let gnss = test_publisher::<NavSatFix>(&mut node, &t.gnss);
+    let wrong = test_publisher::<Imu>(&mut node, &t.color);
+    let imu = test_publisher::<Imu>(&mut node, &t.imu);
+    let depth = test_publisher::<Image>(&mut node, &t.depth);
+    let tf = test_publisher::<TfMessage>(&mut node, &t.tf_static);
+    let Ok(commands) = subscription::<Twist>(&mut node, &t.command, command_qos()) else {
         panic!("subscription")
     };
     let latched_qos = command_qos().durability(ros2_client::qos::Durability::TransientLocal);
-    let Ok(latched) = node.create_subscription::<Twist>(&topic, Some(latched_qos)) else {
+    let Ok(latched) = subscription::<Twist>(&mut node, &t.command, latched_qos) else {
         panic!("subscription")
     };
     Robot {
@@ -383,23 +371,9 @@ fn a_camera_without_camera_info_gives_no_frames_until_its_info_comes() {
     let Ok((_ctx, mut node)) = open_node_on("test_camera", domain) else {
         panic!("no DDS participant");
     };
-    macro_rules! publisher {
-        ($t:ty, $topic:expr) => {{
-            let Ok(name) = topic_name($topic) else {
-                panic!("topic name")
-            };
-            let Ok(topic) = node.create_topic(&name, <$t>::type_name(), &sensor_qos(5)) else {
-                panic!("topic")
-            };
-            let Ok(p) = node.create_publisher::<$t>(&topic, Some(sensor_qos(5))) else {
-                panic!("publisher")
-            };
-            p
-        }};
-    }
-    let color = publisher!(Image, "/cam/color");
-    let depth = publisher!(Image, "/cam/depth");
-    let info = publisher!(CameraInfo, "/cam/info");
+    let color = test_publisher::<Image>(&mut node, "/cam/color");
+    let depth = test_publisher::<Image>(&mut node, "/cam/depth");
+    let info = test_publisher::<CameraInfo>(&mut node, "/cam/info");
     let Ok(mut src) = Ros2Source::on_domain(cfg, domain) else {
         panic!("no source");
     };
