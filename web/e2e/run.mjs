@@ -210,7 +210,38 @@ try {
       return (d0 - d >= 1 || s.mission?.active_index > 0) && { d, s };
     }, 45000, 250);
     await shot("03-moving");
-    return `distance to waypoint 1: ${d0.toFixed(2)} m → ${d1.d.toFixed(2)} m`;
+    // The BEV panel draws the robot and the plan where they are, not only the map: the
+    // footprint's ring is on the canvas in white (or red) and the rollouts and the chosen path
+    // cover pixels of colours the μ ramp (viridis) never has.
+    const bev = await waitFor("the footprint and the rollouts on the BEV canvas", async () => {
+      const d = await page.evaluate(() => {
+        const c = document.querySelector('[data-testid="bev-canvas"]');
+        const [ox, oy, r] = (c.dataset.footprint ?? "").split(",").map(Number);
+        const k = c.width / c.clientWidth;
+        const img = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+        const at = (x, y) => {
+          const i = 4 * (Math.round(y * k) * c.width + Math.round(x * k));
+          return [img[i], img[i + 1], img[i + 2]];
+        };
+        const white = ([r0, g0, b0]) => r0 > 200 && g0 > 200 && b0 > 200;
+        const red = ([r0, g0, b0]) => r0 > 150 && r0 > g0 + 60 && r0 > b0 + 40;
+        const lilac = ([r0, g0, b0]) => b0 > 180 && b0 > r0 + 40 && g0 < 160;
+        let ring = 0;
+        for (let a = 0; a < 72; a++) {
+          const p = at(ox + r * Math.cos((a * Math.PI) / 36), oy + r * Math.sin((a * Math.PI) / 36));
+          if (white(p) || red(p)) ring++;
+        }
+        let plan = 0;
+        for (let i = 0; i < img.length; i += 4) {
+          const p = [img[i], img[i + 1], img[i + 2]];
+          if (red(p) || lilac(p)) plan++;
+        }
+        const inside = ox > 0 && oy > 0 && ox < c.clientWidth && oy < c.clientHeight;
+        return { ring, plan, inside, onScreen: Number(c.dataset.planPointsOnScreen) };
+      });
+      return d.inside && d.ring >= 36 && d.plan >= 150 && d.onScreen > 0 && d;
+    }, 10000, 250);
+    return `distance to waypoint 1: ${d0.toFixed(2)} m → ${d1.d.toFixed(2)} m; BEV: footprint ring ${bev.ring}/72 px, ${bev.plan} plan pixels, ${bev.onScreen} plan points on screen`;
   });
 
   await step("change the clearance kernel and see it acknowledged", async () => {

@@ -6,6 +6,25 @@ import { fitCanvas, fmt, h, panel, ramp, rampCss, setBadge, setText } from "../d
 import { fromEnu } from "../geo";
 import type { Store } from "../store";
 
+/** A rotation and translation from the grid's own axes into the ego frame (metres). */
+interface Placement {
+  c: number;
+  s: number;
+  tx: number;
+  ty: number;
+}
+
+/** Screen ← ego: the scale (px per metre), the screen point of the ego origin, and the ego
+ * extent shown. */
+interface Layout {
+  s: number;
+  cx: number;
+  cy: number;
+  xMin: number;
+  xMax: number;
+  yMax: number;
+}
+
 /** The footprint drawn before the first plan names the controller's (metres). */
 const DEFAULT_FOOTPRINT_RADIUS_M = 0.3;
 
@@ -39,21 +58,48 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     if (store.inControl()) store.client.setParam("bev_channel", channel.value).catch((e: Error) => store.toast(1, e.message));
   });
 
-  // Screen ← ego: forward (x) is up, left (y) is left. Returns the scale and centre.
-  function layout(): { s: number; cx: number; cy: number } | null {
+  // Where the grid's cells lie in the robot's frame now: ego = R(φ)·(u·cellX, v·cellY) + t
+  // for column u and row v. /bev/grid is placed in `world` by its lower corner, so it is
+  // brought into the ego frame through the robot's latest pose; a grid in any other frame is
+  // taken as the ego frame's own.
+  function placement(): Placement | null {
     const g = store.grid;
     if (!g) return null;
+    if (g.frameId !== "world") {
+      return { c: Math.cos(g.originYaw_rad), s: Math.sin(g.originYaw_rad), tx: g.originX_m, ty: g.originY_m };
+    }
+    const rb = store.robot;
+    if (!rb) return null;
+    const cr = Math.cos(rb.pose.yaw_rad),
+      sr = Math.sin(rb.pose.yaw_rad);
+    const de = g.originX_m - rb.pose.x_m,
+      dn = g.originY_m - rb.pose.y_m;
+    const phi = g.originYaw_rad - rb.pose.yaw_rad;
+    return { c: Math.cos(phi), s: Math.sin(phi), tx: cr * de + sr * dn, ty: -sr * de + cr * dn };
+  }
+
+  // Screen ← ego: forward (x) is up, left (y) is left. The scale and centre fit the grid and
+  // the robot; they are fixed for each grid, so the map slides under a moving robot between
+  // updates instead of the view jumping.
+  let laid: { seq: number; w: number; h: number; L: Layout } | null = null;
+  function layout(P: Placement | null): Layout | null {
+    const g = store.grid;
+    if (!g || !P) return null;
     const w = canvas.clientWidth,
       hh = canvas.clientHeight;
-    const xMin = g.originX_m,
-      xMax = g.originX_m + g.columns * g.cellX_m;
-    const yMin = g.originY_m,
-      yMax = g.originY_m + g.rows * g.cellY_m;
-    const s = Math.min(hh / (xMax - xMin), w / (yMax - yMin));
-    // Centre of the grid on the centre of the canvas.
-    const cx = w / 2 + ((yMin + yMax) / 2) * s;
-    const cy = hh / 2 + ((xMin + xMax) / 2) * s;
-    return { s, cx, cy };
+    if (laid && laid.seq === store.gridSeq && laid.w === w && laid.h === hh) return laid.L;
+    const X = g.columns * g.cellX_m,
+      Y = g.rows * g.cellY_m;
+    const pts: [number, number][] = [[0, 0]];
+    for (const [u, v] of [[0, 0], [X, 0], [0, Y], [X, Y]]) pts.push([P.c * u - P.s * v + P.tx, P.s * u + P.c * v + P.ty]);
+    const xMin = Math.min(...pts.map((p) => p[0])),
+      xMax = Math.max(...pts.map((p) => p[0]));
+    const yMin = Math.min(...pts.map((p) => p[1])),
+      yMax = Math.max(...pts.map((p) => p[1]));
+    const s = Math.min(hh / Math.max(1e-6, xMax - xMin), w / Math.max(1e-6, yMax - yMin));
+    const L = { s, cx: w / 2 + ((yMin + yMax) / 2) * s, cy: hh / 2 + ((xMin + xMax) / 2) * s, xMin, xMax, yMax };
+    laid = { seq: store.gridSeq, w, h: hh, L };
+    return L;
   }
 
   // A tap on a phone shows the same readout as hovering with a mouse.
@@ -73,12 +119,16 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
 
   function showHover(): void {
     const g = store.grid,
-      L = layout();
-    if (!mouse || !g || !L) return;
+      P = placement(),
+      L = layout(P);
+    if (!mouse || !g || !L || !P) return;
     const x = (L.cy - mouse[1]) / L.s;
     const y = (L.cx - mouse[0]) / L.s;
-    const i = Math.floor((x - g.originX_m) / g.cellX_m);
-    const j = Math.floor((y - g.originY_m) / g.cellY_m);
+    // Ego → the grid's own axes (the inverse of the placement's rotation).
+    const gx = P.c * (x - P.tx) + P.s * (y - P.ty),
+      gy = -P.s * (x - P.tx) + P.c * (y - P.ty);
+    const i = Math.floor(gx / g.cellX_m);
+    const j = Math.floor(gy / g.cellY_m);
     if (i < 0 || j < 0 || i >= g.columns || j >= g.rows) {
       setText(hover, "outside the map");
       return;
@@ -116,8 +166,9 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     ctx.fillStyle = "#15191e";
     ctx.fillRect(0, 0, w, hh);
     const g = store.grid;
-    const L = layout();
-    if (!g || !L) {
+    const P = placement();
+    const L = layout(P);
+    if (!g || !L || !P) {
       setBadge(badge, "waiting for /bev/grid", "stale");
       ctx.fillStyle = "#7d8794";
       ctx.fillText("no map yet", 12, 20);
@@ -145,7 +196,14 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     // Image pixel (u along x, v along y) → screen.
     ctx.save();
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.transform(0, -g.cellX_m * L.s, -g.cellY_m * L.s, 0, L.cx - g.originY_m * L.s, L.cy - g.originX_m * L.s);
+    ctx.transform(
+      -L.s * P.s * g.cellX_m,
+      -L.s * P.c * g.cellX_m,
+      -L.s * P.c * g.cellY_m,
+      L.s * P.s * g.cellY_m,
+      L.cx - L.s * P.ty,
+      L.cy - L.s * P.tx,
+    );
     ctx.imageSmoothingEnabled = false;
     ctx.drawImage(off, 0, 0);
     ctx.restore();
@@ -154,6 +212,7 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     // Rollouts and the chosen path come in the world frame; bring them into the ego frame.
     const rb = store.robot,
       plan = store.plan;
+    let drawn = 0;
     if (rb && plan) {
       const c = Math.cos(rb.pose.yaw_rad),
         sn = Math.sin(rb.pose.yaw_rad);
@@ -164,7 +223,12 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
       };
       const line = (xy: [number, number][]) => {
         ctx.beginPath();
-        xy.forEach(([e, n], i) => (i === 0 ? ctx.moveTo(...ego(e, n)) : ctx.lineTo(...ego(e, n))));
+        xy.forEach(([e, n], i) => {
+          const [sx, sy] = ego(e, n);
+          if (sx >= 0 && sy >= 0 && sx <= w && sy <= hh) drawn++;
+          if (i === 0) ctx.moveTo(sx, sy);
+          else ctx.lineTo(sx, sy);
+        });
         ctx.stroke();
       };
       if (showRoll.checked && plan.rollouts?.length) {
@@ -190,6 +254,9 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     // rollout keeps clear and the command only turns.
     const radius_m = plan?.footprint_radius_m ?? DEFAULT_FOOTPRINT_RADIUS_M;
     const [ox, oy] = toS(0, 0);
+    // For the browser suite: where the footprint is and how many plan points fall on screen.
+    canvas.dataset.footprint = `${ox.toFixed(1)},${oy.toFixed(1)},${(radius_m * L.s).toFixed(1)}`;
+    canvas.dataset.planPointsOnScreen = String(drawn);
     ctx.strokeStyle = plan?.footprint === "turn_only" ? "#ef476f" : "#fff";
     ctx.lineWidth = 2;
     ctx.beginPath();
@@ -204,8 +271,8 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     // Metre ticks on the forward axis.
     ctx.fillStyle = "rgba(255,255,255,0.75)";
     ctx.font = "11px system-ui, sans-serif";
-    for (let x = Math.ceil(g.originX_m); x <= g.originX_m + g.columns * g.cellX_m; x += 2) {
-      const [sx, sy] = toS(x, g.originY_m + g.rows * g.cellY_m);
+    for (let x = Math.ceil(L.xMin); x <= L.xMax; x += 2) {
+      const [sx, sy] = toS(x, L.yMax);
       ctx.fillText(`${x} m`, sx + 2, sy + 4);
     }
 
