@@ -49,7 +49,8 @@ fn param_json(p: &ParamSpec) -> Value {
     Value::Object(m)
 }
 
-/// The contract as the console reads it: parameters, services and topics.
+/// The contract as the console reads it: parameters, services, topics and the depth view's
+/// colour map.
 pub fn contract_json() -> Value {
     json!({
         "parameters": PARAMETERS.iter().map(param_json).collect::<Vec<_>>(),
@@ -58,6 +59,8 @@ pub fn contract_json() -> Value {
         "topics": TOPICS.iter().map(|t| json!({"topic": t.topic, "encoding": t.encoding,
             "schema_name": t.schema_name, "priority": t.priority,
             "description": t.description})).collect::<Vec<_>>(),
+        "depth_view": {"near_m": crate::depth_view::NEAR_M, "far_m": crate::depth_view::FAR_M,
+            "scale": "log", "stops": crate::depth_view::STOPS},
     })
 }
 

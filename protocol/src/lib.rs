@@ -9,6 +9,7 @@
 //! the derived copies are current.
 
 pub mod contract;
+pub mod depth_view;
 pub mod limits;
 pub mod messages;
 pub mod ops;

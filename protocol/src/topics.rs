@@ -161,7 +161,7 @@ pub const TOPICS: [Topic; 28] = [
         "foxglove.CompressedImage",
         Image,
         "adaptive",
-        "PNG colour map of depth",
+        "PNG colour map of depth: log depth over 0.3–8 m, warm near to cool far, black where there is none (`depth_view` in the contract)",
     ),
     topic(
         "/mission/geojson",

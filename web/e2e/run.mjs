@@ -160,8 +160,12 @@ try {
     args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
   });
   page = ctx.pages()[0] ?? (await ctx.newPage());
+  // Every uncaught exception, console error and failed request of the page fails the suite
+  // (checked before the server is stopped on purpose at the end).
   const pageErrors = [];
-  page.on("pageerror", (e) => pageErrors.push(e.message));
+  page.on("pageerror", (e) => pageErrors.push(`exception: ${e.message}`));
+  page.on("console", (m) => m.type() === "error" && pageErrors.push(`console: ${m.text()} (${m.location()?.url ?? ""})`));
+  page.on("response", (r) => r.status() >= 400 && pageErrors.push(`HTTP ${r.status()} ${r.request().method()} ${r.url().replace(/token=[^&]+/, "token=…")}`));
 
   await step("load the page with the token and see the BEV canvas update", async () => {
     await page.goto(`${base}/?token=${token}`);
@@ -435,6 +439,11 @@ try {
     }
   });
 
+  await step("the page had no uncaught exception, console error or failed request", async () => {
+    if (pageErrors.length) throw new Error(`${pageErrors.length}: ${pageErrors.slice(0, 5).join(" | ")}`);
+    return "none";
+  });
+
   await step("stop the server and see the console mark its data stale", async () => {
     await stopServer(live);
     const badge = page.locator("#map .badge");
@@ -446,7 +455,6 @@ try {
     await shot("12-stale");
     return `map badge: ${await badge.textContent()}`;
   });
-  if (pageErrors.length) console.log(`page errors: ${pageErrors.join(" | ")}`);
 } catch (e) {
   if (!results.length || results.at(-1)[1] !== "failed") results.push(["setup", "failed", e.message]);
   try {

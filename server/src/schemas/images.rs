@@ -75,16 +75,14 @@ pub fn ramp(t: f32) -> [u8; 3] {
     [r, g, b]
 }
 
-/// Colour-maps depth (near bright, far dark, invalid black) into RGB8.
-pub fn depth_colours(depth_m: &[f32], max_m: f32) -> Vec<u8> {
+/// Colour-maps depth into RGB8 by [`protocol::depth_view`] (near warm, far cool, log depth over
+/// the network's range); no depth is black.
+pub fn depth_colours(depth_m: &[f32]) -> Vec<u8> {
     depth_m
         .iter()
-        .flat_map(|&d| {
-            if d > 0.0 && d.is_finite() {
-                ramp(1.0 - d / max_m)
-            } else {
-                [0, 0, 0]
-            }
+        .flat_map(|&d| match protocol::depth_view::position(d) {
+            Some(t) => protocol::depth_view::colour(t),
+            None => [0, 0, 0],
         })
         .collect()
 }
@@ -165,6 +163,6 @@ mod tests {
     fn lower_quality_is_smaller() {
         assert!(check(20) < check(90));
         assert!(!png_gray16(&[0, 1000, 20000, 65535], 2, 2).is_empty());
-        assert_eq!(depth_colours(&[0.0, f32::NAN], 20.0), vec![0; 6]);
+        assert_eq!(depth_colours(&[0.0, f32::NAN]), vec![0; 6]);
     }
 }

@@ -4,7 +4,27 @@
 
 import { fitCanvas, fmt, h, panel, setBadge } from "../dom";
 import { imageView, mimeOf } from "../messages";
+import protocol from "../protocol.json";
 import type { Store } from "../store";
+
+/** The depth view's colour map, from the server's contract (log depth, near to far). */
+const DEPTH = protocol.depth_view;
+
+/** Where `depth_m` lies on the depth ramp (0 near, 1 far): the server's own rule. */
+export function depthPosition(depth_m: number): number {
+  const d = Math.min(DEPTH.far_m, Math.max(DEPTH.near_m, depth_m));
+  return Math.log(d / DEPTH.near_m) / Math.log(DEPTH.far_m / DEPTH.near_m);
+}
+
+/** A legend in metres under the depth view: the ramp with ticks where the depths fall. */
+function depthLegend(): HTMLElement {
+  const stops = DEPTH.stops.map((c, i) => `rgb(${c.join(",")}) ${((i / (DEPTH.stops.length - 1)) * 100).toFixed(1)}%`);
+  const bar = h("div", { class: "depth-ramp", style: `background: linear-gradient(to right, ${stops.join(", ")})` });
+  const ticks = [DEPTH.near_m, 0.5, 1, 2, 4, DEPTH.far_m].map((m) =>
+    h("span", { style: `left: ${(depthPosition(m) * 100).toFixed(1)}%` }, `${m} m`),
+  );
+  return h("div", { class: "depth-legend", "data-testid": "depth-legend", title: "Depth, log scale; black: no depth" }, bar, h("div", { class: "depth-ticks" }, ...ticks));
+}
 
 interface Stream {
   topic: string;
@@ -26,6 +46,7 @@ export function mountCamera(store: Store): { root: HTMLElement; render: () => vo
     return { topic, canvas, label, busy: false, waiting: null, bitmap: null, drawn: 0, fresh: false };
   };
   const streams = [mk("/camera/color", "colour"), mk("/camera/depth", "depth")];
+  body.append(depthLegend());
 
   const decode = (s: Stream, blob: Blob) => {
     s.busy = true;

@@ -123,7 +123,7 @@ impl Pipeline {
             data,
             variants: Some(variants),
         });
-        let depth_rgb = images::depth_colours(&f.depth_m, 20.0);
+        let depth_rgb = images::depth_colours(&f.depth_m);
         let png = images::png_rgb(&depth_rgb, f.width, f.height);
         self.emit(
             self.ch.camera_depth,
