@@ -37,7 +37,9 @@ pub fn colour(t: f32) -> [u8; 3] {
     let i = (x.floor() as usize).min(STOPS.len() - 2);
     let f = x - i as f32;
     let (a, b) = (STOPS[i], STOPS[i + 1]);
-    std::array::from_fn(|k| (f32::from(a[k]) + (f32::from(b[k]) - f32::from(a[k])) * f).round() as u8)
+    std::array::from_fn(|k| {
+        (f32::from(a[k]) + (f32::from(b[k]) - f32::from(a[k])) * f).round() as u8
+    })
 }
 
 #[cfg(test)]

@@ -252,6 +252,14 @@ pub fn read_info_bounded(path: &Path) -> Result<RecordingInfo, RecordingError> {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     if file.try_lock_shared().is_err() {
+        // Being written: by this process, whose recorder posts its figures so far, or by
+        // another, which the listing does not wait for.
+        if let Some(info) = super::sink::in_progress(path) {
+            return Ok(RecordingInfo {
+                size_bytes: meta.len(),
+                ..info
+            });
+        }
         return Ok(RecordingInfo {
             name,
             size_bytes: meta.len(),

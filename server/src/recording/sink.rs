@@ -3,6 +3,7 @@
 //! When the queue is over its budget, new messages are dropped and counted; notes (session,
 //! parameters, mission plans) are never dropped.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
@@ -61,6 +62,8 @@ impl RecorderSink {
                 failed: Arc::clone(&failed),
                 problem: Arc::clone(&problem),
                 min_free_bytes,
+                scenario: session.scenario.clone(),
+                start_utc: humantime::format_rfc3339_seconds(SystemTime::now()).to_string(),
             };
             std::thread::Builder::new()
                 .name("recorder".into())
@@ -186,6 +189,31 @@ impl Drop for RecorderSink {
     }
 }
 
+/// The listing line of each recording this process is writing, by path. The listing never
+/// reads a file while it is written (it is locked), so the writer thread posts its figures here
+/// about twice a second and takes its entry out when the file is finished.
+static IN_PROGRESS: Mutex<BTreeMap<PathBuf, super::RecordingInfo>> = Mutex::new(BTreeMap::new());
+
+/// How often the writer thread posts its figures to [`IN_PROGRESS`].
+const POST_EVERY: Duration = Duration::from_millis(500);
+
+/// The figures so far of a recording this process is writing to `path`.
+pub fn in_progress(path: &Path) -> Option<super::RecordingInfo> {
+    let key = std::fs::canonicalize(path).ok()?;
+    IN_PROGRESS.lock().ok()?.get(&key).cloned()
+}
+
+/// Posts the figures of the recording being written (or, with `None`, takes them out).
+/// `key` is the file's canonical path (the listing may name the folder another way).
+fn post(key: &Path, info: Option<super::RecordingInfo>) {
+    if let Ok(mut m) = IN_PROGRESS.lock() {
+        match info {
+            Some(i) => m.insert(key.to_path_buf(), i),
+            None => m.remove(key),
+        };
+    }
+}
+
 /// How often the writer thread wakes to close an idle chunk.
 const TICK: Duration = Duration::from_millis(100);
 
@@ -195,6 +223,9 @@ struct Shared {
     failed: Arc<AtomicBool>,
     problem: Arc<Mutex<Option<String>>>,
     min_free_bytes: u64,
+    /// The scenario and start time, for the listing line of the recording in progress.
+    scenario: String,
+    start_utc: String,
 }
 
 /// How often the writer thread measures the free space.
@@ -229,7 +260,30 @@ fn writer_loop(
     let mut ids: Vec<Option<u16>> = Vec::new();
     let mut next_space_check = Instant::now();
     let mut low_space = None;
+    let mut next_post = Instant::now();
+    let name = rec
+        .path()
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let key = std::fs::canonicalize(rec.path()).unwrap_or_else(|_| rec.path().to_path_buf());
     let result = loop {
+        if Instant::now() >= next_post {
+            next_post = Instant::now() + POST_EVERY;
+            let st = rec.stats();
+            post(
+                &key,
+                Some(super::RecordingInfo {
+                    name: name.clone(),
+                    size_bytes: st.file_bytes,
+                    duration_s: st.duration_s(),
+                    distance_m: st.distance_m,
+                    scenario: shared.scenario.clone(),
+                    start_utc: shared.start_utc.clone(),
+                    complete: false,
+                }),
+            );
+        }
         if Instant::now() >= next_space_check {
             next_space_check = Instant::now() + FREE_SPACE_EVERY;
             low_space = below_floor(rec.path(), shared.min_free_bytes);
@@ -265,6 +319,7 @@ fn writer_loop(
         }
     };
     let path = rec.path().to_path_buf();
+    post(&key, None);
     if low_space.is_some() {
         // Nothing more is queued: the sink drops what comes, counted.
         shared.failed.store(true, Ordering::Relaxed);
@@ -423,6 +478,56 @@ mod tests {
         let att = r.attachments();
         assert_eq!(att.len(), 1);
         assert_eq!(att[0].name, crate::recording::ATTACHMENT_MISSION_PLAN);
+    }
+
+    #[test]
+    fn the_listing_shows_the_recording_in_progress_as_far_as_it_has_come() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let session = SessionInfo {
+            scenario: "belltower".into(),
+            ..SessionInfo::default()
+        };
+        let mut sink = RecorderSink::in_dir(dir.path(), &session).expect("sink");
+        let mut reg = Registry::default();
+        let state = reg.add(
+            "/robot/state",
+            "wayfaster.RobotState",
+            "jsonschema",
+            Bytes::from_static(b"{}"),
+            "json",
+            Priority::State,
+        );
+        sink.open(&reg).expect("open");
+        // 30 s of driving at 0.5 m/s, one state every 0.1 s.
+        for i in 0..300_u64 {
+            let body = serde_json::json!({"pose": {"x_m": i as f64 * 0.05, "y_m": 0.0}});
+            sink.push(&Message {
+                channel: state,
+                log_time_ns: i * 100_000_000,
+                data: Bytes::from(body.to_string()),
+                variants: None,
+            });
+        }
+        // The writer posts its figures about twice a second; the folder is named another way
+        // (through `.`) to show that the listing finds the file all the same.
+        let listed = dir.path().join(".");
+        let started = Instant::now();
+        let row = loop {
+            let list = crate::recording::list_recordings(&listed).expect("list");
+            if let Some(r) = list.into_iter().find(|r| r.duration_s > 29.0) {
+                break r;
+            }
+            assert!(started.elapsed() < Duration::from_secs(10), "never listed");
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        assert!(!row.complete, "{row:?}");
+        assert_eq!(row.scenario, "belltower");
+        assert!((row.distance_m - 14.95).abs() < 1e-6, "{row:?}");
+        assert!((row.duration_s - 29.9).abs() < 1e-6, "{row:?}");
+        sink.close().expect("close");
+        let list = crate::recording::list_recordings(dir.path()).expect("list");
+        assert!(list[0].complete, "{list:?}");
+        assert!(in_progress(sink.path()).is_none());
     }
 }
 

@@ -160,8 +160,12 @@ impl Recorder {
         &self.path
     }
 
-    pub fn stats(&self) -> &RecorderStats {
-        &self.stats
+    /// The figures so far (the distance included; the file's size is set when it is finished).
+    pub fn stats(&self) -> RecorderStats {
+        RecorderStats {
+            distance_m: self.odometer.distance_m(),
+            ..self.stats.clone()
+        }
     }
 
     fn err(&self, e: mcap::McapError) -> RecordingError {

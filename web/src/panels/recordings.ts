@@ -154,9 +154,16 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
   };
 
   let loadedOnce = false;
+  let lastLoad = 0;
+  /** While a recording is being written, its row follows it: the list is fetched again every
+   * few seconds (the server answers from the recorder's own figures, without reading it). */
+  const IN_PROGRESS_REFRESH_MS = 5000;
   function render(): void {
-    if (!loadedOnce && store.client.state === "open") {
+    const now = performance.now();
+    const writing = list.some((r) => r.complete === false);
+    if (store.client.state === "open" && (!loadedOnce || (writing && now - lastLoad > IN_PROGRESS_REFRESH_MS))) {
       loadedOnce = true;
+      lastLoad = now;
       load();
     }
     const replay = store.client.info?.mode === "replay";
