@@ -12,6 +12,7 @@ pub mod inbox;
 pub mod perception;
 pub mod pipeline;
 pub mod recording;
+pub mod review;
 pub mod schemas;
 pub mod sinks;
 pub mod sources;

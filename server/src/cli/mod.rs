@@ -8,6 +8,7 @@ pub mod label;
 pub mod plan;
 pub mod recover;
 pub mod replay;
+pub mod report;
 pub mod rhe;
 pub mod run;
 pub mod sim;
@@ -46,6 +47,8 @@ enum Cmd {
     Sim(sim::Args),
     /// Plan once with MPPI on a map PNG and draw the rollouts and the chosen path.
     Plan(plan::Args),
+    /// A recording's mission report (HTML or JSON), or two recordings side by side.
+    Report(report::Args),
 }
 
 /// Waits for SIGINT (Ctrl-C) or SIGTERM (`docker stop`, systemd, `kill`) and names the one that
@@ -76,5 +79,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Import(args) => import::main(&args),
         Cmd::Sim(args) => sim::main(&args),
         Cmd::Plan(args) => plan::main(&args),
+        Cmd::Report(args) => report::main(&args),
     }
 }

@@ -1,0 +1,179 @@
+//! Streams a recording for its story: one pass over the file with the mcap crate's sans-io
+//! reader (memory holds one chunk, whatever the file's length), keeping only the few numbers
+//! the review needs from each message. Chunks are bounded in size and checked against their CRC
+//! before any of their records is used, so a damaged file is an error, never an allocation the
+//! size it claims; a file cut short is read up to the damage.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::Path;
+
+use mcap::records::Record;
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use serde_json::Value;
+
+use super::{SERIES, num};
+use crate::recording::reader::MAX_CHUNK_BYTES;
+
+/// What one message said, reduced to what the review uses.
+#[derive(Debug, Clone)]
+pub(super) enum Obs {
+    /// A value of [`SERIES`]`[index]`.
+    Value(usize, f64),
+    /// `/robot/state`.
+    Robot {
+        x_m: f64,
+        y_m: f64,
+        speed_mps: f64,
+        perception: Option<String>,
+        collisions: u32,
+    },
+    /// `/rhe/estimate`'s traction.
+    Rhe { mu: Option<f64>, nu: Option<f64> },
+    /// `/mppi/plan`'s stop reason.
+    Plan { stop_reason: Option<String> },
+    /// `/mission/state`, whole.
+    Mission(Value),
+    /// `/diagnostics`' errors (name, message).
+    Faults(Vec<(String, String)>),
+    /// A `/labels/traction` message.
+    Label,
+    /// A `/camera/color` image.
+    Camera,
+}
+
+/// The file's content as the review reads it.
+pub(super) struct Read_ {
+    /// Log time and observation, in file order.
+    pub obs: Vec<(u64, Obs)>,
+    /// The metadata records, in file order.
+    pub metadata: Vec<(String, BTreeMap<String, String>)>,
+    /// Whether the file ended with its footer.
+    pub complete: bool,
+    /// Where and why reading stopped early, if it did.
+    pub cut: Option<String>,
+    pub messages: u64,
+    pub bytes: u64,
+}
+
+fn observe(topic: &str, data: &[u8]) -> Vec<Obs> {
+    match topic {
+        "/camera/color" => return vec![Obs::Camera],
+        "/labels/traction" => return vec![Obs::Label],
+        _ => {}
+    }
+    let Ok(v) = serde_json::from_slice::<Value>(data) else {
+        return Vec::new();
+    };
+    let mut out: Vec<Obs> = SERIES
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.topic == topic)
+        .filter_map(|(i, s)| (s.pick)(&v).map(|x| Obs::Value(i, x)))
+        .collect();
+    match topic {
+        "/robot/state" => {
+            if let (Some(x_m), Some(y_m)) = (num(&v["pose"]["x_m"]), num(&v["pose"]["y_m"])) {
+                out.push(Obs::Robot {
+                    x_m,
+                    y_m,
+                    speed_mps: num(&v["speed_mps"]).unwrap_or(0.0),
+                    perception: v["perception_mode"].as_str().map(str::to_owned),
+                    collisions: v["collisions"].as_u64().unwrap_or(0) as u32,
+                });
+            }
+        }
+        "/rhe/estimate" => out.push(Obs::Rhe {
+            mu: num(&v["mu"]),
+            nu: num(&v["nu"]),
+        }),
+        "/mppi/plan" => out.push(Obs::Plan {
+            stop_reason: v["stop_reason"].as_str().map(str::to_owned),
+        }),
+        "/mission/state" => out.push(Obs::Mission(v)),
+        "/diagnostics" => out.push(Obs::Faults(
+            v["items"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter(|it| it["level"].as_u64() == Some(2))
+                .map(|it| {
+                    (
+                        it["name"].as_str().unwrap_or("?").to_owned(),
+                        it["message"].as_str().unwrap_or("").to_owned(),
+                    )
+                })
+                .collect(),
+        )),
+        _ => {}
+    }
+    out
+}
+
+/// Reads `path` once; `progress` is told the bytes read so far.
+pub(super) fn read(path: &Path, progress: &mut dyn FnMut(u64)) -> std::io::Result<Read_> {
+    let mut file = std::fs::File::open(path)?;
+    let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(false)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let mut out = Read_ {
+        obs: Vec::new(),
+        metadata: Vec::new(),
+        complete: false,
+        cut: None,
+        messages: 0,
+        bytes: 0,
+    };
+    let mut last_progress = 0;
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
+            Err(e) => {
+                out.cut = Some(format!(
+                    "reading stopped after {} messages ({} bytes): {e}",
+                    out.messages, out.bytes
+                ));
+                break;
+            }
+        };
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = file.read(reader.insert(need))?;
+                reader.notify_read(n);
+                out.bytes += n as u64;
+                if out.bytes - last_progress > 16 << 20 {
+                    last_progress = out.bytes;
+                    progress(out.bytes);
+                }
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let Ok(record) = mcap::parse_record(opcode, data) else {
+                    continue;
+                };
+                match record {
+                    Record::Channel(c) => {
+                        topics.insert(c.id, c.topic.clone());
+                    }
+                    Record::Message { header, data } => {
+                        out.messages += 1;
+                        if let Some(topic) = topics.get(&header.channel_id) {
+                            for o in observe(topic, &data) {
+                                out.obs.push((header.log_time, o));
+                            }
+                        }
+                    }
+                    Record::Metadata(m) => out.metadata.push((m.name, m.metadata)),
+                    Record::Footer(_) => out.complete = true,
+                    _ => {}
+                }
+            }
+        }
+    }
+    progress(out.bytes);
+    Ok(out)
+}
