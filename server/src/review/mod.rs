@@ -425,7 +425,6 @@ impl Story {
         story.summary.duration_s = last_t;
         story.read_records(got.metadata, t0_ns);
         story.finish(&mission, has_camera, got.cut);
-        story.events.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
         story.place_events();
         Ok(story)
     }
@@ -443,6 +442,27 @@ impl Story {
     /// Follows `/mission/state`: state changes, waypoints reached, the e-stop and the lease.
     fn mission_state(&mut self, t: f64, v: &Value, m: &mut MissionTrack) {
         m.seen = true;
+        let wps = v["waypoints"].as_array().cloned().unwrap_or_default();
+        let reached: Vec<bool> = wps
+            .iter()
+            .map(|w| w["reached"].as_bool() == Some(true))
+            .collect();
+        let places: Vec<[f64; 2]> = wps
+            .iter()
+            .filter_map(|w| Some([num(&w["x_m"])?, num(&w["y_m"])?]))
+            .collect();
+        // The same places: the same mission; other places (or another number): a new one.
+        if places == self.waypoints {
+            for (i, (&now, &before)) in reached.iter().zip(&m.reached).enumerate() {
+                if now && !before {
+                    self.event(t, "waypoint", format!("waypoint {} reached", i + 1));
+                }
+            }
+        } else if !wps.is_empty() {
+            self.event(t, "mission", format!("{} waypoints set", wps.len()));
+        }
+        m.reached = reached;
+        self.waypoints = places;
         let state = v["state"].as_str().unwrap_or("idle").to_owned();
         let reason = v["reason"].as_str().map(str::to_owned);
         if state != m.state {
@@ -464,25 +484,6 @@ impl Story {
             m.state = state;
         }
         m.reason = reason;
-        let wps = v["waypoints"].as_array().cloned().unwrap_or_default();
-        let reached: Vec<bool> = wps
-            .iter()
-            .map(|w| w["reached"].as_bool() == Some(true))
-            .collect();
-        if reached.len() == m.reached.len() {
-            for (i, (&now, &before)) in reached.iter().zip(&m.reached).enumerate() {
-                if now && !before {
-                    self.event(t, "waypoint", format!("waypoint {} reached", i + 1));
-                }
-            }
-        } else if !wps.is_empty() {
-            self.event(t, "mission", format!("{} waypoints set", wps.len()));
-        }
-        m.reached = reached;
-        self.waypoints = wps
-            .iter()
-            .filter_map(|w| Some([num(&w["x_m"])?, num(&w["y_m"])?]))
-            .collect();
         let estop = v["estop"].as_bool() == Some(true);
         if estop != m.estop {
             if estop {
@@ -605,6 +606,7 @@ impl Story {
             "none".into()
         };
         s.success = m.state == "reached";
+        self.events.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
         self.legs = self.legs_of();
         if !m.seen {
             self.missing.push(
