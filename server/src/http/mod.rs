@@ -60,7 +60,9 @@ pub fn app(state: AppState, switcher: Option<Arc<switch::Switcher>>) -> Router {
         .route(
             "/api/recordings/{name}",
             get(recordings::download).delete(recordings::remove),
-        );
+        )
+        .route("/api/recordings/{name}/story", get(recordings::story))
+        .route("/api/recordings/{name}/report", get(recordings::report));
     if let Some(s) = switcher {
         guarded = guarded.merge(switch::routes(s));
     }

@@ -121,3 +121,94 @@ pub async fn remove(
         Err(e) => Err(ApiError::Internal(e.to_string())),
     }
 }
+
+/// Stories already told, by file (path, size, modification time): the timeline and the report
+/// of the same recording read it once.
+type StoryKey = (std::path::PathBuf, u64, Option<std::time::SystemTime>);
+static STORIES: std::sync::Mutex<Vec<(StoryKey, std::sync::Arc<crate::review::Story>)>> =
+    std::sync::Mutex::new(Vec::new());
+/// How many stories are kept.
+const STORIES_KEPT: usize = 4;
+
+/// The story of recording `name`, from the cache or read now (on the blocking pool).
+async fn story_of(
+    s: &AppState,
+    name: &str,
+) -> Result<std::sync::Arc<crate::review::Story>, ApiError> {
+    let path = resolve_name(&s.recordings, name).map_err(|_| bad_name(name))?;
+    let meta = match std::fs::metadata(&path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(ApiError::NotFound(format!("no recording {name}")));
+        }
+        Err(e) => return Err(ApiError::Internal(e.to_string())),
+    };
+    let key: StoryKey = (path.clone(), meta.len(), meta.modified().ok());
+    if let Ok(cache) = STORIES.lock()
+        && let Some((_, story)) = cache.iter().find(|(k, _)| *k == key)
+    {
+        return Ok(story.clone());
+    }
+    let story = tokio::task::spawn_blocking(move || crate::review::Story::read(&path))
+        .await?
+        .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+    let story = std::sync::Arc::new(story);
+    if let Ok(mut cache) = STORIES.lock() {
+        cache.retain(|(k, _)| k.0 != key.0);
+        cache.push((key, story.clone()));
+        if cache.len() > STORIES_KEPT {
+            cache.remove(0);
+        }
+    }
+    Ok(story)
+}
+
+#[derive(Debug, serde::Deserialize)]
+pub struct StoryQuery {
+    /// Buckets per series (the plot's width in pixels); 50 to 4000, 800 by default.
+    buckets: Option<usize>,
+}
+
+/// `GET /api/recordings/{name}/story?buckets=N`: the mission's story for the console's
+/// timeline, its series decimated to `N` min–max buckets.
+pub async fn story(
+    State(s): State<AppState>,
+    UrlPath(name): UrlPath<String>,
+    axum::extract::Query(q): axum::extract::Query<StoryQuery>,
+) -> Result<Json<Value>, ApiError> {
+    let buckets = q.buckets.unwrap_or(800);
+    if !(50..=4000).contains(&buckets) {
+        return Err(ApiError::BadRequest(format!(
+            "buckets={buckets}: must be 50 to 4000"
+        )));
+    }
+    let story = story_of(&s, &name).await?;
+    Ok(Json(story.to_json(buckets)))
+}
+
+/// `GET /api/recordings/{name}/report`: the mission report, a self-contained HTML page, as a
+/// download (`?json` for the JSON of `wayfaster report --json`).
+pub async fn report(
+    State(s): State<AppState>,
+    UrlPath(name): UrlPath<String>,
+    uri: Uri,
+) -> Result<Response, ApiError> {
+    let story = story_of(&s, &name).await?;
+    let as_json = uri
+        .query()
+        .is_some_and(|q| q.split('&').any(|p| p == "json"));
+    if as_json {
+        return Ok(Json(crate::review::report::json(&story)).into_response());
+    }
+    let html = crate::review::report::html(&story);
+    let mut headers = HeaderMap::new();
+    headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("text/html; charset=utf-8"),
+    );
+    let file = format!("{}.html", name.trim_end_matches(".mcap"));
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{file}\"")) {
+        headers.insert(header::CONTENT_DISPOSITION, v);
+    }
+    Ok((headers, html).into_response())
+}

@@ -250,3 +250,60 @@ async fn a_page_of_another_site_cannot_open_the_socket() {
     let own = [("Origin", "http://robot:8080"), ("Host", "robot:8080")];
     assert_ne!(check(&app, Method::GET, &uri, &own).await.0, 403);
 }
+
+#[tokio::test]
+async fn a_recordings_story_and_report_come_from_one_reading() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec_dir = dir.path().join("recordings");
+    std::fs::create_dir_all(&rec_dir).expect("mkdir");
+    crate::review::tests::mission_recording(&rec_dir, true);
+    let (app, _handle) = app_over(&rec_dir, dir.path());
+    let t = format!("token={TOKEN}");
+    let (code, body) = check(
+        &app,
+        Method::GET,
+        &format!("/api/recordings/mission.mcap/story?buckets=100&{t}"),
+        &[],
+    )
+    .await;
+    assert_eq!(code, 200, "{}", String::from_utf8_lossy(&body));
+    let v = json_of(&body);
+    assert_eq!(v["summary"]["waypoints_reached"], json!(1));
+    assert!(
+        v["series"]["speed_mps"]["t_s"]
+            .as_array()
+            .is_some_and(|a| a.len() <= 100)
+    );
+    assert!(v["events"].as_array().is_some_and(|e| e.len() >= 8));
+    let (code, body) = check(
+        &app,
+        Method::GET,
+        &format!("/api/recordings/mission.mcap/report?{t}"),
+        &[],
+    )
+    .await;
+    assert_eq!(code, 200);
+    assert!(String::from_utf8_lossy(&body).starts_with("<!doctype html>"));
+    let (_, body) = check(
+        &app,
+        Method::GET,
+        &format!("/api/recordings/mission.mcap/report?json&{t}"),
+        &[],
+    )
+    .await;
+    assert_eq!(json_of(&body)["summary"], v["summary"]);
+    for (uri, want) in [
+        ("/api/recordings/mission.mcap/story?buckets=5", 400),
+        ("/api/recordings/none.mcap/story", 404),
+        ("/api/recordings/..%2Fx.mcap/report", 400),
+    ] {
+        let (code, _) = check(
+            &app,
+            Method::GET,
+            &format!("{uri}{}{t}", if uri.contains('?') { "&" } else { "?" }),
+            &[],
+        )
+        .await;
+        assert_eq!(code, want, "{uri}");
+    }
+}

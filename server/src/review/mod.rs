@@ -768,4 +768,4 @@ impl Story {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

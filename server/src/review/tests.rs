@@ -33,7 +33,7 @@ fn a_long_series_comes_as_one_min_max_pair_per_bucket() {
 /// Writes a recording of a short mission: two waypoints, the first reached at 10 s, an e-stop
 /// at 12 s (released at 15 s), a collision at 14 s, `clearance_k` 3 → 5 at 8 s, and the second
 /// waypoint never reached. With `mission` false, no `/mission/state` is written.
-fn mission_recording(dir: &Path, mission: bool) -> std::path::PathBuf {
+pub(crate) fn mission_recording(dir: &Path, mission: bool) -> std::path::PathBuf {
     let path = dir.join(if mission {
         "mission.mcap"
     } else {
