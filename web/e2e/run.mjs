@@ -3,7 +3,7 @@
 //
 // The server binary is $WAYFASTER_BIN, else ${CARGO_TARGET_DIR:-<repo>/target}/debug/wayfaster.
 import { spawn } from "node:child_process";
-import { existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
+import { existsSync, mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
 import { createServer } from "node:net";
 import { tmpdir } from "node:os";
 import { dirname, join, resolve } from "node:path";
@@ -62,6 +62,7 @@ const work = mkdtempSync(join(tmpdir(), "wayfaster-e2e-work-"));
 mkdirSync(join(work, "recordings"));
 const env = { ...process.env, XDG_RUNTIME_DIR: process.env.XDG_RUNTIME_DIR || "/tmp", WAYFASTER_WEB_DIR: join(web, "dist") };
 const FIXTURE = "e2e-fixture.mcap";
+const FIXTURE_S = 20;
 
 /** Runs a command to the end; resolves with its exit code and output. */
 const run = (cmd, args, timeoutMs) =>
@@ -100,7 +101,7 @@ const help = (await run(bin, ["--help"], 20000)).out;
 const sub = /^\s+sim-record\b/m.test(help) ? ["sim-record"] : /^\s+sim\b/m.test(help) ? ["sim", "record"] : null;
 if (sub) {
   const t0 = Date.now();
-  const r = await run(bin, [...sub, "--duration-s", "20", "--out", join("recordings", FIXTURE)], 240000);
+  const r = await run(bin, [...sub, "--duration-s", String(FIXTURE_S), "--out", join("recordings", FIXTURE)], 240000);
   fixtureNote = r.code === 0 ? `recorded ${FIXTURE} with \`wayfaster ${sub.join(" ")}\` in ${((Date.now() - t0) / 1000).toFixed(0)} s` : `\`wayfaster ${sub.join(" ")}\` failed (${r.code}): ${r.out.slice(-500)}`;
 } else fixtureNote = "the binary has no sim record subcommand";
 console.log(`fixture: ${fixtureNote}`);
@@ -322,7 +323,8 @@ try {
     return `${await note.textContent()} · exported ${dl.suggestedFilename()} with ${marks} placemarks`;
   });
 
-  await step("open a recording and seek in it", async () => {
+  let reviewNote = "";
+  await step("open a recording and seek in it, and review the mission", async () => {
     // The live server opens the recording in place (POST /api/replay): this page keeps its
     // connection and gets the recording's channels and the playback controls.
     await page.locator('[data-testid="recordings-refresh"]').click();
@@ -374,13 +376,52 @@ try {
     }, 15000);
     await sleep(800);
     await page.screenshot({ path: join(artifacts, "08-replay-seek.png") });
+
+    // The mission review: the whole mission's timeline with its events; a click on an event
+    // seeks the replay there (the camera redraws); the report button downloads the HTML page,
+    // whose summary is the server's JSON report of the same file.
+    const review = page.locator("#review");
+    const timeline = page.locator('[data-testid="review-timeline"]');
+    const events = Number(await waitFor("the review's timeline with events", async () => (await review.isVisible()) && Number(await timeline.getAttribute("data-events")) > 0 && timeline.getAttribute("data-events"), 30000));
+    const duration = Number(await timeline.getAttribute("data-duration"));
+    if (!(duration > 10)) throw new Error(`the timeline covers ${duration} s of a ${FIXTURE_S} s recording`);
+    const frames0 = Number(await page.locator('[data-testid="cam-colour"]').getAttribute("data-frames"));
+    const first = page.locator('[data-testid="review-events"] li').first();
+    const eventText = await first.textContent();
+    await first.click();
+    const cursor = await waitFor("the replay to seek to the event", async () => {
+      const c = Number(await timeline.getAttribute("data-cursor-s"));
+      return Number.isFinite(c) && c < 0.15 * duration && c;
+    }, 15000);
+    await waitFor("the camera to redraw at the event", async () => Number(await page.locator('[data-testid="cam-colour"]').getAttribute("data-frames")) > frames0, 15000);
+    // A click on the timeline at 75 % seeks there too.
+    const tb = await timeline.boundingBox();
+    await timeline.click({ position: { x: 8 + 0.75 * (tb.width - 16), y: tb.height / 2 } });
+    const later = await waitFor("the replay to seek to 75 %", async () => {
+      const c = Number(await timeline.getAttribute("data-cursor-s"));
+      return Math.abs(c / duration - 0.75) < 0.08 && c;
+    }, 15000);
+    await review.scrollIntoViewIfNeeded();
+    await review.screenshot({ path: join(artifacts, "08b-review.png") });
+    const [dl] = await Promise.all([page.waitForEvent("download", { timeout: 30000 }), page.locator('[data-testid="review-report"]').click()]);
+    const reportPath = join(artifacts, "08c-report.html");
+    await dl.saveAs(reportPath);
+    const html = readFileSync(reportPath, "utf8");
+    const jr = await fetch(`${base}/api/recordings/${name}/report?json&token=${token}`);
+    const js = await jr.json();
+    const distance = js.summary.distance_m.toFixed(1);
+    if (!html.startsWith("<!doctype html>") || !html.includes(`<th>distance (m)</th><td class="n">${distance}</td>`)) {
+      throw new Error(`the downloaded report does not show the JSON report's distance ${distance} m`);
+    }
+    if (/<script|https?:\/\//.test(html.replace(/http:\/\/www\.w3\.org\/2000\/svg/g, ""))) throw new Error("the report needs a script or a link outside itself");
+    reviewNote = `review: ${events} events over ${duration.toFixed(1)} s; "${eventText.trim().slice(0, 40)}" → ${cursor.toFixed(1)} s; timeline click → ${later.toFixed(1)} s; report ${dl.suggestedFilename()} (${(html.length / 1024).toFixed(0)} kB, distance ${distance} m as in /report?json)`;
     // And back to the live sim on the same connection.
     await page.locator('[data-testid="back-live"]').click();
     await waitFor("live mode again", async () => (await pstate()).mode === "live", 15000);
     await waitFor("live robot states", async () => (await state()).robot, 15000);
     const reopened = await page.evaluate(() => window.__newSockets);
     if (reopened) throw new Error(`the console opened ${reopened} new WebSocket(s) during the switches`);
-    return `${name}: seeked to ${t} (opened from the list through POST /api/replay), back to live through POST /api/live, on the same WebSocket`;
+    return `${name}: seeked to ${t} (opened from the list through POST /api/replay), back to live through POST /api/live, on the same WebSocket; ${reviewNote}`;
   });
 
   await step("phone layout (390×844)", async () => {

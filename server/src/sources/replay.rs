@@ -288,6 +288,11 @@ impl Player {
                 state.did_seek = false;
                 if let Some(t) = cmd.seek_ns {
                     let t = t.clamp(self.start_ns, self.end_ns.max(self.start_ns));
+                    // The newest message of each channel at the new time, so that every view
+                    // (map, camera, BEV, plots) shows that moment even while paused.
+                    for m in self.snapshot_at(t) {
+                        sink.push(&m);
+                    }
                     cursor = Cursor::new(self, t);
                     state.current_time_ns = t;
                     state.did_seek = true;
@@ -320,6 +325,26 @@ impl Player {
             }
         }
         sink.close()
+    }
+}
+
+/// How far before a seek's time the player looks for each channel's newest message.
+const SNAPSHOT_WINDOW_NS: u64 = 2_000_000_000;
+
+impl Player {
+    /// The newest message of each channel in the [`SNAPSHOT_WINDOW_NS`] up to `t_ns`, in time
+    /// order (a channel silent that long shows nothing).
+    fn snapshot_at(&self, t_ns: u64) -> Vec<Message> {
+        let mut cursor = Cursor::new(self, t_ns.saturating_sub(SNAPSHOT_WINDOW_NS));
+        let mut newest: std::collections::BTreeMap<u32, Message> = Default::default();
+        while cursor.peek(self).is_some_and(|t| t < t_ns) {
+            if let Some(m) = cursor.take(self) {
+                newest.insert(m.channel, m);
+            }
+        }
+        let mut out: Vec<Message> = newest.into_values().collect();
+        out.sort_by_key(|m| m.log_time_ns);
+        out
     }
 }
 
@@ -486,6 +511,21 @@ mod tests {
                 .all(|(_, t)| *t >= 8_000_000_000)
         );
         assert_eq!(played.len() - first_after, 2 * 30);
+    }
+
+    #[test]
+    fn a_seek_while_paused_shows_each_channels_newest_message_there() {
+        let (played, _) = check(vec![cmd(false, 1.0, Some(5_000_000_000), "s")], usize::MAX);
+        let shown: Vec<&(String, u64)> =
+            played.iter().filter(|(_, t)| *t >= 3_000_000_000).collect();
+        assert_eq!(
+            shown,
+            [
+                &("/robot/state".to_owned(), 4_900_000_000),
+                &("/camera/color".to_owned(), 4_900_000_000)
+            ],
+            "{played:?}"
+        );
     }
 
     #[test]

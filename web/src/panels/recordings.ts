@@ -21,7 +21,15 @@ function clock(s: number): string {
   return `${m}:${(s - m * 60).toFixed(1).padStart(4, "0")}`;
 }
 
-export function mountRecordings(store: Store): { root: HTMLElement; timeline: HTMLElement; render: () => void } {
+export function mountRecordings(store: Store): {
+  root: HTMLElement;
+  timeline: HTMLElement;
+  render: () => void;
+  /** The recording being replayed, if known. */
+  opened: () => string | null;
+  /** Seeks the replay to a log time (ns), playing on if it played. */
+  seek: (t_ns: number) => void;
+} {
   const refresh = h("button", { "data-testid": "recordings-refresh" }, "Refresh");
   const live = h("button", { "data-testid": "back-live" }, "Back to live");
   const { root, body, badge } = panel("recordings", "Recordings", refresh, live);
@@ -189,5 +197,6 @@ export function mountRecordings(store: Store): { root: HTMLElement; timeline: HT
       time.dataset.ns = String(pb.currentTimeNs - b[0]);
     }
   }
-  return { root, timeline, render };
+  const seekNs = (t_ns: number) => store.client.playbackControl(store.client.playback?.status === "playing", currentSpeed(), t_ns);
+  return { root, timeline, render, opened: () => opened?.name ?? null, seek: seekNs };
 }
