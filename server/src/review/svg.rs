@@ -127,7 +127,13 @@ pub fn track_map(stories: &[(&Story, TrackColour<'_>)], width: f64, height: f64)
                 );
             }
         }
+        // A lap route repeats its waypoints: each place is drawn once, with its first number.
+        let mut drawn: Vec<[f64; 2]> = Vec::new();
         for (i, w) in s.waypoints.iter().enumerate() {
+            if drawn.iter().any(|d| (d[0] - w[0]).hypot(d[1] - w[1]) < 0.1) {
+                continue;
+            }
+            drawn.push(*w);
             let (x, y) = at(w[0], w[1]);
             let _ = write!(
                 out,
