@@ -12,6 +12,7 @@ use nav::perceive::camera::{Rigid3, rigid_to_xyzw};
 use serde::de::DeserializeOwned;
 
 use super::bag::BagMessage;
+use super::derive::{Derive, Out};
 use crate::recording::{ChannelSpec, Recorder};
 use crate::schemas::Channels;
 use crate::sinks::Registry;
@@ -20,53 +21,12 @@ use crate::sources::ros2::convert::{
     add_transforms, attitude_from, chain, depth_from_image, gnss_from, intrinsics_from,
     rgb_from_compressed, rgb_from_image,
 };
+use crate::sources::ros2::link::Role;
 use crate::sources::ros2::msgs::{
     CameraInfo, CompressedImage, Header, Image, Imu, NavSatFix, Odometry, TfMessage, Twist,
     TwistStamped,
 };
 use crate::sources::{Frame, Sensor};
-
-/// What a configured topic is for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    Gnss,
-    Imu,
-    Color,
-    CameraInfo,
-    Depth,
-    Odometry,
-    Tf,
-    Command,
-}
-
-impl Role {
-    /// The ROS 2 types the role takes (`package/msg/Name`).
-    fn types(self) -> &'static [&'static str] {
-        match self {
-            Self::Gnss => &["sensor_msgs/msg/NavSatFix"],
-            Self::Imu => &["sensor_msgs/msg/Imu"],
-            Self::Color => &["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"],
-            Self::CameraInfo => &["sensor_msgs/msg/CameraInfo"],
-            Self::Depth => &["sensor_msgs/msg/Image"],
-            Self::Odometry => &["nav_msgs/msg/Odometry"],
-            Self::Tf => &["tf2_msgs/msg/TFMessage"],
-            Self::Command => &["geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"],
-        }
-    }
-
-    fn field(self) -> &'static str {
-        match self {
-            Self::Gnss => "topics.gnss",
-            Self::Imu => "topics.imu",
-            Self::Color => "topics.color",
-            Self::CameraInfo => "topics.camera_info",
-            Self::Depth => "topics.depth",
-            Self::Odometry => "topics.odometry",
-            Self::Tf => "topics.tf_static",
-            Self::Command => "topics.command",
-        }
-    }
-}
 
 /// What happened to one topic's messages.
 #[derive(Debug, Clone, Default)]
@@ -110,6 +70,8 @@ pub struct Converter {
     roles: BTreeMap<String, Role>,
     rec: Recorder,
     ch: Channels,
+    derive: Derive,
+    derived: Vec<Out>,
     ids: BTreeMap<u32, u16>,
     pub tallies: BTreeMap<String, TopicTally>,
     intrinsics: Option<(u32, u32, [f64; 4])>,
@@ -129,8 +91,9 @@ impl std::fmt::Debug for Converter {
     }
 }
 
-/// The raw channels a recording of a live run has, in the protocol's spelling.
-fn raw_specs() -> (Channels, Vec<(u32, ChannelSpec)>) {
+/// The channels an imported drive has, in the protocol's spelling: the raw channels a
+/// recording of a live run has, and those the live pipeline derives from them.
+fn channel_specs() -> (Channels, Vec<(u32, ChannelSpec)>) {
     let mut registry = Registry::default();
     let ch = Channels::register(&mut registry);
     let raw = [
@@ -141,6 +104,13 @@ fn raw_specs() -> (Channels, Vec<(u32, ChannelSpec)>) {
         ch.raw_gnss,
         ch.raw_imu,
         ch.raw_command,
+        ch.gnss_fix,
+        ch.rhe_estimate,
+        ch.robot_pose,
+        ch.tf,
+        ch.robot_state,
+        ch.camera_color,
+        ch.camera_depth,
     ];
     let specs = raw
         .iter()
@@ -156,11 +126,12 @@ fn raw_specs() -> (Channels, Vec<(u32, ChannelSpec)>) {
 impl Converter {
     /// A converter writing into `rec` (already created) the channels a live run records.
     pub fn new(cfg: RobotConfig, mut rec: Recorder) -> anyhow::Result<Self> {
-        let (ch, specs) = raw_specs();
+        let (ch, specs) = channel_specs();
         let mut ids = BTreeMap::new();
         for (id, spec) in specs {
             ids.insert(id, rec.add_channel(&spec)?);
         }
+        let derive = Derive::new(ch, &cfg)?;
         let t = &cfg.topics;
         let mut roles = BTreeMap::new();
         roles.insert(t.gnss.clone(), Role::Gnss);
@@ -168,8 +139,8 @@ impl Converter {
         roles.insert(t.color.clone(), Role::Color);
         roles.insert(t.camera_info.clone(), Role::CameraInfo);
         roles.insert(t.depth.clone(), Role::Depth);
-        roles.insert(t.tf_static.clone(), Role::Tf);
-        roles.insert("/tf".to_owned(), Role::Tf);
+        roles.insert(t.tf_static.clone(), Role::TfStatic);
+        roles.insert("/tf".to_owned(), Role::TfStatic);
         roles.insert(t.command.clone(), Role::Command);
         if let Some(o) = &t.odometry {
             roles.insert(o.clone(), Role::Odometry);
@@ -178,6 +149,8 @@ impl Converter {
             cfg,
             roles,
             rec,
+            derive,
+            derived: Vec::new(),
             ch,
             ids,
             tallies: BTreeMap::new(),
@@ -201,12 +174,22 @@ impl Converter {
         &mut self.rec
     }
 
-    /// Closes the recording.
-    pub fn finish(self) -> anyhow::Result<crate::recording::RecorderStats> {
+    /// What the estimator made of the drive: estimates solved, and readings it refused.
+    pub fn derived(&self) -> (u64, &BTreeMap<String, u64>) {
+        (self.derive.estimates, &self.derive.refused)
+    }
+
+    /// Runs the estimator's last ticks (to the drive's last stamp) and closes the recording.
+    pub fn finish(mut self) -> anyhow::Result<crate::recording::RecorderStats> {
+        if let Some(last) = self.last_ns {
+            let mut out = std::mem::take(&mut self.derived);
+            self.derive.finish(last, &mut out);
+            self.write_derived(&mut out)?;
+        }
         Ok(self.rec.finish()?)
     }
 
-    /// Writes a reading on its raw channels.
+    /// Writes a reading on its raw channels, and what the live pipeline derives from it.
     pub fn write(&mut self, s: &Sensor) -> anyhow::Result<()> {
         for (channel, t_ns, data) in crate::pipeline::raw_messages(&self.ch, s) {
             let Some(id) = self.ids.get(&channel) else {
@@ -218,6 +201,19 @@ impl Converter {
         }
         if matches!(s, Sensor::Camera(_)) {
             self.frames += 1;
+        }
+        let mut out = std::mem::take(&mut self.derived);
+        self.derive.push(s, &mut out)?;
+        self.write_derived(&mut out)?;
+        self.derived = out;
+        Ok(())
+    }
+
+    fn write_derived(&mut self, out: &mut Vec<Out>) -> anyhow::Result<()> {
+        for (channel, t_ns, data) in out.drain(..) {
+            if let Some(id) = self.ids.get(&channel) {
+                self.rec.write(*id, t_ns, &data, Instant::now())?;
+            }
         }
         Ok(())
     }
@@ -268,7 +264,7 @@ impl Converter {
             self.skip(m.topic, "not a topic of the robot file".into());
             return Ok(());
         };
-        if !role.types().contains(&m.type_name) {
+        if !role.ros_types().contains(&m.type_name) {
             bail!(
                 "topic {} is {} in the bag, but the robot file's {} takes {}",
                 m.topic,
@@ -277,8 +273,8 @@ impl Converter {
                 } else {
                     m.type_name
                 },
-                role.field(),
-                role.types().join(" or ")
+                role.config_field(),
+                role.ros_types().join(" or ")
             );
         }
         if m.encoding != "cdr" {
@@ -366,7 +362,7 @@ impl Converter {
                     Err(why) => self.skip(m.topic, why),
                 }
             }
-            Role::Tf => {
+            Role::TfStatic => {
                 let tf: TfMessage = decode_cdr(m.data).map_err(at)?;
                 add_transforms(&mut self.tf, &tf);
                 self.used(m.topic);

@@ -9,6 +9,7 @@
 
 pub mod bag;
 pub mod convert;
+pub mod derive;
 pub mod layout;
 
 use std::collections::BTreeMap;
@@ -131,7 +132,18 @@ pub fn import(
                 .with_context(|| format!("importing {}", src.display()))?;
             (format!("rosbag2 {}", bag.storage().name()), total)
         };
-        let warnings = check_drive(src, &conv)?;
+        let mut warnings = check_drive(src, &conv)?;
+        let (estimates, refused) = conv.derived();
+        if estimates == 0 {
+            warnings.push(
+                "the estimator never ran (no usable fix before the end): the recording has no \
+                 /robot/state, so replay shows no pose and the listing no distance"
+                    .to_owned(),
+            );
+        }
+        for (why, n) in refused {
+            warnings.push(format!("the estimator refused {n} readings: {why}"));
+        }
         let tallies = conv.tallies.clone();
         let (first, last, frames) = (conv.first_ns, conv.last_ns, conv.frames);
         let mut meta = BTreeMap::new();
@@ -280,7 +292,26 @@ mod tests {
                 .keys()
                 .map(|t| (t.clone(), rec.messages_in_time_order(&[t]).len()))
                 .collect();
-            assert_eq!(c.len(), 7, "{c:?}");
+            // The seven raw channels and the seven the live pipeline derives from them.
+            assert_eq!(c.len(), 14, "{c:?}");
+            let info = rec.info();
+            // The drive's fixes move 1.4 m/s (1e-5° a second each way at 40° N).
+            let truth_m = 1.40 * report.duration_s;
+            assert!(
+                (info.distance_m - truth_m).abs() < 0.3 * truth_m,
+                "{} m in {} s",
+                info.distance_m,
+                report.duration_s
+            );
+            assert!(
+                (info.duration_s - report.duration_s).abs() < 0.2,
+                "{info:?}"
+            );
+            let listed = crate::recording::reader::read_info_bounded(&out).unwrap();
+            assert!(
+                (listed.distance_m - info.distance_m).abs() < 1e-3,
+                "{listed:?}"
+            );
             counts.push(c);
         }
         assert_eq!(counts[0], counts[1]);

@@ -57,7 +57,7 @@ impl Pipeline {
         if self.status() != MissionStatus::Running {
             return None;
         }
-        let est = match &self.estimate {
+        let est = match &self.est.estimate {
             Ok(e) => e.clone(),
             Err(r) => return Some(format!("no estimate: {r}")),
         };

@@ -12,6 +12,7 @@
 //! - `waypoints`: the waypoint formats of `/mission/set_waypoints`.
 
 mod control;
+pub mod estimator;
 mod params;
 mod perceive;
 mod publish;
@@ -27,7 +28,6 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use nav::control::{ControlOutput, Mppi, MppiConfig};
-use nav::estimate::{Rhe, RheConfig, RheEstimate};
 use nav::geo::{Datum, Enu, LatLonAlt};
 use nav::map::{Clearance, PlacedMap};
 use nav::mission::{Mission, MissionConfig, MissionStatus};
@@ -111,9 +111,8 @@ pub struct Pipeline {
     handle: Handle,
     params: Params,
     safety: Safety,
-    rhe: Rhe,
-    estimate: Result<RheEstimate, String>,
-    solve_ms: f64,
+    /// The RHE and its latest estimate.
+    est: estimator::Estimator,
     attitude: (f64, f64),
     truth_pose: Option<Pose2>,
     last_frame: Option<Box<Frame>>,
@@ -130,7 +129,6 @@ pub struct Pipeline {
     plan: Option<ControlOutput>,
     control_ms: f64,
     command: Command,
-    last_pushed_command: Option<(u64, Command)>,
     stop_reason: Option<String>,
     mission: Option<Mission>,
     mission_cfg: MissionConfig,
@@ -192,7 +190,7 @@ impl Pipeline {
             ..controller_limits(source.robot())
         };
         let p = Self {
-            rhe: Rhe::new(RheConfig::default(), datum)?,
+            est: estimator::Estimator::new(datum)?,
             mppi: Mppi::new(mppi_cfg)?,
             geometric: Geometric::new(GeometricConfig::PAPER)?,
             learned: Err("no model was loaded into this pipeline".into()),
@@ -205,8 +203,6 @@ impl Pipeline {
             handle: handle.clone(),
             params,
             safety: Safety::new(cfg.deadman, cfg.speed, handle.takeover_code()),
-            estimate: Err("starting".into()),
-            solve_ms: 0.0,
             attitude: (0.0, 0.0),
             truth_pose: None,
             last_frame: None,
@@ -216,7 +212,6 @@ impl Pipeline {
             plan: None,
             control_ms: 0.0,
             command: Command::STOP,
-            last_pushed_command: None,
             stop_reason: None,
             mission: None,
             mission_cfg,
@@ -426,11 +421,7 @@ impl Pipeline {
 
     /// The pose to act on: the RHE's when it has one, else none.
     fn pose(&self) -> Option<Pose2> {
-        self.estimate
-            .as_ref()
-            .ok()
-            .map(|e| e.pose)
-            .filter(Pose2::is_finite)
+        self.est.pose()
     }
 
     fn lla(&self, x_m: f64, y_m: f64) -> Option<LatLonAlt> {

@@ -190,11 +190,9 @@ impl Pipeline {
     }
 
     pub(super) fn tick_estimate(&mut self, now: u64) {
-        let t0 = std::time::Instant::now();
-        self.estimate = self.rhe.update(now).map_err(|e| e.to_string());
-        self.solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.est.update(now);
         // The ground the robot crossed corrects the memory (while it moves, with a good fit).
-        if let (Ok(e), Some(w)) = (&self.estimate, self.world.as_mut())
+        if let (Ok(e), Some(w)) = (&self.est.estimate, self.world.as_mut())
             && e.ok
             && e.quality.mu_observable
             && e.quality.nu_observable

@@ -34,7 +34,7 @@ pub(super) fn status_name(s: MissionStatus) -> String {
         .unwrap_or_default()
 }
 
-fn pose_msg(p: Pose2) -> messages::Pose {
+pub(in crate::pipeline) fn pose_msg(p: Pose2) -> messages::Pose {
     messages::Pose {
         x_m: p.x_m,
         y_m: p.y_m,
@@ -42,7 +42,7 @@ fn pose_msg(p: Pose2) -> messages::Pose {
     }
 }
 
-fn command_msg(c: nav::model::Command) -> messages::Command {
+pub(in crate::pipeline) fn command_msg(c: nav::model::Command) -> messages::Command {
     messages::Command {
         v_mps: c.v_mps,
         omega_radps: c.omega_radps,

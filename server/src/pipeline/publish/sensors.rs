@@ -1,16 +1,13 @@
 //! Sensor data in: each reading goes to the estimator (or the perception stage) and out on
 //! its topics, the raw channels included, so a recording can be re-labelled and trained on.
 
-use std::sync::Arc;
-
 use bytes::Bytes;
 use protocol::{PerceptionMode, messages};
 
 use super::pose_msg;
-use crate::pipeline::{Pipeline, STEP_NS};
+use crate::pipeline::{Pipeline, STEP_NS, estimator};
 use crate::schemas::Channels;
-use crate::schemas::{self, fg, images};
-use crate::sinks::Message;
+use crate::schemas::{self, fg};
 use crate::sources::{Frame, Sensor};
 
 impl Pipeline {
@@ -21,29 +18,11 @@ impl Pipeline {
                 fix,
                 covariance_m2,
             } => {
-                let accuracy_m = covariance_m2[0].max(covariance_m2[4]).max(1e-6).sqrt();
-                let cov = [
-                    [covariance_m2[0], covariance_m2[1]],
-                    [covariance_m2[3], covariance_m2[4]],
-                ];
-                if let Err(e) =
-                    self.rhe
-                        .push_gnss(t_ns, fix.lat_deg, fix.lon_deg, accuracy_m, Some(cov))
-                {
-                    self.stop_reason = Some(format!("GNSS fix refused: {e}"));
+                if let Err(e) = self.est.push_gnss(t_ns, &fix, &covariance_m2) {
+                    self.stop_reason = Some(e);
                 }
-                let msg = fg::LocationFix {
-                    timestamp: Some(schemas::stamp(t_ns)),
-                    frame_id: "gnss".into(),
-                    latitude: fix.lat_deg,
-                    longitude: fix.lon_deg,
-                    altitude: fix.alt_m,
-                    position_covariance: covariance_m2.to_vec(),
-                    position_covariance_type:
-                        fg::location_fix::PositionCovarianceType::DiagonalKnown as i32,
-                    ..Default::default()
-                };
-                self.emit(self.ch.gnss_fix, t_ns, schemas::encode_proto(&msg));
+                let data = estimator::gnss_fix_message(t_ns, &fix, &covariance_m2);
+                self.emit(self.ch.gnss_fix, t_ns, data);
                 self.emit_raw(&s);
             }
             Sensor::Imu {
@@ -53,22 +32,14 @@ impl Pipeline {
                 yaw_rad,
             } => {
                 self.attitude = (roll_rad, pitch_rad);
-                if let Err(e) = self.rhe.push_yaw(t_ns, yaw_rad) {
-                    self.stop_reason = Some(format!("IMU yaw refused: {e}"));
+                if let Err(e) = self.est.push_yaw(t_ns, yaw_rad) {
+                    self.stop_reason = Some(e);
                 }
                 self.emit_raw(&s);
             }
             Sensor::Applied { t_ns, command } => {
-                // The RHE takes the command signal zero-order held: push it when it changes
-                // (and at 10 Hz, so its buffer always spans the horizon).
-                let changed = self
-                    .last_pushed_command
-                    .is_none_or(|(t, c)| c != command || t_ns.saturating_sub(t) >= 100_000_000);
-                if changed {
-                    self.last_pushed_command = Some((t_ns, command));
-                    if let Err(e) = self.rhe.push_command(t_ns, command) {
-                        self.stop_reason = Some(format!("command refused by the RHE: {e}"));
-                    }
+                if let Err(e) = self.est.push_command(t_ns, command) {
+                    self.stop_reason = Some(e);
                 }
                 // Recorded at the control rate's resolution is enough for labelling; the
                 // applied command changes only when the controller runs.
@@ -107,29 +78,9 @@ impl Pipeline {
     /// A camera frame out: JPEG for viewers (re-encoded per client on demand) and the depth as
     /// a colour map.
     fn on_frame(&mut self, f: &Frame) {
-        let t = f.t_ns;
-        let rgb = Arc::new(f.rgb.clone());
-        let variants = Arc::new(images::JpegVariants::new(
-            t,
-            "camera",
-            rgb.clone(),
-            f.width,
-            f.height,
-        ));
-        let data = crate::sinks::Reencode::at_quality(&*variants, self.params.camera_quality);
-        self.emit_msg(&Message {
-            channel: self.ch.camera_color,
-            log_time_ns: t,
-            data,
-            variants: Some(variants),
-        });
-        let depth_rgb = images::depth_colours(&f.depth_m, 20.0);
-        let png = images::png_rgb(&depth_rgb, f.width, f.height);
-        self.emit(
-            self.ch.camera_depth,
-            t,
-            images::compressed(t, "camera", "png", png),
-        );
+        for m in estimator::frame_messages(&self.ch, f, self.params.camera_quality) {
+            self.emit_msg(&m);
+        }
     }
 
     /// The raw channels of a reading (what `wayfaster label` and training read back).

@@ -4,72 +4,23 @@
 use protocol::{PerceptionMode, messages};
 use serde_json::{Value, json};
 
-use super::{command_msg, pose_msg, status_of};
-use crate::pipeline::{MPPI_SAMPLES, Pipeline};
+use super::status_of;
+use crate::pipeline::{MPPI_SAMPLES, Pipeline, estimator};
 use crate::schemas::{self, fg};
 
 impl Pipeline {
     pub(in crate::pipeline) fn publish_estimate(&mut self, now: u64) {
-        let v = match &self.estimate {
-            Ok(e) => {
-                let q = &e.quality;
-                messages::RheEstimate {
-                    t_ns: now,
-                    pose: Some(pose_msg(e.pose)),
-                    lat_deg: Some(e.lat_deg),
-                    lon_deg: Some(e.lon_deg),
-                    mu: Some(e.traction.mu),
-                    nu: Some(e.traction.nu),
-                    dtheta_rad: Some(e.compass_offset_rad),
-                    quality: Some(1.0 / (1.0 + q.std_east_m.hypot(q.std_north_m))),
-                    std: Some(messages::RheStd {
-                        std_east_m: q.std_east_m,
-                        std_north_m: q.std_north_m,
-                        std_yaw_rad: q.std_yaw_rad,
-                        std_mu: q.std_mu,
-                        std_nu: q.std_nu,
-                        std_compass_offset_rad: q.std_compass_offset_rad,
-                        gnss_used: q.gnss_used,
-                        yaw_used: q.yaw_used,
-                        mu_observable: q.mu_observable,
-                        nu_observable: q.nu_observable,
-                        compass_observable: q.compass_observable,
-                        change_detected: q.change_detected,
-                    }),
-                    solve_ms: self.solve_ms,
-                    iterations: Some(e.iterations),
-                    cost: Some(e.cost),
-                    ok: e.ok,
-                    reason: e.reason.clone(),
-                }
-            }
-            Err(r) => messages::RheEstimate::failed(now, self.solve_ms, r.clone()),
-        };
-        self.emit(self.ch.rhe_estimate, now, schemas::encode_json(&v));
+        let data = self.est.message(now);
+        self.emit(self.ch.rhe_estimate, now, data);
     }
 
     pub(in crate::pipeline) fn tick_pose(&mut self, now: u64) {
         let Some(p) = self.pose() else {
             return;
         };
-        let pif = fg::PoseInFrame {
-            timestamp: Some(schemas::stamp(now)),
-            frame_id: "world".into(),
-            pose: Some(schemas::pose(p.x_m, p.y_m, p.yaw_rad)),
-        };
-        self.emit(self.ch.robot_pose, now, schemas::encode_proto(&pif));
-        let tf = fg::FrameTransform {
-            timestamp: Some(schemas::stamp(now)),
-            parent_frame_id: "world".into(),
-            child_frame_id: "base_link".into(),
-            translation: Some(fg::Vector3 {
-                x: p.x_m,
-                y: p.y_m,
-                z: 0.0,
-            }),
-            rotation: Some(schemas::yaw_quaternion(p.yaw_rad)),
-        };
-        self.emit(self.ch.tf, now, schemas::encode_proto(&tf));
+        let (pose, tf) = estimator::pose_messages(now, p);
+        self.emit(self.ch.robot_pose, now, pose);
+        self.emit(self.ch.tf, now, tf);
         if self
             .track
             .last()
@@ -80,24 +31,12 @@ impl Pipeline {
     }
 
     pub(in crate::pipeline) fn tick_state(&mut self, now: u64) {
-        let pose = self.pose();
-        let lla = pose.and_then(|p| self.lla(p.x_m, p.y_m));
-        let o = self.datum.origin();
         let v = messages::RobotState {
-            t_ns: now,
-            pose: pose.map(pose_msg),
-            lat_deg: lla.map(|l| l.lat_deg),
-            lon_deg: lla.map(|l| l.lon_deg),
             speed_mps: self.speed_mps,
-            command: command_msg(self.applied_command()),
             collisions: self.collisions,
             perception_mode: self.params.perception,
             perception_note: self.perception_note(),
-            datum: messages::Datum {
-                lat_deg: o.lat_deg,
-                lon_deg: o.lon_deg,
-                alt_m: o.alt_m,
-            },
+            ..estimator::robot_state(now, self.pose(), &self.datum, self.applied_command())
         };
         self.emit(self.ch.robot_state, now, schemas::encode_json(&v));
         if self.mission_dirty {
@@ -188,7 +127,7 @@ impl Pipeline {
                 0,
                 format!(
                     "RHE {:.1} ms, MPPI {:.1} ms ({} samples)",
-                    self.solve_ms, self.control_ms, MPPI_SAMPLES
+                    self.est.solve_ms, self.control_ms, MPPI_SAMPLES
                 ),
             ),
         ];
@@ -218,7 +157,7 @@ impl Pipeline {
             )),
             (None, None) => {}
         }
-        match &self.estimate {
+        match &self.est.estimate {
             Err(r) => items.push(item("estimate", 2, r.clone())),
             Ok(e) if !e.ok => items.push(item("estimate", 1, e.reason.clone().unwrap_or_default())),
             Ok(_) => {}
@@ -228,7 +167,7 @@ impl Pipeline {
             items,
             stop_reason: self.stop_reason.clone(),
             map_age_ms,
-            estimate_ok: self.estimate.as_ref().is_ok_and(|e| e.ok),
+            estimate_ok: self.est.estimate.as_ref().is_ok_and(|e| e.ok),
             wall_s: self.started.elapsed().as_secs_f64(),
         };
         self.emit(self.ch.diagnostics, now, schemas::encode_json(&v));

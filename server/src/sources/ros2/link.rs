@@ -45,6 +45,34 @@ impl Role {
         }
     }
 
+    /// The robot file's field that names its topic.
+    pub fn config_field(self) -> &'static str {
+        match self {
+            Self::Gnss => "topics.gnss",
+            Self::Imu => "topics.imu",
+            Self::Color => "topics.color",
+            Self::CameraInfo => "topics.camera_info",
+            Self::Depth => "topics.depth",
+            Self::Odometry => "topics.odometry",
+            Self::TfStatic => "topics.tf_static",
+            Self::Command => "topics.command",
+        }
+    }
+
+    /// The ROS 2 types it takes, as a bag names them (`package/msg/Name`).
+    pub fn ros_types(self) -> &'static [&'static str] {
+        match self {
+            Self::Gnss => &["sensor_msgs/msg/NavSatFix"],
+            Self::Imu => &["sensor_msgs/msg/Imu"],
+            Self::Color => &["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"],
+            Self::CameraInfo => &["sensor_msgs/msg/CameraInfo"],
+            Self::Depth => &["sensor_msgs/msg/Image"],
+            Self::Odometry => &["nav_msgs/msg/Odometry"],
+            Self::TfStatic => &["tf2_msgs/msg/TFMessage"],
+            Self::Command => &["geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"],
+        }
+    }
+
     /// What a mission misses without it (`None`: it is not required).
     pub fn needed_for(self) -> Option<&'static str> {
         match self {
