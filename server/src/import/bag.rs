@@ -2,15 +2,15 @@
 //! crate's streaming reader) and the older SQLite `.db3` storage (through `rusqlite`), with the
 //! `metadata.yaml` of a bag folder checked against what the files hold.
 
-use std::cell::Cell;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::rc::Rc;
 
 use anyhow::{Context, anyhow, bail};
 use serde::Deserialize;
+
+use crate::recording::reader::{MAX_CHUNK_BYTES, open_chunk};
 
 /// One message of a bag: its topic, its ROS type (`sensor_msgs/msg/NavSatFix`), its
 /// serialisation (`cdr`), the time the recorder received it and its bytes.
@@ -196,14 +196,17 @@ impl Bag {
     }
 
     /// Calls `f` for each message of every file in order. `progress` gets the bytes read so far.
+    /// A file cut short is read up to its last complete chunk; the result says which files were
+    /// (and then the metadata's counts are not held against the files).
     pub fn for_each(
         &self,
         mut f: impl FnMut(&BagMessage<'_>) -> anyhow::Result<()>,
         mut progress: impl FnMut(u64),
-    ) -> anyhow::Result<BTreeMap<String, (String, u64)>> {
-        let mut counts: BTreeMap<String, (String, u64)> = BTreeMap::new();
+    ) -> anyhow::Result<ReadOutcome> {
+        let mut out = ReadOutcome::default();
         let mut done = 0u64;
         for (path, storage) in &self.files {
+            let counts = &mut out.counts;
             let mut each = |m: &BagMessage<'_>| {
                 let e = counts
                     .entry(m.topic.to_owned())
@@ -215,14 +218,27 @@ impl Bag {
                 Storage::Mcap => read_mcap(path, &mut each, &mut |n| progress(done + n)),
                 Storage::Sqlite3 => read_db3(path, &mut each, &mut |n| progress(done + n)),
             };
-            read?;
+            if let Some(cut) = read? {
+                out.cut.push(cut);
+            }
             done += std::fs::metadata(path).map_or(0, |m| m.len());
         }
-        if let Some((meta_path, info)) = &self.metadata {
-            check_counts(meta_path, info, &counts)?;
+        if let Some((meta_path, info)) = &self.metadata
+            && out.cut.is_empty()
+        {
+            check_counts(meta_path, info, &out.counts)?;
         }
-        Ok(counts)
+        Ok(out)
     }
+}
+
+/// What reading a bag found.
+#[derive(Debug, Clone, Default)]
+pub struct ReadOutcome {
+    /// Topic → (type, messages read).
+    pub counts: BTreeMap<String, (String, u64)>,
+    /// For each file cut short: where it was cut and what was kept.
+    pub cut: Vec<String>,
 }
 
 /// The per-topic counts and types in `metadata.yaml` against those read.
@@ -261,68 +277,157 @@ fn check_counts(
     Ok(())
 }
 
-/// A reader that counts the bytes through it into a cell the caller keeps.
-struct Counting<R> {
-    inner: R,
-    bytes: Rc<Cell<u64>>,
-}
-
-impl<R: Read> Read for Counting<R> {
-    /// Fills `buf` as far as the source goes: the MCAP reader asks for what it needs next (a
-    /// record or a chunk), and each short read would cost it another round of buffer work.
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = read_up_to(&mut self.inner, buf)?;
-        self.bytes.set(self.bytes.get() + n as u64);
-        Ok(n)
-    }
-}
-
 type Each<'f> = dyn FnMut(&BagMessage<'_>) -> anyhow::Result<()> + 'f;
 
-/// Streams an MCAP bag file: memory holds one chunk at a time.
-fn read_mcap(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> anyhow::Result<()> {
-    let file = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
-    let bytes = Rc::new(Cell::new(0));
-    let counting = Counting {
-        inner: BufReader::with_capacity(256 << 10, file),
-        bytes: Rc::clone(&bytes),
+/// The largest record outside a chunk the MCAP reader buffers (a chunk is bounded by
+/// `recording::reader::MAX_CHUNK_BYTES`, as recovery bounds it).
+const MAX_RECORD_BYTES: usize = 64 << 20;
+
+/// The schemas and channels of an MCAP file seen so far.
+#[derive(Default)]
+struct McapIndex {
+    /// Schema id → type name.
+    schemas: BTreeMap<u16, String>,
+    /// Channel id → (topic, message encoding, schema id).
+    channels: BTreeMap<u16, (String, String, u16)>,
+}
+
+impl McapIndex {
+    /// Takes one record (from the file or from a chunk); a message goes to `f`.
+    fn take(
+        &mut self,
+        record: mcap::records::Record<'_>,
+        f: &mut Each<'_>,
+        n: &mut u64,
+    ) -> anyhow::Result<()> {
+        use mcap::records::Record;
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                self.channels
+                    .insert(c.id, (c.topic, c.message_encoding, c.schema_id));
+            }
+            Record::Message { header, data } => {
+                let Some((topic, encoding, schema)) = self.channels.get(&header.channel_id) else {
+                    bail!(
+                        "message {n} is on channel {}, which no channel record declares",
+                        header.channel_id
+                    );
+                };
+                let type_name = self.schemas.get(schema).map_or("", String::as_str);
+                f(&BagMessage {
+                    topic,
+                    type_name,
+                    encoding,
+                    log_time_ns: header.log_time,
+                    data: &data,
+                })?;
+                *n += 1;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// Streams an MCAP bag file: memory holds one chunk at a time. The file's records are read with
+/// the `mcap` crate's sans-I/O reader, and each chunk is opened with recovery's bounded chunk
+/// reader (`recording::reader::open_chunk`: size bounded, decompressed whole, CRC checked)
+/// before its records are parsed, so a damaged chunk is an error, never a huge allocation. A
+/// file cut short is read up to its last complete chunk; the reason reading stopped is
+/// returned.
+fn read_mcap(
+    path: &Path,
+    f: &mut Each<'_>,
+    progress: &mut dyn FnMut(u64),
+) -> anyhow::Result<Option<String>> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let mut file = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let options = LinearReaderOptions::default()
+        .with_emit_chunks(true)
+        .with_skip_end_magic(false)
+        .with_record_length_limit(MAX_RECORD_BYTES.max(MAX_CHUNK_BYTES as usize));
+    let mut reader = LinearReader::new_with_options(options);
+    let mut index = McapIndex::default();
+    let (mut n, mut chunks, mut bytes) = (0u64, 0u64, 0u64);
+    let cut = |why: String, n: u64, chunks: u64| {
+        format!(
+            "{}: cut short or damaged after {n} messages in {chunks} complete chunks ({why}); \
+             those were imported, the rest could not be read",
+            path.display()
+        )
     };
-    let mut reader = mcap::io::MessageReader::new(counting);
-    let mut n = 0u64;
-    for m in reader.by_ref() {
-        let m = m.map_err(|e| {
-            anyhow!(
-                "{}: the MCAP file is damaged or cut short after {n} messages: {e}",
-                path.display()
-            )
-        })?;
-        let type_name = m
-            .channel
-            .schema
-            .as_ref()
-            .map_or("", |s| s.name.as_str())
-            .to_owned();
-        f(&BagMessage {
-            topic: &m.channel.topic,
-            type_name: &type_name,
-            encoding: &m.channel.message_encoding,
-            log_time_ns: m.log_time,
-            data: &m.data,
-        })?;
-        n += 1;
-        if n.is_multiple_of(256) {
-            progress(bytes.get());
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
+            Err(e) => {
+                progress(bytes);
+                return Ok(Some(cut(e.to_string(), n, chunks)));
+            }
+        };
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let buf = reader.insert(need.max(1 << 20));
+                let k = read_up_to(&mut file, buf)
+                    .with_context(|| format!("{}: cannot read", path.display()))?;
+                reader.notify_read(k);
+                bytes += k as u64;
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let record = match mcap::parse_record(opcode, data) {
+                    Ok(r) => r,
+                    Err(e) => return Ok(Some(cut(e.to_string(), n, chunks))),
+                };
+                match record {
+                    mcap::records::Record::Chunk { header, data } => {
+                        let raw = match open_chunk(&header, &data) {
+                            Ok(raw) => raw,
+                            Err(why) => return Ok(Some(cut(why, n, chunks))),
+                        };
+                        // The chunk is checked whole before any of it is taken, so a damaged
+                        // chunk adds nothing.
+                        let records: Vec<_> = match mcap::read::LinearReader::sans_magic(&raw)
+                            .collect::<Result<_, _>>()
+                        {
+                            Ok(v) => v,
+                            Err(e) => return Ok(Some(cut(e.to_string(), n, chunks))),
+                        };
+                        for r in records {
+                            index
+                                .take(r, f, &mut n)
+                                .with_context(|| format!("{}", path.display()))?;
+                        }
+                        chunks += 1;
+                        progress(bytes);
+                    }
+                    mcap::records::Record::DataEnd(_) => break,
+                    other => index
+                        .take(other, f, &mut n)
+                        .with_context(|| format!("{}", path.display()))?,
+                }
+            }
         }
     }
-    progress(bytes.get());
-    Ok(())
+    progress(bytes);
+    Ok(None)
 }
 
 /// Streams a SQLite bag file in insertion order (rosbag2 inserts as it receives).
-fn read_db3(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> anyhow::Result<()> {
+fn read_db3(
+    path: &Path,
+    f: &mut Each<'_>,
+    progress: &mut dyn FnMut(u64),
+) -> anyhow::Result<Option<String>> {
     use rusqlite::{Connection, OpenFlags};
-    let db_err =
-        |e: rusqlite::Error| anyhow!("{}: the SQLite bag is unreadable: {e}", path.display());
+    let db_err = |e: rusqlite::Error| {
+        anyhow!(
+            "{}: the SQLite bag is unreadable (cut short or damaged; a .db3 cannot be read \
+                 past damage, so nothing was imported): {e}",
+            path.display()
+        )
+    };
     let conn = Connection::open_with_flags(
         path,
         OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
@@ -386,5 +491,5 @@ fn read_db3(path: &Path, f: &mut Each<'_>, progress: &mut dyn FnMut(u64)) -> any
         }
     }
     progress(bytes);
-    Ok(())
+    Ok(None)
 }

@@ -122,17 +122,21 @@ pub fn import(
         };
         let rec = Recorder::create(&tmp, &session, config)?;
         let mut conv = Converter::new(cfg.clone(), rec)?;
+        let mut cut = Vec::new();
         let (format, source_bytes) = if layout::is_layout(src) {
             let bytes = layout::import(src, &mut conv, progress)?;
             ("wayfaster layout".to_owned(), bytes)
         } else {
             let bag = Bag::open(src)?;
             let total = bag.bytes();
-            bag.for_each(|m| conv.push(m), |n| progress(n, total))
+            let read = bag
+                .for_each(|m| conv.push(m), |n| progress(n, total))
                 .with_context(|| format!("importing {}", src.display()))?;
+            cut = read.cut;
             (format!("rosbag2 {}", bag.storage().name()), total)
         };
-        let mut warnings = check_drive(src, &conv)?;
+        let mut warnings = cut.clone();
+        warnings.extend(check_drive(src, &conv)?);
         let (estimates, refused) = conv.derived();
         if estimates == 0 {
             warnings.push(
@@ -245,7 +249,7 @@ fn check_drive(src: &Path, conv: &Converter) -> anyhow::Result<Vec<String>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::bench::import::{write_db3_bag, write_mcap_bag};
+    use crate::cli::bench::import::write_bag;
     use crate::recording::Recording;
 
     fn robot() -> RobotConfig {
@@ -272,15 +276,10 @@ mod tests {
     fn both_storages_import_to_the_same_raw_channels() {
         let dir = tempfile::tempdir().unwrap();
         let mut counts = Vec::new();
-        for (name, write) in [
-            (
-                "mcap",
-                write_mcap_bag as fn(&Path, u32, u64) -> anyhow::Result<()>,
-            ),
-            ("db3", write_db3_bag),
-        ] {
+        for storage in [Storage::Mcap, Storage::Sqlite3] {
+            let name = storage.name();
             let bag = dir.path().join(name);
-            write(&bag, 64, 1_000_000).unwrap();
+            write_bag(&bag, storage, 64, 1_000_000).unwrap();
             let out = dir.path().join(format!("{name}.mcap"));
             let report = import(&bag, &robot(), &out, &mut |_, _| {}).unwrap();
             assert!(report.warnings.is_empty(), "{:?}", report.warnings);
@@ -319,18 +318,63 @@ mod tests {
     }
 
     #[test]
-    fn a_cut_bag_a_lying_metadata_file_and_an_unknown_file_are_refused_with_nothing_written() {
+    fn a_cut_mcap_bag_imports_to_its_last_complete_chunk_and_says_so() {
         let dir = tempfile::tempdir().unwrap();
         let bag = dir.path().join("bag");
-        write_mcap_bag(&bag, 64, 1_000_000).unwrap();
+        write_bag(&bag, Storage::Mcap, 64, 1_000_000).unwrap();
+        let file = bag.join("bag_0.mcap");
+        let whole_out = dir.path().join("whole.mcap");
+        let whole = import(&bag, &robot(), &whole_out, &mut |_, _| {}).unwrap();
+        let bytes = std::fs::read(&file).unwrap();
+        std::fs::write(&file, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        let out = dir.path().join("cut.mcap");
+        let cut = import(&bag, &robot(), &out, &mut |_, _| {}).unwrap();
+        let said: Vec<&String> = cut
+            .warnings
+            .iter()
+            .filter(|w| w.contains("cut short or damaged after"))
+            .collect();
+        assert_eq!(said.len(), 1, "{:?}", cut.warnings);
+        assert!(said[0].contains("bag_0.mcap"), "{}", said[0]);
+        // Most of two thirds of the drive is kept (the chunk that was cut is lost).
+        assert!(
+            cut.duration_s > 0.4 * whole.duration_s && cut.duration_s < 0.7 * whole.duration_s,
+            "{} of {} s",
+            cut.duration_s,
+            whole.duration_s
+        );
+        assert!(Recording::open(&out).unwrap().is_complete());
+        // Cut before the first chunk ends, nothing is usable: no GNSS, nothing written.
+        std::fs::write(&file, &bytes[..bytes.len() / 20]).unwrap();
+        std::fs::remove_file(&out).unwrap();
+        let e = import_err(&bag, &out);
+        assert!(e.contains("no GNSS"), "{e}");
+        assert!(!out.exists() && leftovers(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn a_cut_db3_bag_is_refused_by_name_with_nothing_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let bag = dir.path().join("bag");
+        write_bag(&bag, Storage::Sqlite3, 64, 1_000_000).unwrap();
+        let file = bag.join("bag_0.db3");
+        let bytes = std::fs::read(&file).unwrap();
+        std::fs::write(&file, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        let out = dir.path().join("out.mcap");
+        let e = import_err(&bag, &out);
+        assert!(e.contains("bag_0.db3"), "{e}");
+        assert!(e.contains("cut short or damaged"), "{e}");
+        assert!(!out.exists() && leftovers(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn a_lying_metadata_file_and_an_unknown_file_are_refused_with_nothing_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let bag = dir.path().join("bag");
+        write_bag(&bag, Storage::Mcap, 64, 1_000_000).unwrap();
         let file = bag.join("bag_0.mcap");
         let whole = std::fs::read(&file).unwrap();
         let out = dir.path().join("out.mcap");
-
-        std::fs::write(&file, &whole[..whole.len() * 2 / 3]).unwrap();
-        let e = import_err(&bag, &out);
-        assert!(e.contains("cut short"), "{e}");
-        assert!(!out.exists() && leftovers(dir.path()).is_empty());
 
         std::fs::write(&file, &whole).unwrap();
         let meta = bag.join("metadata.yaml");

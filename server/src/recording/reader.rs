@@ -204,6 +204,20 @@ pub(crate) fn chunk_records(
     header: &mcap::records::ChunkHeader,
     data: &[u8],
 ) -> Result<Vec<mcap::records::Record<'static>>, String> {
+    let raw = open_chunk(header, data)?;
+    mcap::read::LinearReader::sans_magic(&raw)
+        .map(|r| r.map(mcap::records::Record::into_owned))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| e.to_string())
+}
+
+/// The records of one chunk, bounded and checked as [`chunk_records`] does, but decompressed
+/// into bytes the caller parses (`mcap::read::LinearReader::sans_magic`), so that messages can
+/// be read without a copy each: the importer reads bags this way.
+pub(crate) fn open_chunk<'a>(
+    header: &mcap::records::ChunkHeader,
+    data: &'a [u8],
+) -> Result<std::borrow::Cow<'a, [u8]>, String> {
     if header.uncompressed_size > MAX_CHUNK_BYTES {
         return Err(format!(
             "a chunk declares {} bytes, more than the {MAX_CHUNK_BYTES} a chunk may hold",
@@ -227,10 +241,7 @@ pub(crate) fn chunk_records(
     if header.uncompressed_crc != 0 && crc32fast::hash(&raw) != header.uncompressed_crc {
         return Err("a chunk fails its CRC".into());
     }
-    mcap::read::LinearReader::sans_magic(&raw)
-        .map(|r| r.map(mcap::records::Record::into_owned))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| e.to_string())
+    Ok(raw)
 }
 
 /// The listing line of `path` at a bounded cost per call: the summary when the file has one;

@@ -14,7 +14,7 @@ use anyhow::Context;
 use byteorder::LittleEndian;
 use serde::Serialize;
 
-use crate::import;
+use crate::import::{self, Storage};
 use crate::sources::ros2::msgs::{
     CameraInfo, Header, Image, Imu, NavSatFix, NavSatStatus, Time, Transform, TransformStamped,
     Twist, Vector3, quaternion_from_rpy,
@@ -230,90 +230,108 @@ fn metadata_yaml(storage: &str, file: &str, counts: &BTreeMap<String, (String, u
     s
 }
 
-pub(crate) fn write_mcap_bag(dir: &Path, width: u32, bytes: u64) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir)?;
-    let file = dir.join("bag_0.mcap");
-    let mut w = mcap::WriteOptions::new()
-        .compression(None)
-        .chunk_size(Some(4 << 20))
-        .profile("ros2")
-        .create(BufWriter::with_capacity(1 << 20, File::create(&file)?))?;
-    let mut channels: BTreeMap<String, u16> = BTreeMap::new();
-    let mut counts: BTreeMap<String, (String, u64)> = BTreeMap::new();
-    let mut seq = 0u32;
-    drive(width, bytes, |topic, ty, t_ns, data| {
-        let id = match channels.get(topic) {
-            Some(id) => *id,
-            None => {
-                let schema = w.add_schema(ty, "ros2msg", b"")?;
-                let id = w.add_channel(schema, topic, "cdr", &BTreeMap::new())?;
-                channels.insert(topic.to_owned(), id);
-                id
-            }
-        };
-        counts
+/// The topics of a bag being written: each one's id (from 1, in order of first message) and
+/// type, and its message count.
+#[derive(Default)]
+struct Topics {
+    ids: BTreeMap<String, u16>,
+    counts: BTreeMap<String, (String, u64)>,
+}
+
+impl Topics {
+    /// Counts a message; returns its topic's id and whether the topic is new.
+    fn count(&mut self, topic: &str, ty: &str) -> (u16, bool) {
+        let next = self.ids.len() as u16 + 1;
+        let id = *self.ids.entry(topic.to_owned()).or_insert(next);
+        self.counts
             .entry(topic.to_owned())
             .or_insert_with(|| (ty.to_owned(), 0))
             .1 += 1;
-        seq += 1;
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: id,
-                sequence: seq,
-                log_time: t_ns,
-                publish_time: t_ns,
-            },
-            data,
-        )?;
-        Ok(())
-    })?;
-    w.finish()?;
-    std::fs::write(
-        dir.join("metadata.yaml"),
-        metadata_yaml("mcap", "bag_0.mcap", &counts),
-    )?;
-    Ok(())
+        (id, id == next)
+    }
 }
 
-pub(crate) fn write_db3_bag(dir: &Path, width: u32, bytes: u64) -> anyhow::Result<()> {
+/// Writes the generated drive (`width` pixels wide, `bytes` of messages) as a one-file rosbag2
+/// folder in `storage`, with its `metadata.yaml`. The storages share all but the lines that put
+/// a topic and a message in the file. MCAP chunks are 4 MB, or an eighth of a small bag, so a
+/// test bag has several.
+pub(crate) fn write_bag(
+    dir: &Path,
+    storage: Storage,
+    width: u32,
+    bytes: u64,
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)?;
-    let mut conn = rusqlite::Connection::open(dir.join("bag_0.db3"))?;
-    conn.execute_batch(
-        "PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;
-         CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL,
-           serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL);
-         CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL,
-           timestamp INTEGER NOT NULL, data BLOB NOT NULL);
-         CREATE INDEX timestamp_idx ON messages (timestamp ASC);",
-    )?;
-    let tx = conn.transaction()?;
-    let mut counts: BTreeMap<String, (String, u64)> = BTreeMap::new();
-    let mut ids: BTreeMap<String, i64> = BTreeMap::new();
-    {
-        let mut add_topic = tx.prepare(
-            "INSERT INTO topics(id, name, type, serialization_format, offered_qos_profiles) \
-             VALUES (?1, ?2, ?3, 'cdr', '')",
-        )?;
-        let mut add =
-            tx.prepare("INSERT INTO messages(topic_id, timestamp, data) VALUES (?1, ?2, ?3)")?;
-        drive(width, bytes, |topic, ty, t_ns, data| {
-            let next = ids.len() as i64 + 1;
-            let id = *ids.entry(topic.to_owned()).or_insert(next);
-            if id == next {
-                add_topic.execute(rusqlite::params![id, topic, ty])?;
+    let file = format!(
+        "bag_0.{}",
+        if storage == Storage::Mcap {
+            "mcap"
+        } else {
+            "db3"
+        }
+    );
+    let path = dir.join(&file);
+    let mut topics = Topics::default();
+    match storage {
+        Storage::Mcap => {
+            let mut w = mcap::WriteOptions::new()
+                .compression(None)
+                .chunk_size(Some((4 << 20).min(bytes / 8).max(4096)))
+                .profile("ros2")
+                .create(BufWriter::with_capacity(1 << 20, File::create(&path)?))?;
+            let mut seq = 0u32;
+            drive(width, bytes, |topic, ty, t_ns, data| {
+                let (id, new) = topics.count(topic, ty);
+                if new {
+                    let schema = w.add_schema(ty, "ros2msg", b"")?;
+                    w.add_channel_with_id(id, schema, topic, "cdr", &BTreeMap::new())?;
+                }
+                seq += 1;
+                let header = mcap::records::MessageHeader {
+                    channel_id: id,
+                    sequence: seq,
+                    log_time: t_ns,
+                    publish_time: t_ns,
+                };
+                w.write_to_known_channel(&header, data)?;
+                Ok(())
+            })?;
+            w.finish()?;
+        }
+        Storage::Sqlite3 => {
+            let mut conn = rusqlite::Connection::open(&path)?;
+            conn.execute_batch(
+                "PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;
+                 CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT \
+                 NULL, serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL);
+                 CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL,
+                   timestamp INTEGER NOT NULL, data BLOB NOT NULL);
+                 CREATE INDEX timestamp_idx ON messages (timestamp ASC);",
+            )?;
+            let tx = conn.transaction()?;
+            {
+                let mut add_topic = tx.prepare(
+                    "INSERT INTO topics(id, name, type, serialization_format, \
+                     offered_qos_profiles) VALUES (?1, ?2, ?3, 'cdr', '')",
+                )?;
+                let mut add = tx.prepare(
+                    "INSERT INTO messages(topic_id, timestamp, data) VALUES (?1, ?2, ?3)",
+                )?;
+                drive(width, bytes, |topic, ty, t_ns, data| {
+                    let (id, new) = topics.count(topic, ty);
+                    if new {
+                        add_topic.execute(rusqlite::params![id, topic, ty])?;
+                    }
+                    add.execute(rusqlite::params![id, t_ns as i64, data])?;
+                    Ok(())
+                })?;
             }
-            counts
-                .entry(topic.to_owned())
-                .or_insert_with(|| (ty.to_owned(), 0))
-                .1 += 1;
-            add.execute(rusqlite::params![id, t_ns as i64, data])?;
-            Ok(())
-        })?;
+            tx.commit()?;
+        }
     }
-    tx.commit()?;
     std::fs::write(
         dir.join("metadata.yaml"),
-        metadata_yaml("sqlite3", "bag_0.db3", &counts),
+        metadata_yaml(storage.name(), &file, &topics.counts),
     )?;
     Ok(())
 }
@@ -347,15 +365,13 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let bytes = args.size_mb * 1_000_000;
     let cfg = super::super::import::robot_config(None)?;
     let mut results = serde_json::Map::new();
-    for storage in ["mcap", "sqlite3"] {
-        let bag = tmp.path().join(format!("bag-{storage}"));
+    for storage in [Storage::Mcap, Storage::Sqlite3] {
+        let name = storage.name();
+        let bag = tmp.path().join(format!("bag-{name}"));
         let t0 = Instant::now();
-        match storage {
-            "mcap" => write_mcap_bag(&bag, args.width, bytes)?,
-            _ => write_db3_bag(&bag, args.width, bytes)?,
-        }
+        write_bag(&bag, storage, args.width, bytes)?;
         let gen_s = t0.elapsed().as_secs_f64();
-        let out = tmp.path().join(format!("imported-{storage}.mcap"));
+        let out = tmp.path().join(format!("imported-{name}.mcap"));
         let reset = reset_peak_rss();
         let before_mb = peak_rss_mb().unwrap_or(f64::NAN);
         let cpu0 = thread_cpu_s().unwrap_or(f64::NAN);
@@ -366,7 +382,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         let messages: u64 = report.tallies.values().map(|t| t.messages).sum();
         let msgs_per_s = messages as f64 / report.elapsed_s;
         println!(
-            "{storage}: generated {:.0} MB in {gen_s:.1} s; imported {messages} messages ({} \
+            "{name}: generated {:.0} MB in {gen_s:.1} s; imported {messages} messages ({} \
              frames, {:.0} s of drive) in {:.1} s: {:.0} MB/s of bag read, {msgs_per_s:.0} \
              messages/s ({cpu_s:.1} s on the CPU: {cpu_mbps:.0} MB/s per CPU second); peak \
              RSS {peak_mb:.0} MB{} (output {:.0} MB)",
@@ -383,7 +399,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             report.out_bytes as f64 / 1e6,
         );
         results.insert(
-            storage.into(),
+            name.into(),
             serde_json::json!({
                 "bag_mb": report.source_bytes as f64 / 1e6,
                 "seconds": report.elapsed_s,
