@@ -105,6 +105,23 @@ if (sub) {
 } else fixtureNote = "the binary has no sim record subcommand";
 console.log(`fixture: ${fixtureNote}`);
 
+// A drive in the original WayFASTER layout (made by the training package's fixture script),
+// imported with `wayfaster import` and labelled with `wayfaster label`, to replay in the console.
+const IMPORTED = "e2e-imported-labelled.mcap";
+let importNote = null;
+{
+  const py = process.env.WAYFASTER_VENV ? join(process.env.WAYFASTER_VENV, "bin", "python") : "python3";
+  const made = await run(py, [join(repo, "models/scripts/make_fixture.py"), join(work, "layout"), "--recordings", "1", "--seconds", "12"], 120000);
+  if (made.code !== 0) importNote = `the layout fixture could not be made with ${py} (${made.code}): ${made.out.slice(-400)}`;
+  else {
+    const imp = await run(bin, ["import", join(work, "layout"), "--out", join(work, "imported.mcap")], 120000);
+    if (imp.code !== 0) throw new Error(`wayfaster import failed (${imp.code}): ${imp.out.slice(-800)}`);
+    const lab = await run(bin, ["label", join(work, "imported.mcap"), "--out", join("recordings", IMPORTED)], 120000);
+    if (lab.code !== 0) throw new Error(`wayfaster label failed (${lab.code}): ${lab.out.slice(-800)}`);
+    console.log(`imported: ${imp.out.trim().split("\n").at(-1)}`);
+  }
+}
+
 const live = startServer(bin, ["run", "--bind", `127.0.0.1:${port}`, "--token", token]);
 
 const userDir = mkdtempSync(join(tmpdir(), "wayfaster-e2e-"));
@@ -346,6 +363,39 @@ try {
     const reopened = await page.evaluate(() => window.__newSockets);
     if (reopened) throw new Error(`the console opened ${reopened} new WebSocket(s) during the switches`);
     return `${name}: seeked to ${t} (opened from the list through POST /api/replay), back to live through POST /api/live, on the same WebSocket`;
+  });
+
+  await step("replay an imported WayFASTER-layout drive: the map and the camera move", async () => {
+    if (importNote) throw skip(importNote);
+    await page.locator('[data-testid="recordings-refresh"]').click();
+    const row = page.locator('[data-testid="recordings-table"] tbody tr').filter({ has: page.locator(`td.name:text-is("${IMPORTED}")`) });
+    await waitFor(`${IMPORTED} in the list`, async () => (await row.count()) === 1, 10000);
+    const cells = await row.locator("td").allTextContents();
+    const distance = parseFloat(cells[2]);
+    if (!(distance > 1)) throw new Error(`the listing gives the imported drive ${cells[2]} (cells: ${cells.join(" | ")})`);
+    const pstate = () => page.evaluate(() => ({ mode: window.wayfaster.store.client.info?.mode, pb: window.wayfaster.store.client.playback }));
+    await row.locator("button").click();
+    await waitFor("replay mode", async () => {
+      const s = await pstate();
+      return s.mode === "replay" && s.pb;
+    }, 20000);
+    if ((await pstate()).pb.status !== "playing") await page.locator('[data-testid="replay-play"]').click();
+    const frames = () => page.locator('[data-testid="cam-colour"]').evaluate((c) => Number(c.dataset.frames || 0));
+    const pose = () => page.evaluate(() => window.wayfaster.store.robot?.pose ?? null);
+    const p0 = await waitFor("a robot pose from the imported drive", pose, 15000);
+    const f0 = await frames();
+    await sleep(800);
+    await shot("08b-imported-replay-start");
+    const moved = await waitFor("the robot to move on the map and new camera frames", async () => {
+      const p = await pose();
+      const f = await frames();
+      const d = p ? Math.hypot(p.x_m - p0.x_m, p.y_m - p0.y_m) : 0;
+      return d > 1 && f >= f0 + 2 && { d, f: f - f0 };
+    }, 20000);
+    await shot("08c-imported-replay-moving");
+    await page.locator('[data-testid="back-live"]').click();
+    await waitFor("live mode again", async () => (await pstate()).mode === "live", 15000);
+    return `${IMPORTED}: listed with ${cells[2]}; in replay the robot moved ${moved.d.toFixed(1)} m and ${moved.f} new colour frames were drawn`;
   });
 
   await step("phone layout (390×844)", async () => {

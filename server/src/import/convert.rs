@@ -4,7 +4,6 @@
 //! messages' own header stamps (the bag's receive time for a `Twist`, which has none).
 
 use std::collections::BTreeMap;
-use std::time::Instant;
 
 use anyhow::{anyhow, bail};
 use nav::model::Command;
@@ -12,10 +11,8 @@ use nav::perceive::camera::{Rigid3, rigid_to_xyzw};
 use serde::de::DeserializeOwned;
 
 use super::bag::BagMessage;
-use super::derive::{Derive, Out};
-use crate::recording::{ChannelSpec, Recorder};
-use crate::schemas::Channels;
-use crate::sinks::Registry;
+use super::write::{Output, Written};
+use crate::recording::Recorder;
 use crate::sources::ros2::RobotConfig;
 use crate::sources::ros2::convert::{
     add_transforms, attitude_from, chain, depth_from_image, gnss_from, intrinsics_from,
@@ -68,11 +65,7 @@ pub fn decode_cdr<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
 pub struct Converter {
     cfg: RobotConfig,
     roles: BTreeMap<String, Role>,
-    rec: Recorder,
-    ch: Channels,
-    derive: Derive,
-    derived: Vec<Out>,
-    ids: BTreeMap<u32, u16>,
+    out: Output,
     pub tallies: BTreeMap<String, TopicTally>,
     intrinsics: Option<(u32, u32, [f64; 4])>,
     tf: BTreeMap<String, (String, Rigid3)>,
@@ -91,47 +84,11 @@ impl std::fmt::Debug for Converter {
     }
 }
 
-/// The channels an imported drive has, in the protocol's spelling: the raw channels a
-/// recording of a live run has, and those the live pipeline derives from them.
-fn channel_specs() -> (Channels, Vec<(u32, ChannelSpec)>) {
-    let mut registry = Registry::default();
-    let ch = Channels::register(&mut registry);
-    let raw = [
-        ch.raw_color,
-        ch.raw_depth,
-        ch.raw_calibration,
-        ch.raw_extrinsic,
-        ch.raw_gnss,
-        ch.raw_imu,
-        ch.raw_command,
-        ch.gnss_fix,
-        ch.rhe_estimate,
-        ch.robot_pose,
-        ch.tf,
-        ch.robot_state,
-        ch.camera_color,
-        ch.camera_depth,
-    ];
-    let specs = raw
-        .iter()
-        .filter_map(|id| {
-            registry
-                .get(*id)
-                .map(|c| (*id, crate::recording::sink::spec_of(c)))
-        })
-        .collect();
-    (ch, specs)
-}
-
 impl Converter {
-    /// A converter writing into `rec` (already created) the channels a live run records.
-    pub fn new(cfg: RobotConfig, mut rec: Recorder) -> anyhow::Result<Self> {
-        let (ch, specs) = channel_specs();
-        let mut ids = BTreeMap::new();
-        for (id, spec) in specs {
-            ids.insert(id, rec.add_channel(&spec)?);
-        }
-        let derive = Derive::new(ch, &cfg)?;
+    /// A converter writing into `rec` (already created) the channels a live run records, on
+    /// a writer thread of its own when `threaded`.
+    pub fn new(cfg: RobotConfig, rec: Recorder, threaded: bool) -> anyhow::Result<Self> {
+        let out = Output::new(&cfg, rec, threaded)?;
         let t = &cfg.topics;
         let mut roles = BTreeMap::new();
         roles.insert(t.gnss.clone(), Role::Gnss);
@@ -148,11 +105,7 @@ impl Converter {
         Ok(Self {
             cfg,
             roles,
-            rec,
-            derive,
-            derived: Vec::new(),
-            ch,
-            ids,
+            out,
             tallies: BTreeMap::new(),
             intrinsics: None,
             tf: BTreeMap::new(),
@@ -169,53 +122,32 @@ impl Converter {
         &self.cfg
     }
 
-    /// The recorder, to add metadata before [`Converter::finish`].
-    pub fn recorder(&mut self) -> &mut Recorder {
-        &mut self.rec
+    /// Writes the import record `meta` (the writer adds what the estimator did) and closes
+    /// the recording.
+    pub fn finish(self, meta: BTreeMap<String, String>) -> anyhow::Result<Written> {
+        self.out.finish(meta)
     }
 
-    /// What the estimator made of the drive: estimates solved, and readings it refused.
-    pub fn derived(&self) -> (u64, &BTreeMap<String, u64>) {
-        (self.derive.estimates, &self.derive.refused)
+    /// After an error: stops the writer; returns the writer's own error if it had one.
+    pub fn abandon(self) -> Option<anyhow::Error> {
+        self.out.abandon()
     }
 
-    /// Runs the estimator's last ticks (to the drive's last stamp) and closes the recording.
-    pub fn finish(mut self) -> anyhow::Result<crate::recording::RecorderStats> {
-        if let Some(last) = self.last_ns {
-            let mut out = std::mem::take(&mut self.derived);
-            self.derive.finish(last, &mut out);
-            self.write_derived(&mut out)?;
-        }
-        Ok(self.rec.finish()?)
-    }
-
-    /// Writes a reading on its raw channels, and what the live pipeline derives from it.
-    pub fn write(&mut self, s: &Sensor) -> anyhow::Result<()> {
-        for (channel, t_ns, data) in crate::pipeline::raw_messages(&self.ch, s) {
-            let Some(id) = self.ids.get(&channel) else {
-                continue;
-            };
-            self.rec.write(*id, t_ns, &data, Instant::now())?;
-            self.first_ns = Some(self.first_ns.map_or(t_ns, |t| t.min(t_ns)));
-            self.last_ns = Some(self.last_ns.map_or(t_ns, |t| t.max(t_ns)));
-        }
-        if matches!(s, Sensor::Camera(_)) {
-            self.frames += 1;
-        }
-        let mut out = std::mem::take(&mut self.derived);
-        self.derive.push(s, &mut out)?;
-        self.write_derived(&mut out)?;
-        self.derived = out;
-        Ok(())
-    }
-
-    fn write_derived(&mut self, out: &mut Vec<Out>) -> anyhow::Result<()> {
-        for (channel, t_ns, data) in out.drain(..) {
-            if let Some(id) = self.ids.get(&channel) {
-                self.rec.write(*id, t_ns, &data, Instant::now())?;
+    /// Writes a reading on its raw channels, with what the live pipeline derives from it.
+    pub fn write(&mut self, s: Sensor) -> anyhow::Result<()> {
+        let t_ns = match &s {
+            Sensor::Gnss { t_ns, .. } | Sensor::Imu { t_ns, .. } | Sensor::Applied { t_ns, .. } => {
+                *t_ns
             }
-        }
-        Ok(())
+            Sensor::Camera(f) => {
+                self.frames += 1;
+                f.t_ns
+            }
+            Sensor::Truth(_) => return Ok(()),
+        };
+        self.first_ns = Some(self.first_ns.map_or(t_ns, |t| t.min(t_ns)));
+        self.last_ns = Some(self.last_ns.map_or(t_ns, |t| t.max(t_ns)));
+        self.out.write(s)
     }
 
     /// Counts a message that did not come from a bag (the layout's rows), used or not.
@@ -301,7 +233,7 @@ impl Converter {
                 match gnss_from(&fix, self.cfg.gnss.unknown_sigma_m) {
                     Ok((fix, covariance_m2)) => {
                         self.used(m.topic);
-                        self.write(&Sensor::Gnss {
+                        self.write(Sensor::Gnss {
                             t_ns,
                             fix,
                             covariance_m2,
@@ -319,7 +251,7 @@ impl Converter {
                 match attitude_from(&imu) {
                     Ok((roll_rad, pitch_rad, yaw_rad)) => {
                         self.used(m.topic);
-                        self.write(&Sensor::Imu {
+                        self.write(Sensor::Imu {
                             t_ns,
                             roll_rad,
                             pitch_rad,
@@ -346,7 +278,7 @@ impl Converter {
                 };
                 if command.v_mps.is_finite() && command.omega_radps.is_finite() {
                     self.used(m.topic);
-                    self.write(&Sensor::Applied { t_ns, command })?;
+                    self.write(Sensor::Applied { t_ns, command })?;
                 } else {
                     self.skip(m.topic, "a command that is not finite".into());
                 }
@@ -492,7 +424,7 @@ impl Converter {
             intrinsics: k,
             base_from_camera,
         };
-        self.write(&Sensor::Camera(Box::new(frame)))
+        self.write(Sensor::Camera(Box::new(frame)))
     }
 }
 

@@ -169,3 +169,51 @@ impl Derive {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sinks::Registry;
+
+    fn fix(t_ns: u64, east_m: f64) -> Sensor {
+        Sensor::Gnss {
+            t_ns,
+            fix: LatLonAlt::new(40.0, -88.0 + east_m / 85_000.0, 0.0).unwrap(),
+            covariance_m2: [0.0025, 0.0, 0.0, 0.0, 0.0025, 0.0, 0.0, 0.0, 0.01],
+        }
+    }
+
+    #[test]
+    fn ticks_follow_the_drive_clock_in_order_and_skip_its_gaps() {
+        let mut registry = Registry::default();
+        let ch = Channels::register(&mut registry);
+        let cfg = crate::cli::import::robot_config(None).unwrap();
+        let mut d = Derive::new(ch, &cfg).unwrap();
+        let mut out = Vec::new();
+        let t0 = 1_000_000_000_000;
+        // 2 s of fixes at 10 Hz, then one more after a gap of 100 s.
+        for i in 0..20 {
+            d.push(&fix(t0 + i * 100_000_000, i as f64 * 0.1), &mut out)
+                .unwrap();
+        }
+        let last = t0 + 102_000_000_000;
+        d.push(&fix(last, 2.0), &mut out).unwrap();
+        d.finish(last, &mut out);
+        let count = |c: u32| out.iter().filter(|m| m.0 == c).count();
+        assert_eq!(count(ch.gnss_fix), 21);
+        // Ticks through the 2 s, one or two on each side of the gap, not 100 s of them.
+        let estimates = count(ch.rhe_estimate);
+        assert!((20..=24).contains(&estimates), "{estimates}");
+        assert!((20..=24).contains(&count(ch.robot_state)));
+        assert_eq!(d.estimates, estimates as u64);
+        // Each tick comes after the readings stamped up to it.
+        let mut last_fix = 0;
+        for (c, t, _) in &out {
+            if *c == ch.gnss_fix {
+                last_fix = *t;
+            } else {
+                assert!(*t >= last_fix, "a tick at {t} after a fix at {last_fix}");
+            }
+        }
+    }
+}

@@ -180,7 +180,7 @@ pub fn import(
             up_m: p[2],
         })?;
         conv.count(&gnss, "layout/position", true);
-        conv.write(&Sensor::Gnss {
+        conv.write(Sensor::Gnss {
             t_ns,
             fix,
             covariance_m2,
@@ -188,7 +188,7 @@ pub fn import(
         match roll_pitch_yaw(q) {
             Some((roll_rad, pitch_rad, yaw_rad)) => {
                 conv.count(&imu, "layout/quaternion", true);
-                conv.write(&Sensor::Imu {
+                conv.write(Sensor::Imu {
                     t_ns,
                     roll_rad,
                     pitch_rad,
@@ -200,7 +200,7 @@ pub fn import(
         if let Some(a) = row.get("action").filter(|a| !a.trim().is_empty()) {
             let a = numbers(a, 2, &format!("{what} action"))?;
             conv.count(&command, "layout/action", true);
-            conv.write(&Sensor::Applied {
+            conv.write(Sensor::Applied {
                 t_ns,
                 command: Command {
                     v_mps: a[0],
@@ -249,7 +249,7 @@ pub fn import(
             rotation,
         ));
         conv.count(&color, "layout/image", true);
-        conv.write(&Sensor::Camera(Box::new(Frame {
+        conv.write(Sensor::Camera(Box::new(Frame {
             t_ns,
             width: w,
             height: h,

@@ -11,6 +11,7 @@ pub mod bag;
 pub mod convert;
 pub mod derive;
 pub mod layout;
+pub mod write;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -86,11 +87,41 @@ impl ImportReport {
 }
 
 /// Imports `src` (a ROS 2 bag or a WayFASTER layout folder) into the recording `out`, which
-/// must not exist. `progress` gets (bytes read, bytes in all).
+/// must not exist. `progress` gets (bytes read, bytes in all). The bag is read on this thread
+/// and the recording written on another.
 pub fn import(
     src: &Path,
     cfg: &RobotConfig,
     out: &Path,
+    progress: &mut dyn FnMut(u64, u64),
+) -> anyhow::Result<ImportReport> {
+    import_with(src, cfg, out, true, progress)
+}
+
+/// Reads the drive into the converter: (format, bytes of source, where files were cut short).
+fn read_drive(
+    src: &Path,
+    conv: &mut Converter,
+    progress: &mut dyn FnMut(u64, u64),
+) -> anyhow::Result<(String, u64, Vec<String>)> {
+    if layout::is_layout(src) {
+        let bytes = layout::import(src, conv, progress)?;
+        return Ok(("wayfaster layout".to_owned(), bytes, Vec::new()));
+    }
+    let bag = Bag::open(src)?;
+    let total = bag.bytes();
+    let read = bag
+        .for_each(|m| conv.push(m), |n| progress(n, total))
+        .with_context(|| format!("importing {}", src.display()))?;
+    Ok((format!("rosbag2 {}", bag.storage().name()), total, read.cut))
+}
+
+/// [`import`], with the recording written on a thread of its own (`threaded`) or inline.
+pub fn import_with(
+    src: &Path,
+    cfg: &RobotConfig,
+    out: &Path,
+    threaded: bool,
     progress: &mut dyn FnMut(u64, u64),
 ) -> anyhow::Result<ImportReport> {
     if out.exists() {
@@ -121,33 +152,21 @@ pub fn import(
             ..RecorderConfig::default()
         };
         let rec = Recorder::create(&tmp, &session, config)?;
-        let mut conv = Converter::new(cfg.clone(), rec)?;
-        let mut cut = Vec::new();
-        let (format, source_bytes) = if layout::is_layout(src) {
-            let bytes = layout::import(src, &mut conv, progress)?;
-            ("wayfaster layout".to_owned(), bytes)
-        } else {
-            let bag = Bag::open(src)?;
-            let total = bag.bytes();
-            let read = bag
-                .for_each(|m| conv.push(m), |n| progress(n, total))
-                .with_context(|| format!("importing {}", src.display()))?;
-            cut = read.cut;
-            (format!("rosbag2 {}", bag.storage().name()), total)
+        let mut conv = Converter::new(cfg.clone(), rec, threaded)?;
+        let read = read_drive(src, &mut conv, progress)
+            .and_then(|(format, bytes, cut)| Ok((format, bytes, cut, check_drive(src, &conv)?)));
+        let (format, source_bytes, mut warnings) = match read {
+            Ok((format, bytes, mut cut, warnings)) => {
+                cut.extend(warnings);
+                (format, bytes, cut)
+            }
+            Err(e) => {
+                return Err(match conv.abandon() {
+                    Some(w) => w.context(format!("{e:#}")),
+                    None => e,
+                });
+            }
         };
-        let mut warnings = cut.clone();
-        warnings.extend(check_drive(src, &conv)?);
-        let (estimates, refused) = conv.derived();
-        if estimates == 0 {
-            warnings.push(
-                "the estimator never ran (no usable fix before the end): the recording has no \
-                 /robot/state, so replay shows no pose and the listing no distance"
-                    .to_owned(),
-            );
-        }
-        for (why, n) in refused {
-            warnings.push(format!("the estimator refused {n} readings: {why}"));
-        }
         let tallies = conv.tallies.clone();
         let (first, last, frames) = (conv.first_ns, conv.last_ns, conv.frames);
         let mut meta = BTreeMap::new();
@@ -162,8 +181,17 @@ pub fn import(
         for (i, w) in warnings.iter().enumerate() {
             meta.insert(format!("warning {i}"), w.clone());
         }
-        conv.recorder().metadata(META_IMPORT, meta)?;
-        let stats = conv.finish()?;
+        let written = conv.finish(meta)?;
+        if written.estimates == 0 {
+            warnings.push(
+                "the estimator never ran (no usable fix): the recording has no /robot/state, so \
+                 replay shows no pose and the listing no distance"
+                    .to_owned(),
+            );
+        }
+        for (why, n) in &written.refused {
+            warnings.push(format!("the estimator refused {n} readings: {why}"));
+        }
         Ok::<_, anyhow::Error>(ImportReport {
             format,
             source_bytes,
@@ -176,7 +204,7 @@ pub fn import(
             tallies,
             warnings,
             out: out.to_path_buf(),
-            out_bytes: stats.file_bytes,
+            out_bytes: written.stats.file_bytes,
         })
     })();
     match result {

@@ -77,16 +77,15 @@ pub fn ramp(t: f32) -> [u8; 3] {
 
 /// Colour-maps depth (near bright, far dark, invalid black) into RGB8.
 pub fn depth_colours(depth_m: &[f32], max_m: f32) -> Vec<u8> {
-    depth_m
-        .iter()
-        .flat_map(|&d| {
-            if d > 0.0 && d.is_finite() {
-                ramp(1.0 - d / max_m)
-            } else {
-                [0, 0, 0]
-            }
-        })
-        .collect()
+    // Written into a buffer of the final size: collecting a flat map of three-byte arrays
+    // cannot size its output and was a fifth of an import's time.
+    let mut out = vec![0u8; 3 * depth_m.len()];
+    for (px, &d) in out.chunks_exact_mut(3).zip(depth_m) {
+        if d > 0.0 && d.is_finite() {
+            px.copy_from_slice(&ramp(1.0 - d / max_m));
+        }
+    }
+    out
 }
 
 /// A `foxglove.CompressedImage` payload.

@@ -32,6 +32,13 @@ pub struct Args {
     /// The folder to generate in (a temporary folder inside it, removed at the end).
     #[arg(long)]
     dir: Option<std::path::PathBuf>,
+    /// Also import each bag with the recording written inline, on the reading thread (the
+    /// import before it had a writer thread), for a before/after figure in one run.
+    #[arg(long)]
+    inline: bool,
+    /// Only the MCAP bag (a large run without its `.db3` twin).
+    #[arg(long)]
+    mcap_only: bool,
 }
 
 const T0_NS: u64 = 1_700_000_000_000_000_000;
@@ -344,16 +351,72 @@ fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// CPU time this thread has run, s (`/proc/thread-self/schedstat`; the import runs on it).
-fn thread_cpu_s() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
-    Some(ns * 1e-9)
+/// CPU time this process has run, all threads, s (`/proc/self/stat` utime + stime, in the
+/// kernel's 100 Hz ticks).
+fn process_cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The fields after the command name (which is in parentheses and may hold spaces).
+    let rest = s.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
 }
 
 /// Resets the peak resident memory to the current one (Linux: `5` to `clear_refs`).
 fn reset_peak_rss() -> bool {
     std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// One import's figures: a line for people and the JSON of the summary.
+struct Run {
+    line: String,
+    json: serde_json::Value,
+}
+
+fn import_once(
+    bag: &Path,
+    cfg: &crate::sources::ros2::RobotConfig,
+    out: &Path,
+    threaded: bool,
+) -> anyhow::Result<Run> {
+    let reset = reset_peak_rss();
+    let before_mb = peak_rss_mb().unwrap_or(f64::NAN);
+    let cpu0 = process_cpu_s().unwrap_or(f64::NAN);
+    let report = import::import_with(bag, cfg, out, threaded, &mut |_, _| {})?;
+    let cpu_s = process_cpu_s().unwrap_or(f64::NAN) - cpu0;
+    let peak_mb = peak_rss_mb().unwrap_or(f64::NAN);
+    let cpu_mbps = report.source_bytes as f64 / 1e6 / cpu_s;
+    let messages: u64 = report.tallies.values().map(|t| t.messages).sum();
+    let msgs_per_s = messages as f64 / report.elapsed_s;
+    let line = format!(
+        "imported {messages} messages ({} frames, {:.0} s of drive) in {:.1} s: {:.0} MB/s of \
+         bag read, {msgs_per_s:.0} messages/s ({cpu_s:.1} CPU-s in all threads: {cpu_mbps:.0} MB \
+         per CPU-second); peak RSS {peak_mb:.0} MB{} (output {:.0} MB)",
+        report.frames,
+        report.duration_s,
+        report.elapsed_s,
+        report.read_mbps(),
+        if reset {
+            format!(" (reset to {before_mb:.0} MB before the import)")
+        } else {
+            " (since start: the peak could not be reset)".into()
+        },
+        report.out_bytes as f64 / 1e6,
+    );
+    let json = serde_json::json!({
+        "bag_mb": report.source_bytes as f64 / 1e6,
+        "seconds": report.elapsed_s,
+        "read_mbps": report.read_mbps(),
+        "cpu_s": cpu_s,
+        "read_mbps_per_cpu_s": cpu_mbps,
+        "messages_per_s": msgs_per_s,
+        "frames": report.frames,
+        "peak_rss_mb": peak_mb,
+        "peak_reset": reset,
+        "writer_thread": threaded,
+    });
+    Ok(Run { line, json })
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
@@ -365,55 +428,35 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let bytes = args.size_mb * 1_000_000;
     let cfg = super::super::import::robot_config(None)?;
     let mut results = serde_json::Map::new();
-    for storage in [Storage::Mcap, Storage::Sqlite3] {
+    let storages: &[Storage] = if args.mcap_only {
+        &[Storage::Mcap]
+    } else {
+        &[Storage::Mcap, Storage::Sqlite3]
+    };
+    for &storage in storages {
         let name = storage.name();
         let bag = tmp.path().join(format!("bag-{name}"));
         let t0 = Instant::now();
         write_bag(&bag, storage, args.width, bytes)?;
         let gen_s = t0.elapsed().as_secs_f64();
-        let out = tmp.path().join(format!("imported-{name}.mcap"));
-        let reset = reset_peak_rss();
-        let before_mb = peak_rss_mb().unwrap_or(f64::NAN);
-        let cpu0 = thread_cpu_s().unwrap_or(f64::NAN);
-        let report = import::import(&bag, &cfg, &out, &mut |_, _| {})?;
-        let cpu_s = thread_cpu_s().unwrap_or(f64::NAN) - cpu0;
-        let peak_mb = peak_rss_mb().unwrap_or(f64::NAN);
-        let cpu_mbps = report.source_bytes as f64 / 1e6 / cpu_s;
-        let messages: u64 = report.tallies.values().map(|t| t.messages).sum();
-        let msgs_per_s = messages as f64 / report.elapsed_s;
         println!(
-            "{name}: generated {:.0} MB in {gen_s:.1} s; imported {messages} messages ({} \
-             frames, {:.0} s of drive) in {:.1} s: {:.0} MB/s of bag read, {msgs_per_s:.0} \
-             messages/s ({cpu_s:.1} s on the CPU: {cpu_mbps:.0} MB/s per CPU second); peak \
-             RSS {peak_mb:.0} MB{} (output {:.0} MB)",
-            report.source_bytes as f64 / 1e6,
-            report.frames,
-            report.duration_s,
-            report.elapsed_s,
-            report.read_mbps(),
-            if reset {
-                format!(" (reset to {before_mb:.0} MB before the import)")
+            "{name}: generated {:.0} MB in {gen_s:.1} s",
+            bytes as f64 / 1e6
+        );
+        let modes: &[bool] = if args.inline { &[true, false] } else { &[true] };
+        for &threaded in modes {
+            let run = if threaded {
+                name.to_owned()
             } else {
-                " (since start: the peak could not be reset)".into()
-            },
-            report.out_bytes as f64 / 1e6,
-        );
-        results.insert(
-            name.into(),
-            serde_json::json!({
-                "bag_mb": report.source_bytes as f64 / 1e6,
-                "seconds": report.elapsed_s,
-                "read_mbps": report.read_mbps(),
-                "cpu_s": cpu_s,
-                "read_mbps_per_cpu_s": cpu_mbps,
-                "messages_per_s": msgs_per_s,
-                "frames": report.frames,
-                "peak_rss_mb": peak_mb,
-                "peak_reset": reset,
-            }),
-        );
+                format!("{name} inline")
+            };
+            let out = tmp.path().join(format!("imported-{name}.mcap"));
+            let r = import_once(&bag, &cfg, &out, threaded)?;
+            println!("{run}: {}", r.line);
+            results.insert(run, r.json);
+            std::fs::remove_file(&out)?;
+        }
         std::fs::remove_dir_all(&bag)?;
-        std::fs::remove_file(&out)?;
     }
     let mut summary = serde_json::Map::new();
     summary.insert("bench".into(), "import".into());
