@@ -142,6 +142,19 @@ def test_a_bad_bag_is_refused_by_name_and_nothing_is_written(tmp_path, wayfaster
     assert leftovers(tmp_path) == []
 
 
+def test_a_cut_mcap_bag_imports_up_to_its_last_complete_chunk_and_says_so(tmp_path, wayfaster):
+    # Big enough for several of the writer's 1 MiB chunks, so half of it holds complete ones.
+    truth = make_bag(tmp_path / "bag", storage="mcap", seconds=30.0, width=160, height=120, bad="truncate")
+    out = tmp_path / "drive.mcap"
+    r = run(wayfaster, "import", tmp_path / "bag", "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert "cut short or damaged after" in r.stderr and "complete chunks" in r.stderr, r.stderr
+    with open(out, "rb") as f:
+        fixes = sum(1 for _ in make_reader(f).iter_messages(topics=["/raw/gnss"]))
+    assert 0 < fixes < truth["counts"]["/fix"], fixes
+    assert leftovers(tmp_path) == []
+
+
 def test_a_file_of_no_known_storage_is_refused(tmp_path, wayfaster):
     (tmp_path / "drive.bag").write_bytes(b"#ROSBAG V2.0\n" + bytes(64))
     r = run(wayfaster, "import", tmp_path / "drive.bag", "--out", tmp_path / "out.mcap")

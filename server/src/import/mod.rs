@@ -153,8 +153,14 @@ pub fn import_with(
         };
         let rec = Recorder::create(&tmp, &session, config)?;
         let mut conv = Converter::new(cfg.clone(), rec, threaded)?;
-        let read = read_drive(src, &mut conv, progress)
-            .and_then(|(format, bytes, cut)| Ok((format, bytes, cut, check_drive(src, &conv)?)));
+        let read = read_drive(src, &mut conv, progress).and_then(|(format, bytes, cut)| {
+            match check_drive(src, &conv) {
+                Ok(warnings) => Ok((format, bytes, cut, warnings)),
+                // What was lost to a cut explains what is missing.
+                Err(e) if !cut.is_empty() => Err(anyhow::anyhow!("{e:#}; {}", cut.join("; "))),
+                Err(e) => Err(e),
+            }
+        });
         let (format, source_bytes, mut warnings) = match read {
             Ok((format, bytes, mut cut, warnings)) => {
                 cut.extend(warnings);
@@ -376,7 +382,7 @@ mod tests {
         std::fs::write(&file, &bytes[..bytes.len() / 20]).unwrap();
         std::fs::remove_file(&out).unwrap();
         let e = import_err(&bag, &out);
-        assert!(e.contains("no GNSS"), "{e}");
+        assert!(e.contains("no GNSS") && e.contains("cut short"), "{e}");
         assert!(!out.exists() && leftovers(dir.path()).is_empty());
     }
 
