@@ -1,7 +1,7 @@
-//! ROS 2 messages of a bag into the raw channels of a recording, as a live ROS 2 run records
-//! them: the same message types (`sources::ros2::msgs`), the same conversions
-//! (`sources::ros2::source`), the same payloads (`pipeline::raw_messages`). Stamps are the
-//! messages' own header stamps (the bag's receive time for a `Twist`, which has none).
+//! ROS 2 messages of a bag into readings, as a live ROS 2 run receives them: the same message
+//! types (`sources::ros2::msgs`), the same conversions (`sources::ros2::convert`); the readings
+//! go to [`super::write`], which records them as a live run does. Stamps are the messages' own
+//! header stamps (the bag's receive time for a `Twist`, which has none).
 
 use std::collections::BTreeMap;
 

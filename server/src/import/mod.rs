@@ -2,7 +2,9 @@
 //! folder with `metadata.yaml` and MCAP or SQLite `.db3` files, or one such file) or a folder
 //! of the original WayFASTER layout is read message by message and written to the raw channels
 //! a live run records (`/raw/gnss`, `/raw/imu`, `/raw/command`, `/raw/camera/*`), with the
-//! original stamps, so `wayfaster label`, replay and training take it like any recording.
+//! original stamps, and to the channels the live pipeline derives from them (`/robot/state`,
+//! `/rhe/estimate`, `/gnss/fix`, `/robot/pose`, `/tf`, `/camera/*`; see [`derive`]), so
+//! `wayfaster label`, replay, the recordings listing and training take it like any recording.
 //!
 //! The output is written to a temporary file beside it and renamed only when complete; on any
 //! error the temporary file is removed and nothing is left behind.

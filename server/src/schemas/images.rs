@@ -75,14 +75,30 @@ pub fn ramp(t: f32) -> [u8; 3] {
     [r, g, b]
 }
 
-/// Colour-maps depth (near bright, far dark, invalid black) into RGB8.
+/// Steps of the ramp's table: a step moves a channel by at most about 0.2 of a level.
+const RAMP_STEPS: usize = 4096;
+
+/// [`ramp`] tabulated at `RAMP_STEPS + 1` points of [0, 1].
+fn ramp_table() -> &'static [[u8; 3]] {
+    static TABLE: std::sync::OnceLock<Vec<[u8; 3]>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=RAMP_STEPS)
+            .map(|i| ramp(i as f32 / RAMP_STEPS as f32))
+            .collect()
+    })
+}
+
+/// Colour-maps depth (near bright, far dark, invalid black) into RGB8, through [`ramp`]
+/// tabulated (computing the ramp per pixel was a fifth of an import's time).
 pub fn depth_colours(depth_m: &[f32], max_m: f32) -> Vec<u8> {
-    // Written into a buffer of the final size: collecting a flat map of three-byte arrays
-    // cannot size its output and was a fifth of an import's time.
+    let table = ramp_table();
+    let per_m = RAMP_STEPS as f32 / max_m;
     let mut out = vec![0u8; 3 * depth_m.len()];
     for (px, &d) in out.chunks_exact_mut(3).zip(depth_m) {
         if d > 0.0 && d.is_finite() {
-            px.copy_from_slice(&ramp(1.0 - d / max_m));
+            // t = 1 − d / max, in table steps, rounded; beyond max it is the far end.
+            let steps = (RAMP_STEPS as f32 - d * per_m).max(0.0) + 0.5;
+            px.copy_from_slice(&table[(steps as usize).min(RAMP_STEPS)]);
         }
     }
     out
@@ -165,5 +181,16 @@ mod tests {
         assert!(check(20) < check(90));
         assert!(!png_gray16(&[0, 1000, 20000, 65535], 2, 2).is_empty());
         assert_eq!(depth_colours(&[0.0, f32::NAN], 20.0), vec![0; 6]);
+        // The table is the ramp to within a level.
+        for d in [0.001_f32, 0.5, 1.0, 3.3, 7.77, 12.0, 19.99, 20.0, 35.0] {
+            let got = depth_colours(&[d], 20.0);
+            let want = ramp(1.0 - d / 20.0);
+            for c in 0..3 {
+                assert!(
+                    got[c].abs_diff(want[c]) <= 1,
+                    "{d} m: {got:?} against {want:?}"
+                );
+            }
+        }
     }
 }
