@@ -14,7 +14,7 @@ const LAYERS: [&[&str]; 8] = [
     &["sinks"],
     &["schemas"],
     &["recording"],
-    &["sources", "perception"],
+    &["sources", "perception", "review"],
     &["pipeline"],
     &["http", "import"],
     &["cli"],

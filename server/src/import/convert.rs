@@ -1,10 +1,9 @@
-//! ROS 2 messages of a bag into the raw channels of a recording, as a live ROS 2 run records
-//! them: the same message types (`sources::ros2::msgs`), the same conversions
-//! (`sources::ros2::source`), the same payloads (`pipeline::raw_messages`). Stamps are the
-//! messages' own header stamps (the bag's receive time for a `Twist`, which has none).
+//! ROS 2 messages of a bag into readings, as a live ROS 2 run receives them: the same message
+//! types (`sources::ros2::msgs`), the same conversions (`sources::ros2::convert`); the readings
+//! go to [`super::write`], which records them as a live run does. Stamps are the messages' own
+//! header stamps (the bag's receive time for a `Twist`, which has none).
 
 use std::collections::BTreeMap;
-use std::time::Instant;
 
 use anyhow::{anyhow, bail};
 use nav::model::Command;
@@ -12,61 +11,19 @@ use nav::perceive::camera::{Rigid3, rigid_to_xyzw};
 use serde::de::DeserializeOwned;
 
 use super::bag::BagMessage;
-use crate::recording::{ChannelSpec, Recorder};
-use crate::schemas::Channels;
-use crate::sinks::Registry;
+use super::write::{Output, Written};
+use crate::recording::Recorder;
 use crate::sources::ros2::RobotConfig;
 use crate::sources::ros2::convert::{
     add_transforms, attitude_from, chain, depth_from_image, gnss_from, intrinsics_from,
     rgb_from_compressed, rgb_from_image,
 };
+use crate::sources::ros2::link::Role;
 use crate::sources::ros2::msgs::{
     CameraInfo, CompressedImage, Header, Image, Imu, NavSatFix, Odometry, TfMessage, Twist,
     TwistStamped,
 };
 use crate::sources::{Frame, Sensor};
-
-/// What a configured topic is for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    Gnss,
-    Imu,
-    Color,
-    CameraInfo,
-    Depth,
-    Odometry,
-    Tf,
-    Command,
-}
-
-impl Role {
-    /// The ROS 2 types the role takes (`package/msg/Name`).
-    fn types(self) -> &'static [&'static str] {
-        match self {
-            Self::Gnss => &["sensor_msgs/msg/NavSatFix"],
-            Self::Imu => &["sensor_msgs/msg/Imu"],
-            Self::Color => &["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"],
-            Self::CameraInfo => &["sensor_msgs/msg/CameraInfo"],
-            Self::Depth => &["sensor_msgs/msg/Image"],
-            Self::Odometry => &["nav_msgs/msg/Odometry"],
-            Self::Tf => &["tf2_msgs/msg/TFMessage"],
-            Self::Command => &["geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"],
-        }
-    }
-
-    fn field(self) -> &'static str {
-        match self {
-            Self::Gnss => "topics.gnss",
-            Self::Imu => "topics.imu",
-            Self::Color => "topics.color",
-            Self::CameraInfo => "topics.camera_info",
-            Self::Depth => "topics.depth",
-            Self::Odometry => "topics.odometry",
-            Self::Tf => "topics.tf_static",
-            Self::Command => "topics.command",
-        }
-    }
-}
 
 /// What happened to one topic's messages.
 #[derive(Debug, Clone, Default)]
@@ -108,9 +65,7 @@ pub fn decode_cdr<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
 pub struct Converter {
     cfg: RobotConfig,
     roles: BTreeMap<String, Role>,
-    rec: Recorder,
-    ch: Channels,
-    ids: BTreeMap<u32, u16>,
+    out: Output,
     pub tallies: BTreeMap<String, TopicTally>,
     intrinsics: Option<(u32, u32, [f64; 4])>,
     tf: BTreeMap<String, (String, Rigid3)>,
@@ -129,38 +84,11 @@ impl std::fmt::Debug for Converter {
     }
 }
 
-/// The raw channels a recording of a live run has, in the protocol's spelling.
-fn raw_specs() -> (Channels, Vec<(u32, ChannelSpec)>) {
-    let mut registry = Registry::default();
-    let ch = Channels::register(&mut registry);
-    let raw = [
-        ch.raw_color,
-        ch.raw_depth,
-        ch.raw_calibration,
-        ch.raw_extrinsic,
-        ch.raw_gnss,
-        ch.raw_imu,
-        ch.raw_command,
-    ];
-    let specs = raw
-        .iter()
-        .filter_map(|id| {
-            registry
-                .get(*id)
-                .map(|c| (*id, crate::recording::sink::spec_of(c)))
-        })
-        .collect();
-    (ch, specs)
-}
-
 impl Converter {
-    /// A converter writing into `rec` (already created) the channels a live run records.
-    pub fn new(cfg: RobotConfig, mut rec: Recorder) -> anyhow::Result<Self> {
-        let (ch, specs) = raw_specs();
-        let mut ids = BTreeMap::new();
-        for (id, spec) in specs {
-            ids.insert(id, rec.add_channel(&spec)?);
-        }
+    /// A converter writing into `rec` (already created) the channels a live run records, on
+    /// a writer thread of its own when `threaded`.
+    pub fn new(cfg: RobotConfig, rec: Recorder, threaded: bool) -> anyhow::Result<Self> {
+        let out = Output::new(&cfg, rec, threaded)?;
         let t = &cfg.topics;
         let mut roles = BTreeMap::new();
         roles.insert(t.gnss.clone(), Role::Gnss);
@@ -168,8 +96,8 @@ impl Converter {
         roles.insert(t.color.clone(), Role::Color);
         roles.insert(t.camera_info.clone(), Role::CameraInfo);
         roles.insert(t.depth.clone(), Role::Depth);
-        roles.insert(t.tf_static.clone(), Role::Tf);
-        roles.insert("/tf".to_owned(), Role::Tf);
+        roles.insert(t.tf_static.clone(), Role::TfStatic);
+        roles.insert("/tf".to_owned(), Role::TfStatic);
         roles.insert(t.command.clone(), Role::Command);
         if let Some(o) = &t.odometry {
             roles.insert(o.clone(), Role::Odometry);
@@ -177,9 +105,7 @@ impl Converter {
         Ok(Self {
             cfg,
             roles,
-            rec,
-            ch,
-            ids,
+            out,
             tallies: BTreeMap::new(),
             intrinsics: None,
             tf: BTreeMap::new(),
@@ -196,30 +122,32 @@ impl Converter {
         &self.cfg
     }
 
-    /// The recorder, to add metadata before [`Converter::finish`].
-    pub fn recorder(&mut self) -> &mut Recorder {
-        &mut self.rec
+    /// Writes the import record `meta` (the writer adds what the estimator did) and closes
+    /// the recording.
+    pub fn finish(self, meta: BTreeMap<String, String>) -> anyhow::Result<Written> {
+        self.out.finish(meta)
     }
 
-    /// Closes the recording.
-    pub fn finish(self) -> anyhow::Result<crate::recording::RecorderStats> {
-        Ok(self.rec.finish()?)
+    /// After an error: stops the writer; returns the writer's own error if it had one.
+    pub fn abandon(self) -> Option<anyhow::Error> {
+        self.out.abandon()
     }
 
-    /// Writes a reading on its raw channels.
-    pub fn write(&mut self, s: &Sensor) -> anyhow::Result<()> {
-        for (channel, t_ns, data) in crate::pipeline::raw_messages(&self.ch, s) {
-            let Some(id) = self.ids.get(&channel) else {
-                continue;
-            };
-            self.rec.write(*id, t_ns, &data, Instant::now())?;
-            self.first_ns = Some(self.first_ns.map_or(t_ns, |t| t.min(t_ns)));
-            self.last_ns = Some(self.last_ns.map_or(t_ns, |t| t.max(t_ns)));
-        }
-        if matches!(s, Sensor::Camera(_)) {
-            self.frames += 1;
-        }
-        Ok(())
+    /// Writes a reading on its raw channels, with what the live pipeline derives from it.
+    pub fn write(&mut self, s: Sensor) -> anyhow::Result<()> {
+        let t_ns = match &s {
+            Sensor::Gnss { t_ns, .. } | Sensor::Imu { t_ns, .. } | Sensor::Applied { t_ns, .. } => {
+                *t_ns
+            }
+            Sensor::Camera(f) => {
+                self.frames += 1;
+                f.t_ns
+            }
+            Sensor::Truth(_) => return Ok(()),
+        };
+        self.first_ns = Some(self.first_ns.map_or(t_ns, |t| t.min(t_ns)));
+        self.last_ns = Some(self.last_ns.map_or(t_ns, |t| t.max(t_ns)));
+        self.out.write(s)
     }
 
     /// Counts a message that did not come from a bag (the layout's rows), used or not.
@@ -268,7 +196,7 @@ impl Converter {
             self.skip(m.topic, "not a topic of the robot file".into());
             return Ok(());
         };
-        if !role.types().contains(&m.type_name) {
+        if !role.ros_types().contains(&m.type_name) {
             bail!(
                 "topic {} is {} in the bag, but the robot file's {} takes {}",
                 m.topic,
@@ -277,8 +205,8 @@ impl Converter {
                 } else {
                     m.type_name
                 },
-                role.field(),
-                role.types().join(" or ")
+                role.config_field(),
+                role.ros_types().join(" or ")
             );
         }
         if m.encoding != "cdr" {
@@ -305,7 +233,7 @@ impl Converter {
                 match gnss_from(&fix, self.cfg.gnss.unknown_sigma_m) {
                     Ok((fix, covariance_m2)) => {
                         self.used(m.topic);
-                        self.write(&Sensor::Gnss {
+                        self.write(Sensor::Gnss {
                             t_ns,
                             fix,
                             covariance_m2,
@@ -323,7 +251,7 @@ impl Converter {
                 match attitude_from(&imu) {
                     Ok((roll_rad, pitch_rad, yaw_rad)) => {
                         self.used(m.topic);
-                        self.write(&Sensor::Imu {
+                        self.write(Sensor::Imu {
                             t_ns,
                             roll_rad,
                             pitch_rad,
@@ -350,7 +278,7 @@ impl Converter {
                 };
                 if command.v_mps.is_finite() && command.omega_radps.is_finite() {
                     self.used(m.topic);
-                    self.write(&Sensor::Applied { t_ns, command })?;
+                    self.write(Sensor::Applied { t_ns, command })?;
                 } else {
                     self.skip(m.topic, "a command that is not finite".into());
                 }
@@ -366,7 +294,7 @@ impl Converter {
                     Err(why) => self.skip(m.topic, why),
                 }
             }
-            Role::Tf => {
+            Role::TfStatic => {
                 let tf: TfMessage = decode_cdr(m.data).map_err(at)?;
                 add_transforms(&mut self.tf, &tf);
                 self.used(m.topic);
@@ -496,7 +424,7 @@ impl Converter {
             intrinsics: k,
             base_from_camera,
         };
-        self.write(&Sensor::Camera(Box::new(frame)))
+        self.write(Sensor::Camera(Box::new(frame)))
     }
 }
 

@@ -2,14 +2,18 @@
 //! folder with `metadata.yaml` and MCAP or SQLite `.db3` files, or one such file) or a folder
 //! of the original WayFASTER layout is read message by message and written to the raw channels
 //! a live run records (`/raw/gnss`, `/raw/imu`, `/raw/command`, `/raw/camera/*`), with the
-//! original stamps, so `wayfaster label`, replay and training take it like any recording.
+//! original stamps, and to the channels the live pipeline derives from them (`/robot/state`,
+//! `/rhe/estimate`, `/gnss/fix`, `/robot/pose`, `/tf`, `/camera/*`; see [`derive`]), so
+//! `wayfaster label`, replay, the recordings listing and training take it like any recording.
 //!
 //! The output is written to a temporary file beside it and renamed only when complete; on any
 //! error the temporary file is removed and nothing is left behind.
 
 pub mod bag;
 pub mod convert;
+pub mod derive;
 pub mod layout;
+pub mod write;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -85,11 +89,41 @@ impl ImportReport {
 }
 
 /// Imports `src` (a ROS 2 bag or a WayFASTER layout folder) into the recording `out`, which
-/// must not exist. `progress` gets (bytes read, bytes in all).
+/// must not exist. `progress` gets (bytes read, bytes in all). The bag is read on this thread
+/// and the recording written on another.
 pub fn import(
     src: &Path,
     cfg: &RobotConfig,
     out: &Path,
+    progress: &mut dyn FnMut(u64, u64),
+) -> anyhow::Result<ImportReport> {
+    import_with(src, cfg, out, true, progress)
+}
+
+/// Reads the drive into the converter: (format, bytes of source, where files were cut short).
+fn read_drive(
+    src: &Path,
+    conv: &mut Converter,
+    progress: &mut dyn FnMut(u64, u64),
+) -> anyhow::Result<(String, u64, Vec<String>)> {
+    if layout::is_layout(src) {
+        let bytes = layout::import(src, conv, progress)?;
+        return Ok(("wayfaster layout".to_owned(), bytes, Vec::new()));
+    }
+    let bag = Bag::open(src)?;
+    let total = bag.bytes();
+    let read = bag
+        .for_each(|m| conv.push(m), |n| progress(n, total))
+        .with_context(|| format!("importing {}", src.display()))?;
+    Ok((format!("rosbag2 {}", bag.storage().name()), total, read.cut))
+}
+
+/// [`import`], with the recording written on a thread of its own (`threaded`) or inline.
+pub fn import_with(
+    src: &Path,
+    cfg: &RobotConfig,
+    out: &Path,
+    threaded: bool,
     progress: &mut dyn FnMut(u64, u64),
 ) -> anyhow::Result<ImportReport> {
     if out.exists() {
@@ -120,18 +154,27 @@ pub fn import(
             ..RecorderConfig::default()
         };
         let rec = Recorder::create(&tmp, &session, config)?;
-        let mut conv = Converter::new(cfg.clone(), rec)?;
-        let (format, source_bytes) = if layout::is_layout(src) {
-            let bytes = layout::import(src, &mut conv, progress)?;
-            ("wayfaster layout".to_owned(), bytes)
-        } else {
-            let bag = Bag::open(src)?;
-            let total = bag.bytes();
-            bag.for_each(|m| conv.push(m), |n| progress(n, total))
-                .with_context(|| format!("importing {}", src.display()))?;
-            (format!("rosbag2 {}", bag.storage().name()), total)
+        let mut conv = Converter::new(cfg.clone(), rec, threaded)?;
+        let read = read_drive(src, &mut conv, progress).and_then(|(format, bytes, cut)| {
+            match check_drive(src, &conv) {
+                Ok(warnings) => Ok((format, bytes, cut, warnings)),
+                // What was lost to a cut explains what is missing.
+                Err(e) if !cut.is_empty() => Err(anyhow::anyhow!("{e:#}; {}", cut.join("; "))),
+                Err(e) => Err(e),
+            }
+        });
+        let (format, source_bytes, mut warnings) = match read {
+            Ok((format, bytes, mut cut, warnings)) => {
+                cut.extend(warnings);
+                (format, bytes, cut)
+            }
+            Err(e) => {
+                return Err(match conv.abandon() {
+                    Some(w) => w.context(format!("{e:#}")),
+                    None => e,
+                });
+            }
         };
-        let warnings = check_drive(src, &conv)?;
         let tallies = conv.tallies.clone();
         let (first, last, frames) = (conv.first_ns, conv.last_ns, conv.frames);
         let mut meta = BTreeMap::new();
@@ -146,8 +189,17 @@ pub fn import(
         for (i, w) in warnings.iter().enumerate() {
             meta.insert(format!("warning {i}"), w.clone());
         }
-        conv.recorder().metadata(META_IMPORT, meta)?;
-        let stats = conv.finish()?;
+        let written = conv.finish(meta)?;
+        if written.estimates == 0 {
+            warnings.push(
+                "the estimator never ran (no usable fix): the recording has no /robot/state, so \
+                 replay shows no pose and the listing no distance"
+                    .to_owned(),
+            );
+        }
+        for (why, n) in &written.refused {
+            warnings.push(format!("the estimator refused {n} readings: {why}"));
+        }
         Ok::<_, anyhow::Error>(ImportReport {
             format,
             source_bytes,
@@ -160,7 +212,7 @@ pub fn import(
             tallies,
             warnings,
             out: out.to_path_buf(),
-            out_bytes: stats.file_bytes,
+            out_bytes: written.stats.file_bytes,
         })
     })();
     match result {
@@ -233,7 +285,7 @@ fn check_drive(src: &Path, conv: &Converter) -> anyhow::Result<Vec<String>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::bench::import::{write_db3_bag, write_mcap_bag};
+    use crate::cli::bench::import::write_bag;
     use crate::recording::Recording;
 
     fn robot() -> RobotConfig {
@@ -260,15 +312,10 @@ mod tests {
     fn both_storages_import_to_the_same_raw_channels() {
         let dir = tempfile::tempdir().unwrap();
         let mut counts = Vec::new();
-        for (name, write) in [
-            (
-                "mcap",
-                write_mcap_bag as fn(&Path, u32, u64) -> anyhow::Result<()>,
-            ),
-            ("db3", write_db3_bag),
-        ] {
+        for storage in [Storage::Mcap, Storage::Sqlite3] {
+            let name = storage.name();
             let bag = dir.path().join(name);
-            write(&bag, 64, 1_000_000).unwrap();
+            write_bag(&bag, storage, 64, 1_000_000).unwrap();
             let out = dir.path().join(format!("{name}.mcap"));
             let report = import(&bag, &robot(), &out, &mut |_, _| {}).unwrap();
             assert!(report.warnings.is_empty(), "{:?}", report.warnings);
@@ -280,7 +327,26 @@ mod tests {
                 .keys()
                 .map(|t| (t.clone(), rec.messages_in_time_order(&[t]).len()))
                 .collect();
-            assert_eq!(c.len(), 7, "{c:?}");
+            // The seven raw channels and the seven the live pipeline derives from them.
+            assert_eq!(c.len(), 14, "{c:?}");
+            let info = rec.info();
+            // The drive's fixes move 1.4 m/s (1e-5° a second each way at 40° N).
+            let truth_m = 1.40 * report.duration_s;
+            assert!(
+                (info.distance_m - truth_m).abs() < 0.3 * truth_m,
+                "{} m in {} s",
+                info.distance_m,
+                report.duration_s
+            );
+            assert!(
+                (info.duration_s - report.duration_s).abs() < 0.2,
+                "{info:?}"
+            );
+            let listed = crate::recording::reader::read_info_bounded(&out).unwrap();
+            assert!(
+                (listed.distance_m - info.distance_m).abs() < 1e-3,
+                "{listed:?}"
+            );
             counts.push(c);
         }
         assert_eq!(counts[0], counts[1]);
@@ -288,18 +354,63 @@ mod tests {
     }
 
     #[test]
-    fn a_cut_bag_a_lying_metadata_file_and_an_unknown_file_are_refused_with_nothing_written() {
+    fn a_cut_mcap_bag_imports_to_its_last_complete_chunk_and_says_so() {
         let dir = tempfile::tempdir().unwrap();
         let bag = dir.path().join("bag");
-        write_mcap_bag(&bag, 64, 1_000_000).unwrap();
+        write_bag(&bag, Storage::Mcap, 64, 1_000_000).unwrap();
+        let file = bag.join("bag_0.mcap");
+        let whole_out = dir.path().join("whole.mcap");
+        let whole = import(&bag, &robot(), &whole_out, &mut |_, _| {}).unwrap();
+        let bytes = std::fs::read(&file).unwrap();
+        std::fs::write(&file, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        let out = dir.path().join("cut.mcap");
+        let cut = import(&bag, &robot(), &out, &mut |_, _| {}).unwrap();
+        let said: Vec<&String> = cut
+            .warnings
+            .iter()
+            .filter(|w| w.contains("cut short or damaged after"))
+            .collect();
+        assert_eq!(said.len(), 1, "{:?}", cut.warnings);
+        assert!(said[0].contains("bag_0.mcap"), "{}", said[0]);
+        // Most of two thirds of the drive is kept (the chunk that was cut is lost).
+        assert!(
+            cut.duration_s > 0.4 * whole.duration_s && cut.duration_s < 0.7 * whole.duration_s,
+            "{} of {} s",
+            cut.duration_s,
+            whole.duration_s
+        );
+        assert!(Recording::open(&out).unwrap().is_complete());
+        // Cut before the first chunk ends, nothing is usable: no GNSS, nothing written.
+        std::fs::write(&file, &bytes[..bytes.len() / 20]).unwrap();
+        std::fs::remove_file(&out).unwrap();
+        let e = import_err(&bag, &out);
+        assert!(e.contains("no GNSS") && e.contains("cut short"), "{e}");
+        assert!(!out.exists() && leftovers(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn a_cut_db3_bag_is_refused_by_name_with_nothing_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let bag = dir.path().join("bag");
+        write_bag(&bag, Storage::Sqlite3, 64, 1_000_000).unwrap();
+        let file = bag.join("bag_0.db3");
+        let bytes = std::fs::read(&file).unwrap();
+        std::fs::write(&file, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        let out = dir.path().join("out.mcap");
+        let e = import_err(&bag, &out);
+        assert!(e.contains("bag_0.db3"), "{e}");
+        assert!(e.contains("cut short or damaged"), "{e}");
+        assert!(!out.exists() && leftovers(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn a_lying_metadata_file_and_an_unknown_file_are_refused_with_nothing_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let bag = dir.path().join("bag");
+        write_bag(&bag, Storage::Mcap, 64, 1_000_000).unwrap();
         let file = bag.join("bag_0.mcap");
         let whole = std::fs::read(&file).unwrap();
         let out = dir.path().join("out.mcap");
-
-        std::fs::write(&file, &whole[..whole.len() * 2 / 3]).unwrap();
-        let e = import_err(&bag, &out);
-        assert!(e.contains("cut short"), "{e}");
-        assert!(!out.exists() && leftovers(dir.path()).is_empty());
 
         std::fs::write(&file, &whole).unwrap();
         let meta = bag.join("metadata.yaml");

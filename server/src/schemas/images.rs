@@ -75,16 +75,37 @@ pub fn ramp(t: f32) -> [u8; 3] {
     [r, g, b]
 }
 
+/// Steps of the depth table per metre: 1 mm, finer than the log ramp changes a level.
+const DEPTH_STEPS_PER_M: f32 = 1000.0;
+
+/// [`protocol::depth_view`]'s colour of every millimetre from 0 to its far end.
+fn depth_table() -> &'static [[u8; 3]] {
+    static TABLE: std::sync::OnceLock<Vec<[u8; 3]>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let n = (protocol::depth_view::FAR_M * DEPTH_STEPS_PER_M).ceil() as usize;
+        (0..=n)
+            .map(|i| {
+                let d = (i as f32 / DEPTH_STEPS_PER_M).max(protocol::depth_view::NEAR_M);
+                protocol::depth_view::colour(protocol::depth_view::position(d).unwrap_or(0.0))
+            })
+            .collect()
+    })
+}
+
 /// Colour-maps depth into RGB8 by [`protocol::depth_view`] (near warm, far cool, log depth over
-/// the network's range); no depth is black.
+/// the network's range; no depth is black), through a table of each millimetre (computing the
+/// colour per pixel was a fifth of an import's time).
 pub fn depth_colours(depth_m: &[f32]) -> Vec<u8> {
-    depth_m
-        .iter()
-        .flat_map(|&d| match protocol::depth_view::position(d) {
-            Some(t) => protocol::depth_view::colour(t),
-            None => [0, 0, 0],
-        })
-        .collect()
+    let table = depth_table();
+    let last = table.len() - 1;
+    let mut out = vec![0u8; 3 * depth_m.len()];
+    for (px, &d) in out.chunks_exact_mut(3).zip(depth_m) {
+        if d > 0.0 && d.is_finite() {
+            let i = (d * DEPTH_STEPS_PER_M + 0.5) as usize;
+            px.copy_from_slice(&table[i.min(last)]);
+        }
+    }
+    out
 }
 
 /// A `foxglove.CompressedImage` payload.
@@ -164,5 +185,17 @@ mod tests {
         assert!(check(20) < check(90));
         assert!(!png_gray16(&[0, 1000, 20000, 65535], 2, 2).is_empty());
         assert_eq!(depth_colours(&[0.0, f32::NAN]), vec![0; 6]);
+        // The table is the contract's colour map to within a level.
+        for d in [0.001_f32, 0.3, 0.5, 1.0, 3.3, 7.77, 8.0, 12.0, 35.0] {
+            let got = depth_colours(&[d]);
+            let want =
+                protocol::depth_view::colour(protocol::depth_view::position(d).unwrap_or(0.0));
+            for c in 0..3 {
+                assert!(
+                    got[c].abs_diff(want[c]) <= 1,
+                    "{d} m: {got:?} against {want:?}"
+                );
+            }
+        }
     }
 }
