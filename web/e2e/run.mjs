@@ -355,6 +355,14 @@ try {
     let row = rows.filter({ has: page.locator(`td.name:text-is("${FIXTURE}")`) });
     if ((await row.count()) === 0) row = rows.filter({ hasNot: page.locator("td.recording") });
     const name = await row.first().getAttribute("data-name");
+    // The row offers the file as a download with its size shown first; the link streams it.
+    const dlLink = row.first().locator('[data-testid="recording-download"]');
+    const dlText = await dlLink.textContent();
+    const listedSize = (await (await fetch(`${base}/api/recordings?token=${token}`)).json()).find((r) => r.name === name)?.size_bytes;
+    const got = await fetch(await dlLink.getAttribute("href"));
+    const len = Number(got.headers.get("content-length"));
+    await got.body?.cancel();
+    if (!got.ok || len !== listedSize || !/^⬇ [\d.]+ [kMG]?B$/.test(dlText)) throw new Error(`download link ${dlText}: HTTP ${got.status}, ${len} bytes against ${listedSize} listed`);
     // Count new sockets from here on: the switch must not open one.
     await page.evaluate(() => {
       const W = window.WebSocket;
@@ -438,7 +446,7 @@ try {
     await waitFor("live robot states", async () => (await state()).robot, 15000);
     const reopened = await page.evaluate(() => window.__newSockets);
     if (reopened) throw new Error(`the console opened ${reopened} new WebSocket(s) during the switches`);
-    return `${name}: seeked to ${t} (opened from the list through POST /api/replay), back to live through POST /api/live, on the same WebSocket; ${reviewNote}`;
+    return `${name} (download ${dlText}): seeked to ${t} (opened from the list through POST /api/replay), back to live through POST /api/live, on the same WebSocket; ${reviewNote}`;
   });
 
   await step("replay an imported WayFASTER-layout drive: the map and the camera move", async () => {

@@ -15,6 +15,19 @@ export interface RecordingInfo {
   complete?: boolean;
 }
 
+/** A byte count the way a person reads it. */
+export function size(bytes: number): string {
+  if (!Number.isFinite(bytes) || bytes < 0) return "—";
+  const units = ["B", "kB", "MB", "GB", "TB"];
+  let v = bytes,
+    i = 0;
+  while (v >= 1000 && i < units.length - 1) {
+    v /= 1000;
+    i++;
+  }
+  return `${v >= 100 || i === 0 ? v.toFixed(0) : v.toFixed(1)} ${units[i]}`;
+}
+
 function clock(s: number): string {
   if (!Number.isFinite(s)) return "—";
   const m = Math.floor(s / 60);
@@ -57,6 +70,13 @@ export function mountRecordings(store: Store): {
   let endedNs: number | null = null;
   let seeking = false;
 
+  // The token goes in the link's query: the link points at this page's own server only.
+  const downloadUrl = (name: string) => {
+    const u = new URL(store.client.httpUrl(`/api/recordings/${encodeURIComponent(name)}`));
+    u.searchParams.set("token", store.client.token);
+    return u.toString();
+  };
+
   const api = async (path: string, init: RequestInit = {}) => {
     const r = await fetch(store.client.httpUrl(path), { ...init, headers: { ...store.client.authHeaders(), "Content-Type": "application/json", ...(init.headers ?? {}) } });
     if (!r.ok) throw new Error(`${init.method ?? "GET"} ${path}: HTTP ${r.status} ${(await r.text()).slice(0, 200)}`);
@@ -89,7 +109,25 @@ export function mountRecordings(store: Store): {
           h("td", {}, r.scenario ?? ""),
           r.complete === false
             ? h("td", { class: "recording", title: "This file is still being written" }, "recording…")
-            : h("td", {}, h("button", { class: "small", onclick: () => open(r) }, "Open")),
+            : h(
+                "td",
+                {},
+                h("button", { class: "small", onclick: () => open(r) }, "Open"),
+                " ",
+                // A plain link, so the browser streams the file to disk (the server sends it
+                // in blocks with its length) instead of holding it in the page.
+                h(
+                  "a",
+                  {
+                    class: "small dl",
+                    "data-testid": "recording-download",
+                    href: downloadUrl(r.name),
+                    download: r.name,
+                    title: `Download ${r.name} (${size(r.size_bytes)})`,
+                  },
+                  `⬇ ${size(r.size_bytes)}`,
+                ),
+              ),
         ),
       ),
     );
