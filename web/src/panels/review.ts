@@ -50,7 +50,7 @@ export interface Story {
 
 /** The strips of the timeline, top to bottom: the series each draws and their colours. */
 const STRIPS: { title: string; keys: [string, string][] }[] = [
-  { title: "μ, ν (RHE; dashed: truth)", keys: [["mu", "#ffd166"], ["nu", "#06d6a0"], ["true_mu", "#ffd16688"], ["true_nu", "#06d6a088"]] },
+  { title: "μ, ν (RHE; faint: the truth, in the sim)", keys: [["mu", "#ffd166"], ["nu", "#06d6a0"], ["true_mu", "#ffd16688"], ["true_nu", "#06d6a088"]] },
   { title: "speed, m/s (commanded, achieved)", keys: [["speed_cmd_mps", "#8ecae6"], ["speed_mps", "#ffffff"]] },
   { title: "MPPI total cost", keys: [["mppi_cost", "#f4a261"]] },
   { title: "MPPI effective samples", keys: [["mppi_ess", "#c77dff"]] },
