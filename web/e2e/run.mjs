@@ -352,7 +352,7 @@ try {
       const text = (await note.textContent()) || "GET /api/recordings is an empty list";
       throw new Error(`no recording to open: ${text}; ${fixtureNote}`);
     }
-    let row = rows.filter({ has: page.locator(`td.name:text-is("${FIXTURE}")`) });
+    let row = page.locator(`[data-testid="recordings-table"] tbody tr[data-name="${FIXTURE}"]`);
     if ((await row.count()) === 0) row = rows.filter({ hasNot: page.locator("td.recording") });
     const name = await row.first().getAttribute("data-name");
     // The row offers the file as a download with its size shown first; the link streams it.
@@ -452,7 +452,7 @@ try {
   await step("replay an imported WayFASTER-layout drive: the map and the camera move", async () => {
     if (importNote) throw skip(importNote);
     await page.locator('[data-testid="recordings-refresh"]').click();
-    const row = page.locator('[data-testid="recordings-table"] tbody tr').filter({ has: page.locator(`td.name:text-is("${IMPORTED}")`) });
+    const row = page.locator(`[data-testid="recordings-table"] tbody tr[data-name="${IMPORTED}"]`);
     await waitFor(`${IMPORTED} in the list`, async () => (await row.count()) === 1, 10000);
     const cells = await row.locator("td").allTextContents();
     const distance = parseFloat(cells[2]);
@@ -480,6 +480,23 @@ try {
     await page.locator('[data-testid="back-live"]').click();
     await waitFor("live mode again", async () => (await pstate()).mode === "live", 15000);
     return `${IMPORTED}: listed with ${cells[2]}; in replay the robot moved ${moved.d.toFixed(1)} m and ${moved.f} new colour frames were drawn`;
+  });
+
+  await step("compare two recordings side by side: both tracks on one map", async () => {
+    await page.locator('[data-testid="recordings-refresh"]').click();
+    const pick = (name) => page.locator(`[data-testid="recordings-table"] tbody tr[data-name="${name}"] [data-testid="compare-pick"]`);
+    await waitFor("both recordings in the list", async () => (await pick(FIXTURE).count()) === 1 && (await pick(IMPORTED).count()) === 1, 10000);
+    await pick(FIXTURE).check();
+    await pick(IMPORTED).check();
+    const [tab] = await Promise.all([ctx.waitForEvent("page", { timeout: 30000 }), page.locator('[data-testid="recordings-compare"]').click()]);
+    await tab.waitForLoadState();
+    const tracks = await tab.locator("svg.map polyline").count();
+    const heading = await tab.locator("h1").textContent();
+    const rowsAB = await tab.locator("table tr th:text-is('B − A')").count();
+    await tab.screenshot({ path: join(artifacts, "09b-compare.png"), fullPage: false });
+    await tab.close();
+    if (tracks !== 2 || rowsAB !== 1) throw new Error(`the comparison shows ${tracks} tracks and ${rowsAB} difference columns (${heading})`);
+    return `${FIXTURE} (A) against ${IMPORTED} (B): ${tracks} tracks on one map, summaries with B − A`;
   });
 
   await step("phone layout (390×844)", async () => {

@@ -62,7 +62,8 @@ pub fn app(state: AppState, switcher: Option<Arc<switch::Switcher>>) -> Router {
             get(recordings::download).delete(recordings::remove),
         )
         .route("/api/recordings/{name}/story", get(recordings::story))
-        .route("/api/recordings/{name}/report", get(recordings::report));
+        .route("/api/recordings/{name}/report", get(recordings::report))
+        .route("/api/compare", get(recordings::compare));
     if let Some(s) = switcher {
         guarded = guarded.merge(switch::routes(s));
     }

@@ -212,3 +212,26 @@ pub async fn report(
     }
     Ok((headers, html).into_response())
 }
+
+#[derive(Debug, serde::Deserialize)]
+pub struct CompareQuery {
+    a: String,
+    b: String,
+}
+
+/// `GET /api/compare?a=NAME&b=NAME`: two recordings side by side (both tracks on one map, the
+/// summaries with B − A, the plots on one time axis), a self-contained HTML page.
+pub async fn compare(
+    State(s): State<AppState>,
+    axum::extract::Query(q): axum::extract::Query<CompareQuery>,
+) -> Result<Response, ApiError> {
+    let a = story_of(&s, &q.a).await?;
+    let b = story_of(&s, &q.b).await?;
+    let html = crate::review::report::compare_html(&a, &b);
+    let mut headers = HeaderMap::new();
+    headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("text/html; charset=utf-8"),
+    );
+    Ok((headers, html).into_response())
+}

@@ -292,7 +292,18 @@ async fn a_recordings_story_and_report_come_from_one_reading() {
     )
     .await;
     assert_eq!(json_of(&body)["summary"], v["summary"]);
+    let (code, body) = check(
+        &app,
+        Method::GET,
+        &format!("/api/compare?a=mission.mcap&b=mission.mcap&{t}"),
+        &[],
+    )
+    .await;
+    assert_eq!(code, 200);
+    assert!(String::from_utf8_lossy(&body).contains("B − A"));
     for (uri, want) in [
+        ("/api/compare?a=mission.mcap&b=none.mcap", 404),
+        ("/api/compare?a=mission.mcap", 400),
         ("/api/recordings/mission.mcap/story?buckets=5", 400),
         ("/api/recordings/none.mcap/story", 404),
         ("/api/recordings/..%2Fx.mcap/report", 400),

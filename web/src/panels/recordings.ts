@@ -44,8 +44,11 @@ export function mountRecordings(store: Store): {
   seek: (t_ns: number) => void;
 } {
   const refresh = h("button", { "data-testid": "recordings-refresh" }, "Refresh");
+  const compare = h("button", { "data-testid": "recordings-compare", disabled: true, title: "Tick two recordings to compare them side by side" }, "Compare");
+  /** The recordings ticked for a comparison, oldest tick first (at most two). */
+  let picked: string[] = [];
   const live = h("button", { "data-testid": "back-live" }, "Back to live");
-  const { root, body, badge } = panel("recordings", "Recordings", refresh, live);
+  const { root, body, badge } = panel("recordings", "Recordings", compare, refresh, live);
   const msg = h("div", { class: "note" });
   const tbody = h("tbody");
   const table = h(
@@ -103,7 +106,22 @@ export function mountRecordings(store: Store): {
         h(
           "tr",
           { "data-name": r.name },
-          h("td", { class: "name", title: r.start_utc ?? "" }, r.name),
+          h(
+            "td",
+            { class: "name", title: r.start_utc ?? "" },
+            r.complete === false
+              ? ""
+              : h("input", {
+                  type: "checkbox",
+                  class: "pick",
+                  "data-testid": "compare-pick",
+                  title: "Compare (tick two)",
+                  checked: picked.includes(r.name),
+                  onchange: (ev: Event) => pick(r.name, (ev.target as HTMLInputElement).checked),
+                }),
+            " ",
+            r.name,
+          ),
           h("td", {}, clock(r.duration_s)),
           h("td", {}, fmt(r.distance_m, 1, " m")),
           h("td", {}, r.scenario ?? ""),
@@ -146,6 +164,31 @@ export function mountRecordings(store: Store): {
       setText(msg, `could not open ${r.name}: ${(e as Error).message}`);
     }
   }
+
+  function pick(name: string, on: boolean): void {
+    picked = picked.filter((n) => n !== name);
+    if (on) picked.push(name);
+    // A third tick replaces the oldest.
+    if (picked.length > 2) picked = picked.slice(-2);
+    compare.disabled = picked.length !== 2;
+    for (const box of tbody.querySelectorAll<HTMLInputElement>("input.pick")) {
+      box.checked = picked.includes(box.closest("tr")?.dataset.name ?? "");
+    }
+  }
+  compare.addEventListener("click", async () => {
+    if (picked.length !== 2) return;
+    const [a, b] = picked;
+    try {
+      setText(msg, `comparing ${a} (A) and ${b} (B)…`);
+      const r = await api(`/api/compare?a=${encodeURIComponent(a)}&b=${encodeURIComponent(b)}`);
+      const url = URL.createObjectURL(await r.blob());
+      window.open(url, "_blank");
+      setText(msg, `${a} (A) and ${b} (B) side by side, in a new tab`);
+      setTimeout(() => URL.revokeObjectURL(url), 60000);
+    } catch (e) {
+      setText(msg, `could not compare: ${(e as Error).message}`);
+    }
+  });
 
   refresh.addEventListener("click", load);
   live.addEventListener("click", async () => {
