@@ -4,6 +4,7 @@
 //! HTML page or JSON ([`report`]); the console's timeline asks the server for the same story
 //! with its series decimated to the pixels it draws ([`Series::decimated`]).
 
+pub mod netmap;
 mod read;
 pub mod report;
 mod svg;
@@ -285,6 +286,8 @@ pub struct Story {
     pub series: BTreeMap<&'static str, Series>,
     /// What the recording lacks, in words (the rest is reported).
     pub missing: Vec<String>,
+    /// Where the map was wrong (a labelled recording with maps).
+    pub map_errors: Option<netmap::MapErrors>,
     /// Whether the file was finished cleanly.
     pub complete: bool,
 }
@@ -348,6 +351,7 @@ impl Story {
             waypoints: Vec::new(),
             series: BTreeMap::new(),
             missing: Vec::new(),
+            map_errors: None,
             complete: got.complete,
         };
         let mut mission = MissionTrack::default();
@@ -359,6 +363,7 @@ impl Story {
         let mut has_camera = false;
         let mut stop_reason_now: Option<String> = None;
         let mut last_t = 0.0_f64;
+        let mut labels: Vec<netmap::LabelAt> = Vec::new();
         for (t_ns, o) in got.obs {
             let t = t_of(t_ns);
             last_t = last_t.max(t);
@@ -369,7 +374,24 @@ impl Story {
                     e.v.push(x);
                 }
                 read::Obs::Camera => has_camera = true,
-                read::Obs::Label => story.summary.labels += 1,
+                read::Obs::Label {
+                    x_m,
+                    y_m,
+                    mu,
+                    nu,
+                    ok,
+                } => {
+                    story.summary.labels += 1;
+                    if ok {
+                        labels.push(netmap::LabelAt {
+                            t_ns,
+                            x_m,
+                            y_m,
+                            mu,
+                            nu,
+                        });
+                    }
+                }
                 read::Obs::Rhe { mu, nu } => latest_rhe = (mu, nu),
                 read::Obs::Robot {
                     x_m,
@@ -425,6 +447,19 @@ impl Story {
         story.summary.duration_s = last_t;
         story.read_records(got.metadata, t0_ns);
         story.finish(&mission, has_camera, got.cut);
+        if !labels.is_empty() {
+            labels.sort_by_key(|l| l.t_ns);
+            let truth = (story.series.get("true_mu"), story.series.get("true_nu"));
+            match netmap::measure(path, t0_ns, &labels, truth) {
+                Ok(m) if m.matched > 0 => story.map_errors = Some(m),
+                Ok(_) => story.missing.push(
+                    "no map error: no /bev/grid map covered a labelled place before the robot \
+                     got there"
+                        .into(),
+                ),
+                Err(e) => story.missing.push(format!("no map error: {e}")),
+            }
+        }
         story.place_events();
         Ok(story)
     }
@@ -763,6 +798,12 @@ impl Story {
                 .collect::<Vec<_>>(),
         )
         .unwrap_or(Value::Null);
+        if let Some(m) = &self.map_errors {
+            let step = m.points.len().div_ceil(MAX_TRACK_POINTS).max(1);
+            v["map_errors"]["points"] =
+                serde_json::to_value(m.points.iter().step_by(step).collect::<Vec<_>>())
+                    .unwrap_or(Value::Null);
+        }
         v
     }
 }

@@ -36,8 +36,14 @@ pub(super) enum Obs {
     Mission(Value),
     /// `/diagnostics`' errors (name, message).
     Faults(Vec<(String, String)>),
-    /// A `/labels/traction` message.
-    Label,
+    /// A `/labels/traction` label: where, and the traction the estimator found there.
+    Label {
+        x_m: f64,
+        y_m: f64,
+        mu: f64,
+        nu: f64,
+        ok: bool,
+    },
     /// A `/camera/color` image.
     Camera,
 }
@@ -52,19 +58,27 @@ pub(super) struct Read_ {
     pub complete: bool,
     /// Where and why reading stopped early, if it did.
     pub cut: Option<String>,
-    pub messages: u64,
-    pub bytes: u64,
 }
 
 fn observe(topic: &str, data: &[u8]) -> Vec<Obs> {
-    match topic {
-        "/camera/color" => return vec![Obs::Camera],
-        "/labels/traction" => return vec![Obs::Label],
-        _ => {}
+    if topic == "/camera/color" {
+        return vec![Obs::Camera];
     }
     let Ok(v) = serde_json::from_slice::<Value>(data) else {
         return Vec::new();
     };
+    if topic == "/labels/traction" {
+        let label = (|| {
+            Some(Obs::Label {
+                x_m: num(&v["pose"]["x_m"])?,
+                y_m: num(&v["pose"]["y_m"])?,
+                mu: num(&v["mu"])?,
+                nu: num(&v["nu"])?,
+                ok: v["ok"].as_bool() == Some(true),
+            })
+        })();
+        return label.into_iter().collect();
+    }
     let mut out: Vec<Obs> = SERIES
         .iter()
         .enumerate()
@@ -110,8 +124,24 @@ fn observe(topic: &str, data: &[u8]) -> Vec<Obs> {
     out
 }
 
-/// Reads `path` once; `progress` is told the bytes read so far.
-pub(super) fn read(path: &Path, progress: &mut dyn FnMut(u64)) -> std::io::Result<Read_> {
+/// What [`stream`] met besides messages.
+pub(super) struct Pass {
+    /// Whether the file ended with its footer.
+    pub complete: bool,
+    /// Where and why reading stopped early, if it did.
+    pub cut: Option<String>,
+    pub messages: u64,
+    pub bytes: u64,
+}
+
+/// Streams `path` once: each message to `on_message` (topic, log time, payload), each metadata
+/// record to `on_metadata`; `progress` is told the bytes read so far.
+fn stream(
+    path: &Path,
+    progress: &mut dyn FnMut(u64),
+    on_message: &mut dyn FnMut(&str, u64, &[u8]),
+    on_metadata: &mut dyn FnMut(String, BTreeMap<String, String>),
+) -> std::io::Result<Pass> {
     let mut file = std::fs::File::open(path)?;
     let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
     let mut reader = LinearReader::new_with_options(
@@ -121,9 +151,7 @@ pub(super) fn read(path: &Path, progress: &mut dyn FnMut(u64)) -> std::io::Resul
             .with_record_length_limit(limit),
     );
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    let mut out = Read_ {
-        obs: Vec::new(),
-        metadata: Vec::new(),
+    let mut out = Pass {
         complete: false,
         cut: None,
         messages: 0,
@@ -162,12 +190,10 @@ pub(super) fn read(path: &Path, progress: &mut dyn FnMut(u64)) -> std::io::Resul
                     Record::Message { header, data } => {
                         out.messages += 1;
                         if let Some(topic) = topics.get(&header.channel_id) {
-                            for o in observe(topic, &data) {
-                                out.obs.push((header.log_time, o));
-                            }
+                            on_message(topic, header.log_time, &data);
                         }
                     }
-                    Record::Metadata(m) => out.metadata.push((m.name, m.metadata)),
+                    Record::Metadata(m) => on_metadata(m.name, m.metadata),
                     Record::Footer(_) => out.complete = true,
                     _ => {}
                 }
@@ -176,4 +202,42 @@ pub(super) fn read(path: &Path, progress: &mut dyn FnMut(u64)) -> std::io::Resul
     }
     progress(out.bytes);
     Ok(out)
+}
+
+/// Reads `path` once for the story; `progress` is told the bytes read so far.
+pub(super) fn read(path: &Path, progress: &mut dyn FnMut(u64)) -> std::io::Result<Read_> {
+    let mut obs = Vec::new();
+    let mut metadata = Vec::new();
+    let pass = stream(
+        path,
+        progress,
+        &mut |topic, t, data| obs.extend(observe(topic, data).into_iter().map(|o| (t, o))),
+        &mut |name, map| metadata.push((name, map)),
+    )?;
+    Ok(Read_ {
+        obs,
+        metadata,
+        complete: pass.complete,
+        cut: pass.cut,
+    })
+}
+
+/// Streams the `/bev/grid` maps of `path` to `on_grid` (log time, the map), in file order.
+pub(super) fn grids(
+    path: &Path,
+    progress: &mut dyn FnMut(u64),
+    on_grid: &mut dyn FnMut(u64, crate::schemas::fg::Grid),
+) -> std::io::Result<Pass> {
+    stream(
+        path,
+        progress,
+        &mut |topic, t, data| {
+            if topic == "/bev/grid"
+                && let Ok(g) = <crate::schemas::fg::Grid as prost::Message>::decode(data)
+            {
+                on_grid(t, g);
+            }
+        },
+        &mut |_, _| {},
+    )
 }

@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 
 use serde_json::{Value, json};
 
-use super::svg::{TrackColour, esc, plot, track_map};
+use super::svg::{TrackColour, error_map, esc, histogram, plot, track_map};
 use super::{SERIES, Story};
 
 /// Plot width, px.
@@ -244,6 +244,37 @@ fn plots(stories: &[(&Story, &str)]) -> String {
     out
 }
 
+/// Where the map was wrong: the figures, the places and the histograms.
+fn map_error_section(s: &Story) -> String {
+    let Some(m) = &s.map_errors else {
+        return String::new();
+    };
+    let opt = |v: Option<f64>| v.map_or_else(|| "—".to_owned(), |x| format!("{x:.3}"));
+    let mut out = format!(
+        "<h2>Where the map was wrong</h2><p>The map's μ and ν at each labelled place, from the newest map made at least {:.1} s before the robot got there, against the label the estimator found there ({} of {} labels predicted).</p>\
+         <table><tr><th></th><th>μ</th><th>ν</th></tr>\
+         <tr><th>MAE against the labels</th><td class=\"n\">{:.3}</td><td class=\"n\">{:.3}</td></tr>\
+         <tr><th>bias (map − label)</th><td class=\"n\">{:+.3}</td><td class=\"n\">{:+.3}</td></tr>\
+         <tr><th>MAE against the truth (sim)</th><td class=\"n\">{}</td><td class=\"n\">{}</td></tr></table>",
+        m.lead_s,
+        m.matched,
+        m.labels,
+        m.mae_mu,
+        m.mae_nu,
+        m.bias_mu,
+        m.bias_nu,
+        opt(m.true_mae_mu),
+        opt(m.true_mae_nu)
+    );
+    out.push_str("<p>Each labelled place by the map's μ error (green right, amber 0.25 off, red 0.5 or more):</p>");
+    out.push_str(&error_map(s, 760.0, 420.0));
+    out.push_str("<div class=\"side\">");
+    out.push_str(&histogram("map μ − label μ", &m.histogram_mu, "#ffd166"));
+    out.push_str(&histogram("map ν − label ν", &m.histogram_nu, "#06d6a0"));
+    out.push_str("</div>");
+    out
+}
+
 /// The report of one recording.
 pub fn html(s: &Story) -> String {
     let mut out = head(&format!("Mission report: {}", s.name));
@@ -266,6 +297,7 @@ pub fn html(s: &Story) -> String {
     out.push_str(&track_map(&[(s, TrackColour::Mu)], 760.0, 520.0));
     out.push_str("<h2>Timeline (min–max per bucket; vertical ticks are events)</h2>");
     out.push_str(&plots(&[(s, PAIR[0])]));
+    out.push_str(&map_error_section(s));
     out.push_str("<h2>Events</h2>");
     out.push_str(&events_table(s));
     out.push_str("<h2>Parameters</h2>");
@@ -334,6 +366,10 @@ pub fn json(s: &Story) -> Value {
         "initial_parameters": s.initial_parameters,
         "parameters": s.parameters,
         "missing": s.missing,
+        "map_errors": s.map_errors.as_ref().map(|m| json!({"labels": m.labels, "matched": m.matched,
+            "lead_s": m.lead_s, "mae_mu": m.mae_mu, "mae_nu": m.mae_nu, "bias_mu": m.bias_mu,
+            "bias_nu": m.bias_nu, "true_mae_mu": m.true_mae_mu, "true_mae_nu": m.true_mae_nu,
+            "histogram_mu": m.histogram_mu, "histogram_nu": m.histogram_nu})),
         "series_samples": s.series.iter().map(|(k, v)| (k.to_string(), v.t_s.len())).collect::<std::collections::BTreeMap<_, _>>(),
     })
 }

@@ -246,3 +246,99 @@ pub fn plot(
     out.push_str("</svg>");
     out
 }
+
+/// A colour for an absolute error: green at 0, amber at 0.25, red from 0.5 on.
+pub fn error_colour(e: f64) -> String {
+    let t = (e.abs() / 0.5).clamp(0.0, 1.0);
+    let (r, g) = if t < 0.5 {
+        (60.0 + 390.0 * t, 200.0)
+    } else {
+        (255.0, 200.0 - 340.0 * (t - 0.5))
+    };
+    format!("rgb({},{},60)", r.round() as u8, g.max(40.0).round() as u8)
+}
+
+/// The labelled places on the track, each coloured by the map's μ error there.
+pub fn error_map(s: &Story, width: f64, height: f64) -> String {
+    let Some(m) = &s.map_errors else {
+        return String::new();
+    };
+    let xs = s
+        .track
+        .iter()
+        .map(|p| p.x_m)
+        .chain(m.points.iter().map(|p| p.x_m));
+    let ys = s
+        .track
+        .iter()
+        .map(|p| p.y_m)
+        .chain(m.points.iter().map(|p| p.y_m));
+    let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    let (y0, y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    let margin = 24.0;
+    let k = ((width - 2.0 * margin) / (x1 - x0).max(1.0))
+        .min((height - 2.0 * margin) / (y1 - y0).max(1.0));
+    let cx = width / 2.0 - (x0 + x1) / 2.0 * k;
+    let cy = height / 2.0 + (y0 + y1) / 2.0 * k;
+    let mut out = format!(
+        r##"<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" width="{width}" height="{height}" class="errmap"><rect width="100%" height="100%" fill="#15191e"/>"##
+    );
+    let pts: Vec<String> = s
+        .track
+        .iter()
+        .map(|p| format!("{:.1},{:.1}", cx + p.x_m * k, cy - p.y_m * k))
+        .collect();
+    let _ = write!(
+        out,
+        r##"<polyline points="{}" fill="none" stroke="#555" stroke-width="1.5"/>"##,
+        pts.join(" ")
+    );
+    for p in &m.points {
+        let e = p.predicted_mu - p.label_mu;
+        let _ = write!(
+            out,
+            r#"<circle cx="{:.1}" cy="{:.1}" r="2.5" fill="{}"><title>{:.1} s: map μ {:.2}, label μ {:.2}</title></circle>"#,
+            cx + p.x_m * k,
+            cy - p.y_m * k,
+            error_colour(e),
+            p.t_s,
+            p.predicted_mu,
+            p.label_mu
+        );
+    }
+    out.push_str("</svg>");
+    out
+}
+
+/// Counts over [−1, 1] as bars.
+pub fn histogram(title: &str, counts: &[usize], colour: &str) -> String {
+    let (w, h) = (360.0, 140.0);
+    let max = counts.iter().copied().max().unwrap_or(0).max(1) as f64;
+    let bw = (w - 20.0) / counts.len().max(1) as f64;
+    let mut out = format!(
+        r##"<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {w} {h}" width="{w}" height="{h}" class="hist"><rect width="100%" height="100%" fill="#15191e"/><text x="10" y="14" fill="#ddd" font-size="11">{}</text>"##,
+        esc(title)
+    );
+    for (i, &c) in counts.iter().enumerate() {
+        let bh = (c as f64 / max) * (h - 40.0);
+        let _ = write!(
+            out,
+            r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{bh:.1}" fill="{colour}"><title>{c}</title></rect>"#,
+            10.0 + i as f64 * bw,
+            h - 20.0 - bh,
+            bw - 1.0
+        );
+    }
+    let _ = write!(
+        out,
+        r##"<text x="10" y="{y}" fill="#999" font-size="10">−1</text><text x="{m}" y="{y}" fill="#999" font-size="10" text-anchor="middle">0</text><text x="{r}" y="{y}" fill="#999" font-size="10" text-anchor="end">+1</text></svg>"##,
+        y = h - 6.0,
+        m = w / 2.0,
+        r = w - 10.0
+    );
+    out
+}

@@ -244,3 +244,98 @@ fn no_mission_and_a_cut_tail_are_named_and_the_rest_is_reported() {
     std::fs::write(&junk, b"not a recording").expect("write");
     assert!(Story::read(&junk).is_err());
 }
+
+#[test]
+fn the_maps_error_is_measured_where_the_robot_later_drove() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("labelled.mcap");
+    let mut sink = RecorderSink::create(&path, &SessionInfo::default(), RecorderConfig::default())
+        .expect("sink");
+    let mut reg = Registry::default();
+    let grid_ch = reg.add(
+        "/bev/grid",
+        "foxglove.Grid",
+        "protobuf",
+        Bytes::new(),
+        "protobuf",
+        Priority::Map,
+    );
+    let mut json_ch = |topic: &str| {
+        reg.add(
+            topic,
+            "wayfaster.Test",
+            "jsonschema",
+            Bytes::from_static(b"{}"),
+            "json",
+            Priority::State,
+        )
+    };
+    let (state, labels) = (json_ch("/robot/state"), json_ch("/labels/traction"));
+    sink.open(&reg).expect("open");
+    // One map at t = 0: 10 m × 10 m from world (0, −5), μ 0.3 for x < 5 m and 0.9 beyond.
+    let g = nav::map::BevGrid::PAPER;
+    let (nx, ny) = (g.nx(), g.ny());
+    let mu: Vec<f32> = (0..nx * ny)
+        .map(|i| {
+            if ((i % nx) as f64) * g.x.cell_m < 5.0 {
+                0.3
+            } else {
+                0.9
+            }
+        })
+        .collect();
+    let nu = vec![0.5_f32; nx * ny];
+    let grid = crate::schemas::float_grid(
+        0,
+        "world",
+        crate::schemas::pose(0.0, -5.0, 0.0),
+        &g,
+        &[("mu", &mu), ("nu", &nu)],
+    );
+    sink.push(&Message {
+        channel: grid_ch,
+        log_time_ns: 0,
+        data: crate::schemas::encode_proto(&grid),
+        variants: None,
+    });
+    // The robot drives along y = 0 at 1 m/s; the labels say μ 0.8, ν 0.5 everywhere.
+    for i in 0..=100_u64 {
+        let t_ns = i * 100_000_000;
+        let x = i as f64 * 0.1;
+        let body = json!({"pose": {"x_m": x, "y_m": 0.0}, "speed_mps": 1.0});
+        sink.push(&Message {
+            channel: state,
+            log_time_ns: t_ns,
+            data: Bytes::from(body.to_string()),
+            variants: None,
+        });
+        let label = json!({"t_ns": t_ns, "pose": {"x_m": x, "y_m": 0.0, "yaw_rad": 0.0},
+            "mu": 0.8, "nu": 0.5, "dtheta_rad": 0.0, "ok": true});
+        sink.push(&Message {
+            channel: labels,
+            log_time_ns: t_ns,
+            data: Bytes::from(label.to_string()),
+            variants: None,
+        });
+    }
+    sink.close().expect("close");
+    let s = Story::read(&path).expect("story");
+    let Some(m) = &s.map_errors else {
+        panic!("no map error: {:?}", s.missing);
+    };
+    // Labels from 1 s on (the map is at least 1 s older) up to 8 s (the horizon) and within
+    // the map (x < 10 m): t = 1.0 … 8.0 s, 71 labels.
+    assert_eq!((m.labels, m.matched), (101, 71), "{m:?}");
+    let near = m.points.iter().filter(|p| p.x_m < 4.95).count() as f64;
+    let far = m.matched as f64 - near;
+    let want = (near * 0.5 + far * 0.1) / m.matched as f64;
+    assert!(
+        (m.mae_mu - want).abs() < 1e-6,
+        "{} against {want}",
+        m.mae_mu
+    );
+    assert!(m.mae_nu.abs() < 1e-6);
+    assert_eq!(m.histogram_mu.iter().sum::<usize>(), 71);
+    assert!(m.true_mae_mu.is_none(), "no truth in this recording");
+    assert!(report::html(&s).contains("Where the map was wrong"));
+}
