@@ -46,6 +46,24 @@ export interface Story {
   waypoints: [number, number][];
   series: Record<string, Band>;
   missing: string[];
+  /** Where the map was wrong (a labelled recording with maps). */
+  map_errors?: {
+    labels: number;
+    matched: number;
+    lead_s: number;
+    mae_mu: number;
+    mae_nu: number;
+    true_mae_mu: number | null;
+    true_mae_nu: number | null;
+    points: { t_s: number; x_m: number; y_m: number; predicted_mu: number; label_mu: number; predicted_nu: number; label_nu: number }[];
+  };
+}
+
+/** An absolute error's colour: green at 0, amber at 0.25, red from 0.5 on (as the report). */
+export function errorColour(e: number): string {
+  const t = Math.min(1, Math.abs(e) / 0.5);
+  const [r, g] = t < 0.5 ? [60 + 390 * t, 200] : [255, Math.max(40, 200 - 340 * (t - 0.5))];
+  return `rgb(${Math.round(r)},${Math.round(g)},60)`;
 }
 
 /** The strips of the timeline, top to bottom: the series each draws and their colours. */
@@ -84,8 +102,14 @@ export interface ReviewHooks {
 }
 
 export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLElement; render: () => void } {
+  const colourBy = h(
+    "select",
+    { "data-testid": "review-colour", title: "What the track's colour shows" },
+    h("option", { value: "mu" }, "track: μ"),
+    h("option", { value: "error" }, "track: map μ error"),
+  );
   const reportBtn = h("button", { "data-testid": "review-report", title: "Download the mission report (one HTML file that opens offline)" }, "Report");
-  const { root, body, badge } = panel("review", "Mission review", reportBtn);
+  const { root, body, badge } = panel("review", "Mission review", colourBy, reportBtn);
   const summary = h("div", { class: "note", "data-testid": "review-summary" });
   const canvas = h("canvas", { "data-testid": "review-timeline", class: "review-timeline" });
   const trackCanvas = h("canvas", { "data-testid": "review-track", class: "review-track" });
@@ -120,6 +144,13 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
         summary,
         `${fmt(m.distance_m, 1, " m")} in ${clock(m.duration_s)} · mean ${fmt(m.mean_speed_mps, 2, " m/s")}, moving ${fmt(m.moving_speed_mps, 2, " m/s")} · stopped ${fmt(m.stopped_s, 0, " s")} · waypoints ${m.waypoints_reached}/${m.waypoints_total} · ${m.success ? "success" : m.final_state} · ${m.interventions} interventions · ${m.collisions} collisions`,
       );
+      const me = s.map_errors;
+      colourBy.disabled = !me;
+      if (!me) colourBy.value = "mu";
+      const mapLine = me
+        ? ` · map against labels: MAE μ ${fmt(me.mae_mu, 3)}, ν ${fmt(me.mae_nu, 3)} at ${me.matched} of ${me.labels} places${me.true_mae_mu !== null ? ` (against the truth μ ${fmt(me.true_mae_mu, 3)}, ν ${fmt(me.true_mae_nu, 3)})` : ""}`
+        : "";
+      summary.textContent += mapLine;
       setText(missing, s.missing.join(" · "));
       missing.hidden = !s.missing.length;
       list.replaceChildren(
@@ -166,6 +197,7 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     if (b - a > 0.5) view = [a, b];
     lastDraw = "";
   });
+  colourBy.addEventListener("change", () => (lastDraw = ""));
   canvas.addEventListener("dblclick", () => {
     if (story) view = [0, story.summary.duration_s];
     lastDraw = "";
@@ -282,18 +314,26 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     const [x0, x1, y0, y1] = [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
     const k = Math.min((w - 20) / Math.max(1, x1 - x0), (hh - 20) / Math.max(1, y1 - y0));
     const at = (x: number, y: number): [number, number] => [w / 2 + (x - (x0 + x1) / 2) * k, hh / 2 - (y - (y0 + y1) / 2) * k];
-    ctx.lineWidth = 3;
+    const byError = colourBy.value === "error" && story.map_errors;
+    ctx.lineWidth = byError ? 1.5 : 3;
     for (let i = 1; i < story.track.length; i++) {
       const a = story.track[i - 1],
         b = story.track[i];
       const [r, g, bb] = ramp(b.mu ?? NaN);
-      ctx.strokeStyle = b.mu === null ? "#777" : `rgb(${r},${g},${bb})`;
+      ctx.strokeStyle = byError ? "#555" : b.mu === null ? "#777" : `rgb(${r},${g},${bb})`;
       ctx.beginPath();
       ctx.moveTo(...at(a.x_m, a.y_m));
       ctx.lineTo(...at(b.x_m, b.y_m));
       ctx.stroke();
     }
     ctx.lineWidth = 1;
+    if (byError && story.map_errors) {
+      for (const p of story.map_errors.points) {
+        const [x, y] = at(p.x_m, p.y_m);
+        ctx.fillStyle = errorColour(p.predicted_mu - p.label_mu);
+        ctx.fillRect(x - 1.5, y - 1.5, 3, 3);
+      }
+    }
     // A lap route repeats its waypoints: each place is drawn once, with its first number.
     const drawn = new Set<string>();
     story.waypoints.forEach((p, i) => {
