@@ -297,6 +297,22 @@ try {
     return `speed ${p.speed.toFixed(3)} m/s, moved ${p.moved.toFixed(3)} m in 1 s, mission ${p.state}`;
   });
 
+  await step("review the live run so far: its own recording, read up to its last chunk", async () => {
+    await page.locator('[data-testid="recordings-refresh"]').click();
+    const btn = page.locator('[data-testid="review-sofar"]');
+    await waitFor("the review's button for the run in progress", async () => btn.isVisible(), 15000);
+    await btn.click();
+    const summary = page.locator('[data-testid="review-summary"]');
+    const text = await waitFor("the run's story", async () => {
+      const t = (await summary.textContent()) ?? "";
+      if (t.startsWith("could not")) throw new Error(t);
+      return / m in \d+:\d/.test(t) && t;
+    }, 30000);
+    const events = Number(await page.locator('[data-testid="review-timeline"]').getAttribute("data-events"));
+    if (!(events >= 3)) throw new Error(`only ${events} events in the live run's story`);
+    return `${text.slice(0, 90)}…; ${events} events`;
+  });
+
   await step("offline map tiles from a tile folder on the device", async () => {
     // A z/x/y folder of made-up tiles around the robot: fields in two greens with a grid.
     const { datum, robot } = await page.evaluate(() => ({ datum: window.wayfaster.store.datum, robot: window.wayfaster.store.robot }));

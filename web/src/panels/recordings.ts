@@ -42,6 +42,8 @@ export function mountRecordings(store: Store): {
   opened: () => string | null;
   /** Seeks the replay to a log time (ns), playing on if it played. */
   seek: (t_ns: number) => void;
+  /** The recording this live session is writing, if the list shows one. */
+  writing: () => string | null;
 } {
   const refresh = h("button", { "data-testid": "recordings-refresh" }, "Refresh");
   const compare = h("button", { "data-testid": "recordings-compare", disabled: true, title: "Tick two recordings to compare them side by side" }, "Compare");
@@ -279,5 +281,6 @@ export function mountRecordings(store: Store): {
     }
   }
   const seekNs = (t_ns: number) => store.client.playbackControl(store.client.playback?.status === "playing", currentSpeed(), t_ns);
-  return { root, timeline, render, opened: () => opened?.name ?? null, seek: seekNs };
+  const writing = () => list.find((r) => r.complete === false)?.name ?? null;
+  return { root, timeline, render, opened: () => opened?.name ?? null, seek: seekNs, writing };
 }

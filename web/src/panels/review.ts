@@ -99,6 +99,8 @@ export interface ReviewHooks {
   opened(): string | null;
   /** Seeks the replay to a log time (ns). */
   seek(t_ns: number): void;
+  /** The recording a live session is writing, if any. */
+  writing(): string | null;
 }
 
 export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLElement; render: () => void } {
@@ -109,7 +111,8 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     h("option", { value: "error" }, "track: map μ error"),
   );
   const reportBtn = h("button", { "data-testid": "review-report", title: "Download the mission report (one HTML file that opens offline)" }, "Report");
-  const { root, body, badge } = panel("review", "Mission review", colourBy, reportBtn);
+  const sofar = h("button", { "data-testid": "review-sofar", title: "Read the recording of this run up to now" }, "Review this run");
+  const { root, body, badge } = panel("review", "Mission review", sofar, colourBy, reportBtn);
   const summary = h("div", { class: "note", "data-testid": "review-summary" });
   const canvas = h("canvas", { "data-testid": "review-timeline", class: "review-timeline" });
   const trackCanvas = h("canvas", { "data-testid": "review-track", class: "review-track" });
@@ -173,7 +176,7 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
   }
 
   const seekTo = (t_s: number) => {
-    if (!story) return;
+    if (!story || store.client.info?.mode !== "replay") return;
     hooks.seek(story.t0_ns + t_s * 1e9);
   };
   list.addEventListener("click", (ev) => {
@@ -369,10 +372,33 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     }
   }
 
+  // Live, the run's own recording is reviewed on request and once when a mission ends (the file
+  // is read up to its last complete chunk); a replay is reviewed as soon as it opens.
+  let liveAsked = false;
+  let lastMission = "";
+  sofar.addEventListener("click", () => {
+    liveAsked = true;
+    const name = hooks.writing();
+    if (name) load(name);
+  });
+  const current = (): string | null => {
+    if (store.client.info?.mode === "replay") return hooks.opened();
+    const state = store.mission?.state ?? "";
+    if (state !== lastMission) {
+      if (lastMission === "running" && ["reached", "failed", "aborted"].includes(state)) liveAsked = true;
+      lastMission = state;
+      if (liveAsked && hooks.writing()) loading = "";
+    }
+    return liveAsked ? hooks.writing() : null;
+  };
+
   function render(): void {
     const replay = store.client.info?.mode === "replay";
-    const name = replay ? hooks.opened() : null;
-    root.hidden = !name;
+    sofar.hidden = replay;
+    const name = current();
+    // Live, the panel stays (folded to its header) so that the run can be reviewed.
+    root.hidden = replay ? !name : !hooks.writing();
+    body.hidden = !name;
     if (!name) {
       loading = "";
       story = null;
