@@ -442,6 +442,17 @@ try {
       const c = Number(await timeline.getAttribute("data-cursor-s"));
       return Math.abs(c / duration - 0.75) < 0.08 && c;
     }, 15000);
+    // Zoomed in, the shown range downloads as a recording of its own.
+    await timeline.hover({ position: { x: tb.width / 2, y: tb.height / 2 } });
+    for (let i = 0; i < 4; i++) await page.mouse.wheel(0, -200);
+    const range = page.locator('[data-testid="review-range"]');
+    await waitFor("the range download", async () => range.isVisible(), 10000);
+    const rangeText = await range.textContent();
+    const clipResp = await fetch(await range.getAttribute("href"));
+    const clipBytes = new Uint8Array(await clipResp.arrayBuffer());
+    if (!clipResp.ok || clipBytes.length < 100 || clipBytes[0] !== 0x89 || String.fromCharCode(...clipBytes.slice(1, 5)) !== "MCAP") {
+      throw new Error(`range download ${rangeText}: HTTP ${clipResp.status}, ${clipBytes.length} bytes, not an MCAP file`);
+    }
     await review.scrollIntoViewIfNeeded();
     await review.screenshot({ path: join(artifacts, "08b-review.png") });
     const [dl] = await Promise.all([page.waitForEvent("download", { timeout: 30000 }), page.locator('[data-testid="review-report"]').click()]);
@@ -455,7 +466,7 @@ try {
       throw new Error(`the downloaded report does not show the JSON report's distance ${distance} m`);
     }
     if (/<script|https?:\/\//.test(html.replace(/http:\/\/www\.w3\.org\/2000\/svg/g, ""))) throw new Error("the report needs a script or a link outside itself");
-    reviewNote = `review: ${events} events over ${duration.toFixed(1)} s; "${eventText.trim().slice(0, 40)}" → ${cursor.toFixed(1)} s; timeline click → ${later.toFixed(1)} s; report ${dl.suggestedFilename()} (${(html.length / 1024).toFixed(0)} kB, distance ${distance} m as in /report?json)`;
+    reviewNote = `review: ${events} events over ${duration.toFixed(1)} s; range ${rangeText} → ${(clipBytes.length / 1e6).toFixed(1)} MB MCAP; "${eventText.trim().slice(0, 40)}" → ${cursor.toFixed(1)} s; timeline click → ${later.toFixed(1)} s; report ${dl.suggestedFilename()} (${(html.length / 1024).toFixed(0)} kB, distance ${distance} m as in /report?json)`;
     // And back to the live sim on the same connection.
     await page.locator('[data-testid="back-live"]').click();
     await waitFor("live mode again", async () => (await pstate()).mode === "live", 15000);

@@ -156,7 +156,7 @@ function start(): void {
   const params = mountParams(store);
   const link = mountLink(store);
   const recordings = mountRecordings(store);
-  const review = mountReview(store, { opened: recordings.opened, seek: recordings.seek, writing: recordings.writing });
+  const review = mountReview(store, { opened: recordings.opened, seek: recordings.seek, writing: recordings.writing, sizeOf: recordings.sizeOf });
   const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn), controls.root, controls.estop, recordings.timeline);
   const toasts = h("div", { class: "toasts", "data-testid": "toasts", "aria-live": "polite" });
   // Shown while a live robot's required sensor is missing (a mission cannot start).

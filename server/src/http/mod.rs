@@ -63,6 +63,7 @@ pub fn app(state: AppState, switcher: Option<Arc<switch::Switcher>>) -> Router {
         )
         .route("/api/recordings/{name}/story", get(recordings::story))
         .route("/api/recordings/{name}/report", get(recordings::report))
+        .route("/api/recordings/{name}/clip", get(recordings::clip))
         .route("/api/compare", get(recordings::compare));
     if let Some(s) = switcher {
         guarded = guarded.merge(switch::routes(s));

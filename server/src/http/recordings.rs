@@ -235,3 +235,64 @@ pub async fn compare(
     );
     Ok((headers, html).into_response())
 }
+
+#[derive(Debug, serde::Deserialize)]
+pub struct ClipQuery {
+    /// The range's start and end, log time in ns (the story's `t0_ns` + seconds).
+    from_ns: u64,
+    to_ns: u64,
+}
+
+/// `GET /api/recordings/{name}/clip?from_ns=&to_ns=`: the part of a recording in a time range,
+/// as a recording of its own (every channel and metadata record kept), streamed with its
+/// length. It is written to a temporary file first, which is gone once the answer ends.
+pub async fn clip(
+    State(s): State<AppState>,
+    UrlPath(name): UrlPath<String>,
+    axum::extract::Query(q): axum::extract::Query<ClipQuery>,
+) -> Result<Response, ApiError> {
+    if q.to_ns <= q.from_ns {
+        return Err(ApiError::BadRequest(format!(
+            "to_ns {} must be after from_ns {}",
+            q.to_ns, q.from_ns
+        )));
+    }
+    let path = resolve_name(&s.recordings, &name).map_err(|_| bad_name(&name))?;
+    if !path.is_file() {
+        return Err(ApiError::NotFound(format!("no recording {name}")));
+    }
+    static CLIPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = CLIPS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = std::env::temp_dir().join(format!("wayfaster-clip-{}-{n}.mcap", std::process::id()));
+    let (from_ns, to_ns) = (q.from_ns, q.to_ns);
+    let file = tokio::task::spawn_blocking(move || {
+        let done = crate::recording::clip::clip(&path, &tmp, from_ns, to_ns);
+        let opened = done.and_then(|_| {
+            std::fs::File::open(&tmp).map_err(|e| crate::recording::RecordingError::io(&tmp, e))
+        });
+        // The open file keeps its data; the name goes at once, so nothing is left behind.
+        let _ = std::fs::remove_file(&tmp);
+        opened
+    })
+    .await?
+    .map_err(|e| ApiError::Internal(e.to_string()))?;
+    let len = file.metadata().map(|m| m.len()).ok();
+    let mut headers = HeaderMap::new();
+    headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
+    let out = format!(
+        "{}-{}s-{}s.mcap",
+        name.trim_end_matches(".mcap"),
+        from_ns / 1_000_000_000,
+        to_ns / 1_000_000_000
+    );
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{out}\"")) {
+        headers.insert(header::CONTENT_DISPOSITION, v);
+    }
+    if let Some(len) = len {
+        headers.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
+    }
+    Ok((headers, file_body(file)).into_response())
+}

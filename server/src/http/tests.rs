@@ -301,7 +301,30 @@ async fn a_recordings_story_and_report_come_from_one_reading() {
     .await;
     assert_eq!(code, 200);
     assert!(String::from_utf8_lossy(&body).contains("B − A"));
+    // A clip of 5–10 s is a recording of its own with the session kept.
+    let (code, body) = check(
+        &app,
+        Method::GET,
+        &format!("/api/recordings/mission.mcap/clip?from_ns=5000000000&to_ns=10000000000&{t}"),
+        &[],
+    )
+    .await;
+    assert_eq!(code, 200);
+    let clip = dir.path().join("clip.mcap");
+    std::fs::write(&clip, &body).expect("write");
+    let story = crate::review::Story::read(&clip).expect("the clip reads");
+    assert!(
+        (story.summary.duration_s - 5.0).abs() < 1e-6,
+        "{:?}",
+        story.summary
+    );
+    assert_eq!(
+        story.session.get("scenario").map(String::as_str),
+        Some("open-field")
+    );
     for (uri, want) in [
+        ("/api/recordings/mission.mcap/clip?from_ns=5&to_ns=5", 400),
+        ("/api/recordings/none.mcap/clip?from_ns=5&to_ns=6", 404),
         ("/api/compare?a=mission.mcap&b=none.mcap", 404),
         ("/api/compare?a=mission.mcap", 400),
         ("/api/recordings/mission.mcap/story?buckets=5", 400),

@@ -9,6 +9,7 @@
 //! attachment `mission-plan.json`; the closing `wayfaster.summary` metadata record holds the
 //! duration and the distance so that listing a folder does not read whole files.
 
+pub mod clip;
 pub mod copy;
 pub mod reader;
 pub mod recover;

@@ -244,6 +244,77 @@ pub(crate) fn open_chunk<'a>(
     Ok(raw)
 }
 
+/// What [`stream_records`] met.
+#[derive(Debug, Clone, Default)]
+pub struct Pass {
+    /// Whether the file ended with its footer.
+    pub complete: bool,
+    /// Where and why reading stopped early, if it did.
+    pub cut: Option<String>,
+    pub messages: u64,
+    pub bytes: u64,
+}
+
+/// Streams the records of the MCAP file at `path` (chunks opened) to `on_record`, in file
+/// order, with the `mcap` crate's sans-I/O reader: memory holds one chunk, whatever the file's
+/// length. Chunks are bounded by [`MAX_CHUNK_BYTES`] and checked against their CRC before any
+/// of their records is passed on, so a damaged file stops the pass (said in [`Pass::cut`])
+/// instead of allocating what it claims; `progress` is told the bytes read so far.
+pub fn stream_records(
+    path: &Path,
+    progress: &mut dyn FnMut(u64),
+    on_record: &mut dyn FnMut(mcap::records::Record<'_>),
+) -> std::io::Result<Pass> {
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::io::Read as _;
+    let mut file = File::open(path)?;
+    let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(false)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut out = Pass::default();
+    let mut last_progress = 0;
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
+            Err(e) => {
+                out.cut = Some(format!(
+                    "reading stopped after {} messages ({} bytes): {e}",
+                    out.messages, out.bytes
+                ));
+                break;
+            }
+        };
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = file.read(reader.insert(need))?;
+                reader.notify_read(n);
+                out.bytes += n as u64;
+                if out.bytes - last_progress > 16 << 20 {
+                    last_progress = out.bytes;
+                    progress(out.bytes);
+                }
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let Ok(record) = mcap::parse_record(opcode, data) else {
+                    continue;
+                };
+                match &record {
+                    mcap::records::Record::Message { .. } => out.messages += 1,
+                    mcap::records::Record::Footer(_) => out.complete = true,
+                    _ => {}
+                }
+                on_record(record);
+            }
+        }
+    }
+    progress(out.bytes);
+    Ok(out)
+}
+
 /// The listing line of `path` at a bounded cost per call: the summary when the file has one;
 /// for a file a running recorder holds, only its name and size (it is growing, reading it would
 /// cost its whole length on every call); for any other unfinished file, one full read, whose

@@ -5,15 +5,13 @@
 //! size it claims; a file cut short is read up to the damage.
 
 use std::collections::BTreeMap;
-use std::io::Read;
 use std::path::Path;
 
 use mcap::records::Record;
-use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde_json::Value;
 
 use super::{SERIES, num};
-use crate::recording::reader::MAX_CHUNK_BYTES;
+use crate::recording::reader::{Pass, stream_records};
 
 /// What one message said, reduced to what the review uses.
 #[derive(Debug, Clone)]
@@ -124,16 +122,6 @@ fn observe(topic: &str, data: &[u8]) -> Vec<Obs> {
     out
 }
 
-/// What [`stream`] met besides messages.
-pub(super) struct Pass {
-    /// Whether the file ended with its footer.
-    pub complete: bool,
-    /// Where and why reading stopped early, if it did.
-    pub cut: Option<String>,
-    pub messages: u64,
-    pub bytes: u64,
-}
-
 /// Streams `path` once: each message to `on_message` (topic, log time, payload), each metadata
 /// record to `on_metadata`; `progress` is told the bytes read so far.
 fn stream(
@@ -142,66 +130,19 @@ fn stream(
     on_message: &mut dyn FnMut(&str, u64, &[u8]),
     on_metadata: &mut dyn FnMut(String, BTreeMap<String, String>),
 ) -> std::io::Result<Pass> {
-    let mut file = std::fs::File::open(path)?;
-    let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_end_magic(false)
-            .with_prevalidate_chunk_crcs(true)
-            .with_record_length_limit(limit),
-    );
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    let mut out = Pass {
-        complete: false,
-        cut: None,
-        messages: 0,
-        bytes: 0,
-    };
-    let mut last_progress = 0;
-    while let Some(event) = reader.next_event() {
-        let event = match event {
-            Ok(e) => e,
-            Err(e) => {
-                out.cut = Some(format!(
-                    "reading stopped after {} messages ({} bytes): {e}",
-                    out.messages, out.bytes
-                ));
-                break;
-            }
-        };
-        match event {
-            LinearReadEvent::ReadRequest(need) => {
-                let n = file.read(reader.insert(need))?;
-                reader.notify_read(n);
-                out.bytes += n as u64;
-                if out.bytes - last_progress > 16 << 20 {
-                    last_progress = out.bytes;
-                    progress(out.bytes);
-                }
-            }
-            LinearReadEvent::Record { opcode, data } => {
-                let Ok(record) = mcap::parse_record(opcode, data) else {
-                    continue;
-                };
-                match record {
-                    Record::Channel(c) => {
-                        topics.insert(c.id, c.topic.clone());
-                    }
-                    Record::Message { header, data } => {
-                        out.messages += 1;
-                        if let Some(topic) = topics.get(&header.channel_id) {
-                            on_message(topic, header.log_time, &data);
-                        }
-                    }
-                    Record::Metadata(m) => on_metadata(m.name, m.metadata),
-                    Record::Footer(_) => out.complete = true,
-                    _ => {}
-                }
+    stream_records(path, progress, &mut |record| match record {
+        Record::Channel(c) => {
+            topics.insert(c.id, c.topic.clone());
+        }
+        Record::Message { header, data } => {
+            if let Some(topic) = topics.get(&header.channel_id) {
+                on_message(topic, header.log_time, &data);
             }
         }
-    }
-    progress(out.bytes);
-    Ok(out)
+        Record::Metadata(m) => on_metadata(m.name, m.metadata),
+        _ => {}
+    })
 }
 
 /// Reads `path` once for the story; `progress` is told the bytes read so far.

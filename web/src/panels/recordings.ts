@@ -44,6 +44,8 @@ export function mountRecordings(store: Store): {
   seek: (t_ns: number) => void;
   /** The recording this live session is writing, if the list shows one. */
   writing: () => string | null;
+  /** A listed recording's size in bytes. */
+  sizeOf: (name: string) => number | null;
 } {
   const refresh = h("button", { "data-testid": "recordings-refresh" }, "Refresh");
   const compare = h("button", { "data-testid": "recordings-compare", disabled: true, title: "Tick two recordings to compare them side by side" }, "Compare");
@@ -282,5 +284,6 @@ export function mountRecordings(store: Store): {
   }
   const seekNs = (t_ns: number) => store.client.playbackControl(store.client.playback?.status === "playing", currentSpeed(), t_ns);
   const writing = () => list.find((r) => r.complete === false)?.name ?? null;
-  return { root, timeline, render, opened: () => opened?.name ?? null, seek: seekNs, writing };
+  const sizeOf = (name: string) => list.find((r) => r.name === name)?.size_bytes ?? null;
+  return { root, timeline, render, opened: () => opened?.name ?? null, seek: seekNs, writing, sizeOf };
 }

@@ -6,6 +6,7 @@
 //! the wheel zooms the time axis and a double click shows the whole mission again.
 
 import { fitCanvas, fmt, h, panel, ramp, setBadge, setText } from "../dom";
+import { size } from "./recordings";
 import type { Store } from "../store";
 
 interface Band {
@@ -101,6 +102,8 @@ export interface ReviewHooks {
   seek(t_ns: number): void;
   /** The recording a live session is writing, if any. */
   writing(): string | null;
+  /** A listed recording's size in bytes. */
+  sizeOf(name: string): number | null;
 }
 
 export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLElement; render: () => void } {
@@ -112,7 +115,10 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
   );
   const reportBtn = h("button", { "data-testid": "review-report", title: "Download the mission report (one HTML file that opens offline)" }, "Report");
   const sofar = h("button", { "data-testid": "review-sofar", title: "Read the recording of this run up to now" }, "Review this run");
-  const { root, body, badge } = panel("review", "Mission review", sofar, colourBy, reportBtn);
+  // Zoomed in, the shown range can be downloaded as a recording of its own (its size, in
+  // proportion to the whole file's, is shown first).
+  const rangeLink = h("a", { class: "small dl", "data-testid": "review-range", hidden: true }, "");
+  const { root, body, badge } = panel("review", "Mission review", rangeLink, sofar, colourBy, reportBtn);
   const summary = h("div", { class: "note", "data-testid": "review-summary" });
   const canvas = h("canvas", { "data-testid": "review-timeline", class: "review-timeline" });
   const trackCanvas = h("canvas", { "data-testid": "review-track", class: "review-track" });
@@ -412,6 +418,20 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     lastDraw = key;
     drawTimeline(cursor);
     drawTrack(cursor);
+    const whole = story?.summary.duration_s ?? 0;
+    const zoomed = !!story && view[1] - view[0] < 0.98 * whole;
+    rangeLink.hidden = !zoomed;
+    if (story && zoomed) {
+      const bytes = hooks.sizeOf(name);
+      const [a, b] = [story.t0_ns + view[0] * 1e9, story.t0_ns + view[1] * 1e9].map(Math.round);
+      const u = new URL(store.client.httpUrl(`/api/recordings/${encodeURIComponent(name)}/clip`));
+      u.searchParams.set("from_ns", String(a));
+      u.searchParams.set("to_ns", String(b));
+      u.searchParams.set("token", store.client.token);
+      rangeLink.setAttribute("href", u.toString());
+      rangeLink.setAttribute("download", "");
+      setText(rangeLink, `⬇ ${clock(view[0])}–${clock(view[1])}${bytes ? ` (≈ ${size((bytes * (view[1] - view[0])) / whole)})` : ""}`);
+    }
     setBadge(badge, story ? `${story.events.length} events · ${cursor !== null ? clock(Math.max(0, cursor)) : "—"}` : "reading…", story ? "ok" : "");
   }
 
