@@ -68,6 +68,12 @@ pub struct Args {
     /// finished cleanly and stops; the run goes on and `/diagnostics` says why.
     #[arg(long, default_value_t = crate::recording::writer::MIN_FREE_BYTES_DEFAULT / (1024 * 1024))]
     pub min_free_mib: u64,
+    /// Inject a fault, KIND@START+DURATION on the sim clock from the run's start (repeatable):
+    /// gnss-dropout, camera-freeze, imu-nan, model-fail, map-stale or link-drop, e.g.
+    /// `--fault gnss-dropout@30s+10s`. What the robot does about each is in
+    /// docs/reliability.md; `/diagnostics` names the fault while it is on.
+    #[arg(long = "fault", value_name = "KIND@START+DURATION")]
+    pub faults: Vec<crate::pipeline::faults::Fault>,
 }
 
 /// A running live session: the pipeline thread and the server's address and token.
@@ -122,6 +128,10 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
     };
     let (mut pipeline, registry, handle) = Pipeline::new(source, cfg)?;
     pipeline.set_learned(learned);
+    for f in &args.faults {
+        eprintln!("fault to inject: {f}");
+    }
+    pipeline.set_faults(crate::pipeline::faults::FaultPlan::new(args.faults.clone()));
     let token = choose_token(args.token.as_deref());
     let metadata = json!({"mode": "live", "scenario": scenario, "robot": robot,
         "perception": perception.as_str(), "speed": args.speed.to_string(),

@@ -18,7 +18,8 @@ impl Pipeline {
         }
         let scale = self
             .safety
-            .command_scale(Instant::now(), self.source.now_ns());
+            .command_scale(Instant::now(), self.source.now_ns())
+            * self.health_scale;
         Command {
             v_mps: self.command.v_mps * scale,
             omega_radps: self.command.omega_radps * scale,
@@ -55,7 +56,16 @@ impl Pipeline {
     /// zero.
     fn control_step(&mut self, now: u64) -> Option<String> {
         if self.status() != MissionStatus::Running {
+            self.degraded = None;
             return None;
+        }
+        // The robot's data first: a silent link or data too old to dead-reckon on stops the
+        // robot (the mission stays running, so it drives on once the data is back).
+        let verdict = self.health.verdict(now);
+        self.health_scale = verdict.scale;
+        self.degraded = verdict.degraded;
+        if let Some(why) = verdict.stop {
+            return Some(why);
         }
         let est = match &self.estimate {
             Ok(e) => e.clone(),

@@ -12,6 +12,8 @@
 //! - `waypoints`: the waypoint formats of `/mission/set_waypoints`.
 
 mod control;
+pub mod faults;
+mod health;
 mod params;
 mod perceive;
 mod publish;
@@ -152,6 +154,18 @@ pub struct Pipeline {
     /// While a recording is replayed (`POST /api/replay`): where playbackControl goes, and
     /// since when the live source is frozen.
     replay: Option<(mpsc::Sender<PlaybackCommand>, Instant)>,
+    /// The faults to inject (`--fault`).
+    faults: faults::FaultPlan,
+    /// When each kind of the robot's data was last accepted.
+    health: health::Health,
+    /// The command's factor from the data's age (dead reckoning drives slower).
+    health_scale: f64,
+    /// Why the robot drives slower, when it does.
+    degraded: Option<String>,
+    /// The fingerprint of the last camera frame, and how many frames repeated it (a frozen
+    /// camera).
+    frame_digest: Option<u64>,
+    frozen_frames: u64,
 }
 
 /// The controller's configuration with the robot profile's limits and footprint, so the
@@ -232,6 +246,12 @@ impl Pipeline {
             started: Instant::now(),
             mission_dirty: true,
             replay: None,
+            faults: faults::FaultPlan::default(),
+            health: health::Health::default(),
+            health_scale: 1.0,
+            degraded: None,
+            frame_digest: None,
+            frozen_frames: 0,
             cfg,
         };
         Ok((p, registry, handle))
@@ -245,6 +265,12 @@ impl Pipeline {
     /// Sets the learned mode (before [`Pipeline::run`]), or why it is unavailable.
     pub fn set_learned(&mut self, learned: Result<LearnedPerception, String>) {
         self.learned = learned;
+    }
+
+    /// Sets the faults to inject (before [`Pipeline::run`]); their times count from the run's
+    /// start.
+    pub fn set_faults(&mut self, plan: faults::FaultPlan) {
+        self.faults = plan;
     }
 
     /// Sets how long a mission may make no progress before its waypoint fails (missions set
@@ -282,6 +308,7 @@ impl Pipeline {
         self.note(&note);
         self.started = Instant::now();
         self.handle.set_epoch(std::time::SystemTime::now());
+        self.faults.start_at(self.source.now_ns());
         let mut events = Vec::new();
         while !self.handle.stopping() {
             if self.replay.is_some() {
@@ -300,13 +327,11 @@ impl Pipeline {
             // Requests first, then the source's step, then the ticks that fall due.
             events.extend(self.rx.try_iter().map(Event::Command));
             let cmd = self.applied_command();
-            events.extend(
-                self.source
-                    .step(cmd, STEP_NS)
-                    .into_iter()
-                    .map(Event::Sensor),
-            );
+            let data = self.source.step(cmd, STEP_NS);
             let now_ns = self.source.now_ns();
+            // Injected faults act where the source's data enters the pipeline.
+            let data = self.faults.apply(now_ns, data);
+            events.extend(data.into_iter().map(Event::Sensor));
             for (i, (tick, period)) in TICKS.iter().enumerate() {
                 if now_ns >= self.next_tick[i] {
                     self.next_tick[i] = now_ns + period;

@@ -9,6 +9,7 @@ use nav::perceive::{BodyPose, DepthImage, Intrinsics};
 use protocol::PerceptionMode;
 
 use super::Pipeline;
+use super::faults::FaultKind;
 use crate::sources::Frame;
 
 /// What μ counts as an obstacle for the footprint and the route planner, by perception mode.
@@ -83,7 +84,7 @@ impl Pipeline {
         Ok(None)
     }
 
-    fn perceive(&mut self, pose: Pose2, grid: &BevGrid) -> Result<BevMap, String> {
+    fn perceive(&mut self, now: u64, pose: Pose2, grid: &BevGrid) -> Result<BevMap, String> {
         match self.params.perception {
             PerceptionMode::Oracle => self
                 .source
@@ -95,6 +96,17 @@ impl Pipeline {
                     .last_frame
                     .as_ref()
                     .ok_or_else(|| "no camera frame yet".to_owned())?;
+                let limit_ns = self.mppi.config().map_stale_after_ns;
+                let age_ns = now.saturating_sub(f.t_ns);
+                if age_ns > limit_ns {
+                    return Err(format!(
+                        "geometric: the newest usable camera frame is {:.0} ms old (limit {:.0} \
+                         ms): the camera stopped or froze ({} repeated frames so far)",
+                        age_ns as f64 * 1e-6,
+                        limit_ns as f64 * 1e-6,
+                        self.frozen_frames
+                    ));
+                }
                 let depth = DepthImage::new(f.width as usize, f.height as usize, f.depth_m.clone())
                     .map_err(|e| e.to_string())?;
                 let [fx, fy, cx, cy] = f.intrinsics;
@@ -113,10 +125,18 @@ impl Pipeline {
             return;
         };
         let grid = BevGrid::PAPER;
-        let got = if self.params.perception == PerceptionMode::Learned {
+        // An injected hung map stage makes no map and says nothing; the controller sees the
+        // map age.
+        if self.faults.active(FaultKind::MapStale, now) {
+            return;
+        }
+        let got = if self.faults.active(FaultKind::ModelFail, now) {
+            Err("the perception model failed (injected fault)".to_owned())
+        } else if self.params.perception == PerceptionMode::Learned {
             self.perceive_learned(now)
         } else {
-            self.perceive(pose, &grid).map(|m| Some((m, pose, now)))
+            self.perceive(now, pose, &grid)
+                .map(|m| Some((m, pose, now)))
         };
         let (raw, pose, map_t) = match got {
             Ok(Some(m)) => m,

@@ -79,6 +79,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         recordings: None,
         no_record: true,
         min_free_mib: 0,
+        faults: Vec::new(),
     };
     let session = run::start(&run_args, Vec::new()).await?;
     let addr = session.addr;

@@ -31,6 +31,8 @@ impl Pipeline {
                         .push_gnss(t_ns, fix.lat_deg, fix.lon_deg, accuracy_m, Some(cov))
                 {
                     self.stop_reason = Some(format!("GNSS fix refused: {e}"));
+                } else {
+                    self.health.gnss_ns = Some(t_ns);
                 }
                 let msg = fg::LocationFix {
                     timestamp: Some(schemas::stamp(t_ns)),
@@ -52,13 +54,19 @@ impl Pipeline {
                 pitch_rad,
                 yaw_rad,
             } => {
-                self.attitude = (roll_rad, pitch_rad);
+                // A non-finite attitude is refused: the map would tilt by NaN.
+                if roll_rad.is_finite() && pitch_rad.is_finite() {
+                    self.attitude = (roll_rad, pitch_rad);
+                }
                 if let Err(e) = self.rhe.push_yaw(t_ns, yaw_rad) {
                     self.stop_reason = Some(format!("IMU yaw refused: {e}"));
+                } else {
+                    self.health.yaw_ns = Some(t_ns);
                 }
                 self.emit_raw(&s);
             }
             Sensor::Applied { t_ns, command } => {
+                self.health.link_ns = Some(t_ns);
                 // The RHE takes the command signal zero-order held: push it when it changes
                 // (and at 10 Hz, so its buffer always spans the horizon).
                 let changed = self
@@ -79,6 +87,13 @@ impl Pipeline {
             Sensor::Camera(ref frame) => {
                 self.on_frame(frame);
                 self.emit_raw(&s);
+                // A frame that repeats the last one's pixels is a frozen camera: shown and
+                // recorded as it came, but not mapped, so the map ages and the robot stops.
+                let digest = crate::pipeline::faults::frame_digest(frame);
+                if self.frame_digest.replace(digest) == Some(digest) {
+                    self.frozen_frames += 1;
+                    return;
+                }
                 if self.params.perception == PerceptionMode::Learned {
                     self.submit_learned(frame);
                 }

@@ -192,6 +192,12 @@ impl Pipeline {
                 ),
             ),
         ];
+        if let Some((level, text)) = self.faults.describe(now) {
+            items.push(item("faults", level, text));
+        }
+        if let Some(d) = &self.degraded {
+            items.push(item("sensors", 1, d.clone()));
+        }
         for s in &self.sinks {
             let (level, text) = match s.problem() {
                 Some(why) => (2, format!("{why} ({} dropped)", s.dropped())),
