@@ -62,11 +62,46 @@ impl Recording {
         self.bytes.ends_with(mcap::MAGIC) && matches!(mcap::Summary::read(&self.bytes), Ok(Some(_)))
     }
 
-    /// Every message in file order, stopping quietly at the first damaged record.
+    /// Every message in file order, stopping quietly at the first damaged record. The records
+    /// come from [`Recording::records`], whose chunks are opened with bounded sizes, so a file
+    /// that was never repaired cannot make the reader ask for terabytes.
     pub fn messages(&self) -> impl Iterator<Item = mcap::Message<'static>> + '_ {
-        let stream =
-            mcap::MessageStream::new_with_options(&self.bytes, Options::IgnoreEndMagic.into());
-        stream.into_iter().flatten().map_while(Result::ok)
+        use mcap::records::Record;
+        use std::collections::HashMap;
+        use std::sync::Arc;
+        let mut schemas: HashMap<u16, Arc<mcap::Schema<'static>>> = HashMap::new();
+        let mut channels: HashMap<u16, Arc<mcap::Channel<'static>>> = HashMap::new();
+        self.records().filter_map(move |r| match r.into_owned() {
+            Record::Schema { header, data } => {
+                let schema = mcap::Schema {
+                    id: header.id,
+                    name: header.name,
+                    encoding: header.encoding,
+                    data,
+                };
+                schemas.insert(header.id, Arc::new(schema));
+                None
+            }
+            Record::Channel(c) => {
+                let channel = mcap::Channel {
+                    id: c.id,
+                    topic: c.topic,
+                    schema: schemas.get(&c.schema_id).cloned(),
+                    message_encoding: c.message_encoding,
+                    metadata: c.metadata,
+                };
+                channels.insert(c.id, Arc::new(channel));
+                None
+            }
+            Record::Message { header, data } => Some(mcap::Message {
+                channel: channels.get(&header.channel_id)?.clone(),
+                sequence: header.sequence,
+                log_time: header.log_time,
+                publish_time: header.publish_time,
+                data,
+            }),
+            _ => None,
+        })
     }
 
     /// The messages of the given topics (all topics when empty), sorted by log time (stable, so
@@ -131,14 +166,37 @@ impl Recording {
             .collect()
     }
 
-    /// The records of the data section with chunks opened, up to the data end or the first
-    /// damaged record.
+    /// The records of the data section with chunks opened (each by [`chunk_records`], bounded
+    /// by [`MAX_CHUNK_BYTES`]), up to the data end or the first damaged record.
     pub(crate) fn records(&self) -> impl Iterator<Item = mcap::records::Record<'_>> + '_ {
-        mcap::read::ChunkFlattener::new_with_options(&self.bytes, Options::IgnoreEndMagic.into())
-            .into_iter()
-            .flatten()
-            .map_while(Result::ok)
-            .take_while(|r| !matches!(r, mcap::records::Record::DataEnd(_)))
+        use mcap::records::Record;
+        let top =
+            mcap::read::LinearReader::new_with_options(&self.bytes, Options::IgnoreEndMagic.into());
+        let mut top = top.ok();
+        let mut pending = std::collections::VecDeque::new();
+        let mut done = false;
+        std::iter::from_fn(move || {
+            loop {
+                if let Some(r) = pending.pop_front() {
+                    return Some(r);
+                }
+                if done {
+                    return None;
+                }
+                match top.as_mut().and_then(Iterator::next) {
+                    Some(Ok(Record::Chunk { header, data })) => {
+                        match chunk_records(&header, &data) {
+                            Ok(inner) => pending.extend(inner),
+                            Err(_) => done = true,
+                        }
+                    }
+                    Some(Ok(Record::DataEnd(_) | Record::Footer(_))) | Some(Err(_)) | None => {
+                        done = true;
+                    }
+                    Some(Ok(other)) => return Some(other),
+                }
+            }
+        })
     }
 
     /// The listing line of this recording. Uses the summary metadata when the file has it and
@@ -398,6 +456,81 @@ pub fn list_recordings(dir: &Path) -> Result<Vec<RecordingInfo>, RecordingError>
 #[cfg(test)]
 mod chunk_tests {
     use super::*;
+
+    /// An MCAP record: opcode, length, body.
+    fn record(op: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![op];
+        r.extend((body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+
+    fn string(s: &str) -> Vec<u8> {
+        let mut b = (s.len() as u32).to_le_bytes().to_vec();
+        b.extend(s.as_bytes());
+        b
+    }
+
+    /// A chunk record: times, sizes, CRC 0 (unchecked), compression and the records.
+    fn chunk(uncompressed_size: u64, compression: &str, records: &[u8]) -> Vec<u8> {
+        let mut b = Vec::new();
+        b.extend(0_u64.to_le_bytes());
+        b.extend(0_u64.to_le_bytes());
+        b.extend(uncompressed_size.to_le_bytes());
+        b.extend(0_u32.to_le_bytes());
+        b.extend(string(compression));
+        b.extend((records.len() as u64).to_le_bytes());
+        b.extend_from_slice(records);
+        record(0x06, &b)
+    }
+
+    /// An unfinished file (no footer): one good chunk with a channel and a message, then the
+    /// chunk the recovery property found (870 GB declared, four bytes of zstd junk).
+    fn unrepaired_file_with_the_terabyte_chunk() -> Vec<u8> {
+        let mut channel = Vec::new();
+        channel.extend(1_u16.to_le_bytes());
+        channel.extend(0_u16.to_le_bytes());
+        channel.extend(string("/raw/gnss"));
+        channel.extend(string("json"));
+        channel.extend(0_u32.to_le_bytes());
+        let mut message = Vec::new();
+        message.extend(1_u16.to_le_bytes());
+        message.extend(0_u32.to_le_bytes());
+        message.extend(5_u64.to_le_bytes());
+        message.extend(5_u64.to_le_bytes());
+        message.extend(b"{}");
+        let mut inner = record(0x04, &channel);
+        inner.extend(record(0x05, &message));
+        let mut f = mcap::MAGIC.to_vec();
+        let mut header = string("");
+        header.extend(string("test"));
+        f.extend(record(0x01, &header));
+        f.extend(chunk(inner.len() as u64, "", &inner));
+        f.extend(chunk(870_400_000_267, "zstd", b"junk"));
+        f
+    }
+
+    /// The listing's scan of a leftover unfinished file and the labeller read unrepaired files
+    /// through `messages`: the terabyte chunk ends the reading, it does not abort the process.
+    #[test]
+    fn an_unrepaired_file_with_the_terabyte_chunk_is_read_up_to_it() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("left-over.mcap");
+        std::fs::write(&path, unrepaired_file_with_the_terabyte_chunk()).expect("write");
+        let rec = Recording::open(&path).expect("open");
+        let got: Vec<_> = rec
+            .messages()
+            .map(|m| (m.channel.topic.clone(), m.log_time))
+            .collect();
+        assert_eq!(got, vec![("/raw/gnss".to_owned(), 5)]);
+        // The labeller's read.
+        assert_eq!(rec.messages_in_time_order(&["/raw/gnss"]).len(), 1);
+        // The listing's scan.
+        let info = rec.info();
+        assert!(!info.complete);
+        assert_eq!(rec.scan().0.messages, 1);
+        assert!(read_info(&path).is_ok_and(|i| !i.complete));
+    }
 
     /// The case the recovery property found: a damaged chunk whose records claimed 870 GB made
     /// the mcap crate's chunk reader abort the process on allocation.
