@@ -779,3 +779,7 @@ impl ScenarioSpec {
         Ok(())
     }
 }
+
+#[cfg(test)]
+#[path = "scenario_fuzz.rs"]
+mod fuzz;

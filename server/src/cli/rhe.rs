@@ -443,3 +443,7 @@ mod tests {
         assert_eq!(std::fs::read_to_string(&out).unwrap(), "old");
     }
 }
+
+#[cfg(test)]
+#[path = "rhe_fuzz.rs"]
+mod fuzz;

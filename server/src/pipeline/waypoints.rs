@@ -124,3 +124,119 @@ mod tests {
         }
     }
 }
+
+/// Property tests with a fixed case budget (`PROPTEST_CASES` raises it): no request, GeoJSON
+/// of any shape or any text, makes the parser panic; it returns 1–200 valid waypoints or an
+/// error that starts with the service's name.
+#[cfg(test)]
+mod fuzz {
+    use proptest::prelude::*;
+    use serde_json::{Value, json};
+
+    use super::{MAX_WAYPOINTS, parse_waypoints};
+
+    fn budget(default: u32) -> u32 {
+        std::env::var("PROPTEST_CASES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    }
+
+    fn position() -> impl Strategy<Value = Value> {
+        prop_oneof![
+            4 => (-180.0..180.0_f64, -90.0..90.0_f64).prop_map(|(lon, lat)| json!([lon, lat])),
+            1 => prop::collection::vec(any::<f64>().prop_map(|x| json!(x)), 0..4).prop_map(Value::Array),
+            1 => Just(json!("40,-88")),
+            1 => Just(Value::Null),
+        ]
+    }
+
+    /// GeoJSON-like values: the known types with the fields they read, nested a few levels.
+    fn geojson() -> impl Strategy<Value = Value> {
+        let ty = prop::sample::select(vec![
+            "Point",
+            "MultiPoint",
+            "LineString",
+            "Polygon",
+            "",
+            "point",
+        ]);
+        let geometry = (ty, prop::collection::vec(position(), 0..5), position()).prop_map(
+            |(ty, list, one)| match ty {
+                "Point" => json!({"type": ty, "coordinates": one}),
+                _ => json!({"type": ty, "coordinates": list}),
+            },
+        );
+        geometry.prop_recursive(4, 32, 4, |inner| {
+            prop_oneof![
+                inner
+                    .clone()
+                    .prop_map(|g| json!({"type": "Feature", "geometry": g})),
+                Just(json!({"type": "Feature"})),
+                prop::collection::vec(inner, 0..4)
+                    .prop_map(|fs| json!({"type": "FeatureCollection", "features": fs})),
+                Just(json!({"type": "FeatureCollection", "features": 3})),
+            ]
+        })
+    }
+
+    /// `{waypoints: [...]}` with entries of any shape.
+    fn listed() -> impl Strategy<Value = Value> {
+        let entry = prop_oneof![
+            (-100.0..100.0_f64, -200.0..200.0_f64)
+                .prop_map(|(lat, lon)| json!({"lat_deg": lat, "lon_deg": lon})),
+            any::<f64>().prop_map(|x| json!({"lat_deg": x, "lon_deg": x})),
+            Just(json!({"lat_deg": "40"})),
+            Just(json!([40.0, -88.0])),
+        ];
+        prop_oneof![
+            prop::collection::vec(entry, 0..8).prop_map(|w| json!({"waypoints": w})),
+            Just(json!({"waypoints": {}})),
+        ]
+    }
+
+    fn check(req: &Value) {
+        match parse_waypoints(req) {
+            Ok(w) => {
+                assert!((1..=MAX_WAYPOINTS).contains(&w.len()), "{}", w.len());
+                assert!(
+                    w.iter()
+                        .all(|p| p.lat_deg.is_finite() && p.lon_deg.is_finite())
+                );
+            }
+            Err(e) => assert!(e.starts_with("/mission/set_waypoints"), "{e}"),
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: budget(256), ..ProptestConfig::default() })]
+
+        #[test]
+        fn no_geojson_panics(v in geojson()) {
+            check(&v);
+        }
+
+        #[test]
+        fn no_waypoint_list_panics(v in listed()) {
+            check(&v);
+        }
+
+        #[test]
+        fn no_text_panics(text in ".{0,120}") {
+            if let Ok(v) = serde_json::from_str::<Value>(&text) {
+                check(&v);
+            }
+        }
+    }
+
+    #[test]
+    fn the_deepest_json_the_wire_allows_is_refused_not_overflowed() {
+        // serde_json stops at 128 levels; the parser recurses once per level.
+        let mut text = String::from(r#"{"type":"Point","coordinates":[-88.0,40.0]}"#);
+        for _ in 0..60 {
+            text = format!(r#"{{"type":"Feature","geometry":{text}}}"#);
+        }
+        let v: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+        assert_eq!(parse_waypoints(&v).map(|w| w.len()), Ok(1));
+    }
+}
