@@ -100,10 +100,6 @@ async fn ws_upgrade(
         ))
         .into_response();
     }
-    let ws = match ws {
-        Ok(ws) => ws,
-        Err(e) => return e.into_response(),
-    };
     if state.hub.client_count() >= protocol::limits::MAX_CLIENTS {
         return ApiError::Unavailable(format!(
             "{} clients are connected, the most this server takes; try again later",
@@ -111,6 +107,10 @@ async fn ws_upgrade(
         ))
         .into_response();
     }
+    let ws = match ws {
+        Ok(ws) => ws,
+        Err(e) => return e.into_response(),
+    };
     let hub = state.hub.clone();
     ws.protocols(frames::SUBPROTOCOLS)
         .max_message_size(client::MAX_CLIENT_FRAME)

@@ -250,3 +250,37 @@ async fn a_page_of_another_site_cannot_open_the_socket() {
     let own = [("Origin", "http://robot:8080"), ("Host", "robot:8080")];
     assert_ne!(check(&app, Method::GET, &uri, &own).await.0, 403);
 }
+
+#[tokio::test]
+async fn the_33rd_client_is_refused_until_one_leaves() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (handle, rx) = Handle::new();
+    std::mem::forget(rx);
+    let hub = Hub::new(Registry::default(), handle, json!({"mode": "live"}));
+    let state = AppState {
+        hub: hub.clone(),
+        token: TOKEN.into(),
+        web_dir: dir.path().to_path_buf(),
+        recordings: dir.path().to_path_buf(),
+        mode: "live",
+        started: Instant::now(),
+    };
+    let app = app(state, None);
+    let mut members: Vec<_> = (0..protocol::limits::MAX_CLIENTS)
+        .map(|_| hub.join())
+        .collect();
+    let uri = format!("/ws?token={TOKEN}");
+    let upgrade = [
+        ("Connection", "upgrade"),
+        ("Upgrade", "websocket"),
+        ("Sec-WebSocket-Version", "13"),
+        ("Sec-WebSocket-Key", "dGhlIHNhbXBsZSBub25jZQ=="),
+    ];
+    let (code, body) = check(&app, Method::GET, &uri, &upgrade).await;
+    assert_eq!(code, 503, "{}", String::from_utf8_lossy(&body));
+    let message = json_of(&body).to_string();
+    assert!(message.contains("32 clients are connected"), "{message}");
+    // One leaves: the next one gets past the limit (and fails only as no real upgrade).
+    members.pop();
+    assert_ne!(check(&app, Method::GET, &uri, &upgrade).await.0, 503);
+}

@@ -21,6 +21,16 @@ pub const MAX_CLIENT_FRAME: usize = protocol::limits::MAX_CLIENT_FRAME_BYTES;
 
 /// Serves one upgraded connection until it closes.
 pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
+    let (tx, rx) = socket.split();
+    serve_split(hub, tx, rx, name).await;
+}
+
+/// Serves a connection given as its two halves (a socket's, or a test's channels).
+pub(super) async fn serve_split<T, R>(hub: Arc<Hub>, tx: T, mut rx: R, name: Option<String>)
+where
+    T: futures_util::Sink<WsMsg> + Unpin + Send + 'static,
+    R: futures_util::Stream<Item = Result<WsMsg, axum::Error>> + Unpin,
+{
     let (shared, ctrl_rx, membership) = hub.join();
     let id = shared.id;
     let name = name
@@ -28,7 +38,6 @@ pub async fn serve(hub: Arc<Hub>, socket: WebSocket, name: Option<String>) {
         .unwrap_or_else(|| format!("client-{id}"));
     hub.handle.tell(id, Op::Connected(name.clone()));
     let quality = Arc::new(AtomicU8::new(hub.camera_quality));
-    let (tx, mut rx) = socket.split();
     let ctrl = shared.ctrl.clone();
     let view = hub.view();
     let _ = ctrl.try_send(WsMsg::text(frames::server_info(
@@ -471,10 +480,10 @@ struct LinkStats {
     camera_fps: f64,
 }
 
-async fn write_loop(
+async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
     hub: Arc<Hub>,
     shared: Arc<ClientShared>,
-    mut tx: futures_util::stream::SplitSink<WebSocket, WsMsg>,
+    mut tx: T,
     mut ctrl: mpsc::Receiver<WsMsg>,
     ceiling: Arc<AtomicU8>,
     name: String,
@@ -667,3 +676,7 @@ mod tests {
         assert_eq!(heartbeat_seen_ns(b"not json"), None);
     }
 }
+
+#[cfg(test)]
+#[path = "limits_tests.rs"]
+mod limits_tests;

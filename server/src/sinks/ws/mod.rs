@@ -247,7 +247,7 @@ impl Hub {
 
     /// Adds a client; the returned [`Membership`] removes it again when dropped, however its
     /// connection task ends (a panic included), so no lease is left to a ghost.
-    fn join(
+    pub(crate) fn join(
         self: &Arc<Self>,
     ) -> (
         Arc<ClientShared>,
