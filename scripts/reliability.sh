@@ -65,21 +65,32 @@ row "console: ?ws= origin, heartbeat echo (2, 4)" "foreign ?ws= ignored; seen_ns
   bash -c 'cd web && npx vitest run test/endpoint.test.ts test/client.test.ts'
 row "fuzzing: client ops, MCAP recovery" "0 crashes, 0 hangs in ${PROPTEST_CASES:-256/48} cases per property" \
   lib sinks::ws::fuzz recording::recover::tests::any_damaged recording::reader::chunk_tests
+row "fuzzing: CSV log, waypoints, scenario TOML" "0 crashes, 0 hangs in ${PROPTEST_CASES:-128/256/64} cases per property" \
+  bash -c 'nice -n 5 cargo test -q -p server --lib -- cli::rhe::fuzz pipeline::waypoints::fuzz && nice -n 5 cargo test -q -p sim --lib -- scenario::fuzz'
+row "fault injection (--fault ...)" "each of the 6 kinds stops, slows or dead-reckons with its reason, then drives on" \
+  lib pipeline::faults pipeline::health
 row "Dockerfile facts (8)" "trixie base, ORT path, volume, non-root, healthcheck" \
   cargo test -q -p e2e --test dockerfile
 if [[ $long == 1 ]]; then
   row "replay needs the lease (3, e2e)" "viewer 403 / playbackControl refused; controller switches" \
     cargo test -q -p e2e --test replay
 fi
-missing "fault injection (--fault ...)" "no --fault flag yet"
-missing "bad network (netem 300 ms, 5 %, 1 Mbit/s)" "no shaping harness yet"
+row "bad network (proxy: 300 ms, 5 % stalls, 1 Mbit/s)" "the deadman stops the robot within its time + 0.5 s" \
+  cargo test -q -p e2e --test network -- --nocapture
+missing "bad network: others' p99 within 20 %" "not measured yet (and no tc netem here: the kernel has no netem qdisc)"
 if [[ $long == 1 ]]; then
   row "kill -9 while recording x20 (6)" "every file recovers, at most 2 s lost each time" \
     env WAYFASTER_KILLS=20 cargo test -q -p e2e --test recording repeated_kill_9_each_recovers -- --nocapture
 else
   skipped "kill -9 while recording x20" "runs with --long (one kill runs in CI: e2e --test recording)"
 fi
-missing "soak 30 min, 10 clients" "no soak harness yet"
+if [[ $long == 1 ]]; then
+  # The release binary keeps up at --speed 4; the soak's figures are its `soak:` line.
+  row "soak 30 min at --speed 4, 10+1 clients" "RSS growth < 5 % after warm-up, 0 late steps, no lease left" \
+    bash -c 'nice -n 5 cargo build -q --release -p server && WAYFASTER_BIN="$PWD/target/release/wayfaster" WAYFASTER_SOAK_S=${WAYFASTER_SOAK_S:-1800} cargo test -q -p e2e --test soak -- --nocapture'
+else
+  skipped "soak 30 min, 10+1 clients" "runs with --long (40 s in CI: e2e --test soak)"
+fi
 
 printf '| %-44s | %-4s | %5s | %5s | %s |\n' "row" "ok" "tests" "time" "what it shows"
 printf '|%s|%s|%s|%s|%s|\n' "----------------------------------------------" "------" "-------" "-------" "---"

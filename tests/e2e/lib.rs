@@ -1,6 +1,8 @@
 //! Helpers for the end-to-end tests: start the real `wayfaster` binary on a random loopback
 //! port, and talk to it as a Foxglove WebSocket client.
 
+pub mod shaped;
+
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -72,6 +74,11 @@ impl Drop for Server {
 }
 
 impl Server {
+    /// The server's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Sends SIGTERM (what `docker stop` sends) and waits up to `within` for the server to exit;
     /// returns whether it exited with success.
     pub fn terminate(&mut self, within: Duration) -> anyhow::Result<bool> {
@@ -279,6 +286,8 @@ pub struct Client {
     pub protocol: Option<String>,
     /// The latest replay PlaybackState: (status 0 playing … 3 ended, current time ns, didSeek).
     pub playback: Option<(u8, u64, bool)>,
+    /// The size of the last frame received, in bytes.
+    pub last_len: usize,
     next_call: u32,
 }
 
@@ -324,6 +333,7 @@ impl Client {
             time_ns: 0,
             protocol,
             playback: None,
+            last_len: 0,
             next_call: 1,
         };
         // serverInfo, advertise, advertiseServices.
@@ -343,6 +353,7 @@ impl Client {
             Some(Err(e)) => return Err(e.into()),
             Some(Ok(m)) => m,
         };
+        self.last_len = m.len();
         Ok(match m {
             Message::Text(t) => {
                 let v: Value = serde_json::from_str(t.as_str())?;

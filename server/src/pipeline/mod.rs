@@ -166,6 +166,10 @@ pub struct Pipeline {
     /// camera).
     frame_digest: Option<u64>,
     frozen_frames: u64,
+    /// Steps that started more than one control period (wall) after they were due, and the
+    /// worst lag: a paced pipeline that misses ticks.
+    late_steps: u64,
+    worst_lag: Duration,
 }
 
 /// The controller's configuration with the robot profile's limits and footprint, so the
@@ -252,6 +256,8 @@ impl Pipeline {
             degraded: None,
             frame_digest: None,
             frozen_frames: 0,
+            late_steps: 0,
+            worst_lag: Duration::ZERO,
             cfg,
         };
         Ok((p, registry, handle))
@@ -375,7 +381,7 @@ impl Pipeline {
             .map_or(MissionStatus::Idle, |m| m.state().status)
     }
 
-    fn pace(&self, sim_ns: u64) {
+    fn pace(&mut self, sim_ns: u64) {
         if self.source.live() {
             // A live source's time is the wall clock: one step's worth of it passes.
             std::thread::sleep(Duration::from_nanos(STEP_NS));
@@ -388,7 +394,22 @@ impl Pipeline {
         let elapsed = self.started.elapsed();
         if due > elapsed {
             std::thread::sleep(due - elapsed);
+            return;
         }
+        let lag = elapsed - due;
+        self.worst_lag = self.worst_lag.max(lag);
+        if lag > self.control_period_wall() {
+            self.late_steps += 1;
+        }
+    }
+
+    /// One control period on the wall clock at the configured speed (a paced run).
+    fn control_period_wall(&self) -> Duration {
+        let period_ns = TICKS
+            .iter()
+            .find(|(t, _)| *t == Tick::Control)
+            .map_or(50_000_000, |(_, p)| *p);
+        Duration::from_secs_f64(period_ns as f64 * 1e-9 / self.cfg.speed.max(1e-9))
     }
 
     fn handle_event(&mut self, ev: Event) {

@@ -192,6 +192,20 @@ impl Pipeline {
                 ),
             ),
         ];
+        if self.cfg.speed > 0.0 && !self.source.live() {
+            let level = u8::from(self.late_steps > 0);
+            items.push(item(
+                "pacing",
+                level,
+                format!(
+                    "{} late steps (more than {:.1} ms, one control period, behind); worst lag \
+                     {:.1} ms",
+                    self.late_steps,
+                    self.control_period_wall().as_secs_f64() * 1e3,
+                    self.worst_lag.as_secs_f64() * 1e3
+                ),
+            ));
+        }
         if let Some((level, text)) = self.faults.describe(now) {
             items.push(item("faults", level, text));
         }
