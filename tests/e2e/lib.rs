@@ -288,6 +288,8 @@ pub struct Client {
     pub playback: Option<(u8, u64, bool)>,
     /// The size of the last frame received, in bytes.
     pub last_len: usize,
+    /// The log time (source ns) of the last message received.
+    pub last_log_ns: u64,
     next_call: u32,
 }
 
@@ -334,6 +336,7 @@ impl Client {
             protocol,
             playback: None,
             last_len: 0,
+            last_log_ns: 0,
             next_call: 1,
         };
         // serverInfo, advertise, advertiseServices.
@@ -388,6 +391,9 @@ impl Client {
             Message::Binary(b) => match b.first() {
                 Some(1) if b.len() >= 13 => {
                     let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]);
+                    let mut t = [0_u8; 8];
+                    t.copy_from_slice(&b[5..13]);
+                    self.last_log_ns = u64::from_le_bytes(t);
                     let topic = self.subs.get(&sub).cloned().unwrap_or_default();
                     *self.counts.entry(topic.clone()).or_default() += 1;
                     if let Ok(v) = serde_json::from_slice::<Value>(&b[13..]) {
