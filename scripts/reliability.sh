@@ -65,8 +65,8 @@ row "console: ?ws= origin, heartbeat echo (2, 4)" "foreign ?ws= ignored; seen_ns
   bash -c 'cd web && npx vitest run test/endpoint.test.ts test/client.test.ts'
 row "fuzzing: client ops, MCAP recovery" "0 crashes, 0 hangs in ${PROPTEST_CASES:-256/48} cases per property" \
   lib sinks::ws::fuzz recording::recover::tests::any_damaged recording::reader::chunk_tests
-row "fuzzing: CSV log, waypoints, scenario TOML" "0 crashes, 0 hangs in ${PROPTEST_CASES:-128/256/64} cases per property" \
-  bash -c 'nice -n 5 cargo test -q -p server --lib -- cli::rhe::fuzz pipeline::waypoints::fuzz && nice -n 5 cargo test -q -p sim --lib -- scenario::fuzz'
+row "fuzzing: CSV log, waypoints, scenario TOML" "0 crashes, 0 hangs in ${PROPTEST_CASES:-128/256/64} cases per property, ${FUZZ_CASES:-400} per console format" \
+  bash -c 'nice -n 5 cargo test -q -p server --lib -- cli::rhe::fuzz pipeline::waypoints::fuzz && nice -n 5 cargo test -q -p sim --lib -- scenario::fuzz && cd web && npx vitest run test/formats.fuzz.test.ts'
 row "fault injection (--fault ...)" "each of the 6 kinds stops, slows or dead-reckons with its reason, then drives on" \
   lib pipeline::faults pipeline::health
 row "Dockerfile facts (8)" "trixie base, ORT path, volume, non-root, healthcheck" \
@@ -75,7 +75,7 @@ if [[ $long == 1 ]]; then
   row "replay needs the lease (3, e2e)" "viewer 403 / playbackControl refused; controller switches" \
     cargo test -q -p e2e --test replay
 fi
-row "bad network (proxy: 300 ms, 5 % stalls, 1 Mbit/s)" "deadman stop within its time + 0.5 s; others' p99 printed" \
+row "bad network (proxy 300 ms, 5 %, 1 Mbit/s)" "deadman stop within its time + 0.5 s; others' p99 printed" \
   cargo test -q -p e2e --test network -- --nocapture
 if [[ $long == 1 ]]; then
   row "kill -9 while recording x20 (6)" "every file recovers, at most 2 s lost each time" \
