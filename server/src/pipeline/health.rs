@@ -2,6 +2,8 @@
 //! from the robot (its applied-command echo) were last accepted, and what follows from their
 //! age. A kind counts only once it has been heard (a source without it is judged by the
 //! estimator alone). Time is passed in (source ns), so the rules are tested without waiting.
+//! The ROS 2 source makes its applied-command readings itself (they are always fresh), so for
+//! a live robot its `ready` check watches the link instead.
 //!
 //! - The robot link silent for more than [`LINK_SILENT_NS`]: stop until it is heard again.
 //! - GNSS or heading older than [`DEGRADED_NS`]: dead reckoning, the command at
