@@ -241,6 +241,20 @@ fn check(fault: &str, perception: PerceptionMode, settle_s: f64, during_mps: f64
     );
     let after = top_speed(&seen, 15.0, 22.0);
     assert!(after > 0.5, "{fault}: {after:.2} m/s after the fault");
+    // The figures, for `--nocapture`: when the robot first stood still, and when it drove on.
+    let first = |from_s: f64, pred: &dyn Fn(f64) -> bool| {
+        seen.speed
+            .iter()
+            .find(|(t, v)| *t >= from_s && pred(*v))
+            .map_or(f64::NAN, |(t, _)| *t)
+    };
+    let stood = first(6.0, &|v| v < 0.05);
+    let drove = first(12.0, &|v| v > 0.5);
+    println!(
+        "{fault}: {before:.2} m/s before; at most {during:.2} m/s from {:.1} s; still at \
+         {stood:.2} s; above 0.5 m/s again at {drove:.2} s (fault 6–12 s)",
+        6.0 + settle_s
+    );
 }
 
 #[test]
