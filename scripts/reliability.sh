@@ -68,7 +68,7 @@ row "fuzzing: client ops, MCAP recovery" "0 crashes, 0 hangs in ${PROPTEST_CASES
 row "fuzzing: CSV log, waypoints, scenario TOML" "0 crashes, 0 hangs in ${PROPTEST_CASES:-128/256/64} cases per property, ${FUZZ_CASES:-400} per console format" \
   bash -c 'nice -n 5 cargo test -q -p server --lib -- cli::rhe::fuzz pipeline::waypoints::fuzz && nice -n 5 cargo test -q -p sim --lib -- scenario::fuzz && cd web && npx vitest run test/formats.fuzz.test.ts'
 row "fault injection (--fault ...)" "each of the 6 kinds stops, slows or dead-reckons with its reason, then drives on" \
-  lib pipeline::faults pipeline::health
+  bash -c 'nice -n 5 cargo test -q -p server --lib -- pipeline::faults pipeline::health && cargo test -q -p e2e --test faults'
 row "Dockerfile facts (8)" "trixie base, ORT path, volume, non-root, healthcheck" \
   cargo test -q -p e2e --test dockerfile
 if [[ $long == 1 ]]; then
