@@ -1,6 +1,8 @@
 //! Helpers for the end-to-end tests: start the real `wayfaster` binary on a random loopback
 //! port, and talk to it as a Foxglove WebSocket client.
 
+pub mod shaped;
+
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -72,6 +74,11 @@ impl Drop for Server {
 }
 
 impl Server {
+    /// The server's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Sends SIGTERM (what `docker stop` sends) and waits up to `within` for the server to exit;
     /// returns whether it exited with success.
     pub fn terminate(&mut self, within: Duration) -> anyhow::Result<bool> {
@@ -279,6 +286,10 @@ pub struct Client {
     pub protocol: Option<String>,
     /// The latest replay PlaybackState: (status 0 playing … 3 ended, current time ns, didSeek).
     pub playback: Option<(u8, u64, bool)>,
+    /// The size of the last frame received, in bytes.
+    pub last_len: usize,
+    /// The log time (source ns) of the last message received.
+    pub last_log_ns: u64,
     next_call: u32,
 }
 
@@ -324,6 +335,8 @@ impl Client {
             time_ns: 0,
             protocol,
             playback: None,
+            last_len: 0,
+            last_log_ns: 0,
             next_call: 1,
         };
         // serverInfo, advertise, advertiseServices.
@@ -343,6 +356,7 @@ impl Client {
             Some(Err(e)) => return Err(e.into()),
             Some(Ok(m)) => m,
         };
+        self.last_len = m.len();
         Ok(match m {
             Message::Text(t) => {
                 let v: Value = serde_json::from_str(t.as_str())?;
@@ -377,6 +391,9 @@ impl Client {
             Message::Binary(b) => match b.first() {
                 Some(1) if b.len() >= 13 => {
                     let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]);
+                    let mut t = [0_u8; 8];
+                    t.copy_from_slice(&b[5..13]);
+                    self.last_log_ns = u64::from_le_bytes(t);
                     let topic = self.subs.get(&sub).cloned().unwrap_or_default();
                     *self.counts.entry(topic.clone()).or_default() += 1;
                     if let Ok(v) = serde_json::from_slice::<Value>(&b[13..]) {

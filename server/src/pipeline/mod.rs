@@ -13,6 +13,8 @@
 
 mod control;
 pub mod estimator;
+pub mod faults;
+mod health;
 mod params;
 mod perceive;
 mod publish;
@@ -150,6 +152,22 @@ pub struct Pipeline {
     /// While a recording is replayed (`POST /api/replay`): where playbackControl goes, and
     /// since when the live source is frozen.
     replay: Option<(mpsc::Sender<PlaybackCommand>, Instant)>,
+    /// The faults to inject (`--fault`).
+    faults: faults::FaultPlan,
+    /// When each kind of the robot's data was last accepted.
+    health: health::Health,
+    /// The command's factor from the data's age (dead reckoning drives slower).
+    health_scale: f64,
+    /// Why the robot drives slower, when it does.
+    degraded: Option<String>,
+    /// The fingerprint of the last camera frame, and how many frames repeated it (a frozen
+    /// camera).
+    frame_digest: Option<u64>,
+    frozen_frames: u64,
+    /// Steps that started more than one control period (wall) after they were due, and the
+    /// worst lag: a paced pipeline that misses ticks.
+    late_steps: u64,
+    worst_lag: Duration,
 }
 
 /// The controller's configuration with the robot profile's limits and footprint, so the
@@ -225,6 +243,14 @@ impl Pipeline {
             started: Instant::now(),
             mission_dirty: true,
             replay: None,
+            faults: faults::FaultPlan::default(),
+            health: health::Health::default(),
+            health_scale: 1.0,
+            degraded: None,
+            frame_digest: None,
+            frozen_frames: 0,
+            late_steps: 0,
+            worst_lag: Duration::ZERO,
             cfg,
         };
         Ok((p, registry, handle))
@@ -238,6 +264,12 @@ impl Pipeline {
     /// Sets the learned mode (before [`Pipeline::run`]), or why it is unavailable.
     pub fn set_learned(&mut self, learned: Result<LearnedPerception, String>) {
         self.learned = learned;
+    }
+
+    /// Sets the faults to inject (before [`Pipeline::run`]); their times count from the run's
+    /// start.
+    pub fn set_faults(&mut self, plan: faults::FaultPlan) {
+        self.faults = plan;
     }
 
     /// Sets how long a mission may make no progress before its waypoint fails (missions set
@@ -275,6 +307,7 @@ impl Pipeline {
         self.note(&note);
         self.started = Instant::now();
         self.handle.set_epoch(std::time::SystemTime::now());
+        self.faults.start_at(self.source.now_ns());
         let mut events = Vec::new();
         while !self.handle.stopping() {
             if self.replay.is_some() {
@@ -293,13 +326,11 @@ impl Pipeline {
             // Requests first, then the source's step, then the ticks that fall due.
             events.extend(self.rx.try_iter().map(Event::Command));
             let cmd = self.applied_command();
-            events.extend(
-                self.source
-                    .step(cmd, STEP_NS)
-                    .into_iter()
-                    .map(Event::Sensor),
-            );
+            let data = self.source.step(cmd, STEP_NS);
             let now_ns = self.source.now_ns();
+            // Injected faults act where the source's data enters the pipeline.
+            let data = self.faults.apply(now_ns, data);
+            events.extend(data.into_iter().map(Event::Sensor));
             for (i, (tick, period)) in TICKS.iter().enumerate() {
                 if now_ns >= self.next_tick[i] {
                     self.next_tick[i] = now_ns + period;
@@ -343,7 +374,7 @@ impl Pipeline {
             .map_or(MissionStatus::Idle, |m| m.state().status)
     }
 
-    fn pace(&self, sim_ns: u64) {
+    fn pace(&mut self, sim_ns: u64) {
         if self.source.live() {
             // A live source's time is the wall clock: one step's worth of it passes.
             std::thread::sleep(Duration::from_nanos(STEP_NS));
@@ -356,7 +387,22 @@ impl Pipeline {
         let elapsed = self.started.elapsed();
         if due > elapsed {
             std::thread::sleep(due - elapsed);
+            return;
         }
+        let lag = elapsed - due;
+        self.worst_lag = self.worst_lag.max(lag);
+        if lag > self.control_period_wall() {
+            self.late_steps += 1;
+        }
+    }
+
+    /// One control period on the wall clock at the configured speed (a paced run).
+    fn control_period_wall(&self) -> Duration {
+        let period_ns = TICKS
+            .iter()
+            .find(|(t, _)| *t == Tick::Control)
+            .map_or(50_000_000, |(_, p)| *p);
+        Duration::from_secs_f64(period_ns as f64 * 1e-9 / self.cfg.speed.max(1e-9))
     }
 
     fn handle_event(&mut self, ev: Event) {

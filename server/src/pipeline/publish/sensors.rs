@@ -20,6 +20,8 @@ impl Pipeline {
             } => {
                 if let Err(e) = self.est.push_gnss(t_ns, &fix, &covariance_m2) {
                     self.stop_reason = Some(e);
+                } else {
+                    self.health.gnss_ns = Some(t_ns);
                 }
                 let data = estimator::gnss_fix_message(t_ns, &fix, &covariance_m2);
                 self.emit(self.ch.gnss_fix, t_ns, data);
@@ -31,13 +33,19 @@ impl Pipeline {
                 pitch_rad,
                 yaw_rad,
             } => {
-                self.attitude = (roll_rad, pitch_rad);
+                // A non-finite attitude is refused: the map would tilt by NaN.
+                if roll_rad.is_finite() && pitch_rad.is_finite() {
+                    self.attitude = (roll_rad, pitch_rad);
+                }
                 if let Err(e) = self.est.push_yaw(t_ns, yaw_rad) {
                     self.stop_reason = Some(e);
+                } else {
+                    self.health.yaw_ns = Some(t_ns);
                 }
                 self.emit_raw(&s);
             }
             Sensor::Applied { t_ns, command } => {
+                self.health.link_ns = Some(t_ns);
                 if let Err(e) = self.est.push_command(t_ns, command) {
                     self.stop_reason = Some(e);
                 }
@@ -50,6 +58,13 @@ impl Pipeline {
             Sensor::Camera(ref frame) => {
                 self.on_frame(frame);
                 self.emit_raw(&s);
+                // A frame that repeats the last one's pixels is a frozen camera: shown and
+                // recorded as it came, but not mapped, so the map ages and the robot stops.
+                let digest = crate::pipeline::faults::frame_digest(frame);
+                if self.frame_digest.replace(digest) == Some(digest) {
+                    self.frozen_frames += 1;
+                    return;
+                }
                 if self.params.perception == PerceptionMode::Learned {
                     self.submit_learned(frame);
                 }
