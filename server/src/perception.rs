@@ -309,6 +309,11 @@ impl LearnedPerception {
         }
     }
 
+    /// The model: its config, input size, frames and weights (what a recording names).
+    pub fn model(&self) -> &str {
+        &self.describe
+    }
+
     /// One line for the diagnostics: the model and how the updates go.
     pub fn describe(&self) -> String {
         let timing = self

@@ -303,6 +303,10 @@ impl Pipeline {
             robot: self.source.robot().to_owned(),
             seed: self.cfg.seed,
             perception: self.params.perception.as_str().into(),
+            model: match &self.learned {
+                Ok(l) => l.model().to_owned(),
+                Err(why) => format!("none ({why})"),
+            },
         };
         self.note(&note);
         self.started = Instant::now();

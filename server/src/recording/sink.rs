@@ -362,6 +362,7 @@ fn write_note(rec: &mut Recorder, note: &Note) -> Result<(), super::RecordingErr
             robot,
             seed,
             perception,
+            model,
         } => {
             let mut m = SessionInfo {
                 scenario: scenario.clone(),
@@ -371,6 +372,7 @@ fn write_note(rec: &mut Recorder, note: &Note) -> Result<(), super::RecordingErr
             }
             .to_metadata(SystemTime::now());
             m.insert("perception".into(), perception.clone());
+            m.insert("model".into(), model.clone());
             rec.metadata(META_SESSION, m)
         }
         Note::Parameter { t_ns, name, value } => {

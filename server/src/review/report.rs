@@ -95,14 +95,15 @@ fn head(title: &str) -> String {
 fn session_line(s: &Story) -> String {
     let get = |k: &str| s.session.get(k).cloned().unwrap_or_else(|| "?".into());
     format!(
-        "{} · robot {} · perception {} · seed {} · {} · started {} · wayfaster {}",
+        "{} · robot {} · perception {} · seed {} · {} · started {} · wayfaster {}<br>model: {}",
         esc(&get("scenario")),
         esc(&get("robot")),
         esc(&get("perception")),
         esc(&get("seed")),
         esc(&get("mode")),
         esc(&get("start_utc")),
-        esc(&get("version"))
+        esc(&get("version")),
+        esc(&get("model"))
     )
 }
 

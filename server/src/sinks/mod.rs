@@ -117,6 +117,9 @@ pub enum Note {
         seed: u64,
         /// Perception mode at start.
         perception: String,
+        /// The learned mode's model (its config, size, frames and weights), or why there is
+        /// none.
+        model: String,
     },
     /// A parameter took a new value.
     Parameter {

@@ -43,7 +43,7 @@ export interface Story {
     collisions: number;
   };
   events: StoryEvent[];
-  track: { t_s: number; x_m: number; y_m: number; mu: number | null }[];
+  track: { t_s: number; x_m: number; y_m: number; speed_mps: number; mu: number | null; nu: number | null }[];
   waypoints: [number, number][];
   series: Record<string, Band>;
   missing: string[];
@@ -111,6 +111,8 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     "select",
     { "data-testid": "review-colour", title: "What the track's colour shows" },
     h("option", { value: "mu" }, "track: μ"),
+    h("option", { value: "nu" }, "track: ν"),
+    h("option", { value: "speed" }, "track: speed"),
     h("option", { value: "error" }, "track: map μ error"),
   );
   const reportBtn = h("button", { "data-testid": "review-report", title: "Download the mission report (one HTML file that opens offline)" }, "Report");
@@ -154,8 +156,9 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
         `${fmt(m.distance_m, 1, " m")} in ${clock(m.duration_s)} · mean ${fmt(m.mean_speed_mps, 2, " m/s")}, moving ${fmt(m.moving_speed_mps, 2, " m/s")} · stopped ${fmt(m.stopped_s, 0, " s")} · waypoints ${m.waypoints_reached}/${m.waypoints_total} · ${m.success ? "success" : m.final_state} · ${m.interventions} interventions · ${m.collisions} collisions`,
       );
       const me = s.map_errors;
-      colourBy.disabled = !me;
-      if (!me) colourBy.value = "mu";
+      const errorOption = colourBy.querySelector<HTMLOptionElement>('option[value="error"]');
+      if (errorOption) errorOption.disabled = !me;
+      if (!me && colourBy.value === "error") colourBy.value = "mu";
       const mapLine = me
         ? ` · map against labels: MAE μ ${fmt(me.mae_mu, 3)}, ν ${fmt(me.mae_nu, 3)} at ${me.matched} of ${me.labels} places${me.true_mae_mu !== null ? ` (against the truth μ ${fmt(me.true_mae_mu, 3)}, ν ${fmt(me.true_mae_nu, 3)})` : ""}`
         : "";
@@ -328,8 +331,10 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     for (let i = 1; i < story.track.length; i++) {
       const a = story.track[i - 1],
         b = story.track[i];
-      const [r, g, bb] = ramp(b.mu ?? NaN);
-      ctx.strokeStyle = byError ? "#555" : b.mu === null ? "#777" : `rgb(${r},${g},${bb})`;
+      // μ and ν on the maps' ramp; speed on the same ramp over 0–1 m/s.
+      const v = colourBy.value === "nu" ? b.nu : colourBy.value === "speed" ? Math.min(1, b.speed_mps) : b.mu;
+      const [r, g, bb] = ramp(v ?? NaN);
+      ctx.strokeStyle = byError ? "#555" : v === null ? "#777" : `rgb(${r},${g},${bb})`;
       ctx.beginPath();
       ctx.moveTo(...at(a.x_m, a.y_m));
       ctx.lineTo(...at(b.x_m, b.y_m));
