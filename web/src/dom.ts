@@ -51,6 +51,20 @@ export function fitCanvas(c: HTMLCanvasElement): boolean {
   return false;
 }
 
+/** Fits `c` to its box, sets CSS-pixel coordinates and clears it to the panels' dark ground;
+ * returns the context and the size in CSS pixels. */
+export function clearCanvas(c: HTMLCanvasElement): { ctx: CanvasRenderingContext2D; w: number; h: number; dpr: number } {
+  fitCanvas(c);
+  const ctx = c.getContext("2d")!;
+  const dpr = window.devicePixelRatio || 1;
+  const w = c.clientWidth,
+    h = c.clientHeight;
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  ctx.fillStyle = "#15191e";
+  ctx.fillRect(0, 0, w, h);
+  return { ctx, w, h, dpr };
+}
+
 export function download(name: string, mime: string, text: string): void {
   const url = URL.createObjectURL(new Blob([text], { type: mime }));
   const a = h("a", { href: url, download: name });

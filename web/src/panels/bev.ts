@@ -2,7 +2,7 @@
 //! coloured by weight, the chosen path and the robot's footprint; hovering shows a cell's μ, ν
 //! and world coordinates.
 
-import { fitCanvas, fmt, h, panel, ramp, rampCss, setBadge, setText } from "../dom";
+import { clearCanvas, fmt, h, panel, ramp, rampCss, setBadge, setText } from "../dom";
 import { fromEnu } from "../geo";
 import type { Store } from "../store";
 
@@ -157,14 +157,7 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     if (lastSeq === store.seq && now - lastStale < 500) return;
     lastSeq = store.seq;
     lastStale = now;
-    fitCanvas(canvas);
-    const ctx = canvas.getContext("2d")!;
-    const dpr = window.devicePixelRatio || 1;
-    const w = canvas.clientWidth,
-      hh = canvas.clientHeight;
-    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.fillStyle = "#15191e";
-    ctx.fillRect(0, 0, w, hh);
+    const { ctx, w, h: hh, dpr } = clearCanvas(canvas);
     const g = store.grid;
     const P = placement();
     const L = layout(P);

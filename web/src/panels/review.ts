@@ -5,7 +5,7 @@
 //! on the timeline or on an event seeks the replay there, so the map, camera and BEV follow;
 //! the wheel zooms the time axis and a double click shows the whole mission again.
 
-import { fitCanvas, fmt, h, panel, ramp, setBadge, setText } from "../dom";
+import { clearCanvas, fmt, h, panel, ramp, setBadge, setText } from "../dom";
 import { size } from "./recordings";
 import type { Store } from "../store";
 
@@ -232,14 +232,7 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
 
   const LEFT = 8;
   function drawTimeline(cursor_s: number | null): void {
-    fitCanvas(canvas);
-    const ctx = canvas.getContext("2d")!;
-    const dpr = window.devicePixelRatio || 1;
-    const w = canvas.clientWidth,
-      hh = canvas.clientHeight;
-    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.fillStyle = "#15191e";
-    ctx.fillRect(0, 0, w, hh);
+    const { ctx, w, h: hh } = clearCanvas(canvas);
     if (!story) return;
     const strips = STRIPS.filter((s) => s.keys.some(([k]) => story!.series[k]?.t_s.length));
     const sh = (hh - 14) / Math.max(1, strips.length);
@@ -312,14 +305,7 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
   }
 
   function drawTrack(cursor_s: number | null): void {
-    fitCanvas(trackCanvas);
-    const ctx = trackCanvas.getContext("2d")!;
-    const dpr = window.devicePixelRatio || 1;
-    const w = trackCanvas.clientWidth,
-      hh = trackCanvas.clientHeight;
-    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.fillStyle = "#15191e";
-    ctx.fillRect(0, 0, w, hh);
+    const { ctx, w, h: hh } = clearCanvas(trackCanvas);
     if (!story || !story.track.length) return;
     const xs = story.track.map((p) => p.x_m).concat(story.waypoints.map((p) => p[0]));
     const ys = story.track.map((p) => p.y_m).concat(story.waypoints.map((p) => p[1]));
