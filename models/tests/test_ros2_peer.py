@@ -308,6 +308,10 @@ class Peer:
                 if tick % 10 == 0:
                     cam = Header(hdr.stamp, "peer_camera")
                     info_w.write(CameraInfo(cam, H, W, "plumb_bob", [0.0] * 5, [FX, 0, CX, 0, FX, CY, 0, 0, 1], ident, [FX, 0, CX, 0, 0, FX, CY, 0, 0, 0, 1, 0], 0, 0, RegionOfInterest(0, 0, 0, 0, False)))
+                    # A real camera's pixels never repeat exactly (sensor noise); the server
+                    # takes a bit-identical frame for a frozen camera and does not map it. So
+                    # the first pixel carries a frame counter.
+                    color[0] = (tick // 10) % 256
                     color_w.write(Image(cam, H, W, "rgb8", 0, W * 3, color))
                     depth_w.write(Image(cam, H, W, "32FC1", 0, W * 4, depth))
                 imu_w.write(Imu(hdr, q, [0.001] * 9, Vector3(0, 0, 0), [0.0] * 9, Vector3(0, 0, 9.8), [0.0] * 9))
