@@ -164,7 +164,10 @@ async fn a_mission_over_ros2_against_sim_serve_reaches_its_waypoints() -> anyhow
             panic!("no {role} row in {link}");
         };
         assert_eq!(r["status"], "ok", "{r}");
-        assert!(r["rate_hz"].as_f64().is_some_and(|hz| hz > 0.5), "{r}");
+        // Static transforms come once (sim serve repeats them each second); they keep no rate.
+        if role != "tf_static" {
+            assert!(r["rate_hz"].as_f64().is_some_and(|hz| hz > 0.5), "{r}");
+        }
     }
     ctl.close().await;
     // A live run records what a simulated one does, raw sensors included.

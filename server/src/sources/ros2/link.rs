@@ -203,6 +203,12 @@ impl TopicStats {
         }
     }
 
+    /// Whether the topic is `/tf_static`: its transforms are sent once (latched), so silence
+    /// after them is normal.
+    fn is_static(&self) -> bool {
+        self.role == Role::TfStatic
+    }
+
     /// Time since the last usable message.
     pub fn age(&self, now: Instant) -> Option<Duration> {
         self.last_used.map(|t| now.saturating_duration_since(t))
@@ -224,7 +230,7 @@ impl TopicStats {
                 ),
                 (None, _) => format!("{}: no message yet", self.topic),
             }),
-            Some(a) if a > silent_after => Some(match &self.problem {
+            Some(a) if a > silent_after && !self.is_static() => Some(match &self.problem {
                 Some(p) => format!(
                     "{}: nothing usable for {:.1} s ({p})",
                     self.topic,
@@ -253,7 +259,7 @@ impl TopicStats {
         };
         let status = if self.fault.is_some() {
             "error"
-        } else if age.is_none_or(|a| a > silent_after) {
+        } else if age.is_none_or(|a| a > silent_after && !self.is_static()) {
             if self.problem.is_some() {
                 "stale"
             } else {
@@ -385,5 +391,18 @@ mod tests {
         s.read(7);
         s.refused("stale: …".into());
         assert_eq!(s.snapshot(later, silent).status, "stale");
+    }
+
+    #[test]
+    fn static_transforms_stay_ok_after_they_came() {
+        let silent = Duration::from_millis(800);
+        let t0 = Instant::now();
+        let mut s = TopicStats::new(Role::TfStatic, "/tf_static", "TFMessage_".into());
+        assert_eq!(s.snapshot(t0, silent).status, "silent");
+        s.read(1);
+        s.used(t0, None);
+        let later = t0 + Duration::from_secs(60);
+        assert_eq!(s.snapshot(later, silent).status, "ok");
+        assert!(s.unusable(later, silent).is_none());
     }
 }
