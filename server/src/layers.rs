@@ -144,7 +144,8 @@ fn dependencies_point_down_the_layers() {
         assert!(la.is_some(), "module {a} is not in LAYERS");
         for to in tos {
             let Some(b) = to.first() else { continue };
-            if a == b {
+            // A crate-root item (`crate::VERSION`) sits below every layer.
+            if a == b || b.starts_with(|c: char| c.is_ascii_uppercase()) {
                 continue;
             }
             match (la, layer_of(b)) {

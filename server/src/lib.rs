@@ -5,6 +5,14 @@
 //! a crate of its own) ← `inbox` ← `sinks` ← `schemas` ← `recording` ← `sources`,
 //! `perception` ← `pipeline` ← `http`, `import` ← `cli`.
 
+/// The software's version and the commit it was built from: `0.1.0 (1a2b3c4d5e6f)`.
+pub const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("WAYFASTER_COMMIT"),
+    ")"
+);
+
 pub mod cli;
 pub mod http;
 pub mod import;

@@ -86,7 +86,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     };
     println!(
         "wayfaster {}: replaying {} ({:.1} s, scenario {})",
-        env!("CARGO_PKG_VERSION"),
+        crate::VERSION,
         args.file.display(),
         end_ns.saturating_sub(start_ns) as f64 * 1e-9,
         player.scenario()

@@ -275,7 +275,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         };
         println!(
             "wayfaster {}: scenario {}, robot {}, perception {}, speed {}",
-            env!("CARGO_PKG_VERSION"),
+            crate::VERSION,
             scenario,
             robot,
             session.perception.as_str(),

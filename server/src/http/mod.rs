@@ -126,7 +126,7 @@ async fn health(State(state): State<AppState>) -> Json<Value> {
     let mode = state.hub.view().metadata.get("mode").cloned();
     Json(json!({
         "ok": true,
-        "version": env!("CARGO_PKG_VERSION"),
+        "version": crate::VERSION,
         "mode": mode.unwrap_or_else(|| json!(state.mode)),
         "uptime_s": state.started.elapsed().as_secs_f64(),
         "clients": state.hub.client_count(),

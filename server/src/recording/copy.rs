@@ -51,7 +51,13 @@ impl Copier {
             .compression_threads(0)
             .chunk_size(Some(768 * 1024))
             .profile("")
-            .library(concat!("wayfaster ", env!("CARGO_PKG_VERSION")))
+            .library(concat!(
+                "wayfaster ",
+                env!("CARGO_PKG_VERSION"),
+                " (",
+                env!("WAYFASTER_COMMIT"),
+                ")"
+            ))
             .create(BufWriter::new(file))
             .map_err(|e| RecordingError::mcap(path, e))?;
         Ok(Self {

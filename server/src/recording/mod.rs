@@ -194,7 +194,7 @@ impl SessionInfo {
             "start_utc".into(),
             humantime::format_rfc3339_seconds(start).to_string(),
         );
-        m.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+        m.insert("version".into(), crate::VERSION.into());
         m
     }
 }

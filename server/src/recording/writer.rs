@@ -137,7 +137,13 @@ impl Recorder {
             .compression_threads(0)
             .chunk_size(None)
             .profile("")
-            .library(concat!("wayfaster ", env!("CARGO_PKG_VERSION")))
+            .library(concat!(
+                "wayfaster ",
+                env!("CARGO_PKG_VERSION"),
+                " (",
+                env!("WAYFASTER_COMMIT"),
+                ")"
+            ))
             .create(sink)
             .map_err(|e| RecordingError::mcap(path, e))?;
         let mut rec = Self {
