@@ -49,8 +49,8 @@ fn param_json(p: &ParamSpec) -> Value {
     Value::Object(m)
 }
 
-/// The contract as the console reads it: parameters, services, topics and the depth view's
-/// colour map.
+/// The contract as the console reads it: parameters, services, topics, the depth view's
+/// colour map and the colours the console shares with the report.
 pub fn contract_json() -> Value {
     json!({
         "parameters": PARAMETERS.iter().map(param_json).collect::<Vec<_>>(),
@@ -61,6 +61,14 @@ pub fn contract_json() -> Value {
             "description": t.description})).collect::<Vec<_>>(),
         "depth_view": {"near_m": crate::depth_view::NEAR_M, "far_m": crate::depth_view::FAR_M,
             "scale": "log", "stops": crate::depth_view::STOPS},
+        "colours": {
+            "traversability": crate::colours::TRAVERSABILITY,
+            "error_full_scale": crate::colours::ERROR_FULL_SCALE,
+            "error": crate::colours::ERROR,
+            "events": crate::colours::EVENTS.iter().map(|(k, c)| (k.to_string(), json!(c)))
+                .collect::<Map<String, Value>>(),
+            "event_default": crate::colours::EVENT_DEFAULT,
+        },
     })
 }
 

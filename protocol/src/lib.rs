@@ -8,6 +8,7 @@
 //! (docs/protocol.md's tables, written by [`contract`]) all derive from it, and tests check that
 //! the derived copies are current.
 
+pub mod colours;
 pub mod contract;
 pub mod depth_view;
 pub mod limits;

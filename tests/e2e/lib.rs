@@ -565,6 +565,19 @@ pub fn http(
     headers: &[(&str, &str)],
     body: &str,
 ) -> anyhow::Result<(u16, Value)> {
+    let (status, body) = http_bytes(addr, method, target, headers, body)?;
+    Ok((status, serde_json::from_slice(&body).unwrap_or(Value::Null)))
+}
+
+/// As [`http`], with the body as bytes (a downloaded file). The body is taken as sent: an
+/// answer without a length comes in HTTP/1.1 chunks, which are not joined here.
+pub fn http_bytes(
+    addr: &str,
+    method: &str,
+    target: &str,
+    headers: &[(&str, &str)],
+    body: &str,
+) -> anyhow::Result<(u16, Vec<u8>)> {
     use std::io::{Read as _, Write as _};
     let mut s = std::net::TcpStream::connect(addr)?;
     s.set_read_timeout(Some(Duration::from_secs(30)))?;
@@ -579,14 +592,17 @@ pub fn http(
     s.write_all(req.as_bytes())?;
     let mut resp = Vec::new();
     s.read_to_end(&mut resp)?;
-    let text = String::from_utf8_lossy(&resp);
-    let status = text
+    let split = resp
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .with_context(|| format!("not an HTTP answer: {}", String::from_utf8_lossy(&resp)))?;
+    let head = String::from_utf8_lossy(&resp[..split]);
+    let status = head
         .split(' ')
         .nth(1)
         .and_then(|c| c.parse().ok())
-        .with_context(|| format!("not an HTTP answer: {text}"))?;
-    let body = text.split_once("\r\n\r\n").map_or("", |(_, b)| b);
-    Ok((status, serde_json::from_str(body).unwrap_or(Value::Null)))
+        .with_context(|| format!("not an HTTP answer: {head}"))?;
+    Ok((status, resp[split + 4..].to_vec()))
 }
 
 /// Latitude/longitude of a point `east_m`, `north_m` from a datum (local flat-earth, fine for

@@ -6,7 +6,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, ensure};
-use e2e::{Client, Got, Server, binary, http, offset};
+use e2e::{Client, Got, Server, binary, check_recording, http, http_bytes, offset};
 use serde_json::{Value, json};
 
 /// Reads frames until a `serverInfo` of `mode` arrives, then until the `advertise` after it.
@@ -221,6 +221,8 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
     let (code, v) = http(&addr, "GET", "/api/health", &[], "")?;
     assert_eq!((code, v["mode"].as_str()), (200, Some("live")), "{v}");
 
+    review_agrees_with_the_official_reader(&addr, &auth, &dir)?;
+
     // Deleting needs the lease token the controller's session got.
     let target = "/api/recordings/fixture.mcap";
     let (code, v) = http(&addr, "DELETE", target, &auth, "")?;
@@ -244,5 +246,68 @@ async fn replay_and_back_to_live_keep_the_connection() -> anyhow::Result<()> {
     assert_eq!(code, 403, "{v}");
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+/// The review's figures and its range download, read by the official Python `mcap` reader: the
+/// report's duration is the span of the file's log times, and a downloaded range is a valid
+/// recording (every message decodes and follows its schema) of that range's length.
+fn review_agrees_with_the_official_reader(
+    addr: &str,
+    auth: &[(&str, &str)],
+    dir: &std::path::Path,
+) -> anyhow::Result<()> {
+    let file = dir.join("fixture.mcap");
+    let official = check_recording(&file)?;
+    let out = Command::new(binary()?)
+        .arg("report")
+        .arg(&file)
+        .arg("--json")
+        .output()
+        .context("running wayfaster report")?;
+    ensure!(out.status.success(), "wayfaster report failed: {out:?}");
+    let report: Value = serde_json::from_slice(&out.stdout)?;
+    let ours = report["summary"]["duration_s"].as_f64().unwrap_or(f64::NAN);
+    let theirs = official["duration_s"].as_f64().unwrap_or(f64::NAN);
+    ensure!(
+        (ours - theirs).abs() < 1e-6,
+        "the report says {ours} s, the mcap reader {theirs} s"
+    );
+    let (code, story) = http(addr, "GET", "/api/recordings/fixture.mcap/story", auth, "")?;
+    ensure!(code == 200, "story: {code} {story}");
+    let t0_ns = story["t0_ns"].as_u64().context("the story's t0_ns")?;
+    let (from_ns, to_ns) = (t0_ns + 1_000_000_000, t0_ns + 3_000_000_000);
+    let target = format!("/api/recordings/fixture.mcap/clip?from_ns={from_ns}&to_ns={to_ns}");
+    let (code, bytes) = http_bytes(addr, "GET", &target, auth, "")?;
+    ensure!(
+        code == 200,
+        "clip: {code} {}",
+        String::from_utf8_lossy(&bytes)
+    );
+    let clip = dir.join("clip.mcap");
+    std::fs::write(&clip, &bytes)?;
+    let read = check_recording(&clip)?;
+    let span = read["duration_s"].as_f64().unwrap_or(f64::NAN);
+    ensure!(
+        span <= 2.0 + 1e-9 && span > 1.5,
+        "the 2 s clip spans {span} s: {read}"
+    );
+    for (topic, n) in read["channels"].as_object().into_iter().flatten() {
+        ensure!(
+            official["channels"].get(topic).is_some(),
+            "the clip has {topic}, the recording does not"
+        );
+        ensure!(
+            n.as_u64() <= official["channels"][topic].as_u64(),
+            "the clip has more {topic} than the recording"
+        );
+    }
+    ensure!(
+        read["metadata"] == official["metadata"],
+        "the clip's metadata {} is not the recording's {}",
+        read["metadata"],
+        official["metadata"]
+    );
+    std::fs::remove_file(&clip)?;
     Ok(())
 }

@@ -1,5 +1,7 @@
 //! Small DOM helpers shared by the panels.
 
+import protocol from "./protocol.json";
+
 type Attrs = Record<string, string | number | boolean | ((ev: Event) => void) | undefined>;
 
 /** Creates an element: `h("button", {class: "x", onclick: f}, "Text")`. */
@@ -74,23 +76,38 @@ export function download(name: string, mime: string, text: string): void {
   setTimeout(() => URL.revokeObjectURL(url), 1000);
 }
 
-/** Viridis-like colour ramp for values in [0, 1]. */
-const STOPS: [number, number, number][] = [
-  [68, 1, 84],
-  [59, 82, 139],
-  [33, 145, 140],
-  [94, 201, 98],
-  [253, 231, 37],
-];
+/** The colours shared with the server's report: `protocol::colours` in the contract. */
+const COLOURS = protocol.colours;
+type Rgb = [number, number, number];
 
-export function ramp(v: number): [number, number, number] {
-  if (!Number.isFinite(v)) return [40, 40, 40];
-  const t = Math.min(1, Math.max(0, v)) * (STOPS.length - 1);
-  const i = Math.min(STOPS.length - 2, Math.floor(t));
-  const f = t - i;
-  const a = STOPS[i],
-    b = STOPS[i + 1];
+/** The traversability ramp's stops, 0 blocked → 1 free. */
+const STOPS = COLOURS.traversability as Rgb[];
+
+/** `stops` at `t` in [0, 1], evenly spaced and linear between them: the server's rule. */
+export function interpolate(stops: Rgb[], t: number): Rgb {
+  const x = Math.min(1, Math.max(0, t)) * (stops.length - 1);
+  const i = Math.min(stops.length - 2, Math.floor(x));
+  const f = x - i;
+  const a = stops[i],
+    b = stops[i + 1];
   return [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f];
+}
+
+/** The traversability ramp for values in [0, 1]; dark grey where there is no value. */
+export function ramp(v: number): Rgb {
+  if (!Number.isFinite(v)) return [40, 40, 40];
+  return interpolate(STOPS, v);
+}
+
+/** An absolute error's colour: green at 0, amber at half the scale, red from its end on. */
+export function errorColour(e: number): string {
+  const [r, g, b] = interpolate(COLOURS.error as Rgb[], Math.abs(e) / COLOURS.error_full_scale);
+  return `rgb(${Math.round(r)},${Math.round(g)},${Math.round(b)})`;
+}
+
+/** An event kind's colour. */
+export function eventColour(kind: string): string {
+  return (COLOURS.events as Record<string, string>)[kind] ?? COLOURS.event_default;
 }
 
 export function rampCss(): string {

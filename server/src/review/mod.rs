@@ -7,6 +7,7 @@
 pub mod netmap;
 mod read;
 pub mod report;
+mod series;
 mod svg;
 
 use std::collections::BTreeMap;
@@ -15,6 +16,9 @@ use std::path::Path;
 use serde::Serialize;
 use serde_json::Value;
 
+use series::num;
+pub use series::{Decimated, SERIES, Series, SeriesSpec};
+
 use crate::recording::{META_PARAMETERS, META_SESSION, META_TAKEOVER};
 
 /// The most track points [`Story::to_json`] sends (the console's map draws at most this many).
@@ -22,174 +26,6 @@ pub const MAX_TRACK_POINTS: usize = 4000;
 
 /// Below this speed the robot counts as standing.
 pub const STANDING_MPS: f64 = 0.05;
-
-/// One time series of the timeline: where it comes from and how it is read.
-#[derive(Debug)]
-pub struct SeriesSpec {
-    /// The key in the story's JSON (with its unit).
-    pub key: &'static str,
-    /// The label a person reads.
-    pub label: &'static str,
-    /// The unit shown on the axis ("" for none).
-    pub unit: &'static str,
-    /// The channel it is read from.
-    pub topic: &'static str,
-    /// The value of one message, if it has one.
-    pub pick: fn(&Value) -> Option<f64>,
-}
-
-fn num(v: &Value) -> Option<f64> {
-    v.as_f64().filter(|x| x.is_finite())
-}
-
-/// Every series the review shows, in the order the timeline stacks them.
-pub const SERIES: &[SeriesSpec] = &[
-    SeriesSpec {
-        key: "mu",
-        label: "RHE μ",
-        unit: "",
-        topic: "/rhe/estimate",
-        pick: |v| num(&v["mu"]),
-    },
-    SeriesSpec {
-        key: "nu",
-        label: "RHE ν",
-        unit: "",
-        topic: "/rhe/estimate",
-        pick: |v| num(&v["nu"]),
-    },
-    SeriesSpec {
-        key: "dtheta_deg",
-        label: "RHE Δθ",
-        unit: "°",
-        topic: "/rhe/estimate",
-        pick: |v| num(&v["dtheta_rad"]).map(f64::to_degrees),
-    },
-    SeriesSpec {
-        key: "speed_cmd_mps",
-        label: "commanded speed",
-        unit: "m/s",
-        topic: "/robot/state",
-        pick: |v| num(&v["command"]["v_mps"]),
-    },
-    SeriesSpec {
-        key: "speed_mps",
-        label: "achieved speed",
-        unit: "m/s",
-        topic: "/robot/state",
-        pick: |v| num(&v["speed_mps"]),
-    },
-    SeriesSpec {
-        key: "mppi_cost",
-        label: "MPPI total cost",
-        unit: "",
-        topic: "/mppi/critics",
-        pick: |v| num(&v["total"]),
-    },
-    SeriesSpec {
-        key: "mppi_ess",
-        label: "MPPI effective samples",
-        unit: "",
-        topic: "/mppi/plan",
-        pick: |v| num(&v["effective_samples"]),
-    },
-    SeriesSpec {
-        key: "gnss_sigma_m",
-        label: "GNSS σ (horizontal)",
-        unit: "m",
-        topic: "/raw/gnss",
-        pick: |v| {
-            let c = &v["covariance_enu_m2"];
-            Some(((num(&c[0])? + num(&c[4])?) / 2.0).max(0.0).sqrt())
-        },
-    },
-    SeriesSpec {
-        key: "rhe_quality",
-        label: "RHE quality",
-        unit: "",
-        topic: "/rhe/estimate",
-        pick: |v| num(&v["quality"]),
-    },
-    SeriesSpec {
-        key: "link_age_s",
-        label: "robot link: oldest required sensor",
-        unit: "s",
-        topic: "/robot/link",
-        pick: |v| {
-            v["topics"]
-                .as_array()?
-                .iter()
-                .filter(|t| t["required"].as_bool() == Some(true))
-                .filter_map(|t| num(&t["age_s"]))
-                .reduce(f64::max)
-        },
-    },
-    SeriesSpec {
-        key: "true_mu",
-        label: "true μ (sim)",
-        unit: "",
-        topic: "/truth/state",
-        pick: |v| num(&v["mu"]),
-    },
-    SeriesSpec {
-        key: "true_nu",
-        label: "true ν (sim)",
-        unit: "",
-        topic: "/truth/state",
-        pick: |v| num(&v["nu"]),
-    },
-];
-
-/// A time series: seconds from the recording's start and values.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct Series {
-    pub t_s: Vec<f64>,
-    pub v: Vec<f64>,
-}
-
-/// A series reduced to buckets of equal time: each bucket's time, least and greatest value.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct Decimated {
-    pub t_s: Vec<f64>,
-    pub min: Vec<f64>,
-    pub max: Vec<f64>,
-}
-
-impl Series {
-    /// At most `buckets` (time, min, max) triples over `[t0_s, t1_s]`: what a plot of that many
-    /// pixels can show, whatever the series' length. Empty buckets are left out.
-    pub fn decimated(&self, t0_s: f64, t1_s: f64, buckets: usize) -> Decimated {
-        let mut out = Decimated::default();
-        if buckets == 0 || t1_s <= t0_s || self.t_s.is_empty() {
-            return out;
-        }
-        let width_s = (t1_s - t0_s) / buckets as f64;
-        let mut current: Option<(usize, f64, f64)> = None;
-        let flush = |b: (usize, f64, f64), out: &mut Decimated| {
-            out.t_s.push(t0_s + (b.0 as f64 + 0.5) * width_s);
-            out.min.push(b.1);
-            out.max.push(b.2);
-        };
-        for (&t, &v) in self.t_s.iter().zip(&self.v) {
-            if t < t0_s || t > t1_s {
-                continue;
-            }
-            let k = (((t - t0_s) / width_s) as usize).min(buckets - 1);
-            current = match current {
-                Some((b, lo, hi)) if b == k => Some((b, lo.min(v), hi.max(v))),
-                Some(done) => {
-                    flush(done, &mut out);
-                    Some((k, v, v))
-                }
-                None => Some((k, v, v)),
-            };
-        }
-        if let Some(done) = current {
-            flush(done, &mut out);
-        }
-        out
-    }
-}
 
 /// Something that happened, with its reason, where the robot was.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -334,7 +170,7 @@ impl Story {
         let io = |e| ReviewError::Io(path.display().to_string(), e);
         let mut got = read::read(path, progress).map_err(io)?;
         got.obs.sort_by_key(|(t, _)| *t);
-        let Some(t0_ns) = got.obs.first().map(|(t, _)| *t) else {
+        let Some((t0_ns, end_ns)) = got.span_ns else {
             return Err(ReviewError::Empty(name));
         };
         let t_of = |ns: u64| ns.saturating_sub(t0_ns) as f64 * 1e-9;
@@ -362,11 +198,9 @@ impl Story {
         let mut latest_rhe: (Option<f64>, Option<f64>) = (None, None);
         let mut has_camera = false;
         let mut stop_reason_now: Option<String> = None;
-        let mut last_t = 0.0_f64;
         let mut labels: Vec<netmap::LabelAt> = Vec::new();
         for (t_ns, o) in got.obs {
             let t = t_of(t_ns);
-            last_t = last_t.max(t);
             match o {
                 read::Obs::Value(i, x) => {
                     let e = story.series.entry(SERIES[i].key).or_default();
@@ -444,7 +278,7 @@ impl Story {
             }
         }
         story.summary.collisions = collisions;
-        story.summary.duration_s = last_t;
+        story.summary.duration_s = t_of(end_ns);
         story.read_records(got.metadata, t0_ns);
         story.finish(&mission, has_camera, got.cut);
         if !labels.is_empty() {
@@ -475,16 +309,14 @@ impl Story {
     }
 
     /// Follows `/mission/state`: state changes, waypoints reached, the e-stop and the lease.
-    fn mission_state(&mut self, t: f64, v: &Value, m: &mut MissionTrack) {
+    fn mission_state(&mut self, t: f64, v: &read::MissionObs, m: &mut MissionTrack) {
         m.seen = true;
-        let wps = v["waypoints"].as_array().cloned().unwrap_or_default();
-        let reached: Vec<bool> = wps
-            .iter()
-            .map(|w| w["reached"].as_bool() == Some(true))
-            .collect();
+        let wps = &v.waypoints;
+        let reached: Vec<bool> = wps.iter().map(|w| w.reached).collect();
         let places: Vec<[f64; 2]> = wps
             .iter()
-            .filter_map(|w| Some([num(&w["x_m"])?, num(&w["y_m"])?]))
+            .filter_map(|w| Some([w.x_m?, w.y_m?]))
+            .filter(|p| p.iter().all(|c| c.is_finite()))
             .collect();
         // The same places: the same mission; other places (or another number): a new one.
         if places == self.waypoints {
@@ -498,8 +330,8 @@ impl Story {
         }
         m.reached = reached;
         self.waypoints = places;
-        let state = v["state"].as_str().unwrap_or("idle").to_owned();
-        let reason = v["reason"].as_str().map(str::to_owned);
+        let state = v.state.clone().unwrap_or_else(|| "idle".to_owned());
+        let reason = v.reason.clone();
         if state != m.state {
             let because = reason
                 .as_deref()
@@ -519,7 +351,7 @@ impl Story {
             m.state = state;
         }
         m.reason = reason;
-        let estop = v["estop"].as_bool() == Some(true);
+        let estop = v.estop;
         if estop != m.estop {
             if estop {
                 self.summary.interventions += 1;
@@ -532,7 +364,7 @@ impl Story {
             self.event(t, "estop", text.into());
             m.estop = estop;
         }
-        let controller = v["controller"].as_str().map(str::to_owned);
+        let controller = v.controller.clone();
         if controller != m.controller {
             let who = |c: &Option<String>| c.clone().unwrap_or_else(|| "nobody".into());
             let text = format!("control: {} → {}", who(&m.controller), who(&controller));
@@ -788,16 +620,8 @@ impl Story {
             })
             .collect();
         v["series"] = Value::Object(series);
-        // A map needs no more points than it has pixels along the track.
-        let step = self.track.len().div_ceil(MAX_TRACK_POINTS).max(1);
-        v["track"] = serde_json::to_value(
-            self.track
-                .iter()
-                .step_by(step)
-                .chain(self.track.last().filter(|_| step > 1))
-                .collect::<Vec<_>>(),
-        )
-        .unwrap_or(Value::Null);
+        v["track"] =
+            serde_json::to_value(self.track_points(MAX_TRACK_POINTS)).unwrap_or(Value::Null);
         if let Some(m) = &self.map_errors {
             let step = m.points.len().div_ceil(MAX_TRACK_POINTS).max(1);
             v["map_errors"]["points"] =
@@ -805,6 +629,20 @@ impl Story {
                     .unwrap_or(Value::Null);
         }
         v
+    }
+}
+
+impl Story {
+    /// At most about `max` points of the track, evenly taken, with its last point: a map needs
+    /// no more points than it has pixels along the track.
+    pub fn track_points(&self, max: usize) -> Vec<TrackPoint> {
+        let step = self.track.len().div_ceil(max.max(1)).max(1);
+        self.track
+            .iter()
+            .step_by(step)
+            .chain(self.track.last().filter(|_| step > 1))
+            .copied()
+            .collect()
     }
 }
 

@@ -6,8 +6,11 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::Arc;
 
 use mcap::records::Record;
+use serde::Deserialize;
+use serde::de::{DeserializeSeed, Deserializer, IgnoredAny, MapAccess, Visitor};
 use serde_json::Value;
 
 use super::{SERIES, num};
@@ -30,8 +33,8 @@ pub(super) enum Obs {
     Rhe { mu: Option<f64>, nu: Option<f64> },
     /// `/mppi/plan`'s stop reason.
     Plan { stop_reason: Option<String> },
-    /// `/mission/state`, whole.
-    Mission(Value),
+    /// `/mission/state`.
+    Mission(MissionObs),
     /// `/diagnostics`' errors (name, message).
     Faults(Vec<(String, String)>),
     /// A `/labels/traction` label: where, and the traction the estimator found there.
@@ -52,19 +55,135 @@ pub(super) struct Read_ {
     pub obs: Vec<(u64, Obs)>,
     /// The metadata records, in file order.
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
+    /// The first and last log time of any message, ns: the recording's span.
+    pub span_ns: Option<(u64, u64)>,
     /// Whether the file ended with its footer.
     pub complete: bool,
     /// Where and why reading stopped early, if it did.
     pub cut: Option<String>,
 }
 
-fn observe(topic: &str, data: &[u8]) -> Vec<Obs> {
-    if topic == "/camera/color" {
-        return vec![Obs::Camera];
+/// The top-level fields the review reads from `topic`'s messages; none: the channel is not
+/// parsed at all.
+fn fields(topic: &str) -> Vec<&'static str> {
+    let mut out: Vec<&'static str> = SERIES
+        .iter()
+        .filter(|s| s.topic == topic)
+        .map(|s| s.field)
+        .collect();
+    out.extend_from_slice(match topic {
+        "/robot/state" => &["pose", "speed_mps", "perception_mode", "collisions"],
+        "/rhe/estimate" => &["mu", "nu"],
+        "/mppi/plan" => &["stop_reason"],
+        "/diagnostics" => &["items"],
+        "/labels/traction" => &["pose", "mu", "nu", "ok"],
+        _ => &[],
+    });
+    out
+}
+
+/// A JSON object's fields named in `.0`, parsed; the others are skipped unparsed, which is what
+/// makes a plan's rollouts (most of its 30 kB) cost a scan rather than a tree.
+struct Slim<'a>(&'a [&'static str]);
+
+impl<'de> DeserializeSeed<'de> for Slim<'_> {
+    type Value = serde_json::Map<String, Value>;
+    fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+        d.deserialize_map(self)
     }
-    let Ok(v) = serde_json::from_slice::<Value>(data) else {
-        return Vec::new();
-    };
+}
+
+impl<'de> Visitor<'de> for Slim<'_> {
+    type Value = serde_json::Map<String, Value>;
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a JSON object")
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+        let mut out = serde_json::Map::new();
+        while let Some(key) = map.next_key::<String>()? {
+            if self.0.contains(&key.as_str()) {
+                let value: Value = map.next_value()?;
+                out.insert(key, value);
+            } else {
+                map.next_value::<IgnoredAny>()?;
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// `/mission/state` as the review reads it.
+#[derive(Debug, Clone, Default, Deserialize)]
+pub(super) struct MissionObs {
+    #[serde(default)]
+    pub state: Option<String>,
+    #[serde(default)]
+    pub reason: Option<String>,
+    /// Shared with the previous message when unchanged: a long route repeats in every state.
+    #[serde(default, deserialize_with = "shared")]
+    pub waypoints: Arc<Vec<WaypointObs>>,
+    #[serde(default)]
+    pub estop: bool,
+    #[serde(default)]
+    pub controller: Option<String>,
+}
+
+fn shared<'de, D: Deserializer<'de>>(d: D) -> Result<Arc<Vec<WaypointObs>>, D::Error> {
+    Vec::deserialize(d).map(Arc::new)
+}
+
+/// One waypoint of a mission state.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub(super) struct WaypointObs {
+    #[serde(default)]
+    pub x_m: Option<f64>,
+    #[serde(default)]
+    pub y_m: Option<f64>,
+    #[serde(default)]
+    pub reached: bool,
+}
+
+/// Reduces the messages of one pass to observations: it keeps each channel's field list and
+/// the last mission's waypoints.
+#[derive(Default)]
+struct Observer {
+    fields: BTreeMap<String, Vec<&'static str>>,
+    waypoints: Arc<Vec<WaypointObs>>,
+}
+
+impl Observer {
+    fn observe(&mut self, topic: &str, data: &[u8]) -> Vec<Obs> {
+        if topic == "/camera/color" {
+            return vec![Obs::Camera];
+        }
+        if topic == "/mission/state" {
+            let Ok(mut m) = serde_json::from_slice::<MissionObs>(data) else {
+                return Vec::new();
+            };
+            if m.waypoints == self.waypoints {
+                m.waypoints = self.waypoints.clone();
+            } else {
+                self.waypoints = m.waypoints.clone();
+            }
+            return vec![Obs::Mission(m)];
+        }
+        let fields = self
+            .fields
+            .entry(topic.to_owned())
+            .or_insert_with(|| fields(topic));
+        if fields.is_empty() {
+            return Vec::new();
+        }
+        let mut de = serde_json::Deserializer::from_slice(data);
+        let Ok(v) = Slim(fields).deserialize(&mut de).map(Value::Object) else {
+            return Vec::new();
+        };
+        observe(topic, &v)
+    }
+}
+
+/// The observations in one message `v` of `topic` (its needed fields only).
+fn observe(topic: &str, v: &Value) -> Vec<Obs> {
     if topic == "/labels/traction" {
         let label = (|| {
             Some(Obs::Label {
@@ -81,7 +200,7 @@ fn observe(topic: &str, data: &[u8]) -> Vec<Obs> {
         .iter()
         .enumerate()
         .filter(|(_, s)| s.topic == topic)
-        .filter_map(|(i, s)| (s.pick)(&v).map(|x| Obs::Value(i, x)))
+        .filter_map(|(i, s)| (s.pick)(&v[s.field]).map(|x| Obs::Value(i, x)))
         .collect();
     match topic {
         "/robot/state" => {
@@ -102,7 +221,6 @@ fn observe(topic: &str, data: &[u8]) -> Vec<Obs> {
         "/mppi/plan" => out.push(Obs::Plan {
             stop_reason: v["stop_reason"].as_str().map(str::to_owned),
         }),
-        "/mission/state" => out.push(Obs::Mission(v)),
         "/diagnostics" => out.push(Obs::Faults(
             v["items"]
                 .as_array()
@@ -149,15 +267,21 @@ fn stream(
 pub(super) fn read(path: &Path, progress: &mut dyn FnMut(u64)) -> std::io::Result<Read_> {
     let mut obs = Vec::new();
     let mut metadata = Vec::new();
+    let mut observer = Observer::default();
+    let mut span_ns: Option<(u64, u64)> = None;
     let pass = stream(
         path,
         progress,
-        &mut |topic, t, data| obs.extend(observe(topic, data).into_iter().map(|o| (t, o))),
+        &mut |topic, t, data| {
+            span_ns = Some(span_ns.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+            obs.extend(observer.observe(topic, data).into_iter().map(|o| (t, o)));
+        },
         &mut |name, map| metadata.push((name, map)),
     )?;
     Ok(Read_ {
         obs,
         metadata,
+        span_ns,
         complete: pass.complete,
         cut: pass.cut,
     })

@@ -20,11 +20,39 @@ h1{font-size:22px}h2{font-size:17px;margin-top:28px;border-bottom:1px solid #333
 table{border-collapse:collapse;margin:8px 0}td,th{padding:3px 10px;border-bottom:1px solid #2a2f36;text-align:left}\
 th{color:#9aa}td.n{text-align:right;font-variant-numeric:tabular-nums}.bad{color:#ef476f}.good{color:#06d6a0}\
 .missing{background:#3a2a12;padding:8px 12px;border-radius:6px}svg{display:block;margin:6px 0}\
-.side{display:flex;gap:24px;flex-wrap:wrap}.legend span{display:inline-block;width:12px;height:12px;margin:0 4px 0 12px;vertical-align:middle}";
+.side{display:flex;gap:24px;flex-wrap:wrap}.legend span{display:inline-block;width:12px;height:12px;margin:0 4px 0 12px;vertical-align:middle}\
+.track{display:none}#track-mu:checked~.track-mu,#track-nu:checked~.track-nu,#track-speed:checked~.track-speed{display:block}";
 
 fn clock(s: f64) -> String {
     let s = s.max(0.0);
     format!("{}:{:04.1}", (s / 60.0).floor() as u64, s % 60.0)
+}
+
+/// The track coloured by μ, ν and speed: three maps and a choice between them made with radio
+/// buttons and CSS alone, so the page still needs no script.
+fn track_maps(s: &Story) -> String {
+    let choices = [
+        ("mu", "the estimator's μ", TrackColour::Mu),
+        ("nu", "the estimator's ν", TrackColour::Nu),
+        ("speed", "speed (0–1 m/s)", TrackColour::Speed),
+    ];
+    let mut out = String::from("<div class=\"tracks\">");
+    for (i, (key, label, _)) in choices.iter().enumerate() {
+        let checked = if i == 0 { " checked" } else { "" };
+        let _ = write!(
+            out,
+            "<input type=\"radio\" name=\"track-by\" id=\"track-{key}\"{checked}><label for=\"track-{key}\">coloured by {label}</label> "
+        );
+    }
+    for (key, _, colour) in choices {
+        let _ = write!(
+            out,
+            "<div class=\"track track-{key}\">{}</div>",
+            track_map(&[(s, colour)], 760.0, 520.0)
+        );
+    }
+    out.push_str("</div>");
+    out
 }
 
 /// The summary's rows: (label, value as text, value as a number for differences).
@@ -294,8 +322,8 @@ pub fn html(s: &Story) -> String {
     out.push_str(&stopped_table(s));
     out.push_str("<h2>Legs</h2>");
     out.push_str(&legs_table(s));
-    out.push_str("<h2>Track (coloured by the estimator's μ; dots are events)</h2>");
-    out.push_str(&track_map(&[(s, TrackColour::Mu)], 760.0, 520.0));
+    out.push_str("<h2>Track (dots are events)</h2>");
+    out.push_str(&track_maps(s));
     out.push_str("<h2>Timeline (min–max per bucket; vertical ticks are events)</h2>");
     out.push_str(&plots(&[(s, PAIR[0])]));
     out.push_str(&map_error_section(s));

@@ -13,45 +13,33 @@ pub fn esc(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// The viridis-like ramp the console's maps use (0 blocked → 1 free), as CSS.
+/// CSS for a colour.
+fn css([r, g, b]: [u8; 3]) -> String {
+    format!("rgb({r},{g},{b})")
+}
+
+/// The traversability ramp the console's maps use (0 blocked → 1 free), as CSS.
 pub fn ramp(t: f64) -> String {
-    const STOPS: [[f64; 3]; 5] = [
-        [68.0, 1.0, 84.0],
-        [59.0, 82.0, 139.0],
-        [33.0, 145.0, 140.0],
-        [94.0, 201.0, 98.0],
-        [253.0, 231.0, 37.0],
-    ];
-    let x = if t.is_finite() {
-        t.clamp(0.0, 1.0)
-    } else {
-        0.0
-    } * 4.0;
-    let i = (x.floor() as usize).min(3);
-    let f = x - i as f64;
-    let c: Vec<u8> = (0..3)
-        .map(|k| (STOPS[i][k] + (STOPS[i + 1][k] - STOPS[i][k]) * f).round() as u8)
-        .collect();
-    format!("rgb({},{},{})", c[0], c[1], c[2])
+    css(protocol::colours::traversability(t))
 }
 
 /// The colour of an event's marker.
 pub fn event_colour(kind: &str) -> &'static str {
-    match kind {
-        "waypoint" => "#06d6a0",
-        "stop" | "estop" => "#ef476f",
-        "collision" | "fault" => "#ff9f1c",
-        "parameter" => "#8ecae6",
-        "lease" | "takeover" => "#c77dff",
-        _ => "#e0e0e0",
-    }
+    protocol::colours::event(kind)
 }
+
+/// The most track points a map draws: about two per pixel of its width.
+const MAP_POINTS: usize = 1500;
 
 /// What a track is coloured by.
 #[derive(Clone, Copy)]
 pub enum TrackColour<'a> {
     /// The estimator's μ along the track.
     Mu,
+    /// The estimator's ν along the track.
+    Nu,
+    /// The speed along the track, on the same ramp over 0–1 m/s (as the console).
+    Speed,
     /// One colour per story.
     Solid(&'a str),
 }
@@ -99,11 +87,17 @@ pub fn track_map(stories: &[(&Story, TrackColour<'_>)], width: f64, height: f64)
         ty = height - 14.0
     );
     for (s, colour) in stories {
+        let track = s.track_points(MAP_POINTS);
         match colour {
-            TrackColour::Mu => {
-                for w in s.track.windows(2) {
+            TrackColour::Mu | TrackColour::Nu | TrackColour::Speed => {
+                for w in track.windows(2) {
                     let (a, b) = (at(w[0].x_m, w[0].y_m), at(w[1].x_m, w[1].y_m));
-                    let c = w[1].mu.map_or_else(|| "#888".to_owned(), ramp);
+                    let value = match colour {
+                        TrackColour::Nu => w[1].nu,
+                        TrackColour::Speed => Some(w[1].speed_mps.clamp(0.0, 1.0)),
+                        _ => w[1].mu,
+                    };
+                    let c = value.map_or_else(|| "#888".to_owned(), ramp);
                     let _ = write!(
                         out,
                         r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{c}" stroke-width="3" stroke-linecap="round"/>"#,
@@ -112,8 +106,7 @@ pub fn track_map(stories: &[(&Story, TrackColour<'_>)], width: f64, height: f64)
                 }
             }
             TrackColour::Solid(c) => {
-                let pts: Vec<String> = s
-                    .track
+                let pts: Vec<String> = track
                     .iter()
                     .map(|p| {
                         let (x, y) = at(p.x_m, p.y_m);
@@ -247,15 +240,10 @@ pub fn plot(
     out
 }
 
-/// A colour for an absolute error: green at 0, amber at 0.25, red from 0.5 on.
+/// A colour for an absolute error: green at 0, amber at half the scale's end, red from its end
+/// on (`protocol::colours`).
 pub fn error_colour(e: f64) -> String {
-    let t = (e.abs() / 0.5).clamp(0.0, 1.0);
-    let (r, g) = if t < 0.5 {
-        (60.0 + 390.0 * t, 200.0)
-    } else {
-        (255.0, 200.0 - 340.0 * (t - 0.5))
-    };
-    format!("rgb({},{},60)", r.round() as u8, g.max(40.0).round() as u8)
+    css(protocol::colours::error(e))
 }
 
 /// The labelled places on the track, each coloured by the map's μ error there.

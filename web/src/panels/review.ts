@@ -5,7 +5,7 @@
 //! on the timeline or on an event seeks the replay there, so the map, camera and BEV follow;
 //! the wheel zooms the time axis and a double click shows the whole mission again.
 
-import { clearCanvas, fmt, h, panel, ramp, setBadge, setText } from "../dom";
+import { clearCanvas, errorColour, eventColour, fmt, h, panel, ramp, setBadge, setText } from "../dom";
 import { size } from "./recordings";
 import type { Store } from "../store";
 
@@ -60,13 +60,6 @@ export interface Story {
   };
 }
 
-/** An absolute error's colour: green at 0, amber at 0.25, red from 0.5 on (as the report). */
-export function errorColour(e: number): string {
-  const t = Math.min(1, Math.abs(e) / 0.5);
-  const [r, g] = t < 0.5 ? [60 + 390 * t, 200] : [255, Math.max(40, 200 - 340 * (t - 0.5))];
-  return `rgb(${Math.round(r)},${Math.round(g)},60)`;
-}
-
 /** The strips of the timeline, top to bottom: the series each draws and their colours. */
 const STRIPS: { title: string; keys: [string, string][] }[] = [
   { title: "μ, ν (RHE; faint: the truth, in the sim)", keys: [["mu", "#ffd166"], ["nu", "#06d6a0"], ["true_mu", "#ffd16688"], ["true_nu", "#06d6a088"]] },
@@ -77,18 +70,6 @@ const STRIPS: { title: string; keys: [string, string][] }[] = [
   { title: "robot link: oldest required sensor, s", keys: [["link_age_s", "#ff9f1c"]] },
 ];
 
-export const EVENT_COLOURS: Record<string, string> = {
-  waypoint: "#06d6a0",
-  stop: "#ef476f",
-  estop: "#ef476f",
-  collision: "#ff9f1c",
-  fault: "#ff9f1c",
-  parameter: "#8ecae6",
-  lease: "#c77dff",
-  takeover: "#c77dff",
-  mission: "#e0e0e0",
-  perception: "#ffd166",
-};
 
 function clock(s: number): string {
   const m = Math.floor(s / 60);
@@ -170,7 +151,7 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
           h(
             "li",
             { "data-index": String(i), "data-kind": e.kind, title: "Seek the replay here" },
-            h("span", { class: "dot", style: `background:${EVENT_COLOURS[e.kind] ?? "#ccc"}` }),
+            h("span", { class: "dot", style: `background:${eventColour(e.kind)}` }),
             h("span", { class: "t" }, clock(e.t_s)),
             ` ${e.kind}: ${e.text}`,
           ),
@@ -278,7 +259,7 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     for (const e of story.events) {
       const x = sx(e.t_s);
       if (x < LEFT || x > w - 8) continue;
-      ctx.strokeStyle = EVENT_COLOURS[e.kind] ?? "#ccc";
+      ctx.strokeStyle = eventColour(e.kind);
       ctx.globalAlpha = 0.7;
       ctx.beginPath();
       ctx.moveTo(x, 0);
@@ -351,7 +332,7 @@ export function mountReview(store: Store, hooks: ReviewHooks): { root: HTMLEleme
     for (const e of story.events) {
       if (e.x_m === null || e.y_m === null || e.kind === "mission" || e.kind === "lease") continue;
       const [x, y] = at(e.x_m, e.y_m);
-      ctx.fillStyle = EVENT_COLOURS[e.kind] ?? "#ccc";
+      ctx.fillStyle = eventColour(e.kind);
       ctx.beginPath();
       ctx.arc(x, y, 3.5, 0, 2 * Math.PI);
       ctx.fill();
