@@ -1,8 +1,9 @@
 //! The recording side of an import: each reading's raw channels (`pipeline::raw_messages`) and
 //! the channels the live pipeline derives from it ([`super::derive`]) into the recorder. It runs
-//! on a thread of its own behind a bounded queue, so that reading and decoding the bag on one
-//! core overlaps with the estimator, the viewer images and compression on the other; or inline,
-//! on the caller's thread (`bench import --inline` measures the difference).
+//! on a thread of its own behind a bounded queue, and the recorder (compression and the file)
+//! on another, so that reading and decoding the bag, the estimator and viewer images, and
+//! compression overlap; or all inline, on the caller's thread (`bench import --inline`
+//! measures the difference).
 
 use std::collections::BTreeMap;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
@@ -10,10 +11,11 @@ use std::thread::JoinHandle;
 use std::time::Instant;
 
 use anyhow::{Context, anyhow};
+use bytes::Bytes;
 
 use super::META_IMPORT;
 use super::derive::{Derive, Out};
-use crate::recording::{ChannelSpec, Recorder, RecorderStats};
+use crate::recording::{ChannelSpec, Recorder, RecorderStats, RecordingError};
 use crate::schemas::Channels;
 use crate::sinks::Registry;
 use crate::sources::Sensor;
@@ -65,10 +67,74 @@ fn channel_specs() -> (Channels, Vec<(u32, ChannelSpec)>) {
     (ch, specs)
 }
 
+/// Messages handed to the recorder's thread in one go (one reading's worth).
+type Batch = Vec<(u16, u64, Bytes)>;
+
+/// Batches the queue to the recorder's thread holds at most.
+const QUEUE_BATCHES: usize = 32;
+
+/// Where encoded messages go: the recorder itself, or a thread of its own that compresses
+/// and writes them (a tenth of an import's time), so that the estimator and the viewer images
+/// do not wait for zstd.
+#[derive(Debug)]
+enum Sink {
+    Inline(Box<Recorder>),
+    Thread {
+        tx: SyncSender<Batch>,
+        thread: JoinHandle<Result<Recorder, RecordingError>>,
+    },
+}
+
+impl Sink {
+    fn threaded(rec: Recorder) -> anyhow::Result<Self> {
+        let (tx, rx) = sync_channel::<Batch>(QUEUE_BATCHES);
+        let thread = std::thread::Builder::new()
+            .name("import-recorder".into())
+            .spawn(move || {
+                let mut rec = rec;
+                while let Ok(batch) = rx.recv() {
+                    for (id, t_ns, data) in batch {
+                        rec.write(id, t_ns, &data, Instant::now())?;
+                    }
+                }
+                Ok(rec)
+            })
+            .context("starting the import's recorder thread")?;
+        Ok(Self::Thread { tx, thread })
+    }
+
+    fn write(&mut self, batch: Batch) -> anyhow::Result<()> {
+        match self {
+            Self::Inline(rec) => {
+                for (id, t_ns, data) in batch {
+                    rec.write(id, t_ns, &data, Instant::now())?;
+                }
+                Ok(())
+            }
+            Self::Thread { tx, .. } => tx
+                .send(batch)
+                .map_err(|_| anyhow!("the recorder's thread stopped (its error follows)")),
+        }
+    }
+
+    /// The recorder, once every batch is written (its error, if writing failed).
+    fn into_recorder(self) -> anyhow::Result<Recorder> {
+        match self {
+            Self::Inline(rec) => Ok(*rec),
+            Self::Thread { tx, thread } => {
+                drop(tx);
+                Ok(thread
+                    .join()
+                    .map_err(|_| anyhow!("the import's recorder thread panicked"))??)
+            }
+        }
+    }
+}
+
 /// The recorder with the drive's channels and the estimator.
 #[derive(Debug)]
 pub struct DriveWriter {
-    rec: Recorder,
+    sink: Option<Sink>,
     ch: Channels,
     ids: BTreeMap<u32, u16>,
     derive: Derive,
@@ -77,14 +143,19 @@ pub struct DriveWriter {
 }
 
 impl DriveWriter {
-    fn new(cfg: &RobotConfig, mut rec: Recorder) -> anyhow::Result<Self> {
+    fn new(cfg: &RobotConfig, mut rec: Recorder, threaded: bool) -> anyhow::Result<Self> {
         let (ch, specs) = channel_specs();
         let mut ids = BTreeMap::new();
         for (id, spec) in specs {
             ids.insert(id, rec.add_channel(&spec)?);
         }
+        let sink = if threaded {
+            Sink::threaded(rec)?
+        } else {
+            Sink::Inline(Box::new(rec))
+        };
         Ok(Self {
-            rec,
+            sink: Some(sink),
             ch,
             ids,
             derive: Derive::new(ch, cfg)?,
@@ -106,12 +177,21 @@ impl DriveWriter {
     }
 
     fn flush(&mut self, out: &mut Vec<Out>) -> anyhow::Result<()> {
-        for (channel, t_ns, data) in out.drain(..) {
-            if let Some(id) = self.ids.get(&channel) {
-                self.rec.write(*id, t_ns, &data, Instant::now())?;
-            }
-        }
-        Ok(())
+        let batch: Batch = out
+            .drain(..)
+            .filter_map(|(channel, t_ns, data)| Some((*self.ids.get(&channel)?, t_ns, data)))
+            .collect();
+        let Some(sink) = self.sink.as_mut() else {
+            return Err(anyhow!("the recording is already finished"));
+        };
+        let Err(e) = sink.write(batch) else {
+            return Ok(());
+        };
+        // The recorder's thread stopped: its own error says why.
+        Err(match self.sink.take().map(Sink::into_recorder) {
+            Some(Err(cause)) => cause,
+            _ => e,
+        })
     }
 
     /// The estimator's last ticks, the import record (with what the estimator did) and the
@@ -126,9 +206,14 @@ impl DriveWriter {
         for (why, n) in &self.derive.refused {
             meta.insert(format!("estimator refused {why}"), n.to_string());
         }
-        self.rec.metadata(META_IMPORT, meta)?;
+        let mut rec = self
+            .sink
+            .take()
+            .context("the recording is already finished")?
+            .into_recorder()?;
+        rec.metadata(META_IMPORT, meta)?;
         Ok(Written {
-            stats: self.rec.finish()?,
+            stats: rec.finish()?,
             estimates: self.derive.estimates,
             refused: self.derive.refused,
         })
@@ -175,7 +260,7 @@ fn writer_loop(mut w: DriveWriter, rx: &Receiver<Item>) -> anyhow::Result<Writte
 impl Output {
     /// Writes into `rec` (already created), on a thread of its own when `threaded`.
     pub fn new(cfg: &RobotConfig, rec: Recorder, threaded: bool) -> anyhow::Result<Self> {
-        let w = DriveWriter::new(cfg, rec)?;
+        let w = DriveWriter::new(cfg, rec, threaded)?;
         if !threaded {
             return Ok(Self::Inline(Box::new(w)));
         }
