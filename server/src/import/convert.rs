@@ -11,7 +11,7 @@ use nav::perceive::camera::{Rigid3, rigid_to_xyzw};
 use serde::de::DeserializeOwned;
 
 use super::bag::BagMessage;
-use super::write::{Output, Written};
+use super::write::{Output, Threads, Written};
 use crate::recording::Recorder;
 use crate::sources::ros2::RobotConfig;
 use crate::sources::ros2::convert::{
@@ -86,9 +86,9 @@ impl std::fmt::Debug for Converter {
 
 impl Converter {
     /// A converter writing into `rec` (already created) the channels a live run records, on
-    /// a writer thread of its own when `threaded`.
-    pub fn new(cfg: RobotConfig, rec: Recorder, threaded: bool) -> anyhow::Result<Self> {
-        let out = Output::new(&cfg, rec, threaded)?;
+    /// the threads `threads` names.
+    pub fn new(cfg: RobotConfig, rec: Recorder, threads: Threads) -> anyhow::Result<Self> {
+        let out = Output::new(&cfg, rec, threads)?;
         let t = &cfg.topics;
         let mut roles = BTreeMap::new();
         roles.insert(t.gnss.clone(), Role::Gnss);

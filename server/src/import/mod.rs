@@ -27,6 +27,7 @@ use crate::sources::ros2::RobotConfig;
 
 pub use bag::{Bag, Storage};
 pub use convert::{Converter, TopicTally};
+pub use write::Threads;
 
 /// The metadata record an imported recording carries: where it came from and what was taken.
 pub const META_IMPORT: &str = "wayfaster.import";
@@ -97,7 +98,7 @@ pub fn import(
     out: &Path,
     progress: &mut dyn FnMut(u64, u64),
 ) -> anyhow::Result<ImportReport> {
-    import_with(src, cfg, out, true, progress)
+    import_with(src, cfg, out, Threads::WriterAndRecorder, progress)
 }
 
 /// Reads the drive into the converter: (format, bytes of source, where files were cut short).
@@ -118,12 +119,12 @@ fn read_drive(
     Ok((format!("rosbag2 {}", bag.storage().name()), total, read.cut))
 }
 
-/// [`import`], with the recording written on a thread of its own (`threaded`) or inline.
+/// [`import`], with the recording written on the threads `threads` names.
 pub fn import_with(
     src: &Path,
     cfg: &RobotConfig,
     out: &Path,
-    threaded: bool,
+    threads: Threads,
     progress: &mut dyn FnMut(u64, u64),
 ) -> anyhow::Result<ImportReport> {
     if out.exists() {
@@ -154,7 +155,7 @@ pub fn import_with(
             ..RecorderConfig::default()
         };
         let rec = Recorder::create(&tmp, &session, config)?;
-        let mut conv = Converter::new(cfg.clone(), rec, threaded)?;
+        let mut conv = Converter::new(cfg.clone(), rec, threads)?;
         let read = read_drive(src, &mut conv, progress).and_then(|(format, bytes, cut)| {
             match check_drive(src, &conv) {
                 Ok(warnings) => Ok((format, bytes, cut, warnings)),

@@ -25,6 +25,29 @@ use crate::sources::ros2::RobotConfig;
 /// stays under about 64 MB.
 const QUEUE_READINGS: usize = 32;
 
+/// Which parts of writing run on threads of their own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Threads {
+    /// Everything on the reading thread.
+    Inline,
+    /// The estimator, the viewer images and the recorder on one writer thread (the import
+    /// before the recorder had a thread of its own).
+    Writer,
+    /// The writer thread, and the recorder on another: the default.
+    WriterAndRecorder,
+}
+
+impl Threads {
+    /// The name `bench import` reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Inline => "inline",
+            Self::Writer => "writer thread",
+            Self::WriterAndRecorder => "writer and recorder threads",
+        }
+    }
+}
+
 /// What writing made, once finished.
 #[derive(Debug, Clone)]
 pub struct Written {
@@ -143,13 +166,13 @@ pub struct DriveWriter {
 }
 
 impl DriveWriter {
-    fn new(cfg: &RobotConfig, mut rec: Recorder, threaded: bool) -> anyhow::Result<Self> {
+    fn new(cfg: &RobotConfig, mut rec: Recorder, recorder_thread: bool) -> anyhow::Result<Self> {
         let (ch, specs) = channel_specs();
         let mut ids = BTreeMap::new();
         for (id, spec) in specs {
             ids.insert(id, rec.add_channel(&spec)?);
         }
-        let sink = if threaded {
+        let sink = if recorder_thread {
             Sink::threaded(rec)?
         } else {
             Sink::Inline(Box::new(rec))
@@ -258,10 +281,10 @@ fn writer_loop(mut w: DriveWriter, rx: &Receiver<Item>) -> anyhow::Result<Writte
 }
 
 impl Output {
-    /// Writes into `rec` (already created), on a thread of its own when `threaded`.
-    pub fn new(cfg: &RobotConfig, rec: Recorder, threaded: bool) -> anyhow::Result<Self> {
-        let w = DriveWriter::new(cfg, rec, threaded)?;
-        if !threaded {
+    /// Writes into `rec` (already created), on the threads `threads` names.
+    pub fn new(cfg: &RobotConfig, rec: Recorder, threads: Threads) -> anyhow::Result<Self> {
+        let w = DriveWriter::new(cfg, rec, threads == Threads::WriterAndRecorder)?;
+        if threads == Threads::Inline {
             return Ok(Self::Inline(Box::new(w)));
         }
         let (tx, rx) = sync_channel(QUEUE_READINGS);

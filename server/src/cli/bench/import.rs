@@ -14,7 +14,7 @@ use anyhow::Context;
 use byteorder::LittleEndian;
 use serde::Serialize;
 
-use crate::import::{self, Storage};
+use crate::import::{self, Storage, Threads};
 use crate::sources::ros2::msgs::{
     CameraInfo, Header, Image, Imu, NavSatFix, NavSatStatus, Time, Transform, TransformStamped,
     Twist, Vector3, quaternion_from_rpy,
@@ -32,8 +32,8 @@ pub struct Args {
     /// The folder to generate in (a temporary folder inside it, removed at the end).
     #[arg(long)]
     dir: Option<std::path::PathBuf>,
-    /// Also import each bag with the recording written inline, on the reading thread (the
-    /// import before it had a writer thread), for a before/after figure in one run.
+    /// Also import each bag as the import did before: inline, on the reading thread, and with
+    /// one writer thread (before the recorder had its own), for before/after figures in one run.
     #[arg(long)]
     inline: bool,
     /// Only the MCAP bag (a large run without its `.db3` twin).
@@ -378,12 +378,12 @@ fn import_once(
     bag: &Path,
     cfg: &crate::sources::ros2::RobotConfig,
     out: &Path,
-    threaded: bool,
+    threads: Threads,
 ) -> anyhow::Result<Run> {
     let reset = reset_peak_rss();
     let before_mb = peak_rss_mb().unwrap_or(f64::NAN);
     let cpu0 = process_cpu_s().unwrap_or(f64::NAN);
-    let report = import::import_with(bag, cfg, out, threaded, &mut |_, _| {})?;
+    let report = import::import_with(bag, cfg, out, threads, &mut |_, _| {})?;
     let cpu_s = process_cpu_s().unwrap_or(f64::NAN) - cpu0;
     let peak_mb = peak_rss_mb().unwrap_or(f64::NAN);
     let cpu_mbps = report.source_bytes as f64 / 1e6 / cpu_s;
@@ -414,7 +414,7 @@ fn import_once(
         "frames": report.frames,
         "peak_rss_mb": peak_mb,
         "peak_reset": reset,
-        "writer_thread": threaded,
+        "threads": threads.name(),
     });
     Ok(Run { line, json })
 }
@@ -443,15 +443,19 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             "{name}: generated {:.0} MB in {gen_s:.1} s",
             bytes as f64 / 1e6
         );
-        let modes: &[bool] = if args.inline { &[true, false] } else { &[true] };
-        for &threaded in modes {
-            let run = if threaded {
+        let modes: &[Threads] = if args.inline {
+            &[Threads::WriterAndRecorder, Threads::Writer, Threads::Inline]
+        } else {
+            &[Threads::WriterAndRecorder]
+        };
+        for &threads in modes {
+            let run = if threads == Threads::WriterAndRecorder {
                 name.to_owned()
             } else {
-                format!("{name} inline")
+                format!("{name} {}", threads.name())
             };
             let out = tmp.path().join(format!("imported-{name}.mcap"));
-            let r = import_once(&bag, &cfg, &out, threaded)?;
+            let r = import_once(&bag, &cfg, &out, threads)?;
             println!("{run}: {}", r.line);
             results.insert(run, r.json);
             std::fs::remove_file(&out)?;
