@@ -2,7 +2,8 @@
 //! self-supervised labels (t, pose, μ, ν, Δθ) that train the perception network.
 
 use super::EstimateError;
-use super::rhe::{Rhe, RheConfig, RheEstimate};
+use super::config::RheConfig;
+use super::rhe::{Rhe, RheEstimate};
 use crate::geo::{Datum, LatLonAlt};
 use crate::model::Command;
 

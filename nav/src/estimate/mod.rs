@@ -8,6 +8,7 @@
 //! - [`label`]: [`label_log`], which runs the RHE over a whole log and returns the labels.
 //! - [`synth`]: synthetic logs made from eq. (1) with known parameters, for tests and benches.
 
+pub mod config;
 pub mod label;
 pub mod problem;
 pub mod rhe;
@@ -18,7 +19,8 @@ pub use label::{
     GnssSample, LabelError, LabelledLog, Labeller, LogRow, Measurement, label_log,
     label_log_with_progress,
 };
-pub use rhe::{Rhe, RheConfig, RheEstimate, RheQuality};
+pub use config::RheConfig;
+pub use rhe::{Rhe, RheEstimate, RheQuality};
 
 /// Why the estimator refused an input.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
