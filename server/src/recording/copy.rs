@@ -51,13 +51,7 @@ impl Copier {
             .compression_threads(0)
             .chunk_size(Some(768 * 1024))
             .profile("")
-            .library(concat!(
-                "wayfaster ",
-                env!("CARGO_PKG_VERSION"),
-                " (",
-                env!("WAYFASTER_COMMIT"),
-                ")"
-            ))
+            .library(&super::library())
             .create(BufWriter::new(file))
             .map_err(|e| RecordingError::mcap(path, e))?;
         Ok(Self {

@@ -39,6 +39,11 @@ pub const META_SUMMARY: &str = "wayfaster.summary";
 /// Attachment name of a mission plan (JSON: the waypoints as set).
 pub const ATTACHMENT_MISSION_PLAN: &str = "mission-plan.json";
 
+/// The MCAP header's library: this software with its version and commit.
+pub fn library() -> String {
+    format!("wayfaster {}", crate::VERSION)
+}
+
 /// Errors of the recording area.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {

@@ -137,13 +137,7 @@ impl Recorder {
             .compression_threads(0)
             .chunk_size(None)
             .profile("")
-            .library(concat!(
-                "wayfaster ",
-                env!("CARGO_PKG_VERSION"),
-                " (",
-                env!("WAYFASTER_COMMIT"),
-                ")"
-            ))
+            .library(&super::library())
             .create(sink)
             .map_err(|e| RecordingError::mcap(path, e))?;
         let mut rec = Self {
