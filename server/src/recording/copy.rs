@@ -51,7 +51,7 @@ impl Copier {
             .compression_threads(0)
             .chunk_size(Some(768 * 1024))
             .profile("")
-            .library(&super::library())
+            .library(super::library())
             .create(BufWriter::new(file))
             .map_err(|e| RecordingError::mcap(path, e))?;
         Ok(Self {

@@ -137,7 +137,7 @@ impl Recorder {
             .compression_threads(0)
             .chunk_size(None)
             .profile("")
-            .library(&super::library())
+            .library(super::library())
             .create(sink)
             .map_err(|e| RecordingError::mcap(path, e))?;
         let mut rec = Self {
