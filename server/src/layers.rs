@@ -13,7 +13,7 @@ const LAYERS: [&[&str]; 8] = [
     &["inbox"],
     &["sinks"],
     &["schemas"],
-    &["recording"],
+    &["recording", "store"],
     &["sources", "perception", "review"],
     &["pipeline"],
     &["http", "import"],

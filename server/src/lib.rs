@@ -24,6 +24,7 @@ pub mod review;
 pub mod schemas;
 pub mod sinks;
 pub mod sources;
+pub mod store;
 
 #[cfg(test)]
 mod layers;

@@ -34,6 +34,19 @@ pub fn default_model() -> PathBuf {
         .join(SHIPPED_MODEL)
 }
 
+/// `--model`'s file: the path when there is a file there, else the model of that name in the
+/// model store (`--model field-1`), else the path as given (whose load then says it is
+/// missing).
+pub fn resolve_model(model: &Path) -> PathBuf {
+    if model.is_file() || model.components().count() != 1 {
+        return model.to_path_buf();
+    }
+    let name = model.to_string_lossy();
+    crate::store::Store::at(crate::store::Store::default_root())
+        .model_path(&name)
+        .unwrap_or_else(|_| model.to_path_buf())
+}
+
 /// The time between the frames the fusion model takes: the training samples' spacing
 /// (`frame_dt_s` in models/wayfaster_train/dataset.py).
 pub const FRAME_SPACING_NS: u64 = 500_000_000;
@@ -44,9 +57,7 @@ pub const LIVE_THREADS: usize = 1;
 
 /// The three files the learned mode runs, beside `<name>.onnx` as the exporter writes them.
 pub fn part_paths(model: &Path) -> [PathBuf; 3] {
-    let s = model.to_string_lossy();
-    let base = s.strip_suffix(".onnx").unwrap_or(&s);
-    ["image", "compress", "fusion"].map(|p| PathBuf::from(format!("{base}.{p}.onnx")))
+    crate::store::REQUIRED_PARTS.map(|p| crate::store::part_path(model, p))
 }
 
 /// ONNX Runtime, loaded once per process (it allows one environment per process).
@@ -96,6 +107,8 @@ pub fn start_up(
     threaded: bool,
     switchable: bool,
 ) -> anyhow::Result<(PerceptionMode, Result<LearnedPerception, String>)> {
+    let resolved = resolve_model(model);
+    let model = resolved.as_path();
     let asked = flag
         .map(|s| {
             PerceptionMode::parse(s).ok_or_else(|| {

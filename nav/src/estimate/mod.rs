@@ -15,11 +15,11 @@ pub mod rhe;
 pub mod solver;
 pub mod synth;
 
+pub use config::RheConfig;
 pub use label::{
     GnssSample, LabelError, LabelledLog, Labeller, LogRow, Measurement, label_log,
     label_log_with_progress,
 };
-pub use config::RheConfig;
 pub use rhe::{Rhe, RheEstimate, RheQuality};
 
 /// Why the estimator refused an input.

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 pub mod bench;
 pub mod import;
 pub mod label;
+pub mod models;
 pub mod plan;
 pub mod recover;
 pub mod replay;
@@ -49,6 +50,8 @@ enum Cmd {
     Plan(plan::Args),
     /// A recording's mission report (HTML or JSON), or two recordings side by side.
     Report(report::Args),
+    /// The model store: list, show, use, import and export trained models.
+    Models(models::Args),
 }
 
 /// Waits for SIGINT (Ctrl-C) or SIGTERM (`docker stop`, systemd, `kill`) and names the one that
@@ -80,5 +83,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Sim(args) => sim::main(&args),
         Cmd::Plan(args) => plan::main(&args),
         Cmd::Report(args) => report::main(&args),
+        Cmd::Models(args) => models::main(&args),
     }
 }
