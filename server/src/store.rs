@@ -200,7 +200,7 @@ impl Store {
         &self,
         model: &Path,
         name: &str,
-        lineage: Lineage,
+        lineage: &Lineage,
     ) -> Result<PathBuf, StoreError> {
         check_name(name)?;
         let shown = model.display().to_string();
@@ -233,7 +233,7 @@ impl Store {
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir(&tmp).map_err(io(&tmp))?;
         let built = self
-            .assemble(model, name, &lineage, &tmp)
+            .assemble(model, name, lineage, &tmp)
             .and_then(|()| std::fs::rename(&tmp, self.dir(name)).map_err(io(&self.dir(name))));
         if let Err(e) = built {
             let _ = std::fs::remove_dir_all(&tmp);
@@ -438,7 +438,7 @@ impl Store {
             stored_utc: humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string(),
             ..Lineage::default()
         };
-        self.import(shipped, &name, lineage).map(Some)
+        self.import(shipped, &name, &lineage).map(Some)
     }
 }
 

@@ -117,7 +117,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
                     .to_string(),
                 ..Lineage::default()
             };
-            let path = store.import(model, &name, lineage)?;
+            let path = store.import(model, &name, &lineage)?;
             println!("stored {name}: {}", path.display());
         }
         Cmd::Export { name, out } => {

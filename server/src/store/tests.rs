@@ -30,7 +30,7 @@ fn a_model_goes_in_whole_is_listed_current_verified_and_exported() {
         "a missing root is an empty store"
     );
     let model = fake_model(src.path(), "lite");
-    let stored = store.import(&model, "field-1", lineage()).unwrap();
+    let stored = store.import(&model, "field-1", &lineage()).unwrap();
     assert_eq!(stored, store.root().join("field-1/field-1.onnx"));
     assert_eq!(
         std::fs::read(part_path(&stored, "fusion")).unwrap(),
@@ -45,7 +45,7 @@ fn a_model_goes_in_whole_is_listed_current_verified_and_exported() {
     // Exported, it imports again elsewhere under another name, card and all.
     let out = tempfile::tempdir().unwrap();
     let exported = store.export("field-1", out.path()).unwrap();
-    let second = store.import(&exported, "field-2", lineage()).unwrap();
+    let second = store.import(&exported, "field-2", &lineage()).unwrap();
     assert!(second.is_file());
     assert_eq!(
         store.card("field-2").unwrap(),
@@ -66,26 +66,26 @@ fn bad_input_is_refused_with_the_store_unchanged() {
     for bad in ["", ".hidden", "a/b", "../up", &"x".repeat(65)] {
         assert!(
             matches!(
-                store.import(&model, bad, lineage()),
+                store.import(&model, bad, &lineage()),
                 Err(StoreError::BadName(_))
             ),
             "{bad:?}"
         );
     }
     std::fs::remove_file(part_path(&model, "compress")).unwrap();
-    let e = store.import(&model, "broken", lineage()).unwrap_err();
+    let e = store.import(&model, "broken", &lineage()).unwrap_err();
     assert!(e.to_string().contains("lite.compress.onnx"), "{e}");
     assert!(!root.path().join("broken").exists());
     assert!(store.list().unwrap().is_empty());
     let e = store
-        .import(&src.path().join("none.onnx"), "none", lineage())
+        .import(&src.path().join("none.onnx"), "none", &lineage())
         .unwrap_err();
     assert!(matches!(e, StoreError::NotAModel(..)), "{e}");
     let e = store.set_current("none").unwrap_err();
     assert!(matches!(e, StoreError::NoModel(..)), "{e}");
     let good = fake_model(src.path(), "good");
-    store.import(&good, "good", lineage()).unwrap();
-    let e = store.import(&good, "good", lineage()).unwrap_err();
+    store.import(&good, "good", &lineage()).unwrap();
+    let e = store.import(&good, "good", &lineage()).unwrap_err();
     assert!(matches!(e, StoreError::Exists(_)), "{e}");
 }
 
@@ -95,7 +95,7 @@ fn a_damaged_model_fails_verification_and_a_crash_leaves_no_half_model() {
     let root = tempfile::tempdir().unwrap();
     let store = Store::at(root.path());
     let model = fake_model(src.path(), "lite");
-    store.import(&model, "m", lineage()).unwrap();
+    store.import(&model, "m", &lineage()).unwrap();
     std::fs::write(root.path().join("m/m.image.onnx"), b"changed").unwrap();
     let e = store.verify("m").unwrap_err();
     assert!(e.to_string().contains("m.image.onnx"), "{e}");
@@ -105,7 +105,7 @@ fn a_damaged_model_fails_verification_and_a_crash_leaves_no_half_model() {
     std::fs::create_dir(&leftover).unwrap();
     std::fs::write(leftover.join("n.onnx"), b"half").unwrap();
     assert_eq!(store.list().unwrap().len(), 1);
-    store.import(&model, "n", lineage()).unwrap();
+    store.import(&model, "n", &lineage()).unwrap();
     assert!(!leftover.exists());
 }
 
