@@ -62,18 +62,16 @@ pub(crate) struct Rule {
 impl Rule {
     /// Whether a move from a point at distance `d_prev` to the point `(x, y)` at distance `d`
     /// is refused.
+    ///
+    /// It has no branch (the conditions are combined as masks), so a loop over lanes vectorizes.
     #[inline(always)]
     pub(crate) fn refuses(&self, d_prev: f32, d: f32, x: f32, y: f32) -> bool {
-        let closer = d < d_prev;
-        let in_band = closer && d < self.band_m;
-        if d >= self.floor_m {
-            return in_band;
-        }
-        if !self.escape {
-            return true;
-        }
+        let in_band = (d < d_prev) & (d < self.band_m);
+        // A NaN distance counts as below the floor.
+        let below = d < self.floor_m || d.is_nan();
         let along = (x - self.start[0]) * self.away[0] + (y - self.start[1]) * self.away[1];
-        along < -ESCAPE_TOLERANCE_M
+        let approaches = along < -ESCAPE_TOLERANCE_M;
+        (below & (!self.escape | approaches)) | (!below & in_band)
     }
 }
 

@@ -494,7 +494,9 @@ impl Mppi {
                     *n = ChunkNoise { offset, scales };
                 }
                 let noise = &noise[..group.len()];
-                rollout::rollout_group(&problem, nominal_v, nominal_w, noise, group);
+                rollout::with_best_simd(|| {
+                    rollout::rollout_group(&problem, nominal_v, nominal_w, noise, group);
+                });
                 for (g, buf) in group.iter().enumerate() {
                     let c = c0 + g;
                     let lanes = buf.lanes(steps);

@@ -198,6 +198,24 @@ fn small_to_u32(k: f32) -> u32 {
     (k + MAGIC).to_bits().wrapping_sub(MAGIC.to_bits())
 }
 
+/// Runs `f` compiled for the widest instruction set this processor offers (AVX2 with FMA, or
+/// AVX-512), chosen at run time by `pulp`, or for the baseline target where it has neither.
+/// What `f` calls must be `#[inline(always)]` to be compiled that way. The results do not depend
+/// on the choice: Rust never fuses a multiply and an add on its own, so every operation rounds
+/// as it does on the baseline.
+#[inline(always)]
+pub(crate) fn with_best_simd<R>(f: impl FnOnce() -> R) -> R {
+    struct Op<F>(F);
+    impl<R, F: FnOnce() -> R> pulp::WithSimd for Op<F> {
+        type Output = R;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _simd: S) -> R {
+            (self.0)()
+        }
+    }
+    pulp::Arch::new().dispatch(Op(f))
+}
+
 /// Velocity and per-step change limits of the sampled controls.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Limits {
@@ -302,7 +320,7 @@ impl ChunkBuf {
 
     /// Propagates this chunk's own controls.
     pub(crate) fn propagate(&mut self, p: &Problem<'_>) {
-        propagate_group(p, std::slice::from_mut(self));
+        with_best_simd(|| propagate_group(p, std::slice::from_mut(self)));
     }
 }
 
@@ -406,6 +424,7 @@ fn chunk_noise<'a>(
 
 /// The controls `v`, `omega` (time-major) of a whole chunk, with noise from row `offset`.
 #[allow(clippy::too_many_arguments)] // The chunk's inputs and its two outputs, all distinct.
+#[inline(always)]
 pub(crate) fn sample_chunk(
     p: &Problem<'_>,
     nominal_v: &[f32],
@@ -431,6 +450,7 @@ pub(crate) fn sample_chunk(
 /// `acc_v[t][lane]` and `acc_omega[t][lane]`. Making them again is cheaper than storing them:
 /// the work stays in registers.
 #[allow(clippy::too_many_arguments)] // The chunk's inputs, its weights and two accumulators.
+#[inline(always)]
 pub(crate) fn accumulate_chunk(
     p: &Problem<'_>,
     nominal_v: &[f32],
@@ -454,6 +474,7 @@ pub(crate) fn accumulate_chunk(
 
 /// The controls of eight arbitrary samples; lane `l` reads the pool from flat index `bases[l]`
 /// (its chunk's row times eight plus its lane) in steps of eight.
+#[inline(always)]
 pub(crate) fn sample_lanes(
     p: &Problem<'_>,
     nominal_v: &[f32],
@@ -493,7 +514,7 @@ fn rotate(c: f32, s: f32, d: f32) -> (f32, f32) {
 }
 
 /// How many chunks [`propagate_group`] rolls out side by side at most.
-pub(crate) const GROUP: usize = 4;
+pub(crate) const GROUP: usize = 2;
 
 /// Propagates eq. (1) through the map for the controls of each chunk in `bufs` (at most
 /// [`GROUP`]), filling its states and traction.
@@ -502,6 +523,7 @@ pub(crate) const GROUP: usize = 4;
 /// traction at `x_{t+1}`, which also feeds the next step. Each step of a rollout waits for the
 /// map lookup of the step before, so one chunk alone is bound by that latency; several
 /// independent chunks in one loop let the processor overlap them.
+#[inline(always)]
 pub(crate) fn propagate_group(p: &Problem<'_>, bufs: &mut [ChunkBuf]) {
     match bufs {
         [a, b, c, d] => propagate_n(p, &mut [a, b, c, d], None),
@@ -526,6 +548,7 @@ pub(crate) struct ChunkNoise {
 /// Samples the controls of each chunk in `bufs` (as [`sample_chunk`], chunk `g` with
 /// `noise[g]`) and propagates them (as [`propagate_group`]) in the same loop over the steps,
 /// so the sampling of a step overlaps the map lookups.
+#[inline(always)]
 pub(crate) fn rollout_group(
     p: &Problem<'_>,
     nominal_v: &[f32],

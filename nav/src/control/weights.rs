@@ -3,7 +3,7 @@
 
 use super::critics::LANES;
 use super::rollout;
-use super::{MIN_TEMPERATURE, Mppi, NEGLIGIBLE_EXPONENT, StopReason, lanes_of};
+use super::{Block, MIN_TEMPERATURE, Mppi, NEGLIGIBLE_EXPONENT, StopReason, lanes_of};
 use rayon::prelude::*;
 
 impl Mppi {
@@ -94,19 +94,9 @@ impl Mppi {
         let (offsets, scales, weights) = (&self.offsets, &self.scales, &self.weights);
         let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
         blocks.par_iter_mut().for_each(|b| {
-            b.acc_v.fill([0.0; LANES]);
-            b.acc_omega.fill([0.0; LANES]);
-            for c in 0..b.chunks {
-                let first = (b.first_chunk + c) * LANES;
-                let mut w = [0.0f32; LANES];
-                w.copy_from_slice(&weights[first..first + LANES]);
-                if w.iter().all(|&x| x == 0.0) {
-                    continue;
-                }
-                let (o, s) = lanes_of(offsets, scales, first);
-                let (av, aw) = (&mut b.acc_v, &mut b.acc_omega);
-                rollout::accumulate_chunk(&problem, nominal_v, nominal_w, o, &s, &w, av, aw);
-            }
+            let nominal = (nominal_v.as_slice(), nominal_w.as_slice());
+            let noise = (offsets.as_slice(), scales.as_slice());
+            rollout::with_best_simd(|| accumulate_block(&problem, nominal, noise, weights, b));
         });
         self.blocks = blocks;
         let steps = self.cfg.steps;
@@ -121,5 +111,30 @@ impl Mppi {
             self.next_v[t] = sv as f32;
             self.next_omega[t] = sw as f32;
         }
+    }
+}
+
+/// One block's part of the weighted mean: its chunks' controls, made again from the noise rows
+/// and scales, summed per step and lane with the weights (chunks of zero weight skipped).
+#[inline(always)]
+fn accumulate_block(
+    problem: &rollout::Problem<'_>,
+    (nominal_v, nominal_w): (&[f32], &[f32]),
+    (offsets, scales): (&[u32], &[f32]),
+    weights: &[f32],
+    b: &mut Block,
+) {
+    b.acc_v.fill([0.0; LANES]);
+    b.acc_omega.fill([0.0; LANES]);
+    for c in 0..b.chunks {
+        let first = (b.first_chunk + c) * LANES;
+        let mut w = [0.0f32; LANES];
+        w.copy_from_slice(&weights[first..first + LANES]);
+        if w.iter().all(|&x| x == 0.0) {
+            continue;
+        }
+        let (o, s) = lanes_of(offsets, scales, first);
+        let (av, aw) = (&mut b.acc_v, &mut b.acc_omega);
+        rollout::accumulate_chunk(problem, nominal_v, nominal_w, o, &s, &w, av, aw);
     }
 }
