@@ -88,8 +88,14 @@ impl Footprint {
     }
 
     /// Computes the distances for `raw` and the rule with the robot at ego `start`.
+    #[cfg(test)]
     pub(crate) fn update(&mut self, raw: &BevMap, sizes: &Sizes, start: (f64, f64)) {
-        let obstacle_below_mu = sizes.obstacle_below_mu;
+        self.update_distances(raw, sizes.obstacle_below_mu);
+        self.update_rule(raw, sizes, start);
+    }
+
+    /// Computes each cell's distance to the nearest obstacle (μ below `obstacle_below_mu`).
+    pub(crate) fn update_distances(&mut self, raw: &BevMap, obstacle_below_mu: f32) {
         let g = *raw.grid();
         let mu = raw.mu();
         self.field.compute(
@@ -100,6 +106,11 @@ impl Footprint {
             |i| mu[i] < obstacle_below_mu,
             &mut self.dist_m,
         );
+    }
+
+    /// The rule with the robot at ego `start`, over the distances [`Footprint::update_distances`]
+    /// made for the same map.
+    pub(crate) fn update_rule(&mut self, raw: &BevMap, sizes: &Sizes, start: (f64, f64)) {
         let (floor_m, band_m) = Self::thresholds_m(raw, sizes);
         let d_start = self.distance_at(raw, start.0, start.1);
         let escape = d_start.is_some_and(|d| f64::from(d) < floor_m);

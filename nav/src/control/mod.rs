@@ -14,6 +14,7 @@ mod config;
 pub mod critics;
 mod footprint;
 mod noise;
+mod prepare;
 mod rollout;
 mod types;
 mod weights;
@@ -32,6 +33,7 @@ use critics::{
 };
 use footprint::Footprint;
 use noise::NoisePool;
+use prepare::{Prepared, SeenMap};
 use rayon::prelude::*;
 use rollout::{Cell, ChunkBuf, ChunkNoise, Limits, MapView, Problem, clampf};
 pub use types::{
@@ -66,6 +68,9 @@ pub struct Mppi {
     clearance: Clearance,
     filtered: BevMap,
     footprint: Footprint,
+    /// The last map prepared, and what `filtered`, `cells` and `footprint` were made with.
+    seen: SeenMap,
+    prepared: Prepared,
     blocks: Vec<Block>,
     /// One noise-pool row per chunk of eight samples.
     offsets: Vec<u32>,
@@ -152,6 +157,8 @@ impl Mppi {
             clearance: Clearance::default(),
             filtered: BevMap::filled(crate::map::BevGrid::PAPER, 0.0, 0.0),
             footprint: Footprint::default(),
+            seen: SeenMap::default(),
+            prepared: Prepared::default(),
             blocks,
             critics,
             offsets: vec![0; k / LANES],
@@ -310,19 +317,7 @@ impl Mppi {
         }
         let ego_from_world = world_from_ego.inverse();
         self.start_ego = ego_from_world.compose(&input.pose_in_world);
-        self.filter_map(&input.map.map, out)?;
-        let sizes = footprint::Sizes {
-            radius_m: self.cfg.footprint_radius_m,
-            contact_margin_m: self.cfg.contact_margin_m,
-            band_m: self.cfg.collision_margin_m,
-            obstacle_below_mu: self.cfg.obstacle_below_mu as f32,
-        };
-        self.footprint.update(
-            &input.map.map,
-            &sizes,
-            (self.start_ego.x_m, self.start_ego.y_m),
-        );
-        rollout::build_cells(&self.filtered, &mut self.cells);
+        self.prepare_map(&input.map.map, out)?;
         let cmd = input.current_command;
         self.start_cmd = [
             finite_or_zero(cmd.v_mps) as f32,
@@ -337,41 +332,6 @@ impl Mppi {
         self.weighted_mean();
         self.finish(&world_from_ego, out);
         self.last_ns = Some(input.now_ns);
-        Ok(())
-    }
-
-    /// Applies the clearance kernel, and checks that the robot can move on the result.
-    ///
-    /// On ground that is untraversable in the map itself the robot stops. If only the kernel
-    /// made the robot's spot untraversable (it stands within the margin of an obstacle), this
-    /// call plans on the map without the kernel (`clearance_k_used = 1`), so the rollouts can
-    /// move and the robot can leave the margin, instead of every rollout standing still.
-    fn filter_map(&mut self, map: &BevMap, out: &mut ControlOutput) -> Result<(), StopReason> {
-        let invalid = |e: crate::map::MapError| StopReason::MapInvalid {
-            message: e.to_string(),
-        };
-        let k = self.params.clearance_k;
-        self.clearance
-            .apply(map, k, &mut self.filtered)
-            .map_err(invalid)?;
-        out.clearance_k_used = k;
-        let (x, y) = (self.start_ego.x_m, self.start_ego.y_m);
-        let (mu, _) = self.filtered.sample(x, y);
-        let limit = self.cfg.stuck_below_mu;
-        if f64::from(mu) >= limit {
-            return Ok(());
-        }
-        let (raw_mu, _) = map.sample(x, y);
-        if f64::from(raw_mu) < limit {
-            return Err(StopReason::Untraversable {
-                mu: f64::from(raw_mu),
-                limit,
-            });
-        }
-        self.clearance
-            .apply(map, 1, &mut self.filtered)
-            .map_err(invalid)?;
-        out.clearance_k_used = 1;
         Ok(())
     }
 
@@ -494,8 +454,12 @@ impl Mppi {
                     *n = ChunkNoise { offset, scales };
                 }
                 let noise = &noise[..group.len()];
-                rollout::with_best_simd(|| {
-                    rollout::rollout_group(&problem, nominal_v, nominal_w, noise, group);
+                rollout::with_best_simd(rollout::RolloutGroup {
+                    p: &problem,
+                    nominal_v,
+                    nominal_omega: nominal_w,
+                    noise,
+                    bufs: group,
                 });
                 for (g, buf) in group.iter().enumerate() {
                     let c = c0 + g;

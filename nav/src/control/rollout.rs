@@ -198,22 +198,53 @@ fn small_to_u32(k: f32) -> u32 {
     (k + MAGIC).to_bits().wrapping_sub(MAGIC.to_bits())
 }
 
-/// Runs `f` compiled for the widest instruction set this processor offers (AVX2 with FMA, or
+/// Runs `op` compiled for the widest instruction set this processor offers (AVX2 with FMA, or
 /// AVX-512), chosen at run time by `pulp`, or for the baseline target where it has neither.
-/// What `f` calls must be `#[inline(always)]` to be compiled that way. The results do not depend
-/// on the choice: Rust never fuses a multiply and an add on its own, so every operation rounds
-/// as it does on the baseline.
+/// Everything `op` calls must be `#[inline(always)]` (and not recursive), or it is compiled for
+/// the baseline; a closure would not do, since it is compiled on its own when large. The results
+/// do not depend on the choice: Rust never fuses a multiply and an add on its own, so every
+/// operation rounds as it does on the baseline.
 #[inline(always)]
-pub(crate) fn with_best_simd<R>(f: impl FnOnce() -> R) -> R {
-    struct Op<F>(F);
-    impl<R, F: FnOnce() -> R> pulp::WithSimd for Op<F> {
-        type Output = R;
-        #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, _simd: S) -> R {
-            (self.0)()
-        }
+pub(crate) fn with_best_simd<Op: pulp::WithSimd>(op: Op) -> Op::Output {
+    pulp::Arch::new().dispatch(op)
+}
+
+/// [`rollout_group`] as an operation for [`with_best_simd`].
+#[derive(Debug)]
+pub(crate) struct RolloutGroup<'a, 'p> {
+    pub p: &'a Problem<'p>,
+    pub nominal_v: &'a [f32],
+    pub nominal_omega: &'a [f32],
+    pub noise: &'a [ChunkNoise],
+    pub bufs: &'a mut [ChunkBuf],
+}
+
+impl pulp::WithSimd for RolloutGroup<'_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        rollout_group(
+            self.p,
+            self.nominal_v,
+            self.nominal_omega,
+            self.noise,
+            self.bufs,
+        );
     }
-    pulp::Arch::new().dispatch(Op(f))
+}
+
+/// [`propagate_group`] as an operation for [`with_best_simd`].
+struct PropagateGroup<'a, 'p> {
+    p: &'a Problem<'p>,
+    bufs: &'a mut [ChunkBuf],
+}
+
+impl pulp::WithSimd for PropagateGroup<'_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        propagate_group(self.p, self.bufs);
+    }
 }
 
 /// Velocity and per-step change limits of the sampled controls.
@@ -320,7 +351,10 @@ impl ChunkBuf {
 
     /// Propagates this chunk's own controls.
     pub(crate) fn propagate(&mut self, p: &Problem<'_>) {
-        with_best_simd(|| propagate_group(p, std::slice::from_mut(self)));
+        with_best_simd(PropagateGroup {
+            p,
+            bufs: std::slice::from_mut(self),
+        });
     }
 }
 
@@ -513,7 +547,9 @@ fn rotate(c: f32, s: f32, d: f32) -> (f32, f32) {
     (c * cd - s * sd, s * cd + c * sd)
 }
 
-/// How many chunks [`propagate_group`] rolls out side by side at most.
+/// How many chunks [`propagate_group`] rolls out side by side. Two, not more: eight lanes of
+/// each state variable per chunk fill the vector registers, and more chunks spill them to the
+/// stack (measured: four were slower).
 pub(crate) const GROUP: usize = 2;
 
 /// Propagates eq. (1) through the map for the controls of each chunk in `bufs` (at most
@@ -525,15 +561,12 @@ pub(crate) const GROUP: usize = 2;
 /// independent chunks in one loop let the processor overlap them.
 #[inline(always)]
 pub(crate) fn propagate_group(p: &Problem<'_>, bufs: &mut [ChunkBuf]) {
-    match bufs {
-        [a, b, c, d] => propagate_n(p, &mut [a, b, c, d], None),
-        [a, b, c] => propagate_n(p, &mut [a, b, c], None),
-        [a, b] => propagate_n(p, &mut [a, b], None),
-        [a] => propagate_n(p, &mut [a], None),
-        _ => {
-            for chunk in bufs.chunks_mut(GROUP) {
-                propagate_group(p, chunk);
-            }
+    // A loop, not recursion: a recursive function cannot be inlined into `with_best_simd`.
+    for group in bufs.chunks_mut(GROUP) {
+        match group {
+            [a, b] => propagate_n(p, &mut [a, b], None),
+            [a] => propagate_n(p, &mut [a], None),
+            _ => {}
         }
     }
 }
@@ -556,23 +589,15 @@ pub(crate) fn rollout_group(
     noise: &[ChunkNoise],
     bufs: &mut [ChunkBuf],
 ) {
-    let n = noise.len().min(bufs.len());
-    let (noise, bufs) = (&noise[..n], &mut bufs[..n]);
     let nominal = (nominal_v, nominal_omega);
-    match (noise, bufs) {
-        ([n0, n1, n2, n3], [a, b, c, d]) => {
-            propagate_n(p, &mut [a, b, c, d], Some((nominal, [*n0, *n1, *n2, *n3])));
-        }
-        ([n0, n1, n2], [a, b, c]) => {
-            propagate_n(p, &mut [a, b, c], Some((nominal, [*n0, *n1, *n2])));
-        }
-        ([n0, n1], [a, b]) => propagate_n(p, &mut [a, b], Some((nominal, [*n0, *n1]))),
-        ([n0], [a]) => propagate_n(p, &mut [a], Some((nominal, [*n0]))),
-        (noise, bufs) => {
-            let groups = noise.chunks(GROUP).zip(bufs.chunks_mut(GROUP));
-            for (n, b) in groups {
-                rollout_group(p, nominal_v, nominal_omega, n, b);
+    // A loop, not recursion: a recursive function cannot be inlined into `with_best_simd`.
+    for (n, b) in noise.chunks(GROUP).zip(bufs.chunks_mut(GROUP)) {
+        match (n, b) {
+            ([n0, n1], [a, b]) => propagate_n(p, &mut [a, b], Some((nominal, [*n0, *n1]))),
+            ([n0], [a]) | ([n0, _], [a]) | ([n0], [a, _]) => {
+                propagate_n(p, &mut [a], Some((nominal, [*n0])));
             }
+            _ => {}
         }
     }
 }

@@ -94,9 +94,13 @@ impl Mppi {
         let (offsets, scales, weights) = (&self.offsets, &self.scales, &self.weights);
         let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
         blocks.par_iter_mut().for_each(|b| {
-            let nominal = (nominal_v.as_slice(), nominal_w.as_slice());
-            let noise = (offsets.as_slice(), scales.as_slice());
-            rollout::with_best_simd(|| accumulate_block(&problem, nominal, noise, weights, b));
+            rollout::with_best_simd(AccumulateBlock {
+                problem: &problem,
+                nominal: (nominal_v, nominal_w),
+                noise: (offsets, scales),
+                weights,
+                b,
+            });
         });
         self.blocks = blocks;
         let steps = self.cfg.steps;
@@ -111,6 +115,23 @@ impl Mppi {
             self.next_v[t] = sv as f32;
             self.next_omega[t] = sw as f32;
         }
+    }
+}
+
+/// [`accumulate_block`] as an operation for [`rollout::with_best_simd`].
+struct AccumulateBlock<'a, 'p> {
+    problem: &'a rollout::Problem<'p>,
+    nominal: (&'a [f32], &'a [f32]),
+    noise: (&'a [u32], &'a [f32]),
+    weights: &'a [f32],
+    b: &'a mut Block,
+}
+
+impl pulp::WithSimd for AccumulateBlock<'_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        accumulate_block(self.problem, self.nominal, self.noise, self.weights, self.b);
     }
 }
 
