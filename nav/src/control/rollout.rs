@@ -498,10 +498,13 @@ pub(crate) fn accumulate_chunk(
     let noise = chunk_noise(p, offset);
     sample_with(p, nominal_v, nominal_omega, scales, noise, |t, v, w| {
         if let (Some(a), Some(b)) = (acc_v.get_mut(t), acc_omega.get_mut(t)) {
+            // Summed in registers and stored once (in place, the compiler kept it scalar).
+            let (mut sv, mut sw) = (*a, *b);
             for lane in 0..LANES {
-                a[lane] += weights[lane] * v[lane];
-                b[lane] += weights[lane] * w[lane];
+                sv[lane] += weights[lane] * v[lane];
+                sw[lane] += weights[lane] * w[lane];
             }
+            (*a, *b) = (sv, sw);
         }
     });
 }

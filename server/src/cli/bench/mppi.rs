@@ -21,6 +21,12 @@ pub struct Args {
     /// Number of timed calls (after 20 warm-up calls).
     #[arg(long, default_value_t = 300)]
     iterations: usize,
+    /// Change one cell of the map before every call, so each call prepares the map again
+    /// (kernel, footprint distances, cells), as a call that meets a new map does. Without it the
+    /// map is the same every call, as for most calls in the pipeline (control at 20 Hz, maps
+    /// at 5 Hz), and the controller keeps its preparation.
+    #[arg(long)]
+    new_map: bool,
 }
 
 /// A map with obstacles and slow patches, so rollouts take varied paths.
@@ -55,7 +61,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     };
     let dt_s = cfg.dt_s;
     let mut mppi = Mppi::new(cfg).context("MPPI config")?;
-    let placed = PlacedMap {
+    let mut placed = PlacedMap {
         map: bench_map()?,
         world_from_ego: Pose2::new(0.0, 0.0, 0.0),
     };
@@ -68,6 +74,11 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let mut now_ns = 0u64;
     pool.install(|| -> anyhow::Result<()> {
         for i in 0..20 + args.iterations {
+            if args.new_map {
+                // A far corner cell, away from every rollout, alternating between two values.
+                let mu = if i % 2 == 0 { 0.9 } else { 0.95 };
+                placed.map.set(0, 0, mu, mu);
+            }
             let input = ControlInput {
                 now_ns,
                 pose_in_world: Pose2::default(),
@@ -98,13 +109,18 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let ns_per_sample_step = median_ms * 1e6 / (args.samples * args.steps) as f64;
     let effective_samples = ess_sum / args.iterations.max(1) as f64;
     println!(
-        "mppi {}×{} on {} threads: median {median_ms:.3} ms, p99 {p99_ms:.3} ms, \
+        "mppi {}×{} on {} threads{}: median {median_ms:.3} ms, p99 {p99_ms:.3} ms, \
          {ns_per_sample_step:.2} ns per sample-step, {effective_samples:.0} effective samples \
          (command v={:.2} ω={:.2})",
-        args.samples, args.steps, args.threads, out.command.v_mps, out.command.omega_radps
+        args.samples,
+        args.steps,
+        args.threads,
+        if args.new_map { ", a new map each call" } else { "" },
+        out.command.v_mps, out.command.omega_radps
     );
     super::print_summary(&serde_json::json!({
         "bench": "mppi", "samples": args.samples, "steps": args.steps, "threads": args.threads,
+        "new_map": args.new_map,
         "median_ms": median_ms, "p99_ms": p99_ms, "ns_per_sample_step": ns_per_sample_step,
         "effective_samples": effective_samples,
     }));
