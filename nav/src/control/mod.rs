@@ -157,7 +157,7 @@ impl Mppi {
             clearance: Clearance::default(),
             filtered: BevMap::filled(crate::map::BevGrid::PAPER, 0.0, 0.0),
             footprint: Footprint::default(),
-            seen: SeenMap::default(),
+            seen: SeenMap::with_capacity(crate::map::BevGrid::PAPER.cells()),
             prepared: Prepared::default(),
             blocks,
             critics,

@@ -17,6 +17,15 @@ pub(super) struct SeenMap {
 }
 
 impl SeenMap {
+    /// Room for a map of `cells` cells, so remembering one allocates nothing.
+    pub(super) fn with_capacity(cells: usize) -> Self {
+        Self {
+            grid: None,
+            mu: Vec::with_capacity(cells),
+            nu: Vec::with_capacity(cells),
+        }
+    }
+
     /// Whether `map` is bit for bit the one remembered (a NaN equals only the same NaN).
     pub(super) fn is(&self, map: &BevMap) -> bool {
         self.grid.as_ref() == Some(map.grid())
@@ -24,8 +33,8 @@ impl SeenMap {
             && same_bits(&self.nu, map.nu())
     }
 
-    /// Remembers `map` (the buffers keep their capacity, so a map of the same size allocates
-    /// nothing).
+    /// Remembers `map` (the buffers keep their capacity: a map no larger than the last, or than
+    /// the paper's grid, allocates nothing).
     fn remember(&mut self, map: &BevMap) {
         self.mu.clear();
         self.mu.extend_from_slice(map.mu());
@@ -149,5 +158,94 @@ impl Mppi {
 fn invalid(e: crate::map::MapError) -> StopReason {
     StopReason::MapInvalid {
         message: e.to_string(),
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::float_cmp)] // Kept and fresh preparations are the same computation: bit-equal.
+mod tests {
+    use super::super::{ControlInput, ControlOutput, Mppi, MppiConfig};
+    use crate::map::{BevGrid, BevMap, PlacedMap};
+    use crate::model::{Command, Pose2};
+
+    fn call(mppi: &mut Mppi, map: &BevMap, now_ns: u64) -> ControlOutput {
+        let placed = PlacedMap {
+            map: map.clone(),
+            world_from_ego: Pose2::new(0.0, 0.0, 0.0),
+        };
+        let reference: Vec<Pose2> = (1..=10)
+            .map(|i| Pose2::new(0.07 * i as f64, 0.0, 0.0))
+            .collect();
+        let mut out = ControlOutput::default();
+        mppi.optimize_into(
+            &ControlInput {
+                now_ns,
+                pose_in_world: Pose2::default(),
+                estimate_ok: true,
+                map: &placed,
+                map_t_ns: now_ns,
+                reference: &reference,
+                current_command: Command::STOP,
+            },
+            &mut out,
+        );
+        assert_eq!(out.stop_reason, None);
+        out
+    }
+
+    /// The preparation `kept` holds equals the one a fresh controller makes for `map`.
+    fn assert_prepared_like_fresh(kept: &Mppi, map: &BevMap) {
+        let mut fresh = Mppi::new(kept.cfg.clone()).unwrap();
+        fresh.set_params(kept.params).unwrap();
+        call(&mut fresh, map, 0);
+        assert_eq!(kept.filtered, fresh.filtered);
+        assert_eq!(kept.cells, fresh.cells);
+        assert_eq!(kept.footprint.dist_m, fresh.footprint.dist_m);
+        assert_eq!(kept.footprint.rule, fresh.footprint.rule);
+        assert_eq!(kept.prepared, fresh.prepared);
+    }
+
+    #[test]
+    fn an_unchanged_map_keeps_its_preparation_and_a_changed_map_or_setting_is_prepared_again() {
+        let cfg = MppiConfig {
+            samples: 64,
+            steps: 10,
+            ..MppiConfig::default()
+        };
+        let g = BevGrid::PAPER;
+        let a = BevMap::filled(g, 1.0, 1.0);
+        let mut b = a.clone();
+        // An obstacle ahead changes the kernel's output, the cells and the distances.
+        b.set(
+            g.x.index_of(1.0).unwrap(),
+            g.y.index_of(0.0).unwrap(),
+            0.0,
+            0.0,
+        );
+        let mut mppi = Mppi::new(cfg).unwrap();
+        call(&mut mppi, &a, 0);
+        assert!(mppi.seen.is(&a) && !mppi.seen.is(&b));
+        call(&mut mppi, &a, 50_000_000);
+        assert_prepared_like_fresh(&mppi, &a);
+        call(&mut mppi, &b, 100_000_000);
+        assert!(mppi.seen.is(&b));
+        assert_prepared_like_fresh(&mppi, &b);
+        // A new kernel size, then a new obstacle threshold, on the same map.
+        let mut params = *mppi.params();
+        params.clearance_k = 5;
+        mppi.set_params(params).unwrap();
+        call(&mut mppi, &b, 150_000_000);
+        assert_eq!(mppi.prepared.kernel, Some(5));
+        assert_prepared_like_fresh(&mppi, &b);
+        mppi.set_obstacle_below_mu(0.5).unwrap();
+        let mut c = b.clone();
+        c.set(0, 0, 0.4, 0.4);
+        call(&mut mppi, &b, 200_000_000);
+        assert_eq!(mppi.prepared.obstacle_below_mu, Some(0.5));
+        assert_prepared_like_fresh(&mppi, &b);
+        // Back to a map seen two calls ago: prepared again, not taken from an older call.
+        call(&mut mppi, &c, 250_000_000);
+        call(&mut mppi, &b, 300_000_000);
+        assert_prepared_like_fresh(&mppi, &b);
     }
 }
