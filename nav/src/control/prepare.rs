@@ -115,7 +115,7 @@ impl Mppi {
         );
         prepared.obstacle_below_mu = Some(sizes.obstacle_below_mu);
         prepared.kernel = None;
-        kernel.map_err(invalid)?;
+        kernel.map_err(|e| invalid(&e))?;
         prepared.kernel = Some(k);
         out.clearance_k_used = k;
         self.unless_stuck(map, out)?;
@@ -147,7 +147,7 @@ impl Mppi {
         self.prepared.kernel = None;
         self.clearance
             .apply(map, 1, &mut self.filtered)
-            .map_err(invalid)?;
+            .map_err(|e| invalid(&e))?;
         rollout::build_cells(&self.filtered, &mut self.cells);
         self.prepared.kernel = Some(1);
         out.clearance_k_used = 1;
@@ -155,7 +155,7 @@ impl Mppi {
     }
 }
 
-fn invalid(e: crate::map::MapError) -> StopReason {
+fn invalid(e: &crate::map::MapError) -> StopReason {
     StopReason::MapInvalid {
         message: e.to_string(),
     }

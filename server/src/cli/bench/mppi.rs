@@ -115,8 +115,13 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         args.samples,
         args.steps,
         args.threads,
-        if args.new_map { ", a new map each call" } else { "" },
-        out.command.v_mps, out.command.omega_radps
+        if args.new_map {
+            ", a new map each call"
+        } else {
+            ""
+        },
+        out.command.v_mps,
+        out.command.omega_radps
     );
     super::print_summary(&serde_json::json!({
         "bench": "mppi", "samples": args.samples, "steps": args.steps, "threads": args.threads,
