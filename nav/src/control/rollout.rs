@@ -3,7 +3,9 @@
 //!
 //! A map lookup is done for all eight lanes at once in three stages: the grid coordinates, cell
 //! indices and fractions of every lane (vectorized), one 32-byte load of each lane's cell
-//! coefficients (the only scalar part), and the bilinear polynomials (vectorized). The heading is
+//! coefficients, and the bilinear polynomials. The loads are per lane, and a profile of the
+//! AVX-512 build shows the compiler keeping the polynomials per lane too (the transposition of
+//! the loaded cells is what it does not vectorize). The heading is
 //! carried as a unit vector turned by a short polynomial of the step angle, so there is no
 //! `sin`/`cos` call in the loop; `yaw` is kept alongside for the heading cost.
 
@@ -550,18 +552,19 @@ fn rotate(c: f32, s: f32, d: f32) -> (f32, f32) {
     (c * cd - s * sd, s * cd + c * sd)
 }
 
-/// How many chunks [`propagate_group`] rolls out side by side. Two, not more: eight lanes of
-/// each state variable per chunk fill the vector registers, and more chunks spill them to the
-/// stack (measured: four were slower).
-pub(crate) const GROUP: usize = 2;
+/// How many chunks [`propagate_group`] rolls out side by side. One: compiled for AVX-512 (see
+/// [`with_best_simd`]) a chunk's state fills the registers, and more chunks spill them to the
+/// stack. Measured on an AMD EPYC with AVX-512, one chunk was about 10 % faster than two, and
+/// two were faster than four. On the SSE baseline two would overlap the lookups' latency better.
+pub(crate) const GROUP: usize = 1;
 
-/// Propagates eq. (1) through the map for the controls of each chunk in `bufs` (at most
-/// [`GROUP`]), filling its states and traction.
+/// Propagates eq. (1) through the map for the controls of each chunk in `bufs`, [`GROUP`] chunks
+/// at a time, filling its states and traction.
 ///
 /// The traction that scales the command `u_t` is the map's at state `x_t`; `mu[t]` is the
 /// traction at `x_{t+1}`, which also feeds the next step. Each step of a rollout waits for the
-/// map lookup of the step before, so one chunk alone is bound by that latency; several
-/// independent chunks in one loop let the processor overlap them.
+/// map lookup of the step before; several chunks in one loop (`GROUP` > 1) let the processor
+/// overlap those waits, at the price of registers.
 #[inline(always)]
 pub(crate) fn propagate_group(p: &Problem<'_>, bufs: &mut [ChunkBuf]) {
     // A loop, not recursion: a recursive function cannot be inlined into `with_best_simd`.
