@@ -62,18 +62,16 @@ pub(crate) struct Rule {
 impl Rule {
     /// Whether a move from a point at distance `d_prev` to the point `(x, y)` at distance `d`
     /// is refused.
+    ///
+    /// It has no branch (the conditions are combined as masks), so a loop over lanes vectorizes.
     #[inline(always)]
     pub(crate) fn refuses(&self, d_prev: f32, d: f32, x: f32, y: f32) -> bool {
-        let closer = d < d_prev;
-        let in_band = closer && d < self.band_m;
-        if d >= self.floor_m {
-            return in_band;
-        }
-        if !self.escape {
-            return true;
-        }
+        let in_band = (d < d_prev) & (d < self.band_m);
+        // A NaN distance counts as below the floor.
+        let below = d < self.floor_m || d.is_nan();
         let along = (x - self.start[0]) * self.away[0] + (y - self.start[1]) * self.away[1];
-        along < -ESCAPE_TOLERANCE_M
+        let approaches = along < -ESCAPE_TOLERANCE_M;
+        (below & (!self.escape | approaches)) | (!below & in_band)
     }
 }
 
@@ -90,8 +88,14 @@ impl Footprint {
     }
 
     /// Computes the distances for `raw` and the rule with the robot at ego `start`.
+    #[cfg(test)]
     pub(crate) fn update(&mut self, raw: &BevMap, sizes: &Sizes, start: (f64, f64)) {
-        let obstacle_below_mu = sizes.obstacle_below_mu;
+        self.update_distances(raw, sizes.obstacle_below_mu);
+        self.update_rule(raw, sizes, start);
+    }
+
+    /// Computes each cell's distance to the nearest obstacle (μ below `obstacle_below_mu`).
+    pub(crate) fn update_distances(&mut self, raw: &BevMap, obstacle_below_mu: f32) {
         let g = *raw.grid();
         let mu = raw.mu();
         self.field.compute(
@@ -102,6 +106,11 @@ impl Footprint {
             |i| mu[i] < obstacle_below_mu,
             &mut self.dist_m,
         );
+    }
+
+    /// The rule with the robot at ego `start`, over the distances [`Footprint::update_distances`]
+    /// made for the same map.
+    pub(crate) fn update_rule(&mut self, raw: &BevMap, sizes: &Sizes, start: (f64, f64)) {
         let (floor_m, band_m) = Self::thresholds_m(raw, sizes);
         let d_start = self.distance_at(raw, start.0, start.1);
         let escape = d_start.is_some_and(|d| f64::from(d) < floor_m);

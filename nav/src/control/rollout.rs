@@ -3,7 +3,9 @@
 //!
 //! A map lookup is done for all eight lanes at once in three stages: the grid coordinates, cell
 //! indices and fractions of every lane (vectorized), one 32-byte load of each lane's cell
-//! coefficients (the only scalar part), and the bilinear polynomials (vectorized). The heading is
+//! coefficients, and the bilinear polynomials. The loads are per lane, and a profile of the
+//! AVX-512 build shows the compiler keeping the polynomials per lane too (the transposition of
+//! the loaded cells is what it does not vectorize). The heading is
 //! carried as a unit vector turned by a short polynomial of the step angle, so there is no
 //! `sin`/`cos` call in the loop; `yaw` is kept alongside for the heading cost.
 
@@ -198,6 +200,55 @@ fn small_to_u32(k: f32) -> u32 {
     (k + MAGIC).to_bits().wrapping_sub(MAGIC.to_bits())
 }
 
+/// Runs `op` compiled for the widest instruction set this processor offers (AVX2 with FMA, or
+/// AVX-512), chosen at run time by `pulp`, or for the baseline target where it has neither.
+/// Everything `op` calls must be `#[inline(always)]` (and not recursive), or it is compiled for
+/// the baseline; a closure would not do, since it is compiled on its own when large. The results
+/// do not depend on the choice: Rust never fuses a multiply and an add on its own, so every
+/// operation rounds as it does on the baseline.
+#[inline(always)]
+pub(crate) fn with_best_simd<Op: pulp::WithSimd>(op: Op) -> Op::Output {
+    pulp::Arch::new().dispatch(op)
+}
+
+/// [`rollout_group`] as an operation for [`with_best_simd`].
+#[derive(Debug)]
+pub(crate) struct RolloutGroup<'a, 'p> {
+    pub p: &'a Problem<'p>,
+    pub nominal_v: &'a [f32],
+    pub nominal_omega: &'a [f32],
+    pub noise: &'a [ChunkNoise],
+    pub bufs: &'a mut [ChunkBuf],
+}
+
+impl pulp::WithSimd for RolloutGroup<'_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        rollout_group(
+            self.p,
+            self.nominal_v,
+            self.nominal_omega,
+            self.noise,
+            self.bufs,
+        );
+    }
+}
+
+/// [`propagate_group`] as an operation for [`with_best_simd`].
+struct PropagateGroup<'a, 'p> {
+    p: &'a Problem<'p>,
+    bufs: &'a mut [ChunkBuf],
+}
+
+impl pulp::WithSimd for PropagateGroup<'_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        propagate_group(self.p, self.bufs);
+    }
+}
+
 /// Velocity and per-step change limits of the sampled controls.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Limits {
@@ -302,7 +353,10 @@ impl ChunkBuf {
 
     /// Propagates this chunk's own controls.
     pub(crate) fn propagate(&mut self, p: &Problem<'_>) {
-        propagate_group(p, std::slice::from_mut(self));
+        with_best_simd(PropagateGroup {
+            p,
+            bufs: std::slice::from_mut(self),
+        });
     }
 }
 
@@ -406,6 +460,7 @@ fn chunk_noise<'a>(
 
 /// The controls `v`, `omega` (time-major) of a whole chunk, with noise from row `offset`.
 #[allow(clippy::too_many_arguments)] // The chunk's inputs and its two outputs, all distinct.
+#[inline(always)]
 pub(crate) fn sample_chunk(
     p: &Problem<'_>,
     nominal_v: &[f32],
@@ -431,6 +486,7 @@ pub(crate) fn sample_chunk(
 /// `acc_v[t][lane]` and `acc_omega[t][lane]`. Making them again is cheaper than storing them:
 /// the work stays in registers.
 #[allow(clippy::too_many_arguments)] // The chunk's inputs, its weights and two accumulators.
+#[inline(always)]
 pub(crate) fn accumulate_chunk(
     p: &Problem<'_>,
     nominal_v: &[f32],
@@ -444,16 +500,20 @@ pub(crate) fn accumulate_chunk(
     let noise = chunk_noise(p, offset);
     sample_with(p, nominal_v, nominal_omega, scales, noise, |t, v, w| {
         if let (Some(a), Some(b)) = (acc_v.get_mut(t), acc_omega.get_mut(t)) {
+            // Summed in registers and stored once (in place, the compiler kept it scalar).
+            let (mut sv, mut sw) = (*a, *b);
             for lane in 0..LANES {
-                a[lane] += weights[lane] * v[lane];
-                b[lane] += weights[lane] * w[lane];
+                sv[lane] += weights[lane] * v[lane];
+                sw[lane] += weights[lane] * w[lane];
             }
+            (*a, *b) = (sv, sw);
         }
     });
 }
 
 /// The controls of eight arbitrary samples; lane `l` reads the pool from flat index `bases[l]`
 /// (its chunk's row times eight plus its lane) in steps of eight.
+#[inline(always)]
 pub(crate) fn sample_lanes(
     p: &Problem<'_>,
     nominal_v: &[f32],
@@ -492,26 +552,27 @@ fn rotate(c: f32, s: f32, d: f32) -> (f32, f32) {
     (c * cd - s * sd, s * cd + c * sd)
 }
 
-/// How many chunks [`propagate_group`] rolls out side by side at most.
-pub(crate) const GROUP: usize = 4;
+/// How many chunks [`propagate_group`] rolls out side by side. One: compiled for AVX-512 (see
+/// [`with_best_simd`]) a chunk's state fills the registers, and more chunks spill them to the
+/// stack. Measured on an AMD EPYC with AVX-512, one chunk was about 10 % faster than two, and
+/// two were faster than four. On the SSE baseline two would overlap the lookups' latency better.
+pub(crate) const GROUP: usize = 1;
 
-/// Propagates eq. (1) through the map for the controls of each chunk in `bufs` (at most
-/// [`GROUP`]), filling its states and traction.
+/// Propagates eq. (1) through the map for the controls of each chunk in `bufs`, [`GROUP`] chunks
+/// at a time, filling its states and traction.
 ///
 /// The traction that scales the command `u_t` is the map's at state `x_t`; `mu[t]` is the
 /// traction at `x_{t+1}`, which also feeds the next step. Each step of a rollout waits for the
-/// map lookup of the step before, so one chunk alone is bound by that latency; several
-/// independent chunks in one loop let the processor overlap them.
+/// map lookup of the step before; several chunks in one loop (`GROUP` > 1) let the processor
+/// overlap those waits, at the price of registers.
+#[inline(always)]
 pub(crate) fn propagate_group(p: &Problem<'_>, bufs: &mut [ChunkBuf]) {
-    match bufs {
-        [a, b, c, d] => propagate_n(p, &mut [a, b, c, d], None),
-        [a, b, c] => propagate_n(p, &mut [a, b, c], None),
-        [a, b] => propagate_n(p, &mut [a, b], None),
-        [a] => propagate_n(p, &mut [a], None),
-        _ => {
-            for chunk in bufs.chunks_mut(GROUP) {
-                propagate_group(p, chunk);
-            }
+    // A loop, not recursion: a recursive function cannot be inlined into `with_best_simd`.
+    for group in bufs.chunks_mut(GROUP) {
+        match group {
+            [a, b] => propagate_n(p, &mut [a, b], None),
+            [a] => propagate_n(p, &mut [a], None),
+            _ => {}
         }
     }
 }
@@ -526,6 +587,7 @@ pub(crate) struct ChunkNoise {
 /// Samples the controls of each chunk in `bufs` (as [`sample_chunk`], chunk `g` with
 /// `noise[g]`) and propagates them (as [`propagate_group`]) in the same loop over the steps,
 /// so the sampling of a step overlaps the map lookups.
+#[inline(always)]
 pub(crate) fn rollout_group(
     p: &Problem<'_>,
     nominal_v: &[f32],
@@ -533,23 +595,15 @@ pub(crate) fn rollout_group(
     noise: &[ChunkNoise],
     bufs: &mut [ChunkBuf],
 ) {
-    let n = noise.len().min(bufs.len());
-    let (noise, bufs) = (&noise[..n], &mut bufs[..n]);
     let nominal = (nominal_v, nominal_omega);
-    match (noise, bufs) {
-        ([n0, n1, n2, n3], [a, b, c, d]) => {
-            propagate_n(p, &mut [a, b, c, d], Some((nominal, [*n0, *n1, *n2, *n3])));
-        }
-        ([n0, n1, n2], [a, b, c]) => {
-            propagate_n(p, &mut [a, b, c], Some((nominal, [*n0, *n1, *n2])));
-        }
-        ([n0, n1], [a, b]) => propagate_n(p, &mut [a, b], Some((nominal, [*n0, *n1]))),
-        ([n0], [a]) => propagate_n(p, &mut [a], Some((nominal, [*n0]))),
-        (noise, bufs) => {
-            let groups = noise.chunks(GROUP).zip(bufs.chunks_mut(GROUP));
-            for (n, b) in groups {
-                rollout_group(p, nominal_v, nominal_omega, n, b);
+    // A loop, not recursion: a recursive function cannot be inlined into `with_best_simd`.
+    for (n, b) in noise.chunks(GROUP).zip(bufs.chunks_mut(GROUP)) {
+        match (n, b) {
+            ([n0, n1], [a, b]) => propagate_n(p, &mut [a, b], Some((nominal, [*n0, *n1]))),
+            ([n0], [a]) | ([n0, _], [a]) | ([n0], [a, _]) => {
+                propagate_n(p, &mut [a], Some((nominal, [*n0])));
             }
+            _ => {}
         }
     }
 }
