@@ -341,3 +341,37 @@ impl Output {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::{RecorderConfig, SessionInfo};
+
+    #[test]
+    fn a_failure_on_the_recorders_thread_is_reported_with_its_own_cause() {
+        let dir = tempfile::tempdir().unwrap();
+        let session = SessionInfo {
+            scenario: "test".into(),
+            robot: "terrasentia".into(),
+            seed: None,
+            mode: "import".into(),
+        };
+        let path = dir.path().join("out.mcap");
+        let rec = Recorder::create(&path, &session, RecorderConfig::default()).unwrap();
+        let cfg = crate::cli::import::robot_config(None).unwrap();
+        let mut w = DriveWriter::new(&cfg, rec, true).unwrap();
+        // A channel the recording does not have: the recorder's thread stops on it.
+        w.ids.insert(7, 999);
+        let mut err = None;
+        for _ in 0..100 {
+            let mut out = vec![(7, 1, Bytes::from_static(b"{}"))];
+            if let Err(e) = w.flush(&mut out) {
+                err = Some(e);
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let e = err.expect("the writer saw the recorder stop");
+        assert!(e.to_string().contains("channel 999"), "{e}");
+    }
+}
