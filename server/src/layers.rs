@@ -14,7 +14,7 @@ const LAYERS: [&[&str]; 8] = [
     &["sinks"],
     &["schemas"],
     &["recording"],
-    &["sources", "perception", "review"],
+    &["sources", "perception", "review", "export"],
     &["pipeline"],
     &["http", "import"],
     &["cli"],

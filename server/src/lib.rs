@@ -3,9 +3,10 @@
 //!
 //! Dependencies point one way (checked by the `layers` test): `protocol` (the wire contract,
 //! a crate of its own) ← `inbox` ← `sinks` ← `schemas` ← `recording` ← `sources`,
-//! `perception` ← `pipeline` ← `http`, `import` ← `cli`.
+//! `perception`, `export` ← `pipeline` ← `http`, `import` ← `cli`.
 
 pub mod cli;
+pub mod export;
 pub mod http;
 pub mod import;
 pub mod inbox;

@@ -379,6 +379,11 @@ try {
     const len = Number(got.headers.get("content-length"));
     await got.body?.cancel();
     if (!got.ok || len !== listedSize || !/^⬇ [\d.]+ [kMG]?B$/.test(dlText)) throw new Error(`download link ${dlText}: HTTP ${got.status}, ${len} bytes against ${listedSize} listed`);
+    // "Export to Rerun" downloads the recording as an .rrd (Rerun's stream header "RRF2").
+    const rrLink = row.first().locator('[data-testid="recording-rerun"]');
+    const rr = await fetch(await rrLink.getAttribute("href"));
+    const rrHead = new Uint8Array(await rr.arrayBuffer()).slice(0, 4);
+    if (!rr.ok || String.fromCharCode(...rrHead) !== "RRF2" || !(await rrLink.getAttribute("download"))?.endsWith(".rrd")) throw new Error(`Export to Rerun: HTTP ${rr.status}, starts ${[...rrHead]}`);
     // Count new sockets from here on: the switch must not open one.
     await page.evaluate(() => {
       const W = window.WebSocket;

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod export;
 pub mod import;
 pub mod label;
 pub mod plan;
@@ -47,6 +48,8 @@ enum Cmd {
     Sim(sim::Args),
     /// Plan once with MPPI on a map PNG and draw the rollouts and the chosen path.
     Plan(plan::Args),
+    /// A recording in another tool's format: `export rerun` writes a Rerun `.rrd`.
+    Export(export::Args),
     /// A recording's mission report (HTML or JSON), or two recordings side by side.
     Report(report::Args),
 }
@@ -80,5 +83,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Sim(args) => sim::main(&args),
         Cmd::Plan(args) => plan::main(&args),
         Cmd::Report(args) => report::main(&args),
+        Cmd::Export(args) => export::main(&args),
     }
 }

@@ -74,6 +74,12 @@ pub struct Args {
     /// docs/reliability.md; `/diagnostics` names the fault while it is on.
     #[arg(long = "fault", value_name = "KIND@START+DURATION")]
     pub faults: Vec<crate::pipeline::faults::Fault>,
+    /// Also send the run to Rerun: `save:FILE.rrd` writes an `.rrd` as the run goes; `serve`
+    /// serves Rerun's gRPC on 127.0.0.1:9876 and its web viewer on :9877 (`serve:HOST:PORT`
+    /// for another address; the viewer takes PORT + 1). A slow viewer or disk never slows the
+    /// run: the sink drops (counted in `/diagnostics`).
+    #[arg(long, value_name = "save:FILE.rrd | serve[:HOST:PORT]")]
+    pub rerun: Option<crate::export::rerun::live::Target>,
 }
 
 /// A running live session: the pipeline thread and the server's address and token.
@@ -259,7 +265,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .context("starting the async runtime")?;
     rt.block_on(async {
         let (scenario, robot) = session_names(args)?;
-        let sinks = recorder_sinks(
+        let mut sinks = recorder_sinks(
             &crate::recording::recordings_dir(args.recordings.as_deref()),
             &scenario,
             &robot,
@@ -267,6 +273,15 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             !args.no_record,
             args.min_free_mib,
         )?;
+        let rerun_line = match &args.rerun {
+            Some(target) => {
+                let (sink, line) =
+                    crate::export::rerun::live::RerunSink::start(target, &scenario)?;
+                sinks.push(Box::new(sink));
+                Some(line)
+            }
+            None => None,
+        };
         let session = start(args, sinks).await?;
         let host = if session.addr.ip().is_unspecified() {
             "localhost".to_owned()
@@ -292,6 +307,9 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             session.addr.port(),
             session.token
         );
+        if let Some(line) = &rerun_line {
+            println!("{line}");
+        }
         println!(
             "takeover code: {} (give it as \"confirm\" to take control from an active \
              controller; only someone who sees this terminal can)",

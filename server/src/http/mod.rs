@@ -64,6 +64,7 @@ pub fn app(state: AppState, switcher: Option<Arc<switch::Switcher>>) -> Router {
         .route("/api/recordings/{name}/story", get(recordings::story))
         .route("/api/recordings/{name}/report", get(recordings::report))
         .route("/api/recordings/{name}/clip", get(recordings::clip))
+        .route("/api/recordings/{name}/rerun", get(recordings::rerun))
         .route("/api/compare", get(recordings::compare));
     if let Some(s) = switcher {
         guarded = guarded.merge(switch::routes(s));

@@ -296,3 +296,62 @@ pub async fn clip(
     }
     Ok((headers, file_body(file)).into_response())
 }
+
+/// Set while a Rerun export runs: one at a time, since a long recording keeps a core busy.
+static RERUN_EXPORT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Clears [`RERUN_EXPORT`] when the export ends, however it ends.
+struct ExportSlot;
+
+impl Drop for ExportSlot {
+    fn drop(&mut self) {
+        RERUN_EXPORT.store(false, std::sync::atomic::Ordering::Release);
+    }
+}
+
+/// `GET /api/recordings/{name}/rerun`: the recording exported to Rerun's `.rrd` (what
+/// `wayfaster export rerun` writes), streamed with its length. It is written to a temporary
+/// file first, which is gone once the answer ends. One export runs at a time; a second
+/// request meanwhile is 503.
+pub async fn rerun(
+    State(s): State<AppState>,
+    UrlPath(name): UrlPath<String>,
+) -> Result<Response, ApiError> {
+    let path = resolve_name(&s.recordings, &name).map_err(|_| bad_name(&name))?;
+    if !path.is_file() {
+        return Err(ApiError::NotFound(format!("no recording {name}")));
+    }
+    if RERUN_EXPORT.swap(true, std::sync::atomic::Ordering::AcqRel) {
+        return Err(ApiError::Unavailable(
+            "a Rerun export is already running; try again when it is done".into(),
+        ));
+    }
+    let slot = ExportSlot;
+    static EXPORTS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = EXPORTS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = std::env::temp_dir().join(format!("wayfaster-rerun-{}-{n}.rrd", std::process::id()));
+    let file = tokio::task::spawn_blocking(move || {
+        let _slot = slot;
+        let done = crate::export::rerun::export_file(&path, &tmp, &mut |_| {});
+        let opened = done.and_then(|_| Ok(std::fs::File::open(&tmp)?));
+        // The open file keeps its data; the name goes at once, so nothing is left behind.
+        let _ = std::fs::remove_file(&tmp);
+        opened
+    })
+    .await?
+    .map_err(|e| ApiError::Internal(format!("{e:#}")))?;
+    let len = file.metadata().map(|m| m.len()).ok();
+    let mut headers = HeaderMap::new();
+    headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
+    let out = format!("{}.rrd", name.trim_end_matches(".mcap"));
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{out}\"")) {
+        headers.insert(header::CONTENT_DISPOSITION, v);
+    }
+    if let Some(len) = len {
+        headers.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
+    }
+    Ok((headers, file_body(file)).into_response())
+}

@@ -322,9 +322,21 @@ async fn a_recordings_story_and_report_come_from_one_reading() {
         story.session.get("scenario").map(String::as_str),
         Some("open-field")
     );
+    // The Rerun export is an .rrd (its stream header, "RRF2"), named after the recording.
+    let (code, body) = check(
+        &app,
+        Method::GET,
+        &format!("/api/recordings/mission.mcap/rerun?{t}"),
+        &[],
+    )
+    .await;
+    assert_eq!(code, 200);
+    assert!(body.starts_with(b"RRF2"), "{:?}", &body[..body.len().min(8)]);
     for (uri, want) in [
         ("/api/recordings/mission.mcap/clip?from_ns=5&to_ns=5", 400),
         ("/api/recordings/none.mcap/clip?from_ns=5&to_ns=6", 404),
+        ("/api/recordings/none.mcap/rerun", 404),
+        ("/api/recordings/..%2Fx.mcap/rerun", 400),
         ("/api/compare?a=mission.mcap&b=none.mcap", 404),
         ("/api/compare?a=mission.mcap", 400),
         ("/api/recordings/mission.mcap/story?buckets=5", 400),

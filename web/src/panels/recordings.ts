@@ -78,8 +78,8 @@ export function mountRecordings(store: Store): {
   let seeking = false;
 
   // The token goes in the link's query: the link points at this page's own server only.
-  const downloadUrl = (name: string) => {
-    const u = new URL(store.client.httpUrl(`/api/recordings/${encodeURIComponent(name)}`));
+  const downloadUrl = (name: string, what = "") => {
+    const u = new URL(store.client.httpUrl(`/api/recordings/${encodeURIComponent(name)}${what}`));
     u.searchParams.set("token", store.client.token);
     return u.toString();
   };
@@ -148,6 +148,20 @@ export function mountRecordings(store: Store): {
                     title: `Download ${r.name} (${size(r.size_bytes)})`,
                   },
                   `⬇ ${size(r.size_bytes)}`,
+                ),
+                " ",
+                // The server exports the recording to Rerun's .rrd on request (one at a time);
+                // open the download with `rerun FILE.rrd` or the Rerun web viewer.
+                h(
+                  "a",
+                  {
+                    class: "small dl",
+                    "data-testid": "recording-rerun",
+                    href: downloadUrl(r.name, "/rerun"),
+                    download: r.name.replace(/\.mcap$/, "") + ".rrd",
+                    title: `Export ${r.name} to Rerun (.rrd: camera and depth in 3-D, BEV maps, rollouts, time series)`,
+                  },
+                  "Export to Rerun",
                 ),
               ),
         ),

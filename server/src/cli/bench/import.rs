@@ -344,7 +344,7 @@ pub(crate) fn write_bag(
 }
 
 /// Peak resident memory of this process so far, MB (`VmHWM`).
-fn peak_rss_mb() -> Option<f64> {
+pub(crate) fn peak_rss_mb() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
@@ -353,7 +353,7 @@ fn peak_rss_mb() -> Option<f64> {
 
 /// CPU time this process has run, all threads, s (`/proc/self/stat` utime + stime, in the
 /// kernel's 100 Hz ticks).
-fn process_cpu_s() -> Option<f64> {
+pub(crate) fn process_cpu_s() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/stat").ok()?;
     // The fields after the command name (which is in parentheses and may hold spaces).
     let rest = s.rsplit_once(')')?.1;

@@ -4,6 +4,7 @@
 //! with `"bench"`, so scripts can read the figures.
 
 mod clearance;
+mod export_rerun;
 pub(crate) mod import;
 mod link;
 mod mppi;
@@ -25,6 +26,8 @@ pub struct Args {
 enum Which {
     /// The clearance kernel on a 100×100 two-channel map.
     Clearance(clearance::Args),
+    /// `wayfaster export rerun` of a recording: seconds, peak memory, the machine's load.
+    ExportRerun(export_rerun::Args),
     /// `wayfaster import` of a generated 2 GB ROS 2 bag, MCAP and .db3: MB/s and peak memory.
     Import(import::Args),
     /// The live ROS 2 link over loopback DDS: RGB-D, GNSS and IMU into the map stage.
@@ -50,6 +53,7 @@ enum Which {
 pub fn main(args: &Args) -> anyhow::Result<()> {
     match &args.which {
         Which::Clearance(a) => clearance::main(a),
+        Which::ExportRerun(a) => export_rerun::main(a),
         Which::Import(a) => import::main(a),
         Which::Link(a) => link::main(a),
         Which::Rhe(a) => rhe::main(a),

@@ -80,6 +80,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         no_record: true,
         min_free_mib: 0,
         faults: Vec::new(),
+        rerun: None,
     };
     let session = run::start(&run_args, Vec::new()).await?;
     let addr = session.addr;
