@@ -47,7 +47,7 @@ def mcap_side(path):
             elif channel.topic == "/raw/camera/calibration":
                 # The export logs the pinhole when the intrinsics change.
                 decoded = factory.decoder_for(channel.message_encoding, schema)(message.data)
-                k = (tuple(decoded.k), decoded.width, decoded.height)
+                k = (tuple(decoded.K), decoded.width, decoded.height)
                 if k != last_k:
                     pinholes += 1
                     last_k = k

@@ -67,18 +67,19 @@ fn run(cmd: &mut Command) -> anyhow::Result<String> {
 fn a_sim_recording_exports_to_an_rrd_that_rerun_reads_back() -> anyhow::Result<()> {
     let dir = scratch("export")?;
     let mcap = dir.join("drive.mcap");
-    run(Command::new(binary()?).args([
-        "sim",
-        "record",
-        "--duration-s",
-        "6",
-        "--seed",
-        "3",
-        "--lighting",
-        "fixed",
-        "--out",
-    ])
-    .arg(&mcap))?;
+    run(Command::new(binary()?)
+        .args([
+            "sim",
+            "record",
+            "--duration-s",
+            "6",
+            "--seed",
+            "3",
+            "--lighting",
+            "fixed",
+            "--out",
+        ])
+        .arg(&mcap))?;
     let rrd = dir.join("drive.rrd");
     let said = run(Command::new(binary()?)
         .args(["export", "rerun"])
@@ -86,7 +87,10 @@ fn a_sim_recording_exports_to_an_rrd_that_rerun_reads_back() -> anyhow::Result<(
         .arg("--out")
         .arg(&rrd))?;
     assert!(said.contains("wrote"), "{said}");
-    assert!(said.contains("no labels"), "the drive has no labels: {said}");
+    assert!(
+        said.contains("no labels"),
+        "the drive has no labels: {said}"
+    );
     let v = check_rrd(&rrd, &mcap, &[])?;
     let entities = v["entities"].as_object().context("entities")?;
     for path in [
@@ -139,7 +143,10 @@ fn a_live_run_saves_an_rrd_of_what_it_recorded() -> anyhow::Result<()> {
         .arg(&dir)
         .args(["--rerun", &target])
         .env("WAYFASTER_WEB_DIR", "/nonexistent"))?;
-    assert!(said.contains(&format!("rerun:     {}", rrd.display())), "{said}");
+    assert!(
+        said.contains(&format!("rerun:     {}", rrd.display())),
+        "{said}"
+    );
     let mcap = std::fs::read_dir(&dir)?
         .flatten()
         .map(|e| e.path())
@@ -148,7 +155,10 @@ fn a_live_run_saves_an_rrd_of_what_it_recorded() -> anyhow::Result<()> {
     // The live sink may drop when it falls behind (never the case in a short run on an idle
     // machine, but a loaded one may): rows are checked to be there and at most the recording's.
     let v = check_rrd(&rrd, &mcap, &["--at-most"])?;
-    assert!(v["entities"]["/world/body"].as_u64().unwrap_or(0) > 10, "{v}");
+    assert!(
+        v["entities"]["/world/body"].as_u64().unwrap_or(0) > 10,
+        "{v}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }
@@ -198,7 +208,10 @@ fn a_live_run_serves_the_web_viewer_on_loopback_and_prints_its_address() -> anyh
         }
     }
     let line = line_of_rerun.context("no rerun: line")?;
-    let want = format!("http://127.0.0.1:{}/?url=rerun%2Bhttp://127.0.0.1:{port}/proxy", port + 1);
+    let want = format!(
+        "http://127.0.0.1:{}/?url=rerun%2Bhttp://127.0.0.1:{port}/proxy",
+        port + 1
+    );
     assert!(line.contains(&want), "{line}");
     // The web viewer's page is served on loopback.
     let mut s = std::net::TcpStream::connect(("127.0.0.1", port + 1))?;
@@ -208,7 +221,15 @@ fn a_live_run_serves_the_web_viewer_on_loopback_and_prints_its_address() -> anyh
     let _ = s.read_to_string(&mut page);
     let _ = child.kill();
     let _ = child.wait();
-    assert!(page.starts_with("HTTP/1.") && page.contains(" 200"), "{}", &page[..page.len().min(200)]);
-    assert!(page.to_lowercase().contains("<html"), "{}", &page[..page.len().min(400)]);
+    assert!(
+        page.starts_with("HTTP/1.") && page.contains(" 200"),
+        "{}",
+        &page[..page.len().min(200)]
+    );
+    assert!(
+        page.to_lowercase().contains("<html"),
+        "{}",
+        &page[..page.len().min(400)]
+    );
     Ok(())
 }

@@ -69,7 +69,11 @@ pub fn describe(input: &std::path::Path, s: &Summary) -> String {
     if s.frames == 0 {
         lines.push("note: no camera frames in this recording".into());
     }
-    if !s.entities.keys().any(|k| k.starts_with("labels") || k == "world/labels") {
+    if !s
+        .entities
+        .keys()
+        .any(|k| k.starts_with("labels") || k == "world/labels")
+    {
         lines.push(
             "note: no labels (/labels/traction); `wayfaster label` adds them to a copy".into(),
         );

@@ -275,8 +275,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         )?;
         let rerun_line = match &args.rerun {
             Some(target) => {
-                let (sink, line) =
-                    crate::export::rerun::live::RerunSink::start(target, &scenario)?;
+                let (sink, line) = crate::export::rerun::live::RerunSink::start(target, &scenario)?;
                 sinks.push(Box::new(sink));
                 Some(line)
             }

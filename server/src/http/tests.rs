@@ -331,7 +331,11 @@ async fn a_recordings_story_and_report_come_from_one_reading() {
     )
     .await;
     assert_eq!(code, 200);
-    assert!(body.starts_with(b"RRF2"), "{:?}", &body[..body.len().min(8)]);
+    assert!(
+        body.starts_with(b"RRF2"),
+        "{:?}",
+        &body[..body.len().min(8)]
+    );
     for (uri, want) in [
         ("/api/recordings/mission.mcap/clip?from_ns=5&to_ns=5", 400),
         ("/api/recordings/none.mcap/clip?from_ns=5&to_ns=6", 404),

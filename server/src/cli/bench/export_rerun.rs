@@ -28,7 +28,10 @@ fn load() -> (f64, usize) {
         .ok()
         .and_then(|s| s.split_whitespace().next()?.parse().ok())
         .unwrap_or(f64::NAN);
-    (l, std::thread::available_parallelism().map_or(0, |n| n.get()))
+    (
+        l,
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+    )
 }
 
 pub fn main(args: &Args) -> anyhow::Result<()> {

@@ -141,10 +141,9 @@ impl Converter {
             "/tf" => self.tf(data),
             "/raw/camera/calibration" => self.camera.calibration(&self.rec, data),
             "/raw/camera/extrinsic" => self.camera.extrinsic(&self.rec, data),
-            "/raw/camera/color" => {
-                self.camera
-                    .raw_colour(&self.rec, t_ns, data, !self.jpeg_colour)
-            }
+            "/raw/camera/color" => self
+                .camera
+                .raw_colour(&self.rec, t_ns, data, !self.jpeg_colour),
             "/camera/color" => Camera::jpeg_colour(&self.rec, data),
             "/raw/camera/depth" => self.camera.depth(&self.rec, t_ns, data),
             "/bev/grid" => self.grid(data, &[("mu", layout::BEV_MU), ("nu", layout::BEV_NU)], 0.0),
@@ -360,12 +359,19 @@ impl Converter {
             let (Some(name), Some(cost)) = (c["name"].as_str(), c["cost"].as_f64()) else {
                 continue;
             };
-            if !cost.is_finite() || !name.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
+            if !cost.is_finite()
+                || !name
+                    .chars()
+                    .all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
             {
                 continue;
             }
             let path = format!("{}/{name}", layout::CRITICS);
-            if self.rec.log(path.as_str(), &rerun::Scalars::single(cost)).is_ok() {
+            if self
+                .rec
+                .log(path.as_str(), &rerun::Scalars::single(cost))
+                .is_ok()
+            {
                 logged.push(path);
             }
         }

@@ -124,12 +124,20 @@ pub const SCALARS: &[ScalarSpec] = &[
     ScalarSpec {
         path: "labels/mu",
         topic: "/labels/traction",
-        pick: |v| (v["ok"].as_bool() == Some(true)).then(|| num(&v["mu"])).flatten(),
+        pick: |v| {
+            (v["ok"].as_bool() == Some(true))
+                .then(|| num(&v["mu"]))
+                .flatten()
+        },
     },
     ScalarSpec {
         path: "labels/nu",
         topic: "/labels/traction",
-        pick: |v| (v["ok"].as_bool() == Some(true)).then(|| num(&v["nu"])).flatten(),
+        pick: |v| {
+            (v["ok"].as_bool() == Some(true))
+                .then(|| num(&v["nu"]))
+                .flatten()
+        },
     },
     ScalarSpec {
         path: "truth/mu",
@@ -172,10 +180,11 @@ pub fn blueprint() -> Blueprint {
     let depth = Spatial2DView::new("depth").with_origin(CAMERA_DEPTH);
     let events = TextLogView::new("events").with_origin(EVENTS);
     let rhe = TimeSeriesView::new("RHE: μ, ν, Δθ, quality").with_origin("rhe");
-    let motion = TimeSeriesView::new("speed and command")
-        .with_contents(["+ /robot/**", "+ /command/**"]);
+    let motion =
+        TimeSeriesView::new("speed and command").with_contents(["+ /robot/**", "+ /command/**"]);
     let critics = TimeSeriesView::new("MPPI costs").with_origin("mppi");
-    let truth = TimeSeriesView::new("labels and truth").with_contents(["+ /labels/**", "+ /truth/**"]);
+    let truth =
+        TimeSeriesView::new("labels and truth").with_contents(["+ /labels/**", "+ /truth/**"]);
     let middle = Vertical::new([camera.into(), depth.into(), events.into()]);
     let right = Vertical::new([rhe.into(), motion.into(), critics.into(), truth.into()]);
     Blueprint::new(

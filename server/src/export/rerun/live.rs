@@ -129,7 +129,9 @@ impl RerunSink {
                     open_browser: false,
                     ..Default::default()
                 })
-                .with_context(|| format!("serving Rerun's web viewer on {host}:{}", grpc_port + 1))?;
+                .with_context(|| {
+                    format!("serving Rerun's web viewer on {host}:{}", grpc_port + 1)
+                })?;
                 let url = format!(
                     "http://{shown}:{}/?url={}",
                     grpc_port + 1,
@@ -202,7 +204,11 @@ impl Sink for RerunSink {
     }
 
     fn open(&mut self, registry: &Registry) -> anyhow::Result<()> {
-        let topics: Vec<String> = registry.channels().iter().map(|c| c.topic.clone()).collect();
+        let topics: Vec<String> = registry
+            .channels()
+            .iter()
+            .map(|c| c.topic.clone())
+            .collect();
         if let Some(tx) = self.topics.take() {
             tx.send(Arc::new(topics))
                 .map_err(|_| anyhow::anyhow!("the Rerun thread stopped"))?;
@@ -211,7 +217,11 @@ impl Sink for RerunSink {
     }
 
     fn push(&mut self, msg: &Message) {
-        self.send(Item::Message(msg.channel, msg.log_time_ns, msg.data.clone()));
+        self.send(Item::Message(
+            msg.channel,
+            msg.log_time_ns,
+            msg.data.clone(),
+        ));
     }
 
     fn note(&mut self, note: &Note) {

@@ -118,7 +118,10 @@ pub fn export_file(
     }
     std::fs::rename(&part, out).with_context(|| format!("writing {}", out.display()))?;
     let rrd_bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
-    Ok(Summary { rrd_bytes, ..summary })
+    Ok(Summary {
+        rrd_bytes,
+        ..summary
+    })
 }
 
 #[cfg(test)]
