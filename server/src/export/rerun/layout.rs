@@ -2,8 +2,8 @@
 //! blueprint (the viewer's opening layout).
 
 use rerun::blueprint::{
-    Blueprint, Horizontal, Spatial2DView, Spatial3DView, TextLogView, TimePanel, TimeSeriesView,
-    Vertical,
+    Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView,
+    TextLogView, TimePanel, TimeSeriesView, Vertical, components::PanelState,
 };
 
 /// The recording's time: the log time of each message (a duration from the sim clock's zero,
@@ -166,7 +166,7 @@ pub const CRITICS: &str = "mppi/critics";
 
 /// The opening layout: the 3-D world (BEV μ, rollouts, route, point cloud) beside the camera,
 /// its depth and the event log, and the time series stacked on the right; the time panel on
-/// the recording's time.
+/// the recording's time, the blueprint and selection panels folded away.
 pub fn blueprint() -> Blueprint {
     let world = Spatial3DView::new("world")
         .with_origin(WORLD)
@@ -174,6 +174,8 @@ pub fn blueprint() -> Blueprint {
             "+ /world/**",
             "- /world/bev/nu",
             "- /world/truth/bev/**",
+            // The 200 m memory would hide the BEV and pull the view out; it is one click away.
+            "- /world/memory/**",
             "- /world/body/camera/image/depth",
         ]);
     let camera = Spatial2DView::new("camera").with_origin(CAMERA_IMAGE);
@@ -192,4 +194,6 @@ pub fn blueprint() -> Blueprint {
             .with_column_shares([0.5, 0.22, 0.28]),
     )
     .with_time_panel(TimePanel::new().with_timeline(TIMELINE_TIME))
+    .with_blueprint_panel(BlueprintPanel::from_state(PanelState::Collapsed))
+    .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed))
 }

@@ -1,4 +1,4 @@
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use bytes::Bytes;
 use serde_json::json;
@@ -15,7 +15,7 @@ const SECONDS: u64 = 6;
 
 /// Writes a drive of [`SECONDS`] s: the pose, the estimate and a plan at 10 Hz, the camera
 /// (calibration, mounting, 8×6 colour and depth) at 5 Hz when `camera`, a BEV map at 2.5 Hz.
-fn drive(dir: &Path, name: &str, camera: bool) -> std::path::PathBuf {
+fn drive(dir: &Path, name: &str, camera: bool) -> PathBuf {
     let path = dir.join(name);
     let session = SessionInfo {
         scenario: "open-field".into(),
