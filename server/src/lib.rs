@@ -3,7 +3,7 @@
 //!
 //! Dependencies point one way (checked by the `layers` test): `protocol` (the wire contract,
 //! a crate of its own) ← `inbox` ← `sinks` ← `schemas` ← `recording` ← `sources`,
-//! `perception` ← `pipeline` ← `http`, `import` ← `cli`.
+//! `perception`, `export` ← `pipeline` ← `http`, `import` ← `cli`.
 
 /// The software's version and the commit it was built from: `0.1.0 (1a2b3c4d5e6f)`.
 pub const VERSION: &str = concat!(
@@ -14,6 +14,7 @@ pub const VERSION: &str = concat!(
 );
 
 pub mod cli;
+pub mod export;
 pub mod http;
 pub mod import;
 pub mod inbox;

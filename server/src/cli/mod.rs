@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod export;
 pub mod import;
 pub mod label;
 pub mod models;
@@ -48,6 +49,8 @@ enum Cmd {
     Sim(sim::Args),
     /// Plan once with MPPI on a map PNG and draw the rollouts and the chosen path.
     Plan(plan::Args),
+    /// A recording in another tool's format: `export rerun` writes a Rerun `.rrd`.
+    Export(export::Args),
     /// A recording's mission report (HTML or JSON), or two recordings side by side.
     Report(report::Args),
     /// The model store: list, show, use, import and export trained models.
@@ -84,5 +87,6 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Plan(args) => plan::main(&args),
         Cmd::Report(args) => report::main(&args),
         Cmd::Models(args) => models::main(&args),
+        Cmd::Export(args) => export::main(&args),
     }
 }
