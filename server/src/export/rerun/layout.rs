@@ -164,7 +164,7 @@ pub const SCALARS: &[ScalarSpec] = &[
 /// The prefix of the critics' series: `mppi/critics/<name>`.
 pub const CRITICS: &str = "mppi/critics";
 
-/// The opening layout: the 3-D world (BEV μ, rollouts, route, point cloud) beside the camera,
+/// The opening layout: the 3-D world around the robot (BEV μ, rollouts, point cloud) beside the camera,
 /// its depth and the event log, and the time series stacked on the right; the time panel on
 /// the recording's time, the blueprint and selection panels folded away.
 pub fn blueprint() -> Blueprint {
@@ -174,8 +174,12 @@ pub fn blueprint() -> Blueprint {
             "+ /world/**",
             "- /world/bev/nu",
             "- /world/truth/bev/**",
-            // The 200 m memory would hide the BEV and pull the view out; it is one click away.
+            // The 200 m memory would hide the BEV and pull the view out, and the route and the
+            // waypoints (up to a course's length away) would frame the robot as a speck; each
+            // is one click away.
             "- /world/memory/**",
+            "- /world/route",
+            "- /world/waypoints",
             "- /world/body/camera/image/depth",
         ]);
     let camera = Spatial2DView::new("camera").with_origin(CAMERA_IMAGE);
