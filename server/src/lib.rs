@@ -2,8 +2,8 @@
 //! app and the command-line tools. The `wayfaster` binary is a thin entry over [`cli`].
 //!
 //! Dependencies point one way (checked by the `layers` test): `protocol` (the wire contract,
-//! a crate of its own) ← `inbox` ← `sinks` ← `schemas` ← `recording` ← `sources`,
-//! `perception`, `export` ← `pipeline` ← `http`, `import` ← `cli`.
+//! a crate of its own) ← `inbox` ← `sinks` ← `schemas` ← `recording`, `store` ← `sources`,
+//! `perception`, `review`, `export` ← `pipeline` ← `http`, `import` ← `cli`.
 
 /// The software's version and the commit it was built from: `0.1.0 (1a2b3c4d5e6f)`.
 pub const VERSION: &str = concat!(
