@@ -28,7 +28,8 @@ if [[ -f web/package.json ]]; then
   step "web: vitest"
   (cd web && npm run --silent test)
   step "web: browser tests (Playwright + Chromium) against the real server"
-  cargo build -p server --locked
+  # The test profile's binary, which the Rust end-to-end tests built already; it lands in target/debug.
+  cargo build --profile test -p server --bin wayfaster --locked
   (cd web && npm run --silent e2e)
 fi
 printf '\nall tests passed\n' >&2
