@@ -175,7 +175,7 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
     });
     let pipeline = std::thread::Builder::new()
         .name("pipeline".into())
-        .spawn(move || pipeline.run(&registry))
+        .spawn(move || pipeline.run(&registry).map(|_timing| ()))
         .context("starting the pipeline thread")?;
     Ok(Session {
         addr,

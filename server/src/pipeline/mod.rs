@@ -23,6 +23,7 @@ pub use publish::raw_messages;
 mod requests;
 mod safety;
 mod services;
+pub mod stages;
 pub mod waypoints;
 mod world;
 
@@ -80,6 +81,23 @@ enum Tick {
     Diagnostics,
     Route,
     World,
+}
+
+impl Tick {
+    /// The stage's name in the timing table.
+    fn stage_name(self) -> &'static str {
+        match self {
+            Tick::Estimate => "estimate (RHE)",
+            Tick::Map => "map",
+            Tick::Control => "control (map, MPPI)",
+            Tick::Pose => "pose",
+            Tick::State => "state",
+            Tick::Mission => "mission",
+            Tick::Diagnostics => "diagnostics",
+            Tick::Route => "route (planner)",
+            Tick::World => "world memory",
+        }
+    }
 }
 
 /// The loop's step on the source clock.
@@ -168,6 +186,8 @@ pub struct Pipeline {
     /// worst lag: a paced pipeline that misses ticks.
     late_steps: u64,
     worst_lag: Duration,
+    /// Wall time per stage, and the map's age at each control tick.
+    stages: stages::Stages,
 }
 
 /// The controller's configuration with the robot profile's limits and footprint, so the
@@ -251,6 +271,7 @@ impl Pipeline {
             frozen_frames: 0,
             late_steps: 0,
             worst_lag: Duration::ZERO,
+            stages: stages::Stages::default(),
             cfg,
         };
         Ok((p, registry, handle))
@@ -292,8 +313,9 @@ impl Pipeline {
         Ok(())
     }
 
-    /// Runs until stopped (or the configured duration); closes the sinks.
-    pub fn run(mut self, registry: &Registry) -> anyhow::Result<()> {
+    /// Runs until stopped (or the configured duration); closes the sinks; returns the run's
+    /// timing per stage.
+    pub fn run(mut self, registry: &Registry) -> anyhow::Result<stages::StageFigures> {
         for s in &mut self.sinks {
             s.open(registry)?;
         }
@@ -330,7 +352,17 @@ impl Pipeline {
             // Requests first, then the source's step, then the ticks that fall due.
             events.extend(self.rx.try_iter().map(Event::Command));
             let cmd = self.applied_command();
+            let step_started = Instant::now();
             let data = self.source.step(cmd, STEP_NS);
+            let with_frame = data.iter().any(|d| matches!(d, Sensor::Camera(_)));
+            self.stages.record(
+                if with_frame {
+                    "source step with a camera frame"
+                } else {
+                    "source step"
+                },
+                step_started.elapsed(),
+            );
             let now_ns = self.source.now_ns();
             // Injected faults act where the source's data enters the pipeline.
             let data = self.faults.apply(now_ns, data);
@@ -350,7 +382,7 @@ impl Pipeline {
         for s in &mut self.sinks {
             s.close()?;
         }
-        Ok(())
+        Ok(self.stage_figures())
     }
 
     /// Pauses a running mission when the source says a required sensor is missing (a live
@@ -410,16 +442,35 @@ impl Pipeline {
     }
 
     fn handle_event(&mut self, ev: Event) {
-        match ev {
-            Event::Sensor(s) => self.on_sensor(s),
-            Event::Tick(t) => self.on_tick(t),
+        let started = Instant::now();
+        let stage = match ev {
+            Event::Sensor(s) => {
+                let stage = if matches!(s, Sensor::Camera(_)) {
+                    "camera frame in"
+                } else {
+                    "other sensors in"
+                };
+                self.on_sensor(s);
+                stage
+            }
+            Event::Tick(t) => {
+                self.on_tick(t);
+                t.stage_name()
+            }
             Event::Command(r) => {
                 let reply = self.on_request(r.client, r.op);
                 if let Some(tx) = r.reply {
                     let _ = tx.send(reply);
                 }
+                "requests"
             }
-        }
+        };
+        self.stages.record(stage, started.elapsed());
+    }
+
+    /// The timing of each stage so far (`wayfaster bench pipeline`).
+    pub fn stage_figures(&self) -> stages::StageFigures {
+        self.stages.figures(self.late_steps, self.worst_lag)
     }
 
     fn on_tick(&mut self, tick: Tick) {
@@ -456,9 +507,12 @@ impl Pipeline {
     }
 
     fn emit_msg(&mut self, msg: &Message) {
+        let started = Instant::now();
         for s in &mut self.sinks {
             s.push(msg);
         }
+        self.stages
+            .record("of which: the sinks (viewers, recorder)", started.elapsed());
     }
 
     fn note(&mut self, note: &Note) {

@@ -69,6 +69,7 @@ impl Pipeline {
             return Err("learned: waiting for the network's first map".into());
         };
         if fresh {
+            self.stages.network_update(m.compute_ms);
             let map = m.map.as_ref().map_err(|e| format!("learned: {e}"))?;
             return Ok(Some((map.clone(), m.world_from_ego, m.stamp_ns)));
         }

@@ -10,6 +10,7 @@ mod link;
 mod mppi;
 mod navigation;
 mod perceive;
+mod pipeline;
 mod plan_route;
 mod render;
 mod rhe;
@@ -46,6 +47,9 @@ enum Which {
     Mppi(mppi::Args),
     /// The paper's Table II: every perception mode on the whole course, N trials each.
     Nav(navigation::Args),
+    /// A mission at real time with the renderer on: each pipeline stage's rate and time per
+    /// call, and the age of the map the controller acts on.
+    Pipeline(pipeline::Args),
     /// The global route planner on a 1000×1000 grid: from scratch and a replan after a change.
     PlanRoute(plan_route::Args),
 }
@@ -63,19 +67,12 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         Which::Sim(a) => sim::main(a),
         Which::Mppi(a) => mppi::main(a),
         Which::Nav(a) => navigation::main(a),
+        Which::Pipeline(a) => pipeline::main(a),
         Which::PlanRoute(a) => plan_route::main(a),
     }
 }
 
-/// Median and 99th percentile of a set of samples, in the samples' unit.
-pub fn median_p99(samples: &mut [f64]) -> (f64, f64) {
-    if samples.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    samples.sort_by(f64::total_cmp);
-    let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
-    (at(0.5), at(0.99))
-}
+pub use crate::pipeline::stages::median_p99;
 
 /// Prints the benchmark's JSON summary as the last line of output.
 pub fn print_summary(value: &serde_json::Value) {

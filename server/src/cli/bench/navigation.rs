@@ -10,7 +10,7 @@
 //! `single-frame` is the WayFAST baseline: the learned network without temporal fusion or
 //! occupancy (the newest frame repeated at zero motion), the closest to it we ship.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -23,6 +23,7 @@ use protocol::Op;
 
 use crate::cli::sim_record::{Driver, HEADLESS_CLIENT, service};
 use crate::inbox::Handle;
+use crate::pipeline::stages::StageFigures;
 use crate::pipeline::{Config, Pipeline};
 use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::Source;
@@ -60,22 +61,25 @@ pub struct Args {
 
 /// One run's figures.
 #[derive(Debug, Clone, Default, serde::Serialize)]
-struct RunResult {
+pub(super) struct RunResult {
     mode: String,
     seed: u64,
     success: bool,
     finished: bool,
-    time_s: f64,
+    pub(super) time_s: f64,
     distance_m: f64,
     interventions: u32,
     collisions: u32,
     tall_grass_s: f64,
-    waypoints_reached: usize,
+    pub(super) waypoints_reached: usize,
     /// When each waypoint was reached (sim time), in the order they were reached.
     waypoint_times_s: Vec<f64>,
-    wall_s: f64,
+    pub(super) wall_s: f64,
     #[serde(skip)]
     track: Vec<[f64; 2]>,
+    /// The pipeline's timing per stage.
+    #[serde(skip)]
+    pub(super) stages: Option<StageFigures>,
 }
 
 /// The sink that scores a run and ends it when the mission is over.
@@ -179,14 +183,45 @@ impl Sink for Scorer {
 }
 
 /// Runs one trial.
+/// How one run drives: the course, the robot, the model, and the pace.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Drive<'a> {
+    pub scenario: &'a str,
+    pub robot: &'a str,
+    pub model: &'a Path,
+    /// A run that has not finished after this much sim time ends.
+    pub max_s: f64,
+    /// Sim seconds per wall second (0: as fast as possible).
+    pub speed: f64,
+    /// Whether the learned network runs on its own thread (as in a live run) or inline (a
+    /// deterministic run).
+    pub threaded: bool,
+    /// Record the run into this folder, as `wayfaster run` does by default.
+    pub record_in: Option<&'a Path>,
+}
+
 fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
+    let drive = Drive {
+        scenario: &args.scenario,
+        robot: &args.robot,
+        model: &args.model,
+        max_s: args.max_s,
+        speed: 0.0,
+        threaded: false,
+        record_in: None,
+    };
+    drive_course(&drive, mode, seed)
+}
+
+/// Drives the scenario's course once in `mode`; returns the run's figures.
+pub(super) fn drive_course(args: &Drive<'_>, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
     let perception = if mode == "single-frame" {
         "learned"
     } else {
         mode
     };
     let (perception, mut learned) =
-        crate::perception::start_up(Some(perception), &args.model, false, false)?;
+        crate::perception::start_up(Some(perception), args.model, args.threaded, false)?;
     if mode == "single-frame"
         && let Ok(l) = learned.as_mut()
     {
@@ -196,7 +231,7 @@ fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
         anyhow::bail!("mode {mode}: perception {perception:?} is not available here");
     }
     let camera = mode != "oracle";
-    let source = SimSource::new(&args.scenario, &args.robot, seed, camera)
+    let source = SimSource::new(args.scenario, args.robot, seed, camera)
         .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let datum = source.datum();
     let waypoints: Vec<Value> = source
@@ -206,7 +241,7 @@ fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
         .collect();
     let n_waypoints = waypoints.len();
     let cfg = Config {
-        speed: 0.0,
+        speed: args.speed,
         perception,
         deadman: Duration::from_secs(30),
         seed,
@@ -214,6 +249,20 @@ fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
     };
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
     pipeline.set_learned(learned);
+    if let Some(dir) = args.record_in {
+        let session = crate::recording::SessionInfo {
+            scenario: args.scenario.to_owned(),
+            robot: args.robot.to_owned(),
+            seed: Some(seed),
+            mode: "live".into(),
+        };
+        let rec = crate::recording::RecorderSink::in_dir_with(
+            dir,
+            &session,
+            crate::recording::RecorderConfig::default(),
+        )?;
+        pipeline.add_sink(Box::new(rec));
+    }
     let driver = Driver {
         handle: handle.clone(),
         datum,
@@ -273,12 +322,13 @@ fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
     done.store(true, Ordering::Relaxed);
     let _ = beat.join();
     eprintln!();
-    outcome?;
+    let stages = outcome?;
     let mut r = match result.lock() {
         Ok(r) => r.clone(),
         Err(p) => p.into_inner().clone(),
     };
     r.wall_s = started.elapsed().as_secs_f64();
+    r.stages = Some(stages);
     r.waypoints_reached = r.waypoints_reached.min(n_waypoints);
     r.success = r.finished
         && r.interventions == 0

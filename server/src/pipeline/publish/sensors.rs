@@ -56,19 +56,20 @@ impl Pipeline {
                 }
             }
             Sensor::Camera(ref frame) => {
-                self.on_frame(frame);
-                self.emit_raw(&s);
                 // A frame that repeats the last one's pixels is a frozen camera: shown and
                 // recorded as it came, but not mapped, so the map ages and the robot stops.
                 let digest = crate::pipeline::faults::frame_digest(frame);
-                if self.frame_digest.replace(digest) == Some(digest) {
+                let frozen = self.frame_digest.replace(digest) == Some(digest);
+                if frozen {
                     self.frozen_frames += 1;
-                    return;
-                }
-                if self.params.perception == PerceptionMode::Learned {
+                } else if self.params.perception == PerceptionMode::Learned {
+                    // The network first, so that encoding the frame for viewers and the
+                    // recorder does not age its map.
                     self.submit_learned(frame);
                 }
-                if let Sensor::Camera(frame) = s {
+                self.on_frame(frame);
+                self.emit_raw(&s);
+                if let (false, Sensor::Camera(frame)) = (frozen, s) {
                     self.last_frame = Some(frame);
                 }
             }
