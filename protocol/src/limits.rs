@@ -84,8 +84,9 @@ pub const LIMITS: [Limit; 8] = [
         name: "read timeout",
         value: READ_TIMEOUT_MS,
         unit: "ms",
-        meaning: "a client silent this long (a half-open link) is closed, which drops its \
-                  lease; the server pings every third of it",
+        meaning: "a client silent this long while its link also takes none of our frames (a \
+                  half-open link) is closed, which drops its lease; the server pings every third \
+                  of it, and data unacknowledged this long closes the socket (TCP user timeout)",
     },
 ];
 

@@ -115,9 +115,7 @@ async fn the_deadman_stops_the_robot_of_a_controller_behind_a_bad_link() -> anyh
     );
     ctl.start_mission_to(lat, lon).await?;
     // Then the far client watches what a console shows (the camera too), so its link is full.
-    // (Only now: while it waits for an answer behind a full 1 Mbit/s downlink it sends
-    // nothing, and its pongs wait behind that backlog, so the server's 10 s read timeout
-    // could close it; a console's heartbeat runs on its own and keeps the uplink alive.)
+    // (Only now, so that its answers above did not wait behind a full 1 Mbit/s downlink.)
     let topics: Vec<String> = ctl
         .topics
         .values()

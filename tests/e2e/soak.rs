@@ -61,10 +61,9 @@ async fn viewer(
 ) -> anyhow::Result<u64> {
     let mut c = Client::connect(&addr, Some(&token), &format!("viewer-{i}")).await?;
     subscribe_console(&mut c).await?;
-    // Like the console, a viewer sends a heartbeat now and then. A client that sends nothing
-    // but pongs is closed by the read timeout once its downlink holds more than 10 s of
-    // backlog (its pongs wait behind it): a throttled reader with the loopback's megabytes of
-    // socket buffers does.
+    // Like the console, a viewer sends a heartbeat now and then. (One that sent nothing would
+    // stay too: its pongs wait behind its backlog, but the frames its link keeps taking count
+    // as life; see sinks::ws::limits_tests.)
     c.send_json(&json!({"op": "clientAdvertise", "channels": [{"id": 1,
         "topic": "/console/heartbeat", "encoding": "json", "schemaName": "Heartbeat"}]}))
         .await?;

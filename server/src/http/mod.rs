@@ -187,9 +187,15 @@ fn sndbuf_bytes() -> usize {
     })
 }
 
-/// Sets the per-connection socket options: no Nagle delay, a bounded send queue.
+/// Sets the per-connection socket options: no Nagle delay, a bounded send queue, and data
+/// that the peer has not acknowledged for the read timeout closes the socket (a half-open link
+/// is found by the kernel even while the server still has room to write).
 fn tune_socket(tcp: &mut tokio::net::TcpStream) {
     let _ = tcp.set_nodelay(true);
+    #[cfg(target_os = "linux")]
+    let _ = socket2::SockRef::from(&*tcp).set_tcp_user_timeout(Some(
+        std::time::Duration::from_millis(protocol::limits::READ_TIMEOUT_MS),
+    ));
     let bytes = sndbuf_bytes();
     if bytes == 0 {
         return;

@@ -70,7 +70,14 @@ where
             _ = &mut writer => break,
         };
         let Ok(frame) = frame else {
-            // Nothing at all (not even a pong to our pings) for the read timeout: a half-open
+            // Nothing from the client for the read timeout, but our frames still leave: its TCP
+            // takes them, so the link is slow, not dead (a pong can wait behind megabytes in
+            // its receive buffer). A half-open link takes nothing once the send buffer is full
+            // (64 KiB), and the kernel's user timeout closes the socket too.
+            if shared.wrote_within(read_timeout) {
+                continue;
+            }
+            // Nothing at all (not even a pong to our pings) and nothing taken: a half-open
             // link. Closing it drops the client's lease, so no ghost keeps control.
             let _ = ctrl.try_send(WsMsg::Close(Some(CloseFrame {
                 code: 1001,
@@ -105,8 +112,13 @@ where
     }
     drop(membership);
     // Give the writer a moment to flush a close frame, then stop it.
-    if !writer.is_finished() {
-        let _ = tokio::time::timeout(Duration::from_millis(500), writer).await;
+    if !writer.is_finished()
+        && tokio::time::timeout(Duration::from_millis(500), &mut writer)
+            .await
+            .is_err()
+    {
+        // A writer stuck on a dead link would hold the socket until the kernel gave up.
+        writer.abort();
     }
 }
 
@@ -480,6 +492,19 @@ struct LinkStats {
     camera_fps: f64,
 }
 
+/// Sends one frame; whether it went (a frame that went marks the client's link as alive).
+async fn send<T: futures_util::Sink<WsMsg> + Unpin>(
+    tx: &mut T,
+    shared: &ClientShared,
+    m: WsMsg,
+) -> bool {
+    let sent = tx.send(m).await.is_ok();
+    if sent {
+        shared.mark_wrote();
+    }
+    sent
+}
+
 async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
     hub: Arc<Hub>,
     shared: Arc<ClientShared>,
@@ -505,7 +530,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
         // Control frames (replies, status) always go first.
         while let Ok(m) = ctrl.try_recv() {
             let is_close = matches!(m, WsMsg::Close(_));
-            if tx.send(m).await.is_err() || is_close {
+            if !send(&mut tx, &shared, m).await || is_close {
                 return;
             }
         }
@@ -518,17 +543,19 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
             // went back (a replay's seek, a switch between live and replay).
             if msg.log_time_ns >= last_time_sent + 100_000_000 || msg.log_time_ns < last_time_sent {
                 last_time_sent = msg.log_time_ns;
-                if tx
-                    .send(WsMsg::Binary(frames::time(msg.log_time_ns)))
-                    .await
-                    .is_err()
+                if !send(
+                    &mut tx,
+                    &shared,
+                    WsMsg::Binary(frames::time(msg.log_time_ns)),
+                )
+                .await
                 {
                     return;
                 }
             }
             let frame = encode_for_client(&hub, &msg, sub, &mut stats, &ceiling).await;
             stats.bytes += frame.len() as u64;
-            if tx.send(WsMsg::Binary(frame)).await.is_err() {
+            if !send(&mut tx, &shared, WsMsg::Binary(frame)).await {
                 return;
             }
             if stats.window_start.elapsed() >= Duration::from_secs(1) {
@@ -542,7 +569,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
                 None => return,
                 Some(m) => {
                     let is_close = matches!(m, WsMsg::Close(_));
-                    if tx.send(m).await.is_err() || is_close {
+                    if !send(&mut tx, &shared, m).await || is_close {
                         return;
                     }
                 }
@@ -553,7 +580,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
                 // (which keeps the reader's timeout from firing); a half-open link does not.
                 let ping_every = (protocol::limits::READ_TIMEOUT_MS / 3000).max(1);
                 if ticks.is_multiple_of(ping_every)
-                    && tx.send(WsMsg::Ping(bytes::Bytes::new())).await.is_err()
+                    && !send(&mut tx, &shared, WsMsg::Ping(bytes::Bytes::new())).await
                 {
                     return;
                 }
@@ -565,7 +592,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
                     let v = link_json(&hub, &shared, &stats, &name);
                     let t = hub.latest_time_ns.load(Ordering::Relaxed);
                     let data = frames::message_data(sub, t, v.to_string().as_bytes());
-                    if tx.send(WsMsg::Binary(data)).await.is_err() {
+                    if !send(&mut tx, &shared, WsMsg::Binary(data)).await {
                         return;
                     }
                 }

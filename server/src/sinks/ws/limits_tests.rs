@@ -24,20 +24,32 @@ fn hub() -> (Arc<Hub>, std::sync::mpsc::Receiver<crate::inbox::Request>) {
     )
 }
 
+/// A sink that takes `room` frames (a socket's send buffer) and then never completes a send:
+/// the link is dead and nothing acknowledges what we wrote. The frames it took go to `out`.
+fn dead_after(
+    room: usize,
+    out: tokio::sync::mpsc::UnboundedSender<WsMsg>,
+) -> impl futures_util::Sink<WsMsg, Error = std::convert::Infallible> {
+    futures_util::sink::unfold((out, 0_usize), move |(tx, taken), m: WsMsg| async move {
+        if taken >= room {
+            std::future::pending::<()>().await;
+        }
+        let _ = tx.send(m);
+        Ok::<_, std::convert::Infallible>((tx, taken + 1))
+    })
+}
+
 #[tokio::test(start_paused = true)]
 async fn a_silent_client_is_closed_after_the_read_timeout_and_leaves() {
     let (hub, pipeline) = hub();
     // What the server writes to the client, as the test sees it.
     let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<WsMsg>();
-    let sink = futures_util::sink::unfold(out_tx, |tx, m: WsMsg| async move {
-        let _ = tx.send(m);
-        Ok::<_, std::convert::Infallible>(tx)
-    });
-    // A client that never sends a frame, not even a pong: a half-open link.
+    // A half-open link: the client never sends a frame, not even a pong, and the socket takes
+    // the three hello frames and then nothing more.
     let silent = futures_util::stream::pending::<Result<WsMsg, axum::Error>>();
     let task = tokio::spawn(serve_split(
         hub.clone(),
-        Box::pin(sink),
+        Box::pin(dead_after(3, out_tx)),
         silent,
         Some("ghost".into()),
     ));
@@ -51,15 +63,12 @@ async fn a_silent_client_is_closed_after_the_read_timeout_and_leaves() {
         "still open past the read timeout"
     );
     assert_eq!(hub.client_count(), 0);
-    let mut close = None;
-    while let Ok(m) = out_rx.try_recv() {
-        if let WsMsg::Close(Some(f)) = m {
-            close = Some((f.code, f.reason.to_string()));
-        }
+    let mut taken = 0;
+    while out_rx.try_recv().is_ok() {
+        taken += 1;
     }
-    let close = close.unwrap_or_default();
-    assert_eq!(close.0, 1001, "{close:?}");
-    assert!(close.1.contains("read timeout"), "{close:?}");
+    // The close frame cannot reach a dead link; the three hello frames did.
+    assert_eq!(taken, 3);
     // The pipeline heard it come and go: `Disconnected` drops its lease
     // (pipeline::services::tests checks that part).
     let ops: Vec<Op> = pipeline.try_iter().map(|r| r.op).collect();
@@ -68,6 +77,30 @@ async fn a_silent_client_is_closed_after_the_read_timeout_and_leaves() {
         "{ops:?}"
     );
     assert!(matches!(ops.last(), Some(Op::Disconnected)), "{ops:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_client_that_only_reads_stays_while_its_link_takes_our_frames() {
+    let (hub, _pipeline) = hub();
+    let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<WsMsg>();
+    // A Foxglove viewer behind a slow link: it sends nothing (its pongs wait behind the data in
+    // its receive buffer), but its TCP keeps taking what we send.
+    let silent = futures_util::stream::pending::<Result<WsMsg, axum::Error>>();
+    let task = tokio::spawn(serve_split(
+        hub.clone(),
+        Box::pin(dead_after(usize::MAX, out_tx)),
+        silent,
+        Some("viewer".into()),
+    ));
+    tokio::time::sleep(Duration::from_millis(3 * READ_TIMEOUT_MS)).await;
+    assert!(!task.is_finished(), "a reading client was closed as dead");
+    assert_eq!(hub.client_count(), 1);
+    let mut pings = 0;
+    while let Ok(m) = out_rx.try_recv() {
+        pings += usize::from(matches!(m, WsMsg::Ping(_)));
+    }
+    assert!(pings >= 3, "{pings} pings in three read timeouts");
+    task.abort();
 }
 
 #[tokio::test(start_paused = true)]

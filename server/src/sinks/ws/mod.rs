@@ -39,6 +39,9 @@ pub struct ClientShared {
     seen_ns: AtomicU64,
     /// When its last op frame came.
     heard: Mutex<std::time::Instant>,
+    /// When a frame to it was last handed to the socket: the peer's TCP is taking our data, so
+    /// it is alive even when it sends nothing (tokio's clock, for the paused-clock tests).
+    wrote: Mutex<tokio::time::Instant>,
 }
 
 impl ClientShared {
@@ -54,7 +57,19 @@ impl ClientShared {
             closed: AtomicBool::new(false),
             seen_ns: AtomicU64::new(0),
             heard: Mutex::new(std::time::Instant::now()),
+            wrote: Mutex::new(tokio::time::Instant::now()),
         }
+    }
+
+    fn mark_wrote(&self) {
+        if let Ok(mut w) = self.wrote.lock() {
+            *w = tokio::time::Instant::now();
+        }
+    }
+
+    /// Whether a frame to this client left within `window`.
+    fn wrote_within(&self, window: std::time::Duration) -> bool {
+        self.wrote.lock().is_ok_and(|w| w.elapsed() < window)
     }
 
     fn mark_heard(&self) {
