@@ -7,7 +7,9 @@
   depth logits and context; voxels ⊕ occupancy → features), for runtimes that splat themselves.
 
 Every file carries the config as JSON in its metadata (key ``wayfaster_config``) and the
-weights' origin (key ``wayfaster_weights``). See ``models/CONTRACT.md``.
+weights' origin (key ``wayfaster_weights``). See ``models/CONTRACT.md``. The graphs are traced
+from the export form of the network (``export_form.py``: the same function written with the
+operators ONNX Runtime runs fast).
 
 Usage: ``python -m wayfaster_train.export --config paper --out models/`` (random weights unless
 ``--weights checkpoint.pt``).
@@ -24,6 +26,7 @@ from pathlib import Path
 import torch
 
 from .config import NetConfig, preset
+from .export_form import FrameEncoderExport, export_form
 from .model import WayFaster, build
 
 OPSET = 18
@@ -52,28 +55,19 @@ def example_inputs(cfg: NetConfig, seed: int = 0) -> dict[str, torch.Tensor]:
     )
 
 
-class _Frame(torch.nn.Module):
-    def __init__(self, net: WayFaster):
-        super().__init__()
-        self.net = net.frame
-
-    def forward(self, image, occupancy, intrinsics, ego_from_camera):
-        return self.net(image, occupancy, intrinsics, ego_from_camera)
-
-
 class _Image(torch.nn.Module):
-    def __init__(self, net: WayFaster):
+    def __init__(self, frame: FrameEncoderExport):
         super().__init__()
-        self.net = net.frame
+        self.net = frame
 
     def forward(self, image):
         return self.net.lift(image)
 
 
 class _Compress(torch.nn.Module):
-    def __init__(self, net: WayFaster):
+    def __init__(self, frame: FrameEncoderExport):
         super().__init__()
-        self.net = net.frame
+        self.net = frame
 
     def forward(self, voxels, occupancy):
         return self.net.compress_voxels(voxels, occupancy)
@@ -109,6 +103,7 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
     cfg = net.cfg
     name = name or cfg.name
     net.eval()
+    form = export_form(net)
     ex = example_inputs(cfg)
     meta = {"wayfaster_config": cfg.to_json(), "wayfaster_weights": weights, "wayfaster_contract": "1"}
     paths = {
@@ -121,7 +116,7 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
     with torch.no_grad():
         frame_args = (ex["images"][:, 0], ex["occupancy"][:, 0], ex["intrinsics"][:, 0], ex["ego_from_camera"][:, 0])
         _export(
-            _Frame(net),
+            form.frame,
             frame_args,
             paths["frame"],
             ["image", "occupancy", "intrinsics", "ego_from_camera"],
@@ -130,7 +125,7 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
         )
         depth0, context0 = net.frame.lift(frame_args[0])
         _export(
-            _Image(net),
+            _Image(form.frame),
             (frame_args[0],),
             paths["image"],
             ["image"],
@@ -139,7 +134,7 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
         )
         vox0 = net.frame.splat(depth0, context0, frame_args[2], frame_args[3])
         _export(
-            _Compress(net),
+            _Compress(form.frame),
             (vox0, frame_args[1]),
             paths["compress"],
             ["voxels", "occupancy"],
@@ -148,7 +143,7 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
         )
         feats = torch.cat([net.frame(*(ex[k][:, i] for k in ("images", "occupancy", "intrinsics", "ego_from_camera")))[0].unsqueeze(1) for i in range(cfg.frames)], dim=1)
         _export(
-            net.fusion,
+            form.fusion,
             (feats, ex["ego_from_frame"]),
             paths["fusion"],
             ["frame_features", "ego_from_frame"],
@@ -157,7 +152,7 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
         )
         full_args = tuple(ex[k] for k in ("images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame"))
         _export(
-            net,
+            form,
             full_args,
             paths["full"],
             ["images", "occupancy", "intrinsics", "ego_from_camera", "ego_from_frame"],

@@ -1,7 +1,8 @@
 """Weights back from an exported model: fine-tuning can start from an ``.onnx`` file when its
 PyTorch checkpoint is gone.
 
-The exporter folds each BatchNorm into the convolution before it: the file holds ``P.weight``
+The exporter (which traces ``export_form.py``'s rewrite of the network, whose tensors
+``export_form.training_tensors`` renames and reshapes back) folds each BatchNorm into the convolution before it: the file holds ``P.weight``
 (the folded kernel) and ``P.weight_bias`` (the folded bias) for a convolution ``P`` that had a
 BatchNorm, and ``P.weight`` / ``P.bias`` as they were for one that had none. :func:`load_onnx`
 puts the folded kernel back into ``P`` and makes its BatchNorm an exact "add the bias" in eval
@@ -43,7 +44,10 @@ def load_onnx(net: nn.Module, path: Path) -> int:
     import onnx
     from onnx import numpy_helper
 
+    from .export_form import training_tensors
+
     inits = {i.name: numpy_helper.to_array(i).copy() for i in onnx.load(str(path)).graph.initializer}
+    inits = training_tensors(inits, net)
     modules = dict(net.named_modules())
     params = dict(net.named_parameters())
     buffers = dict(net.named_buffers())
