@@ -12,7 +12,9 @@ from the export form of the network (``export_form.py``: the same function writt
 operators ONNX Runtime runs fast).
 
 Usage: ``python -m wayfaster_train.export --config paper --out models/`` (random weights unless
-``--weights checkpoint.pt``).
+``--weights checkpoint.pt``, or ``--init-from X.onnx`` for the weights of an earlier export).
+With ``--quantize --calib-data DIR`` it also writes the int8 files ``<name>-int8…`` (see
+``quantize.py``), and with ``--heldout-data DIR`` checks them against the float files there.
 """
 
 from __future__ import annotations
@@ -162,8 +164,16 @@ def export_all(net: WayFaster, out_dir: Path, weights: str, name: str | None = N
     return paths
 
 
-def load_net(cfg: NetConfig, weights: str | None, seed: int) -> tuple[WayFaster, str]:
+def load_net(cfg: NetConfig, weights: str | None, seed: int, init_from: str | None = None) -> tuple[WayFaster, str]:
     net = build(cfg, seed=seed)
+    if init_from:
+        import onnx
+
+        from .unfuse import load_onnx
+
+        load_onnx(net, Path(init_from))
+        meta = {p.key: p.value for p in onnx.load(init_from, load_external_data=False).metadata_props}
+        return net.eval(), meta.get("wayfaster_weights", f"from {init_from}")
     if weights:
         state = torch.load(weights, map_location="cpu")
         net.load_state_dict(state.get("model", state))
@@ -181,11 +191,33 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1]), help="output folder")
     ap.add_argument("--weights", default=None, help="checkpoint (state dict); random init if absent")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init-from", default=None, help="the weights of an exported model (.onnx); its config must be --config's")
+    ap.add_argument("--name", default=None, help="file stem (default: the config's name)")
+    ap.add_argument("--quantize", action="store_true", help="also write int8 files <name>-int8… (needs --calib-data)")
+    ap.add_argument("--calib-data", nargs="+", default=None, help="folders of recordings to calibrate the int8 ranges on")
+    ap.add_argument("--calib-samples", type=int, default=16, help="calibration samples, evenly spaced")
+    ap.add_argument("--heldout-data", nargs="+", default=None, help="folders of held-out recordings to check int8 against float on")
+    ap.add_argument("--heldout-samples", type=int, default=None, help="held-out samples, evenly spaced (default: all)")
+    ap.add_argument("--labels", choices=("rhe", "truth"), default="rhe")
     a = ap.parse_args(argv)
+    if a.quantize and not a.calib_data:
+        ap.error("--quantize needs --calib-data: the int8 ranges are calibrated on recorded frames")
     cfg = NetConfig.from_yaml(Path(a.config)) if a.config.endswith((".yaml", ".yml")) else preset(a.config)
-    net, origin = load_net(cfg, a.weights, a.seed)
-    paths = export_all(net, Path(a.out), origin)
-    print(json.dumps({k: str(v) for k, v in paths.items()}))
+    net, origin = load_net(cfg, a.weights, a.seed, a.init_from)
+    name = a.name or cfg.name
+    paths = export_all(net, Path(a.out), origin, name=name)
+    out = {k: str(v) for k, v in paths.items()}
+    if a.quantize:
+        from .quantize import heldout_check, quantize_all, rewrite_info
+
+        qpaths, info = quantize_all(net, paths, [Path(d) for d in a.calib_data], a.calib_samples, name, a.labels)
+        if a.heldout_data:
+            info["check"] = heldout_check(paths["full"], qpaths["full"], [Path(d) for d in a.heldout_data], a.heldout_samples,
+                                          label_source=a.labels)  # fmt: skip
+            rewrite_info(qpaths, info)
+            print(f"[quantize] held-out check: {json.dumps(info['check'])}", file=sys.stderr)
+        out.update({f"{k}_int8": str(v) for k, v in qpaths.items()})
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

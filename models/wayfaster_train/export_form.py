@@ -8,9 +8,11 @@ The training model (``model.py``) is unchanged; these modules wrap its layers an
   generic im2col path and never in its blocked (NCHWc) layout; a causal ``(2, k, k)`` kernel
   without temporal padding is the sum of two ``k × k`` kernels on consecutive frames, so it is
   one 2-D convolution over the frame pairs' channels concatenated, with frames in the batch.
-- **Channels padded to a multiple of 16** at the compressor's input (``C·Z + Z``: 975 for
-  ``paper``), with zero weights on the padding: ORT moves a convolution into its blocked layout
-  only when its input channels divide into the block (16 with AVX-512).
+- **The compressor as two convolutions**, one over the context voxels and one over the
+  occupancy, added: the concatenation had ``C·Z + Z`` channels (975 for ``paper``), and ORT
+  moves a convolution into its blocked layout only when its input channels divide into the
+  block (16 with AVX-512; the voxels' ``C·Z`` do, padded with zero weights where not); and
+  int8 quantizes each input with its own scale.
 - **The lift-splat as gathers** in the whole network: ORT's 5-D ``GridSample`` is a generic
   per-element loop (60 % of the whole pass for ``paper``). Trilinear sampling of
   ``softmax(depth) ⊗ context`` factors into 4 image corners, each a row gather of channel-last
@@ -129,8 +131,11 @@ def splat_gather(cfg: NetConfig, centres: torch.Tensor, depth_logits: torch.Tens
 
 
 class FrameEncoderExport(nn.Module):
-    """:class:`model.FrameEncoder` with the splat by gathers and the compressor's input padded
-    to the channel block."""
+    """:class:`model.FrameEncoder` with the splat by gathers and the compressor split in two:
+    one convolution over the context voxels (padded to the channel block) and one over the
+    occupancy, added, with the BatchNorm folded into them. Each input is then quantized with
+    its own scale: in one tensor, occupancy's 0/1 would set the scale and round the context
+    voxels (a few thousandths) to zero."""
 
     def __init__(self, frame: FrameEncoder):
         super().__init__()
@@ -138,14 +143,17 @@ class FrameEncoderExport(nn.Module):
         self.image = frame.image
         self.register_buffer("centres", frame.centres.clone(), persistent=False)
         conv, bn = frame.compress[0], frame.compress[1]
-        cin = conv.in_channels
-        self.pad_channels = padded_channels(cin) - cin
-        w = conv.weight.detach()
+        scale = (bn.weight / torch.sqrt(bn.running_var + bn.eps)).detach()
+        w = conv.weight.detach() * scale.view(-1, 1, 1, 1)
+        nz = self.cfg.nz
+        wv, wo = w[:, :-nz], w[:, -nz:]
+        self.pad_channels = padded_channels(wv.shape[1]) - wv.shape[1]
         if self.pad_channels:
-            w = torch.cat([w, w.new_zeros(w.shape[0], self.pad_channels, *w.shape[2:])], dim=1)
-        self.compress_weight = nn.Parameter(w.clone())
+            wv = torch.cat([wv, wv.new_zeros(wv.shape[0], self.pad_channels, *wv.shape[2:])], dim=1)
+        self.compress_voxel_weight = nn.Parameter(wv.clone())
+        self.compress_occupancy_weight = nn.Parameter(wo.clone())
+        self.compress_bias = nn.Parameter((bn.bias - bn.running_mean * scale).detach().clone())
         self.compress_padding = conv.padding
-        self.compress_bn = bn
 
     def lift(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.image(image)
@@ -154,12 +162,12 @@ class FrameEncoderExport(nn.Module):
         return splat_gather(self.cfg, self.centres, depth_logits, context, intrinsics, ego_from_camera)
 
     def compress_voxels(self, voxels: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
-        parts = [voxels, occupancy]
         if self.pad_channels:
-            b, _, ny, nx = occupancy.shape
-            parts.append(occupancy.new_zeros(b, self.pad_channels, ny, nx))
-        x = F.conv2d(torch.cat(parts, dim=1), self.compress_weight, padding=self.compress_padding)
-        return F.relu(_bn(x, self.compress_bn))
+            b, _, ny, nx = voxels.shape
+            voxels = torch.cat([voxels, voxels.new_zeros(b, self.pad_channels, ny, nx)], dim=1)
+        p = self.compress_padding
+        x = F.conv2d(voxels, self.compress_voxel_weight, self.compress_bias, padding=p)
+        return F.relu(x + F.conv2d(occupancy, self.compress_occupancy_weight, padding=p))
 
     def forward(self, image, occupancy, intrinsics, ego_from_camera):
         depth_logits, context = self.lift(image)
@@ -198,6 +206,7 @@ def training_tensors(inits: dict, net: WayFaster) -> dict:
 
     out = {}
     cin = net.frame.compress[0].in_channels
+    voxel_weight = occupancy_weight = None
     for name, v in inits.items():
         stem, _, leaf = name.rpartition(".")
         bias = leaf.endswith("_bias")
@@ -211,8 +220,14 @@ def training_tensors(inits: dict, net: WayFaster) -> dict:
                     v = v[:, :, None]
             key = f"{stem}.{base.removesuffix('_weight')}.0.weight" + ("_bias" if bias else "")
             out[key] = v
-        elif stem == "frame" and base == "compress_weight":
-            out["frame.compress.0.weight" + ("_bias" if bias else "")] = v if bias else v[:, :cin]
+        elif name == "frame.compress_voxel_weight":
+            voxel_weight = v[:, : cin - net.cfg.nz]
+        elif name == "frame.compress_occupancy_weight":
+            occupancy_weight = v
+        elif name == "frame.compress_bias":
+            out["frame.compress.0.weight_bias"] = v
         else:
             out[name] = v
+    if voxel_weight is not None and occupancy_weight is not None:
+        out["frame.compress.0.weight"] = np.concatenate([voxel_weight, occupancy_weight], axis=1)
     return out
