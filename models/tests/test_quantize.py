@@ -1,6 +1,6 @@
 """``export --quantize``: int8 files beside the float ones, with the float files' interface, their
-calibration set in the metadata, the lift-splat and the compressor left in float, and outputs
-close to the float model's on frames it was not calibrated on."""
+calibration set in the metadata, the lift-splat left in float, and outputs close to the float
+model's on frames it was not calibrated on."""
 
 from __future__ import annotations
 
@@ -55,9 +55,9 @@ def test_every_part_has_an_int8_twin_with_the_same_interface_and_metadata(quanti
         assert lo <= check["mae_int8_minus_fp32"] <= hi
 
 
-def test_convolutions_run_in_int8_and_the_splat_and_compressor_stay_float(quantized):
+def test_convolutions_run_in_int8_and_the_splat_stays_float(quantized):
     out = quantized / "out"
-    for part in (".image", ".fusion", ".frame", ""):
+    for part in (".image", ".compress", ".fusion", ".frame", ""):
         g = onnx.load(str(out / f"tiny-int8{part}.onnx")).graph
         ops = [n.op_type for n in g.node]
         assert "QuantizeLinear" in ops and "DequantizeLinear" in ops, part
@@ -66,8 +66,12 @@ def test_convolutions_run_in_int8_and_the_splat_and_compressor_stay_float(quanti
     for n in g.node:
         if n.op_type in ("Gather", "GridSample", "Softmax"):
             assert producer.get(n.input[0]) is None or producer[n.input[0]].op_type != "DequantizeLinear", n.name
-    ops = [n.op_type for n in onnx.load(str(out / "tiny-int8.compress.onnx")).graph.node]
-    assert "QuantizeLinear" not in ops
+    # The compressor is one convolution over the scaled voxels ⊕ occupancy; the scaling is float.
+    g = onnx.load(str(out / "tiny-int8.compress.onnx")).graph
+    inits = {i.name for i in g.initializer}
+    scaling = [n for n in g.node if n.name == "voxel_equalization"]
+    assert len(scaling) == 1 and scaling[0].op_type == "Mul" and scaling[0].input[1] in inits
+    assert sum(n.op_type == "Conv" for n in g.node) == 1
 
 
 def test_int8_outputs_are_close_to_float_on_frames_not_calibrated_on(quantized):

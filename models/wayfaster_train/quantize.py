@@ -9,13 +9,16 @@ figures are in docs/decisions (int8 inference).
 
 - Weights: signed int8, per output channel. Activations: unsigned int8, per tensor, ranges from
   the min/max over the calibration frames.
+- The compressor is rewritten for int8 (:func:`equalize_voxels`): its context voxels span 10⁵
+  between height layers (the ground layer holds nearly all of the depth probability), so one
+  int8 scale per tensor would round most of them to zero; each voxel channel is scaled to the
+  same range first (by its largest |value| over the calibration frames) and the weights carry
+  the inverse. It is one convolution over voxels ⊕ occupancy, as in training: two convolutions
+  added (the float export's form) would round each partial sum to int8.
 - Left in float: the lift-splat (its gathers and geometry, which Rust runs in float for the
-  parts the learned mode loads); the compressor (its context voxels span 10⁵ between height
-  layers, so one int8 scale per tensor rounds most of them to zero: +0.019 held-out MAE for
-  ``lite``; scaling each channel to the same range before it, with the inverse in its weights,
-  saturated on held-out frames and did worse); the warp (``GridSample``, which has no int8
-  kernel); the image encoder's last convolution (its depth logits go through a softmax) and
-  the head's, with the ``Softmax`` and the ``Sigmoid``, so the map is not rounded to 1/255.
+  parts the learned mode loads) and the voxel scaling; the warp (``GridSample``, which has no
+  int8 kernel); the image encoder's last convolution (its depth logits go through a softmax)
+  and the head's, with the ``Softmax`` and the ``Sigmoid``, so the map is not rounded to 1/255.
 - Calibration: samples evenly spaced over the recordings under ``--calib-data``; each part is
   calibrated on the inputs the float network gives it on those samples (every frame of each
   sample for the per-frame parts).
@@ -135,28 +138,66 @@ def float_nodes(model) -> list[str]:
             n = producer.get(n.input[0])
         if n is not None:
             keep.append(n.name)
-    keep += compressor_nodes(model)
+    keep += [n.name for n in g.node if n.name == EQUALIZE]
     return sorted(set(keep))
 
 
-# The compressor's kernels: ``frame.`` + these in the whole network, ``net.`` + these in the
-# compress part, these alone in the frame part (``export_form.FrameEncoderExport``).
+# The compressor's kernels (voxels, occupancy): ``frame.`` + these in the whole network,
+# ``net.`` + these in the compress part, these alone in the frame part
+# (``export_form.FrameEncoderExport``).
 COMPRESS_WEIGHTS = ("compress_voxel_weight", "compress_occupancy_weight")
 
 
-def compressor_nodes(model) -> list[str]:
-    """The compressor's two convolutions (by their kernels' names), the Concat that pads the
-    voxels when there is one, the Add that joins the two and the Relu after it."""
+def voxel_channel_max(feeds: "PartFeeds") -> np.ndarray:
+    """The largest |value| of each context-voxel channel over the calibration frames."""
+    m = None
+    for i in range(feeds.count("compress")):
+        v = np.abs(feeds.get("compress", i)["voxels"]).max(axis=(0, 2, 3))
+        m = v if m is None else np.maximum(m, v)
+    return m
+
+
+EQUALIZE = "voxel_equalization"
+
+
+def equalize_voxels(model, channel_max: np.ndarray) -> bool:
+    """Rewrites the compressor for int8: each context-voxel channel scaled to a largest |value|
+    of 1 (a float ``Mul``), concatenated with the occupancy and run through one convolution
+    whose voxel weights carry the inverse scale. The same function; one per-tensor int8 scale
+    then fits every channel, and the sum of the two convolutions is not rounded to int8 before
+    it is complete. Returns whether the model has the compressor."""
+    from onnx import helper, numpy_helper
+
     g = model.graph
-    convs = [n for n in g.node if n.op_type == "Conv" and len(n.input) > 1
-             and n.input[1].split(".")[-1] in COMPRESS_WEIGHTS]  # fmt: skip
-    ins, outs = {n.input[0] for n in convs}, {o for n in convs for o in n.output}
-    pad = [n for n in g.node if n.op_type == "Concat" and set(n.output) & ins]
-    add = [n for n in g.node if n.op_type == "Add" and outs & set(n.input)]
-    relu = [n for n in g.node if n.op_type == "Relu" and add and add[0].output[0] in n.input]
-    return [n.name for n in pad + convs + add + relu]
-
-
+    inits = {i.name: i for i in g.initializer}
+    by_kernel = {n.input[1].split(".")[-1]: n for n in g.node if n.op_type == "Conv" and len(n.input) > 1}
+    cv, co = by_kernel.get(COMPRESS_WEIGHTS[0]), by_kernel.get(COMPRESS_WEIGHTS[1])
+    add = next((n for n in g.node if n.op_type == "Add" and cv is not None and co is not None
+                and set(n.input) == {cv.output[0], co.output[0]}), None)  # fmt: skip
+    if add is None or cv.input[1] not in inits or co.input[1] not in inits:
+        return False
+    wv = numpy_helper.to_array(inits[cv.input[1]])
+    wo = numpy_helper.to_array(inits[co.input[1]])
+    scale = np.ones(wv.shape[1], dtype=np.float32)
+    m = channel_max[: wv.shape[1]]
+    scale[: len(m)] = np.where(m > 0, 1.0 / np.maximum(m, 1e-30), 1.0)
+    joined = np.concatenate([wv / scale[None, :, None, None], wo], axis=1).astype(np.float32)
+    g.initializer.append(numpy_helper.from_array(joined, "compress_joined_weight"))
+    g.initializer.append(numpy_helper.from_array(scale.reshape(1, -1, 1, 1), EQUALIZE))
+    mul = helper.make_node("Mul", [cv.input[0], EQUALIZE], [EQUALIZE + "_out"], name=EQUALIZE)
+    cat = helper.make_node("Concat", [EQUALIZE + "_out", co.input[0]], ["compress_joined_input"], name="compress_join", axis=1)
+    conv = helper.make_node("Conv", ["compress_joined_input", "compress_joined_weight", *cv.input[2:]], [add.output[0]],
+                            name="compress_joined")  # fmt: skip
+    conv.attribute.extend(cv.attribute)
+    nodes = []
+    for n in g.node:
+        if n is cv:
+            nodes += [mul, cat, conv]
+        elif n is not co and n is not add:
+            nodes.append(n)
+    del g.node[:]
+    g.node.extend(nodes)
+    return True
 
 
 class _Reader:
@@ -180,7 +221,7 @@ class _Reader:
         return self.feeds.get(self.part, self.i - 1)
 
 
-def quantize_file(src: Path, dst: Path, reader: _Reader, info: dict) -> dict:
+def quantize_file(src: Path, dst: Path, reader: _Reader, info: dict, channel_max: np.ndarray | None = None) -> dict:
     """Writes the int8 QDQ model of ``src`` to ``dst``; returns what was left in float."""
     import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
@@ -192,6 +233,8 @@ def quantize_file(src: Path, dst: Path, reader: _Reader, info: dict) -> dict:
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
         pre_model = onnx.load(str(pre))
+        if channel_max is not None and equalize_voxels(pre_model, channel_max):
+            onnx.save_model(pre_model, str(pre))
         keep = float_nodes(pre_model)
         quantize_static(
             str(pre),
@@ -221,9 +264,10 @@ def quantize_all(net: WayFaster, paths: dict[str, Path], calib_data: list[Path],
     cal, desc = calibration_samples(net.cfg, calib_data, samples, label_source)
     print(f"[quantize] calibrating on {desc}", file=sys.stderr)
     feeds = PartFeeds(net, cal)
+    channel_max = voxel_channel_max(feeds)
     info = {
         "scheme": "int8 QDQ (onnxruntime.quantization.quantize_static): weights int8 per channel, activations uint8 per tensor, MinMax",
-        "float": "lift-splat, compressor, GridSample warp, last convolutions of the image encoder and the head, Softmax, Sigmoid",
+        "float": "lift-splat, the compressor's per-channel voxel scaling, GridSample warp, last convolutions of the image encoder and the head, Softmax, Sigmoid",
         "calibration": desc,
         "calibration_labels": label_source,
     }
@@ -232,7 +276,7 @@ def quantize_all(net: WayFaster, paths: dict[str, Path], calib_data: list[Path],
         stem = src.name[: -len(".onnx")]
         rest = stem[len(name):]  # "" or ".frame" etc.
         dst = src.with_name(f"{int8_name(name)}{rest}.onnx")
-        quantize_file(src, dst, _Reader(feeds, part), info)
+        quantize_file(src, dst, _Reader(feeds, part), info, channel_max)
         out[part] = dst
     return out, info
 
