@@ -11,9 +11,9 @@ The training model (``model.py``) is unchanged; these modules wrap its layers an
 - **The compressor as two convolutions**, one over the context voxels and one over the
   occupancy, added: the concatenation had ``C·Z + Z`` channels (975 for ``paper``), and ORT
   moves a convolution into its blocked layout only when its input channels divide into the
-  block (16 with AVX-512; the voxels' ``C·Z`` do, padded with zero weights where not); and
-  int8 quantizes each input with its own scale.
-- **The lift-splat as gathers** in the whole network: ORT's 5-D ``GridSample`` is a generic
+  block (16 with AVX-512; the voxels' ``C·Z`` do, padded with zero weights where not). For
+  int8, ``quantize.equalize_voxels`` joins them again.
+- **The lift-splat as gathers** in the frame and whole-network files: ORT's 5-D ``GridSample`` is a generic
   per-element loop (60 % of the whole pass for ``paper``). Trilinear sampling of
   ``softmax(depth) ⊗ context`` factors into 4 image corners, each a row gather of channel-last
   context weighted by its two depth bins' probabilities, as ``nav::perceive::splat`` does.
@@ -133,9 +133,7 @@ def splat_gather(cfg: NetConfig, centres: torch.Tensor, depth_logits: torch.Tens
 class FrameEncoderExport(nn.Module):
     """:class:`model.FrameEncoder` with the splat by gathers and the compressor split in two:
     one convolution over the context voxels (padded to the channel block) and one over the
-    occupancy, added, with the BatchNorm folded into them. Each input is then quantized with
-    its own scale: in one tensor, occupancy's 0/1 would set the scale and round the context
-    voxels (a few thousandths) to zero."""
+    occupancy, added, with the BatchNorm folded into them."""
 
     def __init__(self, frame: FrameEncoder):
         super().__init__()

@@ -197,6 +197,10 @@ def equalize_voxels(model, channel_max: np.ndarray) -> bool:
             nodes.append(n)
     del g.node[:]
     g.node.extend(nodes)
+    used = {t for n in g.node for t in n.input}
+    kept = [i for i in g.initializer if i.name in used or i.name not in (cv.input[1], co.input[1])]
+    del g.initializer[:]
+    g.initializer.extend(kept)
     return True
 
 
