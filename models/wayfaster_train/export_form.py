@@ -11,8 +11,10 @@ The training model (``model.py``) is unchanged; these modules wrap its layers an
 - **The compressor as two convolutions**, one over the context voxels and one over the
   occupancy, added: the concatenation had ``C·Z + Z`` channels (975 for ``paper``), and ORT
   moves a convolution into its blocked layout only when its input channels divide into the
-  block (16 with AVX-512; the voxels' ``C·Z`` do, padded with zero weights where not). For
-  int8, ``quantize.equalize_voxels`` joins them again.
+  block (16 with AVX-512; the voxels' ``C·Z`` do, padded with zero weights where not; the
+  occupancy is padded so that both together fill whole blocks as well). For int8,
+  ``quantize.equalize_voxels`` joins them again (976 channels for ``paper``: int8 too runs an
+  unaligned convolution slower, 88 ms against 46 ms for 975 against 976).
 - **The lift-splat as gathers** in the frame and whole-network files: ORT's 5-D ``GridSample`` is a generic
   per-element loop (60 % of the whole pass for ``paper``). Trilinear sampling of
   ``softmax(depth) ⊗ context`` factors into 4 image corners, each a row gather of channel-last
@@ -148,6 +150,10 @@ class FrameEncoderExport(nn.Module):
         self.pad_channels = padded_channels(wv.shape[1]) - wv.shape[1]
         if self.pad_channels:
             wv = torch.cat([wv, wv.new_zeros(wv.shape[0], self.pad_channels, *wv.shape[2:])], dim=1)
+        # The occupancy padded so that voxels ⊕ occupancy fill whole blocks too (int8 joins them).
+        self.pad_occupancy = padded_channels(wv.shape[1] + nz) - wv.shape[1] - nz
+        if self.pad_occupancy:
+            wo = torch.cat([wo, wo.new_zeros(wo.shape[0], self.pad_occupancy, *wo.shape[2:])], dim=1)
         self.compress_voxel_weight = nn.Parameter(wv.clone())
         self.compress_occupancy_weight = nn.Parameter(wo.clone())
         self.compress_bias = nn.Parameter((bn.bias - bn.running_mean * scale).detach().clone())
@@ -163,6 +169,9 @@ class FrameEncoderExport(nn.Module):
         if self.pad_channels:
             b, _, ny, nx = voxels.shape
             voxels = torch.cat([voxels, voxels.new_zeros(b, self.pad_channels, ny, nx)], dim=1)
+        if self.pad_occupancy:
+            b, _, ny, nx = occupancy.shape
+            occupancy = torch.cat([occupancy, occupancy.new_zeros(b, self.pad_occupancy, ny, nx)], dim=1)
         p = self.compress_padding
         x = F.conv2d(voxels, self.compress_voxel_weight, self.compress_bias, padding=p)
         return F.relu(x + F.conv2d(occupancy, self.compress_occupancy_weight, padding=p))
@@ -221,7 +230,7 @@ def training_tensors(inits: dict, net: WayFaster) -> dict:
         elif name == "frame.compress_voxel_weight":
             voxel_weight = v[:, : cin - net.cfg.nz]
         elif name == "frame.compress_occupancy_weight":
-            occupancy_weight = v
+            occupancy_weight = v[:, : net.cfg.nz]
         elif name == "frame.compress_bias":
             out["frame.compress.0.weight_bias"] = v
         else:
