@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import NetConfig
-from .model import FrameEncoder, Fusion, TemporalBlock, WayFaster, splat_grid, warp_grid
+from .model import FrameEncoder, Fusion, TemporalBlock, WayFaster, map_from_logits, splat_grid, warp_frames
 
 # ORT's NCHWc block with AVX-512 (8 with AVX2, which divides it).
 CHANNEL_BLOCK = 16
@@ -77,16 +77,9 @@ class Fusion2d(nn.Module):
         self.head = fusion.head
 
     def forward(self, frame_features: torch.Tensor, ego_from_frame: torch.Tensor) -> torch.Tensor:
-        cfg = self.cfg
-        b, t, c, ny, nx = frame_features.shape
-        grid = warp_grid(cfg, ego_from_frame.reshape(b * t, 3))
-        x = F.grid_sample(
-            frame_features.reshape(b * t, c, ny, nx), grid, mode="bilinear", padding_mode="zeros", align_corners=False
-        )
-        logits = self.head(self.bev(self.temporal(x)))
-        if (cfg.map_ny, cfg.map_nx) != (ny, nx):
-            logits = F.interpolate(logits, size=(cfg.map_ny, cfg.map_nx), mode="bilinear", align_corners=False)
-        return torch.sigmoid(logits)
+        ny, nx = frame_features.shape[-2:]
+        x = warp_frames(self.cfg, frame_features, ego_from_frame)
+        return map_from_logits(self.cfg, self.head(self.bev(self.temporal(x))), ny, nx)
 
 
 def padded_channels(n: int) -> int:

@@ -282,16 +282,27 @@ class Fusion(nn.Module):
         """frame_features (B,T,C,Y,X), oldest first; ego_from_frame (B,T,3) → μ/ν (B,2,Ym,Xm)."""
         cfg = self.cfg
         b, t, c, ny, nx = frame_features.shape
-        grid = warp_grid(cfg, ego_from_frame.reshape(b * t, 3))
-        warped = F.grid_sample(
-            frame_features.reshape(b * t, c, ny, nx), grid, mode="bilinear", padding_mode="zeros", align_corners=False
-        )
+        warped = warp_frames(cfg, frame_features, ego_from_frame)
         x = warped.reshape(b, t, c, ny, nx).permute(0, 2, 1, 3, 4)
         x = self.temporal(x)[:, :, -1]
-        logits = self.head(self.bev(x))
-        if (cfg.map_ny, cfg.map_nx) != (ny, nx):
-            logits = F.interpolate(logits, size=(cfg.map_ny, cfg.map_nx), mode="bilinear", align_corners=False)
-        return torch.sigmoid(logits)
+        return map_from_logits(cfg, self.head(self.bev(x)), ny, nx)
+
+
+def warp_frames(cfg: NetConfig, frame_features: torch.Tensor, ego_from_frame: torch.Tensor) -> torch.Tensor:
+    """Every frame's BEV features (B,T,C,Y,X) brought into the newest frame's ego grid by its pose
+    (B,T,3): (B·T,C,Y,X), frames in the batch."""
+    b, t, c, ny, nx = frame_features.shape
+    grid = warp_grid(cfg, ego_from_frame.reshape(b * t, 3))
+    return F.grid_sample(
+        frame_features.reshape(b * t, c, ny, nx), grid, mode="bilinear", padding_mode="zeros", align_corners=False
+    )
+
+
+def map_from_logits(cfg: NetConfig, logits: torch.Tensor, ny: int, nx: int) -> torch.Tensor:
+    """The head's logits on the (ny, nx) feature grid → μ/ν on the map grid, in [0, 1]."""
+    if (cfg.map_ny, cfg.map_nx) != (ny, nx):
+        logits = F.interpolate(logits, size=(cfg.map_ny, cfg.map_nx), mode="bilinear", align_corners=False)
+    return torch.sigmoid(logits)
 
 
 class WayFaster(nn.Module):
