@@ -71,13 +71,10 @@ impl Pipeline {
             Ok(e) => e.clone(),
             Err(r) => return Some(format!("no estimate: {r}")),
         };
-        let Some(map_stamp_ns) = self.map.as_ref().map(|(t, _)| *t) else {
-            return Some("no map yet".into());
-        };
-        self.stages.map_used(now, map_stamp_ns);
         let Some((map_t, map)) = &self.map else {
             return Some("no map yet".into());
         };
+        self.stages.map_used(now, *map_t);
         let cruise = self.params.mppi.max_speed_mps;
         let mppi_cfg = self.mppi.config().clone();
         let mission = self.mission.as_mut()?;
