@@ -7,6 +7,7 @@
 //! <root>/<name>/<name>.onnx       the whole network
 //! <root>/<name>/<name>.<part>.onnx  its parts (image, compress, fusion; frame if present)
 //! <root>/<name>/card.md           the evaluation card, when there is one
+//! <root>/<name>/card.json         its figures, and curve.png its training curve (`learn`)
 //! <root>/<name>/lineage.json      where it came from: the source, `--from`, the data, the recipe
 //! <root>/<name>/manifest.sha256   `sha256sum` lines of every other file
 //! ```
@@ -34,6 +35,10 @@ const MANIFEST: &str = "manifest.sha256";
 const LINEAGE: &str = "lineage.json";
 /// The card's file name.
 const CARD: &str = "card.md";
+/// The card's figures, as `wayfaster learn` writes them (JSON; see models/README.md).
+pub const CARD_JSON: &str = "card.json";
+/// The training curve the card shows.
+pub const CURVE: &str = "curve.png";
 /// The current pointer's file name.
 const CURRENT: &str = "current";
 
@@ -105,7 +110,8 @@ pub struct Store {
     root: PathBuf,
 }
 
-fn check_name(name: &str) -> Result<(), StoreError> {
+/// Refuses a name that is not allowed for a model (see [`StoreError::BadName`]).
+pub fn check_name(name: &str) -> Result<(), StoreError> {
     let ok = !name.is_empty()
         && name.len() <= 64
         && !name.starts_with('.')
@@ -267,8 +273,17 @@ impl Store {
             "{}.eval.md",
             model.to_string_lossy().trim_end_matches(".onnx")
         ));
+        let beside = model.parent().unwrap_or(Path::new("."));
         if card.is_file() {
             files.push((card, CARD.into()));
+        } else if beside.join(CARD).is_file() {
+            files.push((beside.join(CARD), CARD.into()));
+        }
+        // `wayfaster learn`'s card comes with its figures and its training curve.
+        for extra in [CARD_JSON, CURVE] {
+            if beside.join(extra).is_file() {
+                files.push((beside.join(extra), extra.into()));
+            }
         }
         for (from, to) in &files {
             let dest = tmp.join(to);

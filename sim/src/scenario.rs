@@ -9,7 +9,7 @@ use serde::Deserialize;
 use std::path::Path;
 
 /// The built-in scenario names, in the order `wayfaster` lists them.
-pub const BUILTIN_NAMES: [&str; 3] = ["belltower", "forest-loop", "open-field"];
+pub const BUILTIN_NAMES: [&str; 4] = ["belltower", "forest-loop", "open-field", "wet-meadow"];
 
 /// A checked scenario: the world description plus the mission.
 #[derive(Debug, Clone)]
@@ -23,12 +23,14 @@ pub struct Scenario {
 }
 
 impl Scenario {
-    /// One of the scenarios compiled into the binary: belltower, forest-loop, open-field.
+    /// One of the scenarios compiled into the binary: belltower, forest-loop, open-field,
+    /// wet-meadow.
     pub fn builtin(name: &str) -> Result<Self, SimError> {
         let text = match name {
             "belltower" => include_str!("../scenarios/belltower.toml"),
             "forest-loop" => include_str!("../scenarios/forest-loop.toml"),
             "open-field" => include_str!("../scenarios/open-field.toml"),
+            "wet-meadow" => include_str!("../scenarios/wet-meadow.toml"),
             _ => {
                 return Err(SimError::UnknownScenario {
                     name: name.to_owned(),

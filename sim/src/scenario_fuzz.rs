@@ -10,10 +10,11 @@ use proptest::prelude::*;
 use super::Scenario;
 use crate::world::World;
 
-const BUILTIN: [&str; 3] = [
+const BUILTIN: [&str; 4] = [
     include_str!("../scenarios/belltower.toml"),
     include_str!("../scenarios/forest-loop.toml"),
     include_str!("../scenarios/open-field.toml"),
+    include_str!("../scenarios/wet-meadow.toml"),
 ];
 
 /// The case budget: `PROPTEST_CASES` when set, else `default`.

@@ -2,11 +2,11 @@
 //! recording's raw GNSS, IMU and command channels and writes a copy with a labels channel
 //! (`/labels/traction`: per step t, pose, μ, ν, Δθ), the paper's self-supervised labels.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, anyhow, bail};
-use nav::estimate::{GnssSample, Labeller, Measurement, RheEstimate};
+use nav::estimate::{GnssSample, Labeller, Measurement, RheConfig, RheEstimate};
 use nav::geo::{Datum, LatLonAlt};
 use nav::model::Command;
 
@@ -114,21 +114,52 @@ pub fn label_json(e: &RheEstimate) -> serde_json::Value {
     })
 }
 
+/// What labelling one recording did.
+#[derive(Debug, Clone, Copy)]
+pub struct LabelSummary {
+    /// Raw messages the estimator read.
+    pub raw_messages: usize,
+    pub labels: usize,
+    /// Labels flagged not ok.
+    pub failed: usize,
+}
+
 pub fn main(args: &Args) -> anyhow::Result<()> {
     let started = Instant::now();
-    let config = args.estimator.config();
-    let input = Recording::open(&args.input)?;
-    if input.channels().contains_key(LABEL_TOPIC) {
+    let s = label_recording(&args.input, &args.out, &args.estimator.config(), true)?;
+    println!(
+        "labelled {} raw messages into {} labels on {LABEL_TOPIC} ({} flagged not ok) in \
+         {:.2} s; wrote {}",
+        s.raw_messages,
+        s.labels,
+        s.failed,
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Labels the recording `input` into the copy `out` (written beside it under a temporary name
+/// and renamed when complete, so `out` is whole or absent). `bar` shows a progress bar for a
+/// long drive; a caller that labels many recordings at once shows its own.
+pub fn label_recording(
+    input: &Path,
+    out: &Path,
+    config: &RheConfig,
+    bar: bool,
+) -> anyhow::Result<LabelSummary> {
+    let recording = Recording::open(input)?;
+    if recording.channels().contains_key(LABEL_TOPIC) {
         bail!(
             "{}: already has a {LABEL_TOPIC} channel; label the original recording",
-            args.input.display()
+            input.display()
         );
     }
-    let raw = input.messages_in_time_order(&RAW_TOPICS);
+    let raw = recording.messages_in_time_order(&RAW_TOPICS);
     if raw.is_empty() {
         bail!(
             "{}: no messages on {} (was it recorded with the raw channels?)",
-            args.input.display(),
+            input.display(),
             RAW_TOPICS.join(", ")
         );
     }
@@ -138,7 +169,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         let decoded = decode(topic, &m.data).with_context(|| {
             format!(
                 "{}: {topic} message at log time {} ns",
-                args.input.display(),
+                input.display(),
                 m.log_time
             )
         })?;
@@ -153,20 +184,21 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let Some(first_fix) = first_fix else {
         bail!(
             "{}: no GNSS fix with accuracy within {} m, so there is nothing to anchor the estimate",
-            args.input.display(),
+            input.display(),
             config.max_gnss_accuracy_m
         );
     };
     let datum = Datum::new(LatLonAlt::new(first_fix.lat_deg, first_fix.lon_deg, 0.0)?)?;
-    let mut labeller = Labeller::new(config, datum)?;
-    let bar = super::rhe::progress_bar(measurements.len());
+    let mut labeller = Labeller::new(config.clone(), datum)?;
+    let bar = if bar {
+        super::rhe::progress_bar(measurements.len())
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     for (i, (topic, (t_ns, m))) in measurements.iter().enumerate() {
-        labeller.push(*t_ns, *m).map_err(|e| {
-            anyhow!(
-                "{}: {topic} message at t = {t_ns} ns: {e}",
-                args.input.display()
-            )
-        })?;
+        labeller
+            .push(*t_ns, *m)
+            .map_err(|e| anyhow!("{}: {topic} message at t = {t_ns} ns: {e}", input.display()))?;
         if i % 1000 == 0 {
             bar.set_position(i as u64);
         }
@@ -181,8 +213,10 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         // Pose and heading come from GNSS and the IMU alone; traction needs the commanded
         // speeds, so the labels say they carry none rather than the estimator's prior.
         eprintln!(
-            "warning: {}: no messages on /raw/command (the drive recorded no commands, say only              /joy): the labels place the drive (pose, Δθ) but carry no traction; every label is              marked ok = false",
-            args.input.display()
+            "warning: {}: no messages on /raw/command (the drive recorded no commands, say only \
+             /joy): the labels place the drive (pose, Δθ) but carry no traction; every label is \
+             marked ok = false",
+            input.display()
         );
         for e in &mut labels {
             e.ok = false;
@@ -197,17 +231,12 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         spec: ChannelSpec::json(LABEL_TOPIC, LABEL_SCHEMA, LABEL_JSON_SCHEMA),
         messages,
     };
-    copy_adding_channels(&input, &args.out, &[extra])?;
-    let failed = labels.iter().filter(|e| !e.ok).count();
-    println!(
-        "labelled {} raw messages into {} labels on {LABEL_TOPIC} ({failed} flagged not ok) in \
-         {:.2} s; wrote {}",
-        measurements.len(),
-        labels.len(),
-        started.elapsed().as_secs_f64(),
-        args.out.display()
-    );
-    Ok(())
+    copy_adding_channels(&recording, out, &[extra])?;
+    Ok(LabelSummary {
+        raw_messages: measurements.len(),
+        labels: labels.len(),
+        failed: labels.iter().filter(|e| !e.ok).count(),
+    })
 }
 
 #[cfg(test)]

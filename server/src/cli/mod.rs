@@ -6,8 +6,10 @@ pub mod bench;
 pub mod export;
 pub mod import;
 pub mod label;
+pub mod learn;
 pub mod models;
 pub mod plan;
+pub mod python;
 pub mod recover;
 pub mod replay;
 pub mod report;
@@ -55,6 +57,9 @@ enum Cmd {
     Report(report::Args),
     /// The model store: list, show, use, import and export trained models.
     Models(models::Args),
+    /// Learn from drives: label them, fine-tune a model, evaluate it against the current one
+    /// on held-out drives, and store it with its evaluation card.
+    Learn(learn::Args),
 }
 
 /// Waits for SIGINT (Ctrl-C) or SIGTERM (`docker stop`, systemd, `kill`) and names the one that
@@ -87,6 +92,7 @@ pub fn main() -> anyhow::Result<()> {
         Cmd::Plan(args) => plan::main(&args),
         Cmd::Report(args) => report::main(&args),
         Cmd::Models(args) => models::main(&args),
+        Cmd::Learn(args) => learn::main(&args),
         Cmd::Export(args) => export::main(&args),
     }
 }

@@ -26,7 +26,7 @@ enum Which {
 
 #[derive(Debug, clap::Args)]
 pub struct SnapshotArgs {
-    /// A built-in scenario (belltower, forest-loop, open-field) or a path to a scenario file.
+    /// A built-in scenario (belltower, forest-loop, open-field, wet-meadow) or a path to a scenario file.
     #[arg(long, default_value = "belltower")]
     scenario: String,
     /// Robot profile (terrasentia, go1).

@@ -32,7 +32,7 @@ pub struct Args {
     /// The robot file whose topics and frames are served (e.g. robots/sim.toml).
     #[arg(long)]
     pub robot_config: PathBuf,
-    /// A built-in scenario (belltower, forest-loop, open-field) or a scenario file.
+    /// A built-in scenario (belltower, forest-loop, open-field, wet-meadow) or a scenario file.
     #[arg(long, default_value = "belltower")]
     pub scenario: String,
     /// Noise seed.

@@ -7,6 +7,9 @@
 //! collision: the true map shows every obstacle). Every run's track is drawn over the top-down
 //! map to a PNG.
 //!
+//! `--models A,B` compares models on the course: the learned modes run once per model, each a
+//! row `learned:A`, so that a model's evaluation card can carry its navigation figure too.
+//!
 //! `single-frame` is the WayFAST baseline: the learned network without temporal fusion or
 //! occupancy (the newest frame repeated at zero motion), the closest to it we ship.
 
@@ -54,6 +57,10 @@ pub struct Args {
     /// The learned modes' model.
     #[arg(long, default_value_os_t = crate::perception::default_model())]
     model: PathBuf,
+    /// Compare models: the learned modes run once per model (files or names in the model
+    /// store, comma-separated), each a row `learned:NAME` (overrides `--model`).
+    #[arg(long, value_delimiter = ',')]
+    models: Vec<String>,
     /// The picture of every run's track.
     #[arg(long, default_value = "nav-bench.png")]
     out: PathBuf,
@@ -200,17 +207,52 @@ pub(super) struct Drive<'a> {
     pub record_in: Option<&'a Path>,
 }
 
-fn run_one(args: &Args, mode: &str, seed: u64) -> anyhow::Result<RunResult> {
+fn run_one(args: &Args, row: &Row, seed: u64) -> anyhow::Result<RunResult> {
     let drive = Drive {
         scenario: &args.scenario,
         robot: &args.robot,
-        model: &args.model,
+        model: &row.model,
         max_s: args.max_s,
         speed: 0.0,
         threaded: false,
         record_in: None,
     };
-    drive_course(&drive, mode, seed)
+    let mut r = drive_course(&drive, &row.mode, seed)?;
+    r.mode.clone_from(&row.label);
+    Ok(r)
+}
+
+/// One row of the table: a mode, with the model its learned network runs.
+#[derive(Debug)]
+struct Row {
+    /// The table's name of the row: the mode, or `mode:model` when models are compared.
+    label: String,
+    mode: String,
+    model: PathBuf,
+}
+
+/// The table's rows: each mode, and each learned mode once per `--models` entry.
+fn rows(args: &Args) -> Vec<Row> {
+    let mut out = Vec::new();
+    for mode in &args.modes {
+        let learned = mode == "learned" || mode == "single-frame";
+        if learned && !args.models.is_empty() {
+            for m in &args.models {
+                out.push(Row {
+                    label: format!("{mode}:{m}"),
+                    mode: mode.clone(),
+                    model: crate::perception::resolve_model(Path::new(m)),
+                });
+            }
+        } else {
+            out.push(Row {
+                label: mode.clone(),
+                mode: mode.clone(),
+                model: args.model.clone(),
+            });
+        }
+    }
+    out
 }
 
 /// Drives the scenario's course once in `mode`; returns the run's figures.
@@ -359,8 +401,8 @@ fn perception_name(mode: &str) -> &str {
 }
 
 /// A mode's colour in the picture.
-fn colour(mode: &str) -> [u8; 3] {
-    match mode {
+fn colour(row: &str) -> [u8; 3] {
+    match row.split(':').next().unwrap_or(row) {
         "learned" => [31, 111, 224],
         "geometric" => [224, 66, 31],
         "single-frame" => [240, 160, 20],
@@ -415,11 +457,21 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             "--modes: {m:?} is not one of learned, geometric, single-frame, oracle"
         );
     }
+    let rows = rows(args);
+    for row in &rows {
+        anyhow::ensure!(
+            row.mode == "oracle" || row.mode == "geometric" || row.model.is_file(),
+            "{}: no model file {} (a file, or a name in the model store)",
+            row.label,
+            row.model.display()
+        );
+    }
     let mut results = Vec::new();
-    for mode in &args.modes {
+    for row in &rows {
         for k in 0..args.trials {
             let seed = args.seed + k;
-            let r = run_one(args, mode, seed)?;
+            let r = run_one(args, row, seed)?;
+            let mode = &row.label;
             eprintln!(
                 "  {mode} seed {seed}: {} in {:.0} s, {:.0} m, {} interventions, {} collisions, \
                  {:.0} s in tall grass ({:.0} s wall)",
@@ -441,7 +493,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     );
     println!("|---|---|---|---|---|---|---|---|");
     let mut summary = Vec::new();
-    for mode in &args.modes {
+    for row in &rows {
+        let mode = &row.label;
         let runs: Vec<&RunResult> = results.iter().filter(|r| &r.mode == mode).collect();
         let ok: Vec<&&RunResult> = runs.iter().filter(|r| r.success).collect();
         let mean = |f: &dyn Fn(&RunResult) -> f64, set: &[&RunResult]| {
@@ -471,7 +524,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             seconds(first_leg),
         );
         summary.push(json!({
-            "mode": mode, "success": ok.len(), "trials": runs.len(),
+            "mode": mode, "model": (row.mode != "oracle" && row.mode != "geometric").then_some(&row.model), "success": ok.len(), "trials": runs.len(),
             "mean_time_s": time.is_finite().then_some(time),
             "mean_first_leg_s": first_leg.is_finite().then_some(first_leg),
             "mean_distance_m": dist,

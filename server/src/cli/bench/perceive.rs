@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use crate::cli::python::{package_dir, venv_python};
 use anyhow::{Context, bail};
 use nav::model::Pose2;
 use nav::perceive::camera::forward_camera;
@@ -36,26 +37,9 @@ pub struct Args {
     no_pytorch: bool,
 }
 
-/// The venv's Python (from `WAYFASTER_VENV`, else the default cache path), if it exists.
-fn venv_python() -> Option<PathBuf> {
-    let venv = std::env::var_os("WAYFASTER_VENV")
-        .map(PathBuf::from)
-        .or_else(|| {
-            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/wayfaster/venv"))
-        })?;
-    let py = venv.join("bin/python");
-    py.is_file().then_some(py)
-}
-
 /// The whole network, then the parts the learned mode runs: image, compress, fusion.
 fn model_paths(dir: &Path, config: &str) -> [PathBuf; 4] {
     ["", ".image", ".compress", ".fusion"].map(|part| dir.join(format!("{config}{part}.onnx")))
-}
-
-/// The folder that holds the `wayfaster_train` package: this clone's `models/`, so that the
-/// shared venv's editable install (which may point at another clone) does not matter.
-fn package_dir(models: &Path) -> PathBuf {
-    std::path::absolute(models).unwrap_or_else(|_| models.to_path_buf())
 }
 
 /// Exports the model files with random weights through the Python package.
