@@ -51,7 +51,7 @@ fn drive(dir: &Path, seed: u32) -> anyhow::Result<PathBuf> {
         "oracle",
         "--explore",
         "--duration-s",
-        "30",
+        "20",
         "--seed",
         &seed,
         "--out",

@@ -540,3 +540,43 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     }));
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser as _;
+
+    use super::*;
+
+    #[derive(Debug, clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    #[test]
+    fn models_make_one_learned_row_each_and_leave_the_other_modes_alone() {
+        let cli = Cli::parse_from([
+            "bench",
+            "--modes",
+            "learned,geometric,single-frame",
+            "--models",
+            "a/x.onnx,y",
+        ]);
+        let labels: Vec<String> = rows(&cli.args).into_iter().map(|r| r.label).collect();
+        assert_eq!(
+            labels,
+            [
+                "learned:a/x.onnx",
+                "learned:y",
+                "geometric",
+                "single-frame:a/x.onnx",
+                "single-frame:y"
+            ]
+        );
+        let plain = Cli::parse_from(["bench", "--modes", "learned,oracle"]);
+        let rows = rows(&plain.args);
+        assert_eq!(rows[0].label, "learned");
+        assert_eq!(rows[0].model, plain.args.model);
+        assert_eq!(colour("learned:a/x.onnx"), colour("learned"));
+    }
+}
