@@ -217,6 +217,10 @@ pub struct RobotState {
     pub perception_mode: PerceptionMode,
     /// Why `learned` is unavailable (null when it is available).
     pub perception_note: Option<String>,
+    /// The learned mode's model: its name in the model store (or its file's stem when it was
+    /// not run from the store); null when none is loaded.
+    #[serde(default)]
+    pub model: Option<String>,
     pub datum: Datum,
 }
 

@@ -67,6 +67,15 @@ pub enum Op {
     Replay(mpsc::Sender<PlaybackCommand>),
     /// Back to the live source (`POST /api/live`).
     Live,
+    /// Run this loaded learned model from the next frame on (`POST /api/models/switch`);
+    /// refused while a mission runs unpaused, and then the running model stays. `model` is the
+    /// server's loaded model (this crate knows no model types), `name` its name in the store.
+    UseModel {
+        /// The model's name in the store.
+        name: String,
+        /// The loaded model.
+        model: Box<dyn std::any::Any + Send>,
+    },
 }
 
 /// The pipeline's answer.

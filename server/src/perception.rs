@@ -178,6 +178,8 @@ enum Runner {
 #[derive(Debug)]
 pub struct LearnedPerception {
     runner: Runner,
+    /// The model's name: in the store, else its file's stem.
+    name: String,
     describe: String,
     grid: BevGrid,
     latest: Option<LearnedMap>,
@@ -230,6 +232,7 @@ impl LearnedPerception {
             FRAME_SPACING_NS as f64 * 1e-9,
             learned.weights()
         );
+        let name = c.name.clone();
         let grid = BevGrid::PAPER;
         let runner = if threaded {
             let slot = Arc::new((Mutex::new(Slot::default()), Condvar::new()));
@@ -249,6 +252,7 @@ impl LearnedPerception {
         };
         Self {
             runner,
+            name,
             describe,
             grid,
             latest: None,
@@ -322,9 +326,20 @@ impl LearnedPerception {
         }
     }
 
-    /// The model: its config, input size, frames and weights (what a recording names).
+    /// The model: its name, config, input size, frames and weights (what a recording names).
     pub fn model(&self) -> &str {
         &self.describe
+    }
+
+    /// The model's name (in the store, else its file's stem; the config's name until set).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Names the model (its name in the store); the description ends with it.
+    pub fn set_name(&mut self, name: &str) {
+        self.name = name.to_owned();
+        self.describe = format!("{}, model {name}", self.describe);
     }
 
     /// One line for the diagnostics: the model and how the updates go.

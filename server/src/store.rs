@@ -442,5 +442,39 @@ impl Store {
     }
 }
 
+/// The machine-readable card's file name (`wayfaster learn` writes it beside `card.md`).
+const CARD_JSON: &str = "card.json";
+/// The training curve's picture, beside the card.
+const CURVE: &str = "curve.png";
+
+impl Store {
+    /// Reads the file `file` (one of this module's fixed names) of model `name`, if it is there.
+    fn read_extra(&self, name: &str, file: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        self.model_path(name)?;
+        let p = self.dir(name).join(file);
+        match std::fs::read(&p) {
+            Ok(b) => Ok(Some(b)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(StoreError::Io(p.display().to_string(), e)),
+        }
+    }
+
+    /// The machine-readable card (`card.json`) of model `name`, if it has one; a card that is
+    /// not JSON is damaged.
+    pub fn card_json(&self, name: &str) -> Result<Option<serde_json::Value>, StoreError> {
+        let Some(bytes) = self.read_extra(name, CARD_JSON)? else {
+            return Ok(None);
+        };
+        serde_json::from_slice(&bytes)
+            .map(Some)
+            .map_err(|e| StoreError::Damaged(name.to_owned(), format!("{CARD_JSON}: {e}")))
+    }
+
+    /// The training curve's picture (`curve.png`) of model `name`, if it has one.
+    pub fn curve_png(&self, name: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        self.read_extra(name, CURVE)
+    }
+}
+
 #[cfg(test)]
 mod tests;

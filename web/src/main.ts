@@ -11,6 +11,7 @@ import { mountLink } from "./panels/link";
 import { mountMap } from "./panels/map";
 import { missionControls, mountMission, waypointSync } from "./panels/mission";
 import { mountParams } from "./panels/params";
+import { mountModels } from "./panels/models";
 import { mountRecordings } from "./panels/recordings";
 import { mountReview } from "./panels/review";
 import { fixView, gridView, type Diagnostics, type Estimate, type LinkStats, type MissionState, type Plan, type RobotLink, type RobotState, type RoutePlan } from "./messages";
@@ -156,13 +157,14 @@ function start(): void {
   const params = mountParams(store);
   const link = mountLink(store);
   const recordings = mountRecordings(store);
+  const models = mountModels(store);
   const review = mountReview(store, { opened: recordings.opened, seek: recordings.seek, writing: recordings.writing, sizeOf: recordings.sizeOf });
   const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn), controls.root, controls.estop, recordings.timeline);
   const toasts = h("div", { class: "toasts", "data-testid": "toasts", "aria-live": "polite" });
   // Shown while a live robot's required sensor is missing (a mission cannot start).
   const banner = h("div", { class: "banner", "data-testid": "robot-banner", role: "alert" });
   banner.hidden = true;
-  const grid = h("main", { class: "grid" }, map.root, bev.root, camera.root, mission.root, params.root, estimator.root, link.root, recordings.root, review.root);
+  const grid = h("main", { class: "grid" }, map.root, bev.root, camera.root, mission.root, params.root, estimator.root, link.root, recordings.root, models.root, review.root);
   app.replaceChildren(header, banner, grid, toasts);
 
   if (asked !== null && wsEndpoint(asked, location.href) === null) {
@@ -189,7 +191,7 @@ function start(): void {
     store.seq++;
   });
 
-  const panels = [controls, map, bev, camera, mission, estimator, params, link, recordings, review];
+  const panels = [controls, map, bev, camera, mission, estimator, params, link, recordings, models, review];
   const frame = () => {
     const info = client.info;
     const rl = store.robotLink;

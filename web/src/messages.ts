@@ -127,6 +127,8 @@ export interface RobotState {
   perception_mode: string;
   /** Why the learned mode is unavailable; null when it is available. */
   perception_note?: string | null;
+  /** The learned mode's model (its name in the model store); null when none is loaded. */
+  model?: string | null;
   datum: { lat_deg: number; lon_deg: number; alt_m: number };
 }
 

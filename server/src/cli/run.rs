@@ -5,6 +5,8 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use std::path::{Path, PathBuf};
+
 use anyhow::Context as _;
 use serde_json::json;
 
@@ -16,6 +18,7 @@ use crate::sinks::ws::{Hub, WsSink};
 use crate::sources::Source;
 use crate::sources::ros2::Ros2Source;
 use crate::sources::sim::SimSource;
+use crate::store::Store;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -41,10 +44,11 @@ pub struct Args {
     /// learned when the model and ONNX Runtime load, else geometric with a warning.
     #[arg(long)]
     pub perception: Option<String>,
-    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it
-    /// (default: `WAYFASTER_MODEL`, else `models/lite.onnx` here or in the repository).
-    #[arg(long, default_value_os_t = crate::perception::default_model())]
-    pub model: std::path::PathBuf,
+    /// The learned mode's model: a file with its `.image`, `.compress` and `.fusion` parts
+    /// beside it, or a model's name in the store (default: `WAYFASTER_MODEL`, else the store's
+    /// current model, the shipped `lite` put into an empty store first).
+    #[arg(long)]
+    pub model: Option<std::path::PathBuf>,
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -115,12 +119,14 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
     }
     // In real time the network runs on its own thread so that it never stalls the control
     // loop; as fast as possible it runs inline, which keeps a run deterministic.
-    let (perception, learned) = crate::perception::start_up(
-        args.perception.as_deref(),
-        &args.model,
-        args.speed > 0.0,
-        true,
-    )?;
+    let store = Store::at(Store::default_root());
+    let (model, model_name) = choose_model(args.model.as_deref(), &store);
+    let (perception, mut learned) =
+        crate::perception::start_up(args.perception.as_deref(), &model, args.speed > 0.0, true)?;
+    if let Ok(l) = learned.as_mut() {
+        l.set_name(&model_name);
+    }
+    let running = learned.as_ref().ok().map(|_| model_name.clone());
     let source = make_source(args)?;
     let (scenario, robot) = (source.scenario().to_owned(), source.robot().to_owned());
     // A live source's clock is the wall clock, so its duration counts from now.
@@ -161,7 +167,8 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
         mode: "live",
         started: Instant::now(),
     };
-    let router = http::app(state, Some(switcher));
+    let desk = http::models::Desk::new(store, handle.clone(), running);
+    let router = http::app_with(state, Some(switcher), Some(desk));
     let stop = handle.clone();
     tokio::spawn(async move {
         let shutdown = async move {
@@ -185,6 +192,50 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
         pipeline,
         perception,
     })
+}
+
+/// The model a run loads and its name: `--model` (a file, or a model of the store by name),
+/// else `WAYFASTER_MODEL`, else the store's current model (the shipped model is put into an
+/// empty store first, as `wayfaster models` does); a store that cannot be read or written
+/// leaves the shipped file, with a warning.
+pub fn choose_model(flag: Option<&Path>, store: &Store) -> (PathBuf, String) {
+    let stem = |p: &Path| {
+        p.file_stem()
+            .map_or_else(|| "model".to_owned(), |s| s.to_string_lossy().into_owned())
+    };
+    if let Some(given) = flag {
+        let path = crate::perception::resolve_model(given);
+        let in_store = !given.is_file() && path != given;
+        let name = if in_store {
+            given.to_string_lossy().into_owned()
+        } else {
+            stem(&path)
+        };
+        return (path, name);
+    }
+    if let Some(env) = std::env::var_os("WAYFASTER_MODEL") {
+        let path = PathBuf::from(env);
+        let name = stem(&path);
+        return (path, name);
+    }
+    let shipped = crate::perception::default_model();
+    match store.install_shipped(&shipped) {
+        Ok(Some(p)) => eprintln!("installed the shipped model into the store: {}", p.display()),
+        Ok(None) => {}
+        Err(e) => eprintln!("warning: the model store {}: {e}", store.root().display()),
+    }
+    match store.current().map(|n| (store.model_path(&n), n)) {
+        Some((Ok(path), name)) => (path, name),
+        _ => {
+            eprintln!(
+                "warning: the model store {} has no current model; using {}",
+                store.root().display(),
+                shipped.display()
+            );
+            let name = stem(&shipped);
+            (shipped, name)
+        }
+    }
 }
 
 /// The source `--robot` names: a live ROS 2 robot from its robot file, else the simulator.

@@ -5,6 +5,7 @@
 
 pub mod auth;
 mod error;
+pub mod models;
 mod recordings;
 pub mod switch;
 
@@ -54,6 +55,15 @@ pub fn web_dir() -> PathBuf {
 /// The router of a session; `switcher` adds `POST /api/replay` and `POST /api/live` (live
 /// sessions only).
 pub fn app(state: AppState, switcher: Option<Arc<switch::Switcher>>) -> Router {
+    app_with(state, switcher, None)
+}
+
+/// [`app`] with the model store's routes (`/api/models…`) when `models` is given.
+pub fn app_with(
+    state: AppState,
+    switcher: Option<Arc<switch::Switcher>>,
+    models: Option<Arc<models::Desk>>,
+) -> Router {
     let mut guarded = Router::new()
         .route("/ws", get(ws_upgrade))
         .route("/api/recordings", get(recordings::list))
@@ -68,6 +78,9 @@ pub fn app(state: AppState, switcher: Option<Arc<switch::Switcher>>) -> Router {
         .route("/api/compare", get(recordings::compare));
     if let Some(s) = switcher {
         guarded = guarded.merge(switch::routes(s));
+    }
+    if let Some(d) = models {
+        guarded = guarded.merge(models::routes(d));
     }
     let guarded = guarded.route_layer(axum::middleware::from_fn_with_state(
         state.clone(),

@@ -207,6 +207,7 @@ pub fn robot_state(
         collisions: 0,
         perception_mode: PerceptionMode::Geometric,
         perception_note: None,
+        model: None,
         datum: messages::Datum {
             lat_deg: o.lat_deg,
             lon_deg: o.lon_deg,

@@ -2,14 +2,18 @@
 //! between the live source and a replay. Every request counts as a sign of life for the
 //! deadman, and after each one the lease the HTTP side checks is brought up to date.
 
+use std::any::Any;
 use std::time::Instant;
 
 use nav::mission::MissionStatus;
 use nav::model::Command;
+use nav::perceive::learned::Learned;
 use protocol::{ClientId, Op, Reply};
 
 use super::Pipeline;
 use super::safety::MAX_NAME_CHARS;
+use crate::perception::LearnedPerception;
+use crate::sinks::Note;
 
 impl Pipeline {
     pub(super) fn on_request(&mut self, client: ClientId, op: Op) -> Reply {
@@ -33,10 +37,45 @@ impl Pipeline {
             | Op::Activity
             | Op::GetParameters(_)
             | Op::Replay(_)
-            | Op::Live => true,
+            | Op::Live
+            // The live pipeline stands still meanwhile; its next frame goes to the new model.
+            | Op::UseModel { .. } => true,
             // A replay's stamps are not the live clock's.
             Op::SetParameters(_) | Op::Seen(_) => false,
         }
+    }
+
+    /// Swaps the learned mode's model for `model` (a loaded [`Learned`]) between two events,
+    /// so the next camera frame goes to it; refused while a mission runs unpaused, and then the
+    /// running model stays. The switch is a note: the recording and its review keep it.
+    fn use_model(&mut self, name: String, model: Box<dyn Any + Send>) -> Reply {
+        if self.status() == MissionStatus::Running {
+            return Reply::Error(format!(
+                "a mission is running: pause it before switching the model to {name} (the \
+                 running model stays)"
+            ));
+        }
+        let Ok(learned) = model.downcast::<Learned>() else {
+            return Reply::Error(format!("{name}: not a loaded learned model"));
+        };
+        let mut next = LearnedPerception::new(*learned, self.cfg.speed > 0.0);
+        next.set_name(&name);
+        let from = self.learned.as_ref().ok().map(|l| l.name().to_owned());
+        let old = std::mem::replace(&mut self.learned, Ok(next));
+        // The old model's worker may be in the middle of an update: it is joined off the loop.
+        if let Ok(old) = old {
+            let _ = std::thread::Builder::new()
+                .name("model-drop".into())
+                .spawn(move || drop(old));
+        }
+        self.perception_error = None;
+        let now = self.source.now_ns();
+        self.note(&Note::ModelSwitch {
+            t_ns: now,
+            from: from.unwrap_or_else(|| "none".into()),
+            to: name,
+        });
+        Reply::Done
     }
 
     fn answer(&mut self, client: ClientId, op: Op) -> Reply {
@@ -78,6 +117,7 @@ impl Pipeline {
                 }
                 Reply::Done
             }
+            Op::UseModel { name, model } => self.use_model(name, model),
             Op::Connected(name) => {
                 self.clients
                     .insert(client, name.chars().take(MAX_NAME_CHARS).collect());

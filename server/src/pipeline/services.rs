@@ -377,4 +377,38 @@ mod tests {
         assert!(matches!(p.on_request(1, seek()), Reply::Done));
         assert!(rx.try_recv().is_ok());
     }
+
+    #[test]
+    fn a_model_switch_waits_for_a_paused_mission_and_is_a_note() {
+        use serde_json::json;
+        let tiny = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../models/fixtures/tiny/tiny.onnx");
+        let load = || crate::perception::load(&tiny, 1).expect("the tiny model loads");
+        let mut p = pipeline();
+        let use_model = |name: &str, l| Op::UseModel {
+            name: name.into(),
+            model: Box::new(l),
+        };
+        assert!(call(&mut p, 1, "/control/acquire", json!({"name": "ann"})).is_ok());
+        assert!(call(&mut p, 1, "/mission/use_scenario_waypoints", json!({})).is_ok());
+        assert!(call(&mut p, 1, "/mission/start", json!({})).is_ok());
+        // While the mission runs the switch is refused and nothing changes.
+        let refused = p.on_request(0, use_model("b", load()));
+        assert!(
+            matches!(&refused, Reply::Error(e) if e.contains("a mission is running")),
+            "{refused:?}"
+        );
+        assert!(p.learned.is_err());
+        // Paused, it is taken; the next frame goes to it.
+        assert!(call(&mut p, 1, "/mission/pause", json!({})).is_ok());
+        assert!(matches!(p.on_request(0, use_model("b", load())), Reply::Done));
+        assert_eq!(p.learned.as_ref().map(|l| l.name()), Ok("b"));
+        assert!(matches!(p.on_request(0, use_model("c", load())), Reply::Done));
+        let l = p.learned.as_ref().expect("a model");
+        assert!(l.model().ends_with(", model c"), "{}", l.model());
+        // Anything but a loaded model is refused.
+        let odd = p.on_request(0, Op::UseModel { name: "d".into(), model: Box::new(3_u8) });
+        assert!(matches!(&odd, Reply::Error(e) if e.contains("not a loaded")), "{odd:?}");
+        assert_eq!(p.learned.as_ref().map(|l| l.name()), Ok("c"));
+    }
 }

@@ -34,6 +34,8 @@ pub const META_SESSION: &str = "wayfaster.session";
 pub const META_PARAMETERS: &str = "wayfaster.parameters";
 /// Metadata record of a forced takeover of the control lease (t_ns, from, by).
 pub const META_TAKEOVER: &str = "wayfaster.takeover";
+/// Metadata record of a switch of the learned model (t_ns, from, to).
+pub const META_MODEL_SWITCH: &str = "wayfaster.model_switch";
 /// Metadata record closing a recording: `duration_s`, `distance_m`, message count.
 pub const META_SUMMARY: &str = "wayfaster.summary";
 /// Attachment name of a mission plan (JSON: the waypoints as set).

@@ -379,6 +379,14 @@ fn write_note(rec: &mut Recorder, note: &Note) -> Result<(), super::RecordingErr
             rec.parameters(*t_ns, [(name.clone(), value.to_string())])
         }
         Note::MissionPlan { t_ns, geojson } => rec.mission_plan(*t_ns, geojson),
+        Note::ModelSwitch { t_ns, from, to } => {
+            let m = [
+                ("t_ns".to_owned(), t_ns.to_string()),
+                ("from".to_owned(), from.clone()),
+                ("to".to_owned(), to.clone()),
+            ];
+            rec.metadata(super::META_MODEL_SWITCH, m.into_iter().collect())
+        }
         Note::Takeover { t_ns, from, by, .. } => {
             let m = [
                 ("t_ns".to_owned(), t_ns.to_string()),

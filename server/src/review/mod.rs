@@ -19,7 +19,7 @@ use serde_json::Value;
 use series::num;
 pub use series::{Decimated, SERIES, Series, SeriesSpec};
 
-use crate::recording::{META_PARAMETERS, META_SESSION, META_TAKEOVER};
+use crate::recording::{META_MODEL_SWITCH, META_PARAMETERS, META_SESSION, META_TAKEOVER};
 
 /// The most track points [`Story::to_json`] sends (the console's map draws at most this many).
 pub const MAX_TRACK_POINTS: usize = 4000;
@@ -31,7 +31,7 @@ pub const STANDING_MPS: f64 = 0.05;
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Event {
     pub t_s: f64,
-    /// `mission`, `waypoint`, `stop`, `estop`, `lease`, `takeover`, `parameter`,
+    /// `mission`, `waypoint`, `stop`, `estop`, `lease`, `takeover`, `parameter`, `model`,
     /// `perception`, `collision` or `fault`.
     pub kind: &'static str,
     pub text: String,
@@ -404,7 +404,8 @@ impl Story {
         *self.summary.stopped_by_reason_s.entry(reason).or_default() += dt;
     }
 
-    /// The metadata records: the session, parameter changes (old → new) and takeovers.
+    /// The metadata records: the session, parameter changes (old → new), model switches and
+    /// takeovers.
     fn read_records(&mut self, metadata: Vec<(String, BTreeMap<String, String>)>, t0_ns: u64) {
         let mut current: BTreeMap<String, String> = BTreeMap::new();
         let mut first = true;
@@ -433,6 +434,11 @@ impl Story {
                         }
                     }
                     first = false;
+                }
+                META_MODEL_SWITCH => {
+                    let from = map.get("from").cloned().unwrap_or_default();
+                    let to = map.get("to").cloned().unwrap_or_default();
+                    self.event(t, "model", format!("model switched: {from} → {to}"));
                 }
                 META_TAKEOVER => {
                     self.summary.interventions += 1;

@@ -137,6 +137,15 @@ pub enum Note {
         /// GeoJSON FeatureCollection text.
         geojson: String,
     },
+    /// The learned mode's model was switched (`POST /api/models/switch`).
+    ModelSwitch {
+        /// Sim time of the switch.
+        t_ns: u64,
+        /// The model that ran before (`none` when none was loaded).
+        from: String,
+        /// The model that runs now (its name in the store).
+        to: String,
+    },
     /// A forced takeover of the control lease: the WebSocket sink tells the old holder.
     Takeover {
         /// Sim time of the takeover.

@@ -81,7 +81,7 @@ pub fn answer(op: Op, player: &std::sync::mpsc::Sender<PlaybackCommand>) -> Repl
         Op::SetParameters(_) => {
             Reply::Error("setParameters: this session replays a recording; it is read-only".into())
         }
-        Op::Replay(_) | Op::Live => {
+        Op::Replay(_) | Op::Live | Op::UseModel { .. } => {
             Reply::Error("this server replays a single recording; it has no live session".into())
         }
         Op::Connected(_) | Op::Disconnected | Op::Activity | Op::Seen(_) => Reply::Done,

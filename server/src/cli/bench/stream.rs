@@ -71,7 +71,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         robot_config: None,
         token: Some("bench".into()),
         perception: Some("geometric".into()),
-        model: crate::perception::default_model(),
+        model: Some(crate::perception::default_model()),
         speed: 1.0,
         seed: 1,
         deadman_s: 1.0,

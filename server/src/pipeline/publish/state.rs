@@ -36,6 +36,7 @@ impl Pipeline {
             collisions: self.collisions,
             perception_mode: self.params.perception,
             perception_note: self.perception_note(),
+            model: self.learned.as_ref().ok().map(|l| l.name().to_owned()),
             ..estimator::robot_state(now, self.pose(), &self.datum, self.applied_command())
         };
         self.emit(self.ch.robot_state, now, schemas::encode_json(&v));
