@@ -25,6 +25,7 @@ fn a_bad_fault_spec_is_refused_with_the_form() -> anyhow::Result<()> {
             "--fault",
             "gps-dropout@1s+2s",
         ])
+        .env("WAYFASTER_MODEL_STORE", e2e::model_store())
         .output()?;
     let err = String::from_utf8_lossy(&out.stderr);
     anyhow::ensure!(!out.status.success(), "started: {err}");

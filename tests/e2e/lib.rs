@@ -51,6 +51,13 @@ pub fn binary() -> anyhow::Result<PathBuf> {
     Ok(bin)
 }
 
+/// The model store every `wayfaster run` of these tests uses (`WAYFASTER_MODEL_STORE`): a
+/// folder under the target's scratch space, so no test reads or writes the home store. The
+/// first run installs the shipped model there.
+pub fn model_store() -> PathBuf {
+    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("e2e-model-store")
+}
+
 /// Numbers the servers this test process starts.
 static NEXT_SERVER: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
 
@@ -144,6 +151,7 @@ impl Server {
                 std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
             )
             .env("WAYFASTER_RECORDINGS", recordings)
+            .env("WAYFASTER_MODEL_STORE", model_store())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()

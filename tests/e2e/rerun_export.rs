@@ -128,6 +128,7 @@ fn a_live_run_saves_an_rrd_of_what_it_recorded() -> anyhow::Result<()> {
     let rrd = dir.join("live.rrd");
     let target = format!("save:{}", rrd.display());
     let said = run(Command::new(binary()?)
+        .env("WAYFASTER_MODEL_STORE", e2e::model_store())
         .args([
             "run",
             "--bind",
@@ -181,6 +182,7 @@ fn a_live_run_serves_the_web_viewer_on_loopback_and_prints_its_address() -> anyh
     let port = free_port_pair()?;
     let target = format!("serve:127.0.0.1:{port}");
     let mut child = Command::new(binary()?)
+        .env("WAYFASTER_MODEL_STORE", e2e::model_store())
         .args([
             "run",
             "--bind",

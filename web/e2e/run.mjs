@@ -60,7 +60,9 @@ const base = `http://127.0.0.1:${port}`;
 // The server runs in a scratch folder, so its recordings/ do not pile up in the repository.
 const work = mkdtempSync(join(tmpdir(), "wayfaster-e2e-work-"));
 mkdirSync(join(work, "recordings"));
-const env = { ...process.env, XDG_RUNTIME_DIR: process.env.XDG_RUNTIME_DIR || "/tmp", WAYFASTER_WEB_DIR: join(web, "dist") };
+// The model store is the scratch folder's too: the suite never reads or writes the home store.
+const modelStore = join(work, "model-store");
+const env = { ...process.env, XDG_RUNTIME_DIR: process.env.XDG_RUNTIME_DIR || "/tmp", WAYFASTER_WEB_DIR: join(web, "dist"), WAYFASTER_MODEL_STORE: modelStore };
 const FIXTURE = "e2e-fixture.mcap";
 const FIXTURE_S = 20;
 
@@ -121,6 +123,18 @@ let importNote = null;
     if (lab.code !== 0) throw new Error(`wayfaster label failed (${lab.code}): ${lab.out.slice(-800)}`);
     console.log(`imported: ${imp.out.trim().split("\n").at(-1)}`);
   }
+}
+
+// A second model in the store for the Models panel: the shipped weights under another name,
+// with a machine-readable card as `wayfaster learn` writes one (card.json is outside the
+// manifest, so the model still verifies). `models` first installs the shipped `lite`, which
+// stays current, so the server starts on it.
+{
+  const r = await run(bin, ["models", "import", join(repo, "models", "lite.onnx"), "--name", "lite-b", "--from", "lite"], 60000);
+  if (r.code !== 0) throw new Error(`wayfaster models import failed (${r.code}): ${r.out.slice(-800)}`);
+  const card = { name: "lite-b", config: "lite", from: "lite", verdict: "better", difference: { diff: -0.012, lo: -0.018, hi: -0.006 }, new: { mae_mu: 0.05, mae_nu: 0.09, mae: 0.071, mae_vs_truth: 0.083 } };
+  writeFileSync(join(modelStore, "lite-b", "card.json"), JSON.stringify(card));
+  writeFileSync(join(modelStore, "lite-b", "curve.png"), png(64, 32, (x, y) => (y === 31 - Math.floor(x / 2) ? [20, 20, 200] : [255, 255, 255])));
 }
 
 const live = startServer(bin, ["run", "--bind", `127.0.0.1:${port}`, "--token", token]);
@@ -295,6 +309,32 @@ try {
     }, 10000, 100);
     await shot("05-estop");
     return `speed ${p.speed.toFixed(3)} m/s, moved ${p.moved.toFixed(3)} m in 1 s, mission ${p.state}`;
+  });
+
+  await step("the Models panel lists the store's models; switch the running model and see its name change", async () => {
+    const row = (name) => page.locator(`#models tr[data-name="${name}"]`);
+    await waitFor("both models in the Models panel", async () => (await row("lite").count()) === 1 && (await row("lite-b").count()) === 1, 20000);
+    const running = () => page.evaluate(() => window.wayfaster.store.robot?.model ?? null);
+    const before = await waitFor("the running model's name in /robot/state", running, 20000);
+    if (before !== "lite") throw new Error(`the console says ${before} runs; expected lite (the store's current model)`);
+    const verdict = (await row("lite-b").locator("td").nth(2).textContent()).trim();
+    const figures = (await row("lite-b").locator("td").nth(3).textContent()).trim();
+    if (verdict !== "better" || !figures.includes("MAE 0.071") || !figures.includes("[−0.018, −0.006]")) throw new Error(`lite-b's row: ${verdict} / ${figures}`);
+    await row("lite-b").locator('[data-testid="model-card-open"]').click();
+    await waitFor("lite-b's card", async () => (await page.locator('[data-testid="model-card"]').textContent()).includes("The shipped model"), 10000);
+    await waitFor("the training curve", async () => page.locator('[data-testid="model-curve"]').evaluate((img) => img.complete && img.naturalWidth === 64), 10000);
+    const sw = row("lite-b").locator('[data-testid="model-switch"]');
+    await waitFor("Switch on (the lease held, the mission paused by the e-stop)", async () => sw.isEnabled(), 10000);
+    await shot("05b-models");
+    await sw.click();
+    await waitFor("the running model to become lite-b", async () => (await running()) === "lite-b", 30000);
+    await waitFor("the panel to mark lite-b running", async () => (await row("lite-b").locator('[data-testid="model-running"]').count()) === 1, 10000);
+    const title = await row("lite-b").locator('[data-testid="model-switch"]').getAttribute("title");
+    if (!(await row("lite-b").locator('[data-testid="model-switch"]').isDisabled()) || !title.includes("is running")) throw new Error(`lite-b's Switch after the switch: ${title}`);
+    const r = await fetch(`${base}/api/models?token=${token}`).then((x) => x.json());
+    if (r.current !== "lite-b" || r.running !== "lite-b") throw new Error(`GET /api/models after the switch: current ${r.current}, running ${r.running}`);
+    await shot("05c-models-switched");
+    return `${before} → ${await running()}; ${await page.locator('[data-testid="models-msg"]').textContent()}`;
   });
 
   await step("review the live run so far: its own recording, read up to its last chunk", async () => {

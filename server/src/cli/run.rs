@@ -36,7 +36,7 @@ pub struct Args {
     /// The robot file of `--robot ros2` (topics, frames, profile, extrinsics, command limits;
     /// see robots/).
     #[arg(long)]
-    pub robot_config: Option<std::path::PathBuf>,
+    pub robot_config: Option<PathBuf>,
     /// Access token; else the environment's WAYFASTER_TOKEN; else a fresh random one.
     #[arg(long)]
     pub token: Option<String>,
@@ -48,7 +48,7 @@ pub struct Args {
     /// beside it, or a model's name in the store (default: `WAYFASTER_MODEL`, else the store's
     /// current model, the shipped `lite` put into an empty store first).
     #[arg(long)]
-    pub model: Option<std::path::PathBuf>,
+    pub model: Option<PathBuf>,
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -64,7 +64,7 @@ pub struct Args {
     /// Folder of the recordings (the run's own is written there); default: the environment's
     /// WAYFASTER_RECORDINGS, else `recordings`.
     #[arg(long)]
-    pub recordings: Option<std::path::PathBuf>,
+    pub recordings: Option<PathBuf>,
     /// Do not record this run.
     #[arg(long)]
     pub no_record: bool,
@@ -220,7 +220,10 @@ pub fn choose_model(flag: Option<&Path>, store: &Store) -> (PathBuf, String) {
     }
     let shipped = crate::perception::default_model();
     match store.install_shipped(&shipped) {
-        Ok(Some(p)) => eprintln!("installed the shipped model into the store: {}", p.display()),
+        Ok(Some(p)) => eprintln!(
+            "installed the shipped model into the store: {}",
+            p.display()
+        ),
         Ok(None) => {}
         Err(e) => eprintln!("warning: the model store {}: {e}", store.root().display()),
     }
@@ -275,7 +278,7 @@ pub fn session_names(args: &Args) -> anyhow::Result<(String, String)> {
 /// What `wayfaster run` adds for recording: it repairs the folder's unfinished recordings and
 /// starts this run's recorder (when `record`).
 pub fn recorder_sinks(
-    dir: &std::path::Path,
+    dir: &Path,
     scenario: &str,
     robot: &str,
     seed: u64,

@@ -201,7 +201,9 @@ async fn switch(
     d.handle
         .check_lease(super::auth::lease_token(&uri, &headers).as_deref())
         .map_err(|why| {
-            ApiError::Forbidden(format!("{why}: switching the model needs the control lease"))
+            ApiError::Forbidden(format!(
+                "{why}: switching the model needs the control lease"
+            ))
         })?;
     let name = serde_json::from_slice::<Value>(&body)
         .ok()

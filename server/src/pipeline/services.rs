@@ -401,14 +401,29 @@ mod tests {
         assert!(p.learned.is_err());
         // Paused, it is taken; the next frame goes to it.
         assert!(call(&mut p, 1, "/mission/pause", json!({})).is_ok());
-        assert!(matches!(p.on_request(0, use_model("b", load())), Reply::Done));
+        assert!(matches!(
+            p.on_request(0, use_model("b", load())),
+            Reply::Done
+        ));
         assert_eq!(p.learned.as_ref().map(|l| l.name()), Ok("b"));
-        assert!(matches!(p.on_request(0, use_model("c", load())), Reply::Done));
+        assert!(matches!(
+            p.on_request(0, use_model("c", load())),
+            Reply::Done
+        ));
         let l = p.learned.as_ref().expect("a model");
         assert!(l.model().ends_with(", model c"), "{}", l.model());
         // Anything but a loaded model is refused.
-        let odd = p.on_request(0, Op::UseModel { name: "d".into(), model: Box::new(3_u8) });
-        assert!(matches!(&odd, Reply::Error(e) if e.contains("not a loaded")), "{odd:?}");
+        let odd = p.on_request(
+            0,
+            Op::UseModel {
+                name: "d".into(),
+                model: Box::new(3_u8),
+            },
+        );
+        assert!(
+            matches!(&odd, Reply::Error(e) if e.contains("not a loaded")),
+            "{odd:?}"
+        );
         assert_eq!(p.learned.as_ref().map(|l| l.name()), Ok("c"));
     }
 }

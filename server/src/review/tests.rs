@@ -87,6 +87,13 @@ pub(crate) fn mission_recording(dir: &Path, mission: bool) -> std::path::PathBuf
                 value: json!(5),
             });
         }
+        if i == 90 {
+            sink.note(&Note::ModelSwitch {
+                t_ns,
+                from: "lite".into(),
+                to: "field-1".into(),
+            });
+        }
         let estop = (120..150).contains(&i);
         // 0.5 m/s east, standing during the e-stop.
         let x = 0.5 * t_s.min(12.0) + 0.5 * (t_s - 15.0).max(0.0);
@@ -141,6 +148,7 @@ fn a_mission_tells_its_events_legs_and_summary() {
         ("mission", "2 waypoints set"),
         ("mission", "started"),
         ("parameter", "clearance_k: 3 → 5"),
+        ("model", "model switched: lite → field-1"),
         ("waypoint", "waypoint 1 reached"),
         ("estop", "e-stop pressed"),
         ("stop", "paused: e-stop"),

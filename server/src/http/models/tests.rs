@@ -37,8 +37,12 @@ fn store(dir: &Path) -> Store {
         stored_utc: "2026-12-21T00:00:00Z".into(),
         ..Lineage::default()
     };
-    store.import(&tiny(), "tiny", &lineage).expect("import tiny");
-    store.import(&tiny(), "tiny-b", &lineage).expect("import tiny-b");
+    store
+        .import(&tiny(), "tiny", &lineage)
+        .expect("import tiny");
+    store
+        .import(&tiny(), "tiny-b", &lineage)
+        .expect("import tiny-b");
     let b = dir.join("store/tiny-b");
     std::fs::write(b.join("card.md"), "# tiny-b\n\nbetter\n").expect("card");
     let card = json!({"name": "tiny-b", "config": "tiny", "from": "tiny", "verdict": "better",
@@ -52,7 +56,10 @@ fn store(dir: &Path) -> Store {
     for (from, to) in [
         (tiny(), model.clone()),
         (part_path(&tiny(), "fusion"), part_path(&model, "image")),
-        (part_path(&tiny(), "compress"), part_path(&model, "compress")),
+        (
+            part_path(&tiny(), "compress"),
+            part_path(&model, "compress"),
+        ),
         (part_path(&tiny(), "image"), part_path(&model, "fusion")),
     ] {
         std::fs::copy(from, to).expect("copy");
@@ -132,7 +139,10 @@ async fn the_store_is_listed_with_its_cards() {
         .map(|m| m.iter().filter_map(|m| m["name"].as_str()).collect())
         .unwrap_or_default();
     assert_eq!(names, ["bad", "tiny", "tiny-b"]);
-    assert_eq!((v["current"].as_str(), v["running"].as_str()), (Some("tiny"), Some("tiny")));
+    assert_eq!(
+        (v["current"].as_str(), v["running"].as_str()),
+        (Some("tiny"), Some("tiny"))
+    );
     let b = &v["models"][2];
     assert_eq!(b["verdict"], "better");
     assert_eq!(b["config"], "tiny");
@@ -142,7 +152,10 @@ async fn the_store_is_listed_with_its_cards() {
         b["summary"],
         "better than tiny: MAE 0.070, difference -0.012 [-0.018, -0.006]"
     );
-    assert_eq!((b["current"].as_bool(), b["running"].as_bool()), (Some(false), Some(false)));
+    assert_eq!(
+        (b["current"].as_bool(), b["running"].as_bool()),
+        (Some(false), Some(false))
+    );
     assert_eq!(v["models"][1]["running"], true);
     assert!(v["models"][1]["verdict"].is_null());
 
@@ -162,7 +175,10 @@ async fn the_store_is_listed_with_its_cards() {
         assert_eq!(code, 400, "{uri}");
     }
     // Without the session's token nothing is listed.
-    let req = Request::builder().uri("/api/models").body(Body::empty()).unwrap_or_default();
+    let req = Request::builder()
+        .uri("/api/models")
+        .body(Body::empty())
+        .unwrap_or_default();
     let Ok(resp) = app.clone().oneshot(req).await;
     assert_eq!(resp.status().as_u16(), 401);
 }
@@ -173,38 +189,108 @@ async fn a_switch_needs_the_lease_and_a_paused_mission_and_moves_the_pointer() {
     let mission = Arc::new(AtomicBool::new(true));
     let app = app(dir.path(), mission.clone());
     let switch = |name: &str| json!({"name": name}).to_string();
-    let (code, body) = send(&app, Method::POST, "/api/models/switch", false, &switch("tiny-b")).await;
+    let (code, body) = send(
+        &app,
+        Method::POST,
+        "/api/models/switch",
+        false,
+        &switch("tiny-b"),
+    )
+    .await;
     assert_eq!(code, 403);
-    let e = json_of(&body)["error"].as_str().unwrap_or_default().to_owned();
+    let e = json_of(&body)["error"]
+        .as_str()
+        .unwrap_or_default()
+        .to_owned();
     assert!(e.contains("ann holds control"), "{e}");
     let (code, _) = send(&app, Method::POST, "/api/models/switch", true, "{}").await;
     assert_eq!(code, 400);
-    let (code, _) = send(&app, Method::POST, "/api/models/switch", true, &switch("nope")).await;
+    let (code, _) = send(
+        &app,
+        Method::POST,
+        "/api/models/switch",
+        true,
+        &switch("nope"),
+    )
+    .await;
     assert_eq!(code, 404);
     // A mission runs: refused with the reason, nothing moves.
-    let (code, body) = send(&app, Method::POST, "/api/models/switch", true, &switch("tiny-b")).await;
+    let (code, body) = send(
+        &app,
+        Method::POST,
+        "/api/models/switch",
+        true,
+        &switch("tiny-b"),
+    )
+    .await;
     assert_eq!(code, 409);
-    assert!(json_of(&body)["error"].as_str().is_some_and(|e| e.contains("mission")));
+    assert!(
+        json_of(&body)["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("mission"))
+    );
     let v = listing(&app).await;
-    assert_eq!((v["current"].as_str(), v["running"].as_str()), (Some("tiny"), Some("tiny")));
+    assert_eq!(
+        (v["current"].as_str(), v["running"].as_str()),
+        (Some("tiny"), Some("tiny"))
+    );
     // A model that breaks the contract is refused at load; the running one stays.
     mission.store(false, Ordering::SeqCst);
-    let (code, body) = send(&app, Method::POST, "/api/models/switch", true, &switch("bad")).await;
+    let (code, body) = send(
+        &app,
+        Method::POST,
+        "/api/models/switch",
+        true,
+        &switch("bad"),
+    )
+    .await;
     assert_eq!(code, 422);
-    let e = json_of(&body)["error"].as_str().unwrap_or_default().to_owned();
-    assert!(e.contains("models/CONTRACT.md") && e.contains("the running model stays"), "{e}");
+    let e = json_of(&body)["error"]
+        .as_str()
+        .unwrap_or_default()
+        .to_owned();
+    assert!(
+        e.contains("models/CONTRACT.md") && e.contains("the running model stays"),
+        "{e}"
+    );
     let v = listing(&app).await;
-    assert_eq!((v["current"].as_str(), v["running"].as_str()), (Some("tiny"), Some("tiny")));
+    assert_eq!(
+        (v["current"].as_str(), v["running"].as_str()),
+        (Some("tiny"), Some("tiny"))
+    );
     // A damaged model (a file that does not match its manifest) is refused too.
     std::fs::write(dir.path().join("store/tiny/tiny.fusion.onnx"), b"x").expect("damage");
-    let (code, body) = send(&app, Method::POST, "/api/models/switch", true, &switch("tiny")).await;
+    let (code, body) = send(
+        &app,
+        Method::POST,
+        "/api/models/switch",
+        true,
+        &switch("tiny"),
+    )
+    .await;
     assert_eq!(code, 422, "{}", String::from_utf8_lossy(&body));
     // With the lease and no running mission the switch is taken.
-    let (code, body) = send(&app, Method::POST, "/api/models/switch", true, &switch("tiny-b")).await;
+    let (code, body) = send(
+        &app,
+        Method::POST,
+        "/api/models/switch",
+        true,
+        &switch("tiny-b"),
+    )
+    .await;
     assert_eq!(code, 200, "{}", String::from_utf8_lossy(&body));
     let v = json_of(&body);
-    assert_eq!((v["running"].as_str(), v["previous"].as_str()), (Some("tiny-b"), Some("tiny")));
+    assert_eq!(
+        (v["running"].as_str(), v["previous"].as_str()),
+        (Some("tiny-b"), Some("tiny"))
+    );
     let v = listing(&app).await;
-    assert_eq!((v["current"].as_str(), v["running"].as_str()), (Some("tiny-b"), Some("tiny-b")));
-    assert_eq!(Store::at(dir.path().join("store")).current().as_deref(), Some("tiny-b"));
+    assert_eq!(
+        (v["current"].as_str(), v["running"].as_str()),
+        (Some("tiny-b"), Some("tiny-b"))
+    );
+    assert_eq!(
+        Store::at(dir.path().join("store")).current().as_deref(),
+        Some("tiny-b")
+    );
 }
