@@ -52,10 +52,13 @@ pub fn binary() -> anyhow::Result<PathBuf> {
 }
 
 /// The model store every `wayfaster run` of these tests uses (`WAYFASTER_MODEL_STORE`): a
-/// folder under the target's scratch space, so no test reads or writes the home store. The
-/// first run installs the shipped model there.
+/// folder in the target folder beside the test executables (else in the temporary folder), so
+/// no test reads or writes the home store. The first run installs the shipped model there.
 pub fn model_store() -> PathBuf {
-    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("e2e-model-store")
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent()?.parent().map(|d| d.join("e2e-model-store")))
+        .unwrap_or_else(|| std::env::temp_dir().join("wayfaster-e2e-model-store"))
 }
 
 /// Numbers the servers this test process starts.

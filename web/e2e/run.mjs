@@ -325,7 +325,7 @@ try {
     await waitFor("the training curve", async () => page.locator('[data-testid="model-curve"]').evaluate((img) => img.complete && img.naturalWidth === 64), 10000);
     const sw = row("lite-b").locator('[data-testid="model-switch"]');
     await waitFor("Switch on (the lease held, the mission paused by the e-stop)", async () => sw.isEnabled(), 10000);
-    await shot("05b-models");
+    await page.locator("#models").screenshot({ path: join(artifacts, "05b-models.png") });
     await sw.click();
     await waitFor("the running model to become lite-b", async () => (await running()) === "lite-b", 30000);
     await waitFor("the panel to mark lite-b running", async () => (await row("lite-b").locator('[data-testid="model-running"]').count()) === 1, 10000);
@@ -333,7 +333,7 @@ try {
     if (!(await row("lite-b").locator('[data-testid="model-switch"]').isDisabled()) || !title.includes("is running")) throw new Error(`lite-b's Switch after the switch: ${title}`);
     const r = await fetch(`${base}/api/models?token=${token}`).then((x) => x.json());
     if (r.current !== "lite-b" || r.running !== "lite-b") throw new Error(`GET /api/models after the switch: current ${r.current}, running ${r.running}`);
-    await shot("05c-models-switched");
+    await page.locator("#models").screenshot({ path: join(artifacts, "05c-models-switched.png") });
     return `${before} → ${await running()}; ${await page.locator('[data-testid="models-msg"]').textContent()}`;
   });
 

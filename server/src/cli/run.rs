@@ -120,7 +120,8 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
     // In real time the network runs on its own thread so that it never stalls the control
     // loop; as fast as possible it runs inline, which keeps a run deterministic.
     let store = Store::at(Store::default_root());
-    let (model, model_name) = choose_model(args.model.as_deref(), &store);
+    let env_model = std::env::var_os("WAYFASTER_MODEL").map(PathBuf::from);
+    let (model, model_name) = choose_model(args.model.as_deref(), env_model, &store);
     let (perception, mut learned) =
         crate::perception::start_up(args.perception.as_deref(), &model, args.speed > 0.0, true)?;
     if let Ok(l) = learned.as_mut() {
@@ -195,10 +196,14 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
 }
 
 /// The model a run loads and its name: `--model` (a file, or a model of the store by name),
-/// else `WAYFASTER_MODEL`, else the store's current model (the shipped model is put into an
+/// else `env_model` (`WAYFASTER_MODEL`), else the store's current model (the shipped model is put into an
 /// empty store first, as `wayfaster models` does); a store that cannot be read or written
 /// leaves the shipped file, with a warning.
-pub fn choose_model(flag: Option<&Path>, store: &Store) -> (PathBuf, String) {
+pub fn choose_model(
+    flag: Option<&Path>,
+    env_model: Option<PathBuf>,
+    store: &Store,
+) -> (PathBuf, String) {
     let stem = |p: &Path| {
         p.file_stem()
             .map_or_else(|| "model".to_owned(), |s| s.to_string_lossy().into_owned())
@@ -213,8 +218,7 @@ pub fn choose_model(flag: Option<&Path>, store: &Store) -> (PathBuf, String) {
         };
         return (path, name);
     }
-    if let Some(env) = std::env::var_os("WAYFASTER_MODEL") {
-        let path = PathBuf::from(env);
+    if let Some(path) = env_model {
         let name = stem(&path);
         return (path, name);
     }
@@ -384,4 +388,39 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             Err(_) => anyhow::bail!("the pipeline thread panicked"),
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_takes_the_stores_current_model_unless_one_is_given() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::at(dir.path().join("store"));
+        // An empty store gets the shipped model, which becomes current and runs.
+        let (path, name) = choose_model(None, None, &store);
+        assert_eq!(name, "lite");
+        assert_eq!(path, dir.path().join("store/lite/lite.onnx"));
+        assert!(path.is_file());
+        // Another current model is the one a run takes.
+        let lineage = crate::store::Lineage::default();
+        store.import(&path, "field-1", &lineage).expect("import");
+        store.set_current("field-1").expect("use");
+        let (path, name) = choose_model(None, None, &store);
+        assert_eq!(
+            (path, name.as_str()),
+            (dir.path().join("store/field-1/field-1.onnx"), "field-1")
+        );
+        // WAYFASTER_MODEL and --model win, in that order.
+        let shipped = crate::perception::default_model();
+        let env = Some(PathBuf::from("/elsewhere/other.onnx"));
+        let (path, name) = choose_model(None, env.clone(), &store);
+        assert_eq!(
+            (path.to_str(), name.as_str()),
+            (Some("/elsewhere/other.onnx"), "other")
+        );
+        let (path, name) = choose_model(Some(&shipped), env, &store);
+        assert_eq!((path, name.as_str()), (shipped.clone(), "lite"));
+    }
 }

@@ -61,7 +61,7 @@ pub fn routes<S: Clone + Send + Sync + 'static>(desk: Arc<Desk>) -> Router<S> {
 }
 
 /// A store refusal as the HTTP error it is.
-fn store_error(e: StoreError) -> ApiError {
+fn store_error(e: &StoreError) -> ApiError {
     match e {
         StoreError::BadName(_) => ApiError::BadRequest(e.to_string()),
         StoreError::NoModel(..) => ApiError::NotFound(e.to_string()),
@@ -151,7 +151,7 @@ async fn list(State(d): State<Arc<Desk>>) -> Result<Json<Value>, ApiError> {
     let running = d.running();
     let v = tokio::task::spawn_blocking(move || listing(&store, running.as_deref()))
         .await?
-        .map_err(store_error)?;
+        .map_err(|e| store_error(&e))?;
     Ok(Json(v))
 }
 
@@ -163,7 +163,7 @@ async fn card(
     let n = name.clone();
     let text = tokio::task::spawn_blocking(move || store.card(&n))
         .await?
-        .map_err(store_error)?
+        .map_err(|e| store_error(&e))?
         .ok_or_else(|| ApiError::NotFound(format!("model {name} has no evaluation card")))?;
     Ok((
         [(header::CONTENT_TYPE, "text/markdown; charset=utf-8")],
@@ -180,7 +180,7 @@ async fn curve(
     let n = name.clone();
     let png = tokio::task::spawn_blocking(move || store.curve_png(&n))
         .await?
-        .map_err(store_error)?
+        .map_err(|e| store_error(&e))?
         .ok_or_else(|| ApiError::NotFound(format!("model {name} has no training curve")))?;
     Ok((
         [
@@ -224,8 +224,8 @@ async fn switch(
     let store = d.store.clone();
     let n = name.clone();
     let loaded = tokio::task::spawn_blocking(move || {
-        let path = store.model_path(&n).map_err(store_error)?;
-        store.verify(&n).map_err(store_error)?;
+        let path = store.model_path(&n).map_err(|e| store_error(&e))?;
+        store.verify(&n).map_err(|e| store_error(&e))?;
         crate::perception::load(&path, crate::perception::LIVE_THREADS).map_err(|why| {
             ApiError::Unprocessable(format!(
                 "model {n} was refused at load: {why}; the running model stays"
