@@ -457,11 +457,6 @@ impl Store {
     }
 }
 
-/// The machine-readable card's file name (`wayfaster learn` writes it beside `card.md`).
-const CARD_JSON: &str = "card.json";
-/// The training curve's picture, beside the card.
-const CURVE: &str = "curve.png";
-
 impl Store {
     /// Reads the file `file` (one of this module's fixed names) of model `name`, if it is there.
     fn read_extra(&self, name: &str, file: &str) -> Result<Option<Vec<u8>>, StoreError> {

@@ -115,7 +115,11 @@ fn listing(store: &Store, running: Option<&str>) -> Result<Value, StoreError> {
         let config = card_field("config")
             .or_else(|| m.lineage.recipe.get("config").map(|c| json!(c)))
             .unwrap_or(Value::Null);
-        let has_curve = store.root().join(&m.name).join("curve.png").is_file();
+        let has_curve = store
+            .root()
+            .join(&m.name)
+            .join(crate::store::CURVE)
+            .is_file();
         models.push(json!({
             "name": m.name,
             "config": config,
