@@ -329,6 +329,7 @@ try {
     await sw.click();
     await waitFor("the running model to become lite-b", async () => (await running()) === "lite-b", 30000);
     await waitFor("the panel to mark lite-b running", async () => (await row("lite-b").locator('[data-testid="model-running"]').count()) === 1, 10000);
+    await waitFor("the BEV panel's badge to name lite-b", async () => (await page.locator("#bev .badge").first().textContent()).includes("learned lite-b"), 10000);
     const title = await row("lite-b").locator('[data-testid="model-switch"]').getAttribute("title");
     if (!(await row("lite-b").locator('[data-testid="model-switch"]').isDisabled()) || !title.includes("is running")) throw new Error(`lite-b's Switch after the switch: ${title}`);
     const r = await fetch(`${base}/api/models?token=${token}`).then((x) => x.json());

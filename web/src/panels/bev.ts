@@ -280,7 +280,9 @@ export function mountBev(store: Store): { root: HTMLElement; render: () => void 
     } else {
       const mode = store.robot?.perception_mode;
       const note = store.robot?.perception_note;
-      setBadge(badge, `${channel.value === "mu" ? "μ" : "ν"}${mode ? ` · ${mode}` : ""} · ${fmt(store.client.stats.get("/bev/grid")?.fps, 1, " Hz")}`, "ok");
+      // The learned mode names its model (the store's name), which a switch changes.
+      const model = mode === "learned" && store.robot?.model ? ` ${store.robot.model}` : "";
+      setBadge(badge, `${channel.value === "mu" ? "μ" : "ν"}${mode ? ` · ${mode}${model}` : ""} · ${fmt(store.client.stats.get("/bev/grid")?.fps, 1, " Hz")}`, "ok");
       badge.title = note ?? "";
       if (note && mode !== "learned") {
         ctx.fillStyle = "#ffb703";
