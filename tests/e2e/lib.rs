@@ -51,6 +51,16 @@ pub fn binary() -> anyhow::Result<PathBuf> {
     Ok(bin)
 }
 
+/// The model store every `wayfaster run` of these tests uses (`WAYFASTER_MODEL_STORE`): a
+/// folder in the target folder beside the test executables (else in the temporary folder), so
+/// no test reads or writes the home store. The first run installs the shipped model there.
+pub fn model_store() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent()?.parent().map(|d| d.join("e2e-model-store")))
+        .unwrap_or_else(|| std::env::temp_dir().join("wayfaster-e2e-model-store"))
+}
+
 /// Numbers the servers this test process starts.
 static NEXT_SERVER: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
 
@@ -144,6 +154,7 @@ impl Server {
                 std::env::var_os("XDG_RUNTIME_DIR").unwrap_or_else(|| "/tmp".into()),
             )
             .env("WAYFASTER_RECORDINGS", recordings)
+            .env("WAYFASTER_MODEL_STORE", model_store())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()

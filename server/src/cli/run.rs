@@ -5,6 +5,8 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use std::path::{Path, PathBuf};
+
 use anyhow::Context as _;
 use serde_json::json;
 
@@ -16,6 +18,7 @@ use crate::sinks::ws::{Hub, WsSink};
 use crate::sources::Source;
 use crate::sources::ros2::Ros2Source;
 use crate::sources::sim::SimSource;
+use crate::store::Store;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -33,7 +36,7 @@ pub struct Args {
     /// The robot file of `--robot ros2` (topics, frames, profile, extrinsics, command limits;
     /// see robots/).
     #[arg(long)]
-    pub robot_config: Option<std::path::PathBuf>,
+    pub robot_config: Option<PathBuf>,
     /// Access token; else the environment's WAYFASTER_TOKEN; else a fresh random one.
     #[arg(long)]
     pub token: Option<String>,
@@ -41,10 +44,11 @@ pub struct Args {
     /// learned when the model and ONNX Runtime load, else geometric with a warning.
     #[arg(long)]
     pub perception: Option<String>,
-    /// The learned mode's model, with its `.image`, `.compress` and `.fusion` parts beside it
-    /// (default: `WAYFASTER_MODEL`, else `models/lite.onnx` here or in the repository).
-    #[arg(long, default_value_os_t = crate::perception::default_model())]
-    pub model: std::path::PathBuf,
+    /// The learned mode's model: a file with its `.image`, `.compress` and `.fusion` parts
+    /// beside it, or a model's name in the store (default: `WAYFASTER_MODEL`, else the store's
+    /// current model, the shipped `lite` put into an empty store first).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Sim seconds per wall second (0 = as fast as possible).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -60,7 +64,7 @@ pub struct Args {
     /// Folder of the recordings (the run's own is written there); default: the environment's
     /// WAYFASTER_RECORDINGS, else `recordings`.
     #[arg(long)]
-    pub recordings: Option<std::path::PathBuf>,
+    pub recordings: Option<PathBuf>,
     /// Do not record this run.
     #[arg(long)]
     pub no_record: bool,
@@ -115,12 +119,15 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
     }
     // In real time the network runs on its own thread so that it never stalls the control
     // loop; as fast as possible it runs inline, which keeps a run deterministic.
-    let (perception, learned) = crate::perception::start_up(
-        args.perception.as_deref(),
-        &args.model,
-        args.speed > 0.0,
-        true,
-    )?;
+    let store = Store::at(Store::default_root());
+    let env_model = std::env::var_os("WAYFASTER_MODEL").map(PathBuf::from);
+    let (model, model_name) = choose_model(args.model.as_deref(), env_model, &store);
+    let (perception, mut learned) =
+        crate::perception::start_up(args.perception.as_deref(), &model, args.speed > 0.0, true)?;
+    if let Ok(l) = learned.as_mut() {
+        l.set_name(&model_name);
+    }
+    let running = learned.as_ref().ok().map(|_| model_name.clone());
     let source = make_source(args)?;
     let (scenario, robot) = (source.scenario().to_owned(), source.robot().to_owned());
     // A live source's clock is the wall clock, so its duration counts from now.
@@ -161,7 +168,8 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
         mode: "live",
         started: Instant::now(),
     };
-    let router = http::app(state, Some(switcher));
+    let desk = http::models::Desk::new(store, handle.clone(), running);
+    let router = http::app_with(state, Some(switcher), Some(desk));
     let stop = handle.clone();
     tokio::spawn(async move {
         let shutdown = async move {
@@ -185,6 +193,56 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
         pipeline,
         perception,
     })
+}
+
+/// The model a run loads and its name: `--model` (a file, or a model of the store by name),
+/// else `env_model` (`WAYFASTER_MODEL`), else the store's current model (the shipped model is put into an
+/// empty store first, as `wayfaster models` does); a store that cannot be read or written
+/// leaves the shipped file, with a warning.
+pub fn choose_model(
+    flag: Option<&Path>,
+    env_model: Option<PathBuf>,
+    store: &Store,
+) -> (PathBuf, String) {
+    let stem = |p: &Path| {
+        p.file_stem()
+            .map_or_else(|| "model".to_owned(), |s| s.to_string_lossy().into_owned())
+    };
+    if let Some(given) = flag {
+        let path = crate::perception::resolve_model(given);
+        let in_store = !given.is_file() && path != given;
+        let name = if in_store {
+            given.to_string_lossy().into_owned()
+        } else {
+            stem(&path)
+        };
+        return (path, name);
+    }
+    if let Some(path) = env_model {
+        let name = stem(&path);
+        return (path, name);
+    }
+    let shipped = crate::perception::default_model();
+    match store.install_shipped(&shipped) {
+        Ok(Some(p)) => eprintln!(
+            "installed the shipped model into the store: {}",
+            p.display()
+        ),
+        Ok(None) => {}
+        Err(e) => eprintln!("warning: the model store {}: {e}", store.root().display()),
+    }
+    match store.current().map(|n| (store.model_path(&n), n)) {
+        Some((Ok(path), name)) => (path, name),
+        _ => {
+            eprintln!(
+                "warning: the model store {} has no current model; using {}",
+                store.root().display(),
+                shipped.display()
+            );
+            let name = stem(&shipped);
+            (shipped, name)
+        }
+    }
 }
 
 /// The source `--robot` names: a live ROS 2 robot from its robot file, else the simulator.
@@ -224,7 +282,7 @@ pub fn session_names(args: &Args) -> anyhow::Result<(String, String)> {
 /// What `wayfaster run` adds for recording: it repairs the folder's unfinished recordings and
 /// starts this run's recorder (when `record`).
 pub fn recorder_sinks(
-    dir: &std::path::Path,
+    dir: &Path,
     scenario: &str,
     robot: &str,
     seed: u64,
@@ -330,4 +388,39 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             Err(_) => anyhow::bail!("the pipeline thread panicked"),
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_takes_the_stores_current_model_unless_one_is_given() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::at(dir.path().join("store"));
+        // An empty store gets the shipped model, which becomes current and runs.
+        let (path, name) = choose_model(None, None, &store);
+        assert_eq!(name, "lite");
+        assert_eq!(path, dir.path().join("store/lite/lite.onnx"));
+        assert!(path.is_file());
+        // Another current model is the one a run takes.
+        let lineage = crate::store::Lineage::default();
+        store.import(&path, "field-1", &lineage).expect("import");
+        store.set_current("field-1").expect("use");
+        let (path, name) = choose_model(None, None, &store);
+        assert_eq!(
+            (path, name.as_str()),
+            (dir.path().join("store/field-1/field-1.onnx"), "field-1")
+        );
+        // WAYFASTER_MODEL and --model win, in that order.
+        let shipped = crate::perception::default_model();
+        let env = Some(PathBuf::from("/elsewhere/other.onnx"));
+        let (path, name) = choose_model(None, env.clone(), &store);
+        assert_eq!(
+            (path.to_str(), name.as_str()),
+            (Some("/elsewhere/other.onnx"), "other")
+        );
+        let (path, name) = choose_model(Some(&shipped), env, &store);
+        assert_eq!((path, name.as_str()), (shipped.clone(), "lite"));
+    }
 }
