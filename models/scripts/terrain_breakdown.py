@@ -1,9 +1,8 @@
 """The path error of each ablation variant split by the sim's ground class, and its bias in μ.
 
 Against ``--labels truth`` every path point carries its class's true (μ, ν), so the classes can
-be told apart by value: short grass (0.95, 0.90), tall grass (0.75, 0.65), mud (0.30, 0.40),
-gravel (0.85, 0.75) and concrete (1.0, 1.0), as in sim/src/surface.rs. A point within 0.02 of
-no class (a boundary between two, sampled bilinearly) counts as "boundary".
+be told apart by value (``wayfaster_train/terrain.py``, the sim's own table); a point within
+0.02 of no class (a boundary between two, sampled bilinearly) counts as "boundary".
 
 A second pair of tables splits the same points into those beside an obstacle (within
 ``BESIDE_M`` in x and in y of a visible map cell whose true μ is 0: a trunk or a wall the
@@ -27,19 +26,9 @@ from wayfaster_train.ablation import VARIANTS  # noqa: E402
 from wayfaster_train.dataset import SampleSpec, TraversabilityDataset, load_recordings  # noqa: E402
 from wayfaster_train.evaluate import Runner, emit_markdown, evenly_spaced, model_config, samples  # noqa: E402
 from wayfaster_train.losses import Grid2, sample_map  # noqa: E402
+from wayfaster_train.terrain import CLASSES, TOLERANCE, classify  # noqa: E402,F401
 
-# The sim's true traction per ground class (sim/src/surface.rs, `SurfaceClass::traction`).
-CLASSES = {"short grass": (0.95, 0.90), "tall grass": (0.75, 0.65), "mud": (0.30, 0.40), "gravel": (0.85, 0.75), "concrete": (1.0, 1.0)}
-TOLERANCE = 0.02
 BESIDE_M = 1.0
-
-
-def classify(trav: np.ndarray) -> np.ndarray:
-    """(N, 2) true (μ, ν) → (N,) class names, "boundary" where no class is within tolerance."""
-    names = np.full(len(trav), "boundary", dtype=object)
-    for name, pair in CLASSES.items():
-        names[np.abs(trav - np.array(pair)).max(axis=1) < TOLERANCE] = name
-    return names
 
 
 def beside_obstacle(s: dict, xy: torch.Tensor, grid: Grid2) -> np.ndarray:

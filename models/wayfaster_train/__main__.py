@@ -1,4 +1,4 @@
-"""The command line: ``python -m wayfaster_train {train,eval,export,recalibrate} …``."""
+"""The command line: ``python -m wayfaster_train {train,eval,export,recalibrate,learn,label-shard} …``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
-    cmds = ("train", "eval", "export", "recalibrate")
+    cmds = ("train", "eval", "export", "recalibrate", "learn", "label-shard")
     if not argv or argv[0] not in cmds:
         print(f"usage: python -m wayfaster_train {{{','.join(cmds)}}} [options]   (each takes --help)", file=sys.stderr)
         sys.exit(0 if argv and argv[0] in ("-h", "--help") else 2)
@@ -18,6 +18,10 @@ def main(argv: list[str] | None = None) -> None:
         from .evaluate import main as run
     elif cmd == "recalibrate":
         from .recalibrate import main as run
+    elif cmd == "learn":
+        from .learn import main as run
+    elif cmd == "label-shard":
+        from .label_shard import main as run
     else:
         from .export import main as run
     run(rest)

@@ -238,7 +238,9 @@ class Frame:
 @dataclass
 class Recording:
     """A labelled drive. States are the labeller's: time, planar pose (world), μ, ν; plus roll
-    and pitch from the IMU. ``truth`` (sim only) maps a time to the true (2, Y, X) map."""
+    and pitch from the IMU. ``truth`` (sim only) maps a time to the true (2, Y, X) map;
+    ``truth_traction`` (sim only) is the sim's true (t_s, μ, ν) under the robot, from
+    ``/truth/state``, which names the ground class it drove on (see ``terrain.py``)."""
 
     name: str
     t_s: np.ndarray
@@ -251,6 +253,7 @@ class Recording:
     frames: list[Frame]
     truth: Callable[[float, np.ndarray, SampleSpec], np.ndarray | None] | None = None
     problems: list[str] = field(default_factory=list)
+    truth_traction: np.ndarray | None = None
 
     def pose_at(self, t: float) -> tuple[float, float, float, float, float]:
         """(x, y, yaw, roll, pitch) interpolated at time t (clamped to the track)."""
@@ -549,6 +552,7 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_sou
     labels: dict[str, list[tuple]] = {}
     truth_grids: list[tuple[float, str, np.ndarray, np.ndarray]] = []
     truth_poses: list[tuple[float, float, float, float]] = []
+    truth_traction: list[tuple[float, float, float]] = []
     bad_frames = 0
 
     def decode(schema, channel, message):
@@ -602,8 +606,10 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_sou
                     elif topic == TOPIC_TRUTH_STATE:
                         v = decode(schema, channel, message)
                         truth_poses.append((ts, *_json_pose(v)))
+                        true_label = _json_label(v, message.log_time)
+                        truth_traction.append((true_label[0], true_label[4], true_label[5]))
                         if label_source == "truth":
-                            labels.setdefault(topic, []).append(_json_label(v, message.log_time))
+                            labels.setdefault(topic, []).append(true_label)
                     elif topic == TOPIC_TRUTH_BEV:
                         slot = round(ts / keep_dt_s)
                         if truth_grids and round(truth_grids[-1][0] / keep_dt_s) == slot:
@@ -687,7 +693,8 @@ def read_mcap(path: Path, problems: list[str], keep_dt_s: float = 0.5, label_sou
                 pts = np.stack([x + c * pts_ego[:, 0] - s * pts_ego[:, 1], y + s * pts_ego[:, 0] + c * pts_ego[:, 1]], 1)
             return _sample_grid(vals, origin, pts)
 
-    return Recording(name, t, lab[:, 1:3], lab[:, 3], roll, pitch, lab[:, 4], lab[:, 5], frames, truth)
+    traction = np.array(sorted(truth_traction), dtype=np.float64) if truth_traction else None
+    return Recording(name, t, lab[:, 1:3], lab[:, 3], roll, pitch, lab[:, 4], lab[:, 5], frames, truth, truth_traction=traction)
 
 
 def load_recordings(roots: Iterable[Path] | Path, label_source: str = "rhe") -> DatasetReport:
@@ -834,9 +841,14 @@ def label_positions(rec: Recording, spec: SampleSpec) -> np.ndarray:
     return xy
 
 
-def _path_labels(rec: Recording, t_k: float, pose_k, spec: SampleSpec):
+def path_times(t_k: float, spec: SampleSpec) -> np.ndarray:
+    """The times of a sample's 2M path states: step k − M + 1 … k + M, ``path_dt_s`` apart."""
     m = spec.path_half_steps
-    tq = t_k + spec.path_dt_s * (np.arange(2 * m) - m + 1)
+    return t_k + spec.path_dt_s * (np.arange(2 * m) - m + 1)
+
+
+def _path_labels(rec: Recording, t_k: float, pose_k, spec: SampleSpec):
+    tq = path_times(t_k, spec)
     inside = (tq >= rec.t_s[0]) & (tq <= rec.t_s[-1])
     j = np.searchsorted(rec.t_s, tq).clip(1, len(rec.t_s) - 1)
     gap = (rec.t_s[j] - rec.t_s[j - 1]) > spec.state_gap_s

@@ -247,12 +247,42 @@ def samples(ds: TraversabilityDataset, idx: np.ndarray, desc: str, quiet: bool =
         yield s, ri, [(ri, fi) for fi in frames], {k: s[k].unsqueeze(0).numpy().astype(np.float32) for k in INPUTS}
 
 
+def score(rows: dict[str, tuple[Path, str]], recs: list, spec: SampleSpec, max_samples: int | None = None, threads: int = 2,
+          quiet: bool = False, observe=None, desc: str = "eval") -> tuple[dict[str, Meter], int]:  # fmt: skip
+    """{row: meter} over evenly spaced samples of the recordings ``recs``. Each row names a model
+    file and the ablation variant it runs with (``{"new": (a.onnx, "voxel + temporal"), …}``);
+    all rows score the same samples, in the same bootstrap blocks. ``observe(row, mu_nu, sample,
+    recording index, frame keys)``, when given, sees every prediction too."""
+    import onnxruntime as ort
+
+    ds = TraversabilityDataset(recs, spec, augment=False)
+    if len(ds) == 0:
+        raise DatasetError(f"no sample in {describe(recs)}")
+    idx = evenly_spaced(len(ds), max_samples)
+    print(f"[{desc}] {describe(recs)} → {len(idx)} samples", file=sys.stderr)
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    runners: dict[str, Runner] = {}
+    for p, _ in rows.values():
+        runners.setdefault(str(p), Runner(Path(p), so))
+    grid = Grid2.of(spec)
+    meters = {r: Meter() for r in rows}
+    per_recording: dict[int, int] = {}
+    for s, ri, keys, feeds in samples(ds, idx, desc, quiet):
+        nth = per_recording[ri] = per_recording.get(ri, -1) + 1
+        block = (ri, nth // BLOCK_SAMPLES)
+        for r, (p, variant) in rows.items():
+            mu_nu = runners[str(p)].run(feeds, keys, variant)
+            meters[r].add(mu_nu, s, grid, block)
+            if observe is not None:
+                observe(r, mu_nu, s, ri, keys)
+    return meters, len(idx)
+
+
 def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_fraction: float = 0.2, seed: int = 0,
              max_samples: int | None = None, threads: int = 2, quiet: bool = False, label_source: str = "rhe",
              stall_label: str = "contact") -> tuple[dict[str, Meter], int]:  # fmt: skip
     """{variant: meter} over the samples of ``data``; ``models`` maps each variant to a file."""
-    import onnxruntime as ort
-
     cfgs = {v: model_config(p) for v, p in models.items()}
     cfg = next(iter(cfgs.values()))
     spec = SampleSpec.from_net_config(cfg, stall_label=stall_label)
@@ -262,25 +292,7 @@ def evaluate(models: dict[str, Path], data: list[Path], split: str = "all", val_
         recs = split_by_recording(recs, val_fraction, seed)[1]
     if not recs:
         raise DatasetError(f"no usable recording to evaluate under {' '.join(map(str, data))}")
-    ds = TraversabilityDataset(recs, spec, augment=False)
-    if len(ds) == 0:
-        raise DatasetError(f"no sample in {describe(recs)}")
-    idx = evenly_spaced(len(ds), max_samples)
-    print(f"[eval] {describe(recs)} → {len(idx)} samples", file=sys.stderr)
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    runners: dict[str, Runner] = {}
-    for v, p in models.items():
-        runners.setdefault(str(p), Runner(Path(p), so))
-    grid = Grid2.of(spec)
-    meters = {v: Meter() for v in models}
-    per_recording: dict[int, int] = {}
-    for s, ri, keys, feeds in samples(ds, idx, "eval", quiet):
-        nth = per_recording[ri] = per_recording.get(ri, -1) + 1
-        block = (ri, nth // BLOCK_SAMPLES)
-        for v, p in models.items():
-            meters[v].add(runners[str(p)].run(feeds, keys, v), s, grid, block)
-    return meters, len(idx)
+    return score({v: (p, v) for v, p in models.items()}, recs, spec, max_samples, threads, quiet)
 
 
 def emit_markdown(md: str, out: str | None) -> None:

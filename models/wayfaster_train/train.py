@@ -284,7 +284,9 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     return ap
 
 
-def run(a: argparse.Namespace) -> dict:
+def run(a: argparse.Namespace, split: tuple[list, list] | None = None) -> dict:
+    """Trains as the options ``a`` say; returns the summary. ``split``, when given, is the
+    (training, held-out) recordings already loaded (``learn``), and ``--data`` is not read."""
     from torch.utils.data import DataLoader, DistributedSampler
 
     from .export import export_all
@@ -312,12 +314,15 @@ def run(a: argparse.Namespace) -> dict:
     out = Path(a.out)
     runs = Path(a.runs) if a.runs else out / "runs" / name
     spec = SampleSpec.from_net_config(cfg, stall_label=a.stall_label)
-    report = load_recordings([Path(d) for d in a.data], label_source=a.labels)
-    if a.labels == "truth":
-        log("labels: the sim's /truth/state (oracle), not the RHE")
-    if not report.recordings:
-        raise DatasetError(f"no usable recording under {' '.join(a.data)} ({len(report.problems)} problems, listed above)")
-    train_recs, val_recs = split_by_recording(report.recordings, a.val_fraction, a.seed if a.split_seed is None else a.split_seed)
+    if split is None:
+        report = load_recordings([Path(d) for d in a.data], label_source=a.labels)
+        if a.labels == "truth":
+            log("labels: the sim's /truth/state (oracle), not the RHE")
+        if not report.recordings:
+            raise DatasetError(f"no usable recording under {' '.join(a.data)} ({len(report.problems)} problems, listed above)")
+        train_recs, val_recs = split_by_recording(report.recordings, a.val_fraction, a.seed if a.split_seed is None else a.split_seed)
+    else:
+        train_recs, val_recs = split
     train_ds = TraversabilityDataset(train_recs, spec, augment=not a.no_augment, seed=a.seed + rank)
     val_ds = TraversabilityDataset(val_recs or train_recs, spec, augment=False)
     if len(train_ds) == 0:
@@ -465,7 +470,7 @@ def run(a: argparse.Namespace) -> dict:
     minutes = (time.monotonic() - t0) / 60.0
     summary = {"train": name, "config": cfg.name, "steps": step, "epochs": epoch + 1, "minutes": round(minutes, 2), "ablation": a.ablation, "stall_label": a.stall_label,
                "first_loss": first_loss, "last_loss": float(np.mean(history["loss"][-10:])) if history["loss"] else None,
-               "val_mae": best if math.isfinite(best) else None, "trunk": trunk, "device": str(device),
+               "val_mae": best if math.isfinite(best) else None, "trunk": trunk, "device": str(device), "world_size": world,
                "train_samples": len(train_ds), "val_samples": len(val_ds) if val_recs else 0,
                "train_recordings": [r.name for r in train_recs], "val_recordings": [r.name for r in val_recs]}  # fmt: skip
     if rank == 0:
