@@ -47,7 +47,7 @@ import torch
 
 from .ablation import VARIANTS
 from .dataset import DatasetError, SampleSpec, TraversabilityDataset, add_stall_label_argument, describe, load_recordings, path_times, split_by_recording
-from .evaluate import OBSTACLE_MU, model_config, paired_bootstrap, score
+from .evaluate import model_config, paired_bootstrap, score
 from .losses import Grid2, sample_map
 from .terrain import CLASSES, classify
 
