@@ -141,28 +141,47 @@ def torchrun() -> str:
     return str(exe)
 
 
-def test_learn_runs_on_two_nodes_of_one_process_each_over_gloo(tmp_path):
-    """Two ``torchrun --nnodes 2`` invocations on this machine (static rendezvous at 127.0.0.1):
-    both ranks train (DDP, gloo), both finish, and rank 0 alone exports and writes the card."""
-    data, out = drives(tmp_path / "data", n=3, unlabelled=False), tmp_path / "out"
+def two_nodes(tmp_path: Path, args: list[str]) -> list[tuple[int, str, str]]:
+    """``learn ARGS`` as two ``torchrun --nnodes 2`` invocations on this machine (static
+    rendezvous at 127.0.0.1, one process each, gloo): (exit status, stdout, stderr) per node."""
     port = free_port()
     env = {**os.environ, "GLOO_SOCKET_IFNAME": "lo", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT / "models")}
     procs = []
     for node in (0, 1):
         cmd = [torchrun(), "--nnodes", "2", "--nproc_per_node", "1", "--node_rank", str(node), "--master_addr", "127.0.0.1",
-               "--master_port", str(port), "-m", "wayfaster_train", "learn", "--data", str(data), "--from", str(TINY),
-               "--out", str(out), "--name", "ddp", *FAST]  # fmt: skip
+               "--master_port", str(port), "-m", "wayfaster_train", "learn", *args]  # fmt: skip
         procs.append(subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-    results = [p.communicate(timeout=300) for p in procs]
-    for p, (o, e) in zip(procs, results):
-        assert p.returncode == 0, e[-3000:]
-    last = json.loads(results[0][0].strip().splitlines()[-1])
-    assert last["learn"] == "ddp" and "ddp (DDP)" not in results[1][0]
-    assert not results[1][0].strip(), results[1][0]  # rank 1 prints no summary
-    assert "×2 (DDP)" in results[0][1]
+    outs = [p.communicate(timeout=300) for p in procs]
+    return [(p.returncode, o, e) for p, (o, e) in zip(procs, outs)]
+
+
+def test_learn_runs_on_two_nodes_of_one_process_each_over_gloo(tmp_path):
+    """Both ranks train (DDP, gloo), both finish, and rank 0 alone exports and writes the card."""
+    data, out = drives(tmp_path / "data", n=3, unlabelled=False), tmp_path / "out"
+    results = two_nodes(tmp_path, ["--data", str(data), "--from", str(TINY), "--out", str(out), "--name", "ddp", *FAST])
+    for rc, _, err in results:
+        assert rc == 0, err[-3000:]
+    last = json.loads(results[0][1].strip().splitlines()[-1])
+    assert last["learn"] == "ddp"
+    assert not results[1][1].strip(), results[1][1]  # rank 1 prints no summary
+    assert "×2 (DDP)" in results[0][2]
     assert all((out / f"ddp{p}.onnx").is_file() for p in PARTS)
     card = json.loads((out / "card.json").read_text())
     assert card["recipe"]["processes"] == "2" and card["recipe"]["window"] == "1"
+
+
+def test_a_refusal_on_rank_0_stops_both_nodes_at_once(tmp_path):
+    """Rank 0 alone checks DIR; when it refuses, rank 1 hears of it and exits too, instead of
+    waiting for a rendezvous that never comes."""
+    data, out = drives(tmp_path / "data", n=2, unlabelled=False), tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    results = two_nodes(tmp_path, ["--data", str(data), "--from", str(TINY), "--out", str(out), "--name", "ddp", *FAST])
+    # torchrun reports a worker's failure as its own exit status 1; the worker's line says why.
+    assert all(rc != 0 for rc, _, _ in results)
+    assert "[learn] error: --out" in results[0][2] and "did not write" in results[0][2]
+    assert "[learn] error: another process" in results[1][2]
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
 def wayfaster_bin() -> Path | None:

@@ -27,7 +27,8 @@ two usable drives, a ``--config`` other than the ``--from`` model's, a ``--curre
 config, a bad ``--name``. The last line on stdout is ``{"learn": NAME, "verdict": …, "dir": …}``.
 
 Under ``torchrun`` every process runs steps 1–2 (DDP); rank 0 alone writes DIR, evaluates and
-prints the last line.
+prints the last line. The process group starts before the checks, so that a refusal in one
+process stops them all.
 """
 
 from __future__ import annotations
@@ -271,40 +272,46 @@ def run(a: argparse.Namespace) -> dict | None:
     from .export import export_all
     from .model import build
 
-    t0 = time.monotonic()
-    rank = int(os.environ.get("RANK", "0"))
-    out, name = Path(a.out), a.name
-    from_path = Path(a.from_model)
-    current_path = Path(a.current or a.from_model)
-    a.current = str(current_path)
-    if not NAME_RE.match(name) or name.startswith("."):
-        raise DatasetError(f"--name {name!r}: use 1–64 letters, digits, '-', '_' or '.', not starting with '.'")
-    if a.budget_min <= 0 or not 0.0 < a.val_fraction < 1.0:
-        raise DatasetError("--budget-min must be above 0 and --val-fraction between 0 and 1 (whole drives are held out)")
-    for p in (from_path, current_path):
-        if p.suffix != ".onnx" or not p.is_file():
-            raise DatasetError(f"{p}: not an exported model (give the whole network's .onnx file, its parts beside it)")
-    if rank == 0:
-        check_out_dir(out)
-    cfg = model_config(from_path)
-    refusal = config_refusal(a, cfg, model_config(current_path))
-    if refusal:
-        raise DatasetError(refusal)
-    spec = SampleSpec.from_net_config(cfg, stall_label=a.stall_label)
+    ddp = _init_ddp()
+    failed: DatasetError | None = None
+    try:
+        t0 = time.monotonic()
+        rank = int(os.environ.get("RANK", "0"))
+        out, name = Path(a.out), a.name
+        from_path = Path(a.from_model)
+        current_path = Path(a.current or a.from_model)
+        a.current = str(current_path)
+        if not NAME_RE.match(name) or name.startswith("."):
+            raise DatasetError(f"--name {name!r}: use 1–64 letters, digits, '-', '_' or '.', not starting with '.'")
+        if a.budget_min <= 0 or not 0.0 < a.val_fraction < 1.0:
+            raise DatasetError("--budget-min must be above 0 and --val-fraction between 0 and 1 (whole drives are held out)")
+        for p in (from_path, current_path):
+            if p.suffix != ".onnx" or not p.is_file():
+                raise DatasetError(f"{p}: not an exported model (give the whole network's .onnx file, its parts beside it)")
+        if rank == 0:
+            check_out_dir(out)
+        cfg = model_config(from_path)
+        refusal = config_refusal(a, cfg, model_config(current_path))
+        if refusal:
+            raise DatasetError(refusal)
+        spec = SampleSpec.from_net_config(cfg, stall_label=a.stall_label)
 
-    log(f"step 1/4: dataset from {' '.join(a.data)}")
-    recs, skipped = load_drives(a.data)
-    for s in skipped:
-        log(f"skipped {s['recording']}: {s['reason']}")
-    if len(recs) < 2:
-        raise DatasetError(f"only {len(recs)} usable recording ({', '.join(r.name for r in recs)}): learn holds out whole drives, so it needs at least 2")
-    train_recs, held_recs = split_by_recording(recs, a.val_fraction, a.seed)
-    held_ds = TraversabilityDataset(held_recs, spec, augment=False)
-    train_n = len(TraversabilityDataset(train_recs, spec).index)
-    if len(held_ds) == 0 or train_n == 0:
-        raise DatasetError(f"no {'held-out' if len(held_ds) == 0 else 'training'} sample: the drives give no run of {cfg.frames} frames {spec.frame_dt_s} s apart")
-    log(f"train {describe(train_recs)} → {train_n} samples; held out {describe(held_recs)} → {len(held_ds)} samples")
-    t_dataset = time.monotonic() - t0
+        log(f"step 1/4: dataset from {' '.join(a.data)}")
+        recs, skipped = load_drives(a.data)
+        for s in skipped:
+            log(f"skipped {s['recording']}: {s['reason']}")
+        if len(recs) < 2:
+            raise DatasetError(f"only {len(recs)} usable recording ({', '.join(r.name for r in recs)}): learn holds out whole drives, so it needs at least 2")
+        train_recs, held_recs = split_by_recording(recs, a.val_fraction, a.seed)
+        held_ds = TraversabilityDataset(held_recs, spec, augment=False)
+        train_n = len(TraversabilityDataset(train_recs, spec).index)
+        if len(held_ds) == 0 or train_n == 0:
+            raise DatasetError(f"no {'held-out' if len(held_ds) == 0 else 'training'} sample: the drives give no run of {cfg.frames} frames {spec.frame_dt_s} s apart")
+        log(f"train {describe(train_recs)} → {train_n} samples; held out {describe(held_recs)} → {len(held_ds)} samples")
+        t_dataset = time.monotonic() - t0
+    except DatasetError as e:
+        failed = e
+    _agree(failed, ddp)
 
     log(f"step 2/4: training {name} from {from_path.name} ({cfg.name}) for {a.budget_min:g} min")
     if rank == 0:
@@ -396,6 +403,33 @@ def run(a: argparse.Namespace) -> dict | None:
     os.replace(tmp, out / "card.json")
     log(f"{name}: {verd} ({why}); new − current {diff['diff']:+.4f} ({diff['lo']:+.4f} to {diff['hi']:+.4f}); card in {out / 'card.md'}")
     return {"learn": name, "verdict": verd, "dir": str(out), "diff": diff["diff"], "lo": diff["lo"], "hi": diff["hi"]}
+
+
+def _init_ddp() -> bool:
+    """Under torchrun (WORLD_SIZE > 1), the process group, started before any check so that the
+    processes can agree on a refusal (``train.run`` then uses it); False when alone."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return False
+    if torch.cuda.is_available():
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return True
+
+
+def _agree(failed: DatasetError | None, ddp: bool) -> None:
+    """Raises ``failed``; under DDP, in every process when any one refused (rank 0 alone checks
+    DIR), so that no process waits for the others until a timeout."""
+    if not ddp:
+        if failed is not None:
+            raise failed
+        return
+    dist = torch.distributed
+    dev = torch.device("cuda", torch.cuda.current_device()) if dist.get_backend() == "nccl" else torch.device("cpu")
+    flag = torch.tensor([0.0 if failed is None else 1.0], device=dev)
+    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+    if flag.item() > 0:
+        dist.destroy_process_group()
+        raise failed or DatasetError("another process of this torchrun job refused the run (rank 0's log has its reason)")
 
 
 def _ort_version() -> str:

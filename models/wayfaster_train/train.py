@@ -305,7 +305,7 @@ def run(a: argparse.Namespace, split: tuple[list, list] | None = None) -> dict:
         device = torch.device("cuda", local)
     else:
         device = torch.device("cpu")
-    if ddp:
+    if ddp and not torch.distributed.is_initialized():  # learn starts the group itself, earlier
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     torch.manual_seed(a.seed + rank)
 
