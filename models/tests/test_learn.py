@@ -40,15 +40,34 @@ def refused(capsys, argv: list[str]) -> str:
     return err[0]
 
 
+def killed_while_training(data: Path, out: Path) -> None:
+    """Starts learn in a process of its own and kills it (SIGKILL) once its training has begun."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "models")}
+    argv = [sys.executable, "-m", "wayfaster_train", "learn", "--data", str(data), "--from", str(TINY), "--out", str(out),
+            "--name", "tiny-ft", *FAST, "--max-steps", "100000", "--budget-min", "10"]  # fmt: skip
+    p = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in p.stderr:
+            if line.startswith("[train] device"):
+                break
+    finally:
+        p.kill()
+        p.wait(timeout=60)
+
+
 def test_learn_writes_the_model_parts_the_card_and_the_curve_and_names_a_skipped_drive(tmp_path, capsys):
+    """After a run killed half-way through its training, a rerun into the same DIR starts clean
+    and writes the whole folder."""
     data, out = drives(tmp_path / "data"), tmp_path / "out"
+    killed_while_training(data, out)
+    assert (out / MARK).is_file() and not (out / "card.json").exists()
     main(["--data", str(data), "--from", str(TINY), "--out", str(out), "--name", "tiny-ft", "--software-version", "test 1.2.3", *FAST])
     cap = capsys.readouterr()
     last = json.loads(cap.out.strip().splitlines()[-1])
     assert last["learn"] == "tiny-ft" and last["dir"] == str(out) and last["verdict"] in ("better", "worse", "not shown")
     assert all((out / f"tiny-ft{p}.onnx").stat().st_size > 1000 for p in PARTS)
     assert (out / "curve.png").stat().st_size > 1000 and not (out / "work").exists()
-    assert "unlabelled.mcap" in cap.err and "[learn] step 4/4" in cap.err
+    assert "unlabelled.mcap" in cap.err and "[learn] step 4/4" in cap.err and "starting clean" in cap.err
     card = json.loads((out / "card.json").read_text())
     assert card["name"] == "tiny-ft" and card["config"] == "tiny" and card["from"] == str(TINY) and card["current"] == str(TINY)
     assert card["verdict"] == last["verdict"] == verdict(card["difference"])[0]
