@@ -33,4 +33,4 @@ echo "[paper] 3/4: the ablation table on the held-out drives" >&2
 echo "[paper] 4/4: learn from it (${LEARN_MINUTES:-10} min) and write the card" >&2
 "$torchrun" --standalone --nproc_per_node "$gpus" -m wayfaster_train learn --data "$data" --from "$out/paper/paper.onnx" \
   --config paper --out "$out/card" --name paper-ft --budget-min "${LEARN_MINUTES:-10}" --val-fraction 0.2 --seed 0 \
-  --max-eval-samples "${EVAL_SAMPLES:-1200}" --threads 8 --batch-size 4 --freeze-bn 0
+  --max-eval-samples "${EVAL_SAMPLES:-1200}" --threads 8 --batch-size 4 --freeze-bn 0 --workers 4

@@ -193,6 +193,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     g.add_argument("--history-dropout", type=float, default=0.0)
     g.add_argument("--val-batches", type=int, default=25, help="held-out batches scored at each epoch's end for the curve")
     g.add_argument("--max-steps", type=int, default=None, help="also stop after this many steps (tests)")
+    g.add_argument("--workers", type=int, default=0, help="data loader processes per training process (on a GPU machine: a few)")
     add_stall_label_argument(g)
     return ap
 
@@ -326,7 +327,7 @@ def run(a: argparse.Namespace) -> dict | None:
              "--epochs", str(a.epochs), "--batch-size", str(a.batch_size), "--window", str(a.window), "--lr", str(a.lr),
              "--val-fraction", str(a.val_fraction), "--seed", str(a.seed), "--init-from", str(from_path), "--freeze-bn", str(a.freeze_bn),
              "--history-dropout", str(a.history_dropout), "--stall-label", a.stall_label, "--max-minutes", str(a.budget_min),
-             "--val-batches", str(a.val_batches), "--no-export"]  # fmt: skip
+             "--val-batches", str(a.val_batches), "--workers", str(a.workers), "--no-export"]  # fmt: skip
     targv += ["--max-steps", str(a.max_steps)] if a.max_steps else []
     targv += ["--threads", str(a.threads)] if a.threads else []
     targv += ["--quiet"] if a.quiet else []
