@@ -248,3 +248,13 @@ def test_two_label_shard_ranks_label_their_share_and_a_rerun_skips_what_is_compl
     assert {r.name for r in load_recordings(out).recordings} == {"r0.mcap", "r1.mcap", "r2.mcap"}
     again = run_job()
     assert [r["complete"] for r in again] == [["r1.mcap"], ["r0.mcap", "r2.mcap"]] and not any(r["labelled"] for r in again)
+
+
+def test_learn_stops_itself_when_its_parent_is_gone():
+    """``--exit-with-parent PID``: the watch sees that PID is not (or no longer) its parent and
+    ends the process with status 3, as after ``wayfaster learn`` is killed."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "models")}
+    code = "import time; from wayfaster_train.learn import exit_with_parent; exit_with_parent(-1, 0.05); time.sleep(60)"
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=50)
+    assert p.returncode == 3, p.stderr
+    assert "the parent process -1 is gone" in p.stderr

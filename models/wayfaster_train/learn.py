@@ -184,6 +184,7 @@ def build_parser(ap: argparse.ArgumentParser | None = None) -> argparse.Argument
     ap.add_argument("--threads", type=int, default=None, help="torch and ONNX Runtime CPU threads")
     ap.add_argument("--software-version", default=None, help="recorded in the card (default: the package and git commit)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    ap.add_argument("--exit-with-parent", type=int, default=None, metavar="PID", help="stop when the process PID (the caller) is gone")
     g = ap.add_argument_group("recipe (the lite-v7 fine-tune's by default)")
     g.add_argument("--lr", type=float, default=1e-4)
     g.add_argument("--batch-size", type=int, default=8)
@@ -439,8 +440,26 @@ def _ort_version() -> str:
     return onnxruntime.__version__
 
 
+def exit_with_parent(pid: int, every_s: float = 1.0) -> None:
+    """Ends this process when its parent ``pid`` is gone (its parent process changes): a
+    ``wayfaster learn`` killed by SIGKILL cannot stop its child, so the child stops itself
+    rather than train on, unseen, beside a rerun. The store is untouched either way (the
+    parent imports only after this command exits 0)."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == pid:
+            time.sleep(every_s)
+        print(f"[learn] the parent process {pid} is gone: stopping", file=sys.stderr)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def main(argv: list[str] | None = None) -> None:
     a = build_parser().parse_args(argv)
+    if a.exit_with_parent is not None:
+        exit_with_parent(a.exit_with_parent)
     try:
         s = run(a)
     except DatasetError as e:

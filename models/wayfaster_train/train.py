@@ -421,6 +421,9 @@ def run(a: argparse.Namespace, split: tuple[list, list] | None = None) -> dict:
 
     from tqdm import tqdm
 
+    if a.init_from and step == 0 and val_recs:
+        # A fine-tune's curve starts at the model it starts from, so the picture shows the gain.
+        check_point(epoch0, "before training (step 0)")
     t0 = time.monotonic()
     stop = False
     first_loss = None

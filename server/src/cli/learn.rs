@@ -355,6 +355,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         .args(["--val-fraction", &args.val_fraction.to_string()])
         .args(["--seed", &args.seed.to_string()])
         .args(["--software-version", &crate::recording::library()])
+        .args(["--exit-with-parent", &std::process::id().to_string()])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
     if let Some(c) = &args.config {
