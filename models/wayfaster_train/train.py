@@ -413,7 +413,8 @@ def run(a: argparse.Namespace, split: tuple[list, list] | None = None) -> dict:
         history["val_step"].append(step)
         history["val_mae"].append(v["mae"])
         recent = history["loss"][-max(1, a.val_every or len(loader)):]
-        log(f"{when}: loss {np.mean(recent):.4f}, held-out MAE μ {v['mae_mu']:.4f} ν {v['mae_nu']:.4f} ({v['points']} points)")
+        loss = f"{np.mean(recent):.4f}" if recent else "—"
+        log(f"{when}: loss {loss}, held-out MAE μ {v['mae_mu']:.4f} ν {v['mae_nu']:.4f} ({v['points']} points)")
         if math.isfinite(v["mae"]) and v["mae"] < best:
             best = v["mae"]
             save(runs / "best.pt", epoch)
