@@ -37,11 +37,22 @@ async fn check(
     uri: &str,
     headers: &[(&str, &str)],
 ) -> (u16, Vec<u8>) {
+    request(app, method, uri, headers, Body::empty()).await
+}
+
+/// Sends one request with a body; returns the status and the body of the answer.
+pub(super) async fn request(
+    app: &Router,
+    method: Method,
+    uri: &str,
+    headers: &[(&str, &str)],
+    body: Body,
+) -> (u16, Vec<u8>) {
     let mut req = Request::builder().method(method).uri(uri);
     for (k, v) in headers {
         req = req.header(*k, *v);
     }
-    let req = req.body(Body::empty()).unwrap_or_default();
+    let req = req.body(body).unwrap_or_default();
     let Ok(resp) = app.clone().oneshot(req).await;
     let status = resp.status().as_u16();
     let body = axum::body::to_bytes(resp.into_body(), 1 << 26)
@@ -51,7 +62,7 @@ async fn check(
     (status, body)
 }
 
-fn json_of(body: &[u8]) -> Value {
+pub(super) fn json_of(body: &[u8]) -> Value {
     serde_json::from_slice(body).unwrap_or(Value::Null)
 }
 

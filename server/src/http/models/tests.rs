@@ -15,6 +15,7 @@ use serde_json::{Value, json};
 use tower::ServiceExt as _;
 
 use super::Desk;
+use crate::http::tests::{json_of, request};
 use crate::http::{AppState, app_with};
 use crate::inbox::{Handle, Lease};
 use crate::sinks::Registry;
@@ -102,25 +103,23 @@ fn app(dir: &Path, mission: Arc<AtomicBool>) -> Router {
 }
 
 async fn send(app: &Router, method: Method, uri: &str, lease: bool, body: &str) -> (u16, Vec<u8>) {
-    let mut req = Request::builder()
-        .method(method)
-        .uri(uri)
-        .header("authorization", format!("Bearer {TOKEN}"));
+    let auth = format!("Bearer {TOKEN}");
+    let mut headers = vec![("authorization", auth.as_str())];
     if lease {
-        req = req.header("x-lease-token", LEASE);
+        headers.push(("x-lease-token", LEASE));
     }
-    let req = req.body(Body::from(body.to_owned())).unwrap_or_default();
-    let Ok(resp) = app.clone().oneshot(req).await;
-    let status = resp.status().as_u16();
-    let body = axum::body::to_bytes(resp.into_body(), 1 << 26)
-        .await
-        .map(|b| b.to_vec())
-        .unwrap_or_default();
-    (status, body)
+    request(app, method, uri, &headers, Body::from(body.to_owned())).await
 }
 
-fn json_of(body: &[u8]) -> Value {
-    serde_json::from_slice(body).unwrap_or(Value::Null)
+/// Asks to switch to `name`: the status and the error's text (empty on success).
+async fn switch(app: &Router, lease: bool, name: Option<&str>) -> (u16, String) {
+    let body = name.map_or_else(|| "{}".to_owned(), |n| json!({"name": n}).to_string());
+    let (code, body) = send(app, Method::POST, "/api/models/switch", lease, &body).await;
+    let error = json_of(&body)["error"]
+        .as_str()
+        .unwrap_or_default()
+        .to_owned();
+    (code, error)
 }
 
 async fn listing(app: &Router) -> Value {
@@ -188,47 +187,15 @@ async fn a_switch_needs_the_lease_and_a_paused_mission_and_moves_the_pointer() {
     let dir = tempfile::tempdir().expect("tempdir");
     let mission = Arc::new(AtomicBool::new(true));
     let app = app(dir.path(), mission.clone());
-    let switch = |name: &str| json!({"name": name}).to_string();
-    let (code, body) = send(
-        &app,
-        Method::POST,
-        "/api/models/switch",
-        false,
-        &switch("tiny-b"),
-    )
-    .await;
+    let (code, e) = switch(&app, false, Some("tiny-b")).await;
     assert_eq!(code, 403);
-    let e = json_of(&body)["error"]
-        .as_str()
-        .unwrap_or_default()
-        .to_owned();
     assert!(e.contains("ann holds control"), "{e}");
-    let (code, _) = send(&app, Method::POST, "/api/models/switch", true, "{}").await;
-    assert_eq!(code, 400);
-    let (code, _) = send(
-        &app,
-        Method::POST,
-        "/api/models/switch",
-        true,
-        &switch("nope"),
-    )
-    .await;
-    assert_eq!(code, 404);
+    assert_eq!(switch(&app, true, None).await.0, 400);
+    assert_eq!(switch(&app, true, Some("nope")).await.0, 404);
     // A mission runs: refused with the reason, nothing moves.
-    let (code, body) = send(
-        &app,
-        Method::POST,
-        "/api/models/switch",
-        true,
-        &switch("tiny-b"),
-    )
-    .await;
+    let (code, e) = switch(&app, true, Some("tiny-b")).await;
     assert_eq!(code, 409);
-    assert!(
-        json_of(&body)["error"]
-            .as_str()
-            .is_some_and(|e| e.contains("mission"))
-    );
+    assert!(e.contains("mission"), "{e}");
     let v = listing(&app).await;
     assert_eq!(
         (v["current"].as_str(), v["running"].as_str()),
@@ -236,19 +203,8 @@ async fn a_switch_needs_the_lease_and_a_paused_mission_and_moves_the_pointer() {
     );
     // A model that breaks the contract is refused at load; the running one stays.
     mission.store(false, Ordering::SeqCst);
-    let (code, body) = send(
-        &app,
-        Method::POST,
-        "/api/models/switch",
-        true,
-        &switch("bad"),
-    )
-    .await;
+    let (code, e) = switch(&app, true, Some("bad")).await;
     assert_eq!(code, 422);
-    let e = json_of(&body)["error"]
-        .as_str()
-        .unwrap_or_default()
-        .to_owned();
     assert!(
         e.contains("models/CONTRACT.md") && e.contains("the running model stays"),
         "{e}"
@@ -260,24 +216,11 @@ async fn a_switch_needs_the_lease_and_a_paused_mission_and_moves_the_pointer() {
     );
     // A damaged model (a file that does not match its manifest) is refused too.
     std::fs::write(dir.path().join("store/tiny/tiny.fusion.onnx"), b"x").expect("damage");
-    let (code, body) = send(
-        &app,
-        Method::POST,
-        "/api/models/switch",
-        true,
-        &switch("tiny"),
-    )
-    .await;
-    assert_eq!(code, 422, "{}", String::from_utf8_lossy(&body));
+    let (code, e) = switch(&app, true, Some("tiny")).await;
+    assert_eq!(code, 422, "{e}");
     // With the lease and no running mission the switch is taken.
-    let (code, body) = send(
-        &app,
-        Method::POST,
-        "/api/models/switch",
-        true,
-        &switch("tiny-b"),
-    )
-    .await;
+    let body = json!({"name": "tiny-b"}).to_string();
+    let (code, body) = send(&app, Method::POST, "/api/models/switch", true, &body).await;
     assert_eq!(code, 200, "{}", String::from_utf8_lossy(&body));
     let v = json_of(&body);
     assert_eq!(
