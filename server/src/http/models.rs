@@ -84,10 +84,16 @@ fn figure(card: &Value, path: &[&str]) -> Option<f64> {
 /// the interval of the difference.
 pub fn summary(card: &Value) -> Option<String> {
     let verdict = card.get("verdict").and_then(Value::as_str)?;
+    // The model it was scored against: the card names its file; the store's name is the stem.
     let against = card
-        .get("from")
+        .get("current")
+        .or_else(|| card.get("from"))
         .and_then(Value::as_str)
-        .unwrap_or("the current model");
+        .map(|p| {
+            let stem = std::path::Path::new(p).file_stem().and_then(|s| s.to_str());
+            stem.unwrap_or(p).to_owned()
+        })
+        .unwrap_or_else(|| "the current model".to_owned());
     let mut line = match verdict {
         "not shown" => format!("not shown better than {against}"),
         v => format!("{v} than {against}"),

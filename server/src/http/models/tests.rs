@@ -237,3 +237,16 @@ async fn a_switch_needs_the_lease_and_a_paused_mission_and_moves_the_pointer() {
         Some("tiny-b")
     );
 }
+
+#[test]
+fn a_cards_summary_names_the_model_it_was_scored_against() {
+    let card = json!({
+        "verdict": "better", "from": "/s/lite/lite.onnx", "current": "/s/field-1/field-1.onnx",
+        "new": {"mae": 0.0443}, "difference": {"diff": -0.0275, "lo": -0.0381, "hi": -0.0176},
+    });
+    assert_eq!(
+        super::summary(&card).as_deref(),
+        Some("better than field-1: MAE 0.044, difference -0.028 [-0.038, -0.018]")
+    );
+    assert_eq!(super::summary(&json!({"new": {"mae": 0.1}})), None);
+}
