@@ -147,7 +147,8 @@ impl Sink for Scorer {
             }
             self.last_truth = Some((t, [x, y]));
         }
-        if Some(msg.channel) == self.mission_channel {
+        // A mission state that comes after the run ended (the stop takes a step) counts nothing.
+        if Some(msg.channel) == self.mission_channel && !r.finished {
             let status = v["state"].as_str().unwrap_or_default().to_owned();
             let reached_now = v["waypoints"]
                 .as_array()
