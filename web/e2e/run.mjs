@@ -125,16 +125,22 @@ let importNote = null;
   }
 }
 
-// A second model in the store for the Models panel: the shipped weights under another name,
-// with a machine-readable card as `wayfaster learn` writes one (card.json is outside the
-// manifest, so the model still verifies). `models` first installs the shipped `lite`, which
-// stays current, so the server starts on it.
+// A second model in the store for the Models panel, made by `wayfaster learn` itself: the
+// shipped model fine-tuned for a few seconds on the fixture drive and one more short drive (the
+// tests' budget; its card's verdict is whatever the held-out drive says). `learn` first
+// installs the shipped `lite`, which stays current, so the server starts on it.
+const LEARNED = "field-1";
+let learnNote = "";
 {
-  const r = await run(bin, ["models", "import", join(repo, "models", "lite.onnx"), "--name", "lite-b", "--from", "lite"], 60000);
-  if (r.code !== 0) throw new Error(`wayfaster models import failed (${r.code}): ${r.out.slice(-800)}`);
-  const card = { name: "lite-b", config: "lite", from: "lite", verdict: "better", difference: { diff: -0.012, lo: -0.018, hi: -0.006 }, new: { mae_mu: 0.05, mae_nu: 0.09, mae: 0.071, mae_vs_truth: 0.083 } };
-  writeFileSync(join(modelStore, "lite-b", "card.json"), JSON.stringify(card));
-  writeFileSync(join(modelStore, "lite-b", "curve.png"), png(64, 32, (x, y) => (y === 31 - Math.floor(x / 2) ? [20, 20, 200] : [255, 255, 255])));
+  const t0 = Date.now();
+  const more = join(work, "drive-2.mcap");
+  const d = await run(bin, [...(sub ?? ["sim", "record"]), "--duration-s", "12", "--seed", "2", "--out", more], 240000);
+  if (d.code !== 0) throw new Error(`the second drive for learn failed (${d.code}): ${d.out.slice(-800)}`);
+  const args = ["learn", join("recordings", FIXTURE), more, "--from", "lite", "--out", LEARNED, "--budget-min", "0.05", "--max-eval-samples", "6", "--val-fraction", "0.5", "--work", join(work, "learn")];
+  const r = await run(bin, args, 600000);
+  if (r.code !== 0) throw new Error(`wayfaster learn failed (${r.code}): ${r.out.slice(-1500)}`);
+  learnNote = `${r.out.trim().split("\n").filter((l) => l.startsWith("verdict:")).join("")} (learn in ${((Date.now() - t0) / 1000).toFixed(0)} s)`;
+  console.log(`learned: ${learnNote}`);
 }
 
 const live = startServer(bin, ["run", "--bind", `127.0.0.1:${port}`, "--token", token]);
@@ -313,29 +319,29 @@ try {
 
   await step("the Models panel lists the store's models; switch the running model and see its name change", async () => {
     const row = (name) => page.locator(`#models tr[data-name="${name}"]`);
-    await waitFor("both models in the Models panel", async () => (await row("lite").count()) === 1 && (await row("lite-b").count()) === 1, 20000);
+    await waitFor("both models in the Models panel", async () => (await row("lite").count()) === 1 && (await row(LEARNED).count()) === 1, 20000);
     const running = () => page.evaluate(() => window.wayfaster.store.robot?.model ?? null);
     const before = await waitFor("the running model's name in /robot/state", running, 20000);
     if (before !== "lite") throw new Error(`the console says ${before} runs; expected lite (the store's current model)`);
-    const verdict = (await row("lite-b").locator("td").nth(2).textContent()).trim();
-    const figures = (await row("lite-b").locator("td").nth(3).textContent()).trim();
-    if (verdict !== "better" || !figures.includes("MAE 0.071") || !figures.includes("[−0.018, −0.006]")) throw new Error(`lite-b's row: ${verdict} / ${figures}`);
-    await row("lite-b").locator('[data-testid="model-card-open"]').click();
-    await waitFor("lite-b's card", async () => (await page.locator('[data-testid="model-card"]').textContent()).includes("The shipped model"), 10000);
-    await waitFor("the training curve", async () => page.locator('[data-testid="model-curve"]').evaluate((img) => img.complete && img.naturalWidth === 64), 10000);
-    const sw = row("lite-b").locator('[data-testid="model-switch"]');
+    const verdict = (await row(LEARNED).locator("td").nth(2).textContent()).trim();
+    const figures = (await row(LEARNED).locator("td").nth(3).textContent()).trim();
+    if (!["better", "worse", "not shown"].includes(verdict) || !/MAE \d\.\d{3}/.test(figures)) throw new Error(`${LEARNED}'s row: ${verdict} / ${figures}`);
+    await row(LEARNED).locator('[data-testid="model-card-open"]').click();
+    await waitFor("the learned model's card", async () => (await page.locator('[data-testid="model-card"]').textContent()).includes(`\`${LEARNED}\`: ${verdict}`), 10000);
+    await waitFor("the training curve", async () => page.locator('[data-testid="model-curve"]').evaluate((img) => img.complete && img.naturalWidth > 100), 10000);
+    const sw = row(LEARNED).locator('[data-testid="model-switch"]');
     await waitFor("Switch on (the lease held, the mission paused by the e-stop)", async () => sw.isEnabled(), 10000);
     await page.locator("#models").screenshot({ path: join(artifacts, "05b-models.png") });
     await sw.click();
-    await waitFor("the running model to become lite-b", async () => (await running()) === "lite-b", 30000);
-    await waitFor("the panel to mark lite-b running", async () => (await row("lite-b").locator('[data-testid="model-running"]').count()) === 1, 10000);
-    await waitFor("the BEV panel's badge to name lite-b", async () => (await page.locator("#bev .badge").first().textContent()).includes("learned lite-b"), 10000);
-    const title = await row("lite-b").locator('[data-testid="model-switch"]').getAttribute("title");
-    if (!(await row("lite-b").locator('[data-testid="model-switch"]').isDisabled()) || !title.includes("is running")) throw new Error(`lite-b's Switch after the switch: ${title}`);
+    await waitFor(`the running model to become ${LEARNED}`, async () => (await running()) === LEARNED, 30000);
+    await waitFor(`the panel to mark ${LEARNED} running`, async () => (await row(LEARNED).locator('[data-testid="model-running"]').count()) === 1, 10000);
+    await waitFor(`the BEV panel's badge to name ${LEARNED}`, async () => (await page.locator("#bev .badge").first().textContent()).includes(`learned ${LEARNED}`), 10000);
+    const title = await row(LEARNED).locator('[data-testid="model-switch"]').getAttribute("title");
+    if (!(await row(LEARNED).locator('[data-testid="model-switch"]').isDisabled()) || !title.includes("is running")) throw new Error(`${LEARNED}'s Switch after the switch: ${title}`);
     const r = await fetch(`${base}/api/models?token=${token}`).then((x) => x.json());
-    if (r.current !== "lite-b" || r.running !== "lite-b") throw new Error(`GET /api/models after the switch: current ${r.current}, running ${r.running}`);
+    if (r.current !== LEARNED || r.running !== LEARNED) throw new Error(`GET /api/models after the switch: current ${r.current}, running ${r.running}`);
     await page.locator("#models").screenshot({ path: join(artifacts, "05c-models-switched.png") });
-    return `${before} → ${await running()}; ${await page.locator('[data-testid="models-msg"]').textContent()}`;
+    return `${before} → ${await running()}; ${learnNote}; ${await page.locator('[data-testid="models-msg"]').textContent()}`;
   });
 
   await step("review the live run so far: its own recording, read up to its last chunk", async () => {

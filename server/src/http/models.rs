@@ -95,7 +95,7 @@ pub fn summary(card: &Value) -> Option<String> {
         })
         .unwrap_or_else(|| "the current model".to_owned());
     let mut line = match verdict {
-        "not shown" => format!("not shown better than {against}"),
+        "not shown" => format!("not shown to be better than {against}"),
         v => format!("{v} than {against}"),
     };
     if let Some(mae) = figure(card, &["new", "mae"]) {
