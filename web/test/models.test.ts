@@ -21,7 +21,7 @@ describe("a model's row", () => {
   it("shows the verdict as a badge", () => {
     expect(verdictBadge("better")).toEqual({ text: "better", kind: "ok" });
     expect(verdictBadge("worse")).toEqual({ text: "worse", kind: "bad" });
-    expect(verdictBadge("not shown")).toEqual({ text: "not shown better", kind: "warn" });
+    expect(verdictBadge("not shown")).toEqual({ text: "not shown", kind: "warn" });
     expect(verdictBadge(null)).toEqual({ text: "no card", kind: "" });
   });
   it("shows the key figures with the interval of the difference", () => {

@@ -53,7 +53,7 @@ export function verdictBadge(v: ModelInfo["verdict"]): { text: string; kind: "" 
     case "worse":
       return { text: "worse", kind: "bad" };
     case "not shown":
-      return { text: "not shown better", kind: "warn" };
+      return { text: "not shown", kind: "warn" };
     default:
       return { text: "no card", kind: "" };
   }
