@@ -70,6 +70,18 @@ export const TOPICS = [
   "/robot/link",
 ];
 
+/** Topics the console leaves off in the default view until a panel asks for them. */
+export const OPT_IN_TOPICS = ["/camera/depth"];
+
+/**
+ * Topics the low-bandwidth mode leaves off: the depth view, the plan's rollouts and critics, and
+ * the world memory; state, the BEV map and the mission stay, and the camera drops to thumbnails.
+ */
+export const LOW_BANDWIDTH_OFF = ["/camera/depth", "/mppi/plan", "/mppi/critics", "/world/grid"];
+
+/** The JPEG quality ceiling of the low-bandwidth mode's camera (the server's least is 10). */
+export const LOW_BANDWIDTH_QUALITY = 10;
+
 /** A nanosecond time sent as a decimal string (or number) in serverInfo metadata. */
 function nsOf(v: unknown): number | null {
   const n = typeof v === "string" && v.trim() !== "" ? Number(v) : typeof v === "number" ? v : NaN;
@@ -107,6 +119,10 @@ export class Client {
   private sock: ExtendedSocket | null = null;
   private fox: FoxgloveClient | null = null;
   private subs = new Map<number, { topic: string; decode: Decoder }>();
+  /** Topics a panel turned on (of OPT_IN_TOPICS). */
+  private optedIn = new Set<string>();
+  /** Whether the low-bandwidth mode is on. */
+  lowBandwidth = false;
   private byTopic = new Map<string, Channel>();
   private services = new Map<string, Service>();
   private listeners = new Map<string, Set<Listener>>();
@@ -360,7 +376,7 @@ export class Client {
     const fox = this.connected();
     for (const ch of channels) {
       this.channels.set(ch.id, ch);
-      if (!fox || !TOPICS.includes(ch.topic) || this.byTopic.has(ch.topic)) continue;
+      if (!fox || !this.wants(ch.topic) || this.byTopic.has(ch.topic)) continue;
       let decode: Decoder;
       try {
         decode = decoderFor(ch);
@@ -372,6 +388,49 @@ export class Client {
       this.subs.set(fox.subscribe(ch.id), { topic: ch.topic, decode });
     }
     this.emitChange();
+  }
+
+  /** Whether the console subscribes to `topic` now (the visible panels and the mode decide). */
+  wants(topic: string): boolean {
+    if (!TOPICS.includes(topic)) return false;
+    if (this.lowBandwidth && LOW_BANDWIDTH_OFF.includes(topic)) return false;
+    return !OPT_IN_TOPICS.includes(topic) || this.optedIn.has(topic);
+  }
+
+  /** A panel turns an opt-in topic on or off; the subscription follows. */
+  optIn(topic: string, on: boolean): void {
+    if (on) this.optedIn.add(topic);
+    else this.optedIn.delete(topic);
+    this.resubscribe();
+  }
+
+  /** Turns the low-bandwidth mode on or off: the subscriptions and the camera's quality follow. */
+  setLowBandwidth(on: boolean): void {
+    if (this.lowBandwidth === on) return;
+    this.lowBandwidth = on;
+    this.resubscribe();
+    if (this.connected() && this.has("parameters")) {
+      const q = on ? LOW_BANDWIDTH_QUALITY : (this.defaultQuality ?? 70);
+      this.setParam("camera_quality", q).catch((e: Error) => this.status(1, `camera quality: ${e.message}`));
+    }
+    this.emitChange();
+  }
+
+  /** The camera quality ceiling before the low-bandwidth mode lowered it. */
+  private defaultQuality: number | null = null;
+
+  /** Brings the subscriptions in line with `wants`. */
+  private resubscribe(): void {
+    const fox = this.connected();
+    if (!fox) return;
+    for (const [id, sub] of [...this.subs]) {
+      if (this.wants(sub.topic)) continue;
+      fox.unsubscribe(id);
+      this.subs.delete(id);
+      this.byTopic.delete(sub.topic);
+      this.stats.delete(sub.topic);
+    }
+    this.onAdvertise([...this.channels.values()]);
   }
 
   private onUnadvertise(channelIds: number[]): void {
@@ -387,7 +446,14 @@ export class Client {
   }
 
   private onParameterValues(parameters: Parameter[], id?: string): void {
-    for (const p of parameters) this.params.set(p.name, p.value);
+    for (const p of parameters) {
+      this.params.set(p.name, p.value);
+      // The init read gives the quality the low-bandwidth mode returns to.
+      if (p.name === "camera_quality" && id === "init" && typeof p.value === "number") {
+        this.defaultQuality = p.value;
+        if (this.lowBandwidth) this.setParam("camera_quality", LOW_BANDWIDTH_QUALITY).catch((e: Error) => this.status(1, `camera quality: ${e.message}`));
+      }
+    }
     if (id) {
       const w = this.paramWaiters.get(id);
       if (w) {

@@ -55,6 +55,44 @@ function askToken(app: HTMLElement, why: string): void {
   app.replaceChildren(form);
 }
 
+/** Seconds of a downlink lag over LOW_BANDWIDTH_LAG_MS before the low-bandwidth mode turns on by itself. */
+const LOW_BANDWIDTH_AFTER_S = 3;
+/** A downlink lag (the server's `/link.echo_lag_ms`) that counts as a poor link. */
+const LOW_BANDWIDTH_LAG_MS = 1000;
+
+/**
+ * The low-bandwidth mode's toggle: on with `?lowbw=1` or the last choice (kept in localStorage),
+ * and on by itself when the link stays poor for a few seconds, unless the operator turned it off.
+ */
+function lowBandwidthToggle(store: Store): HTMLElement {
+  const client = store.client;
+  const box = h("input", { type: "checkbox", "data-testid": "lowbw" });
+  const asked = new URL(location.href).searchParams.get("lowbw");
+  box.checked = asked !== null ? asked === "1" : localStorage.getItem("wayfaster-lowbw") === "1";
+  client.setLowBandwidth(box.checked);
+  let manual = asked !== null;
+  box.addEventListener("change", () => {
+    manual = true;
+    localStorage.setItem("wayfaster-lowbw", box.checked ? "1" : "0");
+    client.setLowBandwidth(box.checked);
+  });
+  let poorSince: number | null = null;
+  client.on("/link", (m) => {
+    const lag = (m as LinkStats).echo_lag_ms;
+    if (typeof lag !== "number" || lag < LOW_BANDWIDTH_LAG_MS) {
+      poorSince = null;
+      return;
+    }
+    poorSince ??= performance.now();
+    if (!manual && !client.lowBandwidth && performance.now() - poorSince >= LOW_BANDWIDTH_AFTER_S * 1000) {
+      box.checked = true;
+      client.setLowBandwidth(true);
+      store.toast(1, `the link lags ${(lag / 1000).toFixed(1)} s: low-bandwidth mode on (camera thumbnails only)`);
+    }
+  });
+  return h("label", { class: "lowbw", title: "Low-bandwidth mode: state, BEV map and mission; camera thumbnails only" }, box, " low bandwidth");
+}
+
 function start(): void {
   const app = document.getElementById("app")!;
   const tok = token();
@@ -159,7 +197,8 @@ function start(): void {
   const recordings = mountRecordings(store);
   const models = mountModels(store);
   const review = mountReview(store, { opened: recordings.opened, seek: recordings.seek, writing: recordings.writing, sizeOf: recordings.sizeOf });
-  const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn), controls.root, controls.estop, recordings.timeline);
+  const lowBw = lowBandwidthToggle(store);
+  const header = h("header", { class: "top" }, h("div", { class: "brand" }, h("strong", {}, "WayFASTER"), mode, conn, lowBw), controls.root, controls.estop, recordings.timeline);
   const toasts = h("div", { class: "toasts", "data-testid": "toasts", "aria-live": "polite" });
   // Shown while a live robot's required sensor is missing (a mission cannot start).
   const banner = h("div", { class: "banner", "data-testid": "robot-banner", role: "alert" });

@@ -46,7 +46,23 @@ export function mountCamera(store: Store): { root: HTMLElement; render: () => vo
     return { topic, canvas, label, busy: false, waiting: null, bitmap: null, drawn: 0, fresh: false };
   };
   const streams = [mk("/camera/color", "colour"), mk("/camera/depth", "depth")];
-  body.append(depthLegend());
+  const legend = depthLegend();
+  body.append(legend);
+  // The depth view is opt-in: the console subscribes to it only while it is shown.
+  const depthOn = h("input", { type: "checkbox", "data-testid": "cam-depth-on" });
+  body.append(h("label", { class: "cam-opt" }, depthOn, " depth view"));
+  const showDepth = () => {
+    const on = depthOn.checked && !store.client.lowBandwidth;
+    streams[1].canvas.parentElement!.hidden = !on;
+    legend.hidden = !on;
+    depthOn.disabled = store.client.lowBandwidth;
+    store.client.optIn("/camera/depth", depthOn.checked);
+  };
+  depthOn.addEventListener("change", showDepth);
+  showDepth();
+  store.client.onChange(() => {
+    if (depthOn.disabled !== store.client.lowBandwidth) showDepth();
+  });
 
   const decode = (s: Stream, blob: Blob) => {
     s.busy = true;
