@@ -119,6 +119,29 @@ describe("client", () => {
     expect(c.stats.get("/mission/state")?.count).toBe(1);
   });
 
+  it("subscribes to the depth view only when opted in, and the low-bandwidth mode drops the heavy topics and lowers the camera quality", () => {
+    const { c, ws } = connected();
+    const topics = ["/camera/color", "/camera/depth", "/mppi/plan", "/bev/grid", "/robot/state", "/world/grid"];
+    ws.text({ op: "advertise", channels: topics.map((t, i) => ({ id: 20 + i, topic: t, encoding: "json", schemaName: "x", schema: "{}" })) });
+    const subscribed = () => {
+      const on = new Map<number, number>();
+      for (const m of ws.json()) {
+        if (m.op === "subscribe") for (const s of m.subscriptions as { id: number; channelId: number }[]) on.set(s.id, s.channelId);
+        if (m.op === "unsubscribe") for (const id of m.subscriptionIds as number[]) on.delete(id);
+      }
+      return [...on.values()].map((ch) => topics[ch - 20]).sort();
+    };
+    expect(subscribed()).toEqual(["/bev/grid", "/camera/color", "/mppi/plan", "/robot/state", "/world/grid"]);
+    c.optIn("/camera/depth", true);
+    expect(subscribed()).toContain("/camera/depth");
+    c.setLowBandwidth(true);
+    expect(subscribed()).toEqual(["/bev/grid", "/camera/color", "/robot/state"]);
+    const q = ws.json().filter((m) => m.op === "setParameters").at(-1) as { parameters: { name: string; value: number }[] };
+    expect(q.parameters).toEqual([{ name: "camera_quality", value: 10 }]);
+    c.setLowBandwidth(false);
+    expect(subscribed()).toEqual(["/bev/grid", "/camera/color", "/camera/depth", "/mppi/plan", "/robot/state", "/world/grid"]);
+  });
+
   it("echoes the newest stamp it has shown in the heartbeat (the end-to-end deadman)", () => {
     const { ws } = connected();
     ws.text({ op: "advertise", channels: [{ id: 10, topic: "/mission/state", encoding: "json", schemaName: "wayfaster.MissionState", schema: "{}" }] });
