@@ -113,7 +113,8 @@ pub const TOPICS: [Topic; 28] = [
         Map,
         "control rate (while a mission runs)",
         "light form for the console, world frame: the applied command (zero when stopped), \
-         the chosen path, the top 20 rollouts; `temperature` is the λ the weights used \
+         the chosen path (coordinates rounded to 1 mm), the top 20 rollouts (rounded to \
+         1 cm); `temperature` is the λ the weights used \
          (`lambda` × the cost spread); `clearance_k_used` is 1 while the robot stands within \
          the clearance margin of an obstacle, else `clearance_k`; `footprint_radius_m` is the \
          disc kept clear, and `footprint` what its check did (`clear`, `cheapest_clear`, \

@@ -8,7 +8,8 @@
 //! p99 from the A phases to the B phases (alternating cancels slow drifts of machine load).
 //! `p50_ms`/`p99_ms` are over all clients at full speed; client 0 counts only in the first A
 //! phase, because in later A phases it is still draining the backlog of its throttled phase
-//! (its own figures are `throttled_client_p99_ms`).
+//! (its own figures are `throttled_client_p99_ms`, and `throttled_client_by_class` splits its
+//! throttled phases' latencies by the topics' link priority: state, map, image).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,8 +53,13 @@ pub struct Args {
 #[derive(Debug, Default, Clone)]
 struct Half {
     latencies_ms: Vec<f64>,
+    /// The same latencies by the topic's link priority (state, map, image, raw).
+    by_class_ms: [Vec<f64>; 4],
     bytes: u64,
 }
+
+/// The link priority classes' names, in `protocol::topics::Priority` order.
+const CLASSES: [&str; 4] = ["state", "map", "image", "raw"];
 
 pub fn main(args: &Args) -> anyhow::Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -130,6 +136,23 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
     let throttled_after = results.first().map(|r| r.1.clone()).unwrap_or_default();
     let mut tl = throttled_after.latencies_ms.clone();
     let (tp50, tp99) = median_p99(&mut tl);
+    let mut by_class = serde_json::Map::new();
+    let mut by_class_text = Vec::new();
+    for (name, lat) in CLASSES.iter().zip(&throttled_after.by_class_ms) {
+        if lat.is_empty() {
+            continue;
+        }
+        let mut lat = lat.clone();
+        let (p50, p99) = median_p99(&mut lat);
+        by_class_text.push(format!(
+            "{name} {} messages p50 {p50:.1} ms p99 {p99:.1} ms",
+            lat.len()
+        ));
+        by_class.insert(
+            (*name).to_owned(),
+            json!({"messages": lat.len(), "p50_ms": p50, "p99_ms": p99}),
+        );
+    }
     let bytes_per_s = bytes.iter().sum::<f64>() / bytes.len().max(1) as f64;
     let change = (p99_others_after - p99_others_before) / p99_others_before;
     eprintln!(
@@ -148,6 +171,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         throttled_after.latencies_ms.len(),
         throttled_after.bytes as f64 / (args.phase_s * f64::from(PHASES / 2))
     );
+    eprintln!("throttled client by class: {}", by_class_text.join("; "));
     print_summary(&json!({
         "bench": "stream",
         "clients": args.clients,
@@ -156,6 +180,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         "bytes_per_s_per_client": bytes_per_s,
         "throttled_p99_change": change,
         "throttled_client_p99_ms": tp99,
+        "throttled_client_by_class": by_class,
     }));
     Ok(())
 }
@@ -183,6 +208,8 @@ async fn client(
     let (mut ws, _) = tokio_tungstenite::client_async(req, stream).await?;
     let mut subscribed = false;
     let mut link_sub = None;
+    // Subscription id (= channel id) → the channel's link priority class.
+    let mut class_of = std::collections::HashMap::<u64, usize>::new();
     let (mut a, mut b) = (Half::default(), Half::default());
     let end = warmup + half * PHASES;
     while t0.elapsed() < end {
@@ -201,6 +228,11 @@ async fn client(
                         .flatten()
                         .find(|c| c["topic"] == "/link")
                         .and_then(|c| c["id"].as_u64());
+                    for c in v["channels"].as_array().into_iter().flatten() {
+                        if let (Some(id), Some(topic)) = (c["id"].as_u64(), c["topic"].as_str()) {
+                            class_of.insert(id, protocol::topics::priority_of(topic) as usize);
+                        }
+                    }
                     let subs: Vec<Value> = v["channels"]
                         .as_array()
                         .into_iter()
@@ -243,6 +275,9 @@ async fn client(
                             a.latencies_ms.push(lat_ms);
                         } else if in_second {
                             b.latencies_ms.push(lat_ms);
+                            if let Some(&c) = class_of.get(&u64::from(sub)) {
+                                b.by_class_ms[c.min(3)].push(lat_ms);
+                            }
                         }
                     }
                 }

@@ -12,6 +12,26 @@ use crate::schemas::{self, fg};
 /// Rollouts streamed per plan (the best by weight).
 const TOP_ROLLOUTS: usize = 20;
 
+/// `v` rounded to a multiple of `1 / per_m`: the light plan's coordinates carry no more digits
+/// than the console draws (a shortest-form float of 17 digits is most of a plan's bytes
+/// otherwise). Dividing by the count (not multiplying by the step) gives the double nearest to
+/// the decimal, which prints short.
+fn rounded(v: f64, per_m: f64) -> f64 {
+    (v * per_m).round() / per_m
+}
+
+/// The chosen path's resolution in the light plan: 1000 steps per metre (1 mm).
+const BEST_PER_M: f64 = 1000.0;
+/// The rollouts' resolution in the light plan: 100 steps per metre (1 cm, a tenth of a BEV cell).
+const ROLLOUT_PER_M: f64 = 100.0;
+
+/// A path with each coordinate rounded to `1 / per_m` metres.
+fn rounded_path(path: &[[f64; 2]], per_m: f64) -> Vec<[f64; 2]> {
+    path.iter()
+        .map(|[x, y]| [rounded(*x, per_m), rounded(*y, per_m)])
+        .collect()
+}
+
 impl Pipeline {
     /// Publishes one controller output; `stop` is why the command is zero, if it is.
     pub(in crate::pipeline) fn publish_plan(
@@ -24,7 +44,7 @@ impl Pipeline {
         let plan = messages::Plan {
             t_ns: now,
             command: command_msg(self.applied_command()),
-            best: best.clone(),
+            best: rounded_path(&best, BEST_PER_M),
             timing_ms: self.control_ms,
             stop_reason: stop,
             effective_samples: p.effective_samples,
@@ -43,7 +63,7 @@ impl Pipeline {
                 .take(TOP_ROLLOUTS)
                 .map(|r| messages::Rollout {
                     w: r.weight,
-                    xy: r.path_world.clone(),
+                    xy: rounded_path(&r.path_world, ROLLOUT_PER_M),
                 })
                 .collect(),
         };
@@ -112,5 +132,34 @@ fn rollouts_scene(t_ns: u64, p: &ControlOutput, best: &[[f64; 2]]) -> fg::SceneU
             lines,
             ..Default::default()
         }],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_light_plan_rounds_coordinates_and_prints_them_short() {
+        let path = [
+            [12.345_678_901_234_567, -3.456_789_012_345_678],
+            [0.004_9, -0.005_1],
+        ];
+        let best = rounded_path(&path, BEST_PER_M);
+        let rollout = rounded_path(&path, ROLLOUT_PER_M);
+        for (got, want) in [
+            (&best, &[[12.346, -3.457], [0.005, -0.005]]),
+            (&rollout, &[[12.35, -3.46], [0.0, -0.01]]),
+        ] {
+            for (g, w) in got.iter().zip(want.iter()) {
+                assert!(
+                    (g[0] - w[0]).abs() < 1e-12 && (g[1] - w[1]).abs() < 1e-12,
+                    "{g:?} against {w:?}"
+                );
+            }
+        }
+        // The JSON carries the short form, which is where the bytes go.
+        assert_eq!(serde_json::to_string(&best[0]).unwrap(), "[12.346,-3.457]");
+        assert_eq!(serde_json::to_string(&rollout[0]).unwrap(), "[12.35,-3.46]");
     }
 }
