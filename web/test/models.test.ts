@@ -23,6 +23,7 @@ describe("a model's row", () => {
     expect(verdictBadge("worse")).toEqual({ text: "worse", kind: "bad" });
     expect(verdictBadge("not shown")).toEqual({ text: "not shown", kind: "warn" });
     expect(verdictBadge(null)).toEqual({ text: "no card", kind: "" });
+    expect(verdictBadge(null, true)).toEqual({ text: "no verdict", kind: "" });
   });
   it("shows the key figures with the interval of the difference", () => {
     expect(keyFigures({ mae: 0.07, mae_vs_truth: 0.081, diff: -0.012, lo: -0.018, hi: 0.0015 })).toBe("MAE 0.070 · vs truth 0.081 · Δ −0.012 [−0.018, +0.002]");

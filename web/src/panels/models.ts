@@ -45,8 +45,9 @@ export function switchBlocked(name: string, o: { running: string | null; inContr
   return null;
 }
 
-/** The verdict as a badge's text and kind. */
-export function verdictBadge(v: ModelInfo["verdict"]): { text: string; kind: "" | "ok" | "warn" | "bad" } {
+/** The verdict as a badge's text and kind; a model with a card but no verdict (a card written
+ * before `learn`, as the shipped model's) says so rather than "no card". */
+export function verdictBadge(v: ModelInfo["verdict"], hasCard = false): { text: string; kind: "" | "ok" | "warn" | "bad" } {
   switch (v) {
     case "better":
       return { text: "better", kind: "ok" };
@@ -55,7 +56,7 @@ export function verdictBadge(v: ModelInfo["verdict"]): { text: string; kind: "" 
     case "not shown":
       return { text: "not shown", kind: "warn" };
     default:
-      return { text: "no card", kind: "" };
+      return { text: hasCard ? "no verdict" : "no card", kind: "" };
   }
 }
 
@@ -137,7 +138,7 @@ export function mountModels(store: Store): { root: HTMLElement; render: () => vo
     buttons.clear();
     tbody.replaceChildren(
       ...list.models.map((m) => {
-        const v = verdictBadge(m.verdict);
+        const v = verdictBadge(m.verdict, m.has_card);
         const sw = h("button", { class: "small", "data-testid": "model-switch", onclick: () => switchTo(m.name) }, "Switch");
         buttons.set(m.name, sw);
         return h(
