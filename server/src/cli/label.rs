@@ -148,7 +148,17 @@ pub fn label_recording(
     config: &RheConfig,
     bar: bool,
 ) -> anyhow::Result<LabelSummary> {
-    let recording = Recording::open(input)?;
+    label_opened(&Recording::open(input)?, out, config, bar)
+}
+
+/// [`label_recording`] of a recording already read, for a caller that looked at it first.
+pub fn label_opened(
+    recording: &Recording,
+    out: &Path,
+    config: &RheConfig,
+    bar: bool,
+) -> anyhow::Result<LabelSummary> {
+    let input = recording.path();
     if recording.channels().contains_key(LABEL_TOPIC) {
         bail!(
             "{}: already has a {LABEL_TOPIC} channel; label the original recording",
@@ -231,7 +241,7 @@ pub fn label_recording(
         spec: ChannelSpec::json(LABEL_TOPIC, LABEL_SCHEMA, LABEL_JSON_SCHEMA),
         messages,
     };
-    copy_adding_channels(&recording, out, &[extra])?;
+    copy_adding_channels(recording, out, &[extra])?;
     Ok(LabelSummary {
         raw_messages: measurements.len(),
         labels: labels.len(),

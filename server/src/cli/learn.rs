@@ -4,9 +4,10 @@
 //!
 //! The steps, each timed:
 //! 1. **labelling**: every drive without a labels channel is labelled by the receding-horizon
-//!    estimator ([`super::label::label_recording`]), several at once, into the working folder. A
-//!    drive that cannot be labelled (no GNSS, no raw channels) is named and skipped. A labelled
-//!    copy that is already there from an earlier run is reused.
+//!    estimator ([`super::label::label_opened`]), several at once, into the working folder. A
+//!    drive that cannot be labelled (no GNSS, no raw channels, not a recording) is named and
+//!    skipped. Each drive is read once. A labelled copy that is already there from an earlier
+//!    run is reused.
 //! 2. **dataset, training, evaluation**: one command of the training package,
 //!    `python -m wayfaster_train learn`, builds the dataset, holds out whole drives, fine-tunes
 //!    from `--from` for `--budget-min`, evaluates the new model and the current one on the same
@@ -25,7 +26,7 @@ use std::time::Instant;
 
 use anyhow::{Context as _, bail};
 
-use super::label::{LABEL_TOPIC, label_recording};
+use super::label::{LABEL_TOPIC, label_opened};
 use super::python::{models_dir, venv_python};
 use crate::recording::Recording;
 use crate::store::{Lineage, Store};
@@ -75,15 +76,6 @@ pub struct Args {
     use_if_better: bool,
     #[command(flatten)]
     estimator: super::rhe::EstimatorArgs,
-}
-
-/// One drive, as the labelling step found it.
-#[derive(Debug)]
-enum Drive {
-    /// It has labels already: used as it is.
-    Labelled(PathBuf),
-    /// It needs labelling into the working folder.
-    Raw(PathBuf),
 }
 
 /// Every `.mcap` under the arguments (a folder's own files, sorted), or the reason there is
@@ -153,42 +145,40 @@ fn model_file(store: &Store, model: &Path, flag: &str) -> anyhow::Result<PathBuf
 }
 
 /// The labelling step: the labelled drives, in the order given, and the drives skipped with
-/// their reasons.
+/// their reasons. Each drive is read once: a drive with labels is used as it is, one without
+/// is labelled from the same bytes into `into`, and a labelled copy already there from an
+/// earlier run (copies are renamed into place when complete) is reused unread.
 fn label_all(
-    drives: &[Drive],
+    drives: &[PathBuf],
     into: &Path,
     args: &Args,
 ) -> anyhow::Result<(Vec<PathBuf>, Vec<String>)> {
     std::fs::create_dir_all(into).with_context(|| format!("creating {}", into.display()))?;
     let config = args.estimator.config();
-    let todo: Vec<(usize, PathBuf, PathBuf)> = drives
-        .iter()
-        .enumerate()
-        .filter_map(|(i, d)| match d {
-            Drive::Raw(p) => {
-                let name = p.file_name().map(PathBuf::from).unwrap_or_default();
-                Some((i, p.clone(), into.join(name)))
-            }
-            Drive::Labelled(_) => None,
-        })
-        .collect();
-    let mut done: Vec<Option<Result<PathBuf, String>>> = drives
-        .iter()
-        .map(|d| match d {
-            Drive::Labelled(p) => Some(Ok(p.clone())),
-            Drive::Raw(_) => None,
-        })
-        .collect();
-    let bar = indicatif::ProgressBar::new(todo.len() as u64);
+    let bar = indicatif::ProgressBar::new(drives.len() as u64);
     if let Ok(style) = indicatif::ProgressStyle::with_template(
         "labelling [{bar:40}] {pos}/{len} drives ({elapsed}, {eta} left) {msg}",
     ) {
         bar.set_style(style.progress_chars("=> "));
     }
+    let one = |input: &Path| -> Result<PathBuf, String> {
+        let out = into.join(input.file_name().unwrap_or_default());
+        if out.is_file() {
+            return Ok(out);
+        }
+        let rec = Recording::open(input)
+            .map_err(|e| format!("{}: not a recording: {e}", input.display()))?;
+        if rec.channels().contains_key(LABEL_TOPIC) {
+            return Ok(input.to_path_buf());
+        }
+        label_opened(&rec, &out, &config, false)
+            .map(|_| out)
+            .map_err(|e| format!("{e:#}"))
+    };
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, todo.len().max(1));
+        .clamp(1, drives.len().max(1));
     let next = AtomicUsize::new(0);
     let results = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
@@ -196,61 +186,30 @@ fn label_all(
             scope.spawn(|| {
                 loop {
                     let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((i, input, out)) = todo.get(k) else {
+                    let Some(input) = drives.get(k) else {
                         break;
                     };
-                    // A labelled copy exists only when complete (it is renamed into place).
-                    let r = if out.is_file() {
-                        Ok(out.clone())
-                    } else {
-                        label_recording(input, out, &config, false)
-                            .map(|_| out.clone())
-                            .map_err(|e| format!("{e:#}"))
-                    };
+                    let r = one(input);
                     bar.inc(1);
                     if let Ok(mut v) = results.lock() {
-                        v.push((*i, r));
+                        v.push((k, r));
                     }
                 }
             });
         }
     });
     bar.finish_and_clear();
-    for (i, r) in results.into_inner().unwrap_or_default() {
-        done[i] = Some(r);
-    }
+    let mut done = results.into_inner().unwrap_or_default();
+    done.sort_by_key(|(k, _)| *k);
     let mut labelled = Vec::new();
     let mut skipped = Vec::new();
-    for (d, r) in drives.iter().zip(done) {
+    for (_, r) in done {
         match r {
-            Some(Ok(p)) => labelled.push(p),
-            Some(Err(why)) => skipped.push(why),
-            None => {
-                let p = match d {
-                    Drive::Labelled(p) | Drive::Raw(p) => p,
-                };
-                skipped.push(format!("{}: not labelled", p.display()));
-            }
+            Ok(p) => labelled.push(p),
+            Err(why) => skipped.push(why),
         }
     }
     Ok((labelled, skipped))
-}
-
-/// Sorts the drives into labelled and raw; a file that is not a readable recording is refused
-/// here, before any work.
-fn survey(paths: Vec<PathBuf>) -> anyhow::Result<Vec<Drive>> {
-    paths
-        .into_iter()
-        .map(|p| {
-            let rec =
-                Recording::open(&p).with_context(|| format!("{}: not a recording", p.display()))?;
-            Ok(if rec.channels().contains_key(LABEL_TOPIC) {
-                Drive::Labelled(p)
-            } else {
-                Drive::Raw(p)
-            })
-        })
-        .collect()
 }
 
 /// Links (or copies) the drives into one folder, the training package's `--data`.
@@ -287,7 +246,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         args.val_fraction
     );
     crate::store::check_name(&args.out)?;
-    let drives = survey(find_drives(&args.drives)?)?;
+    let drives = find_drives(&args.drives)?;
     let store = Store::at(args.store.clone().unwrap_or_else(Store::default_root));
     check_store(&store, &args.out)?;
     if let Some(path) = store.install_shipped(&crate::perception::default_model())? {
@@ -312,9 +271,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
 
     // 1. Labelling.
     let t = Instant::now();
-    let n_raw = drives.iter().filter(|d| matches!(d, Drive::Raw(_))).count();
     eprintln!(
-        "[learn] 1/3 labelling: {} drive(s), {n_raw} to label, into {}",
+        "[learn] 1/3 labelling: {} drive(s), those without labels into {}",
         drives.len(),
         work.join("labelled").display()
     );
