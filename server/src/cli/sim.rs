@@ -82,7 +82,7 @@ fn snapshot(a: &SnapshotArgs) -> anyhow::Result<()> {
     let colour = RgbImage {
         width: frame.width,
         height: frame.height,
-        rgb: frame.rgb.clone(),
+        rgb: frame.rgb.to_vec(),
     }
     .scaled(2);
     let depth = depth_to_rgb(frame.width, frame.height, &frame.depth_m, 20.0).scaled(2);

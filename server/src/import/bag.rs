@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, anyhow, bail};
 use serde::Deserialize;
 
-use crate::recording::reader::{MAX_CHUNK_BYTES, open_chunk};
+use crate::recording::reader::{MAX_CHUNK_BYTES, open_chunk, parse_chunk};
 
 /// One message of a bag: its topic, its ROS type (`sensor_msgs/msg/NavSatFix`), its
 /// serialisation (`cdr`), the time the recorder received it and its bytes.
@@ -388,11 +388,9 @@ fn read_mcap(
                         };
                         // The chunk is checked whole before any of it is taken, so a damaged
                         // chunk adds nothing.
-                        let records: Vec<_> = match mcap::read::LinearReader::sans_magic(&raw)
-                            .collect::<Result<_, _>>()
-                        {
+                        let records = match parse_chunk(&raw) {
                             Ok(v) => v,
-                            Err(e) => return Ok(Some(cut(e.to_string(), n, chunks))),
+                            Err(why) => return Ok(Some(cut(why, n, chunks))),
                         };
                         for r in records {
                             index

@@ -309,8 +309,8 @@ impl Converter {
                     let rgb = rgb_from_compressed(&img);
                     (img.header, rgb)
                 } else {
-                    let img: Image = decode_cdr(m.data).map_err(at)?;
-                    let rgb = rgb_from_image(&img);
+                    let mut img: Image = decode_cdr(m.data).map_err(at)?;
+                    let rgb = rgb_from_image(&mut img);
                     (img.header, rgb)
                 };
                 let (width, height, pixels) = rgb.map_err(at)?;
@@ -419,7 +419,7 @@ impl Converter {
             t_ns: c.t_ns,
             width: c.width,
             height: c.height,
-            rgb: c.pixels,
+            rgb: c.pixels.into(),
             depth_m: d.pixels,
             intrinsics: k,
             base_from_camera,

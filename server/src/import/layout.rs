@@ -253,7 +253,7 @@ pub fn import(
             t_ns,
             width: w,
             height: h,
-            rgb,
+            rgb: rgb.into(),
             depth_m,
             intrinsics: [k[0], k[4], k[2], k[5]],
             base_from_camera,

@@ -220,9 +220,12 @@ pub fn robot_state(
 /// demand) and `/camera/depth` as a colour-mapped PNG.
 pub fn frame_messages(ch: &Channels, f: &Frame, quality: u8) -> [Message; 2] {
     let t = f.t_ns;
-    let rgb = Arc::new(f.rgb.clone());
     let variants = Arc::new(images::JpegVariants::new(
-        t, "camera", rgb, f.width, f.height,
+        t,
+        "camera",
+        f.rgb.clone(),
+        f.width,
+        f.height,
     ));
     let data = crate::sinks::Reencode::at_quality(&*variants, quality);
     let color = Message {
@@ -231,8 +234,13 @@ pub fn frame_messages(ch: &Channels, f: &Frame, quality: u8) -> [Message; 2] {
         data,
         variants: Some(variants),
     };
-    let depth_rgb = images::depth_colours(&f.depth_m);
-    let png = images::png_rgb(&depth_rgb, f.width, f.height);
+    thread_local! {
+        static DEPTH_RGB: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    let png = DEPTH_RGB.with_borrow_mut(|depth_rgb| {
+        images::depth_colours_into(&f.depth_m, depth_rgb);
+        images::png_rgb(depth_rgb, f.width, f.height)
+    });
     let depth = Message {
         channel: ch.camera_depth,
         log_time_ns: t,

@@ -61,7 +61,7 @@ fn frame(t_ns: u64, fill: f32) -> Sensor {
         t_ns,
         width: 2,
         height: 1,
-        rgb: vec![1; 6],
+        rgb: vec![1; 6].into(),
         depth_m: vec![fill; 2],
         intrinsics: [1.0; 4],
         base_from_camera: ([0.0; 3], [0.0, 0.0, 0.0, 1.0]),

@@ -43,7 +43,7 @@ impl Pipeline {
         let [fx, fy, cx, cy] = f.intrinsics;
         let frame = RgbdFrame {
             stamp_ns: f.t_ns,
-            rgb: f.rgb.clone(),
+            rgb: f.rgb.to_vec(),
             depth,
             intrinsics: Intrinsics { fx, fy, cx, cy },
             base_from_camera: f.rigid_base_from_camera(),

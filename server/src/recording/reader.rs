@@ -263,15 +263,46 @@ pub(crate) fn chunk_records(
     data: &[u8],
 ) -> Result<Vec<mcap::records::Record<'static>>, String> {
     let raw = open_chunk(header, data)?;
-    mcap::read::LinearReader::sans_magic(&raw)
-        .map(|r| r.map(mcap::records::Record::into_owned))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| e.to_string())
+    Ok(parse_chunk(&raw)?
+        .into_iter()
+        .map(mcap::records::Record::into_owned)
+        .collect())
+}
+
+/// The records of an opened chunk ([`open_chunk`]), borrowed from it. All of them are parsed
+/// before any is returned, so a damaged chunk yields nothing. The framing is the MCAP
+/// specification's (an opcode byte, a little-endian `u64` length, the body) and the bodies are
+/// parsed by `mcap::parse_record`; the mcap crate's own chunk iterator copies the chunk once
+/// into its buffer and each record once more, which was 5 % of an import.
+pub(crate) fn parse_chunk(raw: &[u8]) -> Result<Vec<mcap::records::Record<'_>>, String> {
+    let mut records = Vec::new();
+    let mut rest = raw;
+    while !rest.is_empty() {
+        let (Some(&opcode), Some(len)) = (rest.first(), rest.get(1..9)) else {
+            return Err(format!(
+                "a chunk ends inside a record header ({} bytes left)",
+                rest.len()
+            ));
+        };
+        let len = u64::from_le_bytes(len.try_into().map_err(|_| "a short length")?);
+        let body = usize::try_from(len)
+            .ok()
+            .and_then(|len| rest.get(9..9usize.checked_add(len)?))
+            .ok_or_else(|| {
+                format!(
+                    "a record declares {len} bytes, more than the {} left in its chunk",
+                    rest.len() - 9
+                )
+            })?;
+        records.push(mcap::parse_record(opcode, body).map_err(|e| e.to_string())?);
+        rest = &rest[9 + body.len()..];
+    }
+    Ok(records)
 }
 
 /// The records of one chunk, bounded and checked as [`chunk_records`] does, but decompressed
-/// into bytes the caller parses (`mcap::read::LinearReader::sans_magic`), so that messages can
-/// be read without a copy each: the importer reads bags this way.
+/// into bytes the caller parses ([`parse_chunk`]), so that messages can be read without a copy
+/// each: the importer reads bags this way.
 pub(crate) fn open_chunk<'a>(
     header: &mcap::records::ChunkHeader,
     data: &'a [u8],
@@ -646,5 +677,24 @@ mod chunk_tests {
             ..header
         };
         assert!(chunk_records(&header, &body).is_err());
+        // A chunk that ends inside a record's header.
+        assert!(parse_chunk(&[0x05, 1, 0]).is_err_and(|e| e.contains("record header")));
+    }
+
+    /// The importer's borrowed parse gives the records the mcap crate's own iterator gives.
+    #[test]
+    fn a_chunk_parses_as_the_mcap_crate_reads_it() {
+        let mut inner = record(0x05, &[0; 22]);
+        inner.extend(record(0x05, &[1; 30]));
+        let ours: Vec<_> = parse_chunk(&inner)
+            .expect("parses")
+            .into_iter()
+            .map(mcap::records::Record::into_owned)
+            .collect();
+        let theirs: Vec<_> = mcap::read::LinearReader::sans_magic(&inner)
+            .collect::<Result<_, _>>()
+            .expect("mcap reads it");
+        assert_eq!(ours.len(), 2);
+        assert_eq!(format!("{ours:?}"), format!("{theirs:?}"));
     }
 }

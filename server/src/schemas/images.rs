@@ -2,7 +2,7 @@
 //! colour-mapped PNGs of depth and of the BEV map.
 
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
 use bytes::Bytes;
 
@@ -78,16 +78,17 @@ pub fn ramp(t: f32) -> [u8; 3] {
 /// Steps of the depth table per metre: 1 mm, finer than the log ramp changes a level.
 const DEPTH_STEPS_PER_M: f32 = 1000.0;
 
-/// [`protocol::depth_view`]'s colour of every millimetre from 0 to its far end.
+/// [`protocol::depth_view`]'s colour of every millimetre from 0 to its far end; entry 0 (no
+/// depth, or less than half a millimetre) is black.
 fn depth_table() -> &'static [[u8; 3]] {
     static TABLE: std::sync::OnceLock<Vec<[u8; 3]>> = std::sync::OnceLock::new();
     TABLE.get_or_init(|| {
         let n = (protocol::depth_view::FAR_M * DEPTH_STEPS_PER_M).ceil() as usize;
-        (0..=n)
-            .map(|i| {
+        std::iter::once([0; 3])
+            .chain((1..=n).map(|i| {
                 let d = (i as f32 / DEPTH_STEPS_PER_M).max(protocol::depth_view::NEAR_M);
                 protocol::depth_view::colour(protocol::depth_view::position(d).unwrap_or(0.0))
-            })
+            }))
             .collect()
     })
 }
@@ -96,16 +97,24 @@ fn depth_table() -> &'static [[u8; 3]] {
 /// the network's range; no depth is black), through a table of each millimetre (computing the
 /// colour per pixel was a fifth of an import's time).
 pub fn depth_colours(depth_m: &[f32]) -> Vec<u8> {
+    let mut out = Vec::new();
+    depth_colours_into(depth_m, &mut out);
+    out
+}
+
+/// [`depth_colours`] into a buffer the caller keeps from frame to frame (a fresh buffer of a
+/// megabyte per frame is a fresh page fault per 4 KiB).
+pub fn depth_colours_into(depth_m: &[f32], out: &mut Vec<u8>) {
     let table = depth_table();
     let last = table.len() - 1;
-    let mut out = vec![0u8; 3 * depth_m.len()];
-    for (px, &d) in out.chunks_exact_mut(3).zip(depth_m) {
-        if d > 0.0 && d.is_finite() {
-            let i = (d * DEPTH_STEPS_PER_M + 0.5) as usize;
-            px.copy_from_slice(&table[i.min(last)]);
-        }
-    }
-    out
+    out.clear();
+    out.reserve(3 * depth_m.len());
+    // The cast saturates: a NaN or a negative depth is entry 0 (black), infinity the far end.
+    out.extend(
+        depth_m
+            .iter()
+            .flat_map(|&d| table[((d * DEPTH_STEPS_PER_M + 0.5) as usize).min(last)]),
+    );
 }
 
 /// A `foxglove.CompressedImage` payload.
@@ -124,7 +133,7 @@ pub fn compressed(t_ns: u64, frame_id: &str, format: &str, data: Vec<u8>) -> Byt
 pub struct JpegVariants {
     t_ns: u64,
     frame_id: String,
-    rgb: Arc<Vec<u8>>,
+    rgb: Bytes,
     width: u32,
     height: u32,
     cache: Mutex<HashMap<u8, Bytes>>,
@@ -132,7 +141,7 @@ pub struct JpegVariants {
 
 impl JpegVariants {
     /// Wraps a frame.
-    pub fn new(t_ns: u64, frame_id: &str, rgb: Arc<Vec<u8>>, width: u32, height: u32) -> Self {
+    pub fn new(t_ns: u64, frame_id: &str, rgb: Bytes, width: u32, height: u32) -> Self {
         Self {
             t_ns,
             frame_id: frame_id.to_owned(),
@@ -173,7 +182,7 @@ mod tests {
     fn check(quality: u8) -> usize {
         let (w, h) = (64_u32, 32_u32);
         let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
-        let v = JpegVariants::new(5, "camera", Arc::new(rgb), w, h);
+        let v = JpegVariants::new(5, "camera", rgb.into(), w, h);
         let a = v.at_quality(quality);
         let b = v.at_quality(quality);
         assert_eq!(a, b, "cached");

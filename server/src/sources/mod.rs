@@ -20,8 +20,9 @@ pub struct Frame {
     pub width: u32,
     /// Height in pixels.
     pub height: u32,
-    /// RGB8, row-major.
-    pub rgb: Vec<u8>,
+    /// RGB8, row-major; shared, so that the raw channel, the viewer's JPEG and the recorder
+    /// take the frame without copying it.
+    pub rgb: bytes::Bytes,
     /// z-depth in metres, 0 where invalid.
     pub depth_m: Vec<f32>,
     /// Intrinsics `[fx, fy, cx, cy]` in pixels.

@@ -127,7 +127,7 @@ impl SimSource {
                     t_ns: f.t_ns,
                     width: f.width,
                     height: f.height,
-                    rgb: f.rgb,
+                    rgb: f.rgb.into(),
                     depth_m: f.depth_m,
                     intrinsics: [k.fx, k.fy, k.cx, k.cy],
                     base_from_camera: rigid_to_xyzw(&f.base_from_camera),

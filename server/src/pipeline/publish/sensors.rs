@@ -164,7 +164,7 @@ fn raw_frame(ch: &Channels, f: &Frame) -> Vec<(u32, u64, Bytes)> {
         height: f.height,
         encoding: "rgb8".into(),
         step: 3 * f.width,
-        data: Bytes::from(f.rgb.clone()),
+        data: f.rgb.clone(),
     };
     out.push((ch.raw_color, t, schemas::encode_proto(&raw)));
     // Rounded to the millimetre: depth is never negative, so adding a half and truncating is

@@ -119,8 +119,9 @@ fn check_size(m: &Image, bytes_per_pixel: u32) -> Result<(), String> {
     Ok(())
 }
 
-/// Packed RGB8 from an `rgb8` or `bgr8` image.
-pub fn rgb_from_image(m: &Image) -> Result<(u32, u32, Vec<u8>), String> {
+/// Packed RGB8 from an `rgb8` or `bgr8` image. An `rgb8` image whose rows are already packed
+/// gives up its data (it is left empty) instead of being copied.
+pub fn rgb_from_image(m: &mut Image) -> Result<(u32, u32, Vec<u8>), String> {
     let bgr = match m.encoding.as_str() {
         "rgb8" => false,
         "bgr8" => true,
@@ -132,6 +133,9 @@ pub fn rgb_from_image(m: &Image) -> Result<(u32, u32, Vec<u8>), String> {
     };
     check_size(m, 3)?;
     let (w, h, step) = (m.width as usize, m.height as usize, m.step as usize);
+    if !bgr && step == 3 * w && m.data.len() == step * h {
+        return Ok((m.width, m.height, std::mem::take(&mut m.data).into_vec()));
+    }
     let mut out = Vec::with_capacity(w * h * 3);
     for row in m.data.chunks(step).take(h) {
         if bgr {

@@ -37,8 +37,8 @@ impl Ros2Source {
         let colour: Vec<(Header, Decoded)> = match &self.color {
             ColorSub::Raw(sub) => Self::take_all(sub, &mut self.stats[i])
                 .into_iter()
-                .map(|(m, _)| {
-                    let rgb = rgb_from_image(&m);
+                .map(|(mut m, _)| {
+                    let rgb = rgb_from_image(&mut m);
                     (m.header, rgb)
                 })
                 .collect(),
@@ -186,7 +186,7 @@ impl Ros2Source {
             t_ns: c.t_ns,
             width: c.width,
             height: c.height,
-            rgb: c.pixels,
+            rgb: c.pixels.into(),
             depth_m: d.pixels,
             intrinsics: k,
             base_from_camera,

@@ -47,15 +47,15 @@ fn image(encoding: &str, w: u32, h: u32, bpp: u32, data: Vec<u8>) -> Image {
 
 #[test]
 fn colour_and_depth_encodings_convert_and_others_are_refused_by_name() {
-    let bgr = image("bgr8", 2, 1, 3, vec![1, 2, 3, 4, 5, 6]);
+    let mut bgr = image("bgr8", 2, 1, 3, vec![1, 2, 3, 4, 5, 6]);
     assert_eq!(
-        rgb_from_image(&bgr).map(|r| r.2),
+        rgb_from_image(&mut bgr).map(|r| r.2),
         Ok(vec![3, 2, 1, 6, 5, 4])
     );
-    let mono = image("mono8", 2, 1, 1, vec![1, 2]);
-    assert!(rgb_from_image(&mono).is_err_and(|e| e.contains("`mono8`")));
-    let short = image("rgb8", 2, 2, 3, vec![0; 6]);
-    assert!(rgb_from_image(&short).is_err_and(|e| e.contains("bytes")));
+    let mut mono = image("mono8", 2, 1, 1, vec![1, 2]);
+    assert!(rgb_from_image(&mut mono).is_err_and(|e| e.contains("`mono8`")));
+    let mut short = image("rgb8", 2, 2, 3, vec![0; 6]);
+    assert!(rgb_from_image(&mut short).is_err_and(|e| e.contains("bytes")));
     let mm = image(
         "16UC1",
         2,
