@@ -59,6 +59,9 @@ pub fn contract_json() -> Value {
         "topics": TOPICS.iter().map(|t| json!({"topic": t.topic, "encoding": t.encoding,
             "schema_name": t.schema_name, "priority": t.priority,
             "description": t.description})).collect::<Vec<_>>(),
+        "map_detail": {"u8_full_scale": crate::map_detail::U8_FULL_SCALE,
+            "plan_min_interval_ms": crate::map_detail::PLAN_MIN_INTERVAL_MS,
+            "low_cell_factor": crate::map_detail::LOW_CELL_FACTOR},
         "depth_view": {"near_m": crate::depth_view::NEAR_M, "far_m": crate::depth_view::FAR_M,
             "scale": "log", "stops": crate::depth_view::STOPS},
         "colours": {

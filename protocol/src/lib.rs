@@ -12,6 +12,7 @@ pub mod colours;
 pub mod contract;
 pub mod depth_view;
 pub mod limits;
+pub mod map_detail;
 pub mod messages;
 pub mod ops;
 pub mod params;

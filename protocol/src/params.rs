@@ -139,7 +139,7 @@ const fn described(mut p: ParamSpec, description: &'static str) -> ParamSpec {
 }
 
 /// Every parameter, in docs/protocol.md order.
-pub const PARAMETERS: [ParamSpec; 14] = [
+pub const PARAMETERS: [ParamSpec; 15] = [
     ParamSpec {
         name: "clearance_k",
         kind: ParamKind::Integer {
@@ -255,6 +255,18 @@ pub const PARAMETERS: [ParamSpec; 14] = [
         label: "BEV channel",
         description: "the channel `/bev/image` shows (every client sees it, so the controller \
                       chooses)",
+    },
+    ParamSpec {
+        name: "map_detail",
+        kind: ParamKind::Choice(&["full", "compact", "low"]),
+        default: ParamDefault::Text("full"),
+        unit: None,
+        lease: LeaseRule::PerClient,
+        label: "Map detail",
+        description: "how this client gets the maps and the plan (`protocol::map_detail`): \
+                      `full` as published; `compact` the grids' fields as uint8 fractions and \
+                      `/mppi/plan` at most 5 Hz; `low` as `compact` with `/bev/grid` in cells \
+                      twice as large (each the least of its block)",
     },
 ];
 

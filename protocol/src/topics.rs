@@ -80,7 +80,8 @@ pub const TOPICS: [Topic; 28] = [
         "2.5 Hz (every other map)",
         "fields `mu`, `nu` as float32 (after the clearance kernel), 100×100 cells of 0.1 m, \
          frame `world`; `pose` is the ego grid's lower corner (x min, y min) = the robot's pose \
-         at map time composed with (−2, −5) m, so its yaw is the map's heading",
+         at map time composed with (−2, −5) m, so its yaw is the map's heading; a client's \
+         `map_detail` may ask for uint8 fields or larger cells",
     ),
     topic(
         "/bev/image",
@@ -111,7 +112,8 @@ pub const TOPICS: [Topic; 28] = [
         "/mppi/plan",
         "wayfaster.Plan",
         Map,
-        "control rate (while a mission runs)",
+        "control rate (while a mission runs; at most 5 Hz to a client whose `map_detail` is not \
+         `full`)",
         "light form for the console, world frame: the applied command (zero when stopped), \
          the chosen path (coordinates rounded to 1 mm), the top 20 rollouts (rounded to \
          1 cm); `temperature` is the λ the weights used \
@@ -285,7 +287,8 @@ pub const TOPICS: [Topic; 28] = [
         "0.2 Hz",
         "the world-frame traversability memory decimated to 1 m cells (200×200): fields `mu` \
          (the least μ of each block's seen cells) and `confidence` (0 = never seen), float32, \
-         frame `world`, `pose` = the grid's lower corner",
+         frame `world`, `pose` = the grid's lower corner; a client's `map_detail` may ask for \
+         uint8 fields",
     ),
     topic(
         "/robot/link",

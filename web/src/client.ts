@@ -412,8 +412,15 @@ export class Client {
     if (this.connected() && this.has("parameters")) {
       const q = on ? LOW_BANDWIDTH_QUALITY : (this.defaultQuality ?? 70);
       this.setParam("camera_quality", q).catch((e: Error) => this.status(1, `camera quality: ${e.message}`));
+      if (this.params.has("map_detail")) this.askMapDetail();
     }
     this.emitChange();
+  }
+
+  /** Asks for the maps in the console's light form (`map_detail`): uint8 grids and a plan at the
+   * camera's rate; in the low-bandwidth mode, the BEV in cells twice as large too. */
+  private askMapDetail(): void {
+    this.setParam("map_detail", this.lowBandwidth ? "low" : "compact").catch((e: Error) => this.status(1, `map detail: ${e.message}`));
   }
 
   /** The camera quality ceiling before the low-bandwidth mode lowered it. */
@@ -453,6 +460,8 @@ export class Client {
         this.defaultQuality = p.value;
         if (this.lowBandwidth) this.setParam("camera_quality", LOW_BANDWIDTH_QUALITY).catch((e: Error) => this.status(1, `camera quality: ${e.message}`));
       }
+      // A server that offers the light maps gets asked for them at once.
+      if (p.name === "map_detail" && id === "init") this.askMapDetail();
     }
     if (id) {
       const w = this.paramWaiters.get(id);

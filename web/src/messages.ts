@@ -1,6 +1,8 @@
 //! Typed views of the Foxglove and wayfaster messages the console draws: the decoded foxglove.Grid
 //! as float channels, CompressedImage, LocationFix, and the shapes of our JSON channels.
 
+import protocol from "./protocol.json";
+
 type Obj = Record<string, unknown>;
 const num = (v: unknown, d = 0): number => (typeof v === "number" ? v : d);
 const obj = (v: unknown): Obj => (typeof v === "object" && v !== null ? (v as Obj) : {});
@@ -19,9 +21,11 @@ export interface GridView {
   fields: Map<string, Float32Array>;
 }
 
-// foxglove.PackedElementField.NumericType.
+// foxglove.PackedElementField.NumericType. A uint8 field of our grids is the light form the
+// console asks for (`map_detail`): a fraction in steps of 1/u8_full_scale.
+const U8_FULL_SCALE = protocol.map_detail.u8_full_scale;
 const NUMERIC: Record<number, [number, (v: DataView, at: number) => number]> = {
-  1: [1, (v, a) => v.getUint8(a)],
+  1: [1, (v, a) => v.getUint8(a) / U8_FULL_SCALE],
   2: [1, (v, a) => v.getInt8(a)],
   3: [2, (v, a) => v.getUint16(a, true)],
   4: [2, (v, a) => v.getInt16(a, true)],

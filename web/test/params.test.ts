@@ -8,7 +8,7 @@ import protocol from "../src/protocol.json";
 const KEYS = ["name", "type", "options", "min", "min_exclusive", "max", "step", "default", "unit", "lease", "label", "description"];
 
 describe("protocol table", () => {
-  it("has the 14 parameters of docs/protocol.md, each with only the known keys", () => {
+  it("has the 15 parameters of docs/protocol.md, each with only the known keys", () => {
     expect(PARAMETERS.map((p) => p.name)).toEqual([
       "clearance_k",
       "w_mu",
@@ -24,6 +24,7 @@ describe("protocol table", () => {
       "perception_mode",
       "unseen_ground",
       "bev_channel",
+      "map_detail",
     ]);
     for (const p of protocol.parameters) {
       for (const k of Object.keys(p)) expect(KEYS, `${p.name}.${k}`).toContain(k);

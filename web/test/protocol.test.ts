@@ -6,6 +6,7 @@ import { describe, expect, it } from "vitest";
 import { fixView, gridView, imageView, yawOfQuaternion } from "../src/messages";
 import { decoderFor } from "../src/proto/decode";
 import { ExtendedSocket, parsePlaybackState, playbackControlOp, type PlaybackState } from "../src/proto/extensions";
+import protocolJson from "../src/protocol.json";
 
 /** The parts of the Foxglove schemas the console reads, in protobufjs's JSON form. */
 const SCHEMAS = protobuf.Root.fromJSON({
@@ -91,6 +92,27 @@ describe("protobuf channels", () => {
     expect(g.originYaw_rad).toBeCloseTo(yaw);
     expect(Array.from(g.fields.get("mu")!)).toEqual(Array.from(Float32Array.from([0, 0.1, 0.2, 0.3, 0.4, 0.5])));
     expect(g.fields.get("nu")![5]).toBeCloseTo(0.5);
+  });
+
+  it("reads the light form's uint8 fields as fractions of the contract's full scale", () => {
+    const full = protocolJson.map_detail.u8_full_scale;
+    const grid = encode("foxglove.Grid", {
+      frame_id: "world",
+      column_count: 2,
+      cell_size: { x: 0.2, y: 0.2 },
+      row_stride: 4,
+      cell_stride: 2,
+      fields: [
+        { name: "mu", offset: 0, type: 1 },
+        { name: "nu", offset: 1, type: 1 },
+      ],
+      data: Uint8Array.from([0, full, 128, 51]),
+    });
+    const g = gridView(decoderFor(channel("foxglove.Grid"))(grid) as Record<string, unknown>);
+    expect([g.columns, g.rows, g.cellX_m]).toEqual([2, 1, 0.2]);
+    expect(Array.from(g.fields.get("mu")!)).toEqual([0, 128 / full].map(Math.fround));
+    expect(g.fields.get("nu")![0]).toBe(1);
+    expect(g.fields.get("nu")![1]).toBeCloseTo(0.2, 6);
   });
 
   it("rejects a grid whose strides do not fit", () => {

@@ -506,6 +506,18 @@ impl Pipeline {
         });
     }
 
+    /// Emits a grid with its light forms, which a client's `map_detail` may ask for; `low_factor`
+    /// is the cell factor of the `low` form.
+    fn emit_grid(&mut self, channel: u32, t_ns: u64, data: bytes::Bytes, low_factor: u32) {
+        let variants = crate::schemas::compact::GridVariants::new(data.clone(), low_factor);
+        self.emit_msg(&Message {
+            channel,
+            log_time_ns: t_ns,
+            data,
+            variants: Some(std::sync::Arc::new(variants)),
+        });
+    }
+
     fn emit_msg(&mut self, msg: &Message) {
         let started = Instant::now();
         for s in &mut self.sinks {

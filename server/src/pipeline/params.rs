@@ -65,6 +65,8 @@ impl Params {
             "lambda" => json!(w.lambda),
             "max_speed_mps" => json!(w.max_speed_mps),
             "camera_quality" => json!(self.camera_quality),
+            // Each connection answers with its own; this is what a new one starts with.
+            "map_detail" => json!(protocol::map_detail::MapDetail::default().as_str()),
             "perception_mode" => json!(self.perception.as_str()),
             "bev_channel" => json!(self.bev_channel),
             "unseen_ground" => json!(match self.unseen {

@@ -498,7 +498,7 @@ impl Pipeline {
     pub(super) fn tick_world(&mut self, now: u64) {
         if let Some(w) = self.world.as_ref() {
             let bytes = w.grid_message(now);
-            self.emit(self.ch.world_grid, now, bytes);
+            self.emit_grid(self.ch.world_grid, now, bytes, 1);
         }
     }
 }

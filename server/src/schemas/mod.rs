@@ -4,6 +4,7 @@
 //! The topics, their schema names and priorities come from the protocol's table; every sink
 //! (WebSocket, MCAP) sees the same [`Registry`] and the same bytes.
 
+pub mod compact;
 pub mod images;
 
 use bytes::Bytes;

@@ -80,11 +80,17 @@ impl Registry {
     }
 }
 
-/// Re-encodes an image message at another JPEG quality, for per-client adaptation. The result
-/// is a complete message payload of the same schema as [`Message::data`].
+/// Other encodings of a message, for per-client adaptation: an image at another JPEG quality,
+/// a map in the form a client's `map_detail` asks for. Each result is a complete message
+/// payload of the same schema as [`Message::data`].
 pub trait Reencode: Send + Sync + std::fmt::Debug {
     /// The payload at `quality` (10–95).
     fn at_quality(&self, quality: u8) -> Bytes;
+
+    /// The payload at `detail`; None when it is the published one.
+    fn at_detail(&self, _detail: protocol::map_detail::MapDetail) -> Option<Bytes> {
+        None
+    }
 }
 
 /// One encoded message, shared by every sink.
@@ -97,7 +103,7 @@ pub struct Message {
     /// The encoded payload (protobuf or JSON, per the channel), at the session's default
     /// quality; this is what the recorder writes.
     pub data: Bytes,
-    /// For camera images: other qualities on demand (WebSocket adaptation only).
+    /// For camera images and maps: other encodings on demand (WebSocket adaptation only).
     pub variants: Option<Arc<dyn Reencode>>,
 }
 

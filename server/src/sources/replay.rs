@@ -9,6 +9,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
@@ -209,11 +210,22 @@ impl Player {
             .map_while(Result::ok)
             .filter(|m| m.log_time >= from_ns)
             .filter_map(|m| {
+                let data = Bytes::from(m.data.into_owned());
+                // A replayed map has its light forms too, as a live one does.
+                let low_factor = match m.channel.topic.as_str() {
+                    "/bev/grid" => Some(protocol::map_detail::LOW_CELL_FACTOR),
+                    "/world/grid" => Some(1),
+                    _ => None,
+                };
+                let variants = low_factor.map(|f| {
+                    Arc::new(crate::schemas::compact::GridVariants::new(data.clone(), f))
+                        as Arc<dyn crate::sinks::Reencode>
+                });
                 Some(Message {
                     channel: *self.ids.get(&m.channel.id)?,
                     log_time_ns: m.log_time,
-                    data: Bytes::from(m.data.into_owned()),
-                    variants: None,
+                    data,
+                    variants,
                 })
             })
             .collect();

@@ -15,7 +15,12 @@ impl Pipeline {
         // which keeps a console under 3 Mbit/s; the PNG view below goes at the map rate.
         self.map_count += 1;
         if self.map_count % 2 == 1 {
-            self.emit(self.ch.bev_grid, now, placed_grid(now, pose, cleared));
+            self.emit_grid(
+                self.ch.bev_grid,
+                now,
+                placed_grid(now, pose, cleared),
+                protocol::map_detail::LOW_CELL_FACTOR,
+            );
         }
         let grid = *cleared.grid();
         let chan = if self.params.bev_channel == "nu" {

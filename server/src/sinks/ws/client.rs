@@ -1,6 +1,7 @@
 //! One WebSocket connection: a reader that parses the client's ops (bad input gets a `status`
 //! error and changes nothing) and a writer that drains the client's latest-value slots in
-//! priority order, adapting camera quality to what the link carries.
+//! priority order, adapting camera quality to what the link carries and giving the maps in the
+//! form the client asked for (`map_detail`).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -14,6 +15,7 @@ use tokio::sync::mpsc;
 use super::frames::{self, ClientBinary};
 use super::{ClientShared, Hub};
 use crate::sinks::{Message, Priority};
+use protocol::map_detail::MapDetail;
 use protocol::{Op, Reply};
 
 /// Largest client frame we accept.
@@ -38,6 +40,7 @@ where
         .unwrap_or_else(|| format!("client-{id}"));
     hub.handle.tell(id, Op::Connected(name.clone()));
     let quality = Arc::new(AtomicU8::new(hub.camera_quality));
+    let detail = Arc::new(AtomicU8::new(MapDetail::Full as u8));
     let ctrl = shared.ctrl.clone();
     let view = hub.view();
     let _ = ctrl.try_send(WsMsg::text(frames::server_info(
@@ -53,12 +56,14 @@ where
         tx,
         ctrl_rx,
         quality.clone(),
+        detail.clone(),
         name.clone(),
     ));
     let mut reader = Reader {
         hub: hub.clone(),
         shared: shared.clone(),
         quality,
+        detail,
         client_channels: std::collections::HashMap::new(),
         last_activity: Instant::now() - Duration::from_secs(1),
     };
@@ -126,6 +131,8 @@ pub(super) struct Reader {
     pub(super) hub: Arc<Hub>,
     pub(super) shared: Arc<ClientShared>,
     pub(super) quality: Arc<AtomicU8>,
+    /// This client's `map_detail`, as a [`MapDetail`] discriminant.
+    pub(super) detail: Arc<AtomicU8>,
     /// The client's advertised channels: id → topic.
     pub(super) client_channels: std::collections::HashMap<u64, String>,
     pub(super) last_activity: Instant,
@@ -195,6 +202,9 @@ impl Reader {
                         for (n, val) in &mut ps {
                             if n == "camera_quality" {
                                 *val = json!(self.quality.load(Ordering::Relaxed));
+                            }
+                            if n == "map_detail" {
+                                *val = json!(detail_of(&self.detail).as_str());
                             }
                         }
                         self.answer(WsMsg::text(frames::parameter_values(&ps, v.get("id"))))
@@ -324,15 +334,17 @@ impl Reader {
         };
         let mut shared_params = Vec::new();
         let mut quality = None;
+        let mut detail = None;
         for p in list {
             let Some(name) = p.get("name").and_then(Value::as_str) else {
                 return self.error("setParameters: each parameter needs a string `name`");
             };
             let value = p.get("value").cloned().unwrap_or(Value::Null);
-            // The one per-client parameter is this connection's own; the pipeline never sees it.
-            if name == "camera_quality" {
+            // The per-client parameters are this connection's own; the pipeline never sees them.
+            if name == "camera_quality" || name == "map_detail" {
                 match protocol::params::spec(name).and_then(|s| s.validate(&value)) {
                     Ok(protocol::ParamValue::Integer(q)) => quality = u8::try_from(q).ok(),
+                    Ok(protocol::ParamValue::Text(d)) => detail = Some(MapDetail::parse(d)),
                     Ok(_) => {}
                     Err(e) => return self.error(&e.to_string()),
                 }
@@ -356,6 +368,10 @@ impl Reader {
             self.quality.store(q, Ordering::Relaxed);
             accepted.push(("camera_quality".into(), json!(q)));
         }
+        if let Some(d) = detail {
+            self.detail.store(d as u8, Ordering::Relaxed);
+            accepted.push(("map_detail".into(), json!(d.as_str())));
+        }
         self.answer(WsMsg::text(frames::parameter_values(
             &accepted,
             v.get("id"),
@@ -363,7 +379,7 @@ impl Reader {
         .await;
         let others: Vec<(String, Value)> = accepted
             .into_iter()
-            .filter(|(n, _)| n != "camera_quality")
+            .filter(|(n, _)| n != "camera_quality" && n != "map_detail")
             .collect();
         if !others.is_empty() {
             self.hub.broadcast_parameters(&others);
@@ -511,6 +527,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
     mut tx: T,
     mut ctrl: mpsc::Receiver<WsMsg>,
     ceiling: Arc<AtomicU8>,
+    detail: Arc<AtomicU8>,
     name: String,
 ) {
     let mut stats = LinkStats {
@@ -523,6 +540,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
         camera_fps: 0.0,
     };
     let mut last_time_sent = 0_u64;
+    let mut plans = PlanPacer::default();
     let mut ticks = 0_u64;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -538,7 +556,23 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
             let _ = tx.close().await;
             return;
         }
-        if let Some((sub, msg)) = shared.take_next() {
+        let detail_now = detail_of(&detail);
+        let next = loop {
+            if let Some(plan) = plans.take_due() {
+                break Some(plan);
+            }
+            match shared.take_next() {
+                Some((sub, msg))
+                    if detail_now != MapDetail::Full && is_topic(&hub, &msg, "/mppi/plan") =>
+                {
+                    // A light client gets the newest plan at most every PLAN_MIN_INTERVAL_MS;
+                    // one that comes sooner waits (replaced by a newer one), never dropped.
+                    plans.held = Some((sub, msg));
+                }
+                other => break other,
+            }
+        };
+        if let Some((sub, msg)) = next {
             // A Time frame ahead of data every 100 ms of log time, and at once when the clock
             // went back (a replay's seek, a switch between live and replay).
             if msg.log_time_ns >= last_time_sent + 100_000_000 || msg.log_time_ns < last_time_sent {
@@ -553,7 +587,8 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
                     return;
                 }
             }
-            let frame = encode_for_client(&hub, &msg, sub, &mut stats, &ceiling).await;
+            let frame =
+                encode_for_client(&hub, &msg, sub, &mut stats, &ceiling, detail_now).await;
             stats.bytes += frame.len() as u64;
             if !send(&mut tx, &shared, WsMsg::Binary(frame)).await {
                 return;
@@ -563,8 +598,11 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
             }
             continue;
         }
+        let plan_due = plans.due_at(tokio::time::Instant::now());
         tokio::select! {
             () = shared.notify.notified() => {}
+            () = tokio::time::sleep_until(plan_due.unwrap_or_else(tokio::time::Instant::now)),
+                if plan_due.is_some() => {}
             m = ctrl.recv() => match m {
                 None => return,
                 Some(m) => {
@@ -601,12 +639,55 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
     }
 }
 
+/// The plan held for a light client until its interval has passed.
+#[derive(Default)]
+struct PlanPacer {
+    held: Option<(u32, Message)>,
+    last_sent: Option<tokio::time::Instant>,
+}
+
+impl PlanPacer {
+    const INTERVAL: Duration = Duration::from_millis(protocol::map_detail::PLAN_MIN_INTERVAL_MS);
+
+    /// When the held plan may go (None when none is held; `now` when the first one is).
+    fn due_at(&self, now: tokio::time::Instant) -> Option<tokio::time::Instant> {
+        self.held.as_ref()?;
+        Some(self.last_sent.map_or(now, |t| t + Self::INTERVAL))
+    }
+
+    /// The held plan, if its time has come.
+    fn take_due(&mut self) -> Option<(u32, Message)> {
+        let now = tokio::time::Instant::now();
+        if self.due_at(now).is_some_and(|t| t <= now) {
+            self.last_sent = Some(now);
+            return self.held.take();
+        }
+        None
+    }
+}
+
+fn detail_of(a: &AtomicU8) -> MapDetail {
+    match a.load(Ordering::Relaxed) {
+        x if x == MapDetail::Compact as u8 => MapDetail::Compact,
+        x if x == MapDetail::Low as u8 => MapDetail::Low,
+        _ => MapDetail::Full,
+    }
+}
+
+fn is_topic(hub: &Hub, msg: &Message, topic: &str) -> bool {
+    hub.view()
+        .registry
+        .get(msg.channel)
+        .is_some_and(|c| c.topic == topic)
+}
+
 async fn encode_for_client(
     hub: &Hub,
     msg: &Message,
     sub: u32,
     stats: &mut LinkStats,
     ceiling: &AtomicU8,
+    detail: MapDetail,
 ) -> bytes::Bytes {
     let is_image = hub
         .view()
@@ -617,6 +698,12 @@ async fn encode_for_client(
         stats.images += 1;
     }
     match &msg.variants {
+        Some(v) if !is_image => {
+            let light = (detail != MapDetail::Full)
+                .then(|| v.at_detail(detail))
+                .flatten();
+            frames::message_data(sub, msg.log_time_ns, light.as_deref().unwrap_or(&msg.data))
+        }
         Some(v) => {
             // A JPEG encode takes milliseconds: keep it off the async workers, so that one
             // client's quality step never delays another client's frames.

@@ -27,6 +27,7 @@ fn reader() -> Reader {
         hub,
         shared,
         quality: Arc::new(AtomicU8::new(70)),
+        detail: Arc::new(AtomicU8::new(0)),
         client_channels: std::collections::HashMap::new(),
         last_activity: Instant::now(),
     }

@@ -7,6 +7,8 @@ pub mod client;
 pub mod frames;
 #[cfg(test)]
 mod fuzz;
+#[cfg(test)]
+mod detail_tests;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
