@@ -33,9 +33,19 @@ pub const REPLY_WAIT_MS: u64 = 2000;
 /// Milliseconds without any frame from a client (the console's heartbeat is 4 Hz) after which
 /// the server closes its connection; it pings every third of that.
 pub const READ_TIMEOUT_MS: u64 = 10_000;
+/// The least number of bytes sent to one client that its pongs have not yet acknowledged, past
+/// which nothing more goes to it until they are: each channel's slot keeps its newest value,
+/// and state goes first when room opens. The server pings after each data message, and a
+/// client's pong comes after it has read all that went before, so this bounds what queues
+/// ahead of a state message however large the link's buffers are. The bound itself is what
+/// the client acknowledged in the last second times [`IN_FLIGHT_DELAY_MS`], never below this
+/// (so a fast link is not held back, and a slow one queues about that long).
+pub const IN_FLIGHT_BYTES: usize = 16 << 10;
+/// The queueing delay the in-flight bound aims at on a link that is full, ms.
+pub const IN_FLIGHT_DELAY_MS: u64 = 150;
 
 /// Every bound, in docs/protocol.md order.
-pub const LIMITS: [Limit; 8] = [
+pub const LIMITS: [Limit; 9] = [
     Limit {
         name: "clients",
         value: MAX_CLIENTS as u64,
@@ -79,6 +89,15 @@ pub const LIMITS: [Limit; 8] = [
         unit: "ms",
         meaning: "a reply that finds the control queue full this long closes the connection: \
                   a reply is never dropped silently",
+    },
+    Limit {
+        name: "in flight",
+        value: IN_FLIGHT_BYTES as u64,
+        unit: "bytes per connection, at least",
+        meaning: "past the bound (the bytes the client acknowledged in the last second × \
+                  `IN_FLIGHT_DELAY_MS` = 150 ms, at least this) nothing more goes to it until \
+                  its pongs acknowledge what it was sent; each channel keeps its newest value, \
+                  and state goes first",
     },
     Limit {
         name: "read timeout",

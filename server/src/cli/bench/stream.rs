@@ -44,6 +44,10 @@ pub struct Args {
     /// with little buffering, where the backlog waits in the server's send queue instead.
     #[arg(long, default_value_t = 0)]
     throttle_rcvbuf_kib: usize,
+    /// The throttled client's `map_detail` (full, compact or low); the console asks for
+    /// `compact`, and `low` in its low-bandwidth mode. The other clients take `full`.
+    #[arg(long, default_value = "compact")]
+    throttled_detail: String,
     /// Scenario.
     #[arg(long, default_value = "belltower")]
     scenario: String,
@@ -88,6 +92,12 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         faults: Vec::new(),
         rerun: None,
     };
+    if !["full", "compact", "low"].contains(&args.throttled_detail.as_str()) {
+        anyhow::bail!(
+            "--throttled-detail {:?}: must be full, compact or low",
+            args.throttled_detail
+        );
+    }
     let session = run::start(&run_args, Vec::new()).await?;
     let addr = session.addr;
     let throttled = Arc::new(AtomicBool::new(false));
@@ -99,13 +109,19 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         let throttled = throttled.clone();
         let handle = session.handle.clone();
         let bps = args.throttle_mbps * 1e6 / 8.0;
-        let rcvbuf = if i == 0 {
-            args.throttle_rcvbuf_kib * 1024
+        let (rcvbuf, detail) = if i == 0 {
+            (args.throttle_rcvbuf_kib * 1024, args.throttled_detail.clone())
         } else {
-            0
+            (0, "full".to_owned())
+        };
+        let link = Link {
+            throttled,
+            throttle_bytes_per_s: bps,
+            rcvbuf_bytes: rcvbuf,
+            detail,
         };
         tasks.push(tokio::spawn(async move {
-            client(i, addr, handle, throttled, bps, rcvbuf, t0, warmup, half).await
+            client(i, addr, handle, link, t0, warmup, half).await
         }));
     }
     tokio::time::sleep(warmup).await;
@@ -185,18 +201,32 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)] // One call site; a struct would only rename them.
+/// How one client's link behaves.
+struct Link {
+    /// Whether it reads at `throttle_bytes_per_s` now.
+    throttled: Arc<AtomicBool>,
+    throttle_bytes_per_s: f64,
+    /// Its socket's receive buffer; 0 keeps the system's.
+    rcvbuf_bytes: usize,
+    /// The `map_detail` it asks for.
+    detail: String,
+}
+
 async fn client(
     i: usize,
     addr: std::net::SocketAddr,
     handle: crate::inbox::Handle,
-    throttled: Arc<AtomicBool>,
-    throttle_bytes_per_s: f64,
-    rcvbuf_bytes: usize,
+    link: Link,
     t0: Instant,
     warmup: Duration,
     half: Duration,
 ) -> anyhow::Result<(Half, Half)> {
+    let Link {
+        throttled,
+        throttle_bytes_per_s,
+        rcvbuf_bytes,
+        detail,
+    } = link;
     let mut req = format!("ws://{addr}/ws?token=bench&name=bench-{i}").into_client_request()?;
     req.headers_mut()
         .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse()?);
@@ -247,6 +277,11 @@ async fn client(
                         json!({"op": "subscribe", "subscriptions": subs}).to_string(),
                     ))
                     .await?;
+                    if detail != "full" {
+                        let set = json!({"op": "setParameters",
+                            "parameters": [{"name": "map_detail", "value": detail}]});
+                        ws.send(Message::text(set.to_string())).await?;
+                    }
                     subscribed = true;
                 }
             }

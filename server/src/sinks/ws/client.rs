@@ -99,6 +99,7 @@ where
             Ok(WsMsg::Text(t)) => reader.on_text(t.as_str()).await,
             Ok(WsMsg::Binary(b)) => reader.on_binary(&b).await,
             Ok(WsMsg::Close(_)) => break,
+            Ok(WsMsg::Pong(p)) => shared.pong(&p),
             Ok(_) => {}
             Err(e) => {
                 let text = e.to_string();
@@ -541,6 +542,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
     };
     let mut last_time_sent = 0_u64;
     let mut plans = PlanPacer::default();
+    let mut in_flight = InFlight::default();
     let mut ticks = 0_u64;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -557,7 +559,13 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
             return;
         }
         let detail_now = detail_of(&detail);
+        // A link that has not acknowledged IN_FLIGHT_BYTES gets nothing more until it does:
+        // the slots keep each channel's newest value, and state goes first when room opens.
+        let full = in_flight.full(shared.ponged.load(Ordering::SeqCst));
         let next = loop {
+            if full {
+                break None;
+            }
             if let Some(plan) = plans.take_due() {
                 break Some(plan);
             }
@@ -590,7 +598,13 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
             let frame =
                 encode_for_client(&hub, &msg, sub, &mut stats, &ceiling, detail_now).await;
             stats.bytes += frame.len() as u64;
+            let ping = in_flight.sent(frame.len());
             if !send(&mut tx, &shared, WsMsg::Binary(frame)).await {
+                return;
+            }
+            if let Some(ping) = ping
+                && !send(&mut tx, &shared, WsMsg::Ping(ping)).await
+            {
                 return;
             }
             if stats.window_start.elapsed() >= Duration::from_secs(1) {
@@ -636,6 +650,109 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
                 }
             }
         }
+    }
+}
+
+/// What a client was sent that its pongs have not acknowledged
+/// ([`protocol::limits::IN_FLIGHT_BYTES`]): each data frame is followed by a ping carrying a
+/// sequence number, and a pong with number k acknowledges everything sent before ping k.
+struct InFlight {
+    /// Bytes of data frames sent in all.
+    sent: u64,
+    /// Bytes sent before the newest acknowledged ping.
+    acked: u64,
+    /// The last ping's sequence number (the first is 1).
+    seq: u64,
+    /// The pings not yet acknowledged: (sequence number, bytes sent before it), oldest first.
+    marks: std::collections::VecDeque<(u64, u64)>,
+    /// The bound now, bytes.
+    bound: u64,
+    /// (when, `acked` then) over the last [`Self::RATE_WINDOW`], oldest first.
+    samples: std::collections::VecDeque<(Instant, u64)>,
+}
+
+impl Default for InFlight {
+    fn default() -> Self {
+        Self {
+            sent: 0,
+            acked: 0,
+            seq: 0,
+            marks: std::collections::VecDeque::new(),
+            bound: Self::FLOOR,
+            samples: std::collections::VecDeque::new(),
+        }
+    }
+}
+
+impl InFlight {
+    const FLOOR: u64 = protocol::limits::IN_FLIGHT_BYTES as u64;
+
+    /// The span over which the acknowledged rate is measured: short, so that a link that slows
+    /// down shrinks the bound within half a second.
+    const RATE_WINDOW: Duration = Duration::from_millis(500);
+
+    /// Sets the bound: the rate the client acknowledged over the last [`Self::RATE_WINDOW`]
+    /// times the target delay, at least the floor. (A bound that also grew while pongs came
+    /// back quickly served fast clients better, but left a backlog of a second when the link
+    /// then fell to 1 Mbit/s: the pongs that would say so wait behind it.)
+    fn retune(&mut self) {
+        let target = Duration::from_millis(protocol::limits::IN_FLIGHT_DELAY_MS);
+        let now = Instant::now();
+        let Some(&(t0, acked0)) = self.samples.front() else {
+            return;
+        };
+        // Too short a span says nothing yet; the bound stays.
+        let secs = now.duration_since(t0).as_secs_f64();
+        if secs < 0.1 {
+            return;
+        }
+        let rate = (self.acked - acked0) as f64 / secs;
+        self.bound = ((rate * target.as_secs_f64()) as u64).max(Self::FLOOR);
+    }
+
+    /// Notes what is acknowledged now, for the rate over the last [`Self::RATE_WINDOW`].
+    fn sample(&mut self) {
+        let now = Instant::now();
+        self.samples.push_back((now, self.acked));
+        while self
+            .samples
+            .front()
+            .is_some_and(|(t, _)| now.duration_since(*t) > Self::RATE_WINDOW)
+        {
+            self.samples.pop_front();
+        }
+    }
+
+    /// Pings not yet acknowledged are kept up to this many; past it (a client that never
+    /// answers) no more are sent, and it gets only state.
+    const MAX_MARKS: usize = 1024;
+
+    /// Counts a data frame of `len` bytes; the payload of the ping to send after it, if any.
+    fn sent(&mut self, len: usize) -> Option<bytes::Bytes> {
+        self.sent += len as u64;
+        if self.marks.len() >= Self::MAX_MARKS {
+            return None;
+        }
+        self.seq += 1;
+        self.marks.push_back((self.seq, self.sent));
+        Some(bytes::Bytes::copy_from_slice(&self.seq.to_le_bytes()))
+    }
+
+    /// Whether the unacknowledged bytes reach the bound, given the highest ping ponged.
+    fn full(&mut self, ponged: u64) -> bool {
+        let before = self.acked;
+        while let Some(&(seq, at)) = self.marks.front() {
+            if seq > ponged {
+                break;
+            }
+            self.acked = at;
+            self.marks.pop_front();
+        }
+        if self.acked != before {
+            self.sample();
+        }
+        self.retune();
+        self.sent - self.acked >= self.bound
     }
 }
 

@@ -39,6 +39,8 @@ pub struct ClientShared {
     param_subs: Mutex<std::collections::HashSet<String>>,
     /// The newest server stamp its heartbeat echoed (0: none yet).
     seen_ns: AtomicU64,
+    /// The highest sequence number of our pings that its pongs returned (0: none yet).
+    ponged: AtomicU64,
     /// When its last op frame came.
     heard: Mutex<std::time::Instant>,
     /// When a frame to it was last handed to the socket: the peer's TCP is taking our data, so
@@ -58,6 +60,7 @@ impl ClientShared {
             notify: tokio::sync::Notify::new(),
             closed: AtomicBool::new(false),
             seen_ns: AtomicU64::new(0),
+            ponged: AtomicU64::new(0),
             heard: Mutex::new(std::time::Instant::now()),
             wrote: Mutex::new(tokio::time::Instant::now()),
         }
@@ -101,6 +104,15 @@ impl ClientShared {
             *d.entry(msg.channel).or_default() += 1;
         }
         self.notify.notify_one();
+    }
+
+    /// A pong came with this payload: a sequence number of ours acknowledges what was sent
+    /// before that ping (an empty or foreign payload is ignored), and wakes the writer.
+    fn pong(&self, payload: &[u8]) {
+        if let Ok(seq) = <[u8; 8]>::try_from(payload) {
+            self.ponged.fetch_max(u64::from_le_bytes(seq), Ordering::SeqCst);
+            self.notify.notify_one();
+        }
     }
 
     /// Takes the most urgent pending message with its subscription id.
