@@ -79,8 +79,7 @@ pub fn compact_grid(payload: &[u8], factor: u32) -> Option<Bytes> {
         return None;
     }
     let float32 = NumericType::Float32 as i32;
-    if g
-        .fields
+    if g.fields
         .iter()
         .any(|f| f.r#type != float32 || f.offset as usize + 4 > cell)
     {
@@ -149,7 +148,8 @@ mod tests {
             y: axis(ny),
         };
         let named: Vec<(&str, &[f32])> = fields.iter().map(|(n, v)| (*n, v.as_slice())).collect();
-        let g = super::super::float_grid(7, "world", super::super::pose(1.0, 2.0, 0.5), &bev, &named);
+        let g =
+            super::super::float_grid(7, "world", super::super::pose(1.0, 2.0, 0.5), &bev, &named);
         super::super::encode_proto(&g).to_vec()
     }
 
@@ -161,14 +161,21 @@ mod tests {
         let full = grid(3, 2, &[("mu", mu), ("nu", nu)]);
         let c = fg::Grid::decode(compact_grid(&full, 1).expect("compact")).expect("decodes");
         assert_eq!((c.column_count, c.cell_stride, c.row_stride), (3, 2, 6));
-        assert!(c.fields.iter().all(|f| f.r#type == NumericType::Uint8 as i32));
+        assert!(
+            c.fields
+                .iter()
+                .all(|f| f.r#type == NumericType::Uint8 as i32)
+        );
         assert_eq!(c.fields[1].name, "nu");
         let mu_levels: Vec<u8> = c.data.iter().step_by(2).copied().collect();
         assert_eq!(mu_levels, vec![0, 128, 255, 0, 64, 255]);
         assert_eq!(c.data[1], 204);
         // The corner and frame stay.
         let want = fg::Grid::decode(full.as_slice()).unwrap();
-        assert_eq!((c.pose, c.frame_id.as_str(), c.timestamp), (want.pose, "world", want.timestamp));
+        assert_eq!(
+            (c.pose, c.frame_id.as_str(), c.timestamp),
+            (want.pose, "world", want.timestamp)
+        );
         // Cells twice as large: 2 × 1, each the least of its block (a ragged edge block too).
         let l = fg::Grid::decode(compact_grid(&full, 2).expect("low")).expect("decodes");
         assert_eq!((l.column_count, l.data.len()), (2, 4));

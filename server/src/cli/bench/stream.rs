@@ -110,7 +110,10 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         let handle = session.handle.clone();
         let bps = args.throttle_mbps * 1e6 / 8.0;
         let (rcvbuf, detail) = if i == 0 {
-            (args.throttle_rcvbuf_kib * 1024, args.throttled_detail.clone())
+            (
+                args.throttle_rcvbuf_kib * 1024,
+                args.throttled_detail.clone(),
+            )
         } else {
             (0, "full".to_owned())
         };

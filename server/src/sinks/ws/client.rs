@@ -595,8 +595,7 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
                     return;
                 }
             }
-            let frame =
-                encode_for_client(&hub, &msg, sub, &mut stats, &ceiling, detail_now).await;
+            let frame = encode_for_client(&hub, &msg, sub, &mut stats, &ceiling, detail_now).await;
             stats.bytes += frame.len() as u64;
             let ping = in_flight.sent(frame.len());
             if !send(&mut tx, &shared, WsMsg::Binary(frame)).await {

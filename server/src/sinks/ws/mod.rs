@@ -4,11 +4,11 @@
 //! client's link allows. A slow client only loses its own stale values.
 
 pub mod client;
+#[cfg(test)]
+mod detail_tests;
 pub mod frames;
 #[cfg(test)]
 mod fuzz;
-#[cfg(test)]
-mod detail_tests;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -110,7 +110,8 @@ impl ClientShared {
     /// before that ping (an empty or foreign payload is ignored), and wakes the writer.
     fn pong(&self, payload: &[u8]) {
         if let Ok(seq) = <[u8; 8]>::try_from(payload) {
-            self.ponged.fetch_max(u64::from_le_bytes(seq), Ordering::SeqCst);
+            self.ponged
+                .fetch_max(u64::from_le_bytes(seq), Ordering::SeqCst);
             self.notify.notify_one();
         }
     }
