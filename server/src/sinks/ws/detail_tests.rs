@@ -61,7 +61,7 @@ impl Client {
         }
     }
 
-    fn say(&self, v: serde_json::Value) {
+    fn say(&self, v: &serde_json::Value) {
         let _ = self.to_server.send(Ok(WsMsg::text(v.to_string())));
     }
 
@@ -115,13 +115,13 @@ async fn a_compact_client_gets_uint8_grids_and_a_paced_plan_and_a_full_one_the_p
     let mut light = Client::connect(&hub, true);
     let mut full = Client::connect(&hub, true);
     for c in [&light, &full] {
-        c.say(json!({"op": "subscribe", "subscriptions": [
+        c.say(&json!({"op": "subscribe", "subscriptions": [
             {"id": 1, "channelId": grid}, {"id": 2, "channelId": plan}]}));
     }
-    light.say(json!({"op": "setParameters", "id": "d",
+    light.say(&json!({"op": "setParameters", "id": "d",
         "parameters": [{"name": "map_detail", "value": "compact"}]}));
     // A bad value is refused by name, and changes nothing.
-    full.say(json!({"op": "setParameters",
+    full.say(&json!({"op": "setParameters",
         "parameters": [{"name": "map_detail", "value": "tiny"}]}));
     tokio::time::sleep(Duration::from_millis(50)).await;
 
@@ -182,7 +182,7 @@ async fn a_client_that_acknowledges_nothing_gets_no_more_than_the_in_flight_boun
     let mut deaf = Client::connect(&hub, false);
     let mut answering = Client::connect(&hub, true);
     for c in [&deaf, &answering] {
-        c.say(json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": grid}]}));
+        c.say(&json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": grid}]}));
     }
     tokio::time::sleep(Duration::from_millis(50)).await;
     // 10 grids of 40 kB over a second: 400 kB.
