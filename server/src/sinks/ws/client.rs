@@ -662,8 +662,12 @@ struct InFlight {
     acked: u64,
     /// The last ping's sequence number (the first is 1).
     seq: u64,
-    /// The pings not yet acknowledged: (sequence number, bytes sent before it), oldest first.
-    marks: std::collections::VecDeque<(u64, u64)>,
+    /// The pings not yet acknowledged: (sequence number, bytes sent before it, when it was
+    /// sent), oldest first.
+    marks: std::collections::VecDeque<(u64, u64, Instant)>,
+    /// The least round trip of a ping lately (the link's own delay, without a queue): it
+    /// drifts up by 1 % of the time that passes, so a route that got longer is learnt.
+    min_rtt: Option<(Duration, Instant)>,
     /// The bound now, bytes.
     bound: u64,
     /// (when, `acked` then) over the last [`Self::RATE_WINDOW`], oldest first.
@@ -679,6 +683,7 @@ impl Default for InFlight {
             marks: std::collections::VecDeque::new(),
             bound: Self::FLOOR,
             samples: std::collections::VecDeque::new(),
+            min_rtt: None,
         }
     }
 }
@@ -691,11 +696,13 @@ impl InFlight {
     const RATE_WINDOW: Duration = Duration::from_millis(500);
 
     /// Sets the bound: the rate the client acknowledged over the last [`Self::RATE_WINDOW`]
-    /// times the target delay, at least the floor. (A bound that also grew while pongs came
+    /// times the link's own round trip plus the target delay (what the link holds, and the
+    /// target's worth queued), at least the floor. (A bound that also grew while pongs came
     /// back quickly served fast clients better, but left a backlog of a second when the link
     /// then fell to 1 Mbit/s: the pongs that would say so wait behind it.)
     fn retune(&mut self) {
-        let target = Duration::from_millis(protocol::limits::IN_FLIGHT_DELAY_MS);
+        let base = self.min_rtt.map_or(Duration::ZERO, |(d, _)| d);
+        let target = base + Duration::from_millis(protocol::limits::IN_FLIGHT_DELAY_MS);
         let now = Instant::now();
         let Some(&(t0, acked0)) = self.samples.front() else {
             return;
@@ -733,19 +740,25 @@ impl InFlight {
             return None;
         }
         self.seq += 1;
-        self.marks.push_back((self.seq, self.sent));
+        self.marks.push_back((self.seq, self.sent, Instant::now()));
         Some(bytes::Bytes::copy_from_slice(&self.seq.to_le_bytes()))
     }
 
     /// Whether the unacknowledged bytes reach the bound, given the highest ping ponged.
     fn full(&mut self, ponged: u64) -> bool {
         let before = self.acked;
-        while let Some(&(seq, at)) = self.marks.front() {
+        while let Some(&(seq, at, sent_at)) = self.marks.front() {
             if seq > ponged {
                 break;
             }
             self.acked = at;
             self.marks.pop_front();
+            let now = Instant::now();
+            let rtt = now.duration_since(sent_at);
+            let drifted = self
+                .min_rtt
+                .map_or(rtt, |(d, t)| d + now.duration_since(t) / 100);
+            self.min_rtt = Some((rtt.min(drifted), now));
         }
         if self.acked != before {
             self.sample();
