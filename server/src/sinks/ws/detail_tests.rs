@@ -91,27 +91,22 @@ fn grid_message(channel: u32, log_time_ns: u64) -> Message {
     }
 }
 
+/// A hub of two map channels, `/bev/grid` and `/mppi/plan`, and their ids.
+fn hub() -> (Arc<Hub>, u32, u32) {
+    let mut registry = Registry::default();
+    let mut add = |topic: &str| registry.add(topic, "", "", Bytes::new(), "", Priority::Map);
+    let (grid, plan) = (add("/bev/grid"), add("/mppi/plan"));
+    let (handle, _pipeline) = Handle::new();
+    (
+        Hub::new(registry, handle, json!({"mode": "live"})),
+        grid,
+        plan,
+    )
+}
+
 #[tokio::test(start_paused = true)]
 async fn a_compact_client_gets_uint8_grids_and_a_paced_plan_and_a_full_one_the_published_form() {
-    let mut registry = Registry::default();
-    let grid = registry.add(
-        "/bev/grid",
-        "foxglove.Grid",
-        "protobuf",
-        Bytes::new(),
-        "protobuf",
-        Priority::Map,
-    );
-    let plan = registry.add(
-        "/mppi/plan",
-        "wayfaster.Plan",
-        "jsonschema",
-        Bytes::new(),
-        "json",
-        Priority::Map,
-    );
-    let (handle, _pipeline) = Handle::new();
-    let hub = Hub::new(registry, handle, json!({"mode": "live"}));
+    let (hub, grid, plan) = hub();
     let mut light = Client::connect(&hub, true);
     let mut full = Client::connect(&hub, true);
     for c in [&light, &full] {
@@ -168,17 +163,7 @@ async fn a_compact_client_gets_uint8_grids_and_a_paced_plan_and_a_full_one_the_p
 
 #[tokio::test(start_paused = true)]
 async fn a_client_that_acknowledges_nothing_gets_no_more_than_the_in_flight_bound() {
-    let mut registry = Registry::default();
-    let grid = registry.add(
-        "/bev/grid",
-        "foxglove.Grid",
-        "protobuf",
-        Bytes::new(),
-        "protobuf",
-        Priority::Map,
-    );
-    let (handle, _pipeline) = Handle::new();
-    let hub = Hub::new(registry, handle, json!({"mode": "live"}));
+    let (hub, grid, _) = hub();
     let mut deaf = Client::connect(&hub, false);
     let mut answering = Client::connect(&hub, true);
     for c in [&deaf, &answering] {
