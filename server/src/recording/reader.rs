@@ -319,6 +319,18 @@ pub(crate) fn open_chunk<'a>(
         "zstd" => zstd::bulk::decompress(data, size)
             .map_err(|e| format!("a chunk does not decompress: {e}"))?
             .into(),
+        "lz4" => {
+            // One byte past the declared size is read, so that a chunk that holds more than its
+            // header says is refused below rather than cut to fit.
+            use std::io::Read as _;
+            let mut out = Vec::with_capacity(size);
+            lz4::Decoder::new(data)
+                .map_err(|e| format!("a chunk does not decompress: {e}"))?
+                .take(size as u64 + 1)
+                .read_to_end(&mut out)
+                .map_err(|e| format!("a chunk does not decompress: {e}"))?;
+            out.into()
+        }
         other => return Err(format!("unsupported chunk compression {other:?}")),
     };
     if raw.len() != size {
@@ -679,6 +691,50 @@ mod chunk_tests {
         assert!(chunk_records(&header, &body).is_err());
         // A chunk that ends inside a record's header.
         assert!(parse_chunk(&[0x05, 1, 0]).is_err_and(|e| e.contains("record header")));
+    }
+
+    /// An LZ4-compressed chunk (the other compression the MCAP specification names) opens,
+    /// and one that says it holds more than it does is refused.
+    #[test]
+    fn an_lz4_chunk_opens() {
+        let mut file = std::io::Cursor::new(Vec::new());
+        {
+            let mut w = mcap::WriteOptions::new()
+                .compression(Some(mcap::Compression::Lz4))
+                .create(&mut file)
+                .expect("writer");
+            let ch = w
+                .add_channel(0, "/raw/gnss", "json", &std::collections::BTreeMap::new())
+                .expect("channel");
+            for t in 1..=3_u64 {
+                let header = mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: t as u32,
+                    log_time: t,
+                    publish_time: t,
+                };
+                w.write_to_known_channel(&header, b"{}").expect("message");
+            }
+            w.finish().expect("finish");
+        }
+        let bytes = file.into_inner();
+        let mut found = 0;
+        for r in mcap::read::LinearReader::new(&bytes).expect("reads") {
+            if let Ok(mcap::records::Record::Chunk { header, data }) = r {
+                assert_eq!(header.compression, "lz4");
+                let records = chunk_records(&header, &data).expect("opens");
+                found += records
+                    .iter()
+                    .filter(|r| matches!(r, mcap::records::Record::Message { .. }))
+                    .count();
+                let lying = mcap::records::ChunkHeader {
+                    uncompressed_size: header.uncompressed_size - 1,
+                    ..header
+                };
+                assert!(chunk_records(&lying, &data).is_err());
+            }
+        }
+        assert_eq!(found, 3);
     }
 
     /// The importer's borrowed parse gives the records the mcap crate's own iterator gives.
