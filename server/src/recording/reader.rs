@@ -704,7 +704,7 @@ mod chunk_tests {
                 .create(&mut file)
                 .expect("writer");
             let ch = w
-                .add_channel(0, "/raw/gnss", "json", &std::collections::BTreeMap::new())
+                .add_channel(0, "/raw/gnss", "json", &BTreeMap::new())
                 .expect("channel");
             for t in 1..=3_u64 {
                 let header = mcap::records::MessageHeader {
