@@ -137,6 +137,17 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         results.push(t.await.context("client task")??);
     }
     session.handle.stop();
+    // The pipeline thread ends before the process does: one still ticking while the process
+    // exits calls into libraries already unloaded (a segfault at exit, seen once in a dozen
+    // runs).
+    let pipeline = session.pipeline;
+    match tokio::task::spawn_blocking(move || pipeline.join())
+        .await
+        .context("waiting for the pipeline")?
+    {
+        Ok(r) => r?,
+        Err(_) => anyhow::bail!("the pipeline thread panicked"),
+    }
     let (mut first, mut second, mut bytes) = (Vec::new(), Vec::new(), Vec::new());
     for (i, (a, b)) in results.iter().enumerate() {
         bytes.push(a.bytes as f64 / (args.phase_s * f64::from(PHASES / 2)));
