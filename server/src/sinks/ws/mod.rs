@@ -9,6 +9,7 @@ mod detail_tests;
 pub mod frames;
 #[cfg(test)]
 mod fuzz;
+mod pacing;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
