@@ -612,7 +612,13 @@ async fn write_loop<T: futures_util::Sink<WsMsg> + Unpin>(
             }
             continue;
         }
-        let plan_due = plans.due_at(tokio::time::Instant::now());
+        // A full link waits for a pong (which wakes it), not for the held plan's time: a timer
+        // already due would spin the loop.
+        let plan_due = if full {
+            None
+        } else {
+            plans.due_at(tokio::time::Instant::now())
+        };
         tokio::select! {
             () = shared.notify.notified() => {}
             () = tokio::time::sleep_until(plan_due.unwrap_or_else(tokio::time::Instant::now)),
