@@ -419,7 +419,7 @@ mod tests {
     use super::*;
     use crate::pipeline::{Config, Pipeline};
     use crate::sinks::{Message, Note, Registry, Sink};
-    use crate::sources::sim::SimSource;
+    use crate::sources::sim::{Camera, SimSource};
     use std::time::Duration;
 
     /// The committed tiny model (64 × 36, T = 3, a 20 × 20 map at 0.4 m).
@@ -471,7 +471,7 @@ mod tests {
         learned: Result<LearnedPerception, String>,
         secs: u64,
     ) -> (Vec<u64>, Vec<serde_json::Value>) {
-        let source = SimSource::new("open-field", "terrasentia", 1, true).unwrap();
+        let source = SimSource::new("open-field", "terrasentia", 1, Camera::InStep).unwrap();
         let cfg = Config {
             speed: 0.0,
             perception: mode,

@@ -29,6 +29,7 @@
 //! due and is stamped with that tick's time.
 
 pub mod camera;
+mod capture;
 pub mod picture;
 pub mod render;
 pub mod robot;
@@ -39,6 +40,7 @@ pub mod surface;
 pub mod world;
 
 pub use camera::{CameraIntrinsics, CameraRig};
+pub use capture::RENDER_THREAD_NICE;
 pub use render::{Lighting, RawFrame, RenderError, Renderer};
 pub use robot::RobotProfile;
 pub use scenario::Scenario;

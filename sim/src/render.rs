@@ -23,6 +23,8 @@ pub enum RenderError {
     Device { adapter: String, message: String },
     #[error("wgpu error on {adapter}: {message}")]
     Gpu { adapter: String, message: String },
+    #[error("the camera thread: {message}")]
+    Thread { message: String },
     #[error("the renderer has no world loaded; call load_world first")]
     NoWorld,
     #[error("image {width}×{height} is not supported (1 to 4096 pixels a side)")]

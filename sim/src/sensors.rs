@@ -181,6 +181,11 @@ pub struct CameraOptions {
 pub struct SimOptions {
     /// Render camera frames (needs a wgpu adapter). Without it no camera events are emitted.
     pub render: bool,
+    /// Render on a thread of its own (paced runs): the step does not wait for the frame, which
+    /// comes out of a later step, stamped with its exposure time, and an exposure that falls
+    /// due while the last frame still renders is skipped. Frames then depend on the wall
+    /// clock, so a run is no longer repeatable bit for bit.
+    pub render_on_thread: bool,
     pub physics_rate_hz: f64,
     pub gnss: GnssOptions,
     pub imu: ImuOptions,
@@ -195,6 +200,7 @@ impl Default for SimOptions {
     fn default() -> Self {
         Self {
             render: true,
+            render_on_thread: false,
             physics_rate_hz: 200.0,
             gnss: GnssOptions {
                 rate_hz: 10.0,

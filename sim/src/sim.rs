@@ -3,6 +3,7 @@
 
 use crate::SimError;
 use crate::camera::world_from_base;
+use crate::capture::{Camera, Capture, Exposure, RenderThread};
 use crate::render::Renderer;
 use crate::robot::RobotProfile;
 use crate::scenario::Scenario;
@@ -36,7 +37,7 @@ fn rng_for(seed: u64, s: Stream) -> Pcg64Mcg {
     Pcg64Mcg::seed_from_u64(seed.wrapping_add(0x5851_F42D_4C95_7F2D_u64.wrapping_mul(s as u64)))
 }
 
-fn normal(rng: &mut Pcg64Mcg) -> f64 {
+pub(crate) fn normal(rng: &mut Pcg64Mcg) -> f64 {
     rng.sample::<f64, _>(StandardNormal)
 }
 
@@ -91,8 +92,8 @@ pub struct Sim {
     rng_physics: Pcg64Mcg,
     rng_gnss: Pcg64Mcg,
     rng_imu: Pcg64Mcg,
-    rng_camera: Pcg64Mcg,
-    renderer: Option<Renderer>,
+    /// The camera, when rendering.
+    capture: Option<Capture>,
 }
 
 impl Sim {
@@ -104,7 +105,7 @@ impl Sim {
         seed: u64,
         options: SimOptions,
     ) -> Result<Self, SimError> {
-        let renderer = if options.render {
+        let renderer = if options.render && !options.render_on_thread {
             Some(Renderer::new(&options.camera.rig)?)
         } else {
             None
@@ -112,7 +113,8 @@ impl Sim {
         Self::build(scenario, profile, seed, options, renderer)
     }
 
-    /// A simulation that renders with an existing renderer (its camera rig is used as is).
+    /// A simulation that renders with an existing renderer (its camera rig is used as is), in
+    /// its step.
     pub fn with_renderer(
         scenario: &Scenario,
         profile: RobotProfile,
@@ -121,6 +123,7 @@ impl Sim {
         renderer: Renderer,
     ) -> Result<Self, SimError> {
         options.render = true;
+        options.render_on_thread = false;
         options.camera.rig = *renderer.rig();
         Self::build(scenario, profile, seed, options, Some(renderer))
     }
@@ -130,7 +133,7 @@ impl Sim {
         profile: RobotProfile,
         seed: u64,
         options: SimOptions,
-        mut renderer: Option<Renderer>,
+        renderer: Option<Renderer>,
     ) -> Result<Self, SimError> {
         let world = World::generate(scenario)?;
         let periods_ns = [
@@ -141,9 +144,23 @@ impl Sim {
             period_ns(options.camera.rate_hz, "camera.rate_hz")?,
         ];
         let phys_period_ns = period_ns(options.physics_rate_hz, "physics_rate_hz")?;
-        if let Some(r) = renderer.as_mut() {
-            r.load_world(&world)?;
-        }
+        let rng_camera = rng_for(seed, Stream::Camera);
+        let capture = match renderer {
+            Some(mut r) => {
+                r.load_world(&world)?;
+                Some(Capture::Inline(Box::new(Camera::new(
+                    r,
+                    options.camera,
+                    rng_camera,
+                ))))
+            }
+            None if options.render => Some(Capture::Thread(RenderThread::start(
+                options.camera,
+                world.clone(),
+                rng_camera,
+            )?)),
+            None => None,
+        };
         let start = scenario.start_pose();
         let mut rng_gnss = rng_for(seed, Stream::Gnss);
         let gnss_bias_m = match options.gnss.noise {
@@ -189,8 +206,7 @@ impl Sim {
             rng_physics: rng_for(seed, Stream::Physics),
             rng_gnss,
             rng_imu: rng_for(seed, Stream::Imu),
-            rng_camera: rng_for(seed, Stream::Camera),
-            renderer,
+            capture,
             world,
         };
         sim.update_ground();
@@ -240,21 +256,53 @@ impl Sim {
         self.collisions
     }
 
-    /// The renderer, when rendering.
+    /// The renderer, when rendering in the step (a render thread keeps its own).
     pub fn renderer(&self) -> Option<&Renderer> {
-        self.renderer.as_ref()
+        match self.capture.as_ref()? {
+            Capture::Inline(c) => Some(c.renderer()),
+            Capture::Thread(_) => None,
+        }
+    }
+
+    /// The camera's adapter and its backend (e.g. `llvmpipe (LLVM 19.1.7, 256 bits)` and
+    /// `Vulkan`), when rendering.
+    pub fn adapter(&self) -> Option<(&str, &str)> {
+        Some(match self.capture.as_ref()? {
+            Capture::Inline(c) => (c.renderer().adapter_name(), c.renderer().adapter_backend()),
+            Capture::Thread(t) => (t.adapter_name(), t.adapter_backend()),
+        })
+    }
+
+    /// Exposures a render thread skipped because the frame before was still rendering (0
+    /// when rendering in the step, which never skips).
+    pub fn camera_frames_skipped(&self) -> u64 {
+        match self.capture.as_ref() {
+            Some(Capture::Thread(t)) => t.skipped(),
+            _ => 0,
+        }
+    }
+
+    /// Whether a render thread is rendering a frame that a later step will give.
+    pub fn camera_frame_pending(&self) -> bool {
+        matches!(self.capture.as_ref(), Some(Capture::Thread(t)) if t.in_flight())
     }
 
     /// Sets the sun of the rendered camera frames (no effect without a renderer).
     pub fn set_lighting(&mut self, lighting: crate::render::Lighting) {
-        if let Some(r) = self.renderer.as_mut() {
-            r.set_lighting(lighting);
+        match self.capture.as_mut() {
+            Some(Capture::Inline(c)) => c.set_lighting(lighting),
+            Some(Capture::Thread(t)) => t.set_lighting(lighting),
+            None => {}
         }
     }
 
-    /// Gives the renderer back, to reuse it in another simulation.
-    pub fn into_renderer(self) -> Option<Renderer> {
-        self.renderer
+    /// Gives the renderer back, to reuse it in another simulation (a render thread is stopped
+    /// after the frame it is rendering).
+    pub fn into_renderer(mut self) -> Option<Renderer> {
+        match self.capture.take()? {
+            Capture::Inline(c) => Some(c.into_renderer()),
+            Capture::Thread(t) => t.stop().map(Camera::into_renderer),
+        }
     }
 
     /// Advances the clock by `dt_ns` and returns every sample that fell due, in time order
@@ -272,6 +320,11 @@ impl Sim {
             self.phys_t_ns = next;
         }
         self.clock_ns = target;
+        if let Some(Capture::Thread(t)) = self.capture.as_mut()
+            && let Some(frame) = t.take()?
+        {
+            out.push(SensorEvent::Camera(frame));
+        }
         Ok(out)
     }
 
@@ -531,48 +584,26 @@ impl Sim {
         wb * self.options.camera.rig.base_from_camera
     }
 
+    /// The frame exposed now: taken in the step, or asked of the render thread (whose frame
+    /// comes out of a later step).
     fn camera(&mut self) -> Result<Option<CameraFrame>, SimError> {
-        if self.renderer.is_none() {
+        if self.capture.is_none() {
             return Ok(None);
         }
-        let o = self.options.camera;
-        let drop = self.rng_camera.random::<f64>() < o.dropout_prob;
-        if drop {
-            return Ok(None);
-        }
-        let world_from_camera = self.world_from_camera();
-        let Some(renderer) = self.renderer.as_mut() else {
-            return Ok(None);
-        };
-        let raw = renderer.render(&world_from_camera)?;
-        let mut depth_m = raw.depth_m;
-        for d in &mut depth_m {
-            let z = f64::from(*d);
-            let hole = o.hole_prob > 0.0 && self.rng_camera.random::<f64>() < o.hole_prob;
-            let sigma = o.depth_sigma_m + o.depth_sigma_per_m2 * z * z;
-            let zn = if sigma > 0.0 {
-                z + sigma * normal(&mut self.rng_camera)
-            } else {
-                z
-            };
-            *d = if hole || z <= 0.0 || zn < o.min_range_m || zn > o.max_range_m {
-                0.0
-            } else {
-                zn as f32
-            };
-        }
-        let rig = renderer.rig();
-        Ok(Some(CameraFrame {
+        let at = Exposure {
             t_ns: self.phys_t_ns,
-            width: rig.width,
-            height: rig.height,
-            rgb: raw.rgb,
-            depth_m,
-            intrinsics: rig.intrinsics,
-            base_from_camera: rig.base_from_camera,
+            world_from_camera: self.world_from_camera(),
             roll_rad: self.roll_rad,
             pitch_rad: self.pitch_rad,
-        }))
+        };
+        match self.capture.as_mut() {
+            Some(Capture::Inline(c)) => Ok(c.capture(&at)?),
+            Some(Capture::Thread(t)) => {
+                t.expose(at);
+                Ok(None)
+            }
+            None => Ok(None),
+        }
     }
 
     /// The true μ/ν map on `grid` in the robot's ego frame (x forward, y left, the robot's

@@ -17,7 +17,7 @@ use crate::sinks::Sink;
 use crate::sinks::ws::{Hub, WsSink};
 use crate::sources::Source;
 use crate::sources::ros2::Ros2Source;
-use crate::sources::sim::SimSource;
+use crate::sources::sim::{Camera, SimSource};
 use crate::store::Store;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -262,8 +262,13 @@ fn make_source(args: &Args) -> anyhow::Result<Box<dyn Source>> {
             "--robot-config is for --robot ros2 (the simulator takes --robot terrasentia or go1)"
         );
     }
-    let source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
-        .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    let source = SimSource::new(
+        &args.scenario,
+        &args.robot,
+        args.seed,
+        Camera::for_speed(args.speed),
+    )
+    .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     Ok(Box::new(source))
 }
 

@@ -55,8 +55,8 @@ fn snapshot(a: &SnapshotArgs) -> anyhow::Result<()> {
     let scenario = Scenario::by_name_or_path(&a.scenario)?;
     let profile = RobotProfile::from_name(&a.robot)?;
     let mut sim = Sim::new(&scenario, profile, a.seed, SimOptions::default())?;
-    if let Some(r) = sim.renderer() {
-        println!("adapter: {} ({})", r.adapter_name(), r.adapter_backend());
+    if let Some((name, backend)) = sim.adapter() {
+        println!("adapter: {name} ({backend})");
     }
     if !(a.drive_s.is_finite() && (0.0..=3600.0).contains(&a.drive_s)) {
         anyhow::bail!("--drive-s {} must be within [0, 3600] s", a.drive_s);

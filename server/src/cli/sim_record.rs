@@ -20,7 +20,7 @@ use crate::pipeline::{Config, Pipeline};
 use crate::recording::{RecorderConfig, RecorderSink, SessionInfo, recording_file_name};
 use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::Source;
-use crate::sources::sim::SimSource;
+use crate::sources::sim::{Camera, SimSource};
 
 /// The sun of the camera frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -345,8 +345,13 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     }
     let (perception, learned) =
         crate::perception::start_up(Some(&args.perception), &args.model, args.speed > 0.0, false)?;
-    let mut source = SimSource::new(&args.scenario, &args.robot, args.seed, true)
-        .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
+    let mut source = SimSource::new(
+        &args.scenario,
+        &args.robot,
+        args.seed,
+        Camera::for_speed(args.speed),
+    )
+    .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let lighting = lighting(args.lighting, args.seed);
     source.set_lighting(lighting);
     source.hide_obstacles_from_oracle(args.explore);

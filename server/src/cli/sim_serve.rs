@@ -25,7 +25,7 @@ use crate::sources::ros2::msgs::{
 use crate::sources::ros2::{
     command_qos, open_node, publisher, sensor_qos, subscription, tf_static_qos,
 };
-use crate::sources::sim::SimSource;
+use crate::sources::sim::{Camera, SimSource};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -133,7 +133,12 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         &args.scenario,
         &cfg.robot.profile,
         args.seed,
-        !args.no_camera,
+        // The robot's camera is its own hardware: its frames come when they are ready.
+        if args.no_camera {
+            Camera::Off
+        } else {
+            Camera::OnThread
+        },
     )
     .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let (ctx, mut node) = open_node("wayfaster_sim")?;

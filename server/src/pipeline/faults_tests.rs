@@ -10,7 +10,7 @@ use protocol::PerceptionMode;
 use super::*;
 use crate::pipeline::{Config, Pipeline};
 use crate::sinks::{Message, Note, Registry, Sink};
-use crate::sources::sim::SimSource;
+use crate::sources::sim::{Camera, SimSource};
 
 const S: u64 = 1_000_000_000;
 
@@ -171,7 +171,11 @@ impl Sink for Capture {
 
 /// Runs the mission of open-field headless (as fast as possible) with one fault injected.
 fn drive(fault: &str, perception: PerceptionMode, secs: u64) -> Seen {
-    let camera = perception != PerceptionMode::Oracle;
+    let camera = if perception == PerceptionMode::Oracle {
+        Camera::Off
+    } else {
+        Camera::InStep
+    };
     let source = SimSource::new("open-field", "terrasentia", 3, camera);
     let source = source.unwrap_or_else(|e| panic!("{e:#}"));
     let cfg = Config {

@@ -207,10 +207,10 @@ mod tests {
     use protocol::{LeaseRule, Op, PerceptionMode, Reply, SERVICES};
 
     use crate::pipeline::{Config, Pipeline};
-    use crate::sources::sim::SimSource;
+    use crate::sources::sim::{Camera, SimSource};
 
     fn pipeline() -> Pipeline {
-        let source = SimSource::new("open-field", "terrasentia", 1, false).expect("sim");
+        let source = SimSource::new("open-field", "terrasentia", 1, Camera::Off).expect("sim");
         let cfg = Config {
             speed: 0.0,
             perception: PerceptionMode::Oracle,

@@ -31,6 +31,31 @@ pub struct SimSource {
     collisions_seen: u32,
 }
 
+/// Whether and how the simulator's camera renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Camera {
+    /// No camera frames.
+    Off,
+    /// Rendered in the step: the step waits for the frame, and a run is repeatable (runs as
+    /// fast as possible: datasets, `bench nav`).
+    InStep,
+    /// Rendered on a thread of its own at a lower priority: the pipeline keeps stepping while
+    /// a frame renders, and the frame arrives when done, stamped with its exposure time, as a
+    /// real camera's does (paced runs).
+    OnThread,
+}
+
+impl Camera {
+    /// The camera a run at `speed` uses (0: as fast as possible).
+    pub fn for_speed(speed: f64) -> Self {
+        if speed > 0.0 {
+            Self::OnThread
+        } else {
+            Self::InStep
+        }
+    }
+}
+
 /// Hidden obstacles within this distance of a place the robot hit something are shown again:
 /// the exploring driver learns of a trunk by bumping into it, and then steers around it.
 const REVEAL_RADIUS_M: f64 = 2.5;
@@ -39,19 +64,25 @@ const MAX_CONTACTS: usize = 256;
 
 impl SimSource {
     /// A built-in scenario (`belltower`, `forest-loop`, `open-field`) or a scenario file, a
-    /// robot profile (`terrasentia`, `go1`) and a noise seed. With `camera` the sim renders
-    /// RGB-D frames (it needs a wgpu adapter); without it no camera frames come.
-    pub fn new(scenario: &str, robot: &str, seed: u64, camera: bool) -> anyhow::Result<Self> {
+    /// robot profile (`terrasentia`, `go1`) and a noise seed. Unless `camera` is off the sim
+    /// renders RGB-D frames (it needs a wgpu adapter).
+    pub fn new(scenario: &str, robot: &str, seed: u64, camera: Camera) -> anyhow::Result<Self> {
         let scn = Scenario::by_name_or_path(scenario)?;
         let profile = RobotProfile::from_name(robot)?;
         let options = SimOptions {
-            render: camera,
+            render: camera != Camera::Off,
+            render_on_thread: camera == Camera::OnThread,
             ..SimOptions::default()
         };
         let sim = Sim::new(&scn, profile, seed, options)?;
-        let adapter = sim
-            .renderer()
-            .map(|r| format!("{} ({})", r.adapter_name(), r.adapter_backend()));
+        let adapter = sim.adapter().map(|(name, backend)| {
+            let on = if camera == Camera::OnThread {
+                ", on its own thread"
+            } else {
+                ""
+            };
+            format!("{name} ({backend}{on})")
+        });
         Ok(Self {
             sim,
             scenario: scn,
@@ -255,7 +286,7 @@ mod tests {
 
     /// Builds the source without the camera, drives it for `secs` and returns what came out.
     fn check(scenario: &str, robot: &str, cmd: Command, secs: u64) -> (SimSource, Vec<Sensor>) {
-        let s = SimSource::new(scenario, robot, 7, false);
+        let s = SimSource::new(scenario, robot, 7, Camera::Off);
         let mut s = s.unwrap_or_else(|e| panic!("{scenario}/{robot}: {e}"));
         let mut all = Vec::new();
         for _ in 0..secs * 100 {
@@ -319,7 +350,7 @@ mod tests {
                         [[waypoints]]\nlat_deg = 40.0\nlon_deg = -87.9997\n\
                         [[trees]]\nat_m = [5.0, 0.0]\nradius_m = 0.3\n";
         std::fs::write(&path, scenario).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        let s = SimSource::new(&path.to_string_lossy(), "terrasentia", 1, false);
+        let s = SimSource::new(&path.to_string_lossy(), "terrasentia", 1, Camera::Off);
         let mut s = s.unwrap_or_else(|e| panic!("{e}"));
         s.hide_obstacles_from_oracle(true);
         let at = Pose2 {
@@ -353,11 +384,11 @@ mod tests {
 
     #[test]
     fn unknown_names_are_errors() {
-        let e = SimSource::new("moon", "terrasentia", 1, false)
+        let e = SimSource::new("moon", "terrasentia", 1, Camera::Off)
             .err()
             .map(|e| e.to_string());
         assert!(e.is_some_and(|m| m.contains("moon")));
-        let e = SimSource::new("open-field", "tractor", 1, false)
+        let e = SimSource::new("open-field", "tractor", 1, Camera::Off)
             .err()
             .map(|e| e.to_string());
         assert!(e.is_some_and(|m| m.contains("tractor")));

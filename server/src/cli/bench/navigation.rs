@@ -30,7 +30,7 @@ use crate::pipeline::stages::StageFigures;
 use crate::pipeline::{Config, Pipeline};
 use crate::sinks::{Message, Note, Registry, Sink};
 use crate::sources::Source;
-use crate::sources::sim::SimSource;
+use crate::sources::sim::{Camera, SimSource};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -273,7 +273,11 @@ pub(super) fn drive_course(args: &Drive<'_>, mode: &str, seed: u64) -> anyhow::R
     if perception.as_str() != perception_name(mode) {
         anyhow::bail!("mode {mode}: perception {perception:?} is not available here");
     }
-    let camera = mode != "oracle";
+    let camera = if mode == "oracle" {
+        Camera::Off
+    } else {
+        Camera::for_speed(args.speed)
+    };
     let source = SimSource::new(args.scenario, args.robot, seed, camera)
         .with_context(|| format!("starting the simulator on scenario {}", args.scenario))?;
     let datum = source.datum();
@@ -421,7 +425,7 @@ fn draw(args: &Args, results: &[RunResult]) -> anyhow::Result<()> {
         ..sim::SimOptions::default()
     };
     let s = sim::Sim::new(&scn, profile, args.seed, options)?;
-    let source = SimSource::new(&args.scenario, &args.robot, args.seed, false)?;
+    let source = SimSource::new(&args.scenario, &args.robot, args.seed, Camera::Off)?;
     let datum = source.datum();
     let wps: Vec<[f64; 2]> = source
         .default_waypoints()
