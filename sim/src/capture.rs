@@ -18,7 +18,7 @@ use crate::world::World;
 /// The nice value of the render thread and of the rasterizer threads its device starts (Linux
 /// gives a thread's nice to the threads it creates). A simulated camera is other hardware on a
 /// real robot, so it yields the CPU to the control loop rather than delaying its steps.
-pub const RENDER_THREAD_NICE: i32 = 10;
+pub const RENDER_THREAD_NICE: i32 = 19;
 
 /// What the camera needs to know of the robot at an exposure.
 #[derive(Debug, Clone, Copy)]

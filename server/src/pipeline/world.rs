@@ -76,6 +76,9 @@ pub(super) struct World {
     planner: Planner,
     /// The memory generation (grid position) the planner's grid matches.
     generation: u64,
+    /// The memory's generation when it was made, until the planner's first costing: a memory
+    /// that has not moved since holds unseen ground outside the changes it reports.
+    pristine: Option<u64>,
     visibility: Option<(CameraKey, Vec<f32>)>,
     composed: BevMap,
     nu_scale: f32,
@@ -93,7 +96,9 @@ impl World {
             ..RouteCosts::DEFAULT
         };
         let planner = fresh_planner(&memory, &costs);
+        let pristine = Some(memory.generation());
         Ok(Self {
+            pristine,
             memory,
             costs,
             scratch: RouteCostScratch::default(),
@@ -219,14 +224,23 @@ impl World {
         if self.generation != self.memory.generation() {
             self.planner = fresh_planner(&self.memory, &self.costs);
             self.generation = self.memory.generation();
-            self.memory.take_changes();
+            let changes = self.memory.take_changes();
+            // The fresh planner already holds the cost of unseen ground, so a memory that has
+            // not moved since it was made is costed where it changed (a few milliseconds, where
+            // the whole grid takes some 60 ms: the first replan of every run).
+            let rect = if self.pristine.take() == Some(self.generation) {
+                changes
+            } else {
+                Some(self.memory.whole())
+            };
             let planner = &mut self.planner;
             let floor = self.costs.floor_s_per_m();
-            let whole = self.memory.whole();
-            self.memory
-                .route_costs(whole, &self.costs, &mut self.scratch, |ix, iy, c| {
-                    planner.set_cost(ix, iy, quantize(c, floor));
-                });
+            if let Some(rect) = rect {
+                self.memory
+                    .route_costs(rect, &self.costs, &mut self.scratch, |ix, iy, c| {
+                        planner.set_cost(ix, iy, quantize(c, floor));
+                    });
+            }
             return;
         }
         if let Some(rect) = self.memory.take_changes() {
@@ -506,6 +520,46 @@ impl Pipeline {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The first costing of a memory that has not moved covers only what changed; it must give
+    /// the planner the costs a whole-grid costing gives.
+    #[test]
+    fn the_first_costing_of_a_fresh_world_equals_a_whole_grid_costing() {
+        let world = || {
+            let mut w = World::new([3.0, -2.0], 1.0, 0.7).expect("world");
+            let mut map = BevMap::filled(BevGrid::PAPER, 0.8, 0.9);
+            for (ix, iy) in [(10, 40), (11, 40), (30, 5), (49, 99)] {
+                map.set(ix, iy, 0.05, 0.1);
+            }
+            w.set_obstacle_below_mu(0.3);
+            let pose = Pose2 {
+                x_m: 4.0,
+                y_m: -1.5,
+                yaw_rad: 0.7,
+            };
+            w.fuse(&map, pose, None).expect("fuse");
+            w.fuse(&map, Pose2 { x_m: 6.0, ..pose }, None)
+                .expect("fuse");
+            w
+        };
+        let mut quick = world();
+        quick.sync_costs();
+        let mut whole = world();
+        whole.pristine = None;
+        whole.sync_costs();
+        let (q, w) = (quick.planner.costs(), whole.planner.costs());
+        assert_eq!(q.len(), w.len());
+        let differ = q
+            .iter()
+            .zip(w)
+            .filter(|(a, b)| a.to_bits() != b.to_bits())
+            .count();
+        assert_eq!(differ, 0, "{differ} of {} cells differ", q.len());
+        assert!(
+            q.iter().any(|c| c.is_infinite()),
+            "the obstacles are costed"
+        );
+    }
 
     #[test]
     fn quantized_costs_never_fall_below_the_floor_and_keep_their_order() {
