@@ -27,7 +27,7 @@ pub(crate) struct Exposure {
     pub t_ns: u64,
     /// The camera's optical frame in the world at that time.
     pub world_from_camera: Rigid3,
-    /// The base's true roll and pitch then.
+    /// The base's true roll then.
     pub roll_rad: f64,
     /// The base's true pitch then.
     pub pitch_rad: f64,

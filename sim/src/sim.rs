@@ -306,7 +306,9 @@ impl Sim {
     }
 
     /// Advances the clock by `dt_ns` and returns every sample that fell due, in time order
-    /// (samples of one tick in the order truth, command, IMU, GNSS, camera).
+    /// (samples of one tick in the order truth, command, IMU, GNSS, camera). A render thread's
+    /// frame is the exception: it comes last, in the step in which it is done, stamped with
+    /// the earlier time it was exposed at.
     pub fn step(&mut self, dt_ns: u64) -> Result<Vec<SensorEvent>, SimError> {
         let target = self.clock_ns.saturating_add(dt_ns);
         let mut out = Vec::new();
