@@ -85,6 +85,14 @@ impl Default for MemoryConfig {
 /// Why a memory or an input to it was refused (nothing changes).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MemoryError {
+    #[error(
+        "a memory patch for grid position {patch_generation} does not fit this memory (grid \
+         position {generation}, or another size)"
+    )]
+    PatchMismatch {
+        patch_generation: u64,
+        generation: u64,
+    },
     #[error("memory config {name} = {value} is invalid: must be {rule}")]
     BadConfig {
         name: &'static str,
@@ -106,6 +114,26 @@ pub struct CellRect {
     pub y0: usize,
     pub x1: usize,
     pub y1: usize,
+}
+
+/// What [`WorldMemory::take_patch`] gives: what a mirror of the memory needs to catch up.
+#[derive(Debug, Clone)]
+pub enum MemoryPatch {
+    /// The grid moved since the mirror's copy (or the mirror is new): all of it.
+    Whole(Box<WorldMemory>),
+    /// The cells that changed, the grid where it was.
+    Cells(MemoryCells),
+}
+
+/// A rectangle of a memory's cells, row by row, with the memory's settings and grid position.
+#[derive(Debug, Clone)]
+pub struct MemoryCells {
+    cfg: MemoryConfig,
+    generation: u64,
+    rect: CellRect,
+    mu: Vec<f32>,
+    nu: Vec<f32>,
+    confidence: Vec<f32>,
 }
 
 impl CellRect {
@@ -448,6 +476,80 @@ impl WorldMemory {
     /// The cells changed since the last call (the whole grid after it moved), `None` when none.
     pub fn take_changes(&mut self) -> Option<CellRect> {
         self.changed.take()
+    }
+
+    /// Takes the changes since the last call as a patch that brings a mirror of this memory up
+    /// to date: the changed cells when the mirror's grid is where this one's is (its
+    /// generation is `mirror_generation`), else the whole memory. `None` when nothing changed.
+    /// A planner on another thread keeps such a mirror, so it never reads the memory the
+    /// pipeline writes.
+    pub fn take_patch(&mut self, mirror_generation: u64) -> Option<MemoryPatch> {
+        if mirror_generation != self.generation {
+            let whole = Box::new(self.clone());
+            self.changed = None;
+            return Some(MemoryPatch::Whole(whole));
+        }
+        let rect = self.changed.take()?;
+        let (w, h) = (rect.x1 - rect.x0, rect.y1 - rect.y0);
+        let mut cells = MemoryCells {
+            cfg: self.cfg,
+            generation: self.generation,
+            rect,
+            mu: Vec::with_capacity(w * h),
+            nu: Vec::with_capacity(w * h),
+            confidence: Vec::with_capacity(w * h),
+        };
+        let nx = self.nx();
+        for iy in rect.y0..rect.y1 {
+            let row = iy * nx + rect.x0..iy * nx + rect.x1;
+            cells.mu.extend_from_slice(&self.mu[row.clone()]);
+            cells.nu.extend_from_slice(&self.nu[row.clone()]);
+            cells.confidence.extend_from_slice(&self.confidence[row]);
+        }
+        Some(MemoryPatch::Cells(cells))
+    }
+
+    /// Applies a patch from [`WorldMemory::take_patch`] of the memory this one mirrors; its
+    /// cells join this memory's changes. A whole patch replaces this memory. A patch of cells
+    /// made for another grid position is refused, with this memory unchanged.
+    pub fn apply_patch(&mut self, patch: MemoryPatch) -> Result<(), MemoryError> {
+        let cells = match patch {
+            MemoryPatch::Whole(whole) => {
+                let changed = match (self.changed, whole.changed) {
+                    (Some(a), Some(b)) => Some(a.union(b)),
+                    (a, b) => a.or(b),
+                };
+                *self = *whole;
+                self.changed = changed;
+                return Ok(());
+            }
+            MemoryPatch::Cells(cells) => cells,
+        };
+        let rect = cells.rect;
+        let n = (rect.x1 - rect.x0) * (rect.y1 - rect.y0);
+        if cells.generation != self.generation
+            || rect.x1 > self.nx()
+            || rect.y1 > self.ny()
+            || rect.x0 > rect.x1
+            || rect.y0 > rect.y1
+            || [cells.mu.len(), cells.nu.len(), cells.confidence.len()] != [n; 3]
+        {
+            return Err(MemoryError::PatchMismatch {
+                patch_generation: cells.generation,
+                generation: self.generation,
+            });
+        }
+        self.set_unseen(cells.cfg.unseen);
+        let (nx, w) = (self.nx(), rect.x1 - rect.x0);
+        for (k, iy) in (rect.y0..rect.y1).enumerate() {
+            let row = iy * nx + rect.x0..iy * nx + rect.x1;
+            let from = k * w..(k + 1) * w;
+            self.mu[row.clone()].copy_from_slice(&cells.mu[from.clone()]);
+            self.nu[row.clone()].copy_from_slice(&cells.nu[from.clone()]);
+            self.confidence[row].copy_from_slice(&cells.confidence[from]);
+        }
+        self.changed = Some(self.changed.map_or(rect, |c| c.union(rect)));
+        Ok(())
     }
 
     /// The whole grid as a rectangle.

@@ -238,3 +238,64 @@ fn an_obstacle_remembered_under_the_robot_is_forgotten() {
     assert_eq!(mem.at([2.3, 0.3]).unwrap().2, 0.25);
     assert!(mem.take_changes().is_some());
 }
+
+/// Every cell of two memories, read as the planner reads them.
+fn same_cells(a: &WorldMemory, b: &WorldMemory) -> bool {
+    a.x() == b.x()
+        && a.y() == b.y()
+        && (0..a.ny()).all(|iy| (0..a.nx()).all(|ix| a.cell(ix, iy) == b.cell(ix, iy)))
+}
+
+#[test]
+fn a_mirror_kept_by_patches_reads_as_the_memory_and_reports_the_same_changes() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let mut mirror = mem.clone();
+    let pose = Pose2::new(0.0, 0.0, 0.3);
+    mem.fuse(&map_with_obstacle([5.0, 1.0]), pose, Some(&visibility()))
+        .unwrap();
+    mem.correct_driven([0.5, 0.0], 0.4, 0.6, 0.3);
+    // The grid is where the mirror's is: only the changed cells travel.
+    let patch = mem.take_patch(mirror.generation()).unwrap();
+    let MemoryPatch::Cells(cells) = &patch else {
+        panic!("a patch of cells was expected");
+    };
+    let (rect, n) = (cells.rect, cells.mu.len());
+    assert!(n > 0 && n < mem.nx() * mem.ny() / 4, "{rect:?}");
+    mirror.apply_patch(patch).unwrap();
+    assert!(same_cells(&mem, &mirror));
+    assert_eq!(mirror.take_changes(), Some(rect));
+    assert!(mem.take_patch(mirror.generation()).is_none());
+    // A change of how unseen ground reads travels with the next patch.
+    mem.set_unseen(Unseen::Cautious);
+    mirror
+        .apply_patch(mem.take_patch(mirror.generation()).unwrap())
+        .unwrap();
+    assert!(same_cells(&mem, &mirror));
+    assert_eq!(mirror.take_changes(), Some(mirror.whole()));
+    // The grid moved: the whole memory travels.
+    assert!(mem.follow([12.0, 3.0]).unwrap());
+    let patch = mem.take_patch(mirror.generation()).unwrap();
+    assert!(matches!(patch, MemoryPatch::Whole(_)));
+    mirror.apply_patch(patch).unwrap();
+    assert!(same_cells(&mem, &mirror));
+    assert_eq!(mirror.generation(), mem.generation());
+    assert_eq!(mirror.take_changes(), Some(mirror.whole()));
+}
+
+#[test]
+fn a_patch_for_another_grid_position_is_refused_and_changes_nothing() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let mut mirror = mem.clone();
+    mem.correct_driven([0.5, 0.0], 0.4, 0.6, 0.3);
+    let stale = mem.take_patch(mem.generation()).unwrap();
+    // The mirror moved on its own (it never does in use): the patch no longer fits.
+    assert!(mirror.follow([12.0, 3.0]).unwrap());
+    let before = mirror.clone();
+    mirror.take_changes();
+    assert!(matches!(
+        mirror.apply_patch(stale),
+        Err(MemoryError::PatchMismatch { .. })
+    ));
+    assert!(same_cells(&before, &mirror));
+    assert!(mirror.take_changes().is_none());
+}

@@ -21,6 +21,7 @@ mod publish;
 
 pub use publish::raw_messages;
 mod requests;
+mod routing;
 mod safety;
 mod services;
 pub mod stages;
@@ -119,6 +120,10 @@ const TICKS: [(Tick, u64); 9] = [
 /// machine next to the sim (measured in the report).
 const MPPI_SAMPLES: usize = 1024;
 
+/// The sinks' stage, timed inside every tick that emits (so it starts with
+/// [`stages::NESTED`]).
+const SINKS_STAGE: &str = "of which: the sinks (viewers, recorder)";
+
 /// The pipeline's whole state; see the module comment.
 #[allow(missing_debug_implementations)] // It holds trait objects (source, sinks).
 pub struct Pipeline {
@@ -182,11 +187,9 @@ pub struct Pipeline {
     /// camera).
     frame_digest: Option<u64>,
     frozen_frames: u64,
-    /// Steps that started more than one control period (wall) after they were due, and the
-    /// worst lag: a paced pipeline that misses ticks.
-    late_steps: u64,
-    worst_lag: Duration,
-    /// Wall time per stage, and the map's age at each control tick.
+    /// Wall time per stage, the map's age at each control tick, and the steps that started
+    /// more than one control period (wall) after they were due: a paced pipeline that misses
+    /// ticks.
     stages: stages::Stages,
 }
 
@@ -269,8 +272,6 @@ impl Pipeline {
             degraded: None,
             frame_digest: None,
             frozen_frames: 0,
-            late_steps: 0,
-            worst_lag: Duration::ZERO,
             stages: stages::Stages::default(),
             cfg,
         };
@@ -376,6 +377,7 @@ impl Pipeline {
             for ev in events.drain(..) {
                 self.handle_event(ev);
             }
+            self.poll_replan();
             self.check_deadman();
             self.check_source_ready();
         }
@@ -421,15 +423,13 @@ impl Pipeline {
         }
         let due = Duration::from_secs_f64(sim_ns as f64 * 1e-9 / self.cfg.speed);
         let elapsed = self.started.elapsed();
+        let late_after = self.control_period_wall();
         if due > elapsed {
             std::thread::sleep(due - elapsed);
+            self.stages.step_began(Duration::ZERO, late_after);
             return;
         }
-        let lag = elapsed - due;
-        self.worst_lag = self.worst_lag.max(lag);
-        if lag > self.control_period_wall() {
-            self.late_steps += 1;
-        }
+        self.stages.step_began(elapsed - due, late_after);
     }
 
     /// One control period on the wall clock at the configured speed (a paced run).
@@ -470,7 +470,7 @@ impl Pipeline {
 
     /// The timing of each stage so far (`wayfaster bench pipeline`).
     pub fn stage_figures(&self) -> stages::StageFigures {
-        self.stages.figures(self.late_steps, self.worst_lag)
+        self.stages.figures()
     }
 
     fn on_tick(&mut self, tick: Tick) {
@@ -523,8 +523,7 @@ impl Pipeline {
         for s in &mut self.sinks {
             s.push(msg);
         }
-        self.stages
-            .record("of which: the sinks (viewers, recorder)", started.elapsed());
+        self.stages.record(SINKS_STAGE, started.elapsed());
     }
 
     fn note(&mut self, note: &Note) {

@@ -1,10 +1,15 @@
 //! Wall time per pipeline stage: the source's step, the sensor handling, each tick and the
 //! sinks, and the age of the map each control tick acts on. `wayfaster bench pipeline` prints
 //! them; they are kept for any run, in bounded rings, so a long run costs no more memory than a
-//! short one.
+//! short one. A paced run also counts the steps that fell behind their clock, each charged to the
+//! slowest stage since the last step that was on time (or to the machine, when no stage took
+//! even half of the lag: the pipeline waited for a CPU).
 
 use std::collections::BTreeMap;
 use std::time::Duration;
+
+/// The prefix of a stage timed inside another one (the sinks, inside the ticks that emit).
+pub const NESTED: &str = "of which: ";
 
 /// Samples kept per series: the newest ones (about 14 minutes of a 20 Hz tick).
 const KEPT: usize = 16_384;
@@ -56,6 +61,22 @@ pub struct StageFigures {
     /// Steps that started more than one control period late, and the worst lag.
     pub late_steps: u64,
     pub worst_lag_ms: f64,
+    /// The late steps by the stage they are charged to (see the module comment), the most
+    /// first.
+    pub late_after: Vec<(String, u64)>,
+}
+
+/// What a late step is charged to when no stage since the last on-time step took half its lag.
+pub const WAITED_FOR_A_CPU: &str = "no slow stage (waiting for a CPU)";
+
+/// The pacing of a paced run: its late steps, the worst lag and who they are charged to.
+#[derive(Debug, Default)]
+struct Pacing {
+    late_steps: u64,
+    worst_lag: Duration,
+    /// The slowest stage since the last step that was on time.
+    slowest: Option<(&'static str, Duration)>,
+    late_after: BTreeMap<&'static str, u64>,
 }
 
 /// The timed series by name. Names are `&'static str` so that timing a call allocates nothing.
@@ -66,6 +87,7 @@ pub struct Stages {
     network: Series,
     maps_taken: u64,
     last_map_ns: Option<u64>,
+    pacing: Pacing,
 }
 
 impl Stages {
@@ -77,6 +99,47 @@ impl Stages {
             .or_insert_with(|| (order, Series::default()))
             .1
             .push(took.as_secs_f64() * 1e3);
+        if !stage.starts_with(NESTED)
+            && self
+                .pacing
+                .slowest
+                .is_none_or(|(_, slowest)| took > slowest)
+        {
+            self.pacing.slowest = Some((stage, took));
+        }
+    }
+
+    /// A step of a paced run began `lag` after it was due; it is late when that is more than
+    /// `late_after`.
+    pub fn step_began(&mut self, lag: Duration, late_after: Duration) {
+        let p = &mut self.pacing;
+        p.worst_lag = p.worst_lag.max(lag);
+        if lag <= late_after {
+            p.slowest = None;
+            return;
+        }
+        p.late_steps += 1;
+        let culprit = match p.slowest {
+            Some((stage, took)) if took * 2 >= lag => stage,
+            _ => WAITED_FOR_A_CPU,
+        };
+        *p.late_after.entry(culprit).or_default() += 1;
+    }
+
+    /// Steps that began late so far, and the worst lag.
+    pub fn late(&self) -> (u64, Duration) {
+        (self.pacing.late_steps, self.pacing.worst_lag)
+    }
+
+    /// The stages the most late steps are charged to, with how many, the most first (at most
+    /// `n` of them).
+    pub fn most_late_after(&self, n: usize) -> Vec<(&'static str, u64)> {
+        let mut by: Vec<_> = (self.pacing.late_after.iter())
+            .map(|(name, count)| (*name, *count))
+            .collect();
+        by.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(b.0)));
+        by.truncate(n);
+        by
     }
 
     /// A control tick at `now_ns` acted on the map stamped `stamp_ns`.
@@ -94,7 +157,7 @@ impl Stages {
     }
 
     /// The figures so far.
-    pub fn figures(&self, late_steps: u64, worst_lag: Duration) -> StageFigures {
+    pub fn figures(&self) -> StageFigures {
         let mut stages: Vec<_> = self.by_name.iter().collect();
         stages.sort_by_key(|(_, (order, _))| *order);
         let non_empty = |name: &str, s: &Series| (s.count > 0).then(|| figures(name, s));
@@ -106,8 +169,11 @@ impl Stages {
             map_age: non_empty("map age at control", &self.map_age),
             network: non_empty("learned network", &self.network),
             maps_taken: self.maps_taken,
-            late_steps,
-            worst_lag_ms: worst_lag.as_secs_f64() * 1e3,
+            late_steps: self.pacing.late_steps,
+            worst_lag_ms: self.pacing.worst_lag.as_secs_f64() * 1e3,
+            late_after: (self.most_late_after(usize::MAX).into_iter())
+                .map(|(name, n)| (name.to_owned(), n))
+                .collect(),
         }
     }
 }
@@ -147,7 +213,7 @@ mod tests {
         }
         s.map_used(1_150_000_000, 1_000_000_000);
         s.map_used(1_250_000_000, 1_000_000_000);
-        let f = s.figures(3, Duration::from_millis(7));
+        let f = s.figures();
         let names: Vec<_> = f.stages.iter().map(|x| x.name.as_str()).collect();
         assert_eq!(names, ["step", "control"]);
         let step = &f.stages[0];
@@ -156,8 +222,33 @@ mod tests {
         assert!((step.p99_ms - 99.0).abs() <= 1.0, "{step:?}");
         assert!((step.total_ms - 5050.0).abs() < 1e-6);
         let age = f.map_age.expect("map ages");
-        assert_eq!((age.count, f.maps_taken, f.late_steps), (2, 1, 3));
+        assert_eq!((age.count, f.maps_taken, f.late_steps), (2, 1, 0));
         assert!(f.network.is_none());
+    }
+
+    #[test]
+    fn a_late_step_is_charged_to_the_slowest_stage_since_the_last_on_time_step() {
+        let ms = Duration::from_millis;
+        let mut s = Stages::default();
+        // On time: whatever ran before is forgotten.
+        s.record("route", ms(40));
+        s.step_began(ms(1), ms(12));
+        // Two steps of work, then a late step: the slower stage is charged.
+        s.record("map", ms(9));
+        s.record("of which: the sinks", ms(30));
+        s.step_began(ms(5), ms(12));
+        s.record("control", ms(14));
+        s.step_began(ms(20), ms(12));
+        // Still behind: the same stage is charged again until a step is on time.
+        s.step_began(ms(15), ms(12));
+        // Late with no stage near the lag: the pipeline waited for a CPU.
+        s.step_began(ms(0), ms(12));
+        s.record("state", ms(1));
+        s.step_began(ms(30), ms(12));
+        let f = s.figures();
+        assert_eq!((f.late_steps, f.worst_lag_ms), (3, 30.0));
+        let by: Vec<_> = f.late_after.iter().map(|(n, c)| (n.as_str(), *c)).collect();
+        assert_eq!(by, [("control", 2), (WAITED_FOR_A_CPU, 1)]);
     }
 
     #[test]

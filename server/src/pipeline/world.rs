@@ -6,18 +6,18 @@
 //!   times the wheeled robot's, whose terms the maps are in).
 //! - Once a second the memory's changes become planner costs and the route to the active
 //!   waypoint is repaired (a new waypoint is a fresh search); the controller follows the route
-//!   instead of the straight line. No route pauses the mission with the place named.
+//!   instead of the straight line. No route pauses the mission with the place named. The planner
+//!   works on a mirror of the memory (`routing`), on a thread of its own in paced and live runs.
 //! - `/plan/route` carries each replan, `/world/grid` the memory decimated for light clients.
 
-use std::time::Instant;
-
 use nav::map::{BevGrid, BevMap, GridSpec, NU_MAX};
-use nav::memory::{MemoryConfig, RouteCostScratch, RouteCosts, WorldMemory, ground_visibility};
+use nav::memory::{MemoryConfig, RouteCosts, WorldMemory, ground_visibility};
 use nav::model::Pose2;
-use nav::route::{Planner, Route, RouteError};
+use nav::route::Route;
 use protocol::messages;
 
 use super::Pipeline;
+use super::routing::{Done, Job, PlannedRoute, Replan, Worker};
 use crate::schemas;
 use crate::sources::Frame;
 
@@ -26,17 +26,6 @@ use crate::sources::Frame;
 const UNDER_ROBOT_M: f64 = 0.4;
 /// How far the camera's view counts for the memory.
 const VIEW_RANGE_M: f64 = 9.0;
-/// Cost steps of the planner (relative): memory updates smaller than this do not reach it.
-const COST_STEP: f32 = 0.05;
-/// How far from a blocked start or goal the planner looks for a free cell.
-const FREE_SEARCH_M: f64 = 1.5;
-/// A new route replaces the one being followed only when it is quicker by this share (and
-/// [`ROUTE_SWITCH_S`]); otherwise two nearly equal ways round an obstacle would flap at each
-/// replan and the robot would dither between them.
-const ROUTE_SWITCH_SHARE: f64 = 0.15;
-const ROUTE_SWITCH_S: f64 = 3.0;
-/// The step along a route at which its remaining cost is summed.
-const ROUTE_STEP_M: f64 = 0.1;
 /// The decimation of `/world/grid`: 5 memory cells of 0.2 m to a block of 1 m.
 const WORLD_GRID_FACTOR: usize = 5;
 
@@ -49,36 +38,19 @@ struct CameraKey {
     extrinsic: [f64; 7],
 }
 
-/// The latest route and what it leads to.
-#[derive(Debug, Clone)]
-pub(super) struct PlannedRoute {
-    pub waypoint: usize,
-    pub route: Route,
-}
-
-/// What one replan found.
-#[derive(Debug, Clone)]
-pub(super) enum Replan {
-    Planned,
-    /// No route exists: the message names the waypoint and the nearest reachable place.
-    NoRoute(String),
-    /// The planner could not run (the robot or waypoint is off the memory's grid): the
-    /// controller drives the straight line.
-    Unavailable(String),
-}
-
-/// The memory, the planner and their scratch.
+/// The memory, the route planner's worker and the latest route it gave.
 #[allow(missing_debug_implementations)] // Megabytes of grids.
 pub(super) struct World {
     memory: WorldMemory,
+    /// The costs' settings, sent with each replan (fusion uses their obstacle threshold too).
     costs: RouteCosts,
-    scratch: RouteCostScratch,
-    planner: Planner,
-    /// The memory generation (grid position) the planner's grid matches.
-    generation: u64,
-    /// The memory's generation when it was made, until the planner's first costing: a memory
-    /// that has not moved since holds unseen ground outside the changes it reports.
-    pristine: Option<u64>,
+    worker: Worker,
+    /// The memory generation the planner's mirror has (what the last patch brought it).
+    mirror_generation: u64,
+    /// Bumped when the route is cleared: a replan made before is dropped when it comes.
+    epoch: u64,
+    /// The route was cleared since the last replan was given: the planner forgets its own.
+    clear_pending: bool,
     visibility: Option<(CameraKey, Vec<f32>)>,
     composed: BevMap,
     nu_scale: f32,
@@ -87,23 +59,28 @@ pub(super) struct World {
 }
 
 impl World {
-    /// An empty world centred on `centre` for a robot whose ν is `nu_scale` times the maps'.
-    pub fn new(centre: [f64; 2], nu_scale: f64, cruise_mps: f64) -> anyhow::Result<Self> {
-        let memory = WorldMemory::new(MemoryConfig::DEFAULT, centre)?;
+    /// An empty world centred on `centre` for a robot whose ν is `nu_scale` times the maps';
+    /// its planner works on a thread of its own when `threaded` (a paced or live run).
+    pub fn new(
+        centre: [f64; 2],
+        nu_scale: f64,
+        cruise_mps: f64,
+        threaded: bool,
+    ) -> anyhow::Result<Self> {
+        let make = move || Ok(WorldMemory::new(MemoryConfig::DEFAULT, centre)?);
+        let memory = make()?;
         let costs = RouteCosts {
             cruise_mps,
             nu_scale,
             ..RouteCosts::DEFAULT
         };
-        let planner = fresh_planner(&memory, &costs);
-        let pristine = Some(memory.generation());
         Ok(Self {
-            pristine,
+            worker: Worker::new(make, costs, threaded)?,
+            mirror_generation: memory.generation(),
             memory,
             costs,
-            scratch: RouteCostScratch::default(),
-            planner,
-            generation: u64::MAX,
+            epoch: 0,
+            clear_pending: false,
             visibility: None,
             composed: BevMap::filled(BevGrid::PAPER, 0.0, 0.0),
             nu_scale: nu_scale as f32,
@@ -193,12 +170,9 @@ impl World {
     }
 
     /// Sets how unseen ground reads; a change re-costs the grid (and the planner starts afresh,
-    /// as unseen cells may become cheaper).
+    /// as unseen cells may become cheaper) with the next replan.
     pub fn set_unseen(&mut self, unseen: nav::memory::Unseen) {
-        if self.memory.config().unseen != unseen {
-            self.memory.set_unseen(unseen);
-            self.generation = u64::MAX;
-        }
+        self.memory.set_unseen(unseen);
     }
 
     /// Sets the robot's ν relative to the maps' (1 for the sim's truth, which is already in
@@ -207,140 +181,64 @@ impl World {
         if (f64::from(self.nu_scale) - nu_scale).abs() > f64::EPSILON {
             self.nu_scale = nu_scale as f32;
             self.costs.nu_scale = nu_scale;
-            self.generation = u64::MAX;
         }
     }
 
-    /// Sets what μ counts as an obstacle (by perception mode); a change re-costs the grid.
+    /// Sets what μ counts as an obstacle (by perception mode); a change re-costs the grid with
+    /// the next replan.
     pub fn set_obstacle_below_mu(&mut self, mu: f32) {
         if (self.costs.obstacle_below_mu - mu).abs() > f32::EPSILON {
             self.costs.obstacle_below_mu = mu;
-            self.generation = u64::MAX;
         }
     }
 
-    /// Brings the planner's costs up to date with the memory.
-    fn sync_costs(&mut self) {
-        if self.generation != self.memory.generation() {
-            self.planner = fresh_planner(&self.memory, &self.costs);
-            self.generation = self.memory.generation();
-            let changes = self.memory.take_changes();
-            // The fresh planner already holds the cost of unseen ground, so a memory that has
-            // not moved since it was made is costed where it changed (a few milliseconds, where
-            // the whole grid takes some 60 ms: the first replan of every run).
-            let rect = if self.pristine.take() == Some(self.generation) {
-                changes
-            } else {
-                Some(self.memory.whole())
-            };
-            let planner = &mut self.planner;
-            let floor = self.costs.floor_s_per_m();
-            if let Some(rect) = rect {
-                self.memory
-                    .route_costs(rect, &self.costs, &mut self.scratch, |ix, iy, c| {
-                        planner.set_cost(ix, iy, quantize(c, floor));
-                    });
-            }
-            return;
+    /// Gives the planner a replan from `pose` to waypoint `index` at `goal`, with the memory's
+    /// changes since the last one. Returns its result when it was done inline; on the planner's
+    /// thread it comes from [`World::poll_replan`]. Nothing is given while a replan is still
+    /// running: the changes wait for the next.
+    pub fn replan(
+        &mut self,
+        now_ns: u64,
+        pose: Pose2,
+        index: usize,
+        goal: [f64; 2],
+    ) -> Option<Done> {
+        if !self.worker.ready() {
+            return None;
         }
-        if let Some(rect) = self.memory.take_changes() {
-            let planner = &mut self.planner;
-            let floor = self.costs.floor_s_per_m();
-            self.memory
-                .route_costs(rect, &self.costs, &mut self.scratch, |ix, iy, c| {
-                    planner.set_cost(ix, iy, quantize(c, floor));
-                });
-        }
+        let job = Job {
+            now_ns,
+            pose,
+            waypoint: index,
+            goal,
+            patch: self.memory.take_patch(self.mirror_generation),
+            costs: self.costs,
+            clear: std::mem::take(&mut self.clear_pending),
+            epoch: self.epoch,
+        };
+        self.mirror_generation = self.memory.generation();
+        self.worker.give(job)
     }
 
-    /// Replans the route from `pose` to waypoint `index` at `goal`.
-    pub fn replan(&mut self, now_ns: u64, pose: Pose2, index: usize, goal: [f64; 2]) -> Replan {
-        let started = Instant::now();
-        self.sync_costs();
-        let start = self.free_near([pose.x_m, pose.y_m]);
-        // A waypoint beyond the memory's grid is planned to the grid's edge toward it; the
-        // grid follows the robot, so the rest of the way is planned as it comes in.
-        let goal_free = self.free_near(self.within_grid(goal));
-        let result = match (start, goal_free) {
-            (Some(s), Some(g)) => self.planner.plan(s, g),
-            (None, _) => Err(RouteError::Blocked {
-                what: "start",
-                x_m: pose.x_m,
-                y_m: pose.y_m,
-            }),
-            (_, None) => Err(RouteError::Blocked {
-                what: "goal",
-                x_m: goal[0],
-                y_m: goal[1],
-            }),
-        };
-        let replan_ms = started.elapsed().as_secs_f64() * 1e3;
-        let mut msg = messages::Route {
-            t_ns: now_ns,
-            status: "planned".into(),
-            reason: None,
-            waypoint_index: Some(index),
-            points: Vec::new(),
-            expected_time_s: None,
-            length_m: None,
-            nearest_reachable: None,
-            replan_ms,
-            expansions: 0,
-        };
-        // Keep following the old route while it is still open and nearly as quick.
-        let result = match (result, self.route.as_ref()) {
-            (Ok(new), Some(old)) if old.waypoint == index => {
-                match self.remaining_cost_s(&old.route.points_world, [pose.x_m, pose.y_m]) {
-                    Some(old_s)
-                        if old_s
-                            <= new.expected_time_s * (1.0 + ROUTE_SWITCH_SHARE)
-                                + ROUTE_SWITCH_S =>
-                    {
-                        Ok(Route {
-                            expected_time_s: old_s,
-                            expansions: new.expansions,
-                            ..old.route.clone()
-                        })
-                    }
-                    _ => Ok(new),
-                }
-            }
-            (r, _) => r,
-        };
-        let outcome = match result {
-            Ok(route) => {
-                msg.points = route.points_world.clone();
-                msg.expected_time_s = Some(route.expected_time_s);
-                msg.length_m = Some(route.length_m);
-                msg.expansions = route.expansions as u64;
-                self.route = Some(PlannedRoute {
-                    waypoint: index,
-                    route,
-                });
-                Replan::Planned
-            }
-            Err(RouteError::NoRoute { nearest_m, .. }) => {
-                let message = format!(
-                    "no route to waypoint {index} at ({:.1}, {:.1}) m: the nearest reachable \
-                     place is ({:.1}, {:.1}) m",
-                    goal[0], goal[1], nearest_m[0], nearest_m[1]
-                );
-                msg.status = "no_route".into();
-                msg.reason = Some(message.clone());
-                msg.nearest_reachable = Some(nearest_m);
-                self.route = None;
-                Replan::NoRoute(message)
-            }
-            Err(e) => {
-                let message = format!("route planner: {e}");
-                msg.status = "unavailable".into();
-                msg.reason = Some(message.clone());
-                self.route = None;
-                Replan::Unavailable(message)
-            }
-        };
-        self.last_replan = Some(msg);
-        outcome
+    /// The result of the replan on the planner's thread, when it has come.
+    pub fn poll_replan(&mut self) -> Option<Done> {
+        self.worker.poll()
+    }
+
+    /// Takes a replan's result as the latest route; `false` (and nothing taken) when the route
+    /// was cleared after the replan was given.
+    pub fn accept(&mut self, done: &Done) -> bool {
+        if done.epoch != self.epoch && done.epoch != u64::MAX {
+            return false;
+        }
+        self.route.clone_from(&done.route);
+        self.last_replan = Some(done.message.clone());
+        true
+    }
+
+    /// Replans skipped because the one before was still running on the planner's thread.
+    pub fn replans_skipped(&self) -> u64 {
+        self.worker.skipped()
     }
 
     /// The route to waypoint `index`, if the last replan found one.
@@ -351,83 +249,12 @@ impl World {
             .map(|r| &r.route)
     }
 
-    /// Forgets the route (the mission ended or changed).
+    /// Forgets the route (the mission's waypoints were set again), here and, with the next
+    /// replan, in the planner; a replan given before is dropped when it comes.
     pub fn clear_route(&mut self) {
         self.route = None;
-    }
-
-    /// The time along `route` from its point nearest `from` to its end under the planner's
-    /// current costs; `None` when it now crosses a blocked cell or leaves the grid.
-    fn remaining_cost_s(&self, route: &[[f64; 2]], from: [f64; 2]) -> Option<f64> {
-        let nearest = route
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (i, (p[0] - from[0]).hypot(p[1] - from[1])))
-            .min_by(|a, b| a.1.total_cmp(&b.1))?
-            .0;
-        let (x, y) = (self.planner.x(), self.planner.y());
-        let mut total = 0.0;
-        for w in route[nearest..].windows(2) {
-            let (a, b) = (w[0], w[1]);
-            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
-            let n = (len / ROUTE_STEP_M).ceil().max(1.0) as usize;
-            for k in 0..n {
-                let f = (k as f64 + 0.5) / n as f64;
-                let p = [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
-                let c = self.planner.cost(x.index_of(p[0])?, y.index_of(p[1])?);
-                if !c.is_finite() {
-                    return None;
-                }
-                total += f64::from(c) * len / n as f64;
-            }
-        }
-        Some(total)
-    }
-
-    /// `p` moved into the planner's grid (1 m inside its edge) along the line from the grid's
-    /// centre, when it lies outside.
-    fn within_grid(&self, p: [f64; 2]) -> [f64; 2] {
-        let (x, y) = (self.planner.x(), self.planner.y());
-        let c = [0.5 * (x.min_m + x.max_m), 0.5 * (y.min_m + y.max_m)];
-        let half = [
-            0.5 * (x.max_m - x.min_m) - 1.0,
-            0.5 * (y.max_m - y.min_m) - 1.0,
-        ];
-        let d = [p[0] - c[0], p[1] - c[1]];
-        let over = (d[0].abs() / half[0]).max(d[1].abs() / half[1]);
-        if over <= 1.0 || !over.is_finite() {
-            return p;
-        }
-        [c[0] + d[0] / over, c[1] + d[1] / over]
-    }
-
-    /// The cell centre nearest to `p` whose cost is finite, within [`FREE_SEARCH_M`].
-    fn free_near(&self, p: [f64; 2]) -> Option<[f64; 2]> {
-        let (x, y) = (self.planner.x(), self.planner.y());
-        let (cx, cy) = (x.index_of(p[0])?, y.index_of(p[1])?);
-        if self.planner.cost(cx, cy).is_finite() {
-            return Some(p);
-        }
-        let reach = (FREE_SEARCH_M / x.cell_m).ceil() as i64;
-        let mut best: Option<(f64, [f64; 2])> = None;
-        for dy in -reach..=reach {
-            for dx in -reach..=reach {
-                let (ix, iy) = (cx as i64 + dx, cy as i64 + dy);
-                if ix < 0 || iy < 0 || ix >= x.len() as i64 || iy >= y.len() as i64 {
-                    continue;
-                }
-                let (ix, iy) = (ix as usize, iy as usize);
-                if !self.planner.cost(ix, iy).is_finite() {
-                    continue;
-                }
-                let c = [x.centre_m(ix), y.centre_m(iy)];
-                let d = (c[0] - p[0]).hypot(c[1] - p[1]);
-                if d <= FREE_SEARCH_M && best.is_none_or(|(b, _)| d < b) {
-                    best = Some((d, c));
-                }
-            }
-        }
-        best.map(|(_, c)| c)
+        self.epoch += 1;
+        self.clear_pending = true;
     }
 
     /// `/world/grid`: the memory decimated for light clients.
@@ -456,30 +283,6 @@ impl World {
     }
 }
 
-/// A planner over the memory's grid, every cell at the unseen cost, with the cost floor as the
-/// heuristic's scale.
-fn fresh_planner(memory: &WorldMemory, costs: &RouteCosts) -> Planner {
-    let (mu, nu) = memory.config().unseen.traction();
-    let unseen = quantize(
-        costs.cost_s_per_m(mu, nu, f32::INFINITY, memory.config().cell_m),
-        costs.floor_s_per_m(),
-    );
-    let mut p = Planner::new(*memory.x(), *memory.y(), unseen);
-    p.set_cost_floor(costs.floor_s_per_m());
-    p
-}
-
-/// A cost rounded up to the next of the planner's relative steps above `floor` (so it never
-/// falls below the heuristic's floor), infinite staying infinite.
-fn quantize(cost: f32, floor: f32) -> f32 {
-    if !cost.is_finite() {
-        return f32::INFINITY;
-    }
-    let ratio = (cost / floor).max(1.0);
-    let steps = (ratio.ln() / COST_STEP.ln_1p()).ceil();
-    floor * (steps * COST_STEP.ln_1p()).exp()
-}
-
 impl Pipeline {
     /// Replans the route to the active waypoint (1 Hz while a mission runs) and publishes it;
     /// no route pauses the mission.
@@ -497,13 +300,41 @@ impl Pipeline {
         let Some(world) = self.world.as_mut() else {
             return;
         };
-        let outcome = world.replan(now, pose, index, goal);
-        if let Some(msg) = world.last_replan.clone() {
-            self.emit(self.ch.plan_route, now, schemas::encode_json(&msg));
+        if let Some(done) = world.replan(now, pose, index, goal) {
+            self.take_replan(done);
         }
-        match outcome {
+    }
+
+    /// Takes the result of a replan done on the planner's thread, when one has come (each
+    /// step).
+    pub(super) fn poll_replan(&mut self) {
+        if let Some(done) = self.world.as_mut().and_then(World::poll_replan) {
+            self.take_replan(done);
+        }
+    }
+
+    /// Publishes a replan's route and acts on it. A result that comes after the mission moved on
+    /// (another waypoint, a pause, new waypoints) is shown but changes nothing.
+    fn take_replan(&mut self, done: Done) {
+        use nav::mission::MissionStatus;
+        let Some(world) = self.world.as_mut() else {
+            return;
+        };
+        if !world.accept(&done) {
+            return;
+        }
+        self.emit(
+            self.ch.plan_route,
+            done.now_ns,
+            schemas::encode_json(&done.message),
+        );
+        let current = self.status() == MissionStatus::Running
+            && (self.mission.as_ref().and_then(|m| m.active_waypoint()))
+                .is_some_and(|(i, _)| i == done.waypoint);
+        match done.outcome {
             Replan::Planned => self.route_note = None,
-            Replan::NoRoute(message) => self.pause(&message),
+            Replan::NoRoute(message) if current => self.pause(&message),
+            Replan::NoRoute(_) => {}
             Replan::Unavailable(message) => self.route_note = Some(message),
         }
     }
@@ -521,61 +352,109 @@ impl Pipeline {
 mod tests {
     use super::*;
 
-    /// The first costing of a memory that has not moved covers only what changed; it must give
-    /// the planner the costs a whole-grid costing gives.
-    #[test]
-    fn the_first_costing_of_a_fresh_world_equals_a_whole_grid_costing() {
-        let world = || {
-            let mut w = World::new([3.0, -2.0], 1.0, 0.7).expect("world");
-            let mut map = BevMap::filled(BevGrid::PAPER, 0.8, 0.9);
-            for (ix, iy) in [(10, 40), (11, 40), (30, 5), (49, 99)] {
-                map.set(ix, iy, 0.05, 0.1);
+    fn pose(x_m: f64, y_m: f64) -> Pose2 {
+        Pose2 {
+            x_m,
+            y_m,
+            yaw_rad: 0.0,
+        }
+    }
+
+    /// A world that has seen a free map with a wall across the way east of the start.
+    fn world(threaded: bool) -> World {
+        let mut w = World::new([0.0, 0.0], 1.0, 0.7, threaded).expect("world");
+        let mut map = BevMap::filled(BevGrid::PAPER, 0.9, 0.9);
+        for iy in 20..80 {
+            map.set(30, iy, 0.0, 0.0);
+        }
+        w.fuse(&map, pose(0.0, 0.0), None).expect("fuse");
+        w
+    }
+
+    /// Waits for the planner's thread to give its result back.
+    fn wait(w: &mut World) -> Done {
+        let t0 = std::time::Instant::now();
+        loop {
+            if let Some(d) = w.poll_replan() {
+                return d;
             }
-            w.set_obstacle_below_mu(0.3);
-            let pose = Pose2 {
-                x_m: 4.0,
-                y_m: -1.5,
-                yaw_rad: 0.7,
-            };
-            w.fuse(&map, pose, None).expect("fuse");
-            w.fuse(&map, Pose2 { x_m: 6.0, ..pose }, None)
-                .expect("fuse");
-            w
-        };
-        let mut quick = world();
-        quick.sync_costs();
-        let mut whole = world();
-        whole.pristine = None;
-        whole.sync_costs();
-        let (q, w) = (quick.planner.costs(), whole.planner.costs());
-        assert_eq!(q.len(), w.len());
-        let differ = q
-            .iter()
-            .zip(w)
-            .filter(|(a, b)| a.to_bits() != b.to_bits())
-            .count();
-        assert_eq!(differ, 0, "{differ} of {} cells differ", q.len());
+            assert!(
+                t0.elapsed().as_secs() < 30,
+                "the planner's thread never answered"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+
+    #[test]
+    fn a_replan_on_the_planners_thread_gives_the_route_an_inline_replan_gives() {
+        let goal = [15.0, 0.0];
+        let mut inline = world(false);
+        let a = inline
+            .replan(1, pose(0.0, 0.0), 0, goal)
+            .expect("done inline");
+        let mut threaded = world(true);
+        assert!(threaded.replan(1, pose(0.0, 0.0), 0, goal).is_none());
+        let b = wait(&mut threaded);
+        assert!(matches!(a.outcome, Replan::Planned), "{:?}", a.outcome);
+        assert!(matches!(b.outcome, Replan::Planned), "{:?}", b.outcome);
+        assert!(inline.accept(&a) && threaded.accept(&b));
+        let (ra, rb) = (
+            inline.route_to(0).expect("route"),
+            threaded.route_to(0).expect("route"),
+        );
+        assert_eq!(ra.points_world, rb.points_world);
+        assert_eq!(ra.expected_time_s.to_bits(), rb.expected_time_s.to_bits());
+        // The wall is in the way: the route goes round it.
         assert!(
-            q.iter().any(|c| c.is_infinite()),
-            "the obstacles are costed"
+            ra.points_world.iter().any(|p| p[1].abs() > 3.0),
+            "{:?}",
+            ra.points_world
         );
     }
 
     #[test]
-    fn quantized_costs_never_fall_below_the_floor_and_keep_their_order() {
-        let floor = 1.0 / 0.7;
-        let mut last = 0.0;
-        for i in 0..200 {
-            let c = floor * (1.0 + i as f32 * 0.037);
-            let q = quantize(c, floor);
-            assert!(
-                q >= c * 0.9999 && q <= c * (1.0 + COST_STEP) * 1.0001,
-                "{c} -> {q}"
-            );
-            assert!(q >= last);
-            last = q;
+    fn a_replan_due_while_one_runs_is_skipped_and_its_changes_go_with_the_next() {
+        let goal = [15.0, 0.0];
+        let mut w = world(true);
+        assert!(w.replan(1, pose(0.0, 0.0), 0, goal).is_none());
+        // The way round the wall's south end is closed while the planner works.
+        let mut map = BevMap::filled(BevGrid::PAPER, 0.9, 0.9);
+        for iy in 0..100 {
+            map.set(30, iy, 0.0, 0.0);
         }
-        assert!(quantize(floor, floor) >= floor);
-        assert!(quantize(f32::INFINITY, floor).is_infinite());
+        w.fuse(&map, pose(0.0, 0.0), None).expect("fuse");
+        // Until the result is taken, another replan is not given.
+        assert!(w.replan(2, pose(0.0, 0.0), 0, goal).is_none());
+        let first = wait(&mut w);
+        assert_eq!(first.now_ns, 1);
+        assert!(w.replans_skipped() <= 1);
+        assert!(w.replan(3, pose(0.0, 0.0), 0, goal).is_none());
+        let second = wait(&mut w);
+        assert_eq!(second.now_ns, 3);
+        // An inline world given the same maps and the replans that ran plans the same route.
+        let mut inline = world(false);
+        let _ = inline.replan(1, pose(0.0, 0.0), 0, goal).expect("inline");
+        inline.fuse(&map, pose(0.0, 0.0), None).expect("fuse");
+        let same = inline.replan(3, pose(0.0, 0.0), 0, goal).expect("inline");
+        assert_eq!(
+            second.route.map(|r| r.route.points_world),
+            same.route.map(|r| r.route.points_world)
+        );
+    }
+
+    #[test]
+    fn a_replan_given_before_the_route_was_cleared_is_dropped_when_it_comes() {
+        let mut w = world(true);
+        assert!(w.replan(1, pose(0.0, 0.0), 0, [15.0, 0.0]).is_none());
+        w.clear_route();
+        let done = wait(&mut w);
+        assert!(!w.accept(&done));
+        assert!(w.route_to(0).is_none() && w.last_replan.is_none());
+        // The next replan is of the new epoch, and the planner forgot its route first.
+        assert!(w.replan(2, pose(0.0, 0.0), 0, [0.0, 15.0]).is_none());
+        let done = wait(&mut w);
+        assert!(w.accept(&done));
+        assert!(w.route_to(0).is_some());
     }
 }

@@ -91,13 +91,22 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         stages.late_steps,
         stages.worst_lag_ms
     );
+    if !stages.late_after.is_empty() {
+        let by: Vec<_> = (stages.late_after.iter())
+            .map(|(stage, n)| format!("{stage} {n}"))
+            .collect();
+        println!(
+            "late steps by the slowest stage since the last on-time step: {}",
+            by.join(", ")
+        );
+    }
     println!();
     println!("| stage | rate (Hz) | median (ms) | p99 (ms) | share of wall time |");
     println!("|---|---|---|---|---|");
     // The costliest first; the sinks' line is part of the lines above it, so it comes last.
     let mut rows: Vec<_> = stages.stages.iter().collect();
     rows.sort_by(|a, b| {
-        let nested = |f: &SeriesFigures| f.name.starts_with("of which");
+        let nested = |f: &SeriesFigures| f.name.starts_with(crate::pipeline::stages::NESTED);
         nested(a)
             .cmp(&nested(b))
             .then(b.total_ms.total_cmp(&a.total_ms))

@@ -133,16 +133,25 @@ impl Pipeline {
             ),
         ];
         if self.cfg.speed > 0.0 && !self.source.live() {
-            let level = u8::from(self.late_steps > 0);
+            let (late_steps, worst_lag) = self.stages.late();
+            let level = u8::from(late_steps > 0);
+            let most: Vec<_> = (self.stages.most_late_after(3).into_iter())
+                .map(|(stage, n)| format!("{stage} {n}"))
+                .collect();
+            let most = if most.is_empty() {
+                String::new()
+            } else {
+                format!("; the most after {}", most.join(", "))
+            };
             items.push(item(
                 "pacing",
                 level,
                 format!(
                     "{} late steps (more than {:.1} ms, one control period, behind); worst lag \
-                     {:.1} ms",
-                    self.late_steps,
+                     {:.1} ms{most}",
+                    late_steps,
                     self.control_period_wall().as_secs_f64() * 1e3,
-                    self.worst_lag.as_secs_f64() * 1e3
+                    worst_lag.as_secs_f64() * 1e3
                 ),
             ));
         }
@@ -169,11 +178,15 @@ impl Pipeline {
                 "route",
                 0,
                 format!(
-                    "{} m to waypoint {}, {:.0} s expected (replan {:.1} ms)",
+                    "{} m to waypoint {}, {:.0} s expected (replan {:.1} ms{})",
                     r.length_m.map_or("?".into(), |l| format!("{l:.0}")),
                     r.waypoint_index.unwrap_or_default(),
                     r.expected_time_s.unwrap_or(f64::NAN),
-                    r.replan_ms
+                    r.replan_ms,
+                    match self.world.as_ref().map_or(0, |w| w.replans_skipped()) {
+                        0 => String::new(),
+                        n => format!("; {n} skipped while the one before ran"),
+                    }
                 ),
             )),
             (None, None) => {}

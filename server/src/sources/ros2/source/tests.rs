@@ -382,14 +382,17 @@ fn a_camera_without_camera_info_gives_no_frames_until_its_info_comes() {
     let started = Instant::now();
     let mut with_info = false;
     let mut problem_before_info = None;
-    while started.elapsed() < Duration::from_secs(5) && frames.is_empty() {
-        if !with_info && started.elapsed() > Duration::from_millis(2500) {
+    // Images without CameraInfo until the source names the problem (discovery may take
+    // seconds on a busy machine), then with it until a frame comes.
+    while started.elapsed() < Duration::from_secs(30) && frames.is_empty() {
+        if !with_info {
             problem_before_info = src
                 .snapshot()
                 .into_iter()
                 .find(|t| t.topic == "/cam/color")
-                .and_then(|t| t.problem);
-            with_info = true;
+                .and_then(|t| t.problem)
+                .filter(|p| p.contains("camera without CameraInfo"));
+            with_info = problem_before_info.is_some() || started.elapsed().as_secs() >= 15;
         }
         let stamp = header_at(wall_ns());
         let mut c = image("rgb8", w, h, 3, vec![100; (w * h * 3) as usize]);
