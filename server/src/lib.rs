@@ -20,6 +20,7 @@ pub mod import;
 pub mod inbox;
 pub mod perception;
 pub mod pipeline;
+pub mod priority;
 pub mod recording;
 pub mod review;
 pub mod schemas;

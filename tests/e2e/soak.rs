@@ -8,6 +8,11 @@
 //! `--long` row runs 1800 s at speed 4 on the release binary, `WAYFASTER_BIN`);
 //! `WAYFASTER_SOAK_SPEED` the speed (default 1: the CI version runs the test profile's binary,
 //! which does not keep up at 4 on a shared 2-core machine).
+//!
+//! The clients stand for laptops and phones, which do not share the robot's cores. Here they
+//! do, so once the server runs this process lowers its own threads to [`CLIENT_NICE`]: they
+//! take the CPU the robot leaves, as they would on a machine of their own. At equal priority
+//! they would take some 70 % of one of this machine's two cores from the robot.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -17,6 +22,21 @@ use e2e::{Client, Got, Server, http, offset};
 use serde_json::{Value, json};
 
 const VIEWERS: usize = 10;
+/// The nice value of this process's threads once the server runs.
+const CLIENT_NICE: i32 = 10;
+
+/// Lowers every thread of this process to [`CLIENT_NICE`] (on Linux a nice value is a thread's
+/// own); the server, started before, keeps its own.
+fn lower_the_clients() -> anyhow::Result<()> {
+    for entry in std::fs::read_dir("/proc/self/task")? {
+        let tid: i32 = entry?.file_name().to_string_lossy().parse()?;
+        if let Some(pid) = rustix::process::Pid::from_raw(tid) {
+            // A thread that ended since the listing is no matter.
+            let _ = rustix::process::setpriority_process(Some(pid), CLIENT_NICE);
+        }
+    }
+    Ok(())
+}
 /// The throttled client's bandwidth, bytes per second (1 Mbit/s).
 const THROTTLE_BYTES_PER_S: f64 = 125_000.0;
 
@@ -211,6 +231,7 @@ async fn a_long_run_keeps_its_memory_its_clock_and_no_lease() -> anyhow::Result<
         "--no-record",
     ])?;
     let pid = server.pid();
+    lower_the_clients()?;
     let stop = Arc::new(AtomicBool::new(false));
     let missions = Arc::new(AtomicU64::new(0));
     let mut viewers = Vec::new();

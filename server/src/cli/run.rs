@@ -321,8 +321,11 @@ pub fn recorder_sinks(
 
 /// `wayfaster run`.
 pub fn main(args: &Args) -> anyhow::Result<()> {
+    // The network's threads run below the control loop (`priority`); the pipeline's thread is
+    // started from this one, which keeps its priority.
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
+        .on_thread_start(|| crate::priority::lower_this_thread(crate::priority::NETWORK_NICE))
         .enable_all()
         .build()
         .context("starting the async runtime")?;

@@ -6,7 +6,7 @@
 //!   `/plan/route` message and what the pipeline must do about it.
 //! - With `--speed 0` (the headless runs and their tests) a job is done inline, in the tick that
 //!   made it, so a run stays deterministic. In a paced or live run it goes to a thread of its own
-//!   ("route planner", at [`PLANNER_THREAD_NICE`]), so a fresh search (15–20 ms for 150 m) or a
+//!   ("route planner", at [`crate::priority::PLANNER_NICE`]), so a fresh search (15–20 ms for 150 m) or a
 //!   whole-grid costing (some 60 ms) never holds the control loop; its result is taken at the end
 //!   of a later step. At most one job is in flight: a replan that falls due while one runs is
 //!   skipped, and its changes travel with the next.
@@ -32,9 +32,6 @@ const ROUTE_SWITCH_SHARE: f64 = 0.15;
 const ROUTE_SWITCH_S: f64 = 3.0;
 /// The step along a route at which its remaining cost is summed.
 const ROUTE_STEP_M: f64 = 0.1;
-/// The nice value of the planner's thread: below the control loop, which must never wait for a
-/// route (the route is at most a replan late; the command would be a tick late).
-pub const PLANNER_THREAD_NICE: i32 = 5;
 
 /// The latest route and what it leads to.
 #[derive(Debug, Clone)]
@@ -400,7 +397,7 @@ impl Worker {
         let spawned = std::thread::Builder::new()
             .name("route planner".into())
             .spawn(move || {
-                lower_priority();
+                crate::priority::lower_this_thread(crate::priority::PLANNER_NICE);
                 // The same memory was made on the pipeline's side first, so this cannot fail;
                 // if it did, the thread would stop and every replan would say so.
                 let Ok(mirror) = make() else {
@@ -504,16 +501,6 @@ fn stopped(now_ns: u64, epoch: u64, waypoint: usize) -> Done {
         outcome: Replan::Unavailable(message.clone()),
         message: unavailable(&job, message),
         route: None,
-    }
-}
-
-/// Lowers the calling thread's priority to [`PLANNER_THREAD_NICE`]; a refusal leaves it as it
-/// was (the planner then competes with the control loop on equal terms, which is only slower).
-fn lower_priority() {
-    #[cfg(target_os = "linux")]
-    {
-        let tid = rustix::thread::gettid();
-        let _ = rustix::process::setpriority_process(Some(tid), PLANNER_THREAD_NICE);
     }
 }
 
