@@ -187,8 +187,6 @@ pub struct Pipeline {
     /// camera).
     frame_digest: Option<u64>,
     frozen_frames: u64,
-    /// The control loop's nice value, or why it could not be raised (`priority`).
-    control_nice: Result<i32, String>,
     /// Wall time per stage, the map's age at each control tick, and the steps that started
     /// more than one control period (wall) after they were due: a paced pipeline that misses
     /// ticks.
@@ -274,7 +272,6 @@ impl Pipeline {
             degraded: None,
             frame_digest: None,
             frozen_frames: 0,
-            control_nice: Err("not started".into()),
             stages: stages::Stages::default(),
             cfg,
         };
@@ -320,14 +317,10 @@ impl Pipeline {
     /// Runs until stopped (or the configured duration); closes the sinks; returns the run's
     /// timing per stage.
     pub fn run(mut self, registry: &Registry) -> anyhow::Result<stages::StageFigures> {
-        // The control loop runs above the work that may wait (`priority`): this thread, and
-        // MPPI's workers when this run starts them.
-        self.control_nice = crate::priority::raise_this_thread();
+        // MPPI's workers carry their name (they are the control loop's, at its priority: see
+        // `priority`); a pool another run built first is kept.
         let _ = rayon::ThreadPoolBuilder::new()
             .thread_name(|i| format!("mppi {i}"))
-            .start_handler(|_| {
-                let _ = crate::priority::raise_this_thread();
-            })
             .build_global();
         for s in &mut self.sinks {
             s.open(registry)?;

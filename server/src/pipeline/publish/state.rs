@@ -148,14 +148,10 @@ impl Pipeline {
                 level,
                 format!(
                     "{} late steps (more than {:.1} ms, one control period, behind); worst lag \
-                     {:.1} ms{most}; control loop at {}",
+                     {:.1} ms{most}",
                     late_steps,
                     self.control_period_wall().as_secs_f64() * 1e3,
-                    worst_lag.as_secs_f64() * 1e3,
-                    match &self.control_nice {
-                        Ok(nice) => format!("nice {nice}"),
-                        Err(why) => why.clone(),
-                    }
+                    worst_lag.as_secs_f64() * 1e3
                 ),
             ));
         }
