@@ -270,8 +270,13 @@ impl Source for SimSource {
     }
 
     fn describe(&self) -> String {
+        // A paced run's camera skips an exposure that falls due while the last frame renders.
+        let skipped = match self.sim.camera_frames_skipped() {
+            0 => String::new(),
+            n => format!(" ({n} exposures skipped while a frame rendered)"),
+        };
         format!(
-            "sim crate: scenario {} ({}), robot {}, camera {}",
+            "sim crate: scenario {} ({}), robot {}, camera {}{skipped}",
             self.scenario.name(),
             self.scenario.source(),
             self.robot,
