@@ -180,9 +180,11 @@ impl Pipeline {
     fn remember(&mut self, raw: &BevMap, pose: Pose2, grid: &BevGrid) -> Result<BevMap, String> {
         if self.world.is_none() {
             let cruise = self.params.mppi.max_speed_mps;
-            // A paced or live run plans on the planner's own thread; `--speed 0` plans inline
-            // and stays deterministic.
-            let threaded = self.source.live() || self.cfg.speed > 0.0;
+            // A paced sim run plans on the planner's own thread. `--speed 0` plans inline and
+            // stays deterministic; a live robot plans inline too, as it did before the thread
+            // came (at real time a replan fits in a control period), until the thread has been
+            // driven on a live link.
+            let threaded = !self.source.live() && self.cfg.speed > 0.0;
             let w = super::world::World::new([pose.x_m, pose.y_m], self.nu_scale, cruise, threaded)
                 .map_err(|e| e.to_string())?;
             self.world = Some(w);

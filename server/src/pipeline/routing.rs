@@ -4,8 +4,9 @@
 //! - Each replan is a [`Job`]: the memory's changes since the last one (a [`MemoryPatch`]), the
 //!   costs' settings, the robot's pose and the waypoint. It gives a [`Done`]: the route, its
 //!   `/plan/route` message and what the pipeline must do about it.
-//! - With `--speed 0` (the headless runs and their tests) a job is done inline, in the tick that
-//!   made it, so a run stays deterministic. In a paced or live run it goes to a thread of its own
+//! - With `--speed 0` (the headless runs and their tests) and on a live robot a job is done
+//!   inline, in the tick that made it, so a headless run stays deterministic. In a paced sim run
+//!   it goes to a thread of its own
 //!   ("route planner", at [`crate::priority::PLANNER_NICE`]), so a fresh search (15–20 ms for 150 m) or a
 //!   whole-grid costing (some 60 ms) never holds the control loop; its result is taken at the end
 //!   of a later step. At most one job is in flight: a replan that falls due while one runs is

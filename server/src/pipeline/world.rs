@@ -7,7 +7,7 @@
 //! - Once a second the memory's changes become planner costs and the route to the active
 //!   waypoint is repaired (a new waypoint is a fresh search); the controller follows the route
 //!   instead of the straight line. No route pauses the mission with the place named. The planner
-//!   works on a mirror of the memory (`routing`), on a thread of its own in paced and live runs.
+//!   works on a mirror of the memory (`routing`), on a thread of its own in paced sim runs.
 //! - `/plan/route` carries each replan, `/world/grid` the memory decimated for light clients.
 
 use nav::map::{BevGrid, BevMap, GridSpec, NU_MAX};
@@ -60,7 +60,7 @@ pub(super) struct World {
 
 impl World {
     /// An empty world centred on `centre` for a robot whose ν is `nu_scale` times the maps';
-    /// its planner works on a thread of its own when `threaded` (a paced or live run).
+    /// its planner works on a thread of its own when `threaded` (a paced sim run).
     pub fn new(
         centre: [f64; 2],
         nu_scale: f64,
