@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 /// The top-level modules, lowest layer first; a module may use only modules of lower layers.
 const LAYERS: [&[&str]; 8] = [
-    &["inbox"],
+    &["inbox", "priority"],
     &["sinks"],
     &["schemas"],
     &["recording", "store"],
