@@ -137,7 +137,7 @@ impl Routing {
                 let message = format!("route planner: {why}");
                 (
                     Replan::Unavailable(message.clone()),
-                    unavailable(&job, message),
+                    unavailable(job.now_ns, job.waypoint, message),
                 )
             }
             None => self.replan(&job, started),
@@ -350,12 +350,12 @@ impl Routing {
 }
 
 /// The `/plan/route` message of a replan that could not run.
-fn unavailable(job: &Job, message: String) -> messages::Route {
+fn unavailable(now_ns: u64, waypoint: usize, message: String) -> messages::Route {
     messages::Route {
-        t_ns: job.now_ns,
+        t_ns: now_ns,
         status: "unavailable".into(),
         reason: Some(message),
-        waypoint_index: Some(job.waypoint),
+        waypoint_index: Some(waypoint),
         points: Vec::new(),
         expected_time_s: None,
         length_m: None,
@@ -485,22 +485,12 @@ impl Worker {
 /// The result given when the planner's thread has stopped: the straight line, with the reason.
 fn stopped(now_ns: u64, epoch: u64, waypoint: usize) -> Done {
     let message = "route planner: its thread stopped; driving the straight line".to_owned();
-    let job = Job {
-        now_ns,
-        pose: Pose2::default(),
-        waypoint,
-        goal: [0.0, 0.0],
-        patch: None,
-        costs: RouteCosts::DEFAULT,
-        clear: false,
-        epoch,
-    };
     Done {
         now_ns,
         epoch,
         waypoint,
         outcome: Replan::Unavailable(message.clone()),
-        message: unavailable(&job, message),
+        message: unavailable(now_ns, waypoint, message),
         route: None,
     }
 }
