@@ -22,6 +22,15 @@ pub struct DistanceField {
 }
 
 impl DistanceField {
+    /// A field whose scratch already holds `cells` cells, in resident memory (so its first
+    /// [`DistanceField::compute`] of that size neither allocates nor faults pages in).
+    pub fn with_room_for(cells: usize) -> Self {
+        let mut f = Self::default();
+        f.sq.resize(cells, f64::INFINITY);
+        f.sq.clear();
+        f
+    }
+
     /// Fills `out_m` (resized to `nx · ny`, row-major with x fastest) with each cell centre's
     /// distance to the nearest cell for which `is_obstacle(index)` holds; `f32::INFINITY` when
     /// there is none. An obstacle cell's own distance is 0.

@@ -26,6 +26,10 @@ use crate::map::{BevGrid, BevMap, GridSpec, MapError, NU_MAX};
 use crate::model::Pose2;
 use crate::perceive::camera::{Intrinsics, Rigid3, project};
 
+mod patch;
+
+pub use patch::{MemoryCells, MemoryPatch};
+
 /// How cells the robot has never seen are read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -116,26 +120,6 @@ pub struct CellRect {
     pub y1: usize,
 }
 
-/// What [`WorldMemory::take_patch`] gives: what a mirror of the memory needs to catch up.
-#[derive(Debug, Clone)]
-pub enum MemoryPatch {
-    /// The grid moved since the mirror's copy (or the mirror is new): all of it.
-    Whole(Box<WorldMemory>),
-    /// The cells that changed, the grid where it was.
-    Cells(MemoryCells),
-}
-
-/// A rectangle of a memory's cells, row by row, with the memory's settings and grid position.
-#[derive(Debug, Clone)]
-pub struct MemoryCells {
-    cfg: MemoryConfig,
-    generation: u64,
-    rect: CellRect,
-    mu: Vec<f32>,
-    nu: Vec<f32>,
-    confidence: Vec<f32>,
-}
-
 impl CellRect {
     fn union(self, o: Self) -> Self {
         Self {
@@ -197,9 +181,9 @@ impl WorldMemory {
             cfg,
             x,
             y,
-            mu: vec![0.0; cells],
-            nu: vec![0.0; cells],
-            confidence: vec![0.0; cells],
+            mu: resident_zeros(cells),
+            nu: resident_zeros(cells),
+            confidence: resident_zeros(cells),
             changed: None,
             generation: 0,
             scratch: Vec::new(),
@@ -281,25 +265,12 @@ impl WorldMemory {
         let cell = self.cfg.cell_m;
         let shift_x = ((x.min_m - self.x.min_m) / cell).round() as i64;
         let shift_y = ((y.min_m - self.y.min_m) / cell).round() as i64;
-        let (nx, ny) = (self.nx() as i64, self.ny() as i64);
-        let mut mu = vec![0.0; self.mu.len()];
-        let mut nu = vec![0.0; self.nu.len()];
-        let mut conf = vec![0.0; self.confidence.len()];
-        for iy in 0..ny {
-            let sy = iy + shift_y;
-            if !(0..ny).contains(&sy) {
-                continue;
-            }
-            for ix in 0..nx {
-                let sx = ix + shift_x;
-                if !(0..nx).contains(&sx) {
-                    continue;
-                }
-                let (d, s) = ((iy * nx + ix) as usize, (sy * nx + sx) as usize);
-                (mu[d], nu[d], conf[d]) = (self.mu[s], self.nu[s], self.confidence[s]);
-            }
+        let (nx, ny) = (self.nx(), self.ny());
+        // In place: a grid that moves every few tens of metres must not allocate megabytes each
+        // time (freed on one thread and allocated on another, they grow the process in steps).
+        for cells in [&mut self.mu, &mut self.nu, &mut self.confidence] {
+            shift_cells(cells, nx, ny, shift_x, shift_y);
         }
-        (self.mu, self.nu, self.confidence) = (mu, nu, conf);
         (self.x, self.y) = (x, y);
         self.generation += 1;
         self.changed = Some(self.whole());
@@ -478,80 +449,6 @@ impl WorldMemory {
         self.changed.take()
     }
 
-    /// Takes the changes since the last call as a patch that brings a mirror of this memory up
-    /// to date: the changed cells when the mirror's grid is where this one's is (its
-    /// generation is `mirror_generation`), else the whole memory. `None` when nothing changed.
-    /// A planner on another thread keeps such a mirror, so it never reads the memory the
-    /// pipeline writes.
-    pub fn take_patch(&mut self, mirror_generation: u64) -> Option<MemoryPatch> {
-        if mirror_generation != self.generation {
-            let whole = Box::new(self.clone());
-            self.changed = None;
-            return Some(MemoryPatch::Whole(whole));
-        }
-        let rect = self.changed.take()?;
-        let (w, h) = (rect.x1 - rect.x0, rect.y1 - rect.y0);
-        let mut cells = MemoryCells {
-            cfg: self.cfg,
-            generation: self.generation,
-            rect,
-            mu: Vec::with_capacity(w * h),
-            nu: Vec::with_capacity(w * h),
-            confidence: Vec::with_capacity(w * h),
-        };
-        let nx = self.nx();
-        for iy in rect.y0..rect.y1 {
-            let row = iy * nx + rect.x0..iy * nx + rect.x1;
-            cells.mu.extend_from_slice(&self.mu[row.clone()]);
-            cells.nu.extend_from_slice(&self.nu[row.clone()]);
-            cells.confidence.extend_from_slice(&self.confidence[row]);
-        }
-        Some(MemoryPatch::Cells(cells))
-    }
-
-    /// Applies a patch from [`WorldMemory::take_patch`] of the memory this one mirrors; its
-    /// cells join this memory's changes. A whole patch replaces this memory. A patch of cells
-    /// made for another grid position is refused, with this memory unchanged.
-    pub fn apply_patch(&mut self, patch: MemoryPatch) -> Result<(), MemoryError> {
-        let cells = match patch {
-            MemoryPatch::Whole(whole) => {
-                let changed = match (self.changed, whole.changed) {
-                    (Some(a), Some(b)) => Some(a.union(b)),
-                    (a, b) => a.or(b),
-                };
-                *self = *whole;
-                self.changed = changed;
-                return Ok(());
-            }
-            MemoryPatch::Cells(cells) => cells,
-        };
-        let rect = cells.rect;
-        let n = (rect.x1 - rect.x0) * (rect.y1 - rect.y0);
-        if cells.generation != self.generation
-            || rect.x1 > self.nx()
-            || rect.y1 > self.ny()
-            || rect.x0 > rect.x1
-            || rect.y0 > rect.y1
-            || [cells.mu.len(), cells.nu.len(), cells.confidence.len()] != [n; 3]
-        {
-            return Err(MemoryError::PatchMismatch {
-                patch_generation: cells.generation,
-                generation: self.generation,
-            });
-        }
-        self.set_unseen(cells.cfg.unseen);
-        let (nx, w) = (self.nx(), rect.x1 - rect.x0);
-        for (k, iy) in (rect.y0..rect.y1).enumerate() {
-            let row = iy * nx + rect.x0..iy * nx + rect.x1;
-            let from = k * w..(k + 1) * w;
-            self.mu[row.clone()].copy_from_slice(&cells.mu[from.clone()]);
-            self.nu[row.clone()].copy_from_slice(&cells.nu[from.clone()]);
-            self.confidence[row].copy_from_slice(&cells.confidence[from]);
-        }
-        self.changed = Some(self.changed.map_or(rect, |c| c.union(rect)));
-        Ok(())
-    }
-
     /// The whole grid as a rectangle.
     pub fn whole(&self) -> CellRect {
         CellRect {
@@ -725,6 +622,22 @@ pub struct RouteCostScratch {
     dist_m: Vec<f32>,
 }
 
+impl RouteCostScratch {
+    /// Scratch already grown, in resident memory, for costing `memory`'s whole grid (which
+    /// happens each time the grid moves): that first costing then neither allocates nor faults
+    /// in some 12 MB inside one replan.
+    pub fn for_grid(memory: &WorldMemory) -> Self {
+        let cells = memory.nx() * memory.ny();
+        let mut s = Self {
+            field: DistanceField::with_room_for(cells),
+            dist_m: Vec::new(),
+        };
+        s.dist_m.resize(cells, f32::INFINITY);
+        s.dist_m.clear();
+        s
+    }
+}
+
 impl WorldMemory {
     /// The planner's cost of every cell whose cost the change `rect` can affect (the rectangle
     /// grown by the reach of the clearance rules), handed to `set(ix, iy, cost_s_per_m)`.
@@ -768,6 +681,49 @@ impl WorldMemory {
 }
 
 /// The grid axes of a memory centred on `centre` (snapped to whole cells).
+/// `n` zeros in memory that is resident now. A calloc'd grid's pages are faulted in one by one
+/// the first time the grid moves (thousands of faults inside one step), and the process's memory
+/// then grows by the grid's size long after it was made; one write per page avoids both.
+fn resident_zeros(n: usize) -> Vec<f32> {
+    let mut v = vec![0.0; n];
+    for page in v.chunks_mut(1024) {
+        page[0] = std::hint::black_box(0.0);
+    }
+    v
+}
+
+/// Moves a row-major `nx` × `ny` grid by whole cells: cell (ix, iy) takes what was at
+/// (ix + `shift_x`, iy + `shift_y`), and a cell whose source lies outside the grid is cleared
+/// (never seen). One move of the flat array, then the strips that moved in are cleared.
+fn shift_cells(cells: &mut [f32], nx: usize, ny: usize, shift_x: i64, shift_y: i64) {
+    let n = cells.len().min(nx * ny);
+    let cells = &mut cells[..n];
+    let offset = shift_y.saturating_mul(nx as i64).saturating_add(shift_x);
+    let k = usize::try_from(offset.unsigned_abs()).unwrap_or(usize::MAX);
+    if k >= n || shift_x.unsigned_abs() >= nx as u64 || shift_y.unsigned_abs() >= ny as u64 {
+        cells.fill(0.0);
+        return;
+    }
+    if offset > 0 {
+        cells.copy_within(k.., 0);
+    } else {
+        cells.copy_within(..n - k, k);
+    }
+    // The rows and columns whose source was outside took what the flat move left there.
+    let (sx, sy) = (shift_x as isize, shift_y as isize);
+    let (nxi, nyi) = (nx as isize, ny as isize);
+    for (iy, row) in cells.chunks_exact_mut(nx).enumerate() {
+        let source_row = iy as isize + sy;
+        if !(0..nyi).contains(&source_row) {
+            row.fill(0.0);
+        } else if sx > 0 {
+            row[(nxi - sx) as usize..].fill(0.0);
+        } else if sx < 0 {
+            row[..(-sx) as usize].fill(0.0);
+        }
+    }
+}
+
 fn axes(cfg: &MemoryConfig, centre: [f64; 2]) -> Result<(GridSpec, GridSpec), MapError> {
     let n = (cfg.size_m / cfg.cell_m).round();
     let extent = n * cfg.cell_m;

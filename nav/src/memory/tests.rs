@@ -255,7 +255,7 @@ fn a_mirror_kept_by_patches_reads_as_the_memory_and_reports_the_same_changes() {
         .unwrap();
     mem.correct_driven([0.5, 0.0], 0.4, 0.6, 0.3);
     // The grid is where the mirror's is: only the changed cells travel.
-    let patch = mem.take_patch(mirror.generation()).unwrap();
+    let patch = mem.take_patch(mirror.generation(), &mut None).unwrap();
     let MemoryPatch::Cells(cells) = &patch else {
         panic!("a patch of cells was expected");
     };
@@ -264,17 +264,17 @@ fn a_mirror_kept_by_patches_reads_as_the_memory_and_reports_the_same_changes() {
     mirror.apply_patch(patch).unwrap();
     assert!(same_cells(&mem, &mirror));
     assert_eq!(mirror.take_changes(), Some(rect));
-    assert!(mem.take_patch(mirror.generation()).is_none());
+    assert!(mem.take_patch(mirror.generation(), &mut None).is_none());
     // A change of how unseen ground reads travels with the next patch.
     mem.set_unseen(Unseen::Cautious);
     mirror
-        .apply_patch(mem.take_patch(mirror.generation()).unwrap())
+        .apply_patch(mem.take_patch(mirror.generation(), &mut None).unwrap())
         .unwrap();
     assert!(same_cells(&mem, &mirror));
     assert_eq!(mirror.take_changes(), Some(mirror.whole()));
     // The grid moved: the whole memory travels.
     assert!(mem.follow([12.0, 3.0]).unwrap());
-    let patch = mem.take_patch(mirror.generation()).unwrap();
+    let patch = mem.take_patch(mirror.generation(), &mut None).unwrap();
     assert!(matches!(patch, MemoryPatch::Whole(_)));
     mirror.apply_patch(patch).unwrap();
     assert!(same_cells(&mem, &mirror));
@@ -287,7 +287,7 @@ fn a_patch_for_another_grid_position_is_refused_and_changes_nothing() {
     let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
     let mut mirror = mem.clone();
     mem.correct_driven([0.5, 0.0], 0.4, 0.6, 0.3);
-    let stale = mem.take_patch(mem.generation()).unwrap();
+    let stale = mem.take_patch(mem.generation(), &mut None).unwrap();
     // The mirror moved on its own (it never does in use): the patch no longer fits.
     assert!(mirror.follow([12.0, 3.0]).unwrap());
     let before = mirror.clone();
@@ -298,4 +298,56 @@ fn a_patch_for_another_grid_position_is_refused_and_changes_nothing() {
     ));
     assert!(same_cells(&before, &mirror));
     assert!(mirror.take_changes().is_none());
+}
+
+#[test]
+fn a_grid_shifted_in_place_equals_one_copied_to_a_fresh_grid() {
+    let (nx, ny) = (7_usize, 5_usize);
+    let src: Vec<f32> = (0..nx * ny).map(|i| i as f32 + 1.0).collect();
+    for shift_y in -6..=6_i64 {
+        for shift_x in -8..=8_i64 {
+            let mut got = src.clone();
+            shift_cells(&mut got, nx, ny, shift_x, shift_y);
+            let want: Vec<f32> = (0..ny * nx)
+                .map(|d| {
+                    let jx = (d % nx) as i64 + shift_x;
+                    let jy = (d / nx) as i64 + shift_y;
+                    let inside = (0..nx as i64).contains(&jx) && (0..ny as i64).contains(&jy);
+                    if inside {
+                        src[jy as usize * nx + jx as usize]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            assert_eq!(got, want, "shift ({shift_x}, {shift_y})");
+        }
+    }
+}
+
+#[test]
+fn a_grid_that_keeps_moving_sends_its_whole_patches_in_the_copy_the_mirror_gave_back() {
+    let mut mem = WorldMemory::new(small(), [0.0, 0.0]).unwrap();
+    let mut mirror = mem.clone();
+    let mut spare: Option<Box<WorldMemory>> = None;
+    for (k, x_m) in [12.0, 24.0, 36.0, 48.0].into_iter().enumerate() {
+        let pose = Pose2::new(x_m - 12.0, 0.0, 0.3);
+        mem.fuse(&map_with_obstacle([5.0, 1.0]), pose, Some(&visibility()))
+            .unwrap();
+        assert!(mem.follow([x_m, 0.0]).unwrap());
+        let reused = spare.as_ref().map(|s| s.mu.as_ptr());
+        let patch = mem.take_patch(mirror.generation(), &mut spare).unwrap();
+        let MemoryPatch::Whole(whole) = &patch else {
+            panic!("the grid moved: a whole patch was expected");
+        };
+        // From the second move on, the patch is written into the copy the mirror gave back.
+        assert_eq!(reused.is_some(), k > 0);
+        if let Some(p) = reused {
+            assert_eq!(whole.mu.as_ptr(), p);
+        }
+        spare = mirror.apply_patch(patch).unwrap();
+        assert!(spare.is_some());
+        assert!(same_cells(&mem, &mirror));
+        assert_eq!(mirror.generation(), mem.generation());
+    }
 }

@@ -183,6 +183,9 @@ pub struct Planner {
     restart: bool,
     /// A fixed lower bound of every cost, used as the heuristic's scale when set.
     floor_s_per_m: Option<f32>,
+    /// [`Planner::nearest_reachable`]'s flood fill, kept between calls.
+    reach_seen: Vec<bool>,
+    reach_stack: Vec<usize>,
 }
 
 impl std::fmt::Debug for Planner {
@@ -214,29 +217,49 @@ impl Planner {
     /// `min + (i + ½)·cell`, row-major with x fastest: `index = iy·nx + ix`). Every cell starts
     /// with the cost `initial_s_per_m`; a value that is not positive (or NaN) blocks them all.
     pub fn new(x: GridSpec, y: GridSpec, initial_s_per_m: f32) -> Self {
-        let (nx, ny) = (x.len(), y.len());
-        let n = nx * ny;
-        let diagonal_m = x.cell_m.hypot(y.cell_m);
-        let move_m = MOVES.map(|(dx, dy)| match (dx, dy) {
-            (_, 0) => x.cell_m,
-            (0, _) => y.cell_m,
-            _ => diagonal_m,
-        });
-        Self {
+        let mut planner = Self {
             x,
             y,
-            nx,
-            ny,
-            move_m,
-            cost_s_per_m: vec![normalized(initial_s_per_m); n],
-            nodes: vec![Node::UNSEEN; n],
+            nx: 0,
+            ny: 0,
+            move_m: [0.0; 8],
+            cost_s_per_m: Vec::new(),
+            nodes: Vec::new(),
             queued_count: 0,
             heap: BinaryHeap::new(),
             search: None,
             changed: Vec::new(),
             restart: true,
             floor_s_per_m: None,
-        }
+            reach_seen: Vec::new(),
+            reach_stack: Vec::new(),
+        };
+        planner.reset(x, y, initial_s_per_m);
+        planner
+    }
+
+    /// Makes this planner as [`Planner::new`] makes one (no search, no cost floor), reusing its
+    /// buffers: a grid that moves every few tens of metres then allocates nothing.
+    pub fn reset(&mut self, x: GridSpec, y: GridSpec, initial_s_per_m: f32) {
+        let (nx, ny) = (x.len(), y.len());
+        let n = nx * ny;
+        let diagonal_m = x.cell_m.hypot(y.cell_m);
+        self.move_m = MOVES.map(|(dx, dy)| match (dx, dy) {
+            (_, 0) => x.cell_m,
+            (0, _) => y.cell_m,
+            _ => diagonal_m,
+        });
+        (self.x, self.y, self.nx, self.ny) = (x, y, nx, ny);
+        self.cost_s_per_m.clear();
+        self.cost_s_per_m.resize(n, normalized(initial_s_per_m));
+        self.nodes.clear();
+        self.nodes.resize(n, Node::UNSEEN);
+        self.queued_count = 0;
+        self.heap.clear();
+        self.search = None;
+        self.changed.clear();
+        self.restart = true;
+        self.floor_s_per_m = None;
     }
 
     /// The grid's x axis.
@@ -689,18 +712,24 @@ impl Planner {
 
     /// The centre of the cell reachable from `start` that is nearest to the goal (straight-line
     /// distance): the place to show the operator when there is no route.
-    fn nearest_reachable(&self, start: usize, goal: usize) -> [f64; 2] {
+    fn nearest_reachable(&mut self, start: usize, goal: usize) -> [f64; 2] {
         let goal_m = self.centre(goal);
-        let distance_m = |node: usize| {
-            let [x, y] = self.centre(node);
+        let distance_m = |p: &Self, node: usize| {
+            let [x, y] = p.centre(node);
             (x - goal_m[0]).hypot(y - goal_m[1])
         };
-        let mut seen = vec![false; self.cost_s_per_m.len()];
-        let mut stack = vec![start];
+        let (mut seen, mut stack) = (
+            std::mem::take(&mut self.reach_seen),
+            std::mem::take(&mut self.reach_stack),
+        );
+        seen.clear();
+        seen.resize(self.cost_s_per_m.len(), false);
+        stack.clear();
+        stack.push(start);
         seen[start] = true;
-        let (mut nearest, mut nearest_m) = (start, distance_m(start));
+        let (mut nearest, mut nearest_m) = (start, distance_m(self, start));
         while let Some(node) = stack.pop() {
-            let d_m = distance_m(node);
+            let d_m = distance_m(self, node);
             if d_m < nearest_m {
                 (nearest, nearest_m) = (node, d_m);
             }
@@ -715,6 +744,7 @@ impl Planner {
                 }
             }
         }
+        (self.reach_seen, self.reach_stack) = (seen, stack);
         self.centre(nearest)
     }
 }

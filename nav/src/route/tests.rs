@@ -594,3 +594,30 @@ fn goal_blocked_after_a_search_is_refused_then_repaired_when_cleared() {
         "against Dijkstra",
     );
 }
+
+#[test]
+fn a_reset_planner_plans_as_a_new_one_and_keeps_its_buffers() {
+    let wall = |p: &mut Planner| {
+        for iy in 5..35 {
+            p.set_cost(20, iy, f32::INFINITY);
+        }
+        p.set_cost(10, 10, 3.0);
+    };
+    let mut used = open(40);
+    used.set_cost(25, 25, f32::INFINITY);
+    used.plan(at(2, 2), at(37, 30)).unwrap();
+    used.plan(at(3, 2), at(37, 30)).unwrap();
+    let buffers = (used.costs().as_ptr(), used.nodes.as_ptr());
+    let axis = *used.x();
+    used.reset(axis, axis, 1.0);
+    assert_eq!(buffers, (used.costs().as_ptr(), used.nodes.as_ptr()));
+    let mut fresh = open(40);
+    wall(&mut used);
+    wall(&mut fresh);
+    let (a, b) = (
+        used.plan(at(2, 20), at(37, 20)).unwrap(),
+        fresh.plan(at(2, 20), at(37, 20)).unwrap(),
+    );
+    assert_eq!(a.points_world, b.points_world);
+    assert_eq!(a.expected_time_s, b.expected_time_s);
+}

@@ -77,6 +77,8 @@ pub(super) struct Done {
     pub outcome: Replan,
     pub message: messages::Route,
     pub route: Option<PlannedRoute>,
+    /// The copy of the memory a whole patch replaced, for the next whole patch to reuse.
+    pub spare: Option<Box<WorldMemory>>,
 }
 
 /// The mirror, the planner over it and the route being followed.
@@ -92,18 +94,24 @@ pub(super) struct Routing {
     /// that has not moved since holds unseen ground outside the changes it reports.
     pristine: Option<u64>,
     route: Option<PlannedRoute>,
+    /// A copy of the mirror made with it, handed to the pipeline with the first result: the
+    /// buffer the first whole patch then travels in.
+    first_spare: Option<Box<WorldMemory>>,
 }
 
 impl Routing {
     /// A planner over `mirror`, a copy of the memory as it is now (a fresh memory: every cell
     /// unseen).
     pub fn new(mirror: WorldMemory, costs: RouteCosts) -> Self {
+        // Every grid is made at its full size and resident now (on the planner's thread, when
+        // it has one), so the first time the grid moves allocates and faults in nothing.
         Self {
             planner: fresh_planner(&mirror, &costs),
             pristine: Some(mirror.generation()),
+            scratch: RouteCostScratch::for_grid(&mirror),
+            first_spare: Some(Box::new(mirror.clone())),
             mirror,
             costs,
-            scratch: RouteCostScratch::default(),
             generation: u64::MAX,
             route: None,
         }
@@ -112,11 +120,12 @@ impl Routing {
     /// Does one job: brings the mirror and the costs up to date, then replans.
     pub fn run(&mut self, mut job: Job) -> Done {
         let started = Instant::now();
-        let mut refused = None;
+        let (mut refused, mut spare) = (None, None);
         if let Some(patch) = job.patch.take() {
             let unseen = self.mirror.config().unseen;
-            if let Err(e) = self.mirror.apply_patch(patch) {
-                refused = Some(e.to_string());
+            match self.mirror.apply_patch(patch) {
+                Ok(replaced) => spare = replaced,
+                Err(e) => refused = Some(e.to_string()),
             }
             // Unseen cells may have become cheaper: the search starts afresh.
             if self.mirror.config().unseen != unseen {
@@ -149,13 +158,14 @@ impl Routing {
             outcome,
             message,
             route: self.route.clone(),
+            spare: spare.or_else(|| self.first_spare.take()),
         }
     }
 
     /// Brings the planner's costs up to date with the mirror.
     fn sync_costs(&mut self) {
         if self.generation != self.mirror.generation() {
-            self.planner = fresh_planner(&self.mirror, &self.costs);
+            reset_planner(&mut self.planner, &self.mirror, &self.costs);
             self.generation = self.mirror.generation();
             let changes = self.mirror.take_changes();
             // The fresh planner already holds the cost of unseen ground, so a memory that has
@@ -492,20 +502,28 @@ fn stopped(now_ns: u64, epoch: u64, waypoint: usize) -> Done {
         outcome: Replan::Unavailable(message.clone()),
         message: unavailable(now_ns, waypoint, message),
         route: None,
+        spare: None,
     }
 }
 
 /// A planner over the memory's grid, every cell at the unseen cost, with the cost floor as the
 /// heuristic's scale.
 fn fresh_planner(memory: &WorldMemory, costs: &RouteCosts) -> Planner {
+    let mut p = Planner::new(*memory.x(), *memory.y(), f32::INFINITY);
+    reset_planner(&mut p, memory, costs);
+    p
+}
+
+/// Makes `planner` as [`fresh_planner`] makes one, in its own buffers (the grid moves every few
+/// tens of metres; a new planner each time would allocate and free some 20 MB).
+fn reset_planner(planner: &mut Planner, memory: &WorldMemory, costs: &RouteCosts) {
     let (mu, nu) = memory.config().unseen.traction();
     let unseen = quantize(
         costs.cost_s_per_m(mu, nu, f32::INFINITY, memory.config().cell_m),
         costs.floor_s_per_m(),
     );
-    let mut p = Planner::new(*memory.x(), *memory.y(), unseen);
-    p.set_cost_floor(costs.floor_s_per_m());
-    p
+    planner.reset(*memory.x(), *memory.y(), unseen);
+    planner.set_cost_floor(costs.floor_s_per_m());
 }
 
 /// A cost rounded up to the next of the planner's relative steps above `floor` (so it never

@@ -41,7 +41,7 @@ fn the_first_costing_of_a_fresh_world_equals_a_whole_grid_costing() {
     }
     memory.fuse(&map, pose(4.0, -1.5, 0.7), None).expect("fuse");
     memory.fuse(&map, pose(6.0, -1.5, 0.7), None).expect("fuse");
-    let patch = memory.take_patch(memory.generation());
+    let patch = memory.take_patch(memory.generation(), &mut None);
     let _ = quick.run(patch_job(patch.clone(), costs));
     let _ = whole.run(patch_job(patch, costs));
     let (q, w) = (quick.planner.costs(), whole.planner.costs());
@@ -81,7 +81,7 @@ fn a_patch_the_mirror_refuses_drives_the_straight_line_and_says_why() {
     let mut memory = WorldMemory::new(MemoryConfig::DEFAULT, [0.0, 0.0]).expect("memory");
     let mut routing = Routing::new(memory.clone(), RouteCosts::DEFAULT);
     memory.correct_driven([0.5, 0.0], 0.4, 0.6, 0.3);
-    let stale = memory.take_patch(memory.generation());
+    let stale = memory.take_patch(memory.generation(), &mut None);
     // The mirror's grid moves on its own (it never does in use): the patch no longer fits.
     assert!(routing.mirror.follow([80.0, 0.0]).expect("follow"));
     let done = routing.run(patch_job(stale, RouteCosts::DEFAULT));

@@ -56,6 +56,8 @@ pub(super) struct World {
     nu_scale: f32,
     pub route: Option<PlannedRoute>,
     pub last_replan: Option<messages::Route>,
+    /// A copy of the memory the planner's mirror gave back, for the next whole patch.
+    spare: Option<Box<WorldMemory>>,
 }
 
 impl World {
@@ -86,6 +88,7 @@ impl World {
             nu_scale: nu_scale as f32,
             route: None,
             last_replan: None,
+            spare: None,
         })
     }
 
@@ -211,7 +214,9 @@ impl World {
             pose,
             waypoint: index,
             goal,
-            patch: self.memory.take_patch(self.mirror_generation),
+            patch: self
+                .memory
+                .take_patch(self.mirror_generation, &mut self.spare),
             costs: self.costs,
             clear: std::mem::take(&mut self.clear_pending),
             epoch: self.epoch,
@@ -225,9 +230,12 @@ impl World {
         self.worker.poll()
     }
 
-    /// Takes a replan's result as the latest route; `false` (and nothing taken) when the route
-    /// was cleared after the replan was given.
-    pub fn accept(&mut self, done: &Done) -> bool {
+    /// Takes a replan's result as the latest route; `false` (and nothing taken but the memory's
+    /// copy it brought back) when the route was cleared after the replan was given.
+    pub fn accept(&mut self, done: &mut Done) -> bool {
+        if let Some(spare) = done.spare.take() {
+            self.spare = Some(spare);
+        }
         if done.epoch != self.epoch && done.epoch != u64::MAX {
             return false;
         }
@@ -315,12 +323,12 @@ impl Pipeline {
 
     /// Publishes a replan's route and acts on it. A result that comes after the mission moved on
     /// (another waypoint, a pause, new waypoints) is shown but changes nothing.
-    fn take_replan(&mut self, done: Done) {
+    fn take_replan(&mut self, mut done: Done) {
         use nav::mission::MissionStatus;
         let Some(world) = self.world.as_mut() else {
             return;
         };
-        if !world.accept(&done) {
+        if !world.accept(&mut done) {
             return;
         }
         self.emit(
@@ -390,15 +398,15 @@ mod tests {
     fn a_replan_on_the_planners_thread_gives_the_route_an_inline_replan_gives() {
         let goal = [15.0, 0.0];
         let mut inline = world(false);
-        let a = inline
+        let mut a = inline
             .replan(1, pose(0.0, 0.0), 0, goal)
             .expect("done inline");
         let mut threaded = world(true);
         assert!(threaded.replan(1, pose(0.0, 0.0), 0, goal).is_none());
-        let b = wait(&mut threaded);
+        let mut b = wait(&mut threaded);
         assert!(matches!(a.outcome, Replan::Planned), "{:?}", a.outcome);
         assert!(matches!(b.outcome, Replan::Planned), "{:?}", b.outcome);
-        assert!(inline.accept(&a) && threaded.accept(&b));
+        assert!(inline.accept(&mut a) && threaded.accept(&mut b));
         let (ra, rb) = (
             inline.route_to(0).expect("route"),
             threaded.route_to(0).expect("route"),
@@ -448,13 +456,13 @@ mod tests {
         let mut w = world(true);
         assert!(w.replan(1, pose(0.0, 0.0), 0, [15.0, 0.0]).is_none());
         w.clear_route();
-        let done = wait(&mut w);
-        assert!(!w.accept(&done));
+        let mut done = wait(&mut w);
+        assert!(!w.accept(&mut done));
         assert!(w.route_to(0).is_none() && w.last_replan.is_none());
         // The next replan is of the new epoch, and the planner forgot its route first.
         assert!(w.replan(2, pose(0.0, 0.0), 0, [0.0, 15.0]).is_none());
-        let done = wait(&mut w);
-        assert!(w.accept(&done));
+        let mut done = wait(&mut w);
+        assert!(w.accept(&mut done));
         assert!(w.route_to(0).is_some());
     }
 }
