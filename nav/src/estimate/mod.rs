@@ -64,4 +64,6 @@ pub enum EstimateError {
 }
 
 #[cfg(test)]
+mod problem_tests;
+#[cfg(test)]
 mod tests;
