@@ -288,6 +288,8 @@ async fn a_long_run_keeps_its_memory_its_clock_and_no_lease() -> anyhow::Result<
     let mut check = Client::connect(&server.addr, Some(&server.token), "soak-check").await?;
     check.subscribe(&["/mission/state", "/diagnostics"]).await?;
     let pacing = diagnostics_item(&mut check, "pacing").await?;
+    // It names the control loop's priority (real time where the process may take it).
+    let timing = diagnostics_item(&mut check, "timing").await?;
     while !check.latest.contains_key("/mission/state") {
         check.recv().await?;
     }
@@ -304,7 +306,7 @@ async fn a_long_run_keeps_its_memory_its_clock_and_no_lease() -> anyhow::Result<
         "missions": missions.load(Ordering::Relaxed), "reconnects": reconnects,
         "rss_after_warmup_mib": after_warmup / 1024.0, "rss_last_mib": last / 1024.0,
         "rss_peak_mib": peak as f64 / 1024.0, "rss_growth": growth,
-        "pacing": pacing, "clients_left": clients_left, "lease_holder": holder,
+        "pacing": pacing, "timing": timing, "clients_left": clients_left, "lease_holder": holder,
     });
     println!("soak: {summary}");
     anyhow::ensure!(

@@ -68,6 +68,12 @@ pub struct Args {
     /// Do not record this run.
     #[arg(long)]
     pub no_record: bool,
+    /// Keep the control loop an ordinary thread (nice 0). By default a paced or live run raises
+    /// it (the pipeline's thread and MPPI's workers) to real time (`SCHED_FIFO`) where the
+    /// process may, which needs root, `CAP_SYS_NICE` or a real-time limit (`ulimit -r`;
+    /// `docker run --ulimit rtprio=10`); `/diagnostics` says which it got.
+    #[arg(long)]
+    pub no_realtime: bool,
     /// Free space (MiB) on the recordings' file system below which the run's recording is
     /// finished cleanly and stops; the run goes on and `/diagnostics` says why.
     #[arg(long, default_value_t = crate::recording::writer::MIN_FREE_BYTES_DEFAULT / (1024 * 1024))]
@@ -145,6 +151,7 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
         eprintln!("fault to inject: {f}");
     }
     pipeline.set_faults(crate::pipeline::faults::FaultPlan::new(args.faults.clone()));
+    pipeline.set_realtime(!args.no_realtime);
     let token = choose_token(args.token.as_deref());
     let metadata = json!({"mode": "live", "scenario": scenario, "robot": robot,
         "perception": perception.as_str(), "speed": args.speed.to_string(),

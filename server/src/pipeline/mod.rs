@@ -177,6 +177,10 @@ pub struct Pipeline {
     replay: Option<(mpsc::Sender<PlaybackCommand>, Instant)>,
     /// The faults to inject (`--fault`).
     faults: faults::FaultPlan,
+    /// Whether a paced or live run raises the control loop to real time (`wayfaster run`; see
+    /// `priority`), and what it got.
+    realtime: bool,
+    control_priority: crate::priority::ControlPriority,
     /// When each kind of the robot's data was last accepted.
     health: health::Health,
     /// The command's factor from the data's age (dead reckoning drives slower).
@@ -267,6 +271,8 @@ impl Pipeline {
             mission_dirty: true,
             replay: None,
             faults: faults::FaultPlan::default(),
+            realtime: false,
+            control_priority: crate::priority::ControlPriority::Normal("not asked".into()),
             health: health::Health::default(),
             health_scale: 1.0,
             degraded: None,
@@ -294,6 +300,12 @@ impl Pipeline {
         self.faults = plan;
     }
 
+    /// Asks a paced or live run to raise the control loop (this thread and MPPI's workers) to
+    /// real time where the process may (before [`Pipeline::run`]; a headless run never is).
+    pub fn set_realtime(&mut self, realtime: bool) {
+        self.realtime = realtime;
+    }
+
     /// Sets how long a mission may make no progress before its waypoint fails (missions set
     /// from now on).
     pub fn set_stall_timeout_s(&mut self, stall_timeout_s: f64) {
@@ -317,10 +329,24 @@ impl Pipeline {
     /// Runs until stopped (or the configured duration); closes the sinks; returns the run's
     /// timing per stage.
     pub fn run(mut self, registry: &Registry) -> anyhow::Result<stages::StageFigures> {
-        // MPPI's workers carry their name (they are the control loop's, at its priority: see
-        // `priority`); a pool another run built first is kept.
+        // MPPI's workers carry their name and run at the control loop's priority (see
+        // `priority`); a pool another run built first is kept, and so are its threads'
+        // priorities.
+        let raise = self.realtime && self.cfg.speed > 0.0;
+        if raise {
+            self.control_priority = crate::priority::raise_control_thread();
+        }
+        let workers_raise = matches!(
+            self.control_priority,
+            crate::priority::ControlPriority::RealTime(_)
+        );
         let _ = rayon::ThreadPoolBuilder::new()
             .thread_name(|i| format!("mppi {i}"))
+            .start_handler(move |_| {
+                if workers_raise {
+                    let _ = crate::priority::raise_control_thread();
+                }
+            })
             .build_global();
         for s in &mut self.sinks {
             s.open(registry)?;

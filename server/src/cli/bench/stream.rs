@@ -88,6 +88,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         duration_s: None,
         recordings: None,
         no_record: true,
+        no_realtime: true,
         min_free_mib: 0,
         faults: Vec::new(),
         rerun: None,

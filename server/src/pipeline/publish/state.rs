@@ -127,8 +127,8 @@ impl Pipeline {
                 "timing",
                 0,
                 format!(
-                    "RHE {:.1} ms, MPPI {:.1} ms ({} samples)",
-                    self.est.solve_ms, self.control_ms, MPPI_SAMPLES
+                    "RHE {:.1} ms, MPPI {:.1} ms ({} samples); {}",
+                    self.est.solve_ms, self.control_ms, MPPI_SAMPLES, self.control_priority
                 ),
             ),
         ];
