@@ -29,22 +29,6 @@ pub struct MemoryCells {
     pub(super) confidence: Vec<f32>,
 }
 
-impl MemoryCells {
-    /// The rectangle of cells the patch holds.
-    pub fn rect(&self) -> CellRect {
-        self.rect
-    }
-
-    /// How many cells the patch holds.
-    pub fn len(&self) -> usize {
-        self.mu.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.mu.is_empty()
-    }
-}
-
 impl WorldMemory {
     /// Takes the changes since the last call as a patch that brings a mirror of this memory up
     /// to date: the changed cells when the mirror's grid is where this one's is (its

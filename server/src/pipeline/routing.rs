@@ -509,21 +509,25 @@ fn stopped(now_ns: u64, epoch: u64, waypoint: usize) -> Done {
 /// A planner over the memory's grid, every cell at the unseen cost, with the cost floor as the
 /// heuristic's scale.
 fn fresh_planner(memory: &WorldMemory, costs: &RouteCosts) -> Planner {
-    let mut p = Planner::new(*memory.x(), *memory.y(), f32::INFINITY);
-    reset_planner(&mut p, memory, costs);
+    let mut p = Planner::new(*memory.x(), *memory.y(), unseen_cost(memory, costs));
+    p.set_cost_floor(costs.floor_s_per_m());
     p
 }
 
 /// Makes `planner` as [`fresh_planner`] makes one, in its own buffers (the grid moves every few
 /// tens of metres; a new planner each time would allocate and free some 20 MB).
 fn reset_planner(planner: &mut Planner, memory: &WorldMemory, costs: &RouteCosts) {
+    planner.reset(*memory.x(), *memory.y(), unseen_cost(memory, costs));
+    planner.set_cost_floor(costs.floor_s_per_m());
+}
+
+/// The planner's cost of a cell the memory has never seen.
+fn unseen_cost(memory: &WorldMemory, costs: &RouteCosts) -> f32 {
     let (mu, nu) = memory.config().unseen.traction();
-    let unseen = quantize(
+    quantize(
         costs.cost_s_per_m(mu, nu, f32::INFINITY, memory.config().cell_m),
         costs.floor_s_per_m(),
-    );
-    planner.reset(*memory.x(), *memory.y(), unseen);
-    planner.set_cost_floor(costs.floor_s_per_m());
+    )
 }
 
 /// A cost rounded up to the next of the planner's relative steps above `floor` (so it never
