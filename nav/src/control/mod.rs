@@ -7,8 +7,8 @@
 //!
 //! The hot path allocates nothing: every buffer lives in the [`Mppi`] workspace. Rollouts are
 //! processed in chunks of [`critics::LANES`] (time-major, lanes innermost so the loops vectorize),
-//! and rayon spreads fixed blocks of chunks over the threads, so the result does not depend on
-//! the thread count. The clock is the caller's: `now_ns` comes in, and timing is measured outside.
+//! and fixed blocks of chunks are spread over rayon's threads or run on the caller's alone
+//! ([`Threads`]), so the result does not depend on the thread count. The clock is the caller's: `now_ns` comes in, and timing is measured outside.
 
 mod config;
 pub mod critics;
@@ -16,6 +16,7 @@ mod footprint;
 mod noise;
 mod prepare;
 mod rollout;
+mod threads;
 mod types;
 mod weights;
 
@@ -34,8 +35,8 @@ use critics::{
 use footprint::Footprint;
 use noise::NoisePool;
 use prepare::{Prepared, SeenMap};
-use rayon::prelude::*;
 use rollout::{Cell, ChunkBuf, ChunkNoise, Limits, MapView, Problem, clampf};
+pub use threads::Threads;
 pub use types::{
     ControlError, ControlInput, ControlOutput, FootprintOutcome, StopReason, WeightedRollout,
 };
@@ -101,6 +102,8 @@ pub struct Mppi {
     best: ChunkBuf,
     /// The temperature of the last call's weights.
     lambda_used: f64,
+    /// Where the blocks run.
+    threads: Threads,
 }
 
 impl Mppi {
@@ -183,8 +186,18 @@ impl Mppi {
             start_cmd: [0.0; 2],
             best: ChunkBuf::new(n),
             lambda_used: 0.0,
+            threads: Threads::Pool,
             cfg,
         })
+    }
+
+    /// Where the blocks run from the next call on (the result is the same either way).
+    pub fn set_threads(&mut self, threads: Threads) {
+        self.threads = threads;
+    }
+
+    pub fn threads(&self) -> Threads {
+        self.threads
     }
 
     pub fn config(&self) -> &MppiConfig {
@@ -439,7 +452,7 @@ impl Mppi {
         let (critics, offsets, scales) = (&self.critics, &self.offsets, &self.scales);
         let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
         let steps = self.cfg.steps;
-        blocks.par_iter_mut().for_each(|b| {
+        self.threads.for_each(&mut blocks, |b| {
             let local_n = b.chunks * LANES;
             let mut c0 = 0;
             while c0 < b.chunks {

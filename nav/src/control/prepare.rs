@@ -99,7 +99,7 @@ impl Mppi {
         let (footprint, prepared) = (&mut self.footprint, &mut self.prepared);
         let (clearance, filtered, cells) =
             (&mut self.clearance, &mut self.filtered, &mut self.cells);
-        let ((), kernel) = rayon::join(
+        let ((), kernel) = self.threads.join(
             || {
                 if need_distances {
                     footprint.update_distances(map, sizes.obstacle_below_mu);

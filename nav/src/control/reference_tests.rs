@@ -212,20 +212,24 @@ fn the_result_does_not_depend_on_the_thread_count() {
         world_from_ego: Pose2::new(10.0, -5.0, 0.3),
     };
     let reference = curve(56, 0.1);
-    let run = |threads: usize| {
+    let run = |threads: usize, on: Threads| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
         pool.install(|| {
             let mut mppi = Mppi::new(MppiConfig::default()).unwrap();
+            mppi.set_threads(on);
             (0..3)
                 .map(|i| mppi.optimize(&input(&placed, &reference, i * 100_000_000)))
                 .last()
                 .unwrap()
         })
     };
-    assert_eq!(run(1), run(2));
+    let spread = run(2, Threads::Pool);
+    assert_eq!(run(1, Threads::Pool), spread);
+    // On the caller's thread alone: the same blocks, summed in the same order.
+    assert_eq!(run(2, Threads::Caller), spread);
 }
 
 #[test]

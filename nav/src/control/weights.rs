@@ -4,7 +4,6 @@
 use super::critics::LANES;
 use super::rollout;
 use super::{Block, MIN_TEMPERATURE, Mppi, NEGLIGIBLE_EXPONENT, StopReason, lanes_of};
-use rayon::prelude::*;
 
 impl Mppi {
     /// Phase 2: gathers the totals and turns them into normalized importance weights.
@@ -93,7 +92,7 @@ impl Mppi {
         let problem = self.problem();
         let (offsets, scales, weights) = (&self.offsets, &self.scales, &self.weights);
         let (nominal_v, nominal_w) = (&self.nominal_v, &self.nominal_omega);
-        blocks.par_iter_mut().for_each(|b| {
+        self.threads.for_each(&mut blocks, |b| {
             rollout::with_best_simd(AccumulateBlock {
                 problem: &problem,
                 nominal: (nominal_v, nominal_w),
