@@ -1,4 +1,5 @@
-//! Thread priorities: the control loop (the pipeline thread and MPPI's workers) runs at a
+//! Thread priorities: the control loop (the pipeline thread, and MPPI's workers where it has
+//! any: `--control-threads`) runs at a
 //! real-time priority where the process may take one (`wayfaster run`, paced or live; else at
 //! nice 0), and the work that may wait a few milliseconds runs below it (the network and the
 //! route planner at nice 5, the simulator's camera at 19), so on a robot's few cores a burst of

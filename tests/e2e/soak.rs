@@ -1,8 +1,11 @@
 //! The soak: the real `wayfaster run` at `--speed 4` with ten viewers and one throttled client
 //! (1 Mbit/s), a controller that drives mission after mission and drops its connection without
 //! closing it now and then. It checks what a long run must not do: grow its resident memory
-//! (more than 5 % after the warm-up), fall behind its clock (no late pipeline step in
-//! `/diagnostics`), or leave a lease or a client behind once everyone has gone.
+//! (more than 5 % after the warm-up), fall behind its clock by its own work (no late pipeline
+//! step in `/diagnostics` but those the machine caused: a wake-up the kernel delivered late, or
+//! a CPU the hypervisor paused under the running thread, which the kernel's account of the
+//! thread tells apart; the machine's own are printed with the steal time the kernel counted over
+//! the run), or leave a lease or a client behind once everyone has gone.
 //!
 //! `WAYFASTER_SOAK_S` sets the length (default 40 s, the CI version; the reliability suite's
 //! `--long` row runs 1800 s at speed 4 on the release binary, `WAYFASTER_BIN`);
@@ -45,6 +48,16 @@ fn env_f64(name: &str, default: f64) -> f64 {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
+}
+
+/// The time the hypervisor took from this machine's CPUs since boot (`steal` in `/proc/stat`),
+/// in seconds; `None` where the kernel does not say.
+fn steal_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let cpu = stat.lines().next()?.strip_prefix("cpu ")?;
+    let ticks: f64 = cpu.split_whitespace().nth(7)?.parse().ok()?;
+    // The kernel counts in USER_HZ ticks, 100 a second on Linux.
+    Some(ticks / 100.0)
 }
 
 /// The resident set of a process, in KiB.
@@ -253,6 +266,7 @@ async fn a_long_run_keeps_its_memory_its_clock_and_no_lease() -> anyhow::Result<
         Duration::from_secs(1)
     };
     let t0 = Instant::now();
+    let steal_at_start = steal_s();
     let mut samples = Vec::new();
     while t0.elapsed() < length {
         tokio::time::sleep(every).await;
@@ -295,18 +309,27 @@ async fn a_long_run_keeps_its_memory_its_clock_and_no_lease() -> anyhow::Result<
     }
     let holder = check.latest["/mission/state"]["controller"].clone();
     check.close().await;
+    // "N late steps (…), M of them the machine's; …"
     let late: u64 = pacing
         .split_whitespace()
         .next()
         .and_then(|n| n.parse().ok())
         .unwrap_or(u64::MAX);
+    let by_the_machine: u64 = pacing
+        .split_once("), ")
+        .and_then(|(_, rest)| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    let own_late = late.saturating_sub(by_the_machine);
+    let steal = steal_at_start.zip(steal_s()).map(|(a, b)| b - a);
     let summary = json!({
         "soak_s": length.as_secs_f64(), "speed": speed, "viewers": VIEWERS,
         "throttled_frames": frames.last(), "viewer_frames_min": frames.iter().min(),
         "missions": missions.load(Ordering::Relaxed), "reconnects": reconnects,
         "rss_after_warmup_mib": after_warmup / 1024.0, "rss_last_mib": last / 1024.0,
         "rss_peak_mib": peak as f64 / 1024.0, "rss_growth": growth,
-        "pacing": pacing, "timing": timing, "clients_left": clients_left, "lease_holder": holder,
+        "pacing": pacing, "late_own": own_late, "late_by_the_machine": by_the_machine,
+        "steal_s": steal, "timing": timing, "clients_left": clients_left, "lease_holder": holder,
     });
     println!("soak: {summary}");
     anyhow::ensure!(
@@ -315,10 +338,11 @@ async fn a_long_run_keeps_its_memory_its_clock_and_no_lease() -> anyhow::Result<
         growth * 100.0
     );
     // Missed ticks are a property of the machine as much as of the code: the short CI version
-    // prints them, the long run (the reliability suite's row) requires none.
+    // prints them, the long run (the reliability suite's row) requires none of the pipeline's
+    // own; the machine's are in the summary, with the steal time.
     anyhow::ensure!(
-        late == 0 || length < Duration::from_secs(600),
-        "late pipeline steps: {pacing}"
+        own_late == 0 || length < Duration::from_secs(600),
+        "late pipeline steps of its own: {pacing}"
     );
     anyhow::ensure!(clients_left == 0, "clients left: {summary}");
     anyhow::ensure!(holder == Value::Null, "a lease was left behind: {summary}");

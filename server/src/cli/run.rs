@@ -74,6 +74,12 @@ pub struct Args {
     /// `docker run --ulimit rtprio=10`); `/diagnostics` says which it got.
     #[arg(long)]
     pub no_realtime: bool,
+    /// MPPI's threads. 1, the default, runs it on the control loop's own thread, which then
+    /// never waits for another thread to wake (measured in docs/reliability.md: on a busy
+    /// 2-core virtual machine each such wake-up could take up to a timer tick, 4 ms); more
+    /// spread it over a pool of that many, which shortens a control tick on an idle machine.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub control_threads: u16,
     /// Free space (MiB) on the recordings' file system below which the run's recording is
     /// finished cleanly and stops; the run goes on and `/diagnostics` says why.
     #[arg(long, default_value_t = crate::recording::writer::MIN_FREE_BYTES_DEFAULT / (1024 * 1024))]
@@ -152,6 +158,7 @@ pub async fn start(args: &Args, extra_sinks: Vec<Box<dyn Sink>>) -> anyhow::Resu
     }
     pipeline.set_faults(crate::pipeline::faults::FaultPlan::new(args.faults.clone()));
     pipeline.set_realtime(!args.no_realtime);
+    pipeline.set_control_threads(usize::from(args.control_threads));
     let token = choose_token(args.token.as_deref());
     let metadata = json!({"mode": "live", "scenario": scenario, "robot": robot,
         "perception": perception.as_str(), "speed": args.speed.to_string(),

@@ -379,6 +379,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     };
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
     pipeline.set_learned(learned);
+    // A batch run wants throughput, not a control loop that never waits: MPPI on every core.
+    pipeline.set_control_threads(std::thread::available_parallelism().map_or(1, |n| n.get()));
     pipeline.set_stall_timeout_s(args.stall_timeout_s);
     let wps: Vec<Value> = waypoints
         .iter()

@@ -181,6 +181,9 @@ pub struct Pipeline {
     /// `priority`), and what it got.
     realtime: bool,
     control_priority: crate::priority::ControlPriority,
+    /// MPPI's threads: 1 runs it on the control loop's thread alone (see
+    /// `nav::control::Threads`), more spread it over a pool of that many.
+    control_threads: usize,
     /// When each kind of the robot's data was last accepted.
     health: health::Health,
     /// The command's factor from the data's age (dead reckoning drives slower).
@@ -273,6 +276,7 @@ impl Pipeline {
             faults: faults::FaultPlan::default(),
             realtime: false,
             control_priority: crate::priority::ControlPriority::Normal("not asked".into()),
+            control_threads: 1,
             health: health::Health::default(),
             health_scale: 1.0,
             degraded: None,
@@ -306,6 +310,14 @@ impl Pipeline {
         self.realtime = realtime;
     }
 
+    /// Sets MPPI's threads (before [`Pipeline::run`]): 1, the default, keeps the optimisation
+    /// on the control loop's thread, which then never waits for another thread to be woken;
+    /// more spread it over rayon's global pool of that many, its workers at the control
+    /// loop's priority (the pool a run builds first is kept for the process).
+    pub fn set_control_threads(&mut self, threads: usize) {
+        self.control_threads = threads.max(1);
+    }
+
     /// Sets how long a mission may make no progress before its waypoint fails (missions set
     /// from now on).
     pub fn set_stall_timeout_s(&mut self, stall_timeout_s: f64) {
@@ -329,25 +341,31 @@ impl Pipeline {
     /// Runs until stopped (or the configured duration); closes the sinks; returns the run's
     /// timing per stage.
     pub fn run(mut self, registry: &Registry) -> anyhow::Result<stages::StageFigures> {
-        // MPPI's workers carry their name and run at the control loop's priority (see
-        // `priority`); a pool another run built first is kept, and so are its threads'
-        // priorities.
+        // MPPI's workers, where it has any, carry their name and run at the control loop's
+        // priority (see `priority`); a pool another run built first is kept, and so are its
+        // threads' priorities.
         let raise = self.realtime && self.cfg.speed > 0.0;
         if raise {
             self.control_priority = crate::priority::raise_control_thread();
         }
-        let workers_raise = matches!(
-            self.control_priority,
-            crate::priority::ControlPriority::RealTime(_)
-        );
-        let _ = rayon::ThreadPoolBuilder::new()
-            .thread_name(|i| format!("mppi {i}"))
-            .start_handler(move |_| {
-                if workers_raise {
-                    let _ = crate::priority::raise_control_thread();
-                }
-            })
-            .build_global();
+        if self.control_threads > 1 {
+            let workers_raise = matches!(
+                self.control_priority,
+                crate::priority::ControlPriority::RealTime(_)
+            );
+            let _ = rayon::ThreadPoolBuilder::new()
+                .num_threads(self.control_threads)
+                .thread_name(|i| format!("mppi {i}"))
+                .start_handler(move |_| {
+                    if workers_raise {
+                        let _ = crate::priority::raise_control_thread();
+                    }
+                })
+                .build_global();
+            self.mppi.set_threads(nav::control::Threads::Pool);
+        } else {
+            self.mppi.set_threads(nav::control::Threads::Caller);
+        }
         for s in &mut self.sinks {
             s.open(registry)?;
         }
@@ -363,6 +381,7 @@ impl Pipeline {
             },
         };
         self.note(&note);
+        self.stages.clock_this_thread();
         self.started = Instant::now();
         self.handle.set_epoch(std::time::SystemTime::now());
         self.faults.start_at(self.source.now_ns());
@@ -455,12 +474,15 @@ impl Pipeline {
         let due = Duration::from_secs_f64(sim_ns as f64 * 1e-9 / self.cfg.speed);
         let elapsed = self.started.elapsed();
         let late_after = self.control_period_wall();
-        if due > elapsed {
+        let start = if due > elapsed {
             std::thread::sleep(due - elapsed);
-            self.stages.step_began(Duration::ZERO, late_after);
-            return;
-        }
-        self.stages.step_began(elapsed - due, late_after);
+            // A step that waited is as late as its wake-up.
+            let woke_late = self.started.elapsed().saturating_sub(due);
+            self.stages.step_start(woke_late, woke_late)
+        } else {
+            self.stages.step_start(elapsed - due, Duration::ZERO)
+        };
+        self.stages.step_began(start, late_after);
     }
 
     /// One control period on the wall clock at the configured speed (a paced run).

@@ -1,12 +1,20 @@
 //! Wall time per pipeline stage: the source's step, the sensor handling, each tick and the
 //! sinks, and the age of the map each control tick acts on. `wayfaster bench pipeline` prints
 //! them; they are kept for any run, in bounded rings, so a long run costs no more memory than a
-//! short one. A paced run also counts the steps that fell behind their clock, each charged to the
-//! slowest stage since the last step that was on time (or to the machine, when no stage took
-//! even half of the lag: the pipeline waited for a CPU).
+//! short one. A paced run also counts the steps that fell behind their clock and charges each
+//! (see [`Stages::step_began`]): to the machine when the thread woke late from its sleep or its
+//! CPU was paused while it ran, else to the slowest stage since the last step that was on time.
+//!
+//! The machine's two are told apart from the pipeline's own work by the kernel's account of the
+//! thread ([`ThreadClock`]): the time it ran, which leaves out time a hypervisor took its CPU
+//! (paravirtual steal accounting), and how many times it was switched in. Wall time the thread
+//! did not run, with no switch, is time its CPU was paused under it: on this project's 2-core
+//! virtual machine a trace showed the control thread running a 13.7 ms control tick with no
+//! timer interrupt for 13.3 ms, where the tick takes 2 ms (docs/reliability.md).
 
 use std::collections::BTreeMap;
-use std::time::Duration;
+use std::os::unix::fs::FileExt;
+use std::time::{Duration, Instant};
 
 /// The prefix of a stage timed inside another one (the sinks, inside the ticks that emit).
 pub const NESTED: &str = "of which: ";
@@ -64,10 +72,65 @@ pub struct StageFigures {
     /// The late steps by the stage they are charged to (see the module comment), the most
     /// first.
     pub late_after: Vec<(String, u64)>,
+    /// Of the late steps, those charged to the machine.
+    pub late_by_the_machine: u64,
 }
 
-/// What a late step is charged to when no stage since the last on-time step took half its lag.
-pub const WAITED_FOR_A_CPU: &str = "no slow stage (waiting for a CPU)";
+/// A late step whose thread woke from its pacing sleep at least half the lag late: the kernel
+/// ran it late (a timer or wake-up interrupt held back, another thread in a kernel path that
+/// does not yield, the hypervisor). The machine's, not the pipeline's work.
+pub const WOKE_LATE: &str = "the machine: woke late from its sleep";
+/// A late step during which the thread, running, was not on its CPU for at least half the lag,
+/// with no switch: the CPU was paused under it (a hypervisor's steal). The machine's.
+pub const CPU_PAUSED: &str = "the machine: its CPU paused while it ran";
+/// A late step that neither the machine nor one stage explains (several stages each under half
+/// the lag, or waits on other threads): counted as the pipeline's own.
+pub const NO_SLOW_STAGE: &str = "no one slow stage";
+
+/// The kernel's account of one thread: the time it ran on a CPU and how many times it was
+/// switched in (`/proc/thread-self/schedstat`, opened on that thread). Off Linux, or without the
+/// file, it reads nothing and late steps are charged by wall time alone.
+#[derive(Debug, Default)]
+pub struct ThreadClock {
+    file: Option<std::fs::File>,
+}
+
+/// One reading of a [`ThreadClock`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ThreadTimes {
+    /// Time on a CPU (without a hypervisor's steal).
+    pub ran: Duration,
+    /// Times it was switched in.
+    pub switches: u64,
+}
+
+impl ThreadClock {
+    /// The calling thread's clock.
+    pub fn of_this_thread() -> Self {
+        Self {
+            file: std::fs::File::open("/proc/thread-self/schedstat").ok(),
+        }
+    }
+
+    /// The thread's times now, when its file reads as the kernel writes it.
+    pub fn read(&self) -> Option<ThreadTimes> {
+        let mut buf = [0u8; 96];
+        let n = self.file.as_ref()?.read_at(&mut buf, 0).ok()?;
+        parse_schedstat(std::str::from_utf8(&buf[..n]).ok()?)
+    }
+}
+
+/// `exec_ns run_delay_ns timeslices` as the kernel writes it.
+fn parse_schedstat(text: &str) -> Option<ThreadTimes> {
+    let mut fields = text.split_whitespace();
+    let ran_ns: u64 = fields.next()?.parse().ok()?;
+    let _waiting_ns: u64 = fields.next()?.parse().ok()?;
+    let switches = fields.next()?.parse().ok()?;
+    Some(ThreadTimes {
+        ran: Duration::from_nanos(ran_ns),
+        switches,
+    })
+}
 
 /// The pacing of a paced run: its late steps, the worst lag and who they are charged to.
 #[derive(Debug, Default)]
@@ -77,6 +140,19 @@ struct Pacing {
     /// The slowest stage since the last step that was on time.
     slowest: Option<(&'static str, Duration)>,
     late_after: BTreeMap<&'static str, u64>,
+    /// The last step that was on time: when it began, the thread's times then, and how late it
+    /// woke from its sleep.
+    on_time: Option<(Instant, Option<ThreadTimes>, Duration)>,
+}
+
+/// How a step began: its lag behind its time, how much of it was a late wake-up from the pacing
+/// sleep, and the thread's times.
+#[derive(Debug, Clone, Copy)]
+pub struct StepStart {
+    pub lag: Duration,
+    pub woke_late: Duration,
+    pub at: Instant,
+    pub times: Option<ThreadTimes>,
 }
 
 /// The timed series by name. Names are `&'static str` so that timing a call allocates nothing.
@@ -88,9 +164,26 @@ pub struct Stages {
     maps_taken: u64,
     last_map_ns: Option<u64>,
     pacing: Pacing,
+    clock: ThreadClock,
 }
 
 impl Stages {
+    /// Reads the calling thread's times at each step from now on (call it on the thread that
+    /// runs the steps).
+    pub fn clock_this_thread(&mut self) {
+        self.clock = ThreadClock::of_this_thread();
+    }
+
+    /// A step beginning now, `lag` behind its time, of which `woke_late` was a late wake-up.
+    pub fn step_start(&self, lag: Duration, woke_late: Duration) -> StepStart {
+        StepStart {
+            lag,
+            woke_late,
+            at: Instant::now(),
+            times: self.clock.read(),
+        }
+    }
+
     /// Adds one call of `stage` that took `took`.
     pub fn record(&mut self, stage: &'static str, took: Duration) {
         let order = self.by_name.len();
@@ -109,21 +202,50 @@ impl Stages {
         }
     }
 
-    /// A step of a paced run began `lag` after it was due; it is late when that is more than
-    /// `late_after`.
-    pub fn step_began(&mut self, lag: Duration, late_after: Duration) {
+    /// A step of a paced run began; it is late when its lag is more than `late_after`.
+    ///
+    /// A late step is charged, in this order, to [`WOKE_LATE`] when the last on-time step's
+    /// wake-up (or this one's) was at least half the lag late; to [`CPU_PAUSED`] when since the
+    /// last on-time step the thread was off its CPU for at least half the lag without being
+    /// switched out; to the slowest stage since then when it took at least half the lag; else
+    /// to [`NO_SLOW_STAGE`].
+    pub fn step_began(&mut self, step: StepStart, late_after: Duration) {
         let p = &mut self.pacing;
-        p.worst_lag = p.worst_lag.max(lag);
-        if lag <= late_after {
+        p.worst_lag = p.worst_lag.max(step.lag);
+        if step.lag <= late_after {
             p.slowest = None;
+            p.on_time = Some((step.at, step.times, step.woke_late));
             return;
         }
         p.late_steps += 1;
-        let culprit = match p.slowest {
-            Some((stage, took)) if took * 2 >= lag => stage,
-            _ => WAITED_FOR_A_CPU,
+        let half = step.lag / 2;
+        let earlier_wake = p.on_time.map_or(Duration::ZERO, |(_, _, woke)| woke);
+        let paused = match (p.on_time, step.times) {
+            (Some((since, Some(then), _)), Some(now)) if now.switches == then.switches => step
+                .at
+                .saturating_duration_since(since)
+                .saturating_sub(now.ran.saturating_sub(then.ran)),
+            _ => Duration::ZERO,
+        };
+        let culprit = if step.woke_late.max(earlier_wake) >= half {
+            WOKE_LATE
+        } else if paused >= half {
+            CPU_PAUSED
+        } else {
+            match p.slowest {
+                Some((stage, took)) if took >= half => stage,
+                _ => NO_SLOW_STAGE,
+            }
         };
         *p.late_after.entry(culprit).or_default() += 1;
+    }
+
+    /// The late steps charged to the machine ([`WOKE_LATE`], [`CPU_PAUSED`]).
+    pub fn late_by_the_machine(&self) -> u64 {
+        [WOKE_LATE, CPU_PAUSED]
+            .iter()
+            .filter_map(|k| self.pacing.late_after.get(k))
+            .sum()
     }
 
     /// Steps that began late so far, and the worst lag.
@@ -174,6 +296,7 @@ impl Stages {
             late_after: (self.most_late_after(usize::MAX).into_iter())
                 .map(|(name, n)| (name.to_owned(), n))
                 .collect(),
+            late_by_the_machine: self.late_by_the_machine(),
         }
     }
 }
@@ -226,29 +349,102 @@ mod tests {
         assert!(f.network.is_none());
     }
 
+    /// A step that began `lag` after its time, `ran` after the last on-time step's times with
+    /// `switches` switches, with no late wake-up of its own.
+    fn step(at: Instant, lag: Duration, ran_ms: u64, switches: u64) -> StepStart {
+        StepStart {
+            lag,
+            woke_late: Duration::ZERO,
+            at,
+            times: Some(ThreadTimes {
+                ran: Duration::from_millis(ran_ms),
+                switches,
+            }),
+        }
+    }
+
     #[test]
     fn a_late_step_is_charged_to_the_slowest_stage_since_the_last_on_time_step() {
         let ms = Duration::from_millis;
+        let t0 = Instant::now();
+        let late_after = ms(12);
         let mut s = Stages::default();
         // On time: whatever ran before is forgotten.
         s.record("route", ms(40));
-        s.step_began(ms(1), ms(12));
-        // Two steps of work, then a late step: the slower stage is charged.
+        s.step_began(step(t0, ms(1), 0, 1), late_after);
+        // Two steps of work, the thread on its CPU all along, then a late step: the slower stage
+        // is charged.
         s.record("map", ms(9));
         s.record("of which: the sinks", ms(30));
-        s.step_began(ms(5), ms(12));
+        s.step_began(step(t0 + ms(9), ms(5), 9, 1), late_after);
         s.record("control", ms(14));
-        s.step_began(ms(20), ms(12));
+        s.step_began(step(t0 + ms(23), ms(20), 23, 1), late_after);
         // Still behind: the same stage is charged again until a step is on time.
-        s.step_began(ms(15), ms(12));
-        // Late with no stage near the lag: the pipeline waited for a CPU.
-        s.step_began(ms(0), ms(12));
+        s.step_began(step(t0 + ms(23), ms(15), 23, 1), late_after);
+        // Late with no stage near the lag and the thread on its CPU: several small stages.
+        s.step_began(step(t0 + ms(30), ms(0), 30, 1), late_after);
         s.record("state", ms(1));
-        s.step_began(ms(30), ms(12));
+        s.step_began(step(t0 + ms(31), ms(30), 31, 1), late_after);
         let f = s.figures();
         assert_eq!((f.late_steps, f.worst_lag_ms), (3, 30.0));
         let by: Vec<_> = f.late_after.iter().map(|(n, c)| (n.as_str(), *c)).collect();
-        assert_eq!(by, [("control", 2), (WAITED_FOR_A_CPU, 1)]);
+        assert_eq!(by, [("control", 2), (NO_SLOW_STAGE, 1)]);
+        assert_eq!(f.late_by_the_machine, 0);
+    }
+
+    #[test]
+    fn a_step_made_late_by_the_machine_is_charged_to_it_not_to_the_stage_it_ran() {
+        let ms = Duration::from_millis;
+        let t0 = Instant::now();
+        let late_after = ms(12);
+        let mut s = Stages::default();
+        s.step_began(step(t0, ms(0), 0, 1), late_after);
+        // A control tick of 15 ms on the wall during which the thread ran 2 ms, never switched
+        // out: its CPU was paused under it.
+        s.record("control", ms(15));
+        s.step_began(step(t0 + ms(15), ms(14), 2, 1), late_after);
+        // The same wall time with the thread switched out in between: it waited on something
+        // of the pipeline's (a lock, another thread), so the stage is charged.
+        s.step_began(step(t0 + ms(20), ms(0), 2, 1), late_after);
+        s.record("control", ms(15));
+        s.step_began(step(t0 + ms(35), ms(14), 4, 3), late_after);
+        // A wake-up from the pacing sleep 13 ms late is the machine's.
+        s.step_began(step(t0 + ms(40), ms(0), 4, 3), late_after);
+        s.step_began(
+            StepStart {
+                woke_late: ms(13),
+                ..step(t0 + ms(53), ms(13), 4, 4)
+            },
+            late_after,
+        );
+        let f = s.figures();
+        let by: BTreeMap<_, _> = f.late_after.iter().map(|(n, c)| (n.as_str(), *c)).collect();
+        assert_eq!(by[CPU_PAUSED], 1);
+        assert_eq!(by["control"], 1);
+        assert_eq!(by[WOKE_LATE], 1);
+        assert_eq!((f.late_steps, f.late_by_the_machine), (3, 2));
+    }
+
+    #[test]
+    fn the_thread_clock_reads_the_kernels_account_of_this_thread() {
+        assert_eq!(
+            parse_schedstat("123456789 42 7\n"),
+            Some(ThreadTimes {
+                ran: Duration::from_nanos(123_456_789),
+                switches: 7
+            })
+        );
+        assert_eq!(parse_schedstat("garbage"), None);
+        // On Linux the file is there; the thread has run, and keeps running.
+        let clock = ThreadClock::of_this_thread();
+        if let Some(first) = clock.read() {
+            let spin = Instant::now();
+            while spin.elapsed() < Duration::from_millis(5) {
+                std::hint::spin_loop();
+            }
+            let then = clock.read().expect("a second reading");
+            assert!(then.ran > first.ran, "{first:?} {then:?}");
+        }
     }
 
     #[test]

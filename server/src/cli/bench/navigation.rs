@@ -296,6 +296,8 @@ pub(super) fn drive_course(args: &Drive<'_>, mode: &str, seed: u64) -> anyhow::R
     };
     let (mut pipeline, registry, handle) = Pipeline::new(Box::new(source), cfg)?;
     pipeline.set_learned(learned);
+    // A batch run wants throughput, not a control loop that never waits: MPPI on every core.
+    pipeline.set_control_threads(std::thread::available_parallelism().map_or(1, |n| n.get()));
     if let Some(dir) = args.record_in {
         let session = crate::recording::SessionInfo {
             scenario: args.scenario.to_owned(),

@@ -80,7 +80,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
     let wall_s = r.wall_s.max(1e-9);
     println!(
         "{} on {} ({}), {:.0} s of sim in {:.1} s of wall time (speed {}), {} waypoints reached; \
-         steps more than a control period late: {} (worst {:.0} ms)",
+         steps more than a control period late: {}, {} of them the machine's (worst {:.0} ms)",
         args.perception,
         args.scenario,
         args.robot,
@@ -89,6 +89,7 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
         args.speed,
         r.waypoints_reached,
         stages.late_steps,
+        stages.late_by_the_machine,
         stages.worst_lag_ms
     );
     if !stages.late_after.is_empty() {
@@ -96,7 +97,8 @@ pub fn main(args: &Args) -> anyhow::Result<()> {
             .map(|(stage, n)| format!("{stage} {n}"))
             .collect();
         println!(
-            "late steps by the slowest stage since the last on-time step: {}",
+            "late steps by what they are charged to (the machine, else the slowest stage since \
+             the last on-time step): {}",
             by.join(", ")
         );
     }

@@ -89,6 +89,7 @@ async fn bench(args: &Args) -> anyhow::Result<()> {
         recordings: None,
         no_record: true,
         no_realtime: true,
+        control_threads: 1,
         min_free_mib: 0,
         faults: Vec::new(),
         rerun: None,

@@ -127,8 +127,15 @@ impl Pipeline {
                 "timing",
                 0,
                 format!(
-                    "RHE {:.1} ms, MPPI {:.1} ms ({} samples); {}",
-                    self.est.solve_ms, self.control_ms, MPPI_SAMPLES, self.control_priority
+                    "RHE {:.1} ms, MPPI {:.1} ms ({} samples, {}); {}",
+                    self.est.solve_ms,
+                    self.control_ms,
+                    MPPI_SAMPLES,
+                    match self.control_threads {
+                        1 => "on the control thread".to_owned(),
+                        n => format!("{n} threads"),
+                    },
+                    self.control_priority
                 ),
             ),
         ];
@@ -147,10 +154,11 @@ impl Pipeline {
                 "pacing",
                 level,
                 format!(
-                    "{} late steps (more than {:.1} ms, one control period, behind); worst lag \
-                     {:.1} ms{most}",
+                    "{} late steps (more than {:.1} ms, one control period, behind), {} of them \
+                     the machine's; worst lag {:.1} ms{most}",
                     late_steps,
                     self.control_period_wall().as_secs_f64() * 1e3,
+                    self.stages.late_by_the_machine(),
                     worst_lag.as_secs_f64() * 1e3
                 ),
             ));
