@@ -478,9 +478,9 @@ impl Pipeline {
             std::thread::sleep(due - elapsed);
             // A step that waited is as late as its wake-up.
             let woke_late = self.started.elapsed().saturating_sub(due);
-            self.stages.step_start(woke_late, woke_late)
+            self.stages.step_start(woke_late, true)
         } else {
-            self.stages.step_start(elapsed - due, Duration::ZERO)
+            self.stages.step_start(elapsed - due, false)
         };
         self.stages.step_began(start, late_after);
     }

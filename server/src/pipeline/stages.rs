@@ -2,8 +2,9 @@
 //! sinks, and the age of the map each control tick acts on. `wayfaster bench pipeline` prints
 //! them; they are kept for any run, in bounded rings, so a long run costs no more memory than a
 //! short one. A paced run also counts the steps that fell behind their clock and charges each
-//! (see [`Stages::step_began`]): to the machine when the thread woke late from its sleep or its
-//! CPU was paused while it ran, else to the slowest stage since the last step that was on time.
+//! (see [`Stages::step_began`]): to the machine when the step would not have been late had the
+//! thread woken on time from its last sleep and kept its CPU since, else to the slowest stage
+//! since the last step that was on time.
 //!
 //! The machine's two are told apart from the pipeline's own work by the kernel's account of the
 //! thread ([`ThreadClock`]): the time it ran, which leaves out time a hypervisor took its CPU
@@ -76,15 +77,15 @@ pub struct StageFigures {
     pub late_by_the_machine: u64,
 }
 
-/// A late step whose thread woke from its pacing sleep at least half the lag late: the kernel
-/// ran it late (a timer or wake-up interrupt held back, another thread in a kernel path that
-/// does not yield, the hypervisor). The machine's, not the pipeline's work.
+/// A late step made late mostly by the thread's late wake-up from its last pacing sleep: the
+/// kernel ran it late (a timer or wake-up interrupt held back, another thread in a kernel path
+/// that does not yield, the hypervisor). The machine's, not the pipeline's work.
 pub const WOKE_LATE: &str = "the machine: woke late from its sleep";
-/// A late step during which the thread, running, was not on its CPU for at least half the lag,
-/// with no switch: the CPU was paused under it (a hypervisor's steal). The machine's.
+/// A late step made late mostly by time the thread, running, was not on its CPU without being
+/// switched out: the CPU was paused under it (a hypervisor's steal). The machine's.
 pub const CPU_PAUSED: &str = "the machine: its CPU paused while it ran";
-/// A late step that neither the machine nor one stage explains (several stages each under half
-/// the lag, or waits on other threads): counted as the pipeline's own.
+/// A late step of the pipeline's own that no one stage explains (several stages each under half
+/// the lag, or waits on other threads).
 pub const NO_SLOW_STAGE: &str = "no one slow stage";
 
 /// The kernel's account of one thread: the time it ran on a CPU and how many times it was
@@ -140,17 +141,17 @@ struct Pacing {
     /// The slowest stage since the last step that was on time.
     slowest: Option<(&'static str, Duration)>,
     late_after: BTreeMap<&'static str, u64>,
-    /// The last step that was on time: when it began, the thread's times then, and how late it
-    /// woke from its sleep.
-    on_time: Option<(Instant, Option<ThreadTimes>, Duration)>,
+    /// The last step that slept until its time (so had caught up): when it began, the thread's
+    /// times then, and how late it woke.
+    caught_up: Option<(Instant, Option<ThreadTimes>, Duration)>,
 }
 
-/// How a step began: its lag behind its time, how much of it was a late wake-up from the pacing
-/// sleep, and the thread's times.
+/// How a step began: its lag behind its time, whether it slept until its time first (and how
+/// late it woke; the lag then is that), and the thread's times.
 #[derive(Debug, Clone, Copy)]
 pub struct StepStart {
     pub lag: Duration,
-    pub woke_late: Duration,
+    pub slept: bool,
     pub at: Instant,
     pub times: Option<ThreadTimes>,
 }
@@ -174,11 +175,11 @@ impl Stages {
         self.clock = ThreadClock::of_this_thread();
     }
 
-    /// A step beginning now, `lag` behind its time, of which `woke_late` was a late wake-up.
-    pub fn step_start(&self, lag: Duration, woke_late: Duration) -> StepStart {
+    /// A step beginning now, `lag` behind its time, after a sleep until its time or not.
+    pub fn step_start(&self, lag: Duration, slept: bool) -> StepStart {
         StepStart {
             lag,
-            woke_late,
+            slept,
             at: Instant::now(),
             times: self.clock.read(),
         }
@@ -204,36 +205,47 @@ impl Stages {
 
     /// A step of a paced run began; it is late when its lag is more than `late_after`.
     ///
-    /// A late step is charged, in this order, to [`WOKE_LATE`] when the last on-time step's
-    /// wake-up (or this one's) was at least half the lag late; to [`CPU_PAUSED`] when since the
-    /// last on-time step the thread was off its CPU for at least half the lag without being
-    /// switched out; to the slowest stage since then when it took at least half the lag; else
-    /// to [`NO_SLOW_STAGE`].
+    /// Since the last step that slept until its time, the lag grew by that step's late wake-up,
+    /// by the time the thread ran, and by the time it did not. A late step is the machine's when
+    /// taking away the late wake-up and, if the thread was never switched out since, the time
+    /// it did not run (its CPU paused under it) leaves it on time: [`WOKE_LATE`] or
+    /// [`CPU_PAUSED`], whichever was longer. Otherwise it is the pipeline's own, charged to the
+    /// slowest stage since the last on-time step when that took at least half of what is left,
+    /// else to [`NO_SLOW_STAGE`]. A wait on another thread is a switch, so it stays the
+    /// pipeline's.
     pub fn step_began(&mut self, step: StepStart, late_after: Duration) {
         let p = &mut self.pacing;
+        if step.slept {
+            p.caught_up = Some((step.at, step.times, step.lag));
+        }
         p.worst_lag = p.worst_lag.max(step.lag);
         if step.lag <= late_after {
             p.slowest = None;
-            p.on_time = Some((step.at, step.times, step.woke_late));
             return;
         }
         p.late_steps += 1;
-        let half = step.lag / 2;
-        let earlier_wake = p.on_time.map_or(Duration::ZERO, |(_, _, woke)| woke);
-        let paused = match (p.on_time, step.times) {
-            (Some((since, Some(then), _)), Some(now)) if now.switches == then.switches => step
-                .at
-                .saturating_duration_since(since)
-                .saturating_sub(now.ran.saturating_sub(then.ran)),
-            _ => Duration::ZERO,
+        let (woke_late, paused) = match p.caught_up {
+            Some((since, then, woke_late)) => {
+                let paused = match (then, step.times) {
+                    (Some(then), Some(now)) if now.switches == then.switches => (step.at)
+                        .saturating_duration_since(since)
+                        .saturating_sub(now.ran.saturating_sub(then.ran)),
+                    _ => Duration::ZERO,
+                };
+                (woke_late, paused)
+            }
+            None => (Duration::ZERO, Duration::ZERO),
         };
-        let culprit = if step.woke_late.max(earlier_wake) >= half {
-            WOKE_LATE
-        } else if paused >= half {
-            CPU_PAUSED
+        let own = step.lag.saturating_sub(woke_late + paused);
+        let culprit = if own <= late_after {
+            if woke_late >= paused {
+                WOKE_LATE
+            } else {
+                CPU_PAUSED
+            }
         } else {
             match p.slowest {
-                Some((stage, took)) if took >= half => stage,
+                Some((stage, took)) if took * 2 >= own => stage,
                 _ => NO_SLOW_STAGE,
             }
         };
@@ -349,12 +361,12 @@ mod tests {
         assert!(f.network.is_none());
     }
 
-    /// A step that began `lag` after its time, `ran` after the last on-time step's times with
-    /// `switches` switches, with no late wake-up of its own.
-    fn step(at: Instant, lag: Duration, ran_ms: u64, switches: u64) -> StepStart {
+    /// A step that began `lag` after its time, the thread having run `ran_ms` in all and been
+    /// switched in `switches` times; `slept` when it slept until its time first.
+    fn step(at: Instant, lag: Duration, slept: bool, ran_ms: u64, switches: u64) -> StepStart {
         StepStart {
             lag,
-            woke_late: Duration::ZERO,
+            slept,
             at,
             times: Some(ThreadTimes {
                 ran: Duration::from_millis(ran_ms),
@@ -371,20 +383,20 @@ mod tests {
         let mut s = Stages::default();
         // On time: whatever ran before is forgotten.
         s.record("route", ms(40));
-        s.step_began(step(t0, ms(1), 0, 1), late_after);
+        s.step_began(step(t0, ms(1), true, 0, 1), late_after);
         // Two steps of work, the thread on its CPU all along, then a late step: the slower stage
         // is charged.
         s.record("map", ms(9));
         s.record("of which: the sinks", ms(30));
-        s.step_began(step(t0 + ms(9), ms(5), 9, 1), late_after);
+        s.step_began(step(t0 + ms(9), ms(5), false, 9, 1), late_after);
         s.record("control", ms(14));
-        s.step_began(step(t0 + ms(23), ms(20), 23, 1), late_after);
+        s.step_began(step(t0 + ms(23), ms(20), false, 23, 1), late_after);
         // Still behind: the same stage is charged again until a step is on time.
-        s.step_began(step(t0 + ms(23), ms(15), 23, 1), late_after);
+        s.step_began(step(t0 + ms(23), ms(15), false, 23, 1), late_after);
         // Late with no stage near the lag and the thread on its CPU: several small stages.
-        s.step_began(step(t0 + ms(30), ms(0), 30, 1), late_after);
+        s.step_began(step(t0 + ms(30), ms(0), true, 30, 2), late_after);
         s.record("state", ms(1));
-        s.step_began(step(t0 + ms(31), ms(30), 31, 1), late_after);
+        s.step_began(step(t0 + ms(60), ms(30), false, 60, 2), late_after);
         let f = s.figures();
         assert_eq!((f.late_steps, f.worst_lag_ms), (3, 30.0));
         let by: Vec<_> = f.late_after.iter().map(|(n, c)| (n.as_str(), *c)).collect();
@@ -398,31 +410,32 @@ mod tests {
         let t0 = Instant::now();
         let late_after = ms(12);
         let mut s = Stages::default();
-        s.step_began(step(t0, ms(0), 0, 1), late_after);
+        s.step_began(step(t0, ms(0), true, 0, 1), late_after);
         // A control tick of 15 ms on the wall during which the thread ran 2 ms, never switched
         // out: its CPU was paused under it.
         s.record("control", ms(15));
-        s.step_began(step(t0 + ms(15), ms(14), 2, 1), late_after);
+        s.step_began(step(t0 + ms(15), ms(14), false, 2, 1), late_after);
         // The same wall time with the thread switched out in between: it waited on something
         // of the pipeline's (a lock, another thread), so the stage is charged.
-        s.step_began(step(t0 + ms(20), ms(0), 2, 1), late_after);
+        s.step_began(step(t0 + ms(20), ms(0), true, 2, 2), late_after);
         s.record("control", ms(15));
-        s.step_began(step(t0 + ms(35), ms(14), 4, 3), late_after);
-        // A wake-up from the pacing sleep 13 ms late is the machine's.
-        s.step_began(step(t0 + ms(40), ms(0), 4, 3), late_after);
-        s.step_began(
-            StepStart {
-                woke_late: ms(13),
-                ..step(t0 + ms(53), ms(13), 4, 4)
-            },
-            late_after,
-        );
+        s.step_began(step(t0 + ms(35), ms(14), false, 4, 4), late_after);
+        // A wake-up 13 ms late from the pacing sleep is the machine's, and so is the step still
+        // behind after it while the pipeline catches up.
+        s.step_began(step(t0 + ms(40), ms(0), true, 4, 5), late_after);
+        s.step_began(step(t0 + ms(55), ms(13), true, 4, 6), late_after);
+        s.record("control", ms(2));
+        s.step_began(step(t0 + ms(57), ms(13), false, 6, 6), late_after);
+        // Still behind after the machine's delay, a tick of the pipeline's own that takes
+        // 14 ms of CPU on top would have made it late by itself: its own work.
+        s.record("control", ms(14));
+        s.step_began(step(t0 + ms(71), ms(27), false, 20, 6), late_after);
         let f = s.figures();
         let by: BTreeMap<_, _> = f.late_after.iter().map(|(n, c)| (n.as_str(), *c)).collect();
         assert_eq!(by[CPU_PAUSED], 1);
-        assert_eq!(by["control"], 1);
-        assert_eq!(by[WOKE_LATE], 1);
-        assert_eq!((f.late_steps, f.late_by_the_machine), (3, 2));
+        assert_eq!(by[WOKE_LATE], 2);
+        assert_eq!(by["control"], 2);
+        assert_eq!((f.late_steps, f.late_by_the_machine), (5, 3));
     }
 
     #[test]
