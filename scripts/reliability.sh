@@ -85,7 +85,7 @@ else
 fi
 if [[ $long == 1 ]]; then
   # The soak's figures are its `soak:` line.
-  row "soak 30 min at --speed 4, 10+1 clients" "RSS growth < 5 % after warm-up, 0 late steps, no lease left" \
+  row "soak 30 min at --speed 4, 10+1 clients" "RSS growth < 5 % after warm-up, 0 late steps of its own (the machine's printed), no lease left" \
     bash -c 'nice -n 5 cargo build -q --release -p server && WAYFASTER_BIN="$PWD/target/release/wayfaster" WAYFASTER_SOAK_S=${WAYFASTER_SOAK_S:-1800} WAYFASTER_SOAK_SPEED=4 cargo test -q -p e2e --test soak -- --nocapture'
 else
   skipped "soak 30 min, 10+1 clients" "runs with --long (40 s at speed 1 in CI: e2e --test soak)"
