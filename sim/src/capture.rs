@@ -3,7 +3,9 @@
 //! runs: the sim keeps stepping while a frame renders, and the frame arrives when it is done,
 //! stamped with its exposure time, as a real camera's does).
 
-use std::sync::mpsc;
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError, TryLockError, mpsc};
 use std::thread::JoinHandle;
 
 use nav::perceive::Rigid3;
@@ -109,12 +111,44 @@ enum Job {
 
 type Rendered = Result<Option<CameraFrame>, RenderError>;
 
+/// What the stepping thread and the render thread share. The stepping thread (the control loop,
+/// real-time on a robot's computer) only ever tries a lock and moves on when it is held, so it
+/// never waits for the render thread, which runs at nice 19 and may be set aside by the
+/// scheduler for tens of milliseconds at any point, a held lock included. (A channel would not
+/// do: its receiver spins until a sender that has claimed a slot writes it, and a kernel trace
+/// showed the control loop spinning for 32 ms behind a render thread set aside mid-send.)
+#[derive(Debug, Default)]
+struct Shared {
+    /// Jobs not yet taken by the render thread, in order.
+    jobs: Mutex<VecDeque<Job>>,
+    /// The frame rendered and not yet taken.
+    frame: Mutex<Option<Rendered>>,
+    /// Set when the render thread should end once its jobs are done.
+    stop: AtomicBool,
+}
+
+/// Locks `m` even when a thread panicked while holding it (the data is a queue or a slot, left
+/// whole by every operation on it).
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Tries `m` without waiting: `None` when another thread holds it now.
+fn try_lock<T>(m: &Mutex<T>) -> Option<MutexGuard<'_, T>> {
+    match m.try_lock() {
+        Ok(g) => Some(g),
+        Err(TryLockError::Poisoned(p)) => Some(p.into_inner()),
+        Err(TryLockError::WouldBlock) => None,
+    }
+}
+
 /// The camera on its own thread. At most one exposure is in flight: one that falls due while
 /// the last still renders is skipped, as a camera that cannot keep its rate drops frames.
 #[derive(Debug)]
 pub(crate) struct RenderThread {
-    jobs: Option<mpsc::Sender<Job>>,
-    frames: mpsc::Receiver<Rendered>,
+    shared: Arc<Shared>,
+    /// Jobs not yet handed over (the render thread held the queue when they were asked for).
+    unsent: VecDeque<Job>,
     thread: Option<JoinHandle<Option<Camera>>>,
     in_flight: bool,
     skipped: u64,
@@ -127,8 +161,8 @@ impl RenderThread {
     /// lower priority) and loads `world`; returns once the camera is ready, or its error.
     pub fn start(options: CameraOptions, world: World, rng: Pcg64Mcg) -> Result<Self, SimError> {
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(String, String), SimError>>();
-        let (jobs_tx, jobs_rx) = mpsc::channel::<Job>();
-        let (frames_tx, frames_rx) = mpsc::channel::<Rendered>();
+        let shared = Arc::new(Shared::default());
+        let theirs = shared.clone();
         let thread = std::thread::Builder::new()
             .name("sim camera".into())
             .spawn(move || {
@@ -153,16 +187,7 @@ impl RenderThread {
                 if ready_tx.send(Ok(names)).is_err() {
                     return Some(camera);
                 }
-                for job in jobs_rx {
-                    match job {
-                        Job::Light(l) => camera.set_lighting(l),
-                        Job::Expose(at) => {
-                            if frames_tx.send(camera.capture(&at)).is_err() {
-                                break;
-                            }
-                        }
-                    }
-                }
+                serve(&theirs, &mut camera);
                 Some(camera)
             })
             .map_err(|e| {
@@ -183,8 +208,8 @@ impl RenderThread {
             }
         };
         Ok(Self {
-            jobs: Some(jobs_tx),
-            frames: frames_rx,
+            shared,
+            unsent: VecDeque::new(),
             thread: Some(thread),
             in_flight: false,
             skipped: 0,
@@ -199,9 +224,8 @@ impl RenderThread {
             self.skipped += 1;
             return;
         }
-        if self.send(Job::Expose(at)) {
-            self.in_flight = true;
-        }
+        self.send(Job::Expose(at));
+        self.in_flight = true;
     }
 
     pub fn set_lighting(&mut self, lighting: Lighting) {
@@ -210,16 +234,17 @@ impl RenderThread {
 
     /// The frame rendered since the last call, if one is done (never waits).
     pub fn take(&mut self) -> Result<Option<CameraFrame>, RenderError> {
-        match self.frames.try_recv() {
-            Ok(r) => {
-                self.in_flight = false;
-                r
-            }
-            Err(mpsc::TryRecvError::Empty) => Ok(None),
-            Err(mpsc::TryRecvError::Disconnected) => Err(RenderError::Thread {
-                message: "it has stopped".into(),
-            }),
+        self.hand_over();
+        if let Some(rendered) = try_lock(&self.shared.frame).and_then(|mut f| f.take()) {
+            self.in_flight = false;
+            return rendered;
         }
+        if self.thread.as_ref().is_none_or(JoinHandle::is_finished) {
+            return Err(RenderError::Thread {
+                message: "it has stopped".into(),
+            });
+        }
+        Ok(None)
     }
 
     /// Whether an exposure is still rendering (or rendered and not yet taken).
@@ -240,8 +265,23 @@ impl RenderThread {
         &self.adapter_backend
     }
 
-    fn send(&self, job: Job) -> bool {
-        self.jobs.as_ref().is_some_and(|j| j.send(job).is_ok())
+    fn send(&mut self, job: Job) {
+        self.unsent.push_back(job);
+        self.hand_over();
+    }
+
+    /// Hands the unsent jobs over if the queue is free now (else at the next call), and wakes
+    /// the render thread. Neither waits.
+    fn hand_over(&mut self) {
+        if self.unsent.is_empty() {
+            return;
+        }
+        if let Some(mut jobs) = try_lock(&self.shared.jobs) {
+            jobs.extend(self.unsent.drain(..));
+        }
+        if let Some(t) = &self.thread {
+            t.thread().unpark();
+        }
     }
 
     /// Stops the thread after the frame it is rendering, and gives its camera back.
@@ -250,8 +290,29 @@ impl RenderThread {
     }
 
     fn finish(&mut self) -> Option<Camera> {
-        self.jobs = None;
-        self.thread.take().and_then(|t| t.join().ok().flatten())
+        let thread = self.thread.take()?;
+        lock(&self.shared.jobs).extend(self.unsent.drain(..));
+        self.shared.stop.store(true, Ordering::Release);
+        thread.thread().unpark();
+        thread.join().ok().flatten()
+    }
+}
+
+/// The render thread's loop: serves the jobs in order, parks when there are none, and ends
+/// when asked to once they are done.
+fn serve(shared: &Shared, camera: &mut Camera) {
+    loop {
+        let job = lock(&shared.jobs).pop_front();
+        match job {
+            Some(Job::Light(l)) => camera.set_lighting(l),
+            Some(Job::Expose(at)) => {
+                let rendered = camera.capture(&at);
+                *lock(&shared.frame) = Some(rendered);
+            }
+            // A wake-up between the look at the queue and the park makes the park return at once.
+            None if shared.stop.load(Ordering::Acquire) => return,
+            None => std::thread::park(),
+        }
     }
 }
 
